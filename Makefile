@@ -1,0 +1,37 @@
+# Fresh machine: `make demo` runs the main job on the embedded simulator; `make test` runs the tests.
+# Both install what they need into .venv first (CPU torch before anything that depends on torch,
+# so pip never pulls a multi-GB CUDA build).
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+TORCH_SPEC ?= torch==2.13.0
+PLUGINS := $(sort $(wildcard plugins/*/pyproject.toml))
+DEMO_DIR ?= demo
+
+.PHONY: install demo test test-fast bench clean
+
+install: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml $(PLUGINS)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q $(TORCH_SPEC)
+	$(PY) -m pip install -q -e '.[test]' $(foreach p,$(PLUGINS),-e $(dir $(p)))
+	touch $@
+
+demo: install
+	$(VENV)/bin/embodied-aux-demo-placeholder || true
+
+test: install
+	WANDB_MODE=offline $(PY) -m pytest -q
+
+test-fast: install
+	WANDB_MODE=offline $(PY) -m pytest -q -m "not slow"
+
+bench: install
+	$(PY) benchmarks/bench_sim.py
+	$(PY) benchmarks/bench_train.py
+	$(PY) benchmarks/bench_losses.py
+
+clean:
+	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache

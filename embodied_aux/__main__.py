@@ -1,0 +1,3 @@
+from embodied_aux.cli import main
+
+main()

@@ -1,0 +1,68 @@
+"""The ``embodied-aux`` command line.
+
+Training commands (``fit``, ``validate``, ``test``) go through a `LightningCLI` subclass; other
+commands (``make-data``, ``preview``, ``losses``, ``probe``, ...) dispatch before LightningCLI,
+because its subcommand names cannot contain hyphens and they need no trainer. Each extra command is
+a ``main(argv) -> int | None`` in its own module, imported only when it is chosen.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+from typing import Sequence
+
+from embodied_aux.errors import UserError
+
+#: name -> (module, function, one-line help)
+EXTRA_COMMANDS: dict[str, tuple[str, str, str]] = {
+    "make-data": ("embodied_aux.sim.cli", "make_data_main", "generate a trajectory dataset with the embedded simulator"),
+    "preview": ("embodied_aux.sim.cli", "preview_main", "draw a house, an episode's path and its frames to a PNG"),
+    "embed": ("embodied_aux.backbones.embed", "main", "run a frozen backbone over a dataset once and write a feature dataset"),
+    "losses": ("embodied_aux.losses.listing", "main", "list installed pretraining objectives"),
+    "new-plugin": ("embodied_aux.losses.scaffold", "main", "scaffold a third-party loss plugin package"),
+    "probe": ("embodied_aux.probe.cli", "probe_main", "freeze a checkpoint and train the k-step action probe on a task"),
+    "baselines": ("embodied_aux.probe.cli", "baselines_main", "score the statistical baselines (move_ahead, modal|A, modal|T)"),
+    "study": ("embodied_aux.study.cli", "study_main", "run a sweep of objectives and seeds and write the report"),
+    "report": ("embodied_aux.study.cli", "report_main", "rebuild a study's tables and chart from finished runs"),
+}
+LIGHTNING_COMMANDS = ("fit", "validate", "test")
+
+
+def _usage() -> str:
+    lines = ["usage: embodied-aux COMMAND [options]", "", "training (LightningCLI):"]
+    lines += [f"  {c:<11} see 'embodied-aux {c} --help'" for c in LIGHTNING_COMMANDS]
+    lines += ["", "other commands:"]
+    lines += [f"  {name:<11} {help_}" for name, (_, _, help_) in EXTRA_COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def run_extra_command(name: str, argv: Sequence[str]) -> int:
+    module_name, func_name, _ = EXTRA_COMMANDS[name]
+    func = getattr(importlib.import_module(module_name), func_name)
+    result = func(list(argv))
+    return int(result or 0)
+
+
+def main(args: Sequence[str] | None = None) -> None:
+    """Entry point of the ``embodied-aux`` console script."""
+    argv = list(sys.argv[1:] if args is None else args)
+    if not argv or argv[0] in {"-h", "--help"}:
+        print(_usage())
+        raise SystemExit(0 if argv else 2)
+    command = argv[0]
+    try:
+        if command in EXTRA_COMMANDS:
+            raise SystemExit(run_extra_command(command, argv[1:]))
+        if command in LIGHTNING_COMMANDS:
+            from embodied_aux.training_cli import run_lightning_cli
+
+            run_lightning_cli(argv)
+            return
+    except UserError as exc:
+        print(f"embodied-aux {command}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except KeyboardInterrupt:
+        print(f"embodied-aux {command}: interrupted", file=sys.stderr)
+        raise SystemExit(130) from None
+    print(f"embodied-aux: error: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
+    raise SystemExit(2)

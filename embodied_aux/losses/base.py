@@ -1,0 +1,88 @@
+"""`AuxLoss`: the one contract every pretraining objective honours."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import torch
+from torch import Tensor, nn
+
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.data.schema import NUM_ACTIONS
+from embodied_aux.models.agent import AgentOutput
+
+
+@dataclass(frozen=True)
+class AgentDims:
+    """Sizes of the agent an objective is attached to; its heads are built from these.
+
+    Attributes:
+        feature_channels: C of the backbone features V [C, 7, 7].
+        obs_dim: size of O flattened (32 * 7 * 7 = 1568).
+        obs_channels: channels of O (32).
+        belief_dim: GRU hidden size (512).
+        num_actions: size of the action space (8).
+    """
+
+    feature_channels: int
+    obs_dim: int = 1568
+    obs_channels: int = 32
+    belief_dim: int = 512
+    num_actions: int = NUM_ACTIONS
+
+
+class AuxLoss(nn.Module):
+    """Base class of pretraining objectives (published under entry-point group ``embodied_aux.losses``).
+
+    Life cycle, driven by the pretraining module:
+
+    1. ``__init__(**hyperparameters)``: keyword-only, typed, plain data (they go into the CLI, YAML
+       and checkpoints). Validate here and raise ``ValueError`` quoting the bad value.
+    2. :meth:`build` once, with the agent's sizes: create heads here (they are trained with the agent).
+    3. Per training step, with a ``torch.Generator`` seeded from the step: if ``goal_dim > 0``,
+       :meth:`goal` supplies a per-step goal fused into O before the GRU; then :meth:`forward`
+       returns ``{"loss": scalar, **metrics}``. Every other scalar in the dict is logged.
+
+    Rules: never let pairs or windows cross an episode's end or padding (``out.mask``,
+    ``out.lengths``); draw every random choice from ``generator``; keep the loss finite for
+    episodes of length 1. ``embodied_aux.losses.testing`` checks all of this.
+
+    Class attributes:
+        goal_dim: size of the goal the objective supplies (0: none).
+        action_metric: name of the metric that is single-step action accuracy (the study's
+            Table 1), or None.
+    """
+
+    goal_dim: ClassVar[int] = 0
+    action_metric: ClassVar[str | None] = None
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.dims: AgentDims | None = None
+
+    def build(self, dims: AgentDims) -> None:
+        """Create the objective's heads for an agent of these sizes. Subclasses call super()."""
+        self.dims = dims
+
+    def goal(self, obs: Tensor, mask: Tensor, batch: TrajectoryBatch, generator: torch.Generator) -> tuple[Tensor, dict[str, Any]]:
+        """Goal embedding per step, [B, T, goal_dim], from O [B, T, 32, 7, 7], plus any sampling
+        state the objective needs again in :meth:`forward` (it arrives as ``out.goal_info``)."""
+        raise NotImplementedError(f"{type(self).__name__} has goal_dim={self.goal_dim} but no goal()")
+
+    def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:  # noqa: D401
+        """Return ``{"loss": scalar tensor, **metrics}``."""
+        raise NotImplementedError
+
+    def extra_repr(self) -> str:
+        return f"goal_dim={self.goal_dim}"
+
+
+def masked_mean(values: Tensor, mask: Tensor) -> Tensor:
+    """Mean of ``values`` over True entries of ``mask``; 0 (with gradient) when none are set.
+
+    >>> import torch
+    >>> masked_mean(torch.tensor([1.0, 3.0, 100.0]), torch.tensor([True, True, False]))
+    tensor(2.)
+    """
+    mask = mask.to(values.dtype)
+    return (values * mask).sum() / mask.sum().clamp(min=1.0)
