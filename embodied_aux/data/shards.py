@@ -1,0 +1,175 @@
+"""Shard I/O for the trajectory format: atomic deterministic writing, whitelisted validated reading.
+
+One WebDataset sample per episode (see DESIGN.md and ``docs/data-format.md``). Writing goes
+through ``webdataset.TarWriter`` with a fixed mtime, so the same episodes give the same bytes, to
+a temporary name that is renamed into place only when complete. Reading decodes only the keys in
+:data:`~embodied_aux.data.schema.SAMPLE_KEYS`, with ``np.load(allow_pickle=False)`` and JSON, and
+validates every field; a bad sample raises `DataError` naming the shard and the sample key.
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import tarfile
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+import numpy as np
+import webdataset as wds
+
+from embodied_aux.data import schema
+from embodied_aux.data.codec import decode_frames, encode_frames
+from embodied_aux.errors import DataError, UserError
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    return buf.getvalue()
+
+
+def encode_episode(key: str, actions: np.ndarray, meta: dict[str, Any], frames: np.ndarray | None = None,
+                   features: np.ndarray | None = None, compress_frames: bool = True) -> dict[str, Any]:
+    """Build the raw WebDataset sample (key -> bytes) of one episode."""
+    if (frames is None) == (features is None):
+        raise ValueError("an episode holds exactly one of frames and features")
+    sample: dict[str, Any] = {"__key__": key, schema.ACTIONS_KEY: _npy_bytes(np.asarray(actions, dtype=np.int8))}
+    if frames is not None:
+        if compress_frames:
+            sample[schema.FRAMES_COMPRESSED_KEY] = encode_frames(frames)
+        else:
+            sample[schema.FRAMES_KEY] = _npy_bytes(np.asarray(frames, dtype=np.uint8))
+    else:
+        sample[schema.FEATURES_KEY] = _npy_bytes(np.asarray(features, dtype=np.float16))
+    sample[schema.META_KEY] = json.dumps(meta, sort_keys=True, separators=(",", ":")).encode("utf-8")
+    return sample
+
+
+def write_shard(path: str | os.PathLike[str], samples: Iterable[dict[str, Any]]) -> int:
+    """Write encoded samples to ``path`` atomically (temporary name, then rename). Returns the count."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    count = 0
+    try:
+        with open(tmp, "wb") as stream:
+            writer = wds.TarWriter(stream, encoder=False, mtime=0.0, user="", group="", mode=0o444)
+            for sample in samples:
+                writer.write(sample)
+                count += 1
+            writer.close()
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return count
+
+
+def _load_npy(data: bytes, where: str, field: str) -> np.ndarray:
+    try:
+        return np.load(io.BytesIO(data), allow_pickle=False)
+    except Exception as exc:
+        raise DataError(f"{where}: {field} is not a valid .npy array ({exc})") from None
+
+
+def decode_sample(sample: dict[str, Any]) -> dict[str, Any]:
+    """Decode and validate one raw sample (as WebDataset yields it: ``__key__``, ``__url__``, bytes).
+
+    Returns ``{"key", "actions" (int8 [T]), "frames" (uint8 [T,H,W,3]) or "features" (float16
+    [T,C,7,7]), "meta" (dict)}``.
+
+    Raises:
+        DataError: naming ``shard/key`` and the field that is wrong.
+    """
+    key = str(sample.get("__key__", "?"))
+    url = str(sample.get("__url__", "?"))
+    where = f"{url} sample {key!r}"
+    unknown = [k for k in sample if not k.startswith("__") and k not in schema.SAMPLE_KEYS]
+    if unknown:
+        raise DataError(f"{where}: unexpected keys {sorted(unknown)} (allowed: {', '.join(schema.SAMPLE_KEYS)})")
+    if schema.ACTIONS_KEY not in sample:
+        raise DataError(f"{where}: missing {schema.ACTIONS_KEY}")
+    if schema.META_KEY not in sample:
+        raise DataError(f"{where}: missing {schema.META_KEY}")
+    actions = _load_npy(sample[schema.ACTIONS_KEY], where, schema.ACTIONS_KEY)
+    if actions.dtype != np.int8 or actions.ndim != 1 or len(actions) == 0:
+        raise DataError(f"{where}: {schema.ACTIONS_KEY} must be non-empty int8 [T], got {actions.dtype} {list(actions.shape)}")
+    if actions.min() < 0 or actions.max() >= schema.NUM_ACTIONS:
+        raise DataError(f"{where}: {schema.ACTIONS_KEY} holds an out-of-range action {int(actions.max()) if actions.max() >= schema.NUM_ACTIONS else int(actions.min())} (expected 0..{schema.NUM_ACTIONS - 1})")
+    try:
+        meta = json.loads(sample[schema.META_KEY])
+    except Exception as exc:
+        raise DataError(f"{where}: {schema.META_KEY} is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise DataError(f"{where}: {schema.META_KEY} must be a JSON object")
+    out: dict[str, Any] = {"key": f"{url}/{key}", "actions": actions, "meta": meta}
+    visual = [k for k in (schema.FRAMES_KEY, schema.FRAMES_COMPRESSED_KEY, schema.FEATURES_KEY) if k in sample]
+    if len(visual) != 1:
+        raise DataError(f"{where}: expected exactly one of frames.npy, frames.npz, features.npy, found {visual or 'none'}")
+    field = visual[0]
+    t = len(actions)
+    if field == schema.FEATURES_KEY:
+        feats = _load_npy(sample[field], where, field)
+        if feats.dtype != np.float16 or feats.ndim != 4 or feats.shape[2:] != (schema.FEATURE_GRID, schema.FEATURE_GRID):
+            raise DataError(f"{where}: {field} must be float16 [T, C, 7, 7], got {feats.dtype} {list(feats.shape)}")
+        if not np.isfinite(feats).all():
+            raise DataError(f"{where}: {field} holds non-finite values")
+        arr, name = feats, "features"
+    else:
+        if field == schema.FRAMES_KEY:
+            frames = _load_npy(sample[field], where, field)
+        else:
+            try:
+                frames = decode_frames(sample[field])
+            except Exception as exc:
+                raise DataError(f"{where}: {field} could not be decoded ({exc})") from None
+        if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
+            raise DataError(f"{where}: {field} must be uint8 [T, H, W, 3], got {frames.dtype} {list(frames.shape)}")
+        arr, name = frames, "frames"
+    if len(arr) != t:
+        raise DataError(f"{where}: {field} has {len(arr)} steps but {schema.ACTIONS_KEY} has {t}")
+    out[name] = arr
+    return out
+
+
+def iter_shard(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
+    """Decoded, validated episodes of one shard, in order (no shuffling, no splitting)."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: shard not found")
+    pipeline = wds.DataPipeline(wds.SimpleShardList([str(path)]), wds.tarfile_to_samples(), wds.map(decode_sample))
+    yield from pipeline
+
+
+def read_dataset_info(root: str | os.PathLike[str]) -> dict[str, Any]:
+    """Load and check ``ROOT/dataset.json``; a missing or malformed file is a one-line `UserError`."""
+    path = Path(root) / schema.DATASET_JSON
+    if not path.is_file():
+        raise UserError(f"{path}: not found (is {root} a dataset made by 'embodied-aux make-data' or 'embed'?)")
+    try:
+        info = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{path}: not valid JSON ({exc})") from None
+    version = info.get("format_version")
+    if version != schema.FORMAT_VERSION:
+        raise UserError(f"{path}: format_version {version!r} is not supported (expected {schema.FORMAT_VERSION})")
+    if tuple(info.get("action_names", ())) != schema.ACTION_NAMES:
+        raise UserError(f"{path}: action_names {info.get('action_names')} differ from {list(schema.ACTION_NAMES)}")
+    return info
+
+
+def list_shards(root: str | os.PathLike[str], split: str) -> list[Path]:
+    """Complete shards of ``split`` under ``root``, sorted (temporary files are never listed)."""
+    if split not in schema.SPLITS:
+        raise UserError(f"unknown split {split!r} (expected one of {', '.join(schema.SPLITS)})")
+    return sorted(p for p in Path(root).glob(f"{split}-*.tar") if p.is_file())
+
+
+def is_complete_shard(path: str | os.PathLike[str]) -> bool:
+    """True if ``path`` is a readable tar archive (used when resuming generation)."""
+    try:
+        with tarfile.open(path) as tar:
+            tar.getmembers()
+        return True
+    except (tarfile.TarError, OSError, EOFError):
+        return False
