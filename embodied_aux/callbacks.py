@@ -1,0 +1,37 @@
+"""Training callbacks shared by pretraining and probing."""
+from __future__ import annotations
+
+from typing import Any
+
+import lightning.pytorch as pl
+
+
+class FrameBudget(pl.Callback):
+    """Stop training once a budget of real (unpadded) frames has been consumed across all ranks.
+
+    Budgets in the reference study are in frames (100M pretraining, ~50M probe), not epochs or steps.
+    The count is saved in checkpoints so a resumed run keeps its budget.
+
+    Args:
+        max_frames: stop after this many frames in total (all ranks together); None disables.
+    """
+
+    def __init__(self, max_frames: int | None = None) -> None:
+        super().__init__()
+        if max_frames is not None and max_frames <= 0:
+            raise ValueError(f"max_frames must be positive or None, got {max_frames!r}")
+        self.max_frames = max_frames
+        self.frames_seen = 0
+
+    def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int) -> None:
+        # Every rank sees a batch of similar size; counting ours times world size keeps ranks in
+        # lockstep (all stop on the same step) without a collective per step.
+        self.frames_seen += int(getattr(batch, "num_frames", 0)) * trainer.world_size
+        if self.max_frames is not None and self.frames_seen >= self.max_frames:
+            trainer.should_stop = True
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"frames_seen": self.frames_seen, "max_frames": self.max_frames}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.frames_seen = int(state_dict.get("frames_seen", 0))

@@ -1,0 +1,194 @@
+"""`PretrainModule`: the agent plus one `AuxLoss`, trained on trajectory shards.
+
+The objective is chosen by its entry-point name and arguments (plain data), so a checkpoint records
+``loss_name`` and ``loss_args`` and loads with ``torch.load(weights_only=True)``; no module ever goes
+into the hyperparameters.
+"""
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from torch import Tensor, nn
+
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.errors import UserError
+from embodied_aux.losses.base import AgentDims, AuxLoss
+from embodied_aux.models.agent import Agent, AgentOutput
+
+
+def build_loss(loss_name: str, loss_args: dict[str, Any] | None) -> AuxLoss:
+    """Instantiate objective ``loss_name`` with ``loss_args`` checked (and typed) against its signature.
+
+    Arguments arriving as strings from the command line (``--loss_args.horizon=8``) are converted
+    to the declared types by jsonargparse; an unknown or mistyped argument is a one-line error that
+    names the objective.
+    """
+    from jsonargparse import ArgumentParser
+
+    from embodied_aux.losses.registry import get_entry
+
+    entry = get_entry(loss_name)
+    cls = entry.load()
+    parser = ArgumentParser(exit_on_error=False)
+    parser.add_class_arguments(cls, "args")
+    try:
+        cfg = parser.parse_object({"args": dict(loss_args or {})})
+    except Exception as exc:  # jsonargparse raises ArgumentError with a readable message
+        msg = str(exc).replace("args.", "").strip().splitlines()[0]
+        raise UserError(f"loss {loss_name!r} ({entry.distribution}): bad loss_args: {msg}") from None
+    init = parser.instantiate_classes(cfg)
+    kwargs = {k: v for k, v in vars(init.args).items()} if hasattr(init.args, "__dict__") else dict(init.args)
+    return cls(**kwargs)
+
+
+def plugin_version(loss_name: str) -> str:
+    from embodied_aux.losses.registry import discover_losses
+
+    entry = discover_losses().get(loss_name)
+    return entry.version if entry else ""
+
+
+class PretrainModule(pl.LightningModule):
+    """Pretrain compressor + GRU (+ goal fusion) with one auxiliary objective.
+
+    Args:
+        loss_name: entry-point name of the objective (``embodied-aux losses`` lists them).
+        loss_args: the objective's keyword arguments, plain data.
+        backbone: frozen visual backbone name (``random_conv``, ``clip_rn50``, ``precomputed``).
+        backbone_args: its keyword arguments (e.g. ``{"channels": 128, "seed": 0}``).
+        in_channels: backbone feature channels; filled from the backbone when None.
+        hidden_size: GRU belief size (512 in the reference study).
+        lr: AdamW learning rate.
+        weight_decay: AdamW weight decay.
+        seed: seeds the per-step generator every objective samples from.
+        loss: an already-built objective (programmatic use); overrides ``loss_name``/``loss_args``
+            for the forward pass but is never saved in hyperparameters.
+    """
+
+    def __init__(
+        self,
+        loss_name: str = "imitation",
+        loss_args: dict[str, Any] | None = None,
+        backbone: str = "random_conv",
+        backbone_args: dict[str, Any] | None = None,
+        in_channels: int | None = None,
+        hidden_size: int = 512,
+        lr: float = 3e-4,
+        weight_decay: float = 0.0,
+        seed: int = 0,
+        loss: AuxLoss | None = None,
+    ) -> None:
+        super().__init__()
+        from embodied_aux.backbones import build_backbone
+
+        self.save_hyperparameters(ignore=["loss"])
+        self.hparams["loss_version"] = plugin_version(loss_name) if loss is None else ""
+        self.backbone = build_backbone(backbone, **dict(backbone_args or {}))
+        channels = in_channels or self.backbone.out_channels
+        if channels is None:
+            raise UserError(f"backbone {backbone!r}: could not tell its feature channels; set --model.in_channels")
+        self.hparams["in_channels"] = int(channels)
+        self.loss = loss if loss is not None else build_loss(loss_name, loss_args)
+        self.agent = Agent(int(channels), goal_dim=self.loss.goal_dim, hidden_size=hidden_size)
+        self.loss.build(AgentDims(feature_channels=int(channels), obs_dim=self.agent.obs_dim, belief_dim=hidden_size))
+
+    # -- forward ---------------------------------------------------------------------------------
+    def features(self, batch: TrajectoryBatch) -> Tensor:
+        """Backbone features V [B, T, C, 7, 7]: precomputed, or the frozen backbone on real frames only."""
+        if batch.features is not None:
+            return batch.features.float()
+        if batch.frames is None:
+            raise UserError("batch holds neither frames nor features")
+        with torch.no_grad():
+            real = self.backbone(batch.frames[batch.mask])
+        out = real.new_zeros((*batch.mask.shape, *real.shape[1:]))
+        out[batch.mask] = real
+        return out
+
+    def generator(self, stage: str, batch_idx: int) -> torch.Generator:
+        """A CPU generator seeded from (seed, stage, global step, batch, rank): reproducible sampling."""
+        key = f"{self.hparams.seed}/{stage}/{self.global_step}/{batch_idx}/{self.global_rank}"
+        return torch.Generator().manual_seed(zlib.crc32(key.encode()))
+
+    def forward(self, batch: TrajectoryBatch, generator: torch.Generator) -> tuple[AgentOutput, dict[str, Tensor]]:
+        features = self.features(batch)
+        goal_fn = None
+        if self.loss.goal_dim:
+            goal_fn = lambda obs, mask: self.loss.goal(obs, mask, batch, generator)  # noqa: E731
+        out = self.agent(features, batch.lengths, batch.mask, goal_fn)
+        return out, self.loss(out, batch, generator)
+
+    def _shared_step(self, batch: TrajectoryBatch, batch_idx: int, stage: str) -> Tensor:
+        _, result = self(batch, self.generator(stage, batch_idx))
+        if "loss" not in result:
+            raise RuntimeError(f"loss {self.hparams.loss_name!r} returned no 'loss' entry (got {sorted(result)})")
+        train = stage == "train"
+        for key, value in result.items():
+            self.log(f"{stage}/{key}", value.detach() if key != "loss" or not train else value, batch_size=batch.batch_size,
+                     on_step=train, on_epoch=True, prog_bar=key == "loss", sync_dist=not train)
+        if train:
+            self.log("train/frames", float(batch.num_frames), on_step=True, on_epoch=False, reduce_fx="sum", batch_size=1)
+        return result["loss"]
+
+    def training_step(self, batch: TrajectoryBatch, batch_idx: int) -> Tensor:
+        return self._shared_step(batch, batch_idx, "train")
+
+    def validation_step(self, batch: TrajectoryBatch, batch_idx: int) -> Tensor:
+        return self._shared_step(batch, batch_idx, "val")
+
+    def test_step(self, batch: TrajectoryBatch, batch_idx: int) -> Tensor:
+        return self._shared_step(batch, batch_idx, "test")
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        params = [p for p in self.parameters() if p.requires_grad]
+        return torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+
+    def train(self, mode: bool = True) -> "PretrainModule":
+        super().train(mode)
+        self.backbone.eval()  # frozen: batch-norm statistics and dropout never change
+        return self
+
+
+@dataclass
+class PretrainedAgent:
+    """What a probe needs from a pretraining checkpoint, without the objective's plugin installed."""
+
+    agent: Agent
+    backbone: nn.Module
+    hparams: dict[str, Any]
+    path: Path
+
+
+def load_pretrained_agent(path: str | Path, map_location: str | torch.device = "cpu") -> PretrainedAgent:
+    """Rebuild the frozen backbone and the agent (compressor, goal fusion, GRU) from a checkpoint.
+
+    Loads with ``weights_only=True``; the loss plugin need not be installed.
+    """
+    from embodied_aux.backbones import build_backbone
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:
+        raise UserError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {exc})") from None
+    hp = dict(ckpt.get("hyper_parameters", {}))
+    if "loss_name" not in hp or "in_channels" not in hp:
+        raise UserError(f"{path}: not an embodied-aux pretraining checkpoint (no loss_name/in_channels in hyper_parameters)")
+    state = ckpt["state_dict"]
+    backbone = build_backbone(hp.get("backbone", "random_conv"), **dict(hp.get("backbone_args") or {}))
+    bb_state = {k[len("backbone."):]: v for k, v in state.items() if k.startswith("backbone.")}
+    if bb_state:
+        backbone.load_state_dict(bb_state)
+    goal_dim = 0
+    if "agent.goal_fusion.net.0.weight" in state:
+        goal_dim = int(state["agent.goal_fusion.net.0.weight"].shape[1]) - 32
+    agent = Agent(int(hp["in_channels"]), goal_dim=goal_dim, hidden_size=int(hp.get("hidden_size", 512)))
+    agent.load_state_dict({k[len("agent."):]: v for k, v in state.items() if k.startswith("agent.")})
+    return PretrainedAgent(agent=agent, backbone=backbone, hparams=hp, path=path)
