@@ -24,9 +24,15 @@ class FrameBudget(pl.Callback):
         self.frames_seen = 0
 
     def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int) -> None:
-        # Every rank sees a batch of similar size; counting ours times world size keeps ranks in
-        # lockstep (all stop on the same step) without a collective per step.
-        self.frames_seen += int(getattr(batch, "num_frames", 0)) * trainer.world_size
+        frames = int(getattr(batch, "num_frames", 0))
+        if trainer.world_size > 1:
+            # Sum over ranks so every rank reaches the same decision on the same step (a rank that
+            # stops alone leaves the others waiting in a collective forever).
+            import torch
+
+            total = trainer.strategy.reduce(torch.tensor(float(frames), device=pl_module.device), reduce_op="sum")
+            frames = int(total.item())
+        self.frames_seen += frames
         if self.max_frames is not None and self.frames_seen >= self.max_frames:
             trainer.should_stop = True
 
