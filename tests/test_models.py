@@ -1,0 +1,86 @@
+"""Agent modules: shapes, packed-sequence padding invariance, goal fusion, no resets inside episodes."""
+from __future__ import annotations
+
+import torch
+
+from embodied_aux.models import Agent, GoalFusion, StateEncoder
+
+
+def _features(b: int = 3, t: int = 6, c: int = 8) -> torch.Tensor:
+    return torch.randn(b, t, c, 7, 7, generator=torch.Generator().manual_seed(0))
+
+
+def test_agent_shapes_and_zero_padding() -> None:
+    agent = Agent(in_channels=8, hidden_size=16)
+    lengths = torch.tensor([6, 3, 1])
+    out = agent(_features(), lengths)
+    assert out.obs.shape == (3, 6, 32, 7, 7)
+    assert out.obs_flat.shape == (3, 6, 1568)
+    assert out.beliefs.shape == (3, 6, 16)
+    assert torch.all(out.beliefs[1, 3:] == 0) and torch.all(out.obs[2, 1:] == 0)
+    assert torch.equal(out.belief_end[1], out.beliefs[1, 2])
+
+
+def test_padded_steps_do_not_change_real_outputs() -> None:
+    torch.manual_seed(0)
+    agent = Agent(in_channels=8, hidden_size=16)
+    feats = _features()
+    lengths = torch.tensor([6, 3, 1])
+    a = agent(feats, lengths)
+    feats2 = feats.clone()
+    feats2[1, 3:] = 1e3
+    feats2[2, 1:] = -7.0
+    b = agent(feats2, lengths)
+    assert torch.allclose(a.beliefs, b.beliefs)
+    assert torch.allclose(a.obs, b.obs)
+
+
+def test_episode_alone_equals_episode_in_batch() -> None:
+    """Packing: a short episode batched with a long one gives the same beliefs as run alone."""
+    torch.manual_seed(0)
+    agent = Agent(in_channels=8, hidden_size=16)
+    feats = _features()
+    lengths = torch.tensor([6, 3, 1])
+    batched = agent(feats, lengths).beliefs[1, :3]
+    alone = agent(feats[1:2, :3], torch.tensor([3])).beliefs[0]
+    assert torch.allclose(batched, alone, atol=1e-6)
+
+
+def test_belief_depends_on_the_whole_past() -> None:
+    """No resets inside a sequence: changing the first frame changes the last belief."""
+    torch.manual_seed(0)
+    agent = Agent(in_channels=8, hidden_size=16)
+    feats = _features(b=1)
+    lengths = torch.tensor([6])
+    a = agent(feats, lengths).belief_end
+    feats[0, 0] += 1.0
+    assert not torch.allclose(a, agent(feats, lengths).belief_end)
+
+
+def test_goal_fusion_conditions_the_gru_and_gets_gradients() -> None:
+    torch.manual_seed(0)
+    agent = Agent(in_channels=8, goal_dim=4, hidden_size=16)
+    goal = torch.randn(2, 5, 4, requires_grad=True)
+    out = agent(_features(b=2, t=5), torch.tensor([5, 2]), goal_fn=lambda obs, mask: (goal, {"n": 1}))
+    assert out.goal_info == {"n": 1} and out.fused_obs.shape == out.obs.shape
+    out.beliefs.sum().backward()
+    assert goal.grad is not None and goal.grad[1, 2:].abs().sum() == 0
+    assert agent.goal_fusion is not None and agent.goal_fusion.net[0].weight.grad is not None
+
+
+def test_goal_fusion_rejects_zero_goal_dim() -> None:
+    try:
+        GoalFusion(0)
+    except ValueError as exc:
+        assert "goal_dim" in str(exc)
+    else:  # pragma: no cover
+        raise AssertionError("GoalFusion(0) must raise")
+
+
+def test_state_encoder_final_matches_last_real_output() -> None:
+    enc = StateEncoder(input_size=5, hidden_size=3)
+    x = torch.randn(2, 4, 5)
+    lengths = torch.tensor([4, 2])
+    out = enc(x, lengths)
+    fin = enc.final(x, lengths)
+    assert torch.allclose(fin[0], out[0, 3], atol=1e-6) and torch.allclose(fin[1], out[1, 1], atol=1e-6)
