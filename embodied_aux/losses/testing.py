@@ -1,0 +1,355 @@
+"""Contract tests every pretraining objective runs in its own test suite (ours and third parties').
+
+Subclass :class:`AuxLossContract` in a pytest module (the subclass's name must start with ``Test``)
+and point it at your class; pytest then runs every check below on your objective::
+
+    from embodied_aux.losses.testing import AuxLossContract
+    from my_plugin import MyLoss
+
+    class TestMyLoss(AuxLossContract):
+        loss_cls = MyLoss
+        loss_kwargs = {"horizon": 2}   # optional: constructor arguments for the checks
+
+The checks run a small real :class:`~embodied_aux.models.Agent` (8 feature channels, 32 GRU units,
+O still 1568-d as in the design) on generated batches of mixed episode lengths (including length 1)
+whose features come from a frozen random convolution, so each check takes well under a second:
+
+* ``test_signature``: constructor arguments are keyword-only, typed plain data, with defaults.
+* ``test_output_dict``: a finite scalar ``loss`` that carries gradient, scalar finite metrics, and
+  ``action_metric`` (if set) among them.
+* ``test_gradients``: gradients reach the compressor, the GRU, the goal fusion (goal objectives)
+  and every parameter of the objective; the frozen backbone gets none.
+* ``test_padding_invariance``: changing features and actions at padded steps (even to valid
+  actions) changes neither the loss nor any gradient.
+* ``test_determinism``: the same generator seed gives the same loss and metrics.
+* ``test_state_dict_round_trip``: a fresh instance loaded from a ``weights_only`` checkpoint gives
+  the same loss.
+* ``test_optimisation_lowers_loss``: a few Adam steps on a fixed tiny batch lower the loss.
+* ``test_short_episodes_finite``: a batch of length-1 and length-2 episodes gives a finite loss.
+* ``test_goal_shape``: a goal-supplying objective returns a finite goal of shape [B, T, goal_dim].
+
+The module imports only torch and embodied-aux (no pytest), so the helpers
+(:func:`make_batch`, :func:`make_agent`, :func:`run_loss`, :class:`FrozenBackbone`) can be used in
+scripts and notebooks as well.
+
+>>> from embodied_aux.losses.testing import make_batch
+>>> batch = make_batch(lengths=(3, 1))
+>>> batch.actions.shape, batch.mask.tolist()
+(torch.Size([2, 3]), [[True, True, True], [True, False, False]])
+"""
+from __future__ import annotations
+
+import inspect
+import io
+import typing
+from dataclasses import replace
+from typing import Any, ClassVar, Literal, Sequence
+
+import torch
+from torch import Tensor, nn
+
+from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
+from embodied_aux.data.schema import DONE, NUM_ACTIONS
+from embodied_aux.losses.base import AgentDims, AuxLoss
+from embodied_aux.models.agent import Agent, AgentOutput
+
+__all__ = [
+    "AuxLossContract",
+    "DEFAULT_LENGTHS",
+    "FrozenBackbone",
+    "build_loss",
+    "check_loss",
+    "contract_checks",
+    "make_agent",
+    "make_batch",
+    "run_loss",
+]
+
+#: Episode lengths of the kit's batches: mixed, including 1, long enough for pair/window objectives.
+DEFAULT_LENGTHS: tuple[int, ...] = (12, 1, 5, 9)
+FRAME_SIZE = 14  # tiny frames; the frozen backbone's stride-2 conv turns them into 7x7 maps
+PLAIN_TYPES = (int, float, bool, str)
+
+
+class FrozenBackbone(nn.Module):
+    """A seeded random conv turning uint8 frames [B, T, 14, 14, 3] into features [B, T, C, 7, 7].
+
+    It stands in for the real frozen backbone: no parameter requires grad, and the kit checks that
+    no objective changes that.
+    """
+
+    def __init__(self, channels: int = 8, seed: int = 0) -> None:
+        super().__init__()
+        gen = torch.Generator().manual_seed(seed)
+        self.conv = nn.Conv2d(3, channels, kernel_size=2, stride=2)
+        with torch.no_grad():
+            self.conv.weight.copy_(torch.randn(self.conv.weight.shape, generator=gen) * 0.5)
+            self.conv.bias.copy_(torch.randn(self.conv.bias.shape, generator=gen) * 0.1)
+        self.requires_grad_(False)
+        self.eval()
+
+    @torch.no_grad()
+    def forward(self, frames: Tensor) -> Tensor:
+        b, t = frames.shape[:2]
+        x = frames.flatten(0, 1).permute(0, 3, 1, 2).float() / 255.0
+        return torch.relu(self.conv(x)).unflatten(0, (b, t))
+
+
+def make_batch(lengths: Sequence[int] = DEFAULT_LENGTHS, *, seed: int = 0, num_actions: int = NUM_ACTIONS) -> TrajectoryBatch:
+    """A padded batch of random episodes with uint8 frames; each episode's last action is ``done``."""
+    gen = torch.Generator().manual_seed(seed)
+    lengths_t = torch.tensor(list(lengths), dtype=torch.long)
+    if (lengths_t < 1).any():
+        raise ValueError(f"episode lengths must be >= 1, got {list(lengths)}")
+    b, t = len(lengths), int(lengths_t.max())
+    mask = torch.arange(t)[None, :] < lengths_t[:, None]
+    frames = torch.randint(0, 256, (b, t, FRAME_SIZE, FRAME_SIZE, 3), generator=gen, dtype=torch.uint8)
+    frames = frames * mask[:, :, None, None, None].to(torch.uint8)
+    actions = torch.randint(0, min(num_actions, DONE), (b, t), generator=gen)
+    actions[torch.arange(b), lengths_t - 1] = DONE
+    actions = actions.masked_fill(~mask, PAD_ACTION)
+    return TrajectoryBatch(
+        actions=actions,
+        lengths=lengths_t,
+        mask=mask,
+        frames=frames,
+        goal_object=torch.full((b,), -1, dtype=torch.long),
+        return_start=torch.full((b,), -1, dtype=torch.long),
+        tasks=["explore"] * b,
+        keys=[f"kit/{i:03d}" for i in range(b)],
+        meta=[{"task": "explore"} for _ in range(b)],
+    )
+
+
+def perturb_padding(batch: TrajectoryBatch, *, seed: int = 123) -> TrajectoryBatch:
+    """The same batch with random frames and random *valid* actions at every padded step."""
+    gen = torch.Generator().manual_seed(seed)
+    pad = ~batch.mask
+    assert batch.frames is not None
+    noise = torch.randint(0, 256, batch.frames.shape, generator=gen, dtype=torch.uint8)
+    frames = torch.where(pad[:, :, None, None, None], noise, batch.frames)
+    actions = torch.where(pad, torch.randint(0, NUM_ACTIONS, batch.actions.shape, generator=gen), batch.actions)
+    return replace(batch, frames=frames, actions=actions)
+
+
+def make_agent(goal_dim: int = 0, *, channels: int = 8, hidden_size: int = 32, seed: int = 0) -> Agent:
+    """A small real agent (O stays 32x7x7 = 1568-d, as the design fixes it)."""
+    torch.manual_seed(seed)
+    return Agent(in_channels=channels, goal_dim=goal_dim, hidden_size=hidden_size)
+
+
+def build_loss(loss: AuxLoss, agent: Agent, *, seed: int = 0) -> AuxLoss:
+    """Call ``loss.build`` with the agent's sizes under a fixed seed (so heads are reproducible)."""
+    torch.manual_seed(seed)
+    loss.build(AgentDims(feature_channels=agent.in_channels, obs_dim=agent.obs_dim, belief_dim=agent.hidden_size))
+    return loss
+
+
+def run_loss(
+    loss: AuxLoss,
+    agent: Agent,
+    batch: TrajectoryBatch,
+    *,
+    backbone: nn.Module | None = None,
+    seed: int = 0,
+) -> tuple[dict[str, Tensor], AgentOutput]:
+    """One step exactly as the pretraining module runs it: backbone, goal, agent, objective."""
+    generator = torch.Generator().manual_seed(seed)
+    if batch.features is not None:
+        features = batch.features
+    else:
+        backbone = backbone if backbone is not None else FrozenBackbone(agent.in_channels)
+        assert batch.frames is not None
+        features = backbone(batch.frames)
+    goal_fn = (lambda obs, mask: loss.goal(obs, mask, batch, generator)) if loss.goal_dim else None
+    out = agent(features, batch.lengths, batch.mask, goal_fn)
+    return loss(out, batch, generator), out
+
+
+def _is_plain_annotation(annotation: Any) -> bool:
+    if annotation in PLAIN_TYPES:
+        return True
+    origin = typing.get_origin(annotation)
+    if origin is Literal:
+        return all(isinstance(v, PLAIN_TYPES) for v in typing.get_args(annotation))
+    return False
+
+
+def _grads(modules: dict[str, nn.Module]) -> dict[str, Tensor | None]:
+    return {f"{m}.{n}": p.grad for m, mod in modules.items() for n, p in mod.named_parameters() if p.requires_grad}
+
+
+class AuxLossContract:
+    """Base class of a plugin's contract tests; subclass it as ``TestSomething`` in a test module.
+
+    Class attributes to set:
+        loss_cls: the objective's class (or override :meth:`make_loss`).
+        loss_kwargs: constructor arguments used by every check (default: none).
+        lengths: episode lengths of the generated batch (mixed, with a length-1 episode).
+        optimisation_steps / learning_rate: the "a few steps lower the loss" check.
+        atol: tolerance of the padding-invariance and round-trip comparisons.
+    """
+
+    loss_cls: ClassVar[type[AuxLoss] | None] = None
+    loss_kwargs: ClassVar[dict[str, Any]] = {}
+    lengths: ClassVar[tuple[int, ...]] = DEFAULT_LENGTHS
+    channels: ClassVar[int] = 8
+    hidden_size: ClassVar[int] = 32
+    optimisation_steps: ClassVar[int] = 15
+    learning_rate: ClassVar[float] = 3e-3
+    atol: ClassVar[float] = 1e-5
+
+    # -- hooks -----------------------------------------------------------------------------------
+    def make_loss(self) -> AuxLoss:
+        """A fresh, unbuilt instance of the objective under test."""
+        if self.loss_cls is None:
+            raise TypeError(f"{type(self).__name__}: set loss_cls or override make_loss()")
+        return self.loss_cls(**self.loss_kwargs)
+
+    def make_setup(self, *, seed: int = 0) -> tuple[AuxLoss, Agent, TrajectoryBatch]:
+        loss = self.make_loss()
+        agent = make_agent(loss.goal_dim, channels=self.channels, hidden_size=self.hidden_size, seed=seed)
+        build_loss(loss, agent, seed=seed + 1)
+        return loss, agent, make_batch(self.lengths)
+
+    def _cls(self) -> type[AuxLoss]:
+        return type(self.make_loss())
+
+    # -- checks ----------------------------------------------------------------------------------
+    def test_signature(self) -> None:
+        cls = self._cls()
+        assert issubclass(cls, AuxLoss), f"{cls!r} is not an AuxLoss subclass"
+        doc = inspect.getdoc(cls) or ""
+        assert doc.strip(), f"{cls.__name__} needs a docstring whose first line is its one-line summary"
+        hints = typing.get_type_hints(cls.__init__)
+        for name, param in inspect.signature(cls.__init__).parameters.items():
+            if name == "self":
+                continue
+            assert param.kind is inspect.Parameter.KEYWORD_ONLY, f"{cls.__name__}: argument {name!r} must be keyword-only"
+            assert param.default is not inspect.Parameter.empty, f"{cls.__name__}: argument {name!r} needs a default"
+            assert name in hints and _is_plain_annotation(hints[name]), (
+                f"{cls.__name__}: argument {name!r} must be annotated int, float, bool, str or a Literal of them "
+                f"(got {hints.get(name)!r}): it goes into YAML and checkpoints"
+            )
+        assert isinstance(cls.goal_dim, int) and cls.goal_dim >= 0, f"{cls.__name__}.goal_dim must be an int >= 0"
+
+    def test_output_dict(self) -> None:
+        loss, agent, batch = self.make_setup()
+        result, _ = run_loss(loss, agent, batch)
+        assert isinstance(result, dict) and "loss" in result, f"forward must return a dict with 'loss', got {result!r}"
+        value = result["loss"]
+        assert isinstance(value, Tensor) and value.dim() == 0, f"'loss' must be a scalar tensor, got {value!r}"
+        assert torch.isfinite(value), f"'loss' is not finite: {value}"
+        assert value.requires_grad, "'loss' carries no gradient"
+        for key, metric in result.items():
+            assert isinstance(key, str) and key, f"metric names must be non-empty strings, got {key!r}"
+            assert isinstance(metric, Tensor) and metric.numel() == 1, f"metric {key!r} must be a scalar tensor, got {metric!r}"
+            assert torch.isfinite(metric).all(), f"metric {key!r} is not finite: {metric}"
+        if loss.action_metric is not None:
+            assert loss.action_metric in result, f"action_metric {loss.action_metric!r} is not among the metrics {sorted(result)}"
+            assert 0.0 <= float(result[loss.action_metric].detach()) <= 1.0
+
+    def test_gradients(self) -> None:
+        loss, agent, batch = self.make_setup()
+        backbone = FrozenBackbone(self.channels)
+        result, _ = run_loss(loss, agent, batch, backbone=backbone)
+        result["loss"].backward()
+        for part in ("compressor", "state_encoder") + (("goal_fusion",) if loss.goal_dim else ()):
+            grads = [p.grad for p in getattr(agent, part).parameters()]
+            assert all(g is not None for g in grads), f"no gradient reaches the agent's {part}"
+            assert any(float(g.abs().sum()) > 0 for g in grads if g is not None), f"the agent's {part} gets an all-zero gradient"
+        params = dict(loss.named_parameters())
+        for name, p in params.items():
+            if p.requires_grad:
+                assert p.grad is not None, f"parameter {name!r} of the objective gets no gradient (unused head?)"
+                assert torch.isfinite(p.grad).all(), f"parameter {name!r} of the objective has a non-finite gradient"
+        if params:
+            assert any(p.grad is not None and float(p.grad.abs().sum()) > 0 for p in params.values()), "the objective's heads get no gradient"
+        assert all(p.grad is None for p in backbone.parameters()), "the frozen backbone received a gradient"
+        assert not any(p.requires_grad for p in backbone.parameters()), "the objective unfroze the backbone"
+
+    def test_padding_invariance(self) -> None:
+        loss, agent, batch = self.make_setup()
+        result, _ = run_loss(loss, agent, batch)
+        result["loss"].backward()
+        modules = {"agent": agent, "loss": loss}
+        grads = {k: (None if g is None else g.clone()) for k, g in _grads(modules).items()}
+        agent.zero_grad(set_to_none=True)
+        loss.zero_grad(set_to_none=True)
+        result2, _ = run_loss(loss, agent, perturb_padding(batch))
+        result2["loss"].backward()
+        torch.testing.assert_close(result2["loss"], result["loss"], atol=self.atol, rtol=1e-4, msg="padded steps change the loss")
+        for key, g in _grads(modules).items():
+            if grads[key] is None:
+                assert g is None, f"padded steps change whether {key} gets a gradient"
+            else:
+                assert g is not None
+                torch.testing.assert_close(g, grads[key], atol=self.atol, rtol=1e-4, msg=f"padded steps change the gradient of {key}")
+
+    def test_determinism(self) -> None:
+        loss, agent, batch = self.make_setup()
+        first, _ = run_loss(loss, agent, batch, seed=7)
+        second, _ = run_loss(loss, agent, batch, seed=7)
+        assert first.keys() == second.keys()
+        for key in first:
+            assert torch.equal(first[key], second[key]), f"{key!r} differs between two runs with the same generator seed"
+
+    def test_state_dict_round_trip(self) -> None:
+        loss, agent, batch = self.make_setup()
+        state = loss.state_dict()
+        buffer = io.BytesIO()
+        torch.save(state, buffer)
+        buffer.seek(0)
+        restored_state = torch.load(buffer, weights_only=True)
+        fresh = self.make_loss()
+        agent_dims_seed = 99  # different initialisation, so only load_state_dict can make them equal
+        build_loss(fresh, agent, seed=agent_dims_seed)
+        fresh.load_state_dict(restored_state)
+        with torch.no_grad():
+            a, _ = run_loss(loss, agent, batch, seed=3)
+            b, _ = run_loss(fresh, agent, batch, seed=3)
+        torch.testing.assert_close(b["loss"], a["loss"], atol=self.atol, rtol=1e-5, msg="state-dict round trip changes the loss")
+
+    def test_optimisation_lowers_loss(self) -> None:
+        loss, agent, batch = self.make_setup()
+        backbone = FrozenBackbone(self.channels)
+        params = [p for p in list(agent.parameters()) + list(loss.parameters()) if p.requires_grad]
+        opt = torch.optim.Adam(params, lr=self.learning_rate)
+        values = []
+        for _ in range(self.optimisation_steps):
+            opt.zero_grad(set_to_none=True)
+            result, _ = run_loss(loss, agent, batch, backbone=backbone, seed=5)  # fixed sampling: a fixed objective
+            result["loss"].backward()
+            opt.step()
+            values.append(float(result["loss"].detach()))
+        with torch.no_grad():
+            final = float(run_loss(loss, agent, batch, backbone=backbone, seed=5)[0]["loss"])
+        assert final < values[0], f"{self.optimisation_steps} Adam steps did not lower the loss: {values[0]:.5f} -> {final:.5f}"
+
+    def test_short_episodes_finite(self) -> None:
+        loss, agent, _ = self.make_setup()
+        for lengths in ((1,), (1, 1, 2), (2, 1)):
+            result, _ = run_loss(loss, agent, make_batch(lengths))
+            for key, value in result.items():
+                assert torch.isfinite(value).all(), f"{key!r} is not finite on episodes of lengths {lengths}: {value}"
+
+    def test_goal_shape(self) -> None:
+        loss, agent, batch = self.make_setup()
+        if not loss.goal_dim:
+            return  # not a goal-supplying objective: nothing to check
+        result, out = run_loss(loss, agent, batch)
+        assert out.goal is not None
+        expected = (batch.batch_size, batch.max_len, loss.goal_dim)
+        assert tuple(out.goal.shape) == expected, f"goal has shape {tuple(out.goal.shape)}, expected {expected}"
+        assert torch.isfinite(out.goal).all(), "goal is not finite"
+
+
+def contract_checks() -> list[str]:
+    """Names of the contract's checks (for parametrising over objectives and checks)."""
+    return sorted(n for n in dir(AuxLossContract) if n.startswith("test_"))
+
+
+def check_loss(loss_cls: type[AuxLoss], check: str, **loss_kwargs: Any) -> None:
+    """Run one contract check on ``loss_cls`` outside a subclass (e.g. over a registry)."""
+    contract = type(f"Contract[{loss_cls.__name__}]", (AuxLossContract,), {"loss_cls": loss_cls, "loss_kwargs": loss_kwargs})()
+    getattr(contract, check)()
