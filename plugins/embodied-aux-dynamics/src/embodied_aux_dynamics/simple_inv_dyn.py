@@ -1,0 +1,47 @@
+"""``simple_inv_dyn``: inverse dynamics from the current belief and the next observation."""
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.models import AgentOutput
+from embodied_aux_dynamics.sampling import next_step_mask
+
+
+class SimpleInvDynLoss(AuxLoss):
+    """SimpleInvDyn: a linear head on [B_t, O_{t+1}] predicts the action a_t (cross-entropy).
+
+    Implements the SimpleInvDyn variant of Li & Weihs (2023), "Understanding Representations
+    Pretrained with Auxiliary Losses for Embodied Agent Planning": the current belief replaces
+    InvDyn's O_t and B_end. Trained on every pair (t, t+1) inside an episode. Logs ``action_acc``
+    (the study's Table 1).
+
+    >>> from embodied_aux.losses.testing import make_agent, make_batch, build_loss, run_loss
+    >>> agent = make_agent()
+    >>> result, _ = run_loss(build_loss(SimpleInvDynLoss(), agent), agent, make_batch((4, 1)))
+    >>> sorted(result)
+    ['action_acc', 'loss']
+    """
+
+    action_metric = "action_acc"
+
+    def __init__(self) -> None:
+        super().__init__()
+
+    def build(self, dims: AgentDims) -> None:
+        super().build(dims)
+        self.decoder = nn.Linear(dims.belief_dim + dims.obs_dim, dims.num_actions)
+
+    def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
+        obs = out.obs_flat
+        b, t = obs.shape[:2]
+        valid = next_step_mask(out.mask)
+        nxt = torch.cat([obs[:, 1:], torch.zeros_like(obs[:, :1])], dim=1)
+        logits = self.decoder(torch.cat([out.beliefs, nxt], dim=-1))
+        target = batch.actions.clamp(min=0)
+        ce = F.cross_entropy(logits.flatten(0, 1), target.flatten(), reduction="none").view(b, t)
+        correct = (logits.argmax(-1) == target).float()
+        return {"loss": masked_mean(ce, valid), "action_acc": masked_mean(correct, valid).detach()}
