@@ -1,0 +1,163 @@
+"""Statistical ("blind") baselines of the k-step probe (Li & Weihs 2023, "Baselines").
+
+They see no frames, only the expert's own previous actions in the episode:
+
+- ``move_ahead``: always k move-aheads (unit 0).
+- ``modal|A``: the k-step plan that most often follows the previous action.
+- ``modal|T``: the k-step plan that most often follows the previous k actions ("triplet" for k=3).
+
+Conditional frequencies are counted on the pretraining *exploration* trajectories (task
+``explore``, train split) and the baselines are scored on the downstream tasks' evaluation split,
+on the same steps as the probe (:mod:`embodied_aux.probe.tasks`).
+
+Definitions this module fixes:
+
+1. ``subdone`` is transparent: it does not move the agent, so exploration episodes are counted with
+   ``subdone`` removed from the action stream (:func:`~embodied_aux.probe.vocab.step_targets` with
+   ``subdone="drop"``). Downstream tasks contain no ``subdone``.
+2. The first steps of an episode: the context is padded with a ``START`` marker. At t = 0 modal|A's
+   context is ``(START,)``; at t < k modal|T's context is ``(START, a_0, ..., a_{t-1})``. Both are
+   counted from the first steps of exploration episodes, exactly like any other context, so the
+   baselines predict "how exploration episodes begin".
+3. Back-off for a context never seen in the counts: modal|T falls back to modal|A's context (the
+   previous action), and that to the overall modal plan.
+4. Ties go to the lowest unit index (deterministic).
+"""
+from __future__ import annotations
+
+import os
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from embodied_aux.data.schema import SUBDONE
+from embodied_aux.errors import UserError
+from embodied_aux.probe.tasks import PROBE_TASKS, episode_score_mask
+from embodied_aux.probe.vocab import IGNORE, KStepVocab, step_targets
+
+START = -1  # context marker before an episode's first action
+BASELINES: tuple[str, ...] = ("move_ahead", "modal|A", "modal|T")
+
+__all__ = ["BASELINES", "START", "BaselineModel", "compute_baselines", "fit_baselines", "score_baselines"]
+
+
+def _contexts(stream: Sequence[int], t: int, k: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """(modal|A context, modal|T context) before step t of a subdone-free action stream."""
+    a_ctx = (stream[t - 1],) if t >= 1 else (START,)
+    t_ctx = tuple(stream[t - k : t]) if t >= k else (START, *stream[:t])
+    return a_ctx, t_ctx
+
+
+def _mode(counter: Counter) -> int:
+    best = max(counter.values())
+    return min(u for u, c in counter.items() if c == best)
+
+
+@dataclass
+class BaselineModel:
+    """Counted conditional modes. ``predict(stream, t, name)`` gives a unit for step t."""
+
+    vocab: KStepVocab
+    by_action: dict[tuple[int, ...], int] = field(default_factory=dict)
+    by_triplet: dict[tuple[int, ...], int] = field(default_factory=dict)
+    overall: int = 0
+    steps_counted: int = 0
+    episodes_counted: int = 0
+
+    def predict(self, stream: Sequence[int], t: int, name: str) -> int:
+        if name == "move_ahead":
+            return self.vocab.index((0,) * self.vocab.k)
+        a_ctx, t_ctx = _contexts(stream, t, self.vocab.k)
+        if name == "modal|A":
+            return self.by_action.get(a_ctx, self.overall)
+        if name == "modal|T":
+            return self.by_triplet.get(t_ctx, self.by_action.get(a_ctx, self.overall))
+        raise ValueError(f"unknown baseline {name!r} (expected one of {', '.join(BASELINES)})")
+
+
+def fit_baselines(episodes: Iterable[Sequence[int]], k: int = 3) -> BaselineModel:
+    """Count the conditional modes on pretraining episodes (their action sequences).
+
+    >>> m = fit_baselines([[0, 0, 1, 7], [0, 0, 1, 7], [1, 6, 0, 7]], k=3)
+    >>> m.vocab.units[m.by_action[(START,)]], m.vocab.units[m.by_action[(0,)]]
+    ((0, 0, 1), (0, 1, 7))
+    """
+    vocab = KStepVocab(k)
+    by_a: dict[tuple[int, ...], Counter] = defaultdict(Counter)
+    by_t: dict[tuple[int, ...], Counter] = defaultdict(Counter)
+    overall: Counter = Counter()
+    n_eps = n_steps = 0
+    for actions in episodes:
+        stream = [int(a) for a in actions if int(a) != SUBDONE]
+        targets = step_targets(stream, vocab)
+        n_eps += 1
+        for t, unit in enumerate(targets.tolist()):
+            if unit == IGNORE:
+                continue
+            a_ctx, t_ctx = _contexts(stream, t, k)
+            by_a[a_ctx][unit] += 1
+            by_t[t_ctx][unit] += 1
+            overall[unit] += 1
+            n_steps += 1
+    if not overall:
+        raise UserError("no countable steps in the baselines' counting episodes")
+    return BaselineModel(vocab, {c: _mode(v) for c, v in by_a.items()}, {c: _mode(v) for c, v in by_t.items()},
+                         _mode(overall), n_steps, n_eps)
+
+
+def score_baselines(model: BaselineModel, episodes: Iterable[tuple[Sequence[int], str, int | None]],
+                    names: Sequence[str] = BASELINES) -> dict[str, dict[str, float]]:
+    """acc3 (exact k-step plan) and acc1 (first action) of each baseline on scored steps.
+
+    Args:
+        episodes: ``(actions, task, return_start)`` per downstream episode.
+
+    Returns:
+        ``{name: {"acc3", "acc1", "steps", "episodes"}}``.
+    """
+    first = model.vocab.first_action
+    hits3 = dict.fromkeys(names, 0)
+    hits1 = dict.fromkeys(names, 0)
+    steps = eps = 0
+    for actions, task, return_start in episodes:
+        stream = [int(a) for a in actions if int(a) != SUBDONE]
+        targets = step_targets(stream, model.vocab)
+        scored = episode_score_mask(task, len(stream), return_start)
+        eps += 1
+        for t in np.flatnonzero(scored & (targets != IGNORE)).tolist():
+            steps += 1
+            for name in names:
+                pred = model.predict(stream, t, name)
+                hits3[name] += int(pred == targets[t])
+                hits1[name] += int(first[pred] == first[targets[t]])
+    return {n: {"acc3": hits3[n] / max(steps, 1), "acc1": hits1[n] / max(steps, 1), "steps": steps, "episodes": eps} for n in names}
+
+
+def compute_baselines(data_root: str | os.PathLike[str], tasks: Sequence[str] = PROBE_TASKS, split: str = "test", k: int = 3,
+                      count_split: str = "train", count_task: str = "explore") -> dict[str, Any]:
+    """Count on ``count_task`` episodes of ``count_split``; score on each of ``tasks`` in ``split``.
+
+    Returns:
+        ``{"k", "split", "counted_on": {...}, "results": {task: {baseline: {"acc3", "acc1", "steps",
+        "episodes"}}}}``.
+    """
+    from embodied_aux.probe.episodes import iter_episode_actions
+
+    count_eps = [e.actions for e in iter_episode_actions(data_root, count_split, [count_task])]
+    if not count_eps:
+        raise UserError(f"{data_root}: no {count_task!r} episodes in split {count_split!r} to count the baselines on")
+    model = fit_baselines(count_eps, k=k)
+    results: dict[str, Any] = {}
+    for task in tasks:
+        eps = [(e.actions, task, e.meta.get("return_start")) for e in iter_episode_actions(data_root, split, [task])]
+        if not eps:
+            raise UserError(f"{data_root}: no {task!r} episodes in split {split!r}")
+        results[task] = score_baselines(model, eps)
+    return {
+        "k": k,
+        "split": split,
+        "counted_on": {"split": count_split, "task": count_task, "episodes": model.episodes_counted, "steps": model.steps_counted},
+        "results": results,
+    }
