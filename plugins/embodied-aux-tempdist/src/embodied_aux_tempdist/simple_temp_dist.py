@@ -1,0 +1,55 @@
+"""``simple_temp_dist``: distance to a random past frame from its embedding times the belief."""
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.models import AgentOutput
+from embodied_aux_tempdist.sampling import sample_past_offsets
+
+
+class SimpleTempDistLoss(AuxLoss):
+    """SimpleTempDist: MLP(proj(O_{t-d}) * B_t) regresses the distance d to a random past frame.
+
+    Implements the SimpleTempDist variant of Li & Weihs (2023), after Aytar et al. (2018),
+    "Playing hard exploration games by watching YouTube": at every step t >= 1 a past offset d is
+    drawn uniformly from [1, min(max_distance, t)]; O_{t-d} is projected linearly to the belief
+    size, multiplied element-wise with B_t, and a 2-layer MLP (``hidden``, 1) predicts
+    d / max_distance; squared error averaged over steps. Step 0 has no past and carries no weight.
+
+    Args:
+        max_distance: the cap on d, also its normaliser (20).
+        hidden: width of the MLP's hidden layer (128, as in the study).
+
+    >>> from embodied_aux.losses.testing import make_agent, make_batch, build_loss, run_loss
+    >>> agent = make_agent()
+    >>> result, _ = run_loss(build_loss(SimpleTempDistLoss(), agent), agent, make_batch((5, 1)))
+    >>> sorted(result)
+    ['loss']
+    """
+
+    def __init__(self, *, max_distance: int = 20, hidden: int = 128) -> None:
+        super().__init__()
+        if max_distance < 1:
+            raise ValueError(f"max_distance must be >= 1, got {max_distance!r}")
+        if hidden < 1:
+            raise ValueError(f"hidden must be >= 1, got {hidden!r}")
+        self.max_distance = max_distance
+        self.hidden = hidden
+
+    def build(self, dims: AgentDims) -> None:
+        super().build(dims)
+        self.project = nn.Linear(dims.obs_dim, dims.belief_dim)
+        self.mlp = nn.Sequential(nn.Linear(dims.belief_dim, self.hidden), nn.ReLU(), nn.Linear(self.hidden, 1))
+
+    def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
+        obs = out.obs_flat
+        b, t = obs.shape[:2]
+        d, valid = sample_past_offsets(out.mask, self.max_distance, generator)
+        past = (torch.arange(t, device=obs.device)[None, :] - d).clamp(min=0)
+        past_obs = obs[torch.arange(b, device=obs.device)[:, None], past]
+        pred = self.mlp(self.project(past_obs) * out.beliefs).squeeze(-1)
+        target = d.to(pred.dtype) / self.max_distance
+        return {"loss": masked_mean((pred - target).pow(2), valid)}
