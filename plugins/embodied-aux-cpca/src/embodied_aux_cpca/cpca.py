@@ -1,0 +1,83 @@
+"""``cpca``: action-conditional CPC with a binary classifier (Guo et al. 2018; Ye et al. 2020)."""
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.models import AgentOutput
+from embodied_aux_cpca.rollout import ActionRollout, future_targets
+
+
+def sample_negatives(target: Tensor, num_candidates: int, generator: torch.Generator) -> Tensor:
+    """One negative per positive: uniform over the batch's real steps, never the positive itself.
+
+    ``target`` holds indices into the candidate set (``num_candidates`` real steps of the batch);
+    the draw picks uniformly among the other ``num_candidates - 1``. Same-episode frames are
+    allowed (as in Ye et al.); only the positive frame is excluded.
+
+    >>> import torch
+    >>> neg = sample_negatives(torch.tensor([[0, 1], [2, 2]]), 3, torch.Generator().manual_seed(0))
+    >>> bool((neg != torch.tensor([[0, 1], [2, 2]])).all())
+    True
+    """
+    if num_candidates < 2:
+        return target.clone()  # no other frame exists; callers have no valid pair then
+    draw = torch.rand(target.shape, generator=generator, device=generator.device).to(target.device)
+    r = (draw.double() * (num_candidates - 1)).long().clamp(max=num_candidates - 2)
+    return r + (r >= target).long()
+
+
+class CPCALoss(AuxLoss):
+    """CPC|A: a rollout from B_t over future actions is scored against true vs. random future O's (BCE).
+
+    Implements action-conditional contrastive predictive coding of Guo et al. (2018), "Neural
+    Predictive Belief Representations", as used by Ye et al. (2020) and AllenAct (``CPCALoss``) and
+    by Li & Weihs (2023) (CPC|A-4 and CPC|A-8). An auxiliary GRU started from B_t reads
+    embed(a_t) ... embed(a_{t+k-1}) and yields c_{t+1} ... c_{t+k}; an MLP (``hidden``, 1) scores
+    [c_{t+j}, O_{t+j}] (label 1) and [c_{t+j}, O_neg] (label 0), where O_neg is drawn uniformly
+    from the batch's other real steps. Loss: mean BCE over positives plus mean BCE over negatives.
+    Every horizon 1..k is trained; ``acc_h{j}`` logs how often the positive outscores its negative.
+
+    Args:
+        horizon: k, how many steps ahead the rollout predicts (the study uses 4 and 8).
+        action_embed_dim: size of the action embedding (4, as in Ye et al.).
+        hidden: hidden width of the scoring MLP (32, as in Ye et al.).
+
+    >>> from embodied_aux.losses.testing import make_agent, make_batch, build_loss, run_loss
+    >>> agent = make_agent()
+    >>> result, _ = run_loss(build_loss(CPCALoss(horizon=2), agent), agent, make_batch((5, 1)))
+    >>> sorted(result)
+    ['acc', 'acc_h1', 'acc_h2', 'loss', 'negative_loss', 'positive_loss']
+    """
+
+    def __init__(self, *, horizon: int = 4, action_embed_dim: int = 4, hidden: int = 32) -> None:
+        super().__init__()
+        for name, value in (("horizon", horizon), ("action_embed_dim", action_embed_dim), ("hidden", hidden)):
+            if value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value!r}")
+        self.horizon = horizon
+        self.action_embed_dim = action_embed_dim
+        self.hidden = hidden
+
+    def build(self, dims: AgentDims) -> None:
+        super().build(dims)
+        self.rollout = ActionRollout(dims.num_actions, dims.belief_dim, self.action_embed_dim)
+        self.classifier = nn.Sequential(nn.Linear(dims.belief_dim + dims.obs_dim, self.hidden), nn.ReLU(), nn.Linear(self.hidden, 1))
+
+    def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
+        ft = future_targets(out.mask, self.horizon)
+        candidates = out.obs_flat.flatten(0, 1)[ft.positions]  # [N, 1568]
+        context = self.rollout(out.beliefs, batch.actions, out.mask, ft.query, self.horizon)  # [Q, k, H]
+        negatives = sample_negatives(ft.target, candidates.shape[0], generator)
+        pos = self.classifier(torch.cat([context, candidates[ft.target]], dim=-1)).squeeze(-1)
+        neg = self.classifier(torch.cat([context, candidates[negatives]], dim=-1)).squeeze(-1)
+        pos_loss = masked_mean(F.binary_cross_entropy_with_logits(pos, torch.ones_like(pos), reduction="none"), ft.valid)
+        neg_loss = masked_mean(F.binary_cross_entropy_with_logits(neg, torch.zeros_like(neg), reduction="none"), ft.valid)
+        win = (pos > neg).float().detach()
+        result = {"loss": pos_loss + neg_loss, "positive_loss": pos_loss.detach(), "negative_loss": neg_loss.detach(), "acc": masked_mean(win, ft.valid)}
+        for j in range(self.horizon):
+            result[f"acc_h{j + 1}"] = masked_mean(win[:, j], ft.valid[:, j])
+        return result

@@ -1,0 +1,69 @@
+"""``cpca_softmax``: action-conditional CPC with in-batch softmax (InfoNCE) over observations."""
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.models import AgentOutput
+from embodied_aux_cpca.rollout import ActionRollout, future_targets
+
+
+class CPCASoftmaxLoss(AuxLoss):
+    """CPC|A-softmax: rollout predictions pick their true future O among all the batch's O's (InfoNCE).
+
+    Implements the multi-class CPC|A variant of Li & Weihs (2023), "Understanding Representations
+    Pretrained with Auxiliary Losses for Embodied Agent Planning" (AllenAct's
+    ``CPCASoftMaxLoss``): the same action-conditioned rollout as ``cpca`` gives c_{t+1..t+k};
+    c's and O's are projected by MLPs (``hidden``, ``embed_dim``) and dot-producted all-to-all with
+    every real step of the batch; softmax cross-entropy picks the true O_{t+j} for each c_{t+j}.
+    ``acc_h{j}`` logs how often the arg-max is the true frame at horizon j.
+
+    Args:
+        horizon: k, how many steps ahead the rollout predicts (the study uses 4 and 8).
+        action_embed_dim: size of the action embedding (4, as in Ye et al.).
+        hidden: hidden width of both projection MLPs (32, as in AllenAct).
+        embed_dim: size of the projected space the dot products are taken in (128).
+
+    >>> from embodied_aux.losses.testing import make_agent, make_batch, build_loss, run_loss
+    >>> agent = make_agent()
+    >>> result, _ = run_loss(build_loss(CPCASoftmaxLoss(horizon=2), agent), agent, make_batch((5, 1)))
+    >>> sorted(result)
+    ['acc', 'acc_h1', 'acc_h2', 'loss']
+    """
+
+    def __init__(self, *, horizon: int = 4, action_embed_dim: int = 4, hidden: int = 32, embed_dim: int = 128) -> None:
+        super().__init__()
+        for name, value in (("horizon", horizon), ("action_embed_dim", action_embed_dim), ("hidden", hidden), ("embed_dim", embed_dim)):
+            if value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value!r}")
+        self.horizon = horizon
+        self.action_embed_dim = action_embed_dim
+        self.hidden = hidden
+        self.embed_dim = embed_dim
+
+    def build(self, dims: AgentDims) -> None:
+        super().build(dims)
+        self.rollout = ActionRollout(dims.num_actions, dims.belief_dim, self.action_embed_dim)
+        self.belief_mlp = nn.Sequential(nn.Linear(dims.belief_dim, self.hidden), nn.ReLU(), nn.Linear(self.hidden, self.embed_dim))
+        self.visual_mlp = nn.Sequential(nn.Linear(dims.obs_dim, self.hidden), nn.ReLU(), nn.Linear(self.hidden, self.embed_dim))
+
+    def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
+        ft = future_targets(out.mask, self.horizon)
+        keys = self.visual_mlp(out.obs_flat.flatten(0, 1)[ft.positions])  # [N, D]
+        context = self.rollout(out.beliefs, batch.actions, out.mask, ft.query, self.horizon)  # [Q, k, H]
+        queries = self.belief_mlp(context)  # [Q, k, D]
+        horizon_of = torch.arange(self.horizon, device=keys.device).expand_as(ft.valid)[ft.valid]
+        logits = queries[ft.valid] @ keys.T  # only valid (query, horizon) rows: [M, N]
+        target = ft.target[ft.valid]
+        ce = F.cross_entropy(logits, target, reduction="none")
+        hit = (logits.argmax(-1) == target).float().detach()
+        ones = torch.ones_like(ce, dtype=torch.bool)
+        # when no row is valid (all episodes of length 1) keep the graph: a zero loss with gradient
+        anchor = 0.0 * (queries.sum() + keys.sum())
+        result = {"loss": masked_mean(ce, ones) + anchor, "acc": masked_mean(hit, ones)}
+        for j in range(self.horizon):
+            result[f"acc_h{j + 1}"] = masked_mean(hit, horizon_of == j)
+        return result
