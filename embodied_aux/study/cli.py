@@ -1,0 +1,234 @@
+"""``embodied-aux study`` (run a sweep, resumably) and ``embodied-aux report DIR`` (rebuild its report).
+
+::
+
+    embodied-aux study --config configs/study/smoke.yaml --out runs/smoke
+    embodied-aux study --config configs/study/small.yaml --seeds=[0] --parallel 2
+    embodied-aux report runs/smoke
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from embodied_aux.errors import UserError
+from embodied_aux.study.config import StudyConfig, validate_config
+
+__all__ = ["study_main", "report_main", "parse_study_args", "run_study"]
+
+
+def _one_line(exc: BaseException) -> str:
+    """jsonargparse's multi-line error as one line that still names the key."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    lines = [ln for ln in lines if not ln.startswith("Problem with given class_path")]
+    if not lines:
+        return type(exc).__name__
+    head, rest = lines[0], lines[1:]
+    given = [ln for ln in rest if ln.startswith("Given value:")]
+    detail = [ln for ln in rest if not ln.startswith(("Subtypes:", "Errors:", "Given value", "- Expected a <class 'NoneType'>"))]
+    msg = " ".join([head] + detail[:2] + given[:1])
+    return msg[:400]
+
+
+def _study_parser() -> Any:
+    from jsonargparse import ActionConfigFile, ArgumentParser
+
+    parser = ArgumentParser(prog="embodied-aux study", exit_on_error=False, default_env=False,
+                            description="Pretrain and probe every objective x seed of a study config; resumable.")
+    parser.add_argument("--config", action=ActionConfigFile, help="study YAML (configs/study/*.yaml)")
+    parser.add_class_arguments(StudyConfig, None, as_group=False)
+    parser.add_argument("--dry_run", type=bool, default=False, help="write study.yaml and run configs, run nothing")
+    parser.add_argument("--no_report", type=bool, default=False, help="skip results.csv/report.md/W&B at the end")
+    return parser
+
+
+def parse_study_args(argv: list[str]) -> tuple[StudyConfig, dict[str, Any]]:
+    """Parse ``embodied-aux study`` arguments into a `StudyConfig` (types checked) and the extra flags."""
+    parser = _study_parser()
+    try:
+        ns = parser.parse_args(argv)
+    except SystemExit as exc:  # --help
+        raise SystemExit(exc.code) from None
+    except Exception as exc:
+        raise UserError(_one_line(exc)) from None
+    extras = {"dry_run": bool(ns.pop("dry_run")), "no_report": bool(ns.pop("no_report"))}
+    ns.pop("config", None)
+    init = parser.instantiate(ns)
+    fields = {f.name for f in dataclasses.fields(StudyConfig)}
+    cfg = StudyConfig(**{k: getattr(init, k) for k in fields})
+    return cfg, extras
+
+
+def _known_losses() -> set[str]:
+    from embodied_aux.losses.registry import discover_losses
+
+    return set(discover_losses())
+
+
+class _StudyLock:
+    """One live study per folder: two writing the same run directories would corrupt both."""
+
+    def __init__(self, out: Path) -> None:
+        self.path = out / ".study.lock"
+
+    def __enter__(self) -> "_StudyLock":
+        if self.path.exists():
+            try:
+                pid = int(self.path.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and pid != os.getpid() and _alive(pid):
+                raise UserError(f"{self.path.parent}: another study is running here (pid {pid}); wait for it or stop it")
+        self.path.write_text(str(os.getpid()))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self.path.unlink()
+        except OSError:
+            pass
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[str], None]) -> Path:
+    """The dataset folder; generated with ``make-data --preset`` when missing and a preset is set."""
+    root = Path(cfg.data.root) if cfg.data.root else out / "data"
+    if (root / "dataset.json").exists():
+        return root.resolve()
+    if cfg.data.preset is None:
+        raise UserError(f"data.root: {root} has no dataset.json; point --data.root at a dataset or set --data.preset")
+    tasks = sorted({t for o in cfg.objectives for t in o.pretrain_tasks} | set(cfg.tasks) | {"explore"})
+    root.parent.mkdir(parents=True, exist_ok=True)
+    log_path = out / "make-data.log"
+    argv = ["make-data", "--preset", cfg.data.preset, "--out", str(root), "--tasks", ",".join(tasks)]
+    log(f"data: generating the {cfg.data.preset!r} dataset into {root} ({' '.join(argv)}; log {log_path})")
+    t0 = time.monotonic()
+    with log_path.open("wb") as fh:
+        code = subprocess.call(prefix + argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    if code != 0 or not (root / "dataset.json").exists():
+        tail = log_path.read_text(errors="replace").strip().splitlines()[-1:] if log_path.exists() else []
+        raise UserError(f"data.preset: make-data failed (exit {code}); see {log_path}" + (f": {tail[0][:200]}" if tail else ""))
+    log(f"data: done in {time.monotonic() - t0:.0f}s")
+    return root.resolve()
+
+
+def _study_dump(cfg: StudyConfig, data_root: Path | None) -> dict[str, Any]:
+    d = dataclasses.asdict(cfg)
+    d["resolved_data_root"] = str(data_root) if data_root else None
+    d["objectives"] = [{**o, "label": cfg.objectives[i].display_label()} for i, o in enumerate(d["objectives"])]
+    return d
+
+
+def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log: Callable[[str], None] | None = None) -> int:
+    """Run (or resume) a study and write its report; 0 when every run finished, 1 when some failed."""
+    import yaml
+
+    from embodied_aux.study.plan import plan_jobs, runner_prefix
+    from embodied_aux.study.report import build_report, log_to_wandb, resolve_wandb_mode
+    from embodied_aux.study.runner import run_jobs
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    logfile = out / "study.log"
+
+    def _log(msg: str) -> None:
+        line = f"{time.strftime('%Y-%m-%d %H:%M:%S')} {msg}"
+        with logfile.open("a") as fh:
+            fh.write(line + "\n")
+        (log or (lambda m: print(m, flush=True)))(f"study {cfg.name}: {msg}")
+
+    prefix = runner_prefix(cfg)
+    with _StudyLock(out):
+        _log(f"begin (pid {os.getpid()}): {len(cfg.objectives)} objectives x {len(cfg.seeds)} seeds, baselines "
+             f"{', '.join(cfg.baselines) or 'none'}, parallel {cfg.parallel}, out {out}")
+        data_root = (Path(cfg.data.root) if cfg.data.root else out / "data") if dry_run else _ensure_data(cfg, out, prefix, _log)
+        (out / "study.yaml").write_text(yaml.safe_dump(_study_dump(cfg, data_root), sort_keys=False))
+        jobs = plan_jobs(cfg, out, data_root)
+        mode = resolve_wandb_mode(cfg.wandb.mode)
+        if dry_run:
+            for job in jobs:
+                job.run_dir.mkdir(parents=True, exist_ok=True)
+                for name, text in job.files.items():
+                    (job.run_dir / name).write_text(text)
+                _log(f"plan {job.name} ({'finished' if job.is_finished() else 'to run'}): {' '.join(prefix + job.argv)}")
+            return 0
+        t0 = time.monotonic()
+        summary = run_jobs(jobs, prefix, parallel=cfg.parallel, wandb_mode=mode, rerun_failed=cfg.rerun_failed, log=_log)
+        _log(f"runs: {len(summary.finished)} finished now, {len(summary.skipped)} already finished, "
+             f"{len(summary.failed)} failed, in {time.monotonic() - t0:.0f}s")
+        for name, code, path in summary.failed:
+            _log(f"failed: {name} (exit {code}), log {path}")
+        if report:
+            res = build_report(out)
+            _log(f"report: {out / 'report.md'}, {out / 'results.csv'} ({len(res.rows)} rows)")
+            try:
+                wdir = log_to_wandb(out, res, cfg.wandb.project, cfg.group, mode)
+                if wdir:
+                    _log(f"W&B ({mode}): summary table and chart logged to group {cfg.group!r} ({wdir})")
+            except Exception as exc:  # the report on disk is what matters; W&B trouble must not lose it
+                _log(f"W&B logging failed ({type(exc).__name__}: {exc}); the report on disk is complete")
+    return 1 if summary.failed else 0
+
+
+def study_main(argv: list[str]) -> int:
+    """``embodied-aux study --config configs/study/NAME.yaml [--data.root=DIR] [--out DIR] [--parallel N] ...``"""
+    cfg, extras = parse_study_args(argv)
+    validate_config(cfg, None if cfg.runner else _known_losses())
+    try:
+        return run_study(cfg, dry_run=extras["dry_run"], report=not extras["no_report"])
+    except KeyboardInterrupt:
+        print(f"embodied-aux study: interrupted; rerun the same command to resume ({cfg.out})", file=sys.stderr)
+        return 130
+
+
+def report_main(argv: list[str]) -> int:
+    """``embodied-aux report DIR [--wandb_mode=offline|online|disabled]``: rebuild from finished runs."""
+    from jsonargparse import ArgumentParser
+
+    import yaml
+
+    from embodied_aux.study.report import build_report, log_to_wandb
+
+    parser = ArgumentParser(prog="embodied-aux report", exit_on_error=False,
+                            description="Rebuild results.csv, report.md and the chart of a study folder; log them to W&B.")
+    parser.add_argument("dir", type=str, help="the study's --out folder")
+    parser.add_argument("--wandb_mode", type=str | None, default=None, help="online, offline or disabled (default: the study's)")
+    try:
+        ns = parser.parse_args(argv)
+    except SystemExit as exc:
+        raise SystemExit(exc.code) from None
+    except Exception as exc:
+        raise UserError(_one_line(exc)) from None
+    out = Path(ns.dir)
+    if not out.is_dir():
+        raise UserError(f"dir: {out} is not a folder")
+    if ns.wandb_mode not in (None, "online", "offline", "disabled"):
+        raise UserError(f"wandb_mode: expected online, offline or disabled, got {ns.wandb_mode!r}")
+    res = build_report(out)
+    print(f"report: {out / 'report.md'} ({len(res.rows)} rows, {len(res.incomplete)} runs without results)")
+    spec = yaml.safe_load((out / "study.yaml").read_text()) or {}
+    wb = spec.get("wandb") or {}
+    group = wb.get("group") or spec.get("name") or out.name
+    mode = ns.wandb_mode or wb.get("mode")
+    try:
+        wdir = log_to_wandb(out, res, wb.get("project") or "embodied-aux", group, mode)
+        if wdir:
+            print(f"W&B: logged to group {group!r} ({wdir})")
+    except Exception as exc:
+        print(f"W&B logging failed ({type(exc).__name__}: {exc}); the report on disk is complete", file=sys.stderr)
+    return 0

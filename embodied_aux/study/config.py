@@ -1,0 +1,223 @@
+"""The study's configuration schema: typed dataclasses that jsonargparse parses and checks.
+
+A study is a list of objectives (each an entry-point name, its arguments and the trajectories it
+pretrains on) crossed with seeds, plus the baselines to score beside them. Everything a run needs is
+here so that ``configs/study/NAME.yaml`` alone reproduces a study; any field can be overridden on
+the command line (``--seeds=[0] --pretrain.max_frames=50000``).
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from embodied_aux.errors import UserError
+
+__all__ = [
+    "BASELINES",
+    "PRETRAIN_TASKS",
+    "PROBE_TASKS",
+    "DataSpec",
+    "ObjectiveSpec",
+    "PretrainSpec",
+    "ProbeSpec",
+    "StudyConfig",
+    "WandbSpec",
+    "validate_config",
+]
+
+#: Trajectory sets an objective may pretrain on (``make-data --tasks`` names).
+PRETRAIN_TASKS = ("explore", "objectnav", "leave_and_return", "random_walk")
+#: Downstream tasks the frozen representation is probed on.
+PROBE_TASKS = ("objectnav", "leave_and_return")
+#: Rows the study can add beside the objectives (statistical lower bounds and the end-to-end upper bound).
+BASELINES = ("move_ahead", "modal|A", "modal|T", "end_to_end")
+
+_LABEL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.@=+-]*$")
+
+
+@dataclass
+class ObjectiveSpec:
+    """One row of the study: an objective, its arguments and its pretraining trajectories.
+
+    Args:
+        loss: entry-point name of the objective (``embodied-aux losses`` lists them).
+        loss_args: the objective's keyword arguments, e.g. ``{horizon: 4}``.
+        pretrain_tasks: trajectory sets to pretrain on; ``explore`` in the reference study, except its
+            Table 2 CPC|A rows (``objectnav``); ``random_walk`` is the control it leaves open.
+        label: the row's name in tables, charts, run directories and W&B; derived when empty
+            (``cpca-k4``, ``imitation@random_walk``).
+    """
+
+    loss: str
+    loss_args: dict[str, Any] = field(default_factory=dict)
+    pretrain_tasks: list[str] = field(default_factory=lambda: ["explore"])
+    label: str = ""
+
+    def display_label(self) -> str:
+        """The explicit label, or one built from the loss name, its horizon and its pretraining set."""
+        if self.label:
+            return self.label
+        name = self.loss
+        if "horizon" in self.loss_args:
+            name += f"-k{self.loss_args['horizon']}"
+        if list(self.pretrain_tasks) != ["explore"]:
+            name += "@" + "+".join(self.pretrain_tasks)
+        return name
+
+
+@dataclass
+class DataSpec:
+    """Where the trajectories are, or how to build them.
+
+    Args:
+        root: dataset folder (shards + ``dataset.json``); default ``OUT/data``.
+        preset: ``make-data`` preset to generate into ``root`` when it has no ``dataset.json``;
+            None means the dataset must already exist.
+        max_frames_per_batch: frames per training batch (episodes are packed up to this many).
+        num_workers: DataLoader workers per run.
+    """
+
+    root: str | None = None
+    preset: Literal["tiny", "small", "large"] | None = None
+    max_frames_per_batch: int = 2048
+    num_workers: int = 1
+
+
+@dataclass
+class PretrainSpec:
+    """Stage 1: the pretraining budget and optimiser.
+
+    Args:
+        max_frames: pretraining budget in frames (100M in the reference study).
+        lr: AdamW learning rate.
+    """
+
+    max_frames: int = 200_000
+    lr: float = 3e-4
+
+
+@dataclass
+class ProbeSpec:
+    """Stage 2: the frozen-representation probe (also the end-to-end baseline's budget).
+
+    Args:
+        max_frames: probe training budget in frames per task and seed (~50M in the reference study).
+    """
+
+    max_frames: int = 100_000
+
+
+@dataclass
+class WandbSpec:
+    """Weights & Biases: one run per (objective, seed) plus a short report run, all in one group.
+
+    Args:
+        project: W&B project.
+        group: W&B group; default the study's name.
+        mode: ``online``, ``offline`` or ``disabled``; default: ``WANDB_MODE`` if set, else online
+            when ``WANDB_API_KEY`` is set, else offline (sync later with ``wandb sync``).
+    """
+
+    project: str = "embodied-aux"
+    group: str | None = None
+    mode: Literal["online", "offline", "disabled"] | None = None
+
+
+@dataclass
+class StudyConfig:
+    """A sweep of objectives x seeds, pretrained and probed by ``embodied-aux fit`` runs.
+
+    Args:
+        name: the study's name (default W&B group, report title).
+        out: output folder: ``runs/LABEL-sSEED/``, ``results.csv``, ``report.md``, ``figure2.png``.
+        objectives: the rows to pretrain and probe.
+        seeds: seeds per objective (the report shows the best of them, as the reference study does).
+        tasks: downstream tasks to probe.
+        baselines: rows to add beside the objectives.
+        backbone: frozen visual backbone (``random_conv`` for simulator frames, ``clip_rn50``, ``precomputed``).
+        backbone_args: its keyword arguments.
+        data: dataset location or the preset to build it from.
+        pretrain: pretraining budget and optimiser.
+        probe: probe budget.
+        wandb: W&B project, group and mode.
+        parallel: runs at once on this machine; CPU threads are split between them.
+        trainer: extra ``trainer`` keys for every run (e.g. ``{accelerator: gpu, precision: bf16-mixed}``).
+        fit_overrides: extra top-level keys merged into every run's ``fit`` config.
+        rerun_failed: on a rerun, retry runs that failed before (otherwise they are reported and left).
+        runner: command prefix that runs ``embodied-aux`` subcommands; default this Python's
+            ``-m embodied_aux`` (tests point it at a fake).
+    """
+
+    name: str = "study"
+    out: str = "studies/study"
+    objectives: list[ObjectiveSpec] = field(default_factory=list)
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    tasks: list[str] = field(default_factory=lambda: list(PROBE_TASKS))
+    baselines: list[str] = field(default_factory=lambda: list(BASELINES))
+    backbone: str = "random_conv"
+    backbone_args: dict[str, Any] = field(default_factory=dict)
+    data: DataSpec = field(default_factory=DataSpec)
+    pretrain: PretrainSpec = field(default_factory=PretrainSpec)
+    probe: ProbeSpec = field(default_factory=ProbeSpec)
+    wandb: WandbSpec = field(default_factory=WandbSpec)
+    parallel: int = 1
+    trainer: dict[str, Any] = field(default_factory=dict)
+    fit_overrides: dict[str, Any] = field(default_factory=dict)
+    rerun_failed: bool = True
+    runner: list[str] | None = None
+
+    @property
+    def group(self) -> str:
+        return self.wandb.group or self.name
+
+    def labels(self) -> list[str]:
+        return [o.display_label() for o in self.objectives]
+
+
+def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> None:
+    """Check what the types cannot: names, ranges, uniqueness. Raise `UserError` naming the key.
+
+    Args:
+        cfg: the parsed study.
+        known_losses: installed objective names; None skips that check (tests with fake runners).
+    """
+    if not cfg.objectives and "end_to_end" not in cfg.baselines:
+        raise UserError("objectives: the study lists no objectives")
+    if not cfg.seeds:
+        raise UserError("seeds: at least one seed is needed")
+    if len(set(cfg.seeds)) != len(cfg.seeds):
+        raise UserError(f"seeds: duplicate seeds in {cfg.seeds}")
+    if not cfg.tasks:
+        raise UserError("tasks: at least one probe task is needed")
+    for task in cfg.tasks:
+        if task not in PROBE_TASKS:
+            raise UserError(f"tasks: unknown probe task {task!r}; expected one of {', '.join(PROBE_TASKS)}")
+    for b in cfg.baselines:
+        if b not in BASELINES:
+            raise UserError(f"baselines: unknown baseline {b!r}; expected one of {', '.join(BASELINES)}")
+    if cfg.parallel < 1:
+        raise UserError(f"parallel: must be >= 1, got {cfg.parallel}")
+    for key, value in (("pretrain.max_frames", cfg.pretrain.max_frames), ("probe.max_frames", cfg.probe.max_frames),
+                       ("data.max_frames_per_batch", cfg.data.max_frames_per_batch)):
+        if value <= 0:
+            raise UserError(f"{key}: must be positive, got {value}")
+    if cfg.data.num_workers < 0:
+        raise UserError(f"data.num_workers: must be >= 0, got {cfg.data.num_workers}")
+    seen: dict[str, int] = {}
+    for i, obj in enumerate(cfg.objectives):
+        key = f"objectives[{i}]"
+        if known_losses is not None and obj.loss not in known_losses:
+            known = ", ".join(sorted(known_losses)) or "none installed"
+            raise UserError(f"{key}.loss: unknown objective {obj.loss!r}; installed: {known}")
+        if not obj.pretrain_tasks:
+            raise UserError(f"{key}.pretrain_tasks: at least one trajectory set is needed")
+        for task in obj.pretrain_tasks:
+            if task not in PRETRAIN_TASKS:
+                raise UserError(f"{key}.pretrain_tasks: unknown trajectory set {task!r}; expected one of {', '.join(PRETRAIN_TASKS)}")
+        label = obj.display_label()
+        if not _LABEL_RE.match(label) or label in BASELINES or label == "baselines":
+            raise UserError(f"{key}.label: {label!r} is not usable as a run name (letters, digits, _ . @ = + -; not a baseline name)")
+        if label in seen:
+            raise UserError(f"{key}.label: {label!r} is also objectives[{seen[label]}]'s label; give one of them a label")
+        seen[label] = i

@@ -1,0 +1,154 @@
+"""Turn a `StudyConfig` into jobs: one ``fit`` run per (objective, seed), end-to-end probes, baselines.
+
+Each job is an ``embodied-aux`` subcommand with its own directory under ``OUT/runs/``; the job knows
+how to tell from its directory whether it already finished, which is what makes a study resumable.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from embodied_aux.study.config import StudyConfig
+from embodied_aux.study.results import read_baselines_json, read_probe_json, read_run_json
+
+__all__ = ["Job", "plan_jobs", "fit_config", "runner_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
+
+STAT_BASELINES = ("move_ahead", "modal|A", "modal|T")
+
+JobKind = Literal["fit", "end_to_end", "baselines"]
+
+
+@dataclass
+class Job:
+    """One subprocess of the study and the directory it owns.
+
+    Args:
+        name: directory name under ``OUT/runs/`` (``LABEL-sSEED``); also the W&B run name.
+        kind: ``fit`` (pretrain + freeze-and-probe), ``end_to_end`` (probe from random init) or ``baselines``.
+        run_dir: the job's directory; its log is ``run_dir/log.txt``.
+        argv: the ``embodied-aux`` arguments (without the runner prefix).
+        files: files to write into ``run_dir`` before starting (the run's YAML config).
+        fingerprint: hash of what determines the result, to warn when a finished run is stale.
+    """
+
+    name: str
+    kind: JobKind
+    run_dir: Path
+    argv: list[str]
+    files: dict[str, str] = field(default_factory=dict)
+    fingerprint: str = ""
+
+    @property
+    def log_path(self) -> Path:
+        return self.run_dir / "log.txt"
+
+    def is_finished(self) -> bool:
+        """True when the job's own output says it finished (the source of truth for resuming)."""
+        try:
+            if self.kind == "fit":
+                rec = read_run_json(self.run_dir / "run.json")
+                return rec is not None and rec.status == "finished"
+            if self.kind == "end_to_end":
+                return bool(read_probe_json(self.run_dir / "probe.json"))
+            return bool(read_baselines_json(self.run_dir / "baselines.json"))
+        except (OSError, ValueError):
+            return False
+
+
+def runner_prefix(cfg: StudyConfig) -> list[str]:
+    """The command that runs ``embodied-aux SUBCOMMAND``: this interpreter, so the venv is kept."""
+    return list(cfg.runner) if cfg.runner else [sys.executable, "-m", "embodied_aux"]
+
+
+def deep_merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``extra`` merged in recursively (``extra`` wins); neither input is changed."""
+    out = copy.deepcopy(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def config_hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _logger(cfg: StudyConfig, name: str, run_dir: Path, job_type: str) -> dict[str, Any]:
+    return {
+        "class_path": "lightning.pytorch.loggers.WandbLogger",
+        "init_args": {"project": cfg.wandb.project, "group": cfg.group, "name": name, "save_dir": str(run_dir),
+                      "job_type": job_type},
+    }
+
+
+def fit_config(cfg: StudyConfig, index: int, seed: int, run_dir: Path, data_root: Path) -> dict[str, Any]:
+    """The ``embodied-aux fit`` config of objective ``index`` at ``seed``: the study's one-run unit."""
+    obj = cfg.objectives[index]
+    name = f"{obj.display_label()}-s{seed}"
+    trainer = deep_merge({"default_root_dir": str(run_dir), "max_epochs": -1, "accelerator": "cpu"}, cfg.trainer)
+    trainer["logger"] = _logger(cfg, name, run_dir, "pretrain")
+    run: dict[str, Any] = {
+        "seed_everything": seed,
+        "loss": obj.loss,
+        "loss_args": dict(obj.loss_args),
+        "model": {"backbone": cfg.backbone, "backbone_args": dict(cfg.backbone_args), "lr": cfg.pretrain.lr},
+        "data": {"root": str(data_root), "tasks": list(obj.pretrain_tasks),
+                 "max_frames_per_batch": cfg.data.max_frames_per_batch, "num_workers": cfg.data.num_workers},
+        "budget": {"max_frames": cfg.pretrain.max_frames},
+        # One probe seed per run, equal to the run's seed: "best of three seeds" is then the best run.
+        "probe": {"tasks": list(cfg.tasks), "seeds": [seed], "max_frames": cfg.probe.max_frames},
+        "trainer": trainer,
+    }
+    return deep_merge(run, cfg.fit_overrides)
+
+
+def _fingerprint(run: dict[str, Any]) -> str:
+    """Hash of a run config without the parts that do not change its result (paths, logger)."""
+    trimmed = copy.deepcopy(run)
+    trainer = trimmed.get("trainer", {})
+    for key in ("default_root_dir", "logger"):
+        trainer.pop(key, None)
+    if isinstance(trimmed.get("data"), dict):
+        trimmed["data"].pop("root", None)
+        trimmed["data"].pop("num_workers", None)
+    return config_hash(trimmed)
+
+
+def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
+    """All jobs of the study in run order: baselines, then seed by seed (so an interrupted study
+    already has a complete picture for its first seeds), end-to-end before the objectives."""
+    import yaml
+
+    runs = out / "runs"
+    jobs: list[Job] = []
+    stat = [b for b in cfg.baselines if b in STAT_BASELINES]
+    if stat:
+        run_dir = runs / "baselines"
+        argv = ["baselines", f"--data.root={data_root}", f"--tasks={json.dumps(list(cfg.tasks))}",
+                f"--out={run_dir / 'baselines.json'}"]
+        jobs.append(Job("baselines", "baselines", run_dir, argv, fingerprint=config_hash([cfg.tasks])))
+    for seed in cfg.seeds:
+        if "end_to_end" in cfg.baselines:
+            name = f"end_to_end-s{seed}"
+            run_dir = runs / name
+            argv = ["probe", "--end_to_end=true", f"--data.root={data_root}", f"--tasks={json.dumps(list(cfg.tasks))}",
+                    f"--seed={seed}", f"--max_frames={cfg.probe.max_frames}",
+                    f"--backbone={cfg.backbone}", f"--backbone_args={json.dumps(cfg.backbone_args)}",
+                    f"--out={run_dir / 'probe.json'}"]
+            jobs.append(Job(name, "end_to_end", run_dir, argv,
+                            fingerprint=config_hash([cfg.tasks, seed, cfg.probe.max_frames, cfg.backbone, cfg.backbone_args])))
+        for i, obj in enumerate(cfg.objectives):
+            name = f"{obj.display_label()}-s{seed}"
+            run_dir = runs / name
+            run = fit_config(cfg, i, seed, run_dir, data_root)
+            text = yaml.safe_dump(run, sort_keys=False)
+            jobs.append(Job(name, "fit", run_dir, ["fit", f"--config={run_dir / 'run.yaml'}"],
+                            files={"run.yaml": text}, fingerprint=_fingerprint(run)))
+    return jobs

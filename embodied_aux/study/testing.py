@@ -1,0 +1,111 @@
+"""A fake ``embodied-aux`` for testing study configs and the study machinery without training.
+
+``python -m embodied_aux.study.testing fit --config RUN.yaml`` writes a plausible ``run.json`` (numbers
+derived from the objective, its arguments and the seed) in the run's ``default_root_dir``; ``probe``,
+``baselines`` and ``make-data`` write their files the same way. Set ``runner`` in a study config to
+``[python, -m, embodied_aux.study.testing]`` to use it. Environment knobs:
+
+- ``FAKE_FAIL``: comma-separated run names (``LABEL-sSEED``) that exit with status 3.
+- ``FAKE_SLEEP``: seconds each command sleeps before writing (to interrupt a study midway).
+- ``FAKE_COUNT_FILE``: a file each command appends its name to (to count what ran).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+
+def _score(*parts: object) -> float:
+    digest = hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).digest()
+    return int.from_bytes(digest[:4], "big") / 2**32
+
+
+def _opts(argv: list[str]) -> dict[str, str]:
+    out: dict[str, str] = {}
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg.startswith("--"):
+            if "=" in arg:
+                k, v = arg[2:].split("=", 1)
+            elif i + 1 < len(argv) and not argv[i + 1].startswith("--"):
+                k, v = arg[2:], argv[i + 1]
+                i += 1
+            else:
+                k, v = arg[2:], "true"
+            out[k] = v
+        i += 1
+    return out
+
+
+def _probe(tasks: list[str], seed: int, *key: object) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for task in tasks:
+        acc3 = 0.2 + 0.5 * _score("acc3", task, seed, *key)
+        out[task] = {"seeds": {str(seed): {"acc3": acc3, "acc1": min(1.0, acc3 + 0.2)}}, "acc3_max": acc3, "acc3_mean": acc3}
+    return out
+
+
+def _record(name: str) -> None:
+    path = os.environ.get("FAKE_COUNT_FILE")
+    if path:
+        with open(path, "a") as fh:
+            fh.write(name + "\n")
+
+
+def main(argv: list[str]) -> int:
+    import yaml
+
+    command, opts = argv[0], _opts(argv[1:])
+    time.sleep(float(os.environ.get("FAKE_SLEEP", "0")))
+    fail = set(filter(None, os.environ.get("FAKE_FAIL", "").split(",")))
+    if command == "fit":
+        cfg = yaml.safe_load(Path(opts["config"]).read_text())
+        run_dir = Path(cfg["trainer"]["default_root_dir"])
+        name = cfg["trainer"]["logger"]["init_args"]["name"]
+        _record(name)
+        print(f"fake fit {name}")
+        if name in fail:
+            print("Traceback: fake failure", file=sys.stderr)
+            return 3
+        seed, loss, args = cfg["seed_everything"], cfg["loss"], cfg.get("loss_args", {})
+        key = (loss, args, cfg["data"]["tasks"])
+        metrics: dict[str, float] = {"val/loss": 1.0 + _score("loss", seed, *key)}
+        if loss in {"imitation", "inv_dyn", "simple_inv_dyn", "hindsight_obs", "hindsight_traj"}:
+            metrics["val/action_acc"] = 0.5 + 0.4 * _score("act", seed, *key)
+        run = {"status": "finished", "loss_name": loss, "loss_args": args, "seed": seed,
+               "best_checkpoint": str(run_dir / "best.ckpt"), "pretrain_metrics": metrics,
+               "frames": cfg["budget"]["max_frames"], "wall_time_s": 1.5,
+               "probe": _probe(cfg["probe"]["tasks"], seed, *key)}
+        (run_dir / "run.json").write_text(json.dumps(run, indent=2))
+        return 0
+    if command == "probe":
+        seed = int(opts.get("seed", 0))
+        tasks = json.loads(opts["tasks"])
+        _record(f"end_to_end-s{seed}")
+        if f"end_to_end-s{seed}" in fail:
+            return 3
+        Path(opts["out"]).write_text(json.dumps(_probe(tasks, seed, "e2e")))
+        return 0
+    if command == "baselines":
+        _record("baselines")
+        tasks = json.loads(opts["tasks"])
+        data = {b: {t: {"acc3": 0.05 + 0.1 * _score(b, t), "acc1": 0.3} for t in tasks} for b in ("move_ahead", "modal|A", "modal|T")}
+        Path(opts["out"]).write_text(json.dumps(data))
+        return 0
+    if command == "make-data":
+        out = Path(opts["out"])
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "dataset.json").write_text(json.dumps({"fake": True, "tasks": opts.get("tasks", "")}))
+        _record("make-data")
+        return 0
+    print(f"fake embodied-aux: unknown command {command!r}", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
