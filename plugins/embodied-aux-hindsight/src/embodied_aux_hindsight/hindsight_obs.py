@@ -1,0 +1,67 @@
+"""``hindsight_obs``: imitation conditioned on a hindsight goal made from a future observation."""
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.models import AgentOutput
+from embodied_aux_hindsight.sampling import GOAL_DIM, sample_future_steps
+
+
+class HindsightObsLoss(AuxLoss):
+    """HindsightFutureObs: goal = net([O_t, O_t']) for a sampled future t'; a linear readout of B_t predicts a_t.
+
+    Implements the HindsightFutureObs objective of Li & Weihs (2023), "Understanding
+    Representations Pretrained with Auxiliary Losses for Embodied Agent Planning" (after hindsight
+    experience replay, Andrychowicz et al. 2017). Before the GRU, at every step t a future step t'
+    is drawn uniformly from (t, min(t + max_distance, end)] (t' = t at the last step); an MLP of
+    [O_t, O_t'] gives the 8-d goal, which the agent fuses into O_t. A linear readout of the belief
+    B_t predicts a_t (cross-entropy over every real step). Logs ``action_acc`` (Table 1).
+
+    Args:
+        max_distance: the cap on t' - t (20 in the study).
+        hidden: hidden width of the goal network (128).
+
+    >>> from embodied_aux.losses.testing import make_agent, make_batch, build_loss, run_loss
+    >>> loss = HindsightObsLoss()
+    >>> agent = make_agent(loss.goal_dim)
+    >>> result, out = run_loss(build_loss(loss, agent), agent, make_batch((5, 1)))
+    >>> sorted(result), tuple(out.goal.shape)
+    (['action_acc', 'loss'], (2, 5, 8))
+    """
+
+    goal_dim = GOAL_DIM
+    action_metric = "action_acc"
+
+    def __init__(self, *, max_distance: int = 20, hidden: int = 128) -> None:
+        super().__init__()
+        if max_distance < 1:
+            raise ValueError(f"max_distance must be >= 1, got {max_distance!r}")
+        if hidden < 1:
+            raise ValueError(f"hidden must be >= 1, got {hidden!r}")
+        self.max_distance = max_distance
+        self.hidden = hidden
+
+    def build(self, dims: AgentDims) -> None:
+        super().build(dims)
+        self.goal_net = nn.Sequential(nn.Linear(2 * dims.obs_dim, self.hidden), nn.ReLU(), nn.Linear(self.hidden, self.goal_dim))
+        self.readout = nn.Linear(dims.belief_dim, dims.num_actions)
+
+    def goal(self, obs: Tensor, mask: Tensor, batch: TrajectoryBatch, generator: torch.Generator) -> tuple[Tensor, dict[str, Any]]:
+        flat = obs.flatten(2)
+        future = sample_future_steps(mask, self.max_distance, generator)
+        rows = torch.arange(flat.shape[0], device=flat.device)[:, None]
+        goal = self.goal_net(torch.cat([flat, flat[rows, future]], dim=-1))
+        return goal * mask[..., None].to(goal.dtype), {"future": future}
+
+    def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
+        logits = self.readout(out.beliefs)
+        target = batch.actions.clamp(min=0)
+        ce = F.cross_entropy(logits.flatten(0, 1), target.flatten(), reduction="none").view_as(target)
+        correct = (logits.argmax(-1) == target).float()
+        return {"loss": masked_mean(ce, out.mask), "action_acc": masked_mean(correct, out.mask).detach()}

@@ -1,0 +1,84 @@
+"""``hindsight_traj``: multi-step imitation conditioned on a hindsight goal encoding a future window."""
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.models import AgentOutput, StateEncoder
+from embodied_aux_hindsight.sampling import GOAL_DIM, sample_window_lengths
+
+
+class HindsightTrajLoss(AuxLoss):
+    """HindsightFutureTraj: goal = GRU(O_t .. O_{t+n}) projected to 8-d; B_t predicts a_t .. a_{t+n-1}.
+
+    Implements the HindsightFutureTraj objective of Li & Weihs (2023), "Understanding
+    Representations Pretrained with Auxiliary Losses for Embodied Agent Planning". Before the GRU,
+    at every step t a window length n is drawn uniformly from [1, max_length] and cut at the
+    episode's end; an auxiliary 1-layer GRU of the state encoder's shape reads O_t .. O_{t+n} and
+    its final state is projected linearly to the 8-d goal fused into O_t. One linear softmax head
+    per offset o < max_length reads B_t and predicts a_{t+o}; offsets o >= n are masked out. At an
+    episode's last step (n = 0) the window is O_t alone and only a_t (``done``) is predicted, so
+    every real step trains a_t. The loss averages cross-entropy over all unmasked (t, o).
+    Logs ``action_acc`` (accuracy of a_t, the study's Table 1) and ``window_acc`` (all offsets).
+
+    Args:
+        max_length: the cap on the window length n (20 in the study).
+
+    >>> from embodied_aux.losses.testing import make_agent, make_batch, build_loss, run_loss
+    >>> loss = HindsightTrajLoss(max_length=4)
+    >>> agent = make_agent(loss.goal_dim)
+    >>> result, out = run_loss(build_loss(loss, agent), agent, make_batch((5, 1)))
+    >>> sorted(result), tuple(out.goal.shape)
+    (['action_acc', 'loss', 'window_acc'], (2, 5, 8))
+    """
+
+    goal_dim = GOAL_DIM
+    action_metric = "action_acc"
+
+    def __init__(self, *, max_length: int = 20) -> None:
+        super().__init__()
+        if max_length < 1:
+            raise ValueError(f"max_length must be >= 1, got {max_length!r}")
+        self.max_length = max_length
+
+    def build(self, dims: AgentDims) -> None:
+        super().build(dims)
+        self.window_encoder = StateEncoder(dims.obs_dim, dims.belief_dim)
+        self.goal_proj = nn.Linear(dims.belief_dim, self.goal_dim)
+        self.readout = nn.Linear(dims.belief_dim, self.max_length * dims.num_actions)
+
+    def goal(self, obs: Tensor, mask: Tensor, batch: TrajectoryBatch, generator: torch.Generator) -> tuple[Tensor, dict[str, Any]]:
+        flat = obs.flatten(2)
+        b, t, d = flat.shape
+        n = sample_window_lengths(mask, self.max_length, generator)  # [B, T]
+        real = mask.flatten().nonzero().squeeze(1)
+        rb, rt = real // t, real % t
+        span = int(n.max()) + 1 if real.numel() else 1
+        idx = rt[:, None] + torch.arange(span, device=flat.device)[None, :]
+        idx = torch.minimum(idx, (rt + n.flatten()[real])[:, None])  # repeat the window's last frame; never read
+        windows = flat[rb[:, None], idx]  # [N, span, 1568]
+        final = self.window_encoder.final(windows, n.flatten()[real] + 1)
+        goal = flat.new_zeros(b * t, self.goal_dim).index_copy(0, real, self.goal_proj(final)).view(b, t, self.goal_dim)
+        return goal, {"window": n}
+
+    def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
+        b, t = out.mask.shape
+        logits = self.readout(out.beliefs).view(b, t, self.max_length, -1)
+        n = out.goal_info["window"]
+        offsets = torch.arange(self.max_length, device=logits.device)
+        steps = torch.arange(t, device=logits.device)[None, :, None] + offsets[None, None, :]
+        valid = out.mask[..., None] & (offsets[None, None, :] < n.clamp(min=1)[..., None])
+        padded = F.pad(batch.actions.clamp(min=0), (0, self.max_length))
+        target = padded[torch.arange(b, device=logits.device)[:, None, None], steps]  # a_{t+o}
+        ce = F.cross_entropy(logits.flatten(0, 2), target.flatten(), reduction="none").view(b, t, self.max_length)
+        correct = (logits.argmax(-1) == target).float()
+        return {
+            "loss": masked_mean(ce, valid),
+            "action_acc": masked_mean(correct[..., 0], out.mask).detach(),
+            "window_acc": masked_mean(correct, valid).detach(),
+        }
