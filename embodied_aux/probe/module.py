@@ -1,0 +1,199 @@
+"""`ProbeModule`: Lightning wrapper that trains a `ProbeNet` on one downstream task.
+
+Plain-data hyperparameters only (task, source checkpoint path, sizes, optimiser settings), so a
+probe checkpoint loads with ``weights_only=True`` and a probe run resumes with the probe
+Trainer's ``ckpt_path``. Logged metrics are ``{stage}/{task}/loss|acc3|acc1`` where stage is
+``train``, ``val`` or ``test``; ``val`` and ``test`` are the splits evaluated (held-out houses).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+import torch.nn.functional as F
+from lightning.pytorch.callbacks import BaseFinetuning
+from torch import Tensor, nn
+from torchmetrics import MeanMetric
+from torchmetrics.classification import MulticlassAccuracy
+
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.data.schema import NUM_ACTIONS
+from embodied_aux.errors import UserError
+from embodied_aux.probe.net import ProbeNet
+from embodied_aux.probe.tasks import score_mask
+from embodied_aux.probe.vocab import IGNORE, step_targets
+
+STAGES = ("train", "val", "test")
+
+__all__ = ["FreezePretrained", "ProbeModule", "batch_targets"]
+
+
+def batch_targets(batch: TrajectoryBatch, net: ProbeNet) -> Tensor:
+    """long [B, T]: the k-step target unit of every scored step, :data:`IGNORE` elsewhere."""
+    out = torch.full(batch.actions.shape, IGNORE, dtype=torch.long)
+    actions = batch.actions.cpu().numpy()
+    for i, n in enumerate(batch.lengths.tolist()):
+        out[i, :n] = torch.from_numpy(step_targets(actions[i, :n], net.vocab, subdone="ignore"))
+    tasks = batch.tasks or [net.task] * batch.batch_size
+    scored = score_mask(tasks, batch.mask.cpu(), None if batch.return_start is None else batch.return_start.cpu(), batch.keys)
+    out[~scored] = IGNORE
+    return out.to(batch.actions.device)
+
+
+class FreezePretrained(BaseFinetuning):
+    """Freeze the probe's pretrained compressor and GRU before training, never unfreeze them.
+
+    A `BaseFinetuning` so the freezing is part of the probe Trainer's callbacks and its optimizer
+    bookkeeping is checkpointed and restored with the probe run. End-to-end probes skip it.
+    """
+
+    def freeze_before_training(self, pl_module: pl.LightningModule) -> None:
+        net: ProbeNet = pl_module.net  # type: ignore[assignment]
+        if not pl_module.hparams.get("end_to_end", False):
+            self.freeze(net.frozen_modules(), train_bn=False)
+            net.freeze()
+
+    def finetune_function(self, pl_module: pl.LightningModule, epoch: int, optimizer: torch.optim.Optimizer) -> None:
+        """Nothing to unfreeze: the pretrained modules stay frozen for the whole probe."""
+
+
+class ProbeModule(pl.LightningModule):
+    """Train the k-step readout (+ goal encoder and fusion) on one task.
+
+    Args:
+        task: ``objectnav`` or ``leave_and_return``.
+        ckpt_path: pretraining checkpoint whose compressor and GRU are frozen and probed. With
+            ``end_to_end`` it only supplies the backbone settings and sizes (weights unused).
+        end_to_end: train every module from random weights (the upper bound).
+        num_object_types: size of the ObjectNav goal embedding table (``len(object_types)``).
+        k: plan horizon.
+        lr: AdamW learning rate of the new modules.
+        weight_decay: AdamW weight decay.
+        backbone: frozen backbone name when there is no checkpoint (``random_conv`` by default).
+        backbone_args: its arguments.
+        in_channels: feature channels when there is no checkpoint (default: the backbone's).
+        hidden_size: GRU size when there is no checkpoint (512).
+        seed: seeds the initialisation of the new modules.
+    """
+
+    def __init__(
+        self,
+        task: str = "objectnav",
+        ckpt_path: str | None = None,
+        end_to_end: bool = False,
+        num_object_types: int = 1,
+        k: int = 3,
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        backbone: str | None = None,
+        backbone_args: dict[str, Any] | None = None,
+        in_channels: int | None = None,
+        hidden_size: int | None = None,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        from embodied_aux.backbones import build_backbone
+
+        if task not in ("objectnav", "leave_and_return"):
+            raise UserError(f"probe task must be 'objectnav' or 'leave_and_return', got {task!r}")
+        pretrained = None
+        if ckpt_path is not None:
+            from embodied_aux.pretrain import load_pretrained_agent
+
+            pretrained = load_pretrained_agent(ckpt_path)
+            hp = pretrained.hparams
+            backbone, backbone_args = hp.get("backbone", "random_conv"), dict(hp.get("backbone_args") or {})
+            in_channels, hidden_size = int(hp["in_channels"]), int(hp.get("hidden_size", 512))
+            self.backbone = pretrained.backbone
+        elif not end_to_end:
+            raise UserError("a frozen probe needs a pretraining checkpoint (--ckpt_path); use --end_to_end to train from scratch")
+        else:
+            backbone = backbone or "random_conv"
+            backbone_args = dict(backbone_args or {})
+            self.backbone = build_backbone(backbone, **backbone_args)
+            in_channels = int(in_channels or self.backbone.out_channels or 0)
+            if not in_channels:
+                raise UserError(f"backbone {backbone!r}: cannot tell its feature channels; set --in_channels")
+            hidden_size = int(hidden_size or 512)
+        self.save_hyperparameters()
+        self.hparams.update(backbone=backbone, backbone_args=backbone_args, in_channels=in_channels, hidden_size=hidden_size)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.net = ProbeNet(task, in_channels, hidden_size, num_object_types, k)  # type: ignore[arg-type]
+        if pretrained is not None and not end_to_end:
+            self.net.load_pretrained(pretrained.agent, freeze=True)
+        # keys "m_<stage>": a ModuleDict key may not shadow nn.Module attributes such as ``train``
+        self.metrics = nn.ModuleDict({
+            f"m_{s}": nn.ModuleDict({
+                "loss": MeanMetric(),
+                "acc3": MulticlassAccuracy(num_classes=self.net.vocab.size, average="micro"),
+                "acc1": MulticlassAccuracy(num_classes=NUM_ACTIONS, average="micro"),
+            }) for s in STAGES
+        })
+        self.register_buffer("_first_action", torch.from_numpy(self.net.vocab.first_action), persistent=False)
+
+    @property
+    def task(self) -> str:
+        return str(self.hparams.task)
+
+    def features(self, batch: TrajectoryBatch) -> Tensor:
+        """Backbone features V [B, T, C, 7, 7] (the frozen backbone runs on real frames only)."""
+        if batch.features is not None:
+            return batch.features.float()
+        if batch.frames is None:
+            raise UserError("batch holds neither frames nor features")
+        with torch.no_grad():
+            real = self.backbone(batch.frames[batch.mask])
+        out = real.new_zeros((*batch.mask.shape, *real.shape[1:]))
+        out[batch.mask] = real
+        return out
+
+    def forward(self, batch: TrajectoryBatch) -> Tensor:
+        logits, _ = self.net(self.features(batch), batch.lengths, batch.mask, batch.goal_object, batch.return_start)
+        return logits
+
+    def _step(self, batch: TrajectoryBatch, stage: str) -> Tensor:
+        targets = batch_targets(batch, self.net)
+        valid = targets != IGNORE
+        logits = self(batch)[valid]
+        tgt = targets[valid]
+        n = int(tgt.numel())
+        loss = F.cross_entropy(logits, tgt) if n else logits.sum() * 0.0
+        if n:
+            m = self.metrics[f"m_{stage}"]
+            pred = logits.argmax(-1)
+            m["loss"].update(loss.detach(), weight=n)
+            m["acc3"].update(pred, tgt)
+            m["acc1"].update(self._first_action[pred], self._first_action[tgt])
+            on_step = stage == "train"
+            for name in ("loss", "acc3", "acc1"):
+                self.log(f"{stage}/{self.task}/{name}", m[name], on_step=False, on_epoch=True, batch_size=n,
+                         prog_bar=name == "acc3" and stage != "train", metric_attribute=f"metrics.m_{stage}.{name}")
+            if on_step:
+                self.log(f"train/{self.task}/loss_step", loss.detach(), on_step=True, on_epoch=False, batch_size=n)
+                self.log("train/frames", float(batch.num_frames), on_step=True, on_epoch=False, reduce_fx="sum", batch_size=1)
+        return loss
+
+    def training_step(self, batch: TrajectoryBatch, batch_idx: int) -> Tensor:
+        return self._step(batch, "train")
+
+    def validation_step(self, batch: TrajectoryBatch, batch_idx: int) -> None:
+        self._step(batch, "val")
+
+    def test_step(self, batch: TrajectoryBatch, batch_idx: int) -> None:
+        self._step(batch, "test")
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        params = [p for p in self.parameters() if p.requires_grad]
+        return torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+
+    def train(self, mode: bool = True) -> "ProbeModule":
+        super().train(mode)
+        self.backbone.eval()
+        return self
+
+    def frozen_state(self) -> dict[str, Tensor]:
+        """Copies of the frozen modules' weights (to check they are unchanged after probing)."""
+        return {f"{i}.{k}": v.detach().cpu().clone() for i, m in enumerate(self.net.frozen_modules()) for k, v in m.state_dict().items()}

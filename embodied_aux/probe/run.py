@@ -1,0 +1,180 @@
+"""`run_probe`: one probe (task, seed) from a checkpoint to metrics, resumable from its own checkpoint.
+
+A probe run lives in its own folder ``out_dir``:
+
+- ``probe-config.json``: the settings (a rerun with different settings is refused, not mixed);
+- ``checkpoints/last.ckpt``: the probe Trainer's checkpoint, saved every ``save_every_n_steps``
+  and at the end; a rerun resumes from it (Lightning ``ckpt_path``: weights, optimizer, step,
+  frame count, data epoch);
+- ``result.json``: the final metrics; a rerun of a finished probe just returns it.
+
+Training stops on a frame budget (`FrameBudget`), counted in real frames like the study's ~50M.
+Evaluation runs once at the end on the ``val`` split and on ``eval_split`` (``test``): held-out
+houses. The reported ``acc3``/``acc1`` are those of ``eval_split``.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import lightning.pytorch as pl
+import torch
+from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+
+from embodied_aux.callbacks import FrameBudget
+from embodied_aux.data.shards import read_dataset_info
+from embodied_aux.errors import UserError
+from embodied_aux.probe.module import FreezePretrained, ProbeModule
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MAX_FRAMES = 150_000
+DEFAULT_LR = 1e-3
+DEFAULT_MAX_FRAMES_PER_BATCH = 2048
+
+__all__ = ["DEFAULT_LR", "DEFAULT_MAX_FRAMES", "DEFAULT_MAX_FRAMES_PER_BATCH", "default_out_dir", "run_probe"]
+
+
+def default_out_dir(ckpt_path: str | None, task: str, seed: int, end_to_end: bool) -> Path:
+    """``CKPT_DIR/probe/TASK-seedS`` beside the checkpoint (``probe-end_to_end/...`` for end-to-end)."""
+    name = "probe-end_to_end" if end_to_end else "probe"
+    base = Path(ckpt_path).parent if ckpt_path else Path("runs")
+    return base / name / f"{task}-seed{seed}"
+
+
+def _metrics(results: Sequence[dict[str, float]], stage: str, task: str) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for res in results:
+        for name in ("acc3", "acc1", "loss"):
+            key = f"{stage}/{task}/{name}"
+            if key in res:
+                out[name] = float(res[key])
+    return out
+
+
+def run_probe(
+    ckpt_path: str | os.PathLike[str] | None,
+    data_root: str | os.PathLike[str],
+    task: str,
+    seed: int = 0,
+    max_frames: int = DEFAULT_MAX_FRAMES,
+    lr: float = DEFAULT_LR,
+    *,
+    max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH,
+    end_to_end: bool = False,
+    out_dir: str | os.PathLike[str] | None = None,
+    eval_split: str = "test",
+    val_split: str | None = "val",
+    k: int = 3,
+    weight_decay: float = 0.0,
+    num_workers: int = 0,
+    backbone: str | None = None,
+    backbone_args: dict[str, Any] | None = None,
+    hidden_size: int | None = None,
+    accelerator: str = "auto",
+    devices: int | list[int] | str = 1,
+    save_every_n_steps: int = 100,
+    resume: bool = True,
+    callbacks: Sequence[Callback] = (),
+    logger: Any = False,
+) -> dict[str, Any]:
+    """Train the k-step probe on ``task`` and evaluate it on held-out houses.
+
+    Args:
+        ckpt_path: pretraining checkpoint (frozen compressor + GRU); with ``end_to_end`` optional
+            and used only for backbone settings and sizes.
+        data_root: dataset folder with ``task`` episodes in the train, val and test splits.
+        task: ``objectnav`` or ``leave_and_return``.
+        seed: initialisation and data-order seed.
+        max_frames: training budget in real frames.
+        lr: AdamW learning rate.
+        max_frames_per_batch: cap on real frames per batch of whole episodes.
+        end_to_end: train every module from random weights.
+        out_dir: the probe run's folder (default: `default_out_dir`).
+        eval_split: split whose metrics are reported as ``acc3``/``acc1`` (held-out houses).
+        val_split: also evaluated (None: skip).
+        backbone, backbone_args, hidden_size: architecture for ``end_to_end`` without a checkpoint.
+        accelerator, devices: the probe Trainer's (one device).
+        save_every_n_steps: probe checkpoint interval (resume granularity).
+        resume: continue from ``out_dir/checkpoints/last.ckpt`` / return a finished ``result.json``.
+        callbacks: extra callbacks for the probe Trainer (tests use one to interrupt it).
+        logger: a Lightning logger for the probe Trainer, or False.
+
+    Returns:
+        ``{"task", "seed", "acc3", "acc1", "loss", "metrics": {split: {...}}, "frames", "steps",
+        "wall_time_s", "frozen_unchanged", "out_dir", ...}``.
+    """
+    from embodied_aux.data.datamodule import TrajectoryDataModule
+
+    if max_frames < 1:
+        raise UserError(f"--max_frames must be >= 1, got {max_frames}")
+    if ckpt_path is None and not end_to_end:
+        raise UserError("a frozen probe needs --ckpt_path (or --end_to_end)")
+    ckpt = None if ckpt_path is None else str(ckpt_path)
+    info = read_dataset_info(data_root)
+    n_types = max(1, len(info.get("object_types", [])))
+    out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, seed, end_to_end)
+    config = {
+        "ckpt_path": None if ckpt is None else str(Path(ckpt).resolve()), "data_root": str(Path(data_root).resolve()),
+        "task": task, "seed": seed, "max_frames": max_frames, "lr": lr, "max_frames_per_batch": max_frames_per_batch,
+        "end_to_end": end_to_end, "eval_split": eval_split, "val_split": val_split, "k": k, "weight_decay": weight_decay,
+        "backbone": backbone, "backbone_args": backbone_args, "hidden_size": hidden_size,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    config_path, result_path, last = out / "probe-config.json", out / "result.json", out / "checkpoints" / "last.ckpt"
+    if config_path.is_file() and resume:
+        previous = json.loads(config_path.read_text())
+        if previous != config:
+            changed = sorted(key for key in config if previous.get(key) != config[key])
+            raise UserError(f"{out}: holds a probe run with different settings ({', '.join(changed)}); choose another --out")
+        if result_path.is_file():
+            return json.loads(result_path.read_text())
+    elif not resume and (result_path.exists() or last.exists()):
+        raise UserError(f"{out}: holds a previous probe run; choose another --out or resume")
+    config_path.write_text(json.dumps(config, indent=1, sort_keys=True))
+
+    start = time.perf_counter()
+    module = ProbeModule(task=task, ckpt_path=ckpt, end_to_end=end_to_end, num_object_types=n_types, k=k, lr=lr,
+                         weight_decay=weight_decay, backbone=backbone, backbone_args=backbone_args, hidden_size=hidden_size, seed=seed)
+    frozen_before = module.frozen_state()
+    budget = FrameBudget(max_frames)
+    checkpoint = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
+                                 every_n_train_steps=save_every_n_steps, auto_insert_metric_name=False)
+    trainer = pl.Trainer(
+        accelerator=accelerator, devices=devices, max_epochs=-1, max_steps=-1, logger=logger,
+        callbacks=[budget, FreezePretrained(), checkpoint, *callbacks], default_root_dir=str(out),
+        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0,
+        log_every_n_steps=10,
+    )
+    train_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
+                                    max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
+    resume_from = str(last) if resume and last.is_file() else None
+    trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
+    fit_steps = int(trainer.global_step)
+
+    metrics: dict[str, dict[str, float]] = {}
+    if val_split is not None:
+        val_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=val_split, test_split=eval_split,
+                                      max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
+        metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
+    test_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
+                                   max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
+    metrics[eval_split] = _metrics(trainer.test(module, datamodule=test_dm, verbose=False), "test", task)
+
+    frozen_after = module.frozen_state()
+    unchanged = all(torch.equal(frozen_before[key], frozen_after[key].cpu()) for key in frozen_before)
+    if not end_to_end and not unchanged:
+        raise RuntimeError("probe changed the frozen pretrained weights (bug): compressor/GRU differ after probing")
+    result: dict[str, Any] = {
+        "task": task, "seed": seed, "k": k, "end_to_end": end_to_end, "ckpt_path": config["ckpt_path"],
+        "eval_split": eval_split, **metrics[eval_split], "metrics": metrics,
+        "frames": int(budget.frames_seen), "steps": fit_steps, "resumed_from": resume_from,
+        "wall_time_s": round(time.perf_counter() - start, 3), "frozen_unchanged": bool(unchanged) if not end_to_end else None,
+        "lr": lr, "max_frames": max_frames, "max_frames_per_batch": max_frames_per_batch, "out_dir": str(out),
+    }
+    result_path.write_text(json.dumps(result, indent=1, sort_keys=True))
+    return result
