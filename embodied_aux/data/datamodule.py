@@ -32,13 +32,13 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 import lightning.pytorch as pl
 import numpy as np
 import torch
-import webdataset as wds
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
+from webdataset.tariterators import group_by_keys, tar_file_expander
 
 from embodied_aux.data import schema
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.index import EpisodeRef, distribute, index_shards, pack, plan_batches, read_raw_samples, shards_with
-from embodied_aux.data.shards import decode_sample, iter_shard, list_shards, read_dataset_info
+from embodied_aux.data.shards import decode_sample, list_shards, read_dataset_info
 from embodied_aux.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -58,6 +58,13 @@ def _raw_task(sample: dict[str, Any]) -> str | None:
         return str(json.loads(sample[schema.META_KEY])["task"])
     except Exception:
         return None  # let decode_sample report the broken sample with shard and key
+
+
+def _open_shards(urls: Iterable[dict[str, str]]) -> Iterator[dict[str, Any]]:
+    """WebDataset's url_opener, but each file is closed when its shard is done or the stream is dropped."""
+    for item in urls:
+        with open(item["url"], "rb") as stream:
+            yield {"url": item["url"], "stream": stream}
 
 
 def bucket_batches(episodes: Iterable[dict[str, Any]], max_frames: int, buffer_size: int,
@@ -139,7 +146,7 @@ class TrainStream(IterableDataset):
         self._local_iters += 1
         slot, slots = self._slot()
         rng = np.random.default_rng([self.seed, epoch, slot, slots, 1])
-        samples = wds.tarfile_to_samples()(self.shard_urls(epoch))
+        samples = group_by_keys(tar_file_expander(_open_shards(self.shard_urls(epoch))))
         samples = (s for s in samples if _raw_task(s) in self.tasks | {None})
         episodes = (e for e in map(decode_sample, samples) if e["meta"].get("task") in self.tasks)
         for batch in bucket_batches(episodes, self.max_frames, self.buffer_size, rng):
@@ -370,7 +377,7 @@ class TrajectoryDataModule(pl.LightningDataModule):
         """Decoded episodes of ``split`` (all tasks when None), in the split's deterministic order."""
         chosen = None if tasks is None else set(self._check_tasks(_as_tasks(tasks)))
         for shard in self.shards(split):
-            for ep in iter_shard(shard):
+            for ep in map(decode_sample, read_raw_samples(shard)):
                 if chosen is None or ep["meta"].get("task") in chosen:
                     yield ep
 

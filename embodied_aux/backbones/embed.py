@@ -1,0 +1,205 @@
+"""``embodied-aux embed DATASET --backbone NAME --out DIR``: pay for a frozen backbone once.
+
+Runs the backbone over every frame of a frame dataset and writes a feature dataset with the same
+splits, shard names and sample keys, ``features.npy`` float16 [T, C, 7, 7] in place of the frames,
+and a ``dataset.json`` saying ``storage: features``, ``feature_shape`` and ``backbone``
+(``{name, args}``). Each shard is written atomically, so an interrupted run resumes where it
+stopped: complete shards are skipped. ``dataset.json`` is written last, so a half-made feature
+dataset is never mistaken for a finished one.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+import torch
+
+from embodied_aux.backbones import FrozenBackbone, resolve_backbone
+from embodied_aux.data import schema
+from embodied_aux.data.index import read_raw_samples
+from embodied_aux.data.shards import decode_sample, encode_episode, is_complete_shard, list_shards, read_dataset_info, write_shard
+from embodied_aux.errors import DataError, UserError
+
+STATE_FILE = ".embed-state.json"
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="embodied-aux embed",
+        description="Run a frozen backbone over a frame dataset once and write a float16 feature dataset.",
+        epilog="Backbone arguments: --backbone_args '{\"channels\": 64}' or --backbone_args.channels=64 (repeatable).",
+    )
+    parser.add_argument("dataset", help="frame dataset folder (holds dataset.json)")
+    parser.add_argument("--backbone", default="random_conv", help="random_conv (default) or clip_rn50")
+    parser.add_argument("--out", required=True, help="folder for the feature dataset (created; resumed if partial)")
+    parser.add_argument("--backbone_args", "--backbone-args", default=None, help="JSON object of backbone arguments")
+    parser.add_argument("--batch-size", "--batch_size", type=int, default=256, help="frames per backbone forward pass")
+    parser.add_argument("--device", default="auto", help="cpu, cuda, cuda:1, ... or auto (cuda when available)")
+    parser.add_argument("--splits", nargs="*", default=None, help="splits to embed (default: every split with shards)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ns, extra = parser.parse_known_args(list(argv))
+    args: dict[str, Any] = {}
+    if ns.backbone_args:
+        try:
+            args = json.loads(ns.backbone_args)
+        except json.JSONDecodeError as exc:
+            raise UserError(f"--backbone_args: not a JSON object ({exc})") from None
+        if not isinstance(args, dict):
+            raise UserError(f"--backbone_args: expected a JSON object, got {ns.backbone_args!r}")
+    rest = list(extra)
+    while rest:
+        item = rest.pop(0)
+        if not item.startswith(("--backbone_args.", "--backbone-args.")):
+            raise UserError(f"unrecognised argument {item!r} (see 'embodied-aux embed --help')")
+        name, sep, value = item.split(".", 1)[1].partition("=")
+        if not sep:
+            if not rest:
+                raise UserError(f"{item}: missing a value")
+            value = rest.pop(0)
+        args[name] = _parse_value(value)
+    ns.backbone_args = args
+    if ns.batch_size < 1:
+        raise UserError(f"--batch-size must be >= 1, got {ns.batch_size}")
+    return ns
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise UserError(f"--device={name}: not a device (cpu, cuda, cuda:N, auto)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise UserError(f"--device={name}: CUDA is not available here")
+    return dev
+
+
+def embed_frames(backbone: FrozenBackbone, frames: np.ndarray, batch_size: int) -> np.ndarray:
+    """uint8 frames [T, H, W, 3] -> float16 features [T, C, 7, 7], ``batch_size`` frames at a time."""
+    out = []
+    for start in range(0, len(frames), batch_size):
+        chunk = torch.from_numpy(np.ascontiguousarray(frames[start:start + batch_size]))
+        out.append(backbone(chunk).to("cpu", torch.float16).numpy())
+    return np.concatenate(out, axis=0)
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_conv", backbone_args: dict[str, Any] | None = None,
+                  batch_size: int = 256, device: str = "auto", splits: Sequence[str] | None = None,
+                  progress: bool = True) -> dict[str, Any]:
+    """Write the feature dataset of ``dataset`` to ``out``; returns a summary (shards written/skipped, frames/s)."""
+    src, dst = Path(dataset), Path(out)
+    if not src.is_dir():
+        raise UserError(f"{src}: no such dataset folder")
+    info = read_dataset_info(src)
+    if info.get("storage", "frames") != "frames":
+        raise UserError(f"{src}: already a feature dataset (storage={info.get('storage')!r}); embed needs frames")
+    spec = resolve_backbone(info, backbone, backbone_args, option="--backbone")
+    if dst.resolve() == src.resolve():
+        raise UserError("--out must differ from the input dataset")
+    wanted = {"name": spec.name, "args": spec.args, "source": str(src.resolve())}
+    if dst.exists():
+        state_path, info_path = dst / STATE_FILE, dst / schema.DATASET_JSON
+        if state_path.is_file():
+            previous = json.loads(state_path.read_text())
+        elif info_path.is_file():
+            done = json.loads(info_path.read_text())
+            previous = {"name": done.get("backbone", {}).get("name"), "args": done.get("backbone", {}).get("args"),
+                        "source": done.get("source", {}).get("root")}
+        elif any(dst.iterdir()):
+            raise UserError(f"--out={dst}: exists, is not empty and is not a feature dataset being made; choose another folder")
+        else:
+            previous = wanted
+        if previous != wanted:
+            raise UserError(f"--out={dst}: holds features of {previous.get('name')} {previous.get('args')} from "
+                            f"{previous.get('source')}; choose another folder to embed with {spec.name} {spec.args}")
+    dst.mkdir(parents=True, exist_ok=True)
+    _write_json(dst / STATE_FILE, wanted)
+
+    model = spec.build().to(_device(device))
+    all_splits = [s for s in schema.SPLITS if list_shards(src, s)] if splits is None else list(splits)
+    if not all_splits:
+        raise UserError(f"{src}: no shards found")
+    jobs = []
+    for split in all_splits:
+        shards = list_shards(src, split)
+        if not shards:
+            raise UserError(f"{src}: no shards for split {split!r}")
+        jobs += shards
+    from tqdm import tqdm
+
+    written = skipped = frames = 0
+    seconds = 0.0
+    feature_shape: list[int] | None = None
+    bar = tqdm(jobs, unit="shard", desc=f"embed {spec.name}", disable=not progress or None, file=sys.stderr)
+    for shard in bar:
+        target = dst / shard.name
+        if target.is_file() and is_complete_shard(target):
+            skipped += 1
+            continue
+        t0 = time.perf_counter()
+        count = [0]
+
+        def samples(shard: Path = shard) -> Iterator[dict[str, Any]]:
+            nonlocal feature_shape
+            prefix = f"{shard}/"
+            for ep in map(decode_sample, read_raw_samples(shard)):
+                feats = embed_frames(model, ep["frames"], batch_size)
+                key = ep["key"][len(prefix):] if ep["key"].startswith(prefix) else ep["key"]
+                if not np.isfinite(feats).all():
+                    raise DataError(f"{shard} sample {key!r}: backbone {spec.name} gave non-finite features in float16")
+                feature_shape = list(feats.shape[1:])
+                count[0] += len(feats)
+                yield encode_episode(key, ep["actions"], ep["meta"], features=feats)
+
+        write_shard(target, samples())
+        written += 1
+        frames += count[0]
+        seconds += time.perf_counter() - t0
+        if seconds > 0:
+            bar.set_postfix(frames_per_s=f"{frames / seconds:.0f}")
+    if feature_shape is None:
+        feature_shape = [int(spec.out_channels or 0), schema.FEATURE_GRID, schema.FEATURE_GRID]
+    new_info = {k: v for k, v in info.items() if k != "frame_shape"}
+    new_info.update({
+        "storage": "features",
+        "feature_shape": feature_shape,
+        "backbone": {"name": spec.name, "args": spec.args},
+        "source": {"root": str(src.resolve()), "storage": "frames", "frame_shape": info.get("frame_shape")},
+        "shards": {s: [p.name for p in list_shards(dst, s)] for s in all_splits},
+        "counts": {s: info.get("counts", {}).get(s, {}) for s in all_splits},
+    })
+    _write_json(dst / schema.DATASET_JSON, new_info)
+    (dst / STATE_FILE).unlink(missing_ok=True)
+    return {"written": written, "skipped": skipped, "frames": frames, "frames_per_s": frames / seconds if seconds else None,
+            "feature_shape": feature_shape, "out": str(dst)}
+
+
+def main(argv: Sequence[str]) -> int:
+    """``embodied-aux embed``: returns the exit code; mistakes raise `UserError` (one line)."""
+    ns = parse_args(argv)
+    summary = embed_dataset(ns.dataset, ns.out, ns.backbone, ns.backbone_args, ns.batch_size, ns.device, ns.splits,
+                            progress=not ns.no_progress)
+    rate = f", {summary['frames_per_s']:.0f} frames/s" if summary["frames_per_s"] else ""
+    print(f"embed: {summary['written']} shard(s) written, {summary['skipped']} already complete{rate}; "
+          f"features {summary['feature_shape']} float16 in {summary['out']}")
+    return 0

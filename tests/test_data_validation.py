@@ -1,0 +1,95 @@
+"""Every malformed sample is a `DataError` naming its shard and sample key (never a crash deeper in)."""
+from __future__ import annotations
+
+import io
+import json
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _synthetic import write_dataset  # noqa: E402
+
+from embodied_aux.data import schema  # noqa: E402
+from embodied_aux.data.datamodule import TrajectoryDataModule  # noqa: E402
+from embodied_aux.data.shards import decode_sample, encode_episode, write_shard  # noqa: E402
+from embodied_aux.errors import DataError  # noqa: E402
+
+SHARD = "/data/train-000003.tar"
+KEY = "ep_000042"
+
+
+def npy(array: np.ndarray, allow_pickle: bool = False) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, array, allow_pickle=allow_pickle)
+    return buf.getvalue()
+
+
+def good(features: bool = False) -> dict[str, Any]:
+    actions = np.array([0, 1, 7], dtype=np.int8)
+    meta = {"task": "explore", "house": "h", "split": "train", "goal_object": None, "return_start": None, "poses": [], "rooms": []}
+    if features:
+        s = encode_episode(KEY, actions, meta, features=np.zeros((3, 4, 7, 7), np.float16))
+    else:
+        s = encode_episode(KEY, actions, meta, frames=np.zeros((3, 8, 8, 3), np.uint8), compress_frames=False)
+    s["__url__"] = SHARD
+    return s
+
+
+def set_(key: str, value: Any, features: bool = False) -> dict[str, Any]:
+    s = good(features)
+    s[key] = value
+    return s
+
+
+BAD: dict[str, Callable[[], dict[str, Any]]] = {
+    "actions wrong dtype": lambda: set_(schema.ACTIONS_KEY, npy(np.array([0, 1, 7], np.int64))),
+    "actions wrong shape": lambda: set_(schema.ACTIONS_KEY, npy(np.zeros((3, 1), np.int8))),
+    "action out of range": lambda: set_(schema.ACTIONS_KEY, npy(np.array([0, 8, 7], np.int8))),
+    "negative action": lambda: set_(schema.ACTIONS_KEY, npy(np.array([0, -1, 7], np.int8))),
+    "frames wrong dtype": lambda: set_(schema.FRAMES_KEY, npy(np.zeros((3, 8, 8, 3), np.float32))),
+    "frames wrong shape": lambda: set_(schema.FRAMES_KEY, npy(np.zeros((3, 8, 8), np.uint8))),
+    "frames/actions length mismatch": lambda: set_(schema.FRAMES_KEY, npy(np.zeros((4, 8, 8, 3), np.uint8))),
+    "features wrong dtype": lambda: set_(schema.FEATURES_KEY, npy(np.zeros((3, 4, 7, 7), np.float32)), features=True),
+    "features wrong grid": lambda: set_(schema.FEATURES_KEY, npy(np.zeros((3, 4, 6, 6), np.float16)), features=True),
+    "features/actions length mismatch": lambda: set_(schema.FEATURES_KEY, npy(np.zeros((2, 4, 7, 7), np.float16)), features=True),
+    "non-finite feature": lambda: set_(schema.FEATURES_KEY, npy(np.full((3, 4, 7, 7), np.nan, np.float16)), features=True),
+    "infinite feature": lambda: set_(schema.FEATURES_KEY, npy(np.full((3, 4, 7, 7), np.inf, np.float16)), features=True),
+    "unknown key": lambda: set_("evil.pyd", b"x"),
+    "pickle in npy refused": lambda: set_(schema.ACTIONS_KEY, npy(np.array([{"a": 1}], dtype=object), allow_pickle=True)),
+    "meta not json": lambda: set_(schema.META_KEY, b"{nope"),
+    "missing actions": lambda: {k: v for k, v in good().items() if k != schema.ACTIONS_KEY},
+    "frames and features both": lambda: set_(schema.FEATURES_KEY, npy(np.zeros((3, 4, 7, 7), np.float16))),
+    "corrupt compressed frames": lambda: {**{k: v for k, v in good().items() if k != schema.FRAMES_KEY}, schema.FRAMES_COMPRESSED_KEY: b"PK junk"},
+}
+
+
+def test_good_samples_decode() -> None:
+    assert decode_sample(good())["frames"].shape == (3, 8, 8, 3)
+    assert decode_sample(good(features=True))["features"].dtype == np.float16
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_sample_names_shard_and_key(case: str) -> None:
+    with pytest.raises(DataError) as err:
+        decode_sample(BAD[case]())
+    assert SHARD in str(err.value) and KEY in str(err.value), str(err.value)
+
+
+def test_bad_sample_inside_a_shard_surfaces_from_the_loaders(tmp_path: Path) -> None:
+    root = write_dataset(tmp_path / "d", shards={"train": 1, "val": 1}, episodes_per_shard=2)
+    bad = set_(schema.ACTIONS_KEY, npy(np.array([0, 9, 7], np.int8)))
+    bad.pop("__url__")
+    meta = json.loads(bad[schema.META_KEY])
+    assert meta["task"] == "explore"
+    for split in ("train", "val"):
+        write_shard(root / f"{split}-000001.tar", [bad])
+    dm = TrajectoryDataModule(str(root), tasks="explore", num_workers=0, batches_per_epoch=50)
+    dm.setup("fit")
+    for loader in (dm.train_dataloader(), dm.val_dataloader()):
+        with pytest.raises(DataError, match=rf"-000001\.tar sample '{KEY}'.*out-of-range"):
+            for _ in loader:
+                pass
