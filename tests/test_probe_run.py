@@ -97,3 +97,53 @@ def test_probe_trains_and_leaves_frozen_weights_identical(task: str, probe_data:
             if key.startswith(name):
                 assert torch.equal(probe_state[f"net.agent.{key}"], value), key
     assert json.loads((tmp_path / "p" / "result.json").read_text())["acc3"] == res["acc3"]
+
+
+class Interrupt(Exception):
+    pass
+
+
+class InterruptAt(pl.Callback):
+    """Fail the probe at the start of the step after ``step`` (the checkpoint of ``step`` is on disk)."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int) -> None:
+        if trainer.global_step == self.step:
+            raise Interrupt(f"interrupted at step {self.step}")
+
+
+class FirstStep(pl.Callback):
+    def __init__(self) -> None:
+        self.first: int | None = None
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self.first = int(trainer.global_step)
+
+
+def test_probe_resumes_from_its_own_checkpoint(probe_data: Path, pretrain_ckpt: Path, tmp_path: Path) -> None:
+    from embodied_aux.probe.run import run_probe
+
+    kw: dict[str, Any] = dict(seed=1, max_frames=400, max_frames_per_batch=48, save_every_n_steps=3, val_split=None)
+    full = run_probe(pretrain_ckpt, probe_data, "objectnav", out_dir=tmp_path / "full", **kw)
+    assert full["steps"] > 4
+    with pytest.raises(Interrupt):
+        run_probe(pretrain_ckpt, probe_data, "objectnav", out_dir=tmp_path / "cut", callbacks=[InterruptAt(3)], **kw)
+    assert not (tmp_path / "cut" / "result.json").exists()
+    saved = torch.load(tmp_path / "cut" / "checkpoints" / "last.ckpt", weights_only=True)
+    assert saved["global_step"] == 3
+    first = FirstStep()
+    resumed = run_probe(pretrain_ckpt, probe_data, "objectnav", out_dir=tmp_path / "cut", callbacks=[first], **kw)
+    assert first.first == 3  # continued from the saved step, not from 0
+    assert resumed["resumed_from"] and resumed["frames"] >= 400
+    assert resumed["frozen_unchanged"] is True
+    # the same budget is spent as in the uninterrupted run. The weights are not bitwise equal: a
+    # mid-epoch resume restarts the data stream with the next epoch's shuffle (see docs/probe.md).
+    assert (resumed["steps"], resumed["frames"]) == (full["steps"], full["frames"])
+    # a finished probe is not run again, and different settings in the same folder are refused
+    assert run_probe(pretrain_ckpt, probe_data, "objectnav", out_dir=tmp_path / "cut", **kw) == resumed
+    from embodied_aux.errors import UserError
+
+    with pytest.raises(UserError, match="max_frames"):
+        run_probe(pretrain_ckpt, probe_data, "objectnav", out_dir=tmp_path / "cut", **{**kw, "max_frames": 500})

@@ -1,0 +1,60 @@
+"""Count baselines on a hand-written corpus give the hand-computed answers."""
+from __future__ import annotations
+
+import pytest
+
+from embodied_aux.data.schema import DONE, SUBDONE
+from embodied_aux.probe.baselines import START, fit_baselines, score_baselines
+from embodied_aux.probe.vocab import KStepVocab
+
+M, R, L = 0, 1, 3
+V = KStepVocab(3)
+
+# Exploration corpus (subdone is transparent: the third episode counts as [R, M, M, DONE]).
+CORPUS = [
+    [M, M, R, DONE],
+    [M, M, R, DONE],
+    [R, SUBDONE, M, M, DONE],
+]
+
+
+def test_counts_hand_computed() -> None:
+    m = fit_baselines(CORPUS)
+    u = V.units
+    # step-0 context (START,): targets (M,M,R) x2, (R,M,M) x1
+    assert u[m.by_action[(START,)]] == (M, M, R)
+    # after M: (M,R,DONE) x2 [t=1 of ep 1,2], (R,DONE) x2 [t=2], (M,DONE) x1, (DONE,) x1 -> tie (M,R,DONE)=217+? vs (R,DONE)
+    # (M,R,DONE) is unit 216+1=217 and (R,DONE) is 253: the tie goes to the lower index
+    assert u[m.by_action[(M,)]] == (M, R, DONE)
+    # after R: (DONE,) x2 [end of ep 1,2], (M,M,DONE) x1 -> (DONE,)
+    assert u[m.by_action[(R,)]] == (DONE,)
+    # triplet contexts
+    assert u[m.by_triplet[(M, M, R)]] == (DONE,)
+    assert u[m.by_triplet[(R, M, M)]] == (DONE,)
+    assert u[m.by_triplet[(START, M)]] == (M, R, DONE)
+    assert u[m.by_triplet[(START, R)]] == (M, M, DONE)
+    assert m.steps_counted == 4 + 4 + 4 and m.episodes_counted == 3
+    # the overall mode: (M,M,R) 2, (M,R,DONE) 2, (R,DONE) 2, (DONE,) 3, ... -> (DONE,)
+    assert u[m.overall] == (DONE,)
+
+
+def test_scores_hand_computed() -> None:
+    m = fit_baselines(CORPUS)
+    # one ObjectNav episode (every step) and one LeaveAndReturn episode (steps >= return_start = 2)
+    eps = [([M, M, R, DONE], "objectnav", None), ([R, M, M, L, DONE], "leave_and_return", 2)]
+    res = score_baselines(m, eps)
+    # scored steps: ep1 t=0..3 (targets MMR, MRD, RD, D); ep2 t=2..4 (targets M L D, L D, D) -> 7 steps
+    assert res["move_ahead"]["steps"] == 7
+    # move_ahead predicts (M,M,M) always: never exact; first action M right at ep1 t0,t1 and ep2 t2 -> 3/7
+    assert res["move_ahead"]["acc3"] == 0.0
+    assert res["move_ahead"]["acc1"] == pytest.approx(3 / 7)
+    # modal|A: ep1 t0 START->(M,M,R) hit; t1 after M ->(M,R,D) hit; t2 after M ->(M,R,D) vs (R,D) miss (acc1 miss);
+    # t3 after R ->(D) hit. ep2 t2 after M ->(M,R,D) vs (M,L,D) miss (acc1 hit); t3 after M -> (M,R,D) vs (L,D) miss;
+    # t4 after L: unseen context -> overall (D,) hit.  acc3 = 4/7; acc1 = 5/7
+    assert res["modal|A"]["acc3"] == pytest.approx(4 / 7)
+    assert res["modal|A"]["acc1"] == pytest.approx(5 / 7)
+    # modal|T: ep1 t0 (START,)->MMR hit; t1 (START,M)->MRD hit; t2 (START,M,M): unseen in counts? ep1/2 t=2 context
+    # is (START,M,M) -> targets (R,D) x2 -> hit; t3 (M,M,R)->(D) hit. ep2 t2 (START,R,M): unseen -> back off to
+    # after-M (M,R,D) miss (acc1 hit); t3 (R,M,M)->(D) vs (L,D) miss; t4 (M,M,L): unseen -> after-L unseen -> (D) hit.
+    assert res["modal|T"]["acc3"] == pytest.approx(5 / 7)
+    assert res["modal|T"]["acc1"] == pytest.approx(6 / 7)

@@ -1,0 +1,73 @@
+"""Probe network: no gradient into frozen modules, LeaveAndReturn goal from first-phase frames only."""
+from __future__ import annotations
+
+import torch
+
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.data.schema import DONE
+from embodied_aux.models.agent import Agent
+from embodied_aux.probe.module import ProbeModule, batch_targets
+from embodied_aux.probe.net import ProbeNet
+from embodied_aux.probe.vocab import IGNORE
+
+C, H = 8, 16
+
+
+def frozen_net(task: str) -> ProbeNet:
+    torch.manual_seed(0)
+    net = ProbeNet(task, in_channels=C, hidden_size=H, num_object_types=4)  # type: ignore[arg-type]
+    net.load_pretrained(Agent(C, hidden_size=H), freeze=True)
+    return net
+
+
+def test_no_gradient_reaches_frozen_modules() -> None:
+    for task in ("objectnav", "leave_and_return"):
+        net = frozen_net(task)
+        net.train()
+        assert not net.agent.compressor.training and not net.agent.state_encoder.training
+        assert net.readout.training and net.agent.goal_fusion is not None and net.agent.goal_fusion.training
+        lengths = torch.tensor([5, 3])
+        logits, _ = net(torch.randn(2, 5, C, 7, 7), lengths, goal_object=torch.tensor([1, 3]), return_start=torch.tensor([2, 1]))
+        logits.logsumexp(-1).sum().backward()
+        for m in net.frozen_modules():
+            for name, p in m.named_parameters():
+                assert not p.requires_grad and p.grad is None, name
+        trained = [p for n, p in net.named_parameters() if p.requires_grad]
+        assert trained and all(p.grad is not None for p in trained)
+        # the new goal path does receive gradient through the frozen GRU
+        assert net.goal_encoder.parameters().__next__().grad.abs().sum() > 0
+
+
+def test_leave_and_return_goal_sees_only_first_phase() -> None:
+    net = frozen_net("leave_and_return").eval()
+    feats = torch.randn(2, 6, C, 7, 7)
+    lengths, rs = torch.tensor([6, 4]), torch.tensor([3, 2])
+    mask = torch.arange(6)[None] < lengths[:, None]
+    changed = feats.clone()
+    changed[0, 3:] = torch.randn(3, C, 7, 7) * 5  # return-phase frames of episode 0
+    changed[1, 2:] = torch.randn(4, C, 7, 7) * 5  # return-phase frames (and padding) of episode 1
+    with torch.no_grad():
+        goal_a = net.goal(net.agent.compress(feats, mask), lengths, None, rs)
+        goal_b = net.goal(net.agent.compress(changed, mask), lengths, None, rs)
+        assert torch.equal(goal_a, goal_b)
+        # ... while a first-phase frame does change it
+        first = feats.clone()
+        first[0, 1] += 3.0
+        assert not torch.allclose(goal_a[0], net.goal(net.agent.compress(first, mask), lengths, None, rs)[0])
+
+
+def test_end_to_end_trains_everything() -> None:
+    module = ProbeModule(task="objectnav", end_to_end=True, backbone="precomputed", backbone_args={"channels": C},
+                         hidden_size=H, num_object_types=2)
+    assert all(p.requires_grad for p in module.net.parameters())
+    assert not module.net.frozen
+
+
+def test_batch_targets_score_only_return_phase() -> None:
+    acts = torch.tensor([[0, 1, 3, DONE], [0, DONE, -1, -1]])
+    batch = TrajectoryBatch(actions=acts, lengths=torch.tensor([4, 2]), mask=acts >= 0,
+                            return_start=torch.tensor([2, 1]), tasks=["leave_and_return"] * 2)
+    net = frozen_net("leave_and_return")
+    t = batch_targets(batch, net)
+    assert t[0, :2].tolist() == [IGNORE, IGNORE] and t[0, 2].item() == net.vocab.index((3, DONE))
+    assert t[1].tolist() == [IGNORE, net.vocab.index((DONE,)), IGNORE, IGNORE]
