@@ -116,7 +116,9 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
     spec = resolve_backbone(info, backbone, backbone_args, option="--backbone")
     if dst.resolve() == src.resolve():
         raise UserError("--out must differ from the input dataset")
-    wanted = {"name": spec.name, "args": spec.args, "source": str(src.resolve())}
+    dev = _device(device)
+    model = spec.build()  # early: bad arguments fail before anything is written
+    wanted = {"name": spec.name, "args": model.args, "source": str(src.resolve())}
     if dst.exists():
         state_path, info_path = dst / STATE_FILE, dst / schema.DATASET_JSON
         if state_path.is_file():
@@ -131,11 +133,11 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
             previous = wanted
         if previous != wanted:
             raise UserError(f"--out={dst}: holds features of {previous.get('name')} {previous.get('args')} from "
-                            f"{previous.get('source')}; choose another folder to embed with {spec.name} {spec.args}")
+                            f"{previous.get('source')}; choose another folder to embed with {spec.name} {model.args}")
     dst.mkdir(parents=True, exist_ok=True)
     _write_json(dst / STATE_FILE, wanted)
 
-    model = spec.build().to(_device(device))
+    model = model.to(dev)
     all_splits = [s for s in schema.SPLITS if list_shards(src, s)] if splits is None else list(splits)
     if not all_splits:
         raise UserError(f"{src}: no shards found")
@@ -183,7 +185,7 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
     new_info.update({
         "storage": "features",
         "feature_shape": feature_shape,
-        "backbone": {"name": spec.name, "args": spec.args},
+        "backbone": {"name": spec.name, "args": model.args},
         "source": {"root": str(src.resolve()), "storage": "frames", "frame_shape": info.get("frame_shape")},
         "shards": {s: [p.name for p in list_shards(dst, s)] for s in all_splits},
         "counts": {s: info.get("counts", {}).get(s, {}) for s in all_splits},

@@ -42,9 +42,10 @@ class RandomConvBackbone(FrozenBackbone):
         super().__init__(channels, {"channels": channels, "seed": int(seed)})
         widths = (3, 32, 64, channels)
         kernels = (5, 3, 3)
-        self.convs = nn.ModuleList(
-            nn.Conv2d(cin, cout, k, stride=2, padding=k // 2) for cin, cout, k in zip(widths[:-1], widths[1:], kernels)
-        )
+        with torch.random.fork_rng(devices=[]):  # nn.Conv2d's default init would consume the global RNG
+            self.convs = nn.ModuleList(
+                nn.Conv2d(cin, cout, k, stride=2, padding=k // 2) for cin, cout, k in zip(widths[:-1], widths[1:], kernels)
+            )
         gen = torch.Generator().manual_seed(int(seed))
         for conv in self.convs:
             nn.init.orthogonal_(conv.weight, gain=math.sqrt(2.0), generator=gen)

@@ -1,0 +1,161 @@
+"""Frozen backbones: shapes, frozen for good, deterministic from their arguments, chosen per dataset."""
+from __future__ import annotations
+
+import sys
+
+import pytest
+import torch
+from torch import nn
+
+from embodied_aux.backbones import BACKBONES, FrozenBackbone, backbone_out_channels, build_backbone, resolve_backbone
+from embodied_aux.errors import UserError
+from embodied_aux.models.compressor import Compressor
+
+FRAMES = {"storage": "frames", "frame_shape": [64, 64, 3]}
+FEATURES = {"storage": "features", "feature_shape": [32, 7, 7], "backbone": {"name": "clip_rn50", "args": {}}}
+
+
+def frames(n: int = 4, size: int = 64, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.randint(0, 256, (n, size, size, 3), dtype=torch.uint8, generator=g)
+
+
+@pytest.mark.parametrize("size", [32, 64, 96, 224])
+def test_random_conv_shapes(size: int) -> None:
+    bb = build_backbone("random_conv", channels=24)
+    out = bb(frames(3, size))
+    assert out.shape == (3, 24, 7, 7) and out.dtype == torch.float32
+    assert torch.isfinite(out).all() and 0.5 < float(out.std()) < 2.0  # O(1) features
+
+
+def test_random_conv_rejects_tiny_or_wrong_frames() -> None:
+    bb = build_backbone("random_conv", channels=8)
+    with pytest.raises(ValueError, match="at least 32"):
+        bb(frames(1, 16))
+    with pytest.raises(ValueError, match="uint8"):
+        bb(frames(1).float())
+
+
+def test_random_conv_is_informative() -> None:
+    bb = build_backbone("random_conv", channels=32)
+    a, b = bb(frames(8, seed=1)), bb(frames(8, seed=2))
+    assert (a - b).abs().mean() > 0.1  # different images, different features
+    dark = torch.zeros(1, 64, 64, 3, dtype=torch.uint8)
+    dark[:, :, 32:] = 255
+    assert not torch.allclose(bb(dark), bb(dark.flip(2)))  # layout is kept, not only colour
+
+
+def test_random_conv_deterministic_across_instances() -> None:
+    x = frames()
+    torch.manual_seed(123)
+    a = build_backbone("random_conv", channels=16, seed=3)
+    torch.manual_seed(456)
+    b = build_backbone("random_conv", channels=16, seed=3)
+    c = build_backbone("random_conv", channels=16, seed=4)
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        assert torch.equal(pa, pb)
+    assert torch.equal(a(x), b(x))
+    assert not torch.allclose(a(x), c(x))
+
+
+def test_global_rng_untouched() -> None:
+    torch.manual_seed(0)
+    expected = torch.rand(3)
+    torch.manual_seed(0)
+    build_backbone("random_conv", channels=8)
+    assert torch.equal(torch.rand(3), expected)
+
+
+@pytest.mark.parametrize("name,kwargs,inp", [
+    ("random_conv", {"channels": 8}, lambda: frames(2)),
+    ("precomputed", {"channels": 8}, lambda: torch.randn(2, 8, 7, 7).half()),
+])
+def test_frozen_for_good(name: str, kwargs: dict, inp) -> None:
+    bb = build_backbone(name, **kwargs)
+    assert isinstance(bb, FrozenBackbone) and not bb.training
+    assert not any(p.requires_grad for p in bb.parameters())
+    parent = nn.Sequential(bb)
+    parent.train()
+    assert not bb.training and all(not m.training for m in bb.modules())
+    out = bb(inp())
+    assert not out.requires_grad
+
+
+def test_gradients_reach_the_compressor_not_the_backbone() -> None:
+    bb = build_backbone("random_conv", channels=8)
+    comp = Compressor(bb.out_channels)
+    comp(bb(frames(2))).sum().backward()
+    assert all(p.grad is not None for p in comp.parameters())
+    assert all(p.grad is None for p in bb.parameters())
+
+
+def test_weights_stay_out_of_checkpoints_and_load_strictly() -> None:
+    parent = nn.ModuleDict({"backbone": build_backbone("random_conv", channels=8), "head": nn.Linear(2, 2)})
+    state = parent.state_dict()
+    assert sorted(state) == ["head.bias", "head.weight"]
+    fresh = nn.ModuleDict({"backbone": build_backbone("random_conv", channels=8), "head": nn.Linear(2, 2)})
+    fresh.load_state_dict(state, strict=True)
+    x = frames(2)
+    assert torch.equal(fresh["backbone"](x), parent["backbone"](x))
+    # an older checkpoint holding backbone weights still loads
+    legacy = {f"backbone.{k}": v.clone() for k, v in parent["backbone"].named_parameters()} | state
+    fresh.load_state_dict(legacy, strict=True)
+
+
+def test_follows_the_module_device() -> None:
+    bb = build_backbone("random_conv", channels=8).to("cpu")
+    assert bb.device.type == "cpu" and bb(frames(1)).device.type == "cpu"
+
+
+def test_precomputed() -> None:
+    bb = build_backbone("precomputed", channels=8)
+    x = torch.randn(3, 8, 7, 7).half()
+    assert torch.equal(bb(x), x.float())
+    with pytest.raises(ValueError, match="expected 8 channels"):
+        bb(torch.zeros(3, 9, 7, 7))
+    assert build_backbone("precomputed").out_channels is None
+
+
+def test_names_and_arguments() -> None:
+    assert set(BACKBONES) == {"random_conv", "clip_rn50", "precomputed"}
+    with pytest.raises(UserError, match="unknown backbone 'resnet'.*random_conv"):
+        build_backbone("resnet")
+    with pytest.raises(UserError, match="unknown argument.*chanels.*accepted: channels, seed"):
+        build_backbone("random_conv", chanels=3)
+    with pytest.raises(UserError, match="positive int"):
+        build_backbone("random_conv", channels=0)
+    assert backbone_out_channels("random_conv", channels=7) == 7
+    assert backbone_out_channels("clip_rn50") == 2048
+
+
+def test_resolve_backbone_for_datasets() -> None:
+    assert resolve_backbone(FRAMES).name == "random_conv"
+    assert resolve_backbone(FRAMES, "random_conv", {"channels": 64}).out_channels == 64
+    assert resolve_backbone(FRAMES, "clip_rn50").out_channels == 2048
+    spec = resolve_backbone(FEATURES)
+    assert (spec.name, spec.out_channels, spec.args) == ("precomputed", 32, {"channels": 32})
+    assert spec.build().out_channels == 32
+    with pytest.raises(UserError, match=r"--model.backbone=precomputed: this dataset holds frames"):
+        resolve_backbone(FRAMES, "precomputed")
+    with pytest.raises(UserError, match=r"--model.backbone=random_conv: this dataset holds precomputed features \(made with clip_rn50\)"):
+        resolve_backbone(FEATURES, "random_conv")
+    with pytest.raises(UserError, match="channels=16 but"):
+        resolve_backbone(FEATURES, "precomputed", {"channels": 16})
+
+
+def test_clip_missing_is_a_user_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "open_clip", None)  # import fails as if not installed
+    with pytest.raises(UserError, match=r"pip install 'embodied-aux\[clip\]'"):
+        build_backbone("clip_rn50", weights=None)
+
+
+def test_clip_rn50_random_init() -> None:
+    pytest.importorskip("open_clip")
+    bb = build_backbone("clip_rn50", weights=None)  # never downloads in tests
+    assert bb.out_channels == 2048 and not bb.training
+    assert bb.visual.attnpool is None
+    out = bb(frames(2, 64))
+    assert out.shape == (2, 2048, 7, 7)
+    assert not any(p.requires_grad for p in bb.parameters())
+    with pytest.raises(UserError, match="not found"):
+        build_backbone("clip_rn50", weights="/nonexistent/RN50.pt")
