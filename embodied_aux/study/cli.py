@@ -165,10 +165,10 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
                 job.run_dir.mkdir(parents=True, exist_ok=True)
                 for name, text in job.files.items():
                     (job.run_dir / name).write_text(text)
-                _log(f"plan {job.name} ({'finished' if job.is_finished() else 'to run'}): {' '.join(prefix + job.argv)}")
+                _log(f"plan {job.name} ({'finished' if job.is_finished() else 'to run'}): {' '.join(job.command)}")
             return 0
         t0 = time.monotonic()
-        summary = run_jobs(jobs, prefix, parallel=cfg.parallel, wandb_mode=mode, rerun_failed=cfg.rerun_failed, log=_log)
+        summary = run_jobs(jobs, parallel=cfg.parallel, wandb_mode=mode, rerun_failed=cfg.rerun_failed, log=_log)
         _log(f"runs: {len(summary.finished)} finished now, {len(summary.skipped)} already finished, "
              f"{len(summary.failed)} failed, in {time.monotonic() - t0:.0f}s")
         for name, code, path in summary.failed:

@@ -16,7 +16,7 @@ from typing import Any, Literal
 from embodied_aux.study.config import StudyConfig
 from embodied_aux.study.results import read_baselines_json, read_probe_json, read_run_json
 
-__all__ = ["Job", "plan_jobs", "fit_config", "runner_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
+__all__ = ["Job", "plan_jobs", "fit_config", "runner_prefix", "jobs_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
 
 STAT_BASELINES = ("move_ahead", "modal|A", "modal|T")
 
@@ -31,7 +31,7 @@ class Job:
         name: directory name under ``OUT/runs/`` (``LABEL-sSEED``); also the W&B run name.
         kind: ``fit`` (pretrain + freeze-and-probe), ``end_to_end`` (probe from random init) or ``baselines``.
         run_dir: the job's directory; its log is ``run_dir/log.txt``.
-        argv: the ``embodied-aux`` arguments (without the runner prefix).
+        command: the full command line.
         files: files to write into ``run_dir`` before starting (the run's YAML config).
         fingerprint: hash of what determines the result, to warn when a finished run is stale.
     """
@@ -39,7 +39,7 @@ class Job:
     name: str
     kind: JobKind
     run_dir: Path
-    argv: list[str]
+    command: list[str]
     files: dict[str, str] = field(default_factory=dict)
     fingerprint: str = ""
 
@@ -63,6 +63,11 @@ class Job:
 def runner_prefix(cfg: StudyConfig) -> list[str]:
     """The command that runs ``embodied-aux SUBCOMMAND``: this interpreter, so the venv is kept."""
     return list(cfg.runner) if cfg.runner else [sys.executable, "-m", "embodied_aux"]
+
+
+def jobs_prefix(cfg: StudyConfig) -> list[str]:
+    """The command that runs the study's own jobs (`embodied_aux.study.jobs`: end-to-end, baselines)."""
+    return list(cfg.runner) if cfg.runner else [sys.executable, "-m", "embodied_aux.study.jobs"]
 
 
 def deep_merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
@@ -127,28 +132,30 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
     import yaml
 
     runs = out / "runs"
+    fit_cmd, job_cmd = runner_prefix(cfg), jobs_prefix(cfg)
+    tasks_arg = f"--tasks={json.dumps(list(cfg.tasks))}"
     jobs: list[Job] = []
-    stat = [b for b in cfg.baselines if b in STAT_BASELINES]
-    if stat:
+    if any(b in STAT_BASELINES for b in cfg.baselines):
         run_dir = runs / "baselines"
-        argv = ["baselines", f"--data.root={data_root}", f"--tasks={json.dumps(list(cfg.tasks))}",
-                f"--out={run_dir / 'baselines.json'}"]
-        jobs.append(Job("baselines", "baselines", run_dir, argv, fingerprint=config_hash([cfg.tasks])))
+        argv = ["baselines", f"--data_root={data_root}", tasks_arg, f"--out={run_dir / 'baselines.json'}"]
+        jobs.append(Job("baselines", "baselines", run_dir, job_cmd + argv, fingerprint=config_hash([cfg.tasks])))
+    accelerator = str(cfg.trainer.get("accelerator", "cpu"))
     for seed in cfg.seeds:
         if "end_to_end" in cfg.baselines:
             name = f"end_to_end-s{seed}"
             run_dir = runs / name
-            argv = ["probe", "--end_to_end=true", f"--data.root={data_root}", f"--tasks={json.dumps(list(cfg.tasks))}",
-                    f"--seed={seed}", f"--max_frames={cfg.probe.max_frames}",
-                    f"--backbone={cfg.backbone}", f"--backbone_args={json.dumps(cfg.backbone_args)}",
-                    f"--out={run_dir / 'probe.json'}"]
-            jobs.append(Job(name, "end_to_end", run_dir, argv,
-                            fingerprint=config_hash([cfg.tasks, seed, cfg.probe.max_frames, cfg.backbone, cfg.backbone_args])))
+            argv = ["end-to-end", f"--data_root={data_root}", tasks_arg, f"--seed={seed}",
+                    f"--max_frames={cfg.probe.max_frames}", f"--backbone={cfg.backbone}",
+                    f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--max_frames_per_batch={cfg.data.max_frames_per_batch}",
+                    f"--num_workers={cfg.data.num_workers}", f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
+            jobs.append(Job(name, "end_to_end", run_dir, job_cmd + argv,
+                            fingerprint=config_hash([cfg.tasks, seed, cfg.probe.max_frames, cfg.backbone, cfg.backbone_args,
+                                                     cfg.data.max_frames_per_batch])))
         for i, obj in enumerate(cfg.objectives):
             name = f"{obj.display_label()}-s{seed}"
             run_dir = runs / name
             run = fit_config(cfg, i, seed, run_dir, data_root)
             text = yaml.safe_dump(run, sort_keys=False)
-            jobs.append(Job(name, "fit", run_dir, ["fit", f"--config={run_dir / 'run.yaml'}"],
+            jobs.append(Job(name, "fit", run_dir, fit_cmd + ["fit", f"--config={run_dir / 'run.yaml'}"],
                             files={"run.yaml": text}, fingerprint=_fingerprint(run)))
     return jobs

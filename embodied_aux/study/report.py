@@ -568,7 +568,8 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
 
 
 def resolve_wandb_mode(mode: str | None) -> str:
-    """The study's W&B mode: explicit, else ``WANDB_MODE``, else online only with an API key set."""
+    """The study's W&B mode: explicit, else ``WANDB_MODE``, else online only when an account is
+    configured (the rule ``fit`` applies, so the report run lands where the training runs do)."""
     import os
 
     if mode:
@@ -576,7 +577,11 @@ def resolve_wandb_mode(mode: str | None) -> str:
     env = os.environ.get("WANDB_MODE")
     if env:
         return {"dryrun": "offline", "run": "online"}.get(env, env)
-    return "online" if os.environ.get("WANDB_API_KEY") else "offline"
+    try:
+        from embodied_aux.training_cli import wandb_account_configured
+    except ImportError:  # pragma: no cover - training CLI always ships; keep the report usable without it
+        return "online" if os.environ.get("WANDB_API_KEY") else "offline"
+    return "online" if wandb_account_configured() else "offline"
 
 
 def log_to_wandb(out: Path, res: StudyResults, project: str, group: str, mode: str | None = None,

@@ -90,11 +90,16 @@ def _task_scores(task: str, entry: Any) -> list[TaskScore]:
 
 
 def _probe_scores(probe: Any) -> list[TaskScore]:
+    if isinstance(probe, list):  # a list of run_probe results, each naming its task and seed
+        return [TaskScore(str(d["task"]), _int(d.get("seed")), _acc(d, 3), _acc(d, 1))
+                for d in probe if isinstance(d, dict) and d.get("task") in _TASK_NAMES and _acc(d, 3) is not None]
     if not isinstance(probe, dict):
         return []
-    tasks = probe.get("tasks") if isinstance(probe.get("tasks"), dict) else probe
+    for wrapper in ("results", "tasks"):
+        if isinstance(probe.get(wrapper), (dict, list)) and not (set(probe) & set(_TASK_NAMES)):
+            return _probe_scores(probe[wrapper])
     out: list[TaskScore] = []
-    for task, entry in tasks.items():
+    for task, entry in probe.items():
         if task in _TASK_NAMES:
             out.extend(_task_scores(task, entry))
     return out
@@ -140,7 +145,10 @@ def read_baselines_json(path: Path) -> dict[str, list[TaskScore]]:
     data = _load(path)
     if not isinstance(data, dict):
         return {}
-    data = data.get("baselines", data) if isinstance(data.get("baselines"), dict) else data
+    for wrapper in ("results", "baselines"):  # compute_baselines nests under "results"
+        if isinstance(data.get(wrapper), dict):
+            data = data[wrapper]
+            break
     out: dict[str, list[TaskScore]] = {}
     for outer, inner in data.items():
         if not isinstance(inner, dict):

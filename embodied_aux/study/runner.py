@@ -105,7 +105,6 @@ def _read_status(job: Job) -> dict[str, object]:
 
 def run_jobs(
     jobs: list[Job],
-    prefix: list[str],
     parallel: int = 1,
     wandb_mode: str | None = None,
     rerun_failed: bool = True,
@@ -153,10 +152,10 @@ def run_jobs(
                 for name, text in job.files.items():
                     (job.run_dir / name).write_text(text)
                 _write_status(job, status="running", started=time.time(), pid=os.getpid())
-                log(f"start {job.name}: {' '.join(job.argv)}")
+                log(f"start {job.name}: {' '.join(job.command)}")
                 with job.log_path.open("wb") as fh:
                     proc = subprocess.Popen(
-                        prefix + job.argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                        job.command, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                         env=env, cwd=job.run_dir, start_new_session=True,
                         preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
                     )

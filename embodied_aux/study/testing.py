@@ -83,7 +83,7 @@ def main(argv: list[str]) -> int:
                "probe": _probe(cfg["probe"]["tasks"], seed, *key)}
         (run_dir / "run.json").write_text(json.dumps(run, indent=2))
         return 0
-    if command == "probe":
+    if command == "end-to-end":
         seed = int(opts.get("seed", 0))
         tasks = json.loads(opts["tasks"])
         _record(f"end_to_end-s{seed}")
@@ -94,8 +94,9 @@ def main(argv: list[str]) -> int:
     if command == "baselines":
         _record("baselines")
         tasks = json.loads(opts["tasks"])
-        data = {b: {t: {"acc3": 0.05 + 0.1 * _score(b, t), "acc1": 0.3} for t in tasks} for b in ("move_ahead", "modal|A", "modal|T")}
-        Path(opts["out"]).write_text(json.dumps(data))
+        data = {t: {b: {"acc3": 0.05 + 0.1 * _score(b, t), "acc1": 0.3} for b in ("move_ahead", "modal|A", "modal|T")}
+                for t in tasks}
+        Path(opts["out"]).write_text(json.dumps({"k": 3, "split": "test", "results": data}))
         return 0
     if command == "make-data":
         out = Path(opts["out"])

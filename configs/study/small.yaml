@@ -1,0 +1,40 @@
+# Small study: every objective row of the reference study (eleven objectives; CPC|A and CPC|A-softmax
+# at horizons 4 and 8, pretrained on objectnav trajectories as in the reference study's Table 2), plus a
+# random_walk control (imitation on random trajectories, which the reference study leaves open), the
+# statistical baselines and the end-to-end upper bound, on the `small` embedded dataset.
+# Sized for 2 CPU cores: see docs/reproduce.md for the measured cost per run. One seed:
+#   embodied-aux study --config configs/study/small.yaml --seeds=[0]
+# all three seeds (the reference study's best-of-3):
+#   embodied-aux study --config configs/study/small.yaml
+name: small
+out: studies/small
+objectives:
+  - {loss: imitation}
+  - {loss: inv_dyn}
+  - {loss: simple_inv_dyn}
+  - {loss: fwd_dyn}
+  - {loss: simple_fwd_dyn}
+  - {loss: temp_dist}
+  - {loss: simple_temp_dist}
+  - {loss: cpca, loss_args: {horizon: 4}, pretrain_tasks: [objectnav]}
+  - {loss: cpca_softmax, loss_args: {horizon: 4}, pretrain_tasks: [objectnav]}
+  - {loss: cpca, loss_args: {horizon: 8}, pretrain_tasks: [objectnav]}
+  - {loss: cpca_softmax, loss_args: {horizon: 8}, pretrain_tasks: [objectnav]}
+  - {loss: hindsight_obs}
+  - {loss: hindsight_traj}
+  - {loss: imitation, pretrain_tasks: [random_walk]}
+seeds: [0, 1, 2]
+tasks: [objectnav, leave_and_return]
+baselines: [move_ahead, modal|A, modal|T, end_to_end]
+backbone: random_conv
+backbone_args: {channels: 128, seed: 0}
+data:
+  root: null            # default OUT/data, generated from the preset when missing
+  preset: small
+  max_frames_per_batch: 2048
+  num_workers: 0
+pretrain: {max_frames: 60000, lr: 0.0005}
+probe: {max_frames: 40000}
+wandb: {project: embodied-aux, group: null, mode: null}
+parallel: 2
+trainer: {accelerator: cpu, devices: 1, enable_progress_bar: false, log_every_n_steps: 10}

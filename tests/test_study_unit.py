@@ -1,0 +1,352 @@
+"""Study machinery without training: config checks, report building, resume and failure isolation.
+
+Runs use the fake runner (`embodied_aux.study.testing`), which writes plausible run.json /
+probe.json / baselines.json files in milliseconds.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from embodied_aux.errors import UserError
+from embodied_aux.study.cli import parse_study_args, report_main, run_study, study_main
+from embodied_aux.study.config import ObjectiveSpec, StudyConfig, validate_config
+from embodied_aux.study.plan import fit_config, plan_jobs
+from embodied_aux.study.report import REFERENCE_LABEL, build_report, collect, load_reference, log_to_wandb
+from embodied_aux.study.results import read_csv, read_run_json
+from embodied_aux.study.runner import child_env, cpu_count
+
+REPO = Path(__file__).resolve().parents[1]
+FAKE = [sys.executable, "-m", "embodied_aux.study.testing"]
+ELEVEN = {"imitation", "inv_dyn", "simple_inv_dyn", "fwd_dyn", "simple_fwd_dyn", "temp_dist", "simple_temp_dist",
+          "cpca", "cpca_softmax", "hindsight_obs", "hindsight_traj"}
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _csv_rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _fake_study(tmp_path: Path, **over: object) -> StudyConfig:
+    cfg = StudyConfig(
+        name="fake", out=str(tmp_path / "study"),
+        objectives=[ObjectiveSpec("imitation"), ObjectiveSpec("inv_dyn"), ObjectiveSpec("simple_inv_dyn"),
+                    ObjectiveSpec("cpca", {"horizon": 4}, ["objectnav"]),
+                    ObjectiveSpec("cpca_softmax", {"horizon": 4}, ["objectnav"]),
+                    ObjectiveSpec("imitation", {}, ["random_walk"])],
+        seeds=[0, 1], runner=FAKE,
+    )
+    cfg.data.preset = "tiny"
+    cfg.wandb.mode = "disabled"
+    for key, value in over.items():
+        setattr(cfg, key, value)
+    return cfg
+
+
+# ----------------------------------------------------------------------------------------------- config
+
+
+@pytest.mark.parametrize("name", ["smoke", "small", "paper"])
+def test_shipped_configs_parse_and_validate(name: str) -> None:
+    cfg, _ = parse_study_args(["--config", str(REPO / "configs" / "study" / f"{name}.yaml")])
+    validate_config(cfg, ELEVEN)
+    assert cfg.objectives and cfg.seeds
+    if name in ("small", "paper"):
+        assert {o.loss for o in cfg.objectives} == ELEVEN
+        assert len([o for o in cfg.objectives if "random_walk" not in o.pretrain_tasks]) == 13
+        assert any(o.pretrain_tasks == ["random_walk"] for o in cfg.objectives)
+        assert set(cfg.baselines) == {"move_ahead", "modal|A", "modal|T", "end_to_end"}
+    if name == "paper":
+        assert cfg.pretrain.max_frames == 100_000_000 and cfg.probe.max_frames == 50_000_000 and len(cfg.seeds) == 3
+
+
+def test_cli_overrides() -> None:
+    cfg, _ = parse_study_args(["--config", str(REPO / "configs/study/small.yaml"), "--seeds=[0]", "--data.root=/d",
+                               "--out", "/o", "--parallel", "2", "--pretrain.max_frames=1000"])
+    assert cfg.seeds == [0] and cfg.data.root == "/d" and cfg.out == "/o" and cfg.parallel == 2
+    assert cfg.pretrain.max_frames == 1000 and isinstance(cfg.objectives[0], ObjectiveSpec)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("objectives: [{loss: imitation, bogus: 1}]", "bogus"),
+        ("objectives: [{loss: imitation}]\nnot_a_key: 3", "not_a_key"),
+        ("objectives: [{loss: imitation}]\nparallel: two", "parallel"),
+        ("objectives: [{loss: imitation}]\ndata: {preset: huge}", "data.preset"),
+        ("objectives: [{loss: imitation}]\npretrain: {max_frames: -5}", "pretrain.max_frames"),
+        ("objectives: [{loss: imitation}]\ntasks: [pointnav]", "tasks"),
+        ("objectives: [{loss: imitation}]\nbaselines: [modal]", "baselines"),
+        ("objectives: [{loss: imitation, pretrain_tasks: [walk]}]", "objectives[0].pretrain_tasks"),
+        ("objectives: [{loss: imitation}, {loss: imitation}]", "objectives[1].label"),
+        ("objectives: [{loss: no_such_loss}]", "objectives[0].loss"),
+        ("objectives: [{loss: imitation}]\nseeds: [1, 1]", "seeds"),
+    ],
+)
+def test_config_errors_name_the_key(tmp_path: Path, text: str, needle: str) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text + "\n")
+    with pytest.raises(UserError) as info:
+        cfg, _ = parse_study_args(["--config", str(path)])
+        validate_config(cfg, ELEVEN)
+    msg = str(info.value)
+    assert needle in msg and "\n" not in msg
+
+
+def test_cli_error_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from embodied_aux.cli import main
+
+    path = tmp_path / "bad.yaml"
+    path.write_text("objectives: [{loss: imitation, bogus: 1}]\n")
+    with pytest.raises(SystemExit) as info:
+        main(["study", "--config", str(path)])
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("embodied-aux study: error:") and "bogus" in err and len(err.splitlines()) == 1
+
+
+def test_labels_and_fit_config(tmp_path: Path) -> None:
+    cfg = _fake_study(tmp_path)
+    assert cfg.labels() == ["imitation", "inv_dyn", "simple_inv_dyn", "cpca-k4@objectnav", "cpca_softmax-k4@objectnav",
+                            "imitation@random_walk"]
+    cfg.trainer = {"accelerator": "gpu", "precision": "bf16-mixed"}
+    cfg.fit_overrides = {"model": {"hidden_size": 256}}
+    run = fit_config(cfg, 3, 1, tmp_path / "r", tmp_path / "data")
+    assert run["loss"] == "cpca" and run["loss_args"] == {"horizon": 4} and run["seed_everything"] == 1
+    assert run["data"]["tasks"] == ["objectnav"] and run["data"]["root"] == str(tmp_path / "data")
+    assert run["probe"] == {"tasks": ["objectnav", "leave_and_return"], "seeds": [1], "max_frames": cfg.probe.max_frames}
+    assert run["budget"] == {"max_frames": cfg.pretrain.max_frames}
+    assert run["trainer"]["accelerator"] == "gpu" and run["trainer"]["precision"] == "bf16-mixed"
+    assert run["model"]["hidden_size"] == 256 and run["model"]["backbone"] == "random_conv"
+    logger = run["trainer"]["logger"]["init_args"]
+    assert logger["group"] == "fake" and logger["name"] == "cpca-k4@objectnav-s1"
+    jobs = plan_jobs(cfg, tmp_path / "out", tmp_path / "data")
+    assert [j.name for j in jobs][:3] == ["baselines", "end_to_end-s0", "imitation-s0"]
+    assert len(jobs) == 1 + 2 * (1 + 6)
+
+
+def test_child_env_splits_threads() -> None:
+    env = child_env(2, "offline", base={})
+    assert env["OMP_NUM_THREADS"] == str(max(1, cpu_count() // 2)) and env["WANDB_MODE"] == "offline"
+    assert child_env(64, None, base={})["OMP_NUM_THREADS"] == "1"
+
+
+# ----------------------------------------------------------------------------------------------- report
+
+
+def _write_synthetic_study(out: Path) -> None:
+    """A study folder by hand: two objectives x two seeds, one missing run, baselines, end-to-end."""
+    objectives = [{"loss": "imitation", "loss_args": {}, "pretrain_tasks": ["explore"], "label": "imitation"},
+                  {"loss": "simple_inv_dyn", "loss_args": {}, "pretrain_tasks": ["explore"], "label": "simple_inv_dyn"},
+                  {"loss": "inv_dyn", "loss_args": {}, "pretrain_tasks": ["explore"], "label": "inv_dyn"}]
+    (out / "runs").mkdir(parents=True)
+    (out / "study.yaml").write_text(yaml.safe_dump({"name": "synth", "objectives": objectives, "seeds": [0, 1],
+                                                    "tasks": ["objectnav", "leave_and_return"],
+                                                    "baselines": ["move_ahead", "modal|A", "modal|T", "end_to_end"],
+                                                    "wandb": {"project": "p", "group": "g", "mode": "disabled"}}))
+    acc = {("imitation", 0): 0.50, ("imitation", 1): 0.40, ("simple_inv_dyn", 0): 0.45, ("simple_inv_dyn", 1): 0.47,
+           ("inv_dyn", 0): 0.30}
+    for (label, seed), a in acc.items():
+        d = out / "runs" / f"{label}-s{seed}"
+        d.mkdir()
+        probe = {t: {"seeds": {str(seed): {"acc3": a + dt, "acc1": a + 0.3}}, "acc3_max": a + dt, "acc3_mean": a + dt}
+                 for t, dt in (("objectnav", 0.0), ("leave_and_return", 0.05))}
+        (d / "run.json").write_text(json.dumps({
+            "status": "finished", "loss_name": label, "loss_args": {}, "seed": seed, "action_metric": "action_acc",
+            "pretrain_metrics": {"val/loss": 1.2, "val/action_acc": 0.6 + seed / 10}, "frames": 1000 + seed,
+            "wall_time_s": 12.5, "probe": probe}))
+    d = out / "runs" / "inv_dyn-s1"  # a run that failed
+    d.mkdir()
+    (d / "job.json").write_text(json.dumps({"status": "failed", "returncode": 3}))
+    (d / "log.txt").write_text("boom\n")
+    b = out / "runs" / "baselines"
+    b.mkdir()
+    (b / "baselines.json").write_text(json.dumps({"k": 3, "results": {
+        t: {"move_ahead": {"acc3": 0.1, "acc1": 0.4}, "modal|A": {"acc3": 0.15, "acc1": 0.4}, "modal|T": {"acc3": 0.2, "acc1": 0.4}}
+        for t in ("objectnav", "leave_and_return")}}))
+    for seed in (0, 1):
+        e = out / "runs" / f"end_to_end-s{seed}"
+        e.mkdir()
+        (e / "probe.json").write_text(json.dumps({t: {"seeds": {str(seed): {"acc3": 0.6 + seed / 100, "acc1": 0.8}}}
+                                                  for t in ("objectnav", "leave_and_return")}))
+
+
+def test_report_from_synthetic_runs(tmp_path: Path) -> None:
+    out = tmp_path / "s"
+    _write_synthetic_study(out)
+    res = build_report(out, ref=load_reference(Path("/work/shared/reference/paper_results.json"))
+                       if Path("/work/shared/reference/paper_results.json").exists() else None)
+    rows = _csv_rows(out / "results.csv")
+    # 5 finished objective runs x 2 tasks + 3 baselines x 2 tasks + 2 end-to-end seeds x 2 tasks
+    assert len(rows) == 5 * 2 + 3 * 2 + 2 * 2
+    imit0 = [r for r in rows if r["label"] == "imitation" and r["seed"] == "0" and r["task"] == "objectnav"]
+    assert len(imit0) == 1 and float(imit0[0]["acc3"]) == pytest.approx(0.5)
+    assert float(imit0[0]["pretrain_action_acc"]) == pytest.approx(0.6) and imit0[0]["frames"] == "1000"
+    assert imit0[0]["wall_time_s"] == "12.5" and imit0[0]["pretrain_tasks"] == "explore"
+    assert {r["kind"] for r in rows} == {"objective", "baseline", "end_to_end"}
+    assert read_csv(out / "results.csv")[0].acc3 is not None
+
+    png = (out / "figure2.png").read_bytes()
+    assert png.startswith(PNG_MAGIC)
+    from PIL import Image
+
+    with Image.open(out / "figure2.png") as im:
+        im.verify()
+
+    md = (out / "report.md").read_text()
+    assert "![Figure 2](figure2.png)" in md and REFERENCE_LABEL in md
+    # Table 1: four rows with the reference numbers; imitation's best of seeds is 0.7 (seed 1)
+    assert "| imitation | explore | 0.700 | 0.650 | 2 | 0.756 |" in md
+    assert "| hindsight_traj | explore | — | — | 0 | 0.894 |" in md
+    # Table 2: inv_dyn vs simple_inv_dyn on objectnav: ours 0.300 vs 0.470, reference 0.558 vs 0.601
+    assert "| explore | objectnav | inv_dyn | 0.300 | simple_inv_dyn | 0.470 | +0.170 | 0.558 | 0.601 | +0.043 | agrees |" in md
+    assert "| explore | leave_and_return | temp_dist | — | simple_temp_dist | — | — | 0.458 | 0.553 | +0.095 | not measured |" in md
+    assert "modal\\|A" in md  # pipes inside cells are escaped
+    assert "| inv_dyn-s1 | failed |" in md
+    # summary table: best and mean over seeds
+    assert "| imitation | objective | imitation | explore | 0.500 | 0.450 | 2 | 0.550 | 0.500 | 2 | 0.700 |" in md
+    assert "end-to-end model" in md and "| agrees |" in md
+    assert len(res.incomplete) == 1
+
+
+def test_report_main_and_not_a_study(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "s"
+    _write_synthetic_study(out)
+    assert report_main([str(out)]) == 0
+    assert (out / "report.md").exists() and "report:" in capsys.readouterr().out
+    with pytest.raises(UserError, match="study.yaml"):
+        report_main([str(tmp_path)])
+    with pytest.raises(UserError, match="not a folder"):
+        report_main([str(tmp_path / "nope")])
+
+
+def test_wandb_offline_logs_table_and_image(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    out = tmp_path / "s"
+    _write_synthetic_study(out)
+    res = build_report(out)
+    run_dir = log_to_wandb(out, res, "p", "g", None)
+    assert run_dir is not None
+    offline = list((out / "wandb").glob("offline-run-*"))
+    assert len(offline) == 1
+    media = [p.name for p in offline[0].rglob("*") if p.is_file()]
+    assert any(n.endswith(".table.json") for n in media) and any(n.endswith(".png") for n in media)
+
+
+# ----------------------------------------------------------------------------------------------- running
+
+
+def test_fake_study_failure_isolation_and_resume(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    count = tmp_path / "count.txt"
+    monkeypatch.setenv("FAKE_COUNT_FILE", str(count))
+    monkeypatch.setenv("FAKE_FAIL", "inv_dyn-s1")
+    cfg = _fake_study(tmp_path, parallel=2)
+    logs: list[str] = []
+    assert run_study(cfg, log=logs.append) == 1
+    out = Path(cfg.out)
+    ran = count.read_text().split()
+    assert sorted(ran) == sorted(["make-data", "baselines", "end_to_end-s0", "end_to_end-s1"]
+                                 + [f"{lab}-s{s}" for s in (0, 1) for lab in cfg.labels()])
+    assert any("FAILED inv_dyn-s1" in m for m in logs)
+    assert (out / "runs" / "inv_dyn-s1" / "log.txt").read_text().count("fake failure") == 1
+    assert json.loads((out / "runs" / "inv_dyn-s1" / "job.json").read_text())["status"] == "failed"
+    rows = _csv_rows(out / "results.csv")
+    assert len(rows) == (2 * 6 - 1) * 2 + 3 * 2 + 2 * 2
+    assert "| inv_dyn-s1 | failed |" in (out / "report.md").read_text()
+    mtimes = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/run.json")}
+
+    # rerun: only the failed run runs again (and now succeeds); finished runs are not touched
+    count.write_text("")
+    monkeypatch.setenv("FAKE_FAIL", "")
+    assert run_study(cfg, log=logs.append) == 0
+    assert count.read_text().split() == ["inv_dyn-s1"]
+    assert all(p.stat().st_mtime_ns == m for p, m in mtimes.items())
+    assert (out / "runs" / "inv_dyn-s1" / "log.1.txt").exists()  # the failed attempt's log is kept
+    assert "Runs without results" not in (out / "report.md").read_text()
+
+    # a changed budget makes finished runs stale: reported, not silently mixed or redone
+    cfg.pretrain.max_frames += 1
+    logs.clear()
+    count.write_text("")
+    assert run_study(cfg, log=logs.append) == 0
+    assert count.read_text().split() == []
+    assert any("different config" in m and "imitation-s0" in m for m in logs)
+
+
+def test_failed_runs_left_alone_when_rerun_failed_false(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    count = tmp_path / "count.txt"
+    monkeypatch.setenv("FAKE_COUNT_FILE", str(count))
+    monkeypatch.setenv("FAKE_FAIL", "imitation-s0")
+    cfg = _fake_study(tmp_path, seeds=[0], rerun_failed=False, baselines=[])
+    cfg.objectives = cfg.objectives[:2]
+    assert run_study(cfg, log=lambda m: None) == 1
+    count.write_text("")
+    assert run_study(cfg, log=lambda m: None) == 1
+    assert count.read_text() == ""
+
+
+def test_study_main_end_to_end_with_fake(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg_path = tmp_path / "s.yaml"
+    cfg_path.write_text(yaml.safe_dump({
+        "name": "viacli", "out": str(tmp_path / "o"), "runner": FAKE, "seeds": [0],
+        "data": {"preset": "tiny"}, "wandb": {"mode": "disabled"},
+        "objectives": [{"loss": "imitation"}, {"loss": "hindsight_traj"}]}))
+    assert study_main(["--config", str(cfg_path), "--parallel", "2"]) == 0
+    out = tmp_path / "o"
+    assert {p.name for p in out.iterdir()} >= {"results.csv", "report.md", "figure2.png", "study.yaml", "study.log", "runs", "data"}
+    assert "report:" in capsys.readouterr().out
+    rec = read_run_json(out / "runs" / "hindsight_traj-s0" / "run.json")
+    assert rec is not None and rec.status == "finished" and rec.pretrain_action_acc is not None
+    assert [o.display_label() for o in collect(out).objectives] == ["imitation", "hindsight_traj"]
+
+
+def test_missing_data_without_preset_is_a_user_error(tmp_path: Path) -> None:
+    cfg = _fake_study(tmp_path)
+    cfg.data.preset = None
+    cfg.data.root = str(tmp_path / "none")
+    with pytest.raises(UserError, match="data.root"):
+        run_study(cfg, log=lambda m: None)
+
+
+def test_kill_midway_then_resume_fake(tmp_path: Path) -> None:
+    """SIGTERM the study while its second run is going; the rerun does only what was unfinished."""
+    out = tmp_path / "o"
+    cfg_path = tmp_path / "s.yaml"
+    cfg_path.write_text(yaml.safe_dump({
+        "name": "killme", "out": str(out), "runner": FAKE, "seeds": [0], "baselines": [],
+        "data": {"preset": "tiny"}, "wandb": {"mode": "disabled"},
+        "objectives": [{"loss": "imitation"}, {"loss": "simple_inv_dyn"}, {"loss": "hindsight_obs"}]}))
+    count = tmp_path / "count.txt"
+    env = {**os.environ, "FAKE_SLEEP": "1.5", "FAKE_COUNT_FILE": str(count)}
+    cmd = [sys.executable, "-m", "embodied_aux", "study", "--config", str(cfg_path)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    first = out / "runs" / "imitation-s0" / "run.json"
+    deadline = time.monotonic() + 60
+    while not first.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert first.exists(), proc.communicate()[0]
+    time.sleep(0.3)  # the second run has started
+    proc.send_signal(signal.SIGTERM)
+    text = proc.communicate(timeout=30)[0].decode()
+    assert proc.returncode == 130, text
+    assert "interrupted" in text
+    assert not (out / "runs" / "hindsight_obs-s0" / "run.json").exists()
+    mtime = first.stat().st_mtime_ns
+    count.write_text("")
+    env["FAKE_SLEEP"] = "0"
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "skip imitation-s0: finished" in done.stdout
+    assert sorted(count.read_text().split()) == ["hindsight_obs-s0", "simple_inv_dyn-s0"]
+    assert first.stat().st_mtime_ns == mtime
+    assert len(_csv_rows(out / "results.csv")) == 3 * 2
