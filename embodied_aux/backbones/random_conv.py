@@ -21,8 +21,9 @@ _MIN_SIZE = 32
 
 
 class RandomConvBackbone(FrozenBackbone):
-    """Three strided 'same' convolutions with ReLUs, adaptive average pooling to 7x7, then a
-    per-frame layer norm over [C, 7, 7] so features are O(1) whatever the scene's brightness.
+    """A 4x4-patch convolution and a strided 3x3 convolution with ReLUs, adaptive average pooling
+    to 7x7, then a per-frame layer norm over [C, 7, 7] so features are O(1) whatever the scene's
+    brightness. About 4 M multiply-adds per 64x64 frame (C=128): pretraining streams every frame through it.
 
     Args:
         channels: output channels C (the compressor's input channels).
@@ -40,12 +41,11 @@ class RandomConvBackbone(FrozenBackbone):
         if not isinstance(channels, int) or channels < 1:
             raise ValueError(f"random_conv: channels must be a positive int, got {channels!r}")
         super().__init__(channels, {"channels": channels, "seed": int(seed)})
-        widths = (3, 32, 64, channels)
-        kernels = (5, 3, 3)
         with torch.random.fork_rng(devices=[]):  # nn.Conv2d's default init would consume the global RNG
-            self.convs = nn.ModuleList(
-                nn.Conv2d(cin, cout, k, stride=2, padding=k // 2) for cin, cout, k in zip(widths[:-1], widths[1:], kernels)
-            )
+            self.convs = nn.ModuleList([
+                nn.Conv2d(3, 48, kernel_size=4, stride=4),  # non-overlapping 4x4 patches: cheap first layer
+                nn.Conv2d(48, channels, kernel_size=3, stride=2, padding=1),
+            ])
         gen = torch.Generator().manual_seed(int(seed))
         for conv in self.convs:
             nn.init.orthogonal_(conv.weight, gain=math.sqrt(2.0), generator=gen)
