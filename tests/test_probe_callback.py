@@ -1,0 +1,68 @@
+"""FreezeAndProbe after a (tiny) pretraining fit: probe.json beside the checkpoint, metrics in W&B offline."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import lightning.pytorch as pl
+import pytest
+import torch
+from lightning.pytorch.callbacks import ModelCheckpoint
+
+from tests.test_probe_run import CHANNELS, HIDDEN, write_probe_dataset
+
+pytestmark = [
+    # Lightning 2.6's CombinedLoader uses torch's deprecated pytree LeafSpec (torch 2.13): not ours to fix.
+    pytest.mark.filterwarnings("ignore:.*treespec, LeafSpec:FutureWarning"),
+    # wandb/Lightning internals on offline runs (anonymous setting, pydantic, ...): not ours to fix.
+    pytest.mark.filterwarnings("ignore::UserWarning:wandb"),
+    pytest.mark.filterwarnings("ignore::FutureWarning:wandb"),
+]
+
+
+def test_callback_writes_probe_json_and_logs_to_wandb_offline(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from lightning.pytorch.loggers import WandbLogger
+
+    from embodied_aux.data.datamodule import TrajectoryDataModule
+    from embodied_aux.losses.registry import get_entry
+    from embodied_aux.pretrain import PretrainModule
+    from embodied_aux.probe.callback import FreezeAndProbe
+
+    for var in ("WANDB_DIR", "WANDB_DATA_DIR", "WANDB_CACHE_DIR", "WANDB_CONFIG_DIR"):
+        monkeypatch.setenv(var, str(tmp_path / "wandb-env" / var.lower()))
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    data = write_probe_dataset(tmp_path / "data")
+    torch.manual_seed(0)
+    model = PretrainModule(loss_name="imitation", backbone="precomputed", backbone_args={"channels": CHANNELS},
+                           hidden_size=HIDDEN, loss=get_entry("imitation").load()())
+    dm = TrajectoryDataModule(str(data), tasks="explore", max_frames_per_batch=64, num_workers=0, batches_per_epoch=2)
+    logger = WandbLogger(offline=True, save_dir=str(tmp_path / "run"), project="test-probe")
+    probe = FreezeAndProbe(tasks=["objectnav", "leave_and_return"], seeds=[0, 1], max_frames=120, max_frames_per_batch=64, lr=1e-2)
+    ckpt_cb = ModelCheckpoint(dirpath=tmp_path / "run" / "ckpts", monitor="val/loss", mode="min", save_last=True)
+    trainer = pl.Trainer(max_epochs=2, logger=logger, callbacks=[ckpt_cb, probe], default_root_dir=str(tmp_path / "run"),
+                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0, accelerator="cpu")
+    trainer.fit(model, datamodule=dm)
+
+    best = Path(ckpt_cb.best_model_path)
+    assert best.is_file()
+    summary = json.loads((best.parent / "probe.json").read_text())
+    assert summary["checkpoint"] == str(best)
+    for task in ("objectnav", "leave_and_return"):
+        t = summary["tasks"][task]
+        assert set(t["per_seed"]) == {"0", "1"}
+        accs = [r["acc3"] for r in t["per_seed"].values()]
+        assert t["max"]["acc3"] == max(accs) and t["mean"]["acc3"] == pytest.approx(sum(accs) / 2)
+        assert t["frames"] >= 240 and all(r["frozen_unchanged"] for r in t["per_seed"].values())
+        assert all(r["wall_time_s"] > 0 for r in t["per_seed"].values())
+    assert probe.state_dict()["results"].keys() == {"objectnav/0", "objectnav/1", "leave_and_return/0", "leave_and_return/1"}
+
+    logged = dict(logger.experiment.summary)
+    import wandb
+
+    wandb.finish()
+    offline = list((tmp_path / "run" / "wandb").glob("offline-run-*"))
+    assert offline, "no offline W&B run directory"
+    # the metrics reached the offline run file that 'wandb sync' uploads
+    assert b"probe/objectnav/acc3" in next(offline[0].glob("run-*.wandb")).read_bytes()
+    assert logged["probe/objectnav/acc3"] == pytest.approx(summary["tasks"]["objectnav"]["max"]["acc3"])
+    assert "probe/leave_and_return/seed1/acc1" in logged
