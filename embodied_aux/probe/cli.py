@@ -1,0 +1,96 @@
+"""``embodied-aux probe`` and ``embodied-aux baselines`` (jsonargparse parsers, one-line errors)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any, Literal, Sequence
+
+from jsonargparse import ArgumentParser
+
+from embodied_aux.errors import UserError
+from embodied_aux.probe.run import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
+
+__all__ = ["baselines_main", "probe_main"]
+
+
+def _parse(parser: ArgumentParser, argv: Sequence[str]) -> Any:
+    try:
+        return parser.parse_args(list(argv))
+    except SystemExit as exc:  # --help exits 0; a bad option is a user error
+        if exc.code in (0, None):
+            raise
+        raise UserError("bad arguments (see --help)") from None
+
+
+def probe_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="embodied-aux probe", description="Freeze a pretraining checkpoint and train the k-step "
+                       "action probe on one downstream task; prints and writes result.json.")
+    p.add_argument("--ckpt_path", type=str | None, default=None, help="pretraining checkpoint (frozen compressor + GRU)")
+    p.add_argument("--data.root", type=str, required=True, help="dataset folder (dataset.json + shards)")
+    p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
+    p.add_argument("--data.num_workers", type=int, default=0)
+    p.add_argument("--task", type=Literal["objectnav", "leave_and_return"], default="objectnav")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max_frames", type=int, default=DEFAULT_MAX_FRAMES, help="training budget in real frames")
+    p.add_argument("--lr", type=float, default=DEFAULT_LR)
+    p.add_argument("--k", type=int, default=3, help="plan horizon")
+    p.add_argument("--end_to_end", type=bool, default=False, help="train every module from random weights (upper bound)")
+    p.add_argument("--backbone", type=str | None, default=None, help="end-to-end without --ckpt_path: backbone name")
+    p.add_argument("--backbone_args", type=dict[str, Any] | None, default=None)
+    p.add_argument("--hidden_size", type=int | None, default=None, help="end-to-end without --ckpt_path: GRU size (512)")
+    p.add_argument("--eval_split", type=str, default="test")
+    p.add_argument("--accelerator", type=str, default="auto")
+    p.add_argument("--out", type=str | None, default=None, help="probe run folder (default: beside the checkpoint)")
+    return p
+
+
+def probe_main(argv: Sequence[str]) -> int:
+    """``embodied-aux probe --ckpt_path=CKPT --data.root=DIR --task=objectnav [--end_to_end] [--out DIR]``."""
+    from embodied_aux.probe.run import run_probe
+
+    a = _parse(probe_parser(), argv)
+    backbone = a.backbone
+    backbone_args = a.backbone_args
+    if a.end_to_end and a.ckpt_path is None and backbone is None:
+        from embodied_aux.backbones import resolve_backbone
+        from embodied_aux.data.shards import read_dataset_info
+
+        spec = resolve_backbone(read_dataset_info(a.data.root), None, backbone_args, option="--backbone")
+        backbone, backbone_args = spec.name, spec.args
+    res = run_probe(a.ckpt_path, a.data.root, a.task, a.seed, a.max_frames, a.lr, max_frames_per_batch=a.data.max_frames_per_batch,
+                    end_to_end=a.end_to_end, out_dir=a.out, eval_split=a.eval_split, k=a.k, num_workers=a.data.num_workers,
+                    backbone=backbone, backbone_args=backbone_args, hidden_size=a.hidden_size, accelerator=a.accelerator)
+    print(json.dumps({k: res[k] for k in ("task", "seed", "end_to_end", "eval_split", "acc3", "acc1", "loss", "frames", "steps",
+                                          "wall_time_s", "out_dir") if k in res}))
+    return 0
+
+
+def baselines_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="embodied-aux baselines", description="Statistical baselines of the k-step probe: move_ahead, "
+                       "modal|A, modal|T, counted on the exploration trajectories, scored on the evaluation split.")
+    p.add_argument("--data.root", type=str, required=True)
+    p.add_argument("--tasks", type=list[str], default=["objectnav", "leave_and_return"])
+    p.add_argument("--split", type=str, default="test", help="split the baselines are scored on")
+    p.add_argument("--count_split", type=str, default="train", help="split whose exploration episodes are counted")
+    p.add_argument("--k", type=int, default=3)
+    p.add_argument("--out", type=str | None, default=None, help="write the result as JSON here (and OUT.md/OUT.csv tables)")
+    return p
+
+
+def baselines_main(argv: Sequence[str]) -> int:
+    """``embodied-aux baselines --data.root=DIR [--out FILE]``: prints a table, optionally writes JSON."""
+    from embodied_aux.probe.baselines import compute_baselines
+    from embodied_aux.probe.table import baseline_rows, results_table, write_results_table
+
+    a = _parse(baselines_parser(), argv)
+    res = compute_baselines(a.data.root, tasks=a.tasks, split=a.split, k=a.k, count_split=a.count_split)
+    md, _ = results_table(baseline_rows(res), tasks=a.tasks)
+    print(md)
+    if a.out:
+        out = Path(a.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(res, indent=1, sort_keys=True))
+        write_results_table(baseline_rows(res), out.with_suffix(""), tasks=a.tasks)
+        print(f"wrote {out}", file=sys.stderr)
+    return 0
