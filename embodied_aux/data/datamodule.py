@@ -39,7 +39,7 @@ from embodied_aux.data import schema
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.index import EpisodeRef, distribute, index_shards, pack, plan_batches, read_raw_samples, shards_with
 from embodied_aux.data.shards import decode_sample, list_shards, read_dataset_info
-from embodied_aux.errors import UserError
+from embodied_aux.errors import DataError, UserError
 
 log = logging.getLogger(__name__)
 
@@ -191,7 +191,10 @@ class PlannedStream(IterableDataset):
             for r in b:
                 ident = (r.shard, r.key)
                 while ident not in cache:
-                    got, ep = next(source)
+                    try:
+                        got, ep = next(source)
+                    except StopIteration:
+                        raise DataError(f"{r.shard} sample {r.key!r}: missing (did the shard change after setup()?)") from None
                     cache[got] = ep
                 episodes.append(cache[ident])
                 uses[ident] -= 1
@@ -240,7 +243,7 @@ def _as_tasks(tasks: list[str] | str) -> list[str]:
 
 
 class TrajectoryDataModule(pl.LightningDataModule):
-    """Trajectory shards -> `TrajectoryBatch` es of whole episodes for pretraining (and probing).
+    """Trajectory shards -> batches (`TrajectoryBatch`) of whole episodes for pretraining and probing.
 
     Args:
         root: dataset folder (``dataset.json`` plus ``SPLIT-NNNNNN.tar`` shards).
@@ -285,6 +288,7 @@ class TrajectoryDataModule(pl.LightningDataModule):
             raise UserError(f"--data.shuffle_buffer must be >= 1, got {shuffle_buffer}")
         if batches_per_epoch is not None and batches_per_epoch < 1:
             raise UserError(f"--data.batches_per_epoch must be >= 1, got {batches_per_epoch}")
+        self.save_hyperparameters()  # plain data: lands in checkpoints as datamodule_hyper_parameters
         self.root = str(root)
         self.tasks = _as_tasks(tasks)
         self.train_split = train_split
