@@ -26,9 +26,9 @@ CELL = 0.25  #: wall-grid cell size in metres
 WALL_HEIGHT = 2.5
 CAMERA_HEIGHT = 1.2  #: eye height; with the look-down shear of the renderer the floor 1 m ahead is in view
 DOOR_CELLS = 4  #: doorway width: 1.0 m
-MIN_ROOM_CELLS = 9  #: smallest interior side: 2.25 m
-CENTRE_CLEAR = 0.9  #: no object footprint within this distance of a room centre (explore must reach it)
-DOOR_CLEAR = 0.9  #: nor this close to a doorway
+MIN_ROOM_CELLS = 10  #: smallest interior side: 2.5 m
+CENTRE_CLEAR = 0.55  #: no object footprint within this distance of a room centre (explore must reach it)
+DOOR_CLEAR = 0.8  #: nor this close to a doorway
 
 ROOM_TYPES: tuple[str, ...] = (
     "living_room", "kitchen", "bedroom", "bathroom", "office", "hallway", "dining_room", "kids_room",
@@ -65,7 +65,7 @@ class ObjectType:
 
 _T = ObjectType
 OBJECT_TYPES: tuple[ObjectType, ...] = (
-    _T("bed", "bed", (60, 90, 170), (240, 240, 235), 1.5, 2.0, 0.6, ("bedroom", "kids_room")),
+    _T("bed", "bed", (60, 90, 170), (240, 240, 235), 1.4, 1.9, 0.6, ("bedroom", "kids_room")),
     _T("nightstand", "drawers", (140, 95, 55), (220, 200, 150), 0.5, 0.45, 0.55, ("bedroom",)),
     _T("wardrobe", "cabinet", (120, 75, 40), (200, 170, 120), 1.2, 0.6, 2.0, ("bedroom", "kids_room")),
     _T("dresser", "drawers", (200, 170, 130), (90, 60, 40), 1.0, 0.5, 0.9, ("bedroom",)),
@@ -242,12 +242,15 @@ def _place_objects(rng: np.random.Generator, house: House) -> None:
             cands = pool if (rng.random() < 0.85 or not generic) else generic
             chosen.append(int(cands[int(rng.integers(len(cands)))]))
         placed: list[PlacedObject] = []
-        for t in chosen:
+        n_sig = len(_SIGNATURE[rtype])
+        for j, t in enumerate(chosen):
             ot = OBJECT_TYPES[t]
-            for _attempt in range(25):
+            for _attempt in range(400 if j < n_sig else 25):
                 w, d = ot.width, ot.depth
                 if rng.random() < 0.75:  # against a wall, facing into the room
                     side = int(rng.integers(4))
+                    if rng.random() < 0.4:  # sometimes the other way round
+                        w, d = d, w
                     if side in (1, 3):
                         w, d = d, w
                     if side == 0:
@@ -285,7 +288,7 @@ def generate_house(seed: int, index: int, attempt: int = 0) -> House:
     """
     rng = np.random.default_rng([int(seed), int(index), 0x40053, int(attempt)])
     n_rooms = int(rng.integers(2, 9))
-    area_cells = n_rooms * rng.uniform(11.0, 19.0) / (CELL * CELL)
+    area_cells = n_rooms * rng.uniform(12.0, 20.0) / (CELL * CELL)
     aspect = rng.uniform(0.7, 1.45)
     nx = max(int(round(np.sqrt(area_cells * aspect))), 2 * MIN_ROOM_CELLS + 3)
     nz = max(int(round(area_cells / nx)), 2 * MIN_ROOM_CELLS + 3) if n_rooms > 2 else MIN_ROOM_CELLS + 5
