@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_MAX_FRAMES = 150_000
 DEFAULT_LR = 1e-3
-DEFAULT_MAX_FRAMES_PER_BATCH = 2048
+DEFAULT_MAX_FRAMES_PER_BATCH = 512
 
 __all__ = ["DEFAULT_LR", "DEFAULT_MAX_FRAMES", "DEFAULT_MAX_FRAMES_PER_BATCH", "default_out_dir", "run_probe"]
 
