@@ -50,17 +50,9 @@ def probe_main(argv: Sequence[str]) -> int:
     from embodied_aux.probe.run import run_probe
 
     a = _parse(probe_parser(), argv)
-    backbone = a.backbone
-    backbone_args = a.backbone_args
-    if a.end_to_end and a.ckpt_path is None and backbone is None:
-        from embodied_aux.backbones import resolve_backbone
-        from embodied_aux.data.shards import read_dataset_info
-
-        spec = resolve_backbone(read_dataset_info(a.data.root), None, backbone_args, option="--backbone")
-        backbone, backbone_args = spec.name, spec.args
     res = run_probe(a.ckpt_path, a.data.root, a.task, a.seed, a.max_frames, a.lr, max_frames_per_batch=a.data.max_frames_per_batch,
                     end_to_end=a.end_to_end, out_dir=a.out, eval_split=a.eval_split, k=a.k, num_workers=a.data.num_workers,
-                    backbone=backbone, backbone_args=backbone_args, hidden_size=a.hidden_size, accelerator=a.accelerator)
+                    backbone=a.backbone, backbone_args=a.backbone_args, hidden_size=a.hidden_size, accelerator=a.accelerator)
     print(json.dumps({k: res[k] for k in ("task", "seed", "end_to_end", "eval_split", "acc3", "acc1", "loss", "frames", "steps",
                                           "wall_time_s", "out_dir") if k in res}))
     return 0

@@ -117,6 +117,11 @@ def run_probe(
     ckpt = None if ckpt_path is None else str(ckpt_path)
     info = read_dataset_info(data_root)
     n_types = max(1, len(info.get("object_types", [])))
+    if end_to_end and ckpt is None and backbone is None:
+        from embodied_aux.backbones import resolve_backbone
+
+        spec = resolve_backbone(info, None, backbone_args, option="--backbone")  # the dataset's default backbone
+        backbone, backbone_args = spec.name, spec.args
     out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, seed, end_to_end)
     config = {
         "ckpt_path": None if ckpt is None else str(Path(ckpt).resolve()), "data_root": str(Path(data_root).resolve()),
