@@ -17,6 +17,7 @@ from typing import Any, Iterable, Iterator
 
 import numpy as np
 import webdataset as wds
+from webdataset.tariterators import group_by_keys, tar_file_expander
 
 from embodied_aux.data import schema
 from embodied_aux.data.codec import decode_frames, encode_frames
@@ -137,8 +138,12 @@ def iter_shard(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: shard not found")
-    pipeline = wds.DataPipeline(wds.SimpleShardList([str(path)]), wds.tarfile_to_samples(), wds.map(decode_sample))
-    yield from pipeline
+    # open the file ourselves: webdataset's url_opener leaves it to the garbage collector
+    # (a ResourceWarning, an error under filterwarnings=error)
+    with open(path, "rb") as stream:
+        files = tar_file_expander([{"url": str(path), "stream": stream}])
+        for sample in group_by_keys(files):
+            yield decode_sample(sample)
 
 
 def read_dataset_info(root: str | os.PathLike[str]) -> dict[str, Any]:
