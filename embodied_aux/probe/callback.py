@@ -132,7 +132,7 @@ class FreezeAndProbe(pl.Callback):
         for attr in ("best_model_path", "last_model_path"):
             path = getattr(cb, attr, "") if cb is not None else ""
             if path and Path(path).is_file():
-                return Path(path)
+                return Path(path).resolve()
         # No checkpoint on disk: save the final weights in the format load_pretrained_agent reads.
         # (Not trainer.save_checkpoint: it waits at a barrier that only rank 0 would reach.)
         path = Path(trainer.default_root_dir) / "probe-source.ckpt"
