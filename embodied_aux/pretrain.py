@@ -6,6 +6,7 @@ into the hyperparameters.
 """
 from __future__ import annotations
 
+import warnings
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,9 @@ from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.errors import UserError
 from embodied_aux.losses.base import AgentDims, AuxLoss
 from embodied_aux.models.agent import Agent, AgentOutput
+
+# The frozen backbone is in eval mode on purpose; Lightning's generic warning about it is noise.
+warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode", category=UserWarning)
 
 
 def build_loss(loss_name: str, loss_args: dict[str, Any] | None) -> AuxLoss:
@@ -41,9 +45,10 @@ def build_loss(loss_name: str, loss_args: dict[str, Any] | None) -> AuxLoss:
     except Exception as exc:  # jsonargparse raises ArgumentError with a readable message
         msg = str(exc).replace("args.", "").strip().splitlines()[0]
         raise UserError(f"loss {loss_name!r} ({entry.distribution}): bad loss_args: {msg}") from None
-    init = parser.instantiate_classes(cfg)
-    kwargs = {k: v for k, v in vars(init.args).items()} if hasattr(init.args, "__dict__") else dict(init.args)
-    return cls(**kwargs)
+    try:
+        return cls(**cfg.args.as_dict())
+    except ValueError as exc:  # the objective's own validation of a value
+        raise UserError(f"loss {loss_name!r} ({entry.distribution}): {exc}") from None
 
 
 def plugin_version(loss_name: str) -> str:
@@ -59,7 +64,8 @@ class PretrainModule(pl.LightningModule):
     Args:
         loss_name: entry-point name of the objective (``embodied-aux losses`` lists them).
         loss_args: the objective's keyword arguments, plain data.
-        backbone: frozen visual backbone name (``random_conv``, ``clip_rn50``, ``precomputed``).
+        backbone: frozen visual backbone name (``random_conv``, ``clip_rn50``, ``precomputed``);
+            None picks the dataset's default (``random_conv`` for frames, ``precomputed`` for features).
         backbone_args: its keyword arguments (e.g. ``{"channels": 128, "seed": 0}``).
         in_channels: backbone feature channels; filled from the backbone when None.
         hidden_size: GRU belief size (512 in the reference study).
@@ -74,7 +80,7 @@ class PretrainModule(pl.LightningModule):
         self,
         loss_name: str = "imitation",
         loss_args: dict[str, Any] | None = None,
-        backbone: str = "random_conv",
+        backbone: str | None = None,
         backbone_args: dict[str, Any] | None = None,
         in_channels: int | None = None,
         hidden_size: int = 512,
@@ -86,7 +92,9 @@ class PretrainModule(pl.LightningModule):
         super().__init__()
         from embodied_aux.backbones import build_backbone
 
+        backbone = backbone or "random_conv"
         self.save_hyperparameters(ignore=["loss"])
+        self.hparams["backbone"] = backbone
         self.hparams["loss_version"] = plugin_version(loss_name) if loss is None else ""
         self.backbone = build_backbone(backbone, **dict(backbone_args or {}))
         channels = in_channels or self.backbone.out_channels

@@ -81,14 +81,19 @@ class EmbodiedAuxCLI(LightningCLI):
 
     def before_instantiate_classes(self) -> None:
         config = self.config[self.subcommand] if self.subcommand else self.config
+        self._resolve_backbone(config)
         trainer = config["trainer"]
         root = Path(trainer.get("default_root_dir") or os.getcwd())
+        if config["checkpoint"].get("dirpath") is None:
+            # One place for checkpoints whatever the logger (Lightning would nest them under a
+            # logger-specific project/version folder).
+            config["checkpoint"]["dirpath"] = str(root / "checkpoints")
         logger = trainer.get("logger")
         loggers = logger if isinstance(logger, list) else [logger]
         for spec in loggers:
             if getattr(spec, "class_path", None) == WANDB_LOGGER:
                 init = spec.init_args
-                if not init.get("save_dir"):
+                if init.get("save_dir") in (None, "", "."):  # WandbLogger's default is the cwd
                     init["save_dir"] = str(root)
                 Path(init["save_dir"]).mkdir(parents=True, exist_ok=True)
                 if not init.get("offline") and os.environ.get("WANDB_MODE") is None and not wandb_account_configured():
@@ -96,6 +101,22 @@ class EmbodiedAuxCLI(LightningCLI):
                     print(f"W&B: no account configured, logging offline under {init['save_dir']}/wandb; "
                           f"upload later with 'wandb sync {init['save_dir']}/wandb/offline-run-*'", file=sys.stderr)
         self._started = time.time()
+
+    @staticmethod
+    def _resolve_backbone(config: Any) -> None:
+        """Pick/check the backbone against the dataset: features datasets get ``precomputed`` and
+        their channels; a backbone that does not fit the data is a one-line error naming the option."""
+        from embodied_aux.backbones import resolve_backbone
+        from embodied_aux.data.shards import read_dataset_info
+
+        root = config["data"].get("root")
+        if not root:
+            raise UserError("--data.root is required: a dataset folder made by 'embodied-aux make-data' or 'embed'")
+        model = config["model"]
+        spec = resolve_backbone(read_dataset_info(root), model.get("backbone"), model.get("backbone_args"))
+        model["backbone"], model["backbone_args"] = spec.name, spec.args
+        if model.get("in_channels") is None and spec.out_channels is not None:
+            model["in_channels"] = spec.out_channels
 
     def after_fit(self) -> None:
         write_run_summary(self, time.time() - getattr(self, "_started", time.time()))
@@ -127,6 +148,7 @@ def write_run_summary(cli: LightningCLI, wall_time_s: float) -> None:
         "probe": getattr(probe, "results", None),
     }
     out = Path(trainer.default_root_dir) / "run.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(summary, indent=2, default=str))
     os.replace(tmp, out)

@@ -1,0 +1,115 @@
+"""`embodied-aux fit` end to end on tiny data: checkpoint, run.json, print_config round trip, W&B, errors."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from embodied_aux.cli import main
+from embodied_aux.pretrain import load_pretrained_agent
+
+FAST = [
+    "--model.backbone_args.channels=16", "--model.hidden_size=32", "--budget.max_frames=600",
+    "--data.max_frames_per_batch=300", "--trainer.enable_progress_bar=false", "--trainer.enable_model_summary=false",
+    "--probe.enabled=false",
+]
+
+
+def _fit(tmp_path: Path, data: Path, *extra: str) -> Path:
+    run = tmp_path / "run"
+    main(["fit", f"--data.root={data}", f"--trainer.default_root_dir={run}", "--trainer.logger=false", *FAST, *extra])
+    return run
+
+
+def test_fit_leaves_a_plain_data_checkpoint_and_summary(tmp_path: Path, tiny_data: Path) -> None:
+    run = _fit(tmp_path, tiny_data, "--loss=imitation", "--loss_args.label_smoothing=0.1")
+    summary = json.loads((run / "run.json").read_text())
+    assert summary["status"] == "finished" and summary["loss_name"] == "imitation"
+    assert summary["loss_args"] == {"label_smoothing": 0.1} and summary["frames"] >= 600
+    assert "val/loss" in summary["pretrain_metrics"] and "val/action_acc" in summary["pretrain_metrics"]
+    ckpt = Path(summary["best_checkpoint"])
+    assert ckpt.is_file() and (run / "checkpoints" / "last.ckpt").is_file()
+    raw = torch.load(ckpt, weights_only=True)  # no pickled modules anywhere
+    hp = raw["hyper_parameters"]
+    assert hp["loss_name"] == "imitation" and hp["loss_args"] == {"label_smoothing": 0.1}
+    assert hp["backbone"] == "random_conv" and hp["in_channels"] == 16 and hp["loss_version"]
+    parts = load_pretrained_agent(ckpt)
+    assert parts.agent.hidden_size == 32 and parts.agent.compressor.in_channels == 16
+
+
+def test_goal_objective_builds_goal_fusion(tmp_path: Path, tiny_data: Path) -> None:
+    run = _fit(tmp_path, tiny_data, "--loss=hindsight_obs")
+    parts = load_pretrained_agent(json.loads((run / "run.json").read_text())["best_checkpoint"])
+    assert parts.agent.goal_fusion is not None and parts.agent.goal_dim == 8
+
+
+def test_print_config_round_trips(tmp_path: Path, tiny_data: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["fit", f"--data.root={tiny_data}", "--loss=cpca", "--loss_args.horizon=8", "--trainer.logger=false", *FAST]
+    with pytest.raises(SystemExit):
+        main([*args, "--print_config"])
+    first = capsys.readouterr().out
+    assert "loss: cpca" in first and "horizon: 8" in first
+    cfg = tmp_path / "config.yaml"
+    cfg.write_text(first)
+    with pytest.raises(SystemExit):
+        main(["fit", f"--config={cfg}", "--print_config"])
+    assert capsys.readouterr().out == first
+
+
+def test_unknown_loss_lists_installed_names(tiny_data: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", f"--data.root={tiny_data}", "--loss=imitatoin", "--trainer.logger=false"])
+    assert exc.value.code != 0
+    err = capsys.readouterr().err
+    assert "imitatoin" in err and "hindsight_traj" in err and "imitation" in err
+
+
+def test_misspelt_loss_argument_is_one_line_naming_the_objective(tmp_path: Path, tiny_data: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", f"--data.root={tiny_data}", "--loss=cpca", "--loss_args.horizn=8", "--trainer.logger=false",
+              f"--trainer.default_root_dir={tmp_path}"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cpca" in err[0] and "horizn" in err[0]
+
+
+def test_missing_dataset_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", f"--data.root={tmp_path / 'nope'}", "--trainer.logger=false"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "dataset.json" in err[0]
+
+
+def test_wandb_offline_is_the_default_and_writes_a_run(tmp_path: Path, tiny_data: Path, monkeypatch: pytest.MonkeyPatch,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.delenv("WANDB_MODE")  # as on a machine with no W&B account and no settings
+    monkeypatch.setenv("NETRC", str(tmp_path / "no-netrc"))
+    run = tmp_path / "run"
+    main(["fit", f"--data.root={tiny_data}", f"--trainer.default_root_dir={run}", *FAST])
+    assert "offline" in capsys.readouterr().err
+    runs = list((run / "wandb").glob("offline-run-*"))
+    assert runs, list(run.rglob("*"))[:20]
+    assert os.environ["WANDB_MODE"] == "offline"
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes_odd_shards(tmp_path: Path, tiny_data: Path) -> None:
+    """`strategy=ddp` relaunches the script, so it runs as a subprocess with a timeout (never inside pytest)."""
+    shards = sorted(p.name for p in tiny_data.glob("train-*.tar"))
+    assert len(shards) % 2 == 1, shards
+    run = tmp_path / "ddp"
+    env = {**os.environ, "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+    cmd = [sys.executable, "-m", "embodied_aux", "fit", f"--data.root={tiny_data}", f"--trainer.default_root_dir={run}",
+           "--trainer.logger=false", "--trainer.strategy=ddp", "--trainer.devices=2", "--trainer.accelerator=cpu",
+           "--data.num_workers=2", "--trainer.max_epochs=2", "--budget.max_frames=100000", *FAST[:2], *FAST[3:]]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((run / "run.json").read_text())
+    assert summary["status"] == "finished" and summary["steps"] > 0
+    assert Path(summary["best_checkpoint"]).is_file()

@@ -1,0 +1,66 @@
+"""PretrainModule: gradients reach the right modules, padding invariance, checkpoints as plain data."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from embodied_aux.data.datamodule import TrajectoryDataModule
+from embodied_aux.errors import UserError
+from embodied_aux.pretrain import PretrainModule, build_loss
+
+
+@pytest.fixture(scope="module")
+def explore_batch(tiny_data: Path):
+    dm = TrajectoryDataModule(root=str(tiny_data), tasks="explore", max_frames_per_batch=400)
+    batch = next(iter(dm.iter_batches("train", ["explore"])))
+    assert batch.frames is not None and batch.batch_size > 1 and not bool(batch.mask.all())
+    return batch
+
+
+def _small(loss_name: str = "imitation", **kw) -> PretrainModule:
+    torch.manual_seed(0)
+    return PretrainModule(loss_name=loss_name, backbone="random_conv", backbone_args={"channels": 16}, hidden_size=32, **kw)
+
+
+def test_gradients_reach_compressor_gru_and_heads_not_backbone(explore_batch) -> None:
+    module = _small().train()
+    _, result = module(explore_batch, torch.Generator().manual_seed(0))
+    result["loss"].backward()
+    for name in ("agent.compressor", "agent.state_encoder", "loss"):
+        grads = [p.grad for n, p in module.named_parameters() if n.startswith(name)]
+        assert grads and all(g is not None and g.abs().sum() > 0 for g in grads), name
+    backbone = list(module.backbone.parameters())
+    assert backbone and all(not p.requires_grad and p.grad is None for p in backbone)
+    assert not module.backbone.training  # stays in eval mode inside a training module
+
+
+def test_padding_does_not_change_the_loss(explore_batch) -> None:
+    module = _small().eval()
+    _, a = module(explore_batch, torch.Generator().manual_seed(0))
+    noisy = explore_batch.to("cpu")
+    frames = noisy.frames.clone()
+    frames[~noisy.mask] = 255  # garbage in every padded step
+    noisy.frames = frames
+    _, b = module(noisy, torch.Generator().manual_seed(0))
+    assert torch.allclose(a["loss"], b["loss"]) and torch.allclose(a["action_acc"], b["action_acc"])
+
+
+def test_backbone_runs_on_real_frames_only(explore_batch) -> None:
+    module = _small()
+    feats = module.features(explore_batch)
+    assert feats.shape == (*explore_batch.mask.shape, 16, 7, 7)
+    assert torch.all(feats[~explore_batch.mask] == 0) and feats[explore_batch.mask].abs().sum() > 0
+
+
+def test_bad_loss_args_name_the_objective() -> None:
+    with pytest.raises(UserError, match="imitation.*label_smoothin"):
+        build_loss("imitation", {"label_smoothin": 0.1})
+    with pytest.raises(UserError, match="unknown loss 'nope'.*imitation"):
+        build_loss("nope", {})
+
+
+def test_cli_strings_are_converted_to_declared_types() -> None:
+    loss = build_loss("cpca", {"horizon": "8"})
+    assert loss.horizon == 8
