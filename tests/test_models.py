@@ -84,3 +84,18 @@ def test_state_encoder_final_matches_last_real_output() -> None:
     out = enc(x, lengths)
     fin = enc.final(x, lengths)
     assert torch.allclose(fin[0], out[0, 3], atol=1e-6) and torch.allclose(fin[1], out[1, 1], atol=1e-6)
+
+
+def test_padded_and_packed_modes_agree_in_values_and_gradients() -> None:
+    torch.manual_seed(0)
+    packed = StateEncoder(input_size=6, hidden_size=5, mode="packed")
+    padded = StateEncoder(input_size=6, hidden_size=5, mode="padded")
+    padded.load_state_dict(packed.state_dict())
+    x = torch.randn(3, 7, 6)
+    lengths = torch.tensor([7, 4, 1])
+    a, b = packed(x, lengths), padded(x, lengths)
+    assert torch.allclose(a, b, atol=1e-6)
+    (a ** 2).sum().backward()
+    (b ** 2).sum().backward()
+    for p, q in zip(packed.parameters(), padded.parameters()):
+        assert torch.allclose(p.grad, q.grad, atol=1e-5)
