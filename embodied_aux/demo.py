@@ -1,0 +1,116 @@
+"""``make demo``: the main job on the embedded default, end to end, resumable.
+
+1. build the ``small`` dataset with the embedded simulator (skipped shards that already exist);
+2. pretrain ``imitation`` on its exploration trajectories (``fit``, W&B offline by default), after
+   which `FreezeAndProbe` freezes compressor and GRU and trains the 3-step probe on ObjectNav and
+   LeaveAndReturn;
+3. train the end-to-end upper bound and count the statistical baselines;
+4. print the 3-step accuracy table and write it as Markdown and CSV.
+
+Each step is skipped when its output is already complete, so an interrupted demo picks up where
+it stopped.
+
+    python -m embodied_aux.demo [--out demo] [--preset small] [--loss imitation]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from embodied_aux.errors import UserError
+
+TASKS = ("objectnav", "leave_and_return")
+
+
+def _log(msg: str) -> None:
+    print(f"[demo] {msg}", file=sys.stderr, flush=True)
+
+
+def build_data(out: Path, preset: str, workers: int) -> Path:
+    from embodied_aux.sim.cli import make_data_main
+
+    data = out / "data"
+    _log(f"dataset: make-data --preset {preset} --out {data}")
+    make_data_main(["--preset", preset, "--out", str(data), "--workers", str(workers)])
+    return data
+
+
+def pretrain(out: Path, data: Path, loss: str, pretrain_frames: int, probe_frames: int, seeds: Sequence[int]) -> dict:
+    from embodied_aux.training_cli import run_lightning_cli
+
+    run = out / f"run-{loss}"
+    summary_path = run / "run.json"
+    if summary_path.is_file() and json.loads(summary_path.read_text()).get("status") == "finished":
+        _log(f"pretraining: {summary_path} is finished, skipping")
+    else:
+        _log(f"pretraining: fit --loss={loss} ({pretrain_frames:,} frames), then freeze and probe ({probe_frames:,} frames per task)")
+        run_lightning_cli([
+            "fit", f"--data.root={data}", f"--trainer.default_root_dir={run}", f"--loss={loss}",
+            f"--budget.max_frames={pretrain_frames}", "--trainer.max_epochs=-1",
+            "--trainer.val_check_interval=null", "--trainer.check_val_every_n_epoch=1",
+            f"--probe.tasks=[{','.join(TASKS)}]", f"--probe.seeds=[{','.join(map(str, seeds))}]",
+            f"--probe.max_frames={probe_frames}", "--trainer.logger.init_args.name=" + f"demo-{loss}",
+        ])
+    return json.loads(summary_path.read_text())
+
+
+def end_to_end(out: Path, data: Path, probe_frames: int, seeds: Sequence[int]) -> list[dict]:
+    from embodied_aux.probe.run import run_probe
+
+    results = []
+    for task in TASKS:
+        for seed in seeds:
+            _log(f"end-to-end upper bound: {task}, seed {seed} ({probe_frames:,} frames)")
+            results.append(run_probe(None, str(data), task, seed=seed, max_frames=probe_frames, end_to_end=True,
+                                     out_dir=out / "end_to_end" / f"{task}-seed{seed}"))
+    return results
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m embodied_aux.demo", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="demo", help="output folder (default: demo)")
+    ap.add_argument("--preset", default="small", help="make-data preset (default: small)")
+    ap.add_argument("--workers", type=int, default=2, help="make-data worker processes")
+    ap.add_argument("--loss", default="imitation", help="pretraining objective (default: imitation)")
+    ap.add_argument("--pretrain-frames", type=int, default=300_000)
+    ap.add_argument("--probe-frames", type=int, default=150_000)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    started = time.time()
+    try:
+        from embodied_aux.probe.baselines import compute_baselines
+        from embodied_aux.probe.table import baseline_rows, probe_json_row, probe_results_row, write_results_table
+
+        data = build_data(out, args.preset, args.workers)
+        summary = pretrain(out, data, args.loss, args.pretrain_frames, args.probe_frames, args.seeds)
+        e2e = end_to_end(out, data, args.probe_frames, args.seeds)
+        _log("statistical baselines (counted on exploration train episodes, scored on test houses)")
+        baselines = compute_baselines(str(data), TASKS, split="test")
+    except UserError as exc:
+        print(f"demo: error: {exc}", file=sys.stderr)
+        return 2
+    rows: dict[str, dict[str, float]] = {}
+    if summary.get("probe"):
+        rows[f"{args.loss} (pretrained, frozen)"] = probe_json_row(summary["probe"])
+    rows.update(baseline_rows(baselines))
+    rows["end_to_end (upper bound)"] = probe_results_row(e2e)
+    md_path, csv_path = write_results_table(rows, out / "results", TASKS)
+    print()
+    print(f"3-step accuracy on held-out test houses ({args.preset} dataset, best of seeds {args.seeds}):")
+    print(md_path.read_text())
+    print(f"table:       {md_path}  {csv_path}")
+    print(f"checkpoint:  {summary.get('best_checkpoint')}")
+    wandb_runs = sorted((out / f"run-{args.loss}" / "wandb").glob("*run-*"))
+    if wandb_runs:
+        print(f"W&B run:     {wandb_runs[-1]}  (offline runs upload with: wandb sync {wandb_runs[-1]})")
+    print(f"total time:  {time.time() - started:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
