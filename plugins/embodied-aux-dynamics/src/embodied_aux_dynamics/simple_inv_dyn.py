@@ -19,6 +19,9 @@ class SimpleInvDynLoss(AuxLoss):
     InvDyn's O_t and B_end. Trained on every pair (t, t+1) inside an episode. Logs ``action_acc``
     (the study's Table 1).
 
+    Args:
+        label_smoothing: label smoothing of the cross-entropy (0 in the study; as in ``imitation``).
+
     >>> from embodied_aux.losses.testing import make_agent, make_batch, build_loss, run_loss
     >>> agent = make_agent()
     >>> result, _ = run_loss(build_loss(SimpleInvDynLoss(), agent), agent, make_batch((4, 1)))
@@ -28,8 +31,11 @@ class SimpleInvDynLoss(AuxLoss):
 
     action_metric = "action_acc"
 
-    def __init__(self) -> None:
+    def __init__(self, *, label_smoothing: float = 0.0) -> None:
         super().__init__()
+        if not 0.0 <= label_smoothing < 1.0:
+            raise ValueError(f"label_smoothing must be in [0, 1), got {label_smoothing!r}")
+        self.label_smoothing = label_smoothing
 
     def build(self, dims: AgentDims) -> None:
         super().build(dims)
@@ -42,6 +48,6 @@ class SimpleInvDynLoss(AuxLoss):
         nxt = torch.cat([obs[:, 1:], torch.zeros_like(obs[:, :1])], dim=1)
         logits = self.decoder(torch.cat([out.beliefs, nxt], dim=-1))
         target = batch.actions.clamp(min=0)
-        ce = F.cross_entropy(logits.flatten(0, 1), target.flatten(), reduction="none").view(b, t)
+        ce = F.cross_entropy(logits.flatten(0, 1), target.flatten(), reduction="none", label_smoothing=self.label_smoothing).view(b, t)
         correct = (logits.argmax(-1) == target).float()
         return {"loss": masked_mean(ce, valid), "action_acc": masked_mean(correct, valid).detach()}
