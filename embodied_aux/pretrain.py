@@ -6,6 +6,7 @@ into the hyperparameters.
 """
 from __future__ import annotations
 
+import logging
 import warnings
 import zlib
 from dataclasses import dataclass
@@ -23,6 +24,16 @@ from embodied_aux.models.agent import Agent, AgentOutput
 
 # The frozen backbone is in eval mode on purpose; Lightning's generic warning about it is noise.
 warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode", category=UserWarning)
+
+
+class _DropAdverts(logging.Filter):
+    """Lightning 2.6 advertises a cloud logger on every Trainer; keep our output about our runs."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "litlogger" not in record.getMessage()
+
+
+logging.getLogger("lightning.pytorch.utilities.rank_zero").addFilter(_DropAdverts())
 
 
 def build_loss(loss_name: str, loss_args: dict[str, Any] | None) -> AuxLoss:

@@ -47,6 +47,8 @@ def results_table(rows: Rows, tasks: Sequence[str] = PROBE_TASKS, metric: str = 
     |---|---|---|
     | imitation | 0.500 | 0.250 |
     | move_ahead | 0.100 | - |
+    >>> results_table({"modal|A": {"objectnav": 0.2}}, ["objectnav"])[0].splitlines()[-1]  # '|' escaped for Markdown
+    '| modal\\\\|A | 0.200 |'
     >>> csv_text.splitlines()[2]
     'move_ahead,0.1000,'
     """
@@ -57,7 +59,7 @@ def results_table(rows: Rows, tasks: Sequence[str] = PROBE_TASKS, metric: str = 
     writer.writerow(["model", *[f"{t}_{metric}" for t in tasks]])
     for name, row in rows.items():
         vals = [row.get(t) for t in tasks]
-        lines.append("| " + " | ".join([name, *("-" if v is None else f"{v:.3f}" for v in vals)]) + " |")
+        lines.append("| " + " | ".join([name.replace("|", "\\|"), *("-" if v is None else f"{v:.3f}" for v in vals)]) + " |")
         writer.writerow([name, *("" if v is None else f"{v:.4f}" for v in vals)])
     return "\n".join(lines), buf.getvalue()
 
