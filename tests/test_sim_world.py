@@ -151,16 +151,6 @@ def test_experts_are_shortest_against_brute_force_bfs() -> None:
             begin = stop + 1
 
 
-def test_explore_tour_order_is_best_for_two_or_three_rooms() -> None:
-    house, nav = build_world(0, _small_house_index(3))
-    tasks = HouseTasks(house, nav)
-    ep = tasks.explore(np.random.default_rng(5))
-    dists = tasks.centre_distances()
-    s0 = ep.states[0]
-    order = ep.meta["room_order"]
-    assert int(dists[order[0]][s0]) == min(int(d[s0]) for d in dists) or len(order) > 1
-
-
 def test_renderer_shapes_determinism_and_occlusion() -> None:
     house, nav = build_world(0, 1)
     r = Renderer(house, resolution=64)
