@@ -24,6 +24,10 @@ from embodied_aux.models.agent import Agent, AgentOutput
 
 # The frozen backbone is in eval mode on purpose; Lightning's generic warning about it is noise.
 warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode", category=UserWarning)
+# Our iterable datasets split shards per worker themselves, so Lightning's __len__ caution does not apply;
+# Lightning 2.6 on torch 2.13 uses a deprecated pytree class internally (nothing for users to act on).
+warnings.filterwarnings("ignore", message=r"Your `IterableDataset` has `__len__` defined", category=UserWarning)
+warnings.filterwarnings("ignore", message=r".*LeafSpec.*", category=FutureWarning)
 
 
 class _DropAdverts(logging.Filter):
