@@ -318,8 +318,9 @@ def test_missing_data_without_preset_is_a_user_error(tmp_path: Path) -> None:
         run_study(cfg, log=lambda m: None)
 
 
-def test_kill_midway_then_resume_fake(tmp_path: Path) -> None:
-    """SIGTERM the study while its second run is going; the rerun does only what was unfinished."""
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_kill_midway_then_resume_fake(tmp_path: Path, sig: signal.Signals) -> None:
+    """Kill the study while its second run is going; the rerun does only what was unfinished."""
     out = tmp_path / "o"
     cfg_path = tmp_path / "s.yaml"
     cfg_path.write_text(yaml.safe_dump({
@@ -336,10 +337,14 @@ def test_kill_midway_then_resume_fake(tmp_path: Path) -> None:
         time.sleep(0.05)
     assert first.exists(), proc.communicate()[0]
     time.sleep(0.3)  # the second run has started
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
     text = proc.communicate(timeout=30)[0].decode()
-    assert proc.returncode == 130, text
-    assert "interrupted" in text
+    if sig == signal.SIGTERM:  # graceful: children stopped, exit 130
+        assert proc.returncode == 130, text
+        assert "interrupted" in text
+    else:  # SIGKILL: the children die with the study (PR_SET_PDEATHSIG); its stale lock is ignored
+        assert proc.returncode == -signal.SIGKILL
+        assert (out / ".study.lock").exists()
     assert not (out / "runs" / "hindsight_obs-s0" / "run.json").exists()
     mtime = first.stat().st_mtime_ns
     count.write_text("")

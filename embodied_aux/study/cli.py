@@ -115,7 +115,7 @@ def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[
     tasks = sorted({t for o in cfg.objectives for t in o.pretrain_tasks} | set(cfg.tasks) | {"explore"})
     root.parent.mkdir(parents=True, exist_ok=True)
     log_path = out / "make-data.log"
-    argv = ["make-data", "--preset", cfg.data.preset, "--out", str(root), "--tasks", ",".join(tasks)]
+    argv = ["make-data", "--preset", cfg.data.preset, "--out", str(root), "--tasks", ",".join(tasks), "--no-progress"]
     log(f"data: generating the {cfg.data.preset!r} dataset into {root} ({' '.join(argv)}; log {log_path})")
     t0 = time.monotonic()
     with log_path.open("wb") as fh:

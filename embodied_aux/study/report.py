@@ -205,7 +205,7 @@ def collect(out: Path) -> StudyResults:
             wall = _job_wall(edir)
             for s in scores_e:
                 if s.task in tasks:
-                    res.rows.append(ResultRow("end_to_end", "end_to_end", "", "", s.task, seed,
+                    res.rows.append(ResultRow("end_to_end", "end_to_end", "", "", "", seed,
                                               s.seed if s.seed is not None else seed, s.task, s.acc3, s.acc1,
                                               None, None, None, wall, str(edir.relative_to(out))))
         for obj in objectives:
@@ -429,7 +429,7 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
         for t in res.tasks:
             floor = max((best(b, t) or 0.0) for b in stat)
             rows = [lab for lab in objectives if best(lab, t) is not None]
-            beat = [lab for lab in rows if (best(lab, t) or 0.0) > floor]
+            beat = [lab for lab in rows if (best(lab, t) or 0.0) > floor + _TIE]  # a tie is not a win
             ok &= len(beat) == len(rows)
             losers = sorted(set(rows) - set(beat))
             parts.append(f"{t}: {len(beat)}/{len(rows)} rows above the best baseline ({floor:.3f})"
@@ -460,8 +460,11 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
         for t in res.tasks:
             ranked = sorted((v, lab) for lab in objectives if (v := best(lab, t)) is not None)[::-1]
             if ranked and best(imit, t) is not None:
-                rank = [lab for _, lab in ranked].index(imit) + 1
-                parts.append(f"{t}: imitation ranks {rank}/{len(ranked)} (top: {ranked[0][1]} {ranked[0][0]:.3f})")
+                mine = best(imit, t) or 0.0
+                rank = 1 + sum(v > mine + _TIE for v, _ in ranked)  # ties share a rank
+                ties = sum(abs(v - mine) <= _TIE for v, lab in ranked if lab != imit)
+                parts.append(f"{t}: imitation ranks {rank}/{len(ranked)}{f' (tied with {ties})' if ties else ''} "
+                             f"(top: {ranked[0][1]} {ranked[0][0]:.3f})")
                 verdicts.append(rank == 1)
         ia = res.action_acc(imit)
         for loss in TABLE1_OBJECTIVES[1:]:
@@ -488,7 +491,7 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
             top = max(((v, lab) for lab in objectives if (v := best(lab, t)) is not None), default=None)
             if e is not None and top is not None:
                 parts.append(f"{t}: end_to_end {e:.3f} vs best objective {top[1]} {top[0]:.3f}")
-                verdicts.append(e >= top[0])
+                verdicts.append(e >= top[0] - _TIE)
         out.append(("The end-to-end model trained from random weights is the upper bound.", _verdict(verdicts), "; ".join(parts)))
     else:
         out.append(("The end-to-end model trained from random weights is the upper bound.", "not measured", "no end_to_end rows"))
@@ -502,6 +505,10 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
         out.append(("(Open in the reference study) imitation on random trajectories should learn little.", "see evidence",
                     "; ".join(parts)))
     return out
+
+
+#: accuracies closer than this are a tie (well below seed-to-seed spread; float32 noise is ~1e-7)
+_TIE = 1e-3
 
 
 def _verdict(flags: list[bool]) -> str:

@@ -102,6 +102,11 @@ def _probe_scores(probe: Any) -> list[TaskScore]:
     for task, entry in probe.items():
         if task in _TASK_NAMES:
             out.extend(_task_scores(task, entry))
+        elif isinstance(task, str) and task.partition("/")[0] in _TASK_NAMES and isinstance(entry, dict):
+            # FreezeAndProbe.results: {"TASK/SEED": run_probe result}
+            name, _, seed = task.partition("/")
+            if _acc(entry, 3) is not None:
+                out.append(TaskScore(name, _int(seed), _acc(entry, 3), _acc(entry, 1)))
     return out
 
 

@@ -120,6 +120,8 @@ def run_jobs(
     pending: list[Job] = []
     for job in jobs:
         status = _read_status(job)
+        if status.get("status") == "running":
+            _reap_orphan(job, status, log)
         if job.is_finished():
             summary.skipped.append(job.name)
             if status.get("fingerprint") not in (None, job.fingerprint):
@@ -160,18 +162,18 @@ def run_jobs(
                         preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
                     )
                 running[proc] = (job, time.monotonic())
+                _write_status(job, status="running", started=time.time(), pid=os.getpid(), child_pid=proc.pid)
             time.sleep(_POLL_S)
-            for proc in [p for p in running if p.poll() is not None]:
+            for proc, code, cpu in _reap(list(running)):
                 job, t0 = running.pop(proc)
                 wall = time.monotonic() - t0
-                code = int(proc.returncode)
                 if code == 0 and job.is_finished():
-                    _write_status(job, status="finished", returncode=0, wall_time_s=wall)
+                    _write_status(job, status="finished", returncode=0, wall_time_s=wall, cpu_s=cpu)
                     summary.finished.append(job.name)
-                    log(f"finished {job.name} in {wall:.0f}s")
+                    log(f"finished {job.name} in {wall:.0f}s ({cpu:.0f} CPU-s)")
                 else:
                     why = f"exit {code}" if code != 0 else "exit 0 but no result file"
-                    _write_status(job, status="failed", returncode=code or 1, wall_time_s=wall)
+                    _write_status(job, status="failed", returncode=code or 1, wall_time_s=wall, cpu_s=cpu)
                     summary.failed.append((job.name, code or 1, job.log_path))
                     log(f"FAILED {job.name} ({why}) after {wall:.0f}s; log: {job.log_path}{_tail(job.log_path)}")
     except (KeyboardInterrupt, _Interrupted) as exc:
@@ -184,6 +186,60 @@ def run_jobs(
         if in_main:
             signal.signal(signal.SIGTERM, old_term)
     return summary
+
+
+def _reap(procs: list[subprocess.Popen[bytes]]) -> list[tuple[subprocess.Popen[bytes], int, float]]:
+    """Children that exited, with exit code and CPU seconds (``wait4``: the cost that sizes budgets,
+    independent of how busy the machine was; wall time is not)."""
+    done = []
+    for proc in procs:
+        if proc.returncode is not None:
+            done.append((proc, int(proc.returncode), 0.0))
+            continue
+        try:
+            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        except ChildProcessError:  # already reaped elsewhere
+            proc.poll()
+            done.append((proc, int(proc.returncode if proc.returncode is not None else 1), 0.0))
+            continue
+        if pid == 0:
+            continue
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        done.append((proc, int(proc.returncode), usage.ru_utime + usage.ru_stime))
+    return done
+
+
+def _reap_orphan(job: Job, status: dict[str, object], log: Callable[[str], None]) -> None:
+    """Stop a child left running by a study that was killed (its lock is gone, so nobody owns it).
+
+    Without this a resumed study could start the same run in the same directory while the old one
+    is still writing there. The pid is trusted only if its command line names the job's directory.
+    """
+    pid = status.get("child_pid")
+    if not isinstance(pid, int) or not _cmdline_mentions(pid, str(job.run_dir)):
+        return
+    log(f"{job.name}: stopping process {pid} left running by an earlier study")
+    for sig, wait_s in ((signal.SIGTERM, 20.0), (signal.SIGKILL, 5.0)):
+        try:
+            os.killpg(pid, sig)
+        except (ProcessLookupError, PermissionError):
+            return
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline and _cmdline_mentions(pid, str(job.run_dir)):
+            time.sleep(0.1)
+        if not _cmdline_mentions(pid, str(job.run_dir)):
+            return
+
+
+def _cmdline_mentions(pid: int, text: str) -> bool:
+    try:
+        raw = Path(f"/proc/{pid}/cmdline").read_bytes()
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    if stat.rsplit(")", 1)[-1].split()[0] == "Z":  # a zombie has finished
+        return False
+    return text.encode() in raw
 
 
 def _is_main_thread() -> bool:

@@ -32,7 +32,7 @@ def _opts(argv: list[str]) -> dict[str, str]:
         if arg.startswith("--"):
             if "=" in arg:
                 k, v = arg[2:].split("=", 1)
-            elif i + 1 < len(argv) and not argv[i + 1].startswith("--"):
+            elif i + 1 < len(argv) and not argv[i + 1].startswith("--") and arg != "--no-progress":
                 k, v = arg[2:], argv[i + 1]
                 i += 1
             else:
