@@ -62,7 +62,7 @@ def test_fit_runs_for_each_objective(name: str, fit_data: tuple[Path, list[str]]
     assert summary["steps"] == 2
     assert summary["best_checkpoint"] and Path(summary["best_checkpoint"]).exists()
     metrics = summary["pretrain_metrics"]
-    assert "val/loss" in metrics and "train/loss" in metrics or "train/loss_epoch" in metrics or "train/loss_step" in metrics
+    assert "val/loss" in metrics and any(k.startswith("train/loss") for k in metrics), sorted(metrics)
     for key in EXPECTED_METRICS.get(name, set()):
         assert f"val/{key}" in metrics, sorted(metrics)
     ckpt = torch.load(summary["best_checkpoint"], weights_only=True, map_location="cpu")
