@@ -123,15 +123,9 @@ class PretrainModule(pl.LightningModule):
     # -- forward ---------------------------------------------------------------------------------
     def features(self, batch: TrajectoryBatch) -> Tensor:
         """Backbone features V [B, T, C, 7, 7]: precomputed, or the frozen backbone on real frames only."""
-        if batch.features is not None:
-            return batch.features.float()
-        if batch.frames is None:
-            raise UserError("batch holds neither frames nor features")
-        with torch.no_grad():
-            real = self.backbone(batch.frames[batch.mask])
-        out = real.new_zeros((*batch.mask.shape, *real.shape[1:]))
-        out[batch.mask] = real
-        return out
+        from embodied_aux.backbones import batch_features
+
+        return batch_features(self.backbone, batch)
 
     def generator(self, stage: str, batch_idx: int) -> torch.Generator:
         """A CPU generator seeded from (seed, stage, global step, batch, rank): reproducible sampling."""

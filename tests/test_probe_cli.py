@@ -20,7 +20,7 @@ def test_baselines_cli_writes_json_and_tables(tmp_path: Path, capsys: pytest.Cap
     res = json.loads((tmp_path / "b.json").read_text())
     assert res["counted_on"]["task"] == "explore" and res["split"] == "test"
     assert set(res["results"]["objectnav"]) == {"move_ahead", "modal|A", "modal|T"}
-    assert "| modal|T |" in (tmp_path / "b.md").read_text()
+    assert "| modal\\|T |" in (tmp_path / "b.md").read_text()  # "|" escaped inside a Markdown cell
     assert (tmp_path / "b.csv").read_text().startswith("model,objectnav_acc3,leave_and_return_acc3")
     assert "move_ahead" in capsys.readouterr().out
 

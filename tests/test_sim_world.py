@@ -4,11 +4,10 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
-import pytest
 
 from embodied_aux.data.schema import Action
 from embodied_aux.sim.experts import CENTRE_RADIUS, SUCCESS_DISTANCE, HouseTasks, build_world, object_visible
-from embodied_aux.sim.nav import HEADINGS, LATTICE, Navigator, free_lattice
+from embodied_aux.sim.nav import LATTICE, Navigator, free_lattice
 from embodied_aux.sim.render import Renderer
 from embodied_aux.sim.world import OBJECT_TYPES, ROOM_TYPES, generate_house, _rect_distance
 

@@ -22,7 +22,24 @@ from typing import Any, Callable, Mapping
 from embodied_aux.backbones.base import FrozenBackbone
 from embodied_aux.errors import UserError
 
-__all__ = ["BACKBONES", "BackboneSpec", "FrozenBackbone", "backbone_out_channels", "build_backbone", "resolve_backbone"]
+__all__ = ["BACKBONES", "BackboneSpec", "FrozenBackbone", "backbone_out_channels", "batch_features", "build_backbone",
+           "resolve_backbone"]
+
+
+def batch_features(backbone: Any, batch: Any) -> Any:
+    """Backbone features V [B, T, C, 7, 7] of a `TrajectoryBatch`: its precomputed features, or the
+    frozen backbone run (without gradients) on the real frames only, zeros at padded steps."""
+    import torch
+
+    if batch.features is not None:
+        return batch.features.float()
+    if batch.frames is None:
+        raise UserError("batch holds neither frames nor features")
+    with torch.no_grad():
+        real = backbone(batch.frames[batch.mask])
+    out = real.new_zeros((*batch.mask.shape, *real.shape[1:]))
+    out[batch.mask] = real
+    return out
 
 
 def _random_conv(**kw: Any) -> FrozenBackbone:

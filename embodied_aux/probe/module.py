@@ -10,7 +10,6 @@ from __future__ import annotations
 from typing import Any
 
 import lightning.pytorch as pl
-import numpy as np
 import torch
 import torch.nn.functional as F
 from lightning.pytorch.callbacks import BaseFinetuning
@@ -140,15 +139,9 @@ class ProbeModule(pl.LightningModule):
 
     def features(self, batch: TrajectoryBatch) -> Tensor:
         """Backbone features V [B, T, C, 7, 7] (the frozen backbone runs on real frames only)."""
-        if batch.features is not None:
-            return batch.features.float()
-        if batch.frames is None:
-            raise UserError("batch holds neither frames nor features")
-        with torch.no_grad():
-            real = self.backbone(batch.frames[batch.mask])
-        out = real.new_zeros((*batch.mask.shape, *real.shape[1:]))
-        out[batch.mask] = real
-        return out
+        from embodied_aux.backbones import batch_features
+
+        return batch_features(self.backbone, batch)
 
     def forward(self, batch: TrajectoryBatch) -> Tensor:
         logits, _ = self.net(self.features(batch), batch.lengths, batch.mask, batch.goal_object, batch.return_start)
