@@ -12,7 +12,6 @@ import pytest
 import torch
 
 from embodied_aux.data import schema
-from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.shards import encode_episode, write_shard
 
 # Lightning 2.6's CombinedLoader uses torch's deprecated pytree LeafSpec (torch 2.13): not ours to fix.
