@@ -39,11 +39,12 @@ scripts and notebooks as well.
 """
 from __future__ import annotations
 
+import contextlib
 import inspect
 import io
 import typing
 from dataclasses import replace
-from typing import Any, ClassVar, Literal, Sequence
+from typing import Any, ClassVar, Iterator, Literal, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -63,6 +64,7 @@ __all__ = [
     "make_agent",
     "make_batch",
     "run_loss",
+    "single_thread",
 ]
 
 #: Episode lengths of the kit's batches: mixed, including 1, long enough for pair/window objectives.
@@ -166,6 +168,21 @@ def run_loss(
     return loss(out, batch, generator), out
 
 
+@contextlib.contextmanager
+def single_thread() -> Iterator[None]:
+    """Run torch on one intra-op thread inside the block (restored after).
+
+    The kit's tensors are tiny: a second thread only adds synchronisation, and on a shared CI
+    machine an oversubscribed thread pool makes the checks several times slower.
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def _is_plain_annotation(annotation: Any) -> bool:
     if annotation in PLAIN_TYPES:
         return True
@@ -200,6 +217,14 @@ class AuxLossContract:
     atol: ClassVar[float] = 1e-5
 
     # -- hooks -----------------------------------------------------------------------------------
+    def setup_method(self, method: Any = None) -> None:
+        """pytest calls this before each check: one torch thread for the tiny tensors (see single_thread)."""
+        self._threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+
+    def teardown_method(self, method: Any = None) -> None:
+        torch.set_num_threads(getattr(self, "_threads", torch.get_num_threads()))
+
     def make_loss(self) -> AuxLoss:
         """A fresh, unbuilt instance of the objective under test."""
         if self.loss_cls is None:
@@ -352,4 +377,5 @@ def contract_checks() -> list[str]:
 def check_loss(loss_cls: type[AuxLoss], check: str, **loss_kwargs: Any) -> None:
     """Run one contract check on ``loss_cls`` outside a subclass (e.g. over a registry)."""
     contract = type(f"Contract[{loss_cls.__name__}]", (AuxLossContract,), {"loss_cls": loss_cls, "loss_kwargs": loss_kwargs})()
-    getattr(contract, check)()
+    with single_thread():
+        getattr(contract, check)()

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
-from embodied_aux.losses.testing import AuxLossContract, build_loss, make_agent, make_batch, run_loss
+from embodied_aux.losses.testing import AuxLossContract, build_loss, make_agent, make_batch, run_loss, single_thread
 from embodied_aux_cpca import CPCALoss, CPCASoftmaxLoss, future_targets, sample_negatives
 
 
@@ -92,13 +92,14 @@ def test_cpca_softmax_reaches_near_perfect_accuracy_on_easy_batch() -> None:
     agent = make_agent(hidden_size=64)
     loss = build_loss(CPCASoftmaxLoss(horizon=2), agent)
     opt = torch.optim.Adam(list(agent.parameters()) + list(loss.parameters()), lr=3e-3)
-    for _ in range(150):
-        opt.zero_grad()
-        result, _ = run_loss(loss, agent, batch)
-        result["loss"].backward()
-        opt.step()
-    with torch.no_grad():
-        result, _ = run_loss(loss, agent, batch)
+    with single_thread():
+        for _ in range(150):
+            opt.zero_grad()
+            result, _ = run_loss(loss, agent, batch)
+            result["loss"].backward()
+            opt.step()
+        with torch.no_grad():
+            result, _ = run_loss(loss, agent, batch)
     assert float(result["acc"]) >= 0.95, {k: round(float(v), 3) for k, v in result.items()}
 
 
