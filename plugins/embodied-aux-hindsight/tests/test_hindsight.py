@@ -113,14 +113,14 @@ def test_hindsight_traj_goal_reads_only_its_window() -> None:
     torch.testing.assert_close(out2.goal[0, : t + 1], out.goal[0, : t + 1])
 
 
-def test_hindsight_traj_masks_offsets_beyond_window() -> None:
-    """Actions after t + n at every step t must not change the loss when they lie beyond all windows."""
+def test_hindsight_traj_windows_cover_every_action() -> None:
+    """Offsets are masked beyond each window, yet every action (incl. the last, done) is some step's target."""
     loss = HindsightTrajLoss(max_length=2)
     agent = make_agent(loss.goal_dim)
     build_loss(loss, agent)
     batch = make_batch((6,))
     with torch.no_grad():
-        first, out = run_loss(loss, agent, batch, seed=2)
+        _, out = run_loss(loss, agent, batch, seed=2)
         n = out.goal_info["window"][0]
         used = {t + o for t in range(6) for o in range(max(int(n[t]), 1))}
         assert used == set(range(6))  # every action is a target of some window (incl. done)
