@@ -11,3 +11,7 @@ class UserError(Exception):
 
 class DataError(UserError, ValueError):
     """A shard or sample does not match the trajectory format; the message names shard and key."""
+
+
+class OptionError(UserError, ValueError):
+    """An option has a bad value; the message names the option and quotes the value."""

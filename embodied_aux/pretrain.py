@@ -60,8 +60,9 @@ def build_loss(loss_name: str, loss_args: dict[str, Any] | None) -> AuxLoss:
     except Exception as exc:  # jsonargparse raises ArgumentError with a readable message
         msg = str(exc).replace("args.", "").strip().splitlines()[0]
         raise UserError(f"loss {loss_name!r} ({entry.distribution}): bad loss_args: {msg}") from None
+    args = cfg.get("args")  # absent when the objective takes no arguments
     try:
-        return cls(**cfg.args.as_dict())
+        return cls(**(args.as_dict() if args is not None else {}))
     except ValueError as exc:  # the objective's own validation of a value
         raise UserError(f"loss {loss_name!r} ({entry.distribution}): {exc}") from None
 

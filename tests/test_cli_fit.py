@@ -113,3 +113,39 @@ def test_ddp_two_cpu_processes_odd_shards(tmp_path: Path, tiny_data: Path) -> No
     summary = json.loads((run / "run.json").read_text())
     assert summary["status"] == "finished" and summary["steps"] > 0
     assert Path(summary["best_checkpoint"]).is_file()
+
+
+def test_probe_tasks_missing_from_the_data_fail_before_training(tmp_path: Path, tiny_data: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    from embodied_aux.sim.cli import make_data_main
+
+    data = tmp_path / "explore-only"
+    make_data_main(["--preset", "tiny", "--out", str(data), "--tasks", "explore", "--houses", "4"])
+    capsys.readouterr()
+    args = [a for a in FAST if a != "--probe.enabled=false"]
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", f"--data.root={data}", f"--trainer.default_root_dir={tmp_path / 'run'}", "--trainer.logger=false",
+              "--probe.tasks=[objectnav]", *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--probe.tasks" in err[0] and "objectnav" in err[0]
+    assert not list((tmp_path / "run").rglob("*.ckpt"))
+
+
+def test_bad_probe_option_is_one_line(tiny_data: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", f"--data.root={tiny_data}", "--trainer.logger=false", "--probe.tasks=[random_walk]"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--probe.tasks" in err[0] and "random_walk" in err[0]
+
+
+def test_objective_without_arguments_builds(monkeypatch: pytest.MonkeyPatch) -> None:
+    from embodied_aux.losses import AuxLoss, registry
+    from embodied_aux.pretrain import build_loss
+
+    class NoArgs(AuxLoss):
+        """An objective with no hyperparameters at all."""
+
+    monkeypatch.setitem(registry._REGISTERED, "no_args_for_test", NoArgs)  # undone after the test
+    assert isinstance(build_loss("no_args_for_test", None), NoArgs)

@@ -30,7 +30,7 @@ from typing import Any
 import lightning.pytorch as pl
 import torch
 
-from embodied_aux.errors import UserError
+from embodied_aux.errors import OptionError, UserError
 from embodied_aux.probe.run import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH, run_probe
 from embodied_aux.probe.tasks import PROBE_TASKS
 
@@ -93,7 +93,7 @@ class FreezeAndProbe(pl.Callback):
         self.tasks = list(tasks)
         bad = [t for t in self.tasks if t not in PROBE_TASKS]
         if bad:
-            raise ValueError(f"--probe.tasks: unknown task(s) {bad} (expected some of {list(PROBE_TASKS)})")
+            raise OptionError(f"--probe.tasks: unknown task(s) {bad} (expected some of {list(PROBE_TASKS)})")
         self.seeds = [int(s) for s in seeds]
         if not self.seeds:
             raise ValueError("--probe.seeds must name at least one seed")
@@ -118,7 +118,21 @@ class FreezeAndProbe(pl.Callback):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.results = dict(state_dict.get("results", {}))
 
-    # -- the hook ----------------------------------------------------------------------------
+    # -- the hooks ---------------------------------------------------------------------------
+    def on_fit_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        """Check the probe tasks exist in the data before pretraining, not after hours of it."""
+        if not self.enabled:
+            return
+        from embodied_aux.data.shards import read_dataset_info
+
+        root = self._data_root(trainer)
+        info = read_dataset_info(root)
+        available = [t for t, n in info.get("counts", {}).get("train", {}).items() if t != "frames" and n]
+        missing = [t for t in self.tasks if t not in available]
+        if missing:
+            raise UserError(f"--probe.tasks: {', '.join(missing)} not in {root} (its train split has: "
+                            f"{', '.join(available) or 'nothing'}); choose others or set --probe.enabled=false")
+
     def on_fit_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         if not self.enabled or trainer.fast_dev_run or trainer.sanity_checking:
             return
