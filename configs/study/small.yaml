@@ -2,7 +2,8 @@
 # at horizons 4 and 8, pretrained on objectnav trajectories as in the reference study's Table 2), plus a
 # random_walk control (imitation on random trajectories, which the reference study leaves open), the
 # statistical baselines and the end-to-end upper bound, on the `small` embedded dataset.
-# Sized for 2 CPU cores: see docs/reproduce.md for the measured cost per run. One seed:
+# Sized for 2 CPU cores: ~60-90 min for one seed on an idle machine (docs/reproduce.md has the
+# measurements behind it; x3 for three seeds). One seed:
 #   embodied-aux study --config configs/study/small.yaml --seeds=[0]
 # all three seeds (the reference study's best-of-3):
 #   embodied-aux study --config configs/study/small.yaml
@@ -31,10 +32,10 @@ backbone_args: {channels: 128, seed: 0}
 data:
   root: null            # default OUT/data, generated from the preset when missing
   preset: small
-  max_frames_per_batch: 2048
-  num_workers: 0
-pretrain: {max_frames: 60000, lr: 0.0005}
-probe: {max_frames: 40000}
+  max_frames_per_batch: 1024   # ~40 optimiser steps of pretraining within the frame budget
+  num_workers: 0               # two runs at once on two cores: no spare core for loader workers
+pretrain: {max_frames: 40000, lr: 0.0005}
+probe: {max_frames: 25000}     # per task; frozen probes cost ~1/2 of pretraining per frame
 wandb: {project: embodied-aux, group: null, mode: null}
 parallel: 2
 trainer: {accelerator: cpu, devices: 1, enable_progress_bar: false, log_every_n_steps: 10}
