@@ -86,6 +86,8 @@ def test_probe_trains_and_leaves_frozen_weights_identical(task: str, probe_data:
     assert res["frozen_unchanged"] is True
     assert res["frames"] >= 300 and res["steps"] > 0
     assert set(res["metrics"]) == {"val", "test"}
+    for split in ("val", "test"):  # both splits actually evaluated (not an empty dict)
+        assert set(res["metrics"][split]) == {"acc3", "acc1", "loss"}, res["metrics"]
     assert 0.0 <= res["acc3"] <= res["acc1"] <= 1.0
     # the checkpoint file itself is untouched, and the probe checkpoint holds the same frozen weights
     after = load_pretrained_agent(pretrain_ckpt).agent.state_dict()

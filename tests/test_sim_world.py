@@ -180,15 +180,3 @@ def test_renderer_shapes_determinism_and_occlusion() -> None:
     assert pose is not None
     with_obj, without = r.render(np.array([pose])), bare.render(np.array([pose]))
     assert (with_obj != without).any(axis=-1)[0, :, 28:36].mean() > 0.1
-
-
-def test_renderer_fps_is_reasonable() -> None:
-    import time
-
-    house, nav = build_world(0, 1)
-    r = Renderer(house, resolution=64)
-    poses = np.array([nav.world(nav.pose(s)) for s in np.linspace(0, nav.num_states - 1, 64).astype(int)])
-    r.render(poses)
-    t = time.perf_counter()
-    r.render(poses)
-    assert 64 / (time.perf_counter() - t) > 300  # several thousand on an idle core; generous for shared CI

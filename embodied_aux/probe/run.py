@@ -165,6 +165,7 @@ def run_probe(
     if val_split is not None:
         val_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=val_split, test_split=eval_split,
                                       max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
+        trainer.limit_val_batches = 1.0  # training ran with validation off; evaluate the whole split now
         metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
     test_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
                                    max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
