@@ -99,3 +99,15 @@ def test_padded_and_packed_modes_agree_in_values_and_gradients() -> None:
     (b ** 2).sum().backward()
     for p, q in zip(packed.parameters(), padded.parameters()):
         assert torch.allclose(p.grad, q.grad, atol=1e-5)
+
+
+def test_residual_fusion_starts_as_identity_and_learns_the_goal() -> None:
+    torch.manual_seed(0)
+    fusion = GoalFusion(goal_dim=4, residual=True)
+    obs, goal = torch.rand(3, 32, 7, 7), torch.randn(3, 4, requires_grad=True)
+    out = fusion(obs, goal)
+    assert torch.equal(out, obs)  # a new fusion in front of a frozen GRU passes O through unchanged
+    out.sum().backward()
+    assert fusion.net[2].weight.grad is not None and fusion.net[2].weight.grad.abs().sum() > 0
+    plain = GoalFusion(goal_dim=4)
+    assert not torch.allclose(plain(obs, goal), obs)

@@ -63,6 +63,7 @@ class Agent(nn.Module):
         hidden_size: GRU hidden size (512).
         obs_channels: channels of O (32; O flattened is 1568).
         grid: spatial size of the feature map (7).
+        residual_fusion: goal fusion as a zero-initialised residual on O (see `GoalFusion`).
 
     >>> import torch
     >>> agent = Agent(in_channels=16, hidden_size=8)
@@ -71,14 +72,15 @@ class Agent(nn.Module):
     (torch.Size([2, 4, 8]), torch.Size([2, 4, 1568]))
     """
 
-    def __init__(self, in_channels: int, goal_dim: int = 0, hidden_size: int = 512, obs_channels: int = 32, grid: int = 7) -> None:
+    def __init__(self, in_channels: int, goal_dim: int = 0, hidden_size: int = 512, obs_channels: int = 32, grid: int = 7,
+                 residual_fusion: bool = False) -> None:
         super().__init__()
         self.in_channels = in_channels
         self.goal_dim = goal_dim
         self.hidden_size = hidden_size
         self.obs_dim = obs_channels * grid * grid
         self.compressor = Compressor(in_channels, out_channels=obs_channels)
-        self.goal_fusion = GoalFusion(goal_dim, obs_channels) if goal_dim > 0 else None
+        self.goal_fusion = GoalFusion(goal_dim, obs_channels, residual=residual_fusion) if goal_dim > 0 else None
         self.state_encoder = StateEncoder(self.obs_dim, hidden_size)
 
     def compress(self, features: Tensor, mask: Tensor) -> Tensor:
