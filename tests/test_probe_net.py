@@ -34,7 +34,12 @@ def test_no_gradient_reaches_frozen_modules() -> None:
                 assert not p.requires_grad and p.grad is None, name
         trained = [p for n, p in net.named_parameters() if p.requires_grad]
         assert trained and all(p.grad is not None for p in trained)
-        # the new goal path does receive gradient through the frozen GRU
+        # The new goal path receives gradient through the frozen GRU. The fusion is residual with a
+        # zero-initialised last conv, so that gradient appears after the first update of that conv.
+        torch.optim.SGD(trained, lr=0.1).step()
+        net.zero_grad()
+        logits, _ = net(torch.randn(2, 5, C, 7, 7), lengths, goal_object=torch.tensor([1, 3]), return_start=torch.tensor([2, 1]))
+        logits.logsumexp(-1).sum().backward()
         assert net.goal_encoder.parameters().__next__().grad.abs().sum() > 0
 
 

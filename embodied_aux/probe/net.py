@@ -99,7 +99,11 @@ class ProbeNet(nn.Module):
             raise ValueError(f"task must be 'objectnav' or 'leave_and_return', got {task!r}")
         self.task = task
         self.vocab = KStepVocab(k)
-        self.agent = Agent(in_channels, goal_dim=GOAL_DIM, hidden_size=hidden_size)
+        # Residual, zero-initialised fusion: the frozen GRU first sees exactly the O it was pretrained
+        # on, and the goal's contribution is learnt on top. With the plain fusion the probe starts
+        # from out-of-distribution GRU inputs and, on `small` with 50K probe frames, never left the
+        # move_ahead solution (ObjectNav acc3 0.389 vs 0.466 with the residual form; docs/probe.md).
+        self.agent = Agent(in_channels, goal_dim=GOAL_DIM, hidden_size=hidden_size, residual_fusion=True)
         self.goal_encoder: nn.Module
         if task == "objectnav":
             self.goal_encoder = ObjectGoalEncoder(num_object_types)
