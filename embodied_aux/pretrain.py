@@ -6,7 +6,6 @@ into the hyperparameters.
 """
 from __future__ import annotations
 
-import logging
 import warnings
 import zlib
 from dataclasses import dataclass
@@ -29,15 +28,6 @@ warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode",
 warnings.filterwarnings("ignore", message=r"Your `IterableDataset` has `__len__` defined", category=UserWarning)
 warnings.filterwarnings("ignore", message=r".*LeafSpec.*", category=FutureWarning)
 
-
-class _DropAdverts(logging.Filter):
-    """Lightning 2.6 advertises a cloud logger on every Trainer; keep our output about our runs."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        return "litlogger" not in record.getMessage()
-
-
-logging.getLogger("lightning.pytorch.utilities.rank_zero").addFilter(_DropAdverts())
 
 
 def build_loss(loss_name: str, loss_args: dict[str, Any] | None) -> AuxLoss:
