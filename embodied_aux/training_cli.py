@@ -120,6 +120,15 @@ class EmbodiedAuxCLI(LightningCLI):
 
     def after_fit(self) -> None:
         write_run_summary(self, time.time() - getattr(self, "_started", time.time()))
+        finish_wandb()
+
+
+def finish_wandb() -> None:
+    """Close the W&B run a command opened (Lightning leaves it open for notebooks), so its files are
+    flushed and a later run in the same process gets a run of its own."""
+    wandb = sys.modules.get("wandb")
+    if wandb is not None and getattr(wandb, "run", None) is not None:
+        wandb.finish()
 
 
 def write_run_summary(cli: LightningCLI, wall_time_s: float) -> None:

@@ -96,6 +96,9 @@ def test_wandb_offline_is_the_default_and_writes_a_run(tmp_path: Path, tiny_data
     runs = list((run / "wandb").glob("offline-run-*"))
     assert runs, list(run.rglob("*"))[:20]
     assert os.environ["WANDB_MODE"] == "offline"
+    import wandb
+
+    assert wandb.run is None  # the command closed its run: the next one in this process starts afresh
 
 
 @pytest.mark.slow
