@@ -124,7 +124,8 @@ def test_labels_and_fit_config(tmp_path: Path) -> None:
     run = fit_config(cfg, 3, 1, tmp_path / "r", tmp_path / "data")
     assert run["loss"] == "cpca" and run["loss_args"] == {"horizon": 4} and run["seed_everything"] == 1
     assert run["data"]["tasks"] == ["objectnav"] and run["data"]["root"] == str(tmp_path / "data")
-    assert run["probe"] == {"tasks": ["objectnav", "leave_and_return"], "seeds": [1], "max_frames": cfg.probe.max_frames}
+    assert run["probe"] == {"tasks": ["objectnav", "leave_and_return"], "seeds": [1], "max_frames": cfg.probe.max_frames,
+                            "max_frames_per_batch": cfg.probe.max_frames_per_batch, "lr": cfg.probe.lr}
     assert run["budget"] == {"max_frames": cfg.pretrain.max_frames}
     assert run["trainer"]["accelerator"] == "gpu" and run["trainer"]["precision"] == "bf16-mixed"
     assert run["model"]["hidden_size"] == 256 and run["model"]["backbone"] == "random_conv"

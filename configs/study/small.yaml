@@ -32,10 +32,12 @@ backbone_args: {channels: 128, seed: 0}
 data:
   root: null            # default OUT/data, generated from the preset when missing
   preset: small
-  max_frames_per_batch: 1024   # ~40 optimiser steps of pretraining within the frame budget
+  max_frames_per_batch: 512    # ~80 optimiser steps of pretraining within the frame budget
   num_workers: 0               # two runs at once on two cores: no spare core for loader workers
 pretrain: {max_frames: 40000, lr: 0.0005}
-probe: {max_frames: 25000}     # per task; frozen probes cost ~1/2 of pretraining per frame
+# per task; small batches so the probe gets ~200 optimiser steps (with 512-frame batches and this
+# budget every probe stayed at the move_ahead solution)
+probe: {max_frames: 25000, max_frames_per_batch: 128, lr: 0.002}
 wandb: {project: embodied-aux, group: null, mode: null}
 parallel: 2
 trainer: {accelerator: cpu, devices: 1, enable_progress_bar: false, log_every_n_steps: 10}

@@ -103,9 +103,14 @@ class ProbeSpec:
 
     Args:
         max_frames: probe training budget in frames per task and seed (~50M in the reference study).
+        max_frames_per_batch: frames per probe batch; with small budgets, smaller batches give the
+            probe enough optimiser steps to leave the majority-action solution.
+        lr: AdamW learning rate of the probe.
     """
 
     max_frames: int = 100_000
+    max_frames_per_batch: int = 512
+    lr: float = 1e-3
 
 
 @dataclass

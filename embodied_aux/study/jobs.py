@@ -25,7 +25,7 @@ def _write(path: Path, data: Any) -> None:
 
 def end_to_end(data_root: str, tasks: list[str], seed: int, max_frames: int, out: str, backbone: str | None = None,
                backbone_args: dict[str, Any] | None = None, max_frames_per_batch: int = 2048, num_workers: int = 0,
-               accelerator: str = "auto") -> dict[str, Any]:
+               accelerator: str = "auto", lr: float = 1e-3) -> dict[str, Any]:
     """End-to-end probe on every task at one seed; ``probe.json`` as ``{task: {"seeds": {seed: result}}}``."""
     from embodied_aux.probe.run import run_probe
 
@@ -34,7 +34,7 @@ def end_to_end(data_root: str, tasks: list[str], seed: int, max_frames: int, out
     for task in tasks:
         res = run_probe(None, data_root, task, seed=seed, max_frames=max_frames, end_to_end=True,
                         out_dir=out_path.parent / f"{task}-seed{seed}", backbone=backbone, backbone_args=backbone_args,
-                        max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, accelerator=accelerator)
+                        max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, accelerator=accelerator, lr=lr)
         print(f"end_to_end {task} seed {seed}: acc3 {res.get('acc3')} acc1 {res.get('acc1')}", flush=True)
         results[task] = {"seeds": {str(seed): res}, "acc3_max": res.get("acc3"), "acc3_mean": res.get("acc3")}
     _write(out_path, results)

@@ -108,7 +108,8 @@ def fit_config(cfg: StudyConfig, index: int, seed: int, run_dir: Path, data_root
                  "max_frames_per_batch": cfg.data.max_frames_per_batch, "num_workers": cfg.data.num_workers},
         "budget": {"max_frames": cfg.pretrain.max_frames},
         # One probe seed per run, equal to the run's seed: "best of three seeds" is then the best run.
-        "probe": {"tasks": list(cfg.tasks), "seeds": [seed], "max_frames": cfg.probe.max_frames},
+        "probe": {"tasks": list(cfg.tasks), "seeds": [seed], "max_frames": cfg.probe.max_frames,
+                  "max_frames_per_batch": cfg.probe.max_frames_per_batch, "lr": cfg.probe.lr},
         "trainer": trainer,
     }
     return deep_merge(run, cfg.fit_overrides)
@@ -146,10 +147,12 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
             run_dir = runs / name
             argv = ["end-to-end", f"--data_root={data_root}", tasks_arg, f"--seed={seed}",
                     f"--max_frames={cfg.probe.max_frames}", f"--backbone={cfg.backbone}",
-                    f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--max_frames_per_batch={cfg.data.max_frames_per_batch}",
+                    f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--max_frames_per_batch={cfg.probe.max_frames_per_batch}",
+                    f"--lr={cfg.probe.lr}",
                     f"--num_workers={cfg.data.num_workers}", f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
             jobs.append(Job(name, "end_to_end", run_dir, job_cmd + argv,
-                            fingerprint=config_hash([cfg.tasks, seed, cfg.probe.max_frames, cfg.backbone, cfg.backbone_args,
+                            fingerprint=config_hash([cfg.tasks, seed, cfg.probe.max_frames, cfg.probe.max_frames_per_batch, cfg.probe.lr,
+                                                     cfg.backbone, cfg.backbone_args,
                                                      cfg.data.max_frames_per_batch])))
         for i, obj in enumerate(cfg.objectives):
             name = f"{obj.display_label()}-s{seed}"
