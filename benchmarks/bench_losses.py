@@ -49,7 +49,7 @@ def sync(device: torch.device) -> None:
 def time_loss(cls: type, kwargs: dict, batch: TrajectoryBatch, channels: int, hidden: int, repeats: int, device: torch.device) -> list[float]:
     torch.manual_seed(0)
     loss = cls(**kwargs)
-    agent = Agent(channels, goal_dim=loss.goal_dim, hidden_size=hidden).to(device)
+    agent = Agent(channels, goal_dim=loss.goal_dim, hidden_size=hidden, prev_action_embed=6).to(device)
     loss.build(AgentDims(feature_channels=channels, obs_dim=agent.obs_dim, belief_dim=hidden))
     loss.to(device)
     batch = batch.to(device)
@@ -61,7 +61,7 @@ def time_loss(cls: type, kwargs: dict, batch: TrajectoryBatch, channels: int, hi
         sync(device)
         start = time.perf_counter()
         goal_fn = (lambda obs, mask: loss.goal(obs, mask, batch, generator)) if loss.goal_dim else None
-        out = agent(batch.features, batch.lengths, batch.mask, goal_fn)
+        out = agent(batch.features, batch.lengths, batch.mask, goal_fn, actions=batch.actions)
         result = loss(out, batch, generator)
         result["loss"].backward()
         sync(device)

@@ -75,6 +75,8 @@ class PretrainModule(pl.LightningModule):
         backbone_args: its keyword arguments (e.g. ``{"channels": 128, "seed": 0}``).
         in_channels: backbone feature channels; filled from the backbone when None.
         hidden_size: GRU belief size (512 in the reference study).
+        prev_action_embed: size of the previous-action embedding the GRU reads beside O (6, as in
+            ProcTHOR-RL; 0 for the plain 1568-d GRU input). See `Agent` and docs/architecture.md.
         lr: AdamW learning rate.
         weight_decay: AdamW weight decay.
         seed: seeds the per-step generator every objective samples from.
@@ -90,6 +92,7 @@ class PretrainModule(pl.LightningModule):
         backbone_args: dict[str, Any] | None = None,
         in_channels: int | None = None,
         hidden_size: int = 512,
+        prev_action_embed: int = 6,
         lr: float = 3e-4,
         weight_decay: float = 0.0,
         seed: int = 0,
@@ -108,7 +111,9 @@ class PretrainModule(pl.LightningModule):
             raise UserError(f"backbone {backbone!r}: could not tell its feature channels; set --model.in_channels")
         self.hparams["in_channels"] = int(channels)
         self.loss = loss if loss is not None else build_loss(loss_name, loss_args)
-        self.agent = Agent(int(channels), goal_dim=self.loss.goal_dim, hidden_size=hidden_size)
+        if prev_action_embed < 0:
+            raise UserError(f"--model.prev_action_embed must be >= 0, got {prev_action_embed}")
+        self.agent = Agent(int(channels), goal_dim=self.loss.goal_dim, hidden_size=hidden_size, prev_action_embed=prev_action_embed)
         self.loss.build(AgentDims(feature_channels=int(channels), obs_dim=self.agent.obs_dim, belief_dim=hidden_size))
 
     # -- forward ---------------------------------------------------------------------------------
@@ -128,7 +133,7 @@ class PretrainModule(pl.LightningModule):
         goal_fn = None
         if self.loss.goal_dim:
             goal_fn = lambda obs, mask: self.loss.goal(obs, mask, batch, generator)  # noqa: E731
-        out = self.agent(features, batch.lengths, batch.mask, goal_fn)
+        out = self.agent(features, batch.lengths, batch.mask, goal_fn, actions=batch.actions)
         return out, self.loss(out, batch, generator)
 
     def _shared_step(self, batch: TrajectoryBatch, batch_idx: int, stage: str) -> Tensor:
@@ -197,6 +202,9 @@ def load_pretrained_agent(path: str | Path, map_location: str | torch.device = "
     goal_dim = 0
     if "agent.goal_fusion.net.0.weight" in state:
         goal_dim = int(state["agent.goal_fusion.net.0.weight"].shape[1]) - 32
-    agent = Agent(int(hp["in_channels"]), goal_dim=goal_dim, hidden_size=int(hp.get("hidden_size", 512)))
+    embed = state.get("agent.action_embedding.weight")
+    prev_action_embed = 0 if embed is None else int(embed.shape[1])  # checkpoints from before the option have none
+    agent = Agent(int(hp["in_channels"]), goal_dim=goal_dim, hidden_size=int(hp.get("hidden_size", 512)),
+                  prev_action_embed=prev_action_embed)
     agent.load_state_dict({k[len("agent."):]: v for k, v in state.items() if k.startswith("agent.")})
     return PretrainedAgent(agent=agent, backbone=backbone, hparams=hp, path=path)

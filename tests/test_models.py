@@ -111,3 +111,41 @@ def test_residual_fusion_starts_as_identity_and_learns_the_goal() -> None:
     assert fusion.net[2].weight.grad is not None and fusion.net[2].weight.grad.abs().sum() > 0
     plain = GoalFusion(goal_dim=4)
     assert not torch.allclose(plain(obs, goal), obs)
+
+
+def test_prev_action_embedding_reads_only_past_actions() -> None:
+    """B_t depends on a_0..a_{t-1}: step 0 reads the null token, a_t first reaches B_{t+1}."""
+    torch.manual_seed(0)
+    agent = Agent(in_channels=8, hidden_size=16, prev_action_embed=6)
+    assert agent.state_encoder.input_size == 1568 + 6
+    feats, lengths = _features(b=1), torch.tensor([6])
+    actions = torch.tensor([[0, 1, 0, 3, 0, 7]])
+    base = agent(feats, lengths, actions=actions).beliefs
+    for t in range(6):
+        changed = actions.clone()
+        changed[0, t] = 5
+        out = agent(feats, lengths, actions=changed).beliefs
+        assert torch.equal(out[0, : t + 1], base[0, : t + 1]), t
+        if t < 5:
+            assert not torch.allclose(out[0, t + 1], base[0, t + 1]), t
+
+
+def test_prev_action_embedding_ignores_padding_and_needs_actions() -> None:
+    torch.manual_seed(0)
+    agent = Agent(in_channels=8, hidden_size=16, prev_action_embed=6)
+    feats, lengths = _features(), torch.tensor([6, 3, 1])
+    actions = torch.tensor([[0, 1, 2, 3, 4, 7], [0, 0, 7, -1, -1, -1], [7, -1, -1, -1, -1, -1]])
+    a = agent(feats, lengths, actions=actions)
+    padded = actions.clone()
+    padded[1, 3:], padded[2, 1:] = 4, 0  # valid actions where the episodes are padded
+    b = agent(feats, lengths, actions=padded)
+    assert torch.equal(a.beliefs, b.beliefs) and torch.all(a.beliefs[1, 3:] == 0)
+    assert a.obs_flat.shape[-1] == 1568  # objectives see O without the embedding
+    agent(feats, lengths, actions=actions).beliefs.sum().backward()
+    assert agent.action_embedding is not None and agent.action_embedding.weight.grad is not None
+    try:
+        agent(feats, lengths)
+    except ValueError as exc:
+        assert "prev_action_embed" in str(exc)
+    else:  # pragma: no cover
+        raise AssertionError("an agent with a previous-action embedding must ask for actions")

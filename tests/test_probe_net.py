@@ -16,8 +16,11 @@ C, H = 8, 16
 def frozen_net(task: str) -> ProbeNet:
     torch.manual_seed(0)
     net = ProbeNet(task, in_channels=C, hidden_size=H, num_object_types=4)  # type: ignore[arg-type]
-    net.load_pretrained(Agent(C, hidden_size=H), freeze=True)
+    net.load_pretrained(Agent(C, hidden_size=H, prev_action_embed=6), freeze=True)
     return net
+
+
+ACTS = torch.tensor([[0, 1, 0, 0, 3], [2, 0, 7, -1, -1]])
 
 
 def test_no_gradient_reaches_frozen_modules() -> None:
@@ -25,9 +28,11 @@ def test_no_gradient_reaches_frozen_modules() -> None:
         net = frozen_net(task)
         net.train()
         assert not net.agent.compressor.training and not net.agent.state_encoder.training
+        assert net.agent.action_embedding is not None and net.agent.action_embedding in net.frozen_modules()
         assert net.readout.training and net.agent.goal_fusion is not None and net.agent.goal_fusion.training
         lengths = torch.tensor([5, 3])
-        logits, _ = net(torch.randn(2, 5, C, 7, 7), lengths, goal_object=torch.tensor([1, 3]), return_start=torch.tensor([2, 1]))
+        logits, _ = net(torch.randn(2, 5, C, 7, 7), lengths, goal_object=torch.tensor([1, 3]), return_start=torch.tensor([2, 1]),
+                         actions=ACTS)
         logits.logsumexp(-1).sum().backward()
         for m in net.frozen_modules():
             for name, p in m.named_parameters():
@@ -38,7 +43,8 @@ def test_no_gradient_reaches_frozen_modules() -> None:
         # zero-initialised last conv, so that gradient appears after the first update of that conv.
         torch.optim.SGD(trained, lr=0.1).step()
         net.zero_grad()
-        logits, _ = net(torch.randn(2, 5, C, 7, 7), lengths, goal_object=torch.tensor([1, 3]), return_start=torch.tensor([2, 1]))
+        logits, _ = net(torch.randn(2, 5, C, 7, 7), lengths, goal_object=torch.tensor([1, 3]), return_start=torch.tensor([2, 1]),
+                         actions=ACTS)
         logits.logsumexp(-1).sum().backward()
         assert net.goal_encoder.parameters().__next__().grad.abs().sum() > 0
 
@@ -59,6 +65,33 @@ def test_leave_and_return_goal_sees_only_first_phase() -> None:
         first = feats.clone()
         first[0, 1] += 3.0
         assert not torch.allclose(goal_a[0], net.goal(net.agent.compress(first, mask), lengths, None, rs)[0])
+
+
+def test_load_pretrained_copies_the_action_embedding_and_rejects_a_mismatch() -> None:
+    pretrained = Agent(C, hidden_size=H, prev_action_embed=6)
+    net = ProbeNet("objectnav", in_channels=C, hidden_size=H, num_object_types=4)
+    net.load_pretrained(pretrained)
+    assert net.agent.action_embedding is not None and pretrained.action_embedding is not None
+    assert torch.equal(net.agent.action_embedding.weight, pretrained.action_embedding.weight)
+    try:
+        net.load_pretrained(Agent(C, hidden_size=H, prev_action_embed=0))
+    except ValueError as exc:
+        assert "prev_action_embed" in str(exc)
+    else:  # pragma: no cover
+        raise AssertionError("a checkpoint without the embedding must not load into a probe with one")
+
+
+def test_probe_logits_never_see_the_actions_they_predict() -> None:
+    """The k-step target at t is a_t..a_{t+2}: changing a_t.. must leave the logits up to t unchanged."""
+    net = frozen_net("objectnav").eval()
+    feats, lengths, goal = torch.randn(2, 5, C, 7, 7), torch.tensor([5, 3]), torch.tensor([1, 3])
+    with torch.no_grad():
+        base, _ = net(feats, lengths, goal_object=goal, actions=ACTS)
+        changed = ACTS.clone()
+        changed[0, 2:] = torch.tensor([5, 4, 2])
+        after, _ = net(feats, lengths, goal_object=goal, actions=changed)
+    assert torch.equal(base[0, :3], after[0, :3])  # steps 0..2 read a_0, a_1 only
+    assert not torch.allclose(base[0, 3:], after[0, 3:])  # step 3 reads the changed a_2
 
 
 def test_end_to_end_trains_everything() -> None:

@@ -134,10 +134,11 @@ def perturb_padding(batch: TrajectoryBatch, *, seed: int = 123) -> TrajectoryBat
     return replace(batch, frames=frames, actions=actions)
 
 
-def make_agent(goal_dim: int = 0, *, channels: int = 8, hidden_size: int = 32, seed: int = 0) -> Agent:
-    """A small real agent (O stays 32x7x7 = 1568-d, as the design fixes it)."""
+def make_agent(goal_dim: int = 0, *, channels: int = 8, hidden_size: int = 32, seed: int = 0, prev_action_embed: int = 6) -> Agent:
+    """A small real agent (O stays 32x7x7 = 1568-d, as the design fixes it), with the previous-action
+    embedding the pretraining module gives it by default."""
     torch.manual_seed(seed)
-    return Agent(in_channels=channels, goal_dim=goal_dim, hidden_size=hidden_size)
+    return Agent(in_channels=channels, goal_dim=goal_dim, hidden_size=hidden_size, prev_action_embed=prev_action_embed)
 
 
 def build_loss(loss: AuxLoss, agent: Agent, *, seed: int = 0) -> AuxLoss:
@@ -164,7 +165,7 @@ def run_loss(
         assert batch.frames is not None
         features = backbone(batch.frames)
     goal_fn = (lambda obs, mask: loss.goal(obs, mask, batch, generator)) if loss.goal_dim else None
-    out = agent(features, batch.lengths, batch.mask, goal_fn)
+    out = agent(features, batch.lengths, batch.mask, goal_fn, actions=batch.actions)
     return loss(out, batch, generator), out
 
 

@@ -7,6 +7,7 @@ from typing import Any, Callable
 import torch
 from torch import Tensor, nn
 
+from embodied_aux.data.schema import NUM_ACTIONS
 from embodied_aux.models.compressor import Compressor
 from embodied_aux.models.fusion import GoalFusion
 from embodied_aux.models.state_encoder import StateEncoder
@@ -22,7 +23,8 @@ class AgentOutput:
     Attributes:
         features: V, backbone features [B, T, C, 7, 7] (no gradient: the backbone is frozen).
         obs: O, compressor output [B, T, 32, 7, 7]; zero at padded steps.
-        fused_obs: O', the GRU input after goal fusion [B, T, 32, 7, 7] (``obs`` when no goal).
+        fused_obs: O', the visual GRU input after goal fusion [B, T, 32, 7, 7] (``obs`` when no goal);
+            with a previous-action embedding the GRU reads it concatenated with that embedding.
         beliefs: B, GRU output [B, T, hidden]; zero at padded steps.
         lengths: long [B].
         mask: bool [B, T].
@@ -64,6 +66,11 @@ class Agent(nn.Module):
         obs_channels: channels of O (32; O flattened is 1568).
         grid: spatial size of the feature map (7).
         residual_fusion: goal fusion as a zero-initialised residual on O (see `GoalFusion`).
+        prev_action_embed: size of a learnt embedding of the previous action a_{t-1} that the GRU
+            reads beside O' (ProcTHOR-RL's ``add_prev_actions_embedding``, size 6: GRU 1574->512);
+            0 gives the plain 1568-d input. Step 0 of every episode reads a null token, so the
+            belief B_t depends on a_0..a_{t-1} only, never on a_t. Objectives still see O
+            without it (``obs`` / ``obs_flat``), as AllenAct's ``obs_embeds`` exclude it.
 
     >>> import torch
     >>> agent = Agent(in_channels=16, hidden_size=8)
@@ -73,15 +80,36 @@ class Agent(nn.Module):
     """
 
     def __init__(self, in_channels: int, goal_dim: int = 0, hidden_size: int = 512, obs_channels: int = 32, grid: int = 7,
-                 residual_fusion: bool = False) -> None:
+                 residual_fusion: bool = False, prev_action_embed: int = 0) -> None:
         super().__init__()
+        if prev_action_embed < 0:
+            raise ValueError(f"prev_action_embed must be >= 0, got {prev_action_embed!r}")
         self.in_channels = in_channels
         self.goal_dim = goal_dim
         self.hidden_size = hidden_size
+        self.prev_action_embed = prev_action_embed
         self.obs_dim = obs_channels * grid * grid
         self.compressor = Compressor(in_channels, out_channels=obs_channels)
         self.goal_fusion = GoalFusion(goal_dim, obs_channels, residual=residual_fusion) if goal_dim > 0 else None
-        self.state_encoder = StateEncoder(self.obs_dim, hidden_size)
+        # index 0 is the null token of step 0; action a is index a + 1
+        self.action_embedding = nn.Embedding(NUM_ACTIONS + 1, prev_action_embed) if prev_action_embed > 0 else None
+        self.state_encoder = StateEncoder(self.obs_dim + prev_action_embed, hidden_size)
+
+    def state_modules(self) -> list[nn.Module]:
+        """The modules that make the belief from O' (what a frozen probe keeps from pretraining)."""
+        return [m for m in (self.compressor, self.action_embedding, self.state_encoder) if m is not None]
+
+    def embed_prev_actions(self, actions: Tensor, mask: Tensor) -> Tensor:
+        """actions long [B, T] (a_t) -> embeddings of a_{t-1} [B, T, e], the null token at t = 0.
+
+        Padded steps read the null token and are zeroed, so padding values never matter.
+        """
+        assert self.action_embedding is not None
+        actions = actions.to(mask.device)
+        valid = mask & (actions >= 0) & (actions < NUM_ACTIONS)
+        index = torch.where(valid, actions + 1, torch.zeros_like(actions))
+        prev = torch.cat([torch.zeros_like(index[:, :1]), index[:, :-1]], dim=1)
+        return self.action_embedding(prev) * mask[:, :, None].to(self.action_embedding.weight.dtype)
 
     def compress(self, features: Tensor, mask: Tensor) -> Tensor:
         """V [B, T, C, 7, 7] -> O [B, T, 32, 7, 7], zeroed at padded steps."""
@@ -97,7 +125,9 @@ class Agent(nn.Module):
         fused = self.goal_fusion(obs.flatten(0, 1), goal.flatten(0, 1)).unflatten(0, (b, t))
         return fused * mask[:, :, None, None, None].to(fused.dtype)
 
-    def forward(self, features: Tensor, lengths: Tensor, mask: Tensor | None = None, goal_fn: GoalFn | None = None) -> AgentOutput:
+    def forward(self, features: Tensor, lengths: Tensor, mask: Tensor | None = None, goal_fn: GoalFn | None = None,
+                actions: Tensor | None = None) -> AgentOutput:
+        """V [B, T, C, 7, 7] -> beliefs. ``actions`` (a_t, long [B, T]) is needed with a previous-action embedding."""
         if mask is None:
             mask = torch.arange(features.shape[1], device=features.device)[None, :] < lengths.to(features.device)[:, None]
         obs = self.compress(features, mask)
@@ -106,5 +136,10 @@ class Agent(nn.Module):
         if goal_fn is not None:
             goal, info = goal_fn(obs, mask)
             fused = self.fuse(obs, goal, mask)
-        beliefs = self.state_encoder(fused.flatten(2), lengths)
+        gru_in = fused.flatten(2)
+        if self.action_embedding is not None:
+            if actions is None:
+                raise ValueError(f"this agent embeds the previous action (prev_action_embed={self.prev_action_embed}); pass actions")
+            gru_in = torch.cat([gru_in, self.embed_prev_actions(actions, mask).to(gru_in.dtype)], dim=-1)
+        beliefs = self.state_encoder(gru_in, lengths)
         return AgentOutput(features=features, obs=obs, fused_obs=fused, beliefs=beliefs, lengths=lengths, mask=mask, goal=goal, goal_info=info)

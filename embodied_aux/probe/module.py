@@ -74,6 +74,8 @@ class ProbeModule(pl.LightningModule):
         backbone_args: its arguments.
         in_channels: feature channels when there is no checkpoint (default: the backbone's).
         hidden_size: GRU size when there is no checkpoint (512).
+        prev_action_embed: previous-action embedding size when there is no checkpoint (6, as
+            `PretrainModule`); with a checkpoint it is the checkpoint's.
         seed: seeds the initialisation of the new modules.
     """
 
@@ -90,6 +92,7 @@ class ProbeModule(pl.LightningModule):
         backbone_args: dict[str, Any] | None = None,
         in_channels: int | None = None,
         hidden_size: int | None = None,
+        prev_action_embed: int | None = None,
         seed: int = 0,
     ) -> None:
         super().__init__()
@@ -105,6 +108,7 @@ class ProbeModule(pl.LightningModule):
             hp = pretrained.hparams
             backbone, backbone_args = hp.get("backbone", "random_conv"), dict(hp.get("backbone_args") or {})
             in_channels, hidden_size = int(hp["in_channels"]), int(hp.get("hidden_size", 512))
+            prev_action_embed = pretrained.agent.prev_action_embed
             self.backbone = pretrained.backbone
         elif not end_to_end:
             raise UserError("a frozen probe needs a pretraining checkpoint (--ckpt_path); use --end_to_end to train from scratch")
@@ -116,11 +120,13 @@ class ProbeModule(pl.LightningModule):
             if not in_channels:
                 raise UserError(f"backbone {backbone!r}: cannot tell its feature channels; set --in_channels")
             hidden_size = int(hidden_size or 512)
+            prev_action_embed = 6 if prev_action_embed is None else int(prev_action_embed)
         self.save_hyperparameters()
-        self.hparams.update(backbone=backbone, backbone_args=backbone_args, in_channels=in_channels, hidden_size=hidden_size)
+        self.hparams.update(backbone=backbone, backbone_args=backbone_args, in_channels=in_channels, hidden_size=hidden_size,
+                            prev_action_embed=prev_action_embed)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.net = ProbeNet(task, in_channels, hidden_size, num_object_types, k)  # type: ignore[arg-type]
+            self.net = ProbeNet(task, in_channels, hidden_size, num_object_types, k, prev_action_embed)  # type: ignore[arg-type]
         if pretrained is not None and not end_to_end:
             self.net.load_pretrained(pretrained.agent, freeze=True)
         # keys "m_<stage>": a ModuleDict key may not shadow nn.Module attributes such as ``train``
@@ -144,7 +150,7 @@ class ProbeModule(pl.LightningModule):
         return batch_features(self.backbone, batch)
 
     def forward(self, batch: TrajectoryBatch) -> Tensor:
-        logits, _ = self.net(self.features(batch), batch.lengths, batch.mask, batch.goal_object, batch.return_start)
+        logits, _ = self.net(self.features(batch), batch.lengths, batch.mask, batch.goal_object, batch.return_start, batch.actions)
         return logits
 
     def _step(self, batch: TrajectoryBatch, stage: str) -> Tensor:

@@ -86,14 +86,18 @@ class ProbeNet(nn.Module):
         hidden_size: GRU size (must match a pretrained checkpoint).
         num_object_types: ObjectNav embedding table size (from ``dataset.json``).
         k: plan horizon of the readout.
+        prev_action_embed: the agent's previous-action embedding size (must match a pretrained
+            checkpoint; the embedding is frozen with the GRU, as it is part of the GRU's input).
 
     >>> net = ProbeNet("objectnav", in_channels=8, hidden_size=16, num_object_types=3)
-    >>> logits, _ = net(torch.zeros(2, 4, 8, 7, 7), torch.tensor([4, 2]), goal_object=torch.tensor([0, 2]))
+    >>> logits, _ = net(torch.zeros(2, 4, 8, 7, 7), torch.tensor([4, 2]), goal_object=torch.tensor([0, 2]),
+    ...                 actions=torch.zeros(2, 4, dtype=torch.long))
     >>> logits.shape
     torch.Size([2, 4, 259])
     """
 
-    def __init__(self, task: ProbeTask, in_channels: int, hidden_size: int = 512, num_object_types: int = 1, k: int = 3) -> None:
+    def __init__(self, task: ProbeTask, in_channels: int, hidden_size: int = 512, num_object_types: int = 1, k: int = 3,
+                 prev_action_embed: int = 6) -> None:
         super().__init__()
         if task not in ("objectnav", "leave_and_return"):
             raise ValueError(f"task must be 'objectnav' or 'leave_and_return', got {task!r}")
@@ -103,7 +107,8 @@ class ProbeNet(nn.Module):
         # on, and the goal's contribution is learnt on top. With the plain fusion the probe starts
         # from out-of-distribution GRU inputs and, on `small` with 50K probe frames, never left the
         # move_ahead solution (ObjectNav acc3 0.389 vs 0.466 with the residual form; docs/probe.md).
-        self.agent = Agent(in_channels, goal_dim=GOAL_DIM, hidden_size=hidden_size, residual_fusion=True)
+        self.agent = Agent(in_channels, goal_dim=GOAL_DIM, hidden_size=hidden_size, residual_fusion=True,
+                           prev_action_embed=prev_action_embed)
         self.goal_encoder: nn.Module
         if task == "objectnav":
             self.goal_encoder = ObjectGoalEncoder(num_object_types)
@@ -114,16 +119,19 @@ class ProbeNet(nn.Module):
 
     # -- freezing --------------------------------------------------------------------------------
     def frozen_modules(self) -> list[nn.Module]:
-        """The pretrained modules a frozen probe must leave untouched."""
-        return [self.agent.compressor, self.agent.state_encoder]
+        """The pretrained modules a frozen probe must leave untouched: compressor, previous-action
+        embedding (when the agent has one) and GRU."""
+        return self.agent.state_modules()
 
     def load_pretrained(self, pretrained: Agent, freeze: bool = True) -> None:
-        """Copy compressor and GRU weights from a pretrained agent (its goal fusion is *not* reused)."""
-        if pretrained.hidden_size != self.agent.hidden_size or pretrained.in_channels != self.agent.in_channels:
-            raise ValueError(f"pretrained agent has in_channels={pretrained.in_channels}, hidden_size={pretrained.hidden_size}; "
-                             f"probe built with {self.agent.in_channels}, {self.agent.hidden_size}")
-        self.agent.compressor.load_state_dict(pretrained.compressor.state_dict())
-        self.agent.state_encoder.load_state_dict(pretrained.state_encoder.state_dict())
+        """Copy compressor, previous-action embedding and GRU weights from a pretrained agent (its
+        goal fusion is *not* reused)."""
+        mine = (self.agent.in_channels, self.agent.hidden_size, self.agent.prev_action_embed)
+        theirs = (pretrained.in_channels, pretrained.hidden_size, pretrained.prev_action_embed)
+        if mine != theirs:
+            raise ValueError(f"pretrained agent has in_channels, hidden_size, prev_action_embed = {theirs}; probe built with {mine}")
+        for dst, src in zip(self.agent.state_modules(), pretrained.state_modules()):
+            dst.load_state_dict(src.state_dict())
         if freeze:
             self.freeze()
 
@@ -153,8 +161,12 @@ class ProbeNet(nn.Module):
         return self.goal_encoder(obs, return_start.to(obs.device), lengths.to(obs.device))
 
     def forward(self, features: Tensor, lengths: Tensor, mask: Tensor | None = None, goal_object: Tensor | None = None,
-                return_start: Tensor | None = None) -> tuple[Tensor, AgentOutput]:
-        """Backbone features V [B, T, C, 7, 7] -> (logits [B, T, vocab], agent output)."""
+                return_start: Tensor | None = None, actions: Tensor | None = None) -> tuple[Tensor, AgentOutput]:
+        """Backbone features V [B, T, C, 7, 7] -> (logits [B, T, vocab], agent output).
+
+        ``actions`` (the expert's a_t) feed the previous-action embedding: the logits at step t
+        depend on a_0..a_{t-1} only, so the k-step target a_t..a_{t+k-1} never leaks in.
+        """
 
         def goal_fn(obs: Tensor, m: Tensor) -> tuple[Tensor, dict[str, Any]]:
             g = self.goal(obs, lengths, goal_object, return_start)
@@ -164,5 +176,5 @@ class ProbeNet(nn.Module):
         # while gradients flow through it to the goal path: run RNNs without cuDNN when training.
         no_cudnn = features.is_cuda and torch.is_grad_enabled() and self.frozen
         with torch.backends.cudnn.flags(enabled=not no_cudnn):
-            out = self.agent(features, lengths, mask, goal_fn)
+            out = self.agent(features, lengths, mask, goal_fn, actions=actions)
         return self.readout(out.beliefs), out

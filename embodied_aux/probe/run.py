@@ -75,6 +75,7 @@ def run_probe(
     backbone: str | None = None,
     backbone_args: dict[str, Any] | None = None,
     hidden_size: int | None = None,
+    prev_action_embed: int | None = None,
     accelerator: str = "auto",
     devices: int | list[int] | str = 1,
     save_every_n_steps: int = 100,
@@ -97,7 +98,8 @@ def run_probe(
         out_dir: the probe run's folder (default: `default_out_dir`).
         eval_split: split whose metrics are reported as ``acc3``/``acc1`` (held-out houses).
         val_split: also evaluated (None: skip).
-        backbone, backbone_args, hidden_size: architecture for ``end_to_end`` without a checkpoint.
+        backbone, backbone_args, hidden_size, prev_action_embed: architecture for ``end_to_end``
+            without a checkpoint (None: the backbone's channels, 512, 6).
         accelerator, devices: the probe Trainer's (one device).
         save_every_n_steps: probe checkpoint interval (resume granularity).
         resume: continue from ``out_dir/checkpoints/last.ckpt`` / return a finished ``result.json``.
@@ -129,6 +131,8 @@ def run_probe(
         "end_to_end": end_to_end, "eval_split": eval_split, "val_split": val_split, "k": k, "weight_decay": weight_decay,
         "backbone": backbone, "backbone_args": backbone_args, "hidden_size": hidden_size,
     }
+    if prev_action_embed is not None:  # only when set, so probe folders from before the option still resume
+        config["prev_action_embed"] = prev_action_embed
     out.mkdir(parents=True, exist_ok=True)
     config_path, result_path, last = out / "probe-config.json", out / "result.json", out / "checkpoints" / "last.ckpt"
     if config_path.is_file() and resume:
@@ -144,7 +148,8 @@ def run_probe(
 
     start = time.perf_counter()
     module = ProbeModule(task=task, ckpt_path=ckpt, end_to_end=end_to_end, num_object_types=n_types, k=k, lr=lr,
-                         weight_decay=weight_decay, backbone=backbone, backbone_args=backbone_args, hidden_size=hidden_size, seed=seed)
+                         weight_decay=weight_decay, backbone=backbone, backbone_args=backbone_args, hidden_size=hidden_size,
+                         prev_action_embed=prev_action_embed, seed=seed)
     frozen_before = module.frozen_state()
     budget = FrameBudget(max_frames)
     checkpoint = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
