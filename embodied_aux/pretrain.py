@@ -202,7 +202,7 @@ def load_pretrained_agent(path: str | Path, map_location: str | torch.device = "
     goal_dim = 0
     if "agent.goal_fusion.net.0.weight" in state:
         goal_dim = int(state["agent.goal_fusion.net.0.weight"].shape[1]) - 32
-    embed = state.get("agent.action_embedding.weight")
+    embed = state.get("agent.action_embedding.embedding.weight")
     prev_action_embed = 0 if embed is None else int(embed.shape[1])  # checkpoints from before the option have none
     agent = Agent(int(hp["in_channels"]), goal_dim=goal_dim, hidden_size=int(hp.get("hidden_size", 512)),
                   prev_action_embed=prev_action_embed)

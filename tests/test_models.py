@@ -142,7 +142,7 @@ def test_prev_action_embedding_ignores_padding_and_needs_actions() -> None:
     assert torch.equal(a.beliefs, b.beliefs) and torch.all(a.beliefs[1, 3:] == 0)
     assert a.obs_flat.shape[-1] == 1568  # objectives see O without the embedding
     agent(feats, lengths, actions=actions).beliefs.sum().backward()
-    assert agent.action_embedding is not None and agent.action_embedding.weight.grad is not None
+    assert agent.action_embedding is not None and agent.action_embedding.embedding.weight.grad is not None
     try:
         agent(feats, lengths)
     except ValueError as exc:

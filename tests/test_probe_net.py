@@ -50,21 +50,31 @@ def test_no_gradient_reaches_frozen_modules() -> None:
 
 
 def test_leave_and_return_goal_sees_only_first_phase() -> None:
+    """Changing return-phase frames or actions leaves G unchanged; first-phase ones change it."""
     net = frozen_net("leave_and_return").eval()
     feats = torch.randn(2, 6, C, 7, 7)
     lengths, rs = torch.tensor([6, 4]), torch.tensor([3, 2])
     mask = torch.arange(6)[None] < lengths[:, None]
+    acts = torch.tensor([[0, 1, 0, 3, 0, 7], [2, 0, 0, 7, -1, -1]])
     changed = feats.clone()
     changed[0, 3:] = torch.randn(3, C, 7, 7) * 5  # return-phase frames of episode 0
     changed[1, 2:] = torch.randn(4, C, 7, 7) * 5  # return-phase frames (and padding) of episode 1
+    changed_acts = acts.clone()
+    changed_acts[0, 2:], changed_acts[1, 1:] = 5, 4  # a_{r-1} and later: only read from step r on
+
+    def goal(f: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return net.goal(net.agent.compress(f, mask), lengths, None, rs, a)
+
     with torch.no_grad():
-        goal_a = net.goal(net.agent.compress(feats, mask), lengths, None, rs)
-        goal_b = net.goal(net.agent.compress(changed, mask), lengths, None, rs)
-        assert torch.equal(goal_a, goal_b)
-        # ... while a first-phase frame does change it
+        goal_a = goal(feats, acts)
+        assert torch.equal(goal_a, goal(changed, changed_acts))
+        # ... while a first-phase frame or action does change it
         first = feats.clone()
         first[0, 1] += 3.0
-        assert not torch.allclose(goal_a[0], net.goal(net.agent.compress(first, mask), lengths, None, rs)[0])
+        assert not torch.allclose(goal_a[0], goal(first, acts)[0])
+        first_acts = acts.clone()
+        first_acts[0, 0] = 5  # read at step 1 < r = 3
+        assert not torch.allclose(goal_a[0], goal(feats, first_acts)[0])
 
 
 def test_load_pretrained_copies_the_action_embedding_and_rejects_a_mismatch() -> None:
@@ -72,7 +82,7 @@ def test_load_pretrained_copies_the_action_embedding_and_rejects_a_mismatch() ->
     net = ProbeNet("objectnav", in_channels=C, hidden_size=H, num_object_types=4)
     net.load_pretrained(pretrained)
     assert net.agent.action_embedding is not None and pretrained.action_embedding is not None
-    assert torch.equal(net.agent.action_embedding.weight, pretrained.action_embedding.weight)
+    assert torch.equal(net.agent.action_embedding.embedding.weight, pretrained.action_embedding.embedding.weight)
     try:
         net.load_pretrained(Agent(C, hidden_size=H, prev_action_embed=0))
     except ValueError as exc:

@@ -1,9 +1,11 @@
-"""Plain torch modules of the agent (no Lightning here): compressor, goal fusion, GRU, agent."""
+"""Plain torch modules of the agent (no Lightning here): compressor, goal fusion, previous-action
+embedding, GRU, agent."""
 from __future__ import annotations
 
+from embodied_aux.models.action_embedding import PrevActionEmbedding
 from embodied_aux.models.agent import Agent, AgentOutput, GoalFn
 from embodied_aux.models.compressor import Compressor
 from embodied_aux.models.fusion import GoalFusion
 from embodied_aux.models.state_encoder import StateEncoder
 
-__all__ = ["Agent", "AgentOutput", "Compressor", "GoalFn", "GoalFusion", "StateEncoder"]
+__all__ = ["Agent", "AgentOutput", "Compressor", "GoalFn", "GoalFusion", "PrevActionEmbedding", "StateEncoder"]

@@ -7,7 +7,7 @@ from typing import Any, Callable
 import torch
 from torch import Tensor, nn
 
-from embodied_aux.data.schema import NUM_ACTIONS
+from embodied_aux.models.action_embedding import PrevActionEmbedding
 from embodied_aux.models.compressor import Compressor
 from embodied_aux.models.fusion import GoalFusion
 from embodied_aux.models.state_encoder import StateEncoder
@@ -91,25 +91,13 @@ class Agent(nn.Module):
         self.obs_dim = obs_channels * grid * grid
         self.compressor = Compressor(in_channels, out_channels=obs_channels)
         self.goal_fusion = GoalFusion(goal_dim, obs_channels, residual=residual_fusion) if goal_dim > 0 else None
-        # index 0 is the null token of step 0; action a is index a + 1
-        self.action_embedding = nn.Embedding(NUM_ACTIONS + 1, prev_action_embed) if prev_action_embed > 0 else None
+        self.action_embedding = PrevActionEmbedding(prev_action_embed) if prev_action_embed > 0 else None
         self.state_encoder = StateEncoder(self.obs_dim + prev_action_embed, hidden_size)
 
     def state_modules(self) -> list[nn.Module]:
         """The modules that make the belief from O' (what a frozen probe keeps from pretraining)."""
         return [m for m in (self.compressor, self.action_embedding, self.state_encoder) if m is not None]
 
-    def embed_prev_actions(self, actions: Tensor, mask: Tensor) -> Tensor:
-        """actions long [B, T] (a_t) -> embeddings of a_{t-1} [B, T, e], the null token at t = 0.
-
-        Padded steps read the null token and are zeroed, so padding values never matter.
-        """
-        assert self.action_embedding is not None
-        actions = actions.to(mask.device)
-        valid = mask & (actions >= 0) & (actions < NUM_ACTIONS)
-        index = torch.where(valid, actions + 1, torch.zeros_like(actions))
-        prev = torch.cat([torch.zeros_like(index[:, :1]), index[:, :-1]], dim=1)
-        return self.action_embedding(prev) * mask[:, :, None].to(self.action_embedding.weight.dtype)
 
     def compress(self, features: Tensor, mask: Tensor) -> Tensor:
         """V [B, T, C, 7, 7] -> O [B, T, 32, 7, 7], zeroed at padded steps."""
@@ -140,6 +128,6 @@ class Agent(nn.Module):
         if self.action_embedding is not None:
             if actions is None:
                 raise ValueError(f"this agent embeds the previous action (prev_action_embed={self.prev_action_embed}); pass actions")
-            gru_in = torch.cat([gru_in, self.embed_prev_actions(actions, mask).to(gru_in.dtype)], dim=-1)
+            gru_in = torch.cat([gru_in, self.action_embedding(actions, mask).to(gru_in.dtype)], dim=-1)
         beliefs = self.state_encoder(gru_in, lengths)
         return AgentOutput(features=features, obs=obs, fused_obs=fused, beliefs=beliefs, lengths=lengths, mask=mask, goal=goal, goal_info=info)

@@ -9,8 +9,10 @@ Goal encoders (both give G in R^32, fused into O at every step by `GoalFusion`):
 
 - ``objectnav``: a learnable 32-d embedding per object type (``dataset.json``'s ``object_types``).
 - ``leave_and_return``: an auxiliary GRU of the state encoder's shape reads the observation
-  embeddings O_0..O_{r-1} of the first phase (r = ``return_start``), and its final state is mapped
-  linearly to G. Return-phase frames never reach it (the input is cut at r before the GRU). G is
+  embeddings O_0..O_{r-1} of the first phase (r = ``return_start``), beside its own embedding of
+  the previous actions when the agent has one (the state encoder's input), and its final state is
+  mapped linearly to G. Return-phase frames and actions never reach it (the input is cut at r
+  before the GRU). G is
   fused at every step, also in the first phase: the scored steps (t >= r) only ever see G built
   from frames in their past, so nothing leaks from the future.
 """
@@ -53,28 +55,41 @@ class ObjectGoalEncoder(nn.Module):
 
 
 class ReturnGoalEncoder(nn.Module):
-    """LeaveAndReturn goal: aux GRU (state encoder's shape) over first-phase O, final state -> G.
+    """LeaveAndReturn goal: aux GRU (state encoder's shape) over the first phase, final state -> G.
 
-    Episodes whose ``return_start`` is 0 read their first frame only (a GRU needs one step).
+    It reads what the agent's state encoder reads at each first-phase step: O_t and, when the agent
+    embeds previous actions, its own (new, trained) embedding of a_{t-1}, so the path from A to B
+    is available as the agent experienced it. Episodes whose ``return_start`` is 0 read their
+    first frame only (a GRU needs one step).
 
-    >>> enc = ReturnGoalEncoder(obs_dim=1568, hidden_size=8)
-    >>> enc(torch.zeros(2, 5, 32, 7, 7), torch.tensor([3, 1]), torch.tensor([5, 4])).shape
+    >>> enc = ReturnGoalEncoder(obs_dim=1568, hidden_size=8, prev_action_embed=6)
+    >>> acts = torch.zeros(2, 5, dtype=torch.long)
+    >>> enc(torch.zeros(2, 5, 32, 7, 7), torch.tensor([3, 1]), torch.tensor([5, 4]), acts).shape
     torch.Size([2, 32])
     """
 
-    def __init__(self, obs_dim: int = 1568, hidden_size: int = 512, goal_dim: int = GOAL_DIM) -> None:
+    def __init__(self, obs_dim: int = 1568, hidden_size: int = 512, goal_dim: int = GOAL_DIM, prev_action_embed: int = 0) -> None:
         super().__init__()
+        from embodied_aux.models.action_embedding import PrevActionEmbedding
         from embodied_aux.models.state_encoder import StateEncoder
 
-        self.encoder = StateEncoder(obs_dim, hidden_size)
+        self.action_embedding = PrevActionEmbedding(prev_action_embed) if prev_action_embed > 0 else None
+        self.encoder = StateEncoder(obs_dim + prev_action_embed, hidden_size)
         self.proj = nn.Linear(hidden_size, goal_dim)
 
-    def forward(self, obs: Tensor, return_start: Tensor, lengths: Tensor) -> Tensor:
-        """obs O [B, T, 32, 7, 7], return_start [B], lengths [B] -> G [B, goal_dim]."""
+    def forward(self, obs: Tensor, return_start: Tensor, lengths: Tensor, actions: Tensor | None = None) -> Tensor:
+        """obs O [B, T, 32, 7, 7], return_start [B], lengths [B], actions a_t [B, T] -> G [B, goal_dim]."""
         first = torch.minimum(return_start.clamp(min=1), lengths.to(return_start.device)).to(torch.long)
         t1 = int(first.max())
-        phase1 = obs[:, :t1].flatten(2)  # return-phase frames are cut off here, before the GRU
-        return self.proj(self.encoder.final(phase1, first))
+        # return-phase frames and actions are cut off here, before the GRU
+        inputs = obs[:, :t1].flatten(2)
+        if self.action_embedding is not None:
+            if actions is None:
+                raise ValueError("this goal encoder embeds the previous action; pass actions")
+            phase1 = torch.arange(t1, device=first.device)[None, :] < first[:, None]
+            prev = self.action_embedding(actions[:, :t1].to(first.device), phase1)
+            inputs = torch.cat([inputs, prev.to(device=inputs.device, dtype=inputs.dtype)], dim=-1)
+        return self.proj(self.encoder.final(inputs, first))
 
 
 class ProbeNet(nn.Module):
@@ -113,7 +128,7 @@ class ProbeNet(nn.Module):
         if task == "objectnav":
             self.goal_encoder = ObjectGoalEncoder(num_object_types)
         else:
-            self.goal_encoder = ReturnGoalEncoder(self.agent.obs_dim, hidden_size)
+            self.goal_encoder = ReturnGoalEncoder(self.agent.obs_dim, hidden_size, prev_action_embed=prev_action_embed)
         self.readout = nn.Linear(hidden_size, self.vocab.size)
         self.frozen = False
 
@@ -150,7 +165,8 @@ class ProbeNet(nn.Module):
         return self
 
     # -- forward ---------------------------------------------------------------------------------
-    def goal(self, obs: Tensor, lengths: Tensor, goal_object: Tensor | None, return_start: Tensor | None) -> Tensor:
+    def goal(self, obs: Tensor, lengths: Tensor, goal_object: Tensor | None, return_start: Tensor | None,
+             actions: Tensor | None = None) -> Tensor:
         """G [B, 32] for a batch (see the module docstring)."""
         if self.task == "objectnav":
             if goal_object is None:
@@ -158,7 +174,7 @@ class ProbeNet(nn.Module):
             return self.goal_encoder(goal_object.to(obs.device))
         if return_start is None:
             raise ValueError("leave_and_return probe needs return_start")
-        return self.goal_encoder(obs, return_start.to(obs.device), lengths.to(obs.device))
+        return self.goal_encoder(obs, return_start.to(obs.device), lengths.to(obs.device), actions)
 
     def forward(self, features: Tensor, lengths: Tensor, mask: Tensor | None = None, goal_object: Tensor | None = None,
                 return_start: Tensor | None = None, actions: Tensor | None = None) -> tuple[Tensor, AgentOutput]:
@@ -169,7 +185,7 @@ class ProbeNet(nn.Module):
         """
 
         def goal_fn(obs: Tensor, m: Tensor) -> tuple[Tensor, dict[str, Any]]:
-            g = self.goal(obs, lengths, goal_object, return_start)
+            g = self.goal(obs, lengths, goal_object, return_start, actions)
             return g[:, None, :].expand(-1, obs.shape[1], -1), {"goal": g}
 
         # cuDNN refuses backward through an RNN in eval mode, and the frozen GRU is in eval mode
