@@ -1,13 +1,13 @@
 """World, dynamics, renderer and expert optimality of the embedded simulator."""
 from __future__ import annotations
 
-from collections import deque
+import heapq
 
 import numpy as np
 
 from embodied_aux.data.schema import Action
 from embodied_aux.sim.experts import CENTRE_RADIUS, SUCCESS_DISTANCE, HouseTasks, build_world, object_visible
-from embodied_aux.sim.nav import LATTICE, Navigator, free_lattice
+from embodied_aux.sim.nav import ACTION_COSTS, LATTICE, Navigator, free_lattice
 from embodied_aux.sim.render import Renderer
 from embodied_aux.sim.world import OBJECT_TYPES, ROOM_TYPES, generate_house, _rect_distance
 
@@ -98,19 +98,25 @@ def test_agent_disc_never_overlaps_walls_or_objects() -> None:
 
 
 def _bfs_length(nav: Navigator, start: tuple[int, int, int], is_goal) -> int:  # type: ignore[no-untyped-def]
-    """Brute force: breadth-first search with the simulator's own step function."""
-    seen = {start}
-    queue = deque([(start, 0)])
-    while queue:
-        p, d = queue.popleft()
+    """Brute force: Dijkstra with a heap over the simulator's own step function and action costs."""
+    best = {start: 0}
+    heap = [(0, start)]
+    while heap:
+        d, p = heapq.heappop(heap)
+        if d > best[p]:
+            continue
         if is_goal(p):
             return d
         for a in range(6):
-            q = nav.step_pose(p, a)
-            if q not in seen:
-                seen.add(q)
-                queue.append((q, d + 1))
+            q, nd = nav.step_pose(p, a), d + int(ACTION_COSTS[a])
+            if nd < best.get(q, 1 << 30):
+                best[q] = nd
+                heapq.heappush(heap, (nd, q))
     raise AssertionError("goal unreachable")
+
+
+def _cost(actions) -> int:  # type: ignore[no-untyped-def]
+    return sum(int(ACTION_COSTS[a]) for a in actions if a < 6)
 
 
 def test_experts_are_shortest_against_brute_force_bfs() -> None:
@@ -131,20 +137,20 @@ def test_experts_are_shortest_against_brute_force_bfs() -> None:
                     return True
             return False
 
-        assert len(ep.actions) - 1 == _bfs_length(nav, nav.pose(ep.states[0]), on_goal)
+        assert _cost(ep.actions) == _bfs_length(nav, nav.pose(ep.states[0]), on_goal)
     for _ in range(3):
         ep = tasks.leave_and_return(rng)
         (ax, az), (bx, bz), rs = ep.meta["a_position"], ep.meta["b_position"], ep.meta["return_start"]
         near = lambda p, x, z, r: np.hypot(p[0] * LATTICE - x, p[1] * LATTICE - z) <= r + 1e-9  # noqa: E731
-        assert rs == _bfs_length(nav, nav.pose(ep.states[0]), lambda p: near(p, bx, bz, 0.2))
-        assert len(ep.actions) - 1 - rs == _bfs_length(nav, nav.pose(ep.states[rs]), lambda p: near(p, ax, az, 1.0))
+        assert _cost(ep.actions[:rs]) == _bfs_length(nav, nav.pose(ep.states[0]), lambda p: near(p, bx, bz, 0.2))
+        assert _cost(ep.actions[rs:]) == _bfs_length(nav, nav.pose(ep.states[rs]), lambda p: near(p, ax, az, 1.0))
     for _ in range(2):
         ep = tasks.explore(rng)
         stops = ep.meta["subdone_steps"] + [len(ep.actions) - 1]
         begin = 0
         for room, stop in zip(ep.meta["room_order"], stops):
             cx, cz = ep.meta["room_centres"][room]
-            leg = stop - begin
+            leg = _cost(ep.actions[begin:stop])
             assert leg == _bfs_length(nav, nav.pose(ep.states[begin]),
                                       lambda p: np.hypot(p[0] * LATTICE - cx, p[1] * LATTICE - cz) <= CENTRE_RADIUS + 1e-9)
             begin = stop + 1
@@ -180,3 +186,21 @@ def test_renderer_shapes_determinism_and_occlusion() -> None:
     assert pose is not None
     with_obj, without = r.render(np.array([pose])), bare.render(np.array([pose]))
     assert (with_obj != without).any(axis=-1)[0, :, 28:36].mean() > 0.1
+
+
+def test_experts_back_up_only_single_steps_and_turn_both_ways() -> None:
+    """move_back costs 3: never two in a row (turning round is cheaper), and turns go both ways."""
+    house, nav = build_world(0, _small_house_index())
+    tasks = HouseTasks(house, nav)
+    rng = np.random.default_rng(1)
+    counts = np.zeros(8, dtype=np.int64)
+    for task in ("explore", "objectnav", "leave_and_return") * 3:
+        acts = tasks.episode(task, rng).actions
+        counts += np.bincount(acts, minlength=8)
+        backs = np.asarray(acts) == int(Action.MOVE_BACK)
+        assert not (backs[1:] & backs[:-1]).any(), task
+    moves = counts[:6].sum()
+    assert counts[int(Action.MOVE_BACK)] / moves < 0.1
+    assert counts[int(Action.MOVE_AHEAD)] / moves > 0.5
+    assert counts[int(Action.ROTATE_LEFT)] + counts[int(Action.SMALL_ROTATE_LEFT)] > 0
+    assert counts[int(Action.ROTATE_RIGHT)] + counts[int(Action.SMALL_ROTATE_RIGHT)] > 0

@@ -27,7 +27,7 @@ from embodied_aux.sim.world import ROOM_TYPES, object_type_names
 
 __all__ = ["PRESETS", "Settings", "make_dataset", "resolve_settings", "shard_jobs", "build_shard", "SIM_VERSION"]
 
-SIM_VERSION = 1  #: bump when the world, renderer or experts change what a seed produces
+SIM_VERSION = 2  #: bump when the world, renderer or experts change what a seed produces (2: move_back costs 3)
 DEFAULT_TASKS: tuple[str, ...] = ("explore", "objectnav", "leave_and_return")
 PROGRESS_FILE = ".make-data.json"
 

@@ -1,8 +1,11 @@
 """Expert episodes for the four tasks, planned over the pose graph of one house.
 
-Every leg is a shortest action sequence: :meth:`Navigator.distances_to` runs a breadth-first
-search backwards from the goal states over all (position, heading) states, and the path descends
-that distance field one action at a time, so its length equals the BFS distance.
+Every leg is a cheapest action sequence: :meth:`Navigator.distances_to` runs Dijkstra (Dial's
+buckets) backwards from the goal states over all (position, heading) states, with every action
+costing 1 except ``move_back`` (3, see :mod:`embodied_aux.sim.nav`: a unit-cost expert walks
+backwards blind whenever its goal is behind it), and the path descends that cost field one action
+at a time, so its cost equals the planner's distance. Step-count thresholds below
+(``MIN_OBJECTNAV_STEPS``) are in the same cost units.
 
 - ``explore``: visit the centre of every room. The tour order minimises the sum of leg lengths
   over all permutations of the rooms, where a leg's length is taken from the nearest state of the

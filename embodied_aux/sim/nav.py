@@ -8,6 +8,14 @@ be exactly shortest; a finer lattice gives rounding errors that are no smaller u
 (9x the states). A move whose end pose is blocked (the 0.2 m agent disc would touch a wall or an
 object) leaves the pose unchanged, as in AI2-THOR. ``subdone`` and ``done`` never move the agent.
 
+Planning minimises the summed :data:`ACTION_COSTS`: 1 per action, except ``move_back``, which
+costs :data:`MOVE_BACK_COST` (3). With unit costs a shortest-path expert walks backwards whenever
+its goal is behind it (turning around costs two actions, walking backwards none), and ties
+between "turn right, walk backwards" and "turn left, walk ahead" made it do so for ~43% of all
+exploration actions, never turning left: a blind, degenerate expert whose next actions are
+predictable from its last ones alone, and whose frames show where it has been, not where it goes.
+At cost 3 it backs up at most one step at a time, where that beats turning round.
+
 >>> from embodied_aux.sim.world import generate_house
 >>> nav = Navigator(generate_house(0, 1))
 >>> s = nav.states[0]
@@ -21,7 +29,7 @@ import numpy as np
 from embodied_aux.data.schema import Action
 from embodied_aux.sim.world import CELL, House, _rect_distance
 
-__all__ = ["LATTICE", "AGENT_RADIUS", "HEADINGS", "DISPLACEMENT", "Navigator", "Pose"]
+__all__ = ["ACTION_COSTS", "AGENT_RADIUS", "DISPLACEMENT", "HEADINGS", "LATTICE", "MOVE_BACK_COST", "Navigator", "Pose"]
 
 LATTICE = 0.125
 AGENT_RADIUS = 0.2
@@ -29,6 +37,10 @@ HEADINGS = 12
 _U = int(round(CELL / LATTICE))  # lattice points per cell side
 
 Pose = tuple[int, int, int]
+
+MOVE_BACK_COST = 3
+#: planning cost of each move action (index = action): backing up blind is what experts avoid
+ACTION_COSTS = np.array([MOVE_BACK_COST if a == int(Action.MOVE_BACK) else 1 for a in range(6)], dtype=np.int32)
 
 #: lattice displacement of move_ahead for each heading index
 DISPLACEMENT = np.array(
@@ -114,6 +126,7 @@ class Navigator:
         flat = self.trans.ravel()
         order = np.argsort(flat, kind="stable")
         self._rev_src = order // 6
+        self._rev_cost = ACTION_COSTS[order % 6]
         self._rev_ptr = np.searchsorted(flat[order], np.arange(self.num_states + 1))
         self.centres = [self.snap(*r.centre) for r in house.rooms]
 
@@ -170,39 +183,52 @@ class Navigator:
 
     # -- planning ---------------------------------------------------------------------------
     def distances_to(self, goal: np.ndarray) -> np.ndarray:
-        """int32 [S]: fewest move actions from each state to any goal state (-1: unreachable)."""
-        dist = np.full(self.num_states, -1, dtype=np.int32)
-        frontier = np.flatnonzero(goal)
-        dist[frontier] = 0
+        """int32 [S]: least total :data:`ACTION_COSTS` from each state to any goal state (-1: unreachable).
+
+        Dial's algorithm (Dijkstra with a bucket per integer cost), run backwards from the goal over
+        the reverse edges, one whole cost level at a time.
+        """
+        inf = np.iinfo(np.int32).max
+        tent = np.full(self.num_states, inf, dtype=np.int64)
+        tent[np.flatnonzero(goal)] = 0
+        done = np.zeros(self.num_states, dtype=bool)
+        ptr, src, cost = self._rev_ptr, self._rev_src, self._rev_cost
         d = 0
-        ptr, src = self._rev_ptr, self._rev_src
-        while len(frontier):
-            d += 1
+        while True:
+            frontier = np.flatnonzero((tent == d) & ~done)
+            if not len(frontier):
+                pending = tent[~done]
+                pending = pending[pending < inf]
+                if not len(pending):
+                    break
+                d = int(pending.min())
+                continue
+            done[frontier] = True
             starts, ends = ptr[frontier], ptr[frontier + 1]
             lengths = ends - starts
             total = int(lengths.sum())
-            if total == 0:
-                break
-            offs = np.repeat(starts - np.concatenate(([0], np.cumsum(lengths)[:-1])), lengths) + np.arange(total)
-            cand = src[offs]
-            cand = cand[dist[cand] < 0]
-            if not len(cand):
-                break
-            cand = np.unique(cand)
-            dist[cand] = d
-            frontier = cand
-        return dist
+            if total:
+                offs = np.repeat(starts - np.concatenate(([0], np.cumsum(lengths)[:-1])), lengths) + np.arange(total)
+                cand, nd = src[offs], d + cost[offs]
+                keep = ~done[cand]
+                np.minimum.at(tent, cand[keep], nd[keep])
+            d += 1
+        return np.where(done, tent, -1).astype(np.int32)
 
     def path(self, dist: np.ndarray, state: int) -> list[int]:
-        """A shortest action sequence from ``state`` to the goal of ``dist`` (greedy descent)."""
+        """A cheapest action sequence from ``state`` to the goal of ``dist`` (greedy descent).
+
+        Among equally cheap next actions the lowest index wins, so ``move_back`` (the last) is
+        taken only when it is strictly cheaper than every alternative.
+        """
         d = int(dist[state])
         if d < 0:
             raise ValueError("goal unreachable from this state")
         actions = []
         while d > 0:
             nxt = self.trans[state]
-            a = int(np.flatnonzero(dist[nxt] == d - 1)[0])
+            a = int(np.flatnonzero((dist[nxt] >= 0) & (dist[nxt] + ACTION_COSTS == d))[0])
             actions.append(a)
             state = int(nxt[a])
-            d -= 1
+            d = int(dist[state])
         return actions
