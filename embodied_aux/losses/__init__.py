@@ -4,7 +4,7 @@ Plugins import only from here and from :mod:`embodied_aux.models` (and the data 
 """
 from __future__ import annotations
 
-from embodied_aux.losses.base import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses.base import AgentDims, AuxLoss, action_cross_entropy, masked_mean
 from embodied_aux.losses.registry import (
     ENTRY_POINT_GROUP,
     AUTOLOAD_ENV,
@@ -23,6 +23,7 @@ __all__ = [
     "ENTRY_POINT_GROUP",
     "LossEntry",
     "PluginError",
+    "action_cross_entropy",
     "create_loss",
     "discover_losses",
     "get_loss_class",

@@ -6,6 +6,7 @@ from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.schema import NUM_ACTIONS
@@ -86,3 +87,21 @@ def masked_mean(values: Tensor, mask: Tensor) -> Tensor:
     """
     mask = mask.to(values.dtype)
     return (values * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+def action_cross_entropy(logits: Tensor, target: Tensor, mask: Tensor, *, label_smoothing: float = 0.0) -> tuple[Tensor, Tensor]:
+    """Masked mean cross-entropy and (detached) accuracy of action logits [..., A] for targets [...].
+
+    The readout loss most action-predicting objectives share; ``target`` must hold valid indices
+    everywhere (clamp ``PAD_ACTION`` first: masked-out entries are ignored, not skipped).
+
+    >>> import torch
+    >>> logits = torch.tensor([[[4.0, 0.0], [0.0, 4.0], [4.0, 0.0]]])
+    >>> loss, acc = action_cross_entropy(logits, torch.tensor([[0, 0, 1]]), torch.tensor([[True, True, False]]))
+    >>> round(float(acc), 2), bool(loss > 0)
+    (0.5, True)
+    """
+    ce = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1), reduction="none",
+                         label_smoothing=label_smoothing).view_as(target)
+    correct = (logits.argmax(-1) == target).to(ce.dtype)
+    return masked_mean(ce, mask), masked_mean(correct, mask).detach()

@@ -3,10 +3,9 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
-from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy
 from embodied_aux.models import AgentOutput
 from embodied_aux_dynamics.sampling import next_step_mask
 
@@ -43,11 +42,9 @@ class SimpleInvDynLoss(AuxLoss):
 
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         obs = out.obs_flat
-        b, t = obs.shape[:2]
         valid = next_step_mask(out.mask)
         nxt = torch.cat([obs[:, 1:], torch.zeros_like(obs[:, :1])], dim=1)
         logits = self.decoder(torch.cat([out.beliefs, nxt], dim=-1))
         target = batch.actions.clamp(min=0)
-        ce = F.cross_entropy(logits.flatten(0, 1), target.flatten(), reduction="none", label_smoothing=self.label_smoothing).view(b, t)
-        correct = (logits.argmax(-1) == target).float()
-        return {"loss": masked_mean(ce, valid), "action_acc": masked_mean(correct, valid).detach()}
+        loss, acc = action_cross_entropy(logits, target, valid, label_smoothing=self.label_smoothing)
+        return {"loss": loss, "action_acc": acc}

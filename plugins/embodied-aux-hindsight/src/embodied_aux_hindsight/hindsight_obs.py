@@ -5,10 +5,9 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
-from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy
 from embodied_aux.models import AgentOutput
 from embodied_aux_hindsight.sampling import GOAL_DIM, sample_future_steps
 
@@ -62,6 +61,5 @@ class HindsightObsLoss(AuxLoss):
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         logits = self.readout(out.beliefs)
         target = batch.actions.clamp(min=0)
-        ce = F.cross_entropy(logits.flatten(0, 1), target.flatten(), reduction="none").view_as(target)
-        correct = (logits.argmax(-1) == target).float()
-        return {"loss": masked_mean(ce, out.mask), "action_acc": masked_mean(correct, out.mask).detach()}
+        loss, acc = action_cross_entropy(logits, target, out.mask)
+        return {"loss": loss, "action_acc": acc}

@@ -3,10 +3,9 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
-from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy
 from embodied_aux.models import AgentOutput
 
 
@@ -45,7 +44,5 @@ class ImitationLoss(AuxLoss):
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         logits = self.readout(out.beliefs)  # [B, T, A]
         target = batch.actions.clamp(min=0)  # padded steps are masked out below
-        ce = F.cross_entropy(logits.flatten(0, 1), target.flatten(), reduction="none", label_smoothing=self.label_smoothing)
-        mask = out.mask.flatten()
-        correct = (logits.argmax(-1).flatten() == target.flatten()).float()
-        return {"loss": masked_mean(ce, mask), "action_acc": masked_mean(correct, mask).detach()}
+        loss, acc = action_cross_entropy(logits, target, out.mask, label_smoothing=self.label_smoothing)
+        return {"loss": loss, "action_acc": acc}
