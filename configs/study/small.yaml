@@ -2,8 +2,8 @@
 # at horizons 4 and 8, pretrained on objectnav trajectories as in the reference study's Table 2), plus a
 # random_walk control (imitation on random trajectories, which the reference study leaves open), the
 # statistical baselines and the end-to-end upper bound, on the `small` embedded dataset.
-# Sized for 2 CPU cores: ~60-90 min for one seed on an idle machine (docs/reproduce.md has the
-# measurements behind it; x3 for three seeds). One seed:
+# Sized for 2 CPU cores: 26 min for one seed (measured, docs/reproduce.md has the
+# numbers; x3 for three seeds). One seed:
 #   embodied-aux study --config configs/study/small.yaml --seeds=[0]
 # all three seeds (the reference study's best-of-3):
 #   embodied-aux study --config configs/study/small.yaml

@@ -1,5 +1,5 @@
 name: small
-out: /tmp/lead/study_small
+out: /tmp/study2
 objectives:
 - loss: imitation
   loss_args: {}
@@ -90,15 +90,17 @@ backbone_args:
   channels: 128
   seed: 0
 data:
-  root: /tmp/stt/real/small
+  root: null
   preset: small
-  max_frames_per_batch: 1024
+  max_frames_per_batch: 512
   num_workers: 0
 pretrain:
   max_frames: 40000
   lr: 0.0005
 probe:
   max_frames: 25000
+  max_frames_per_batch: 128
+  lr: 0.002
 wandb:
   project: embodied-aux
   group: null
@@ -112,4 +114,4 @@ trainer:
 fit_overrides: {}
 rerun_failed: true
 runner: null
-resolved_data_root: /tmp/stt/real/small
+resolved_data_root: /tmp/study2/data
