@@ -98,7 +98,6 @@ class Agent(nn.Module):
         """The modules that make the belief from O' (what a frozen probe keeps from pretraining)."""
         return [m for m in (self.compressor, self.action_embedding, self.state_encoder) if m is not None]
 
-
     def compress(self, features: Tensor, mask: Tensor) -> Tensor:
         """V [B, T, C, 7, 7] -> O [B, T, 32, 7, 7], zeroed at padded steps."""
         b, t = features.shape[:2]

@@ -12,9 +12,8 @@ Goal encoders (both give G in R^32, fused into O at every step by `GoalFusion`):
   embeddings O_0..O_{r-1} of the first phase (r = ``return_start``), beside its own embedding of
   the previous actions when the agent has one (the state encoder's input), and its final state is
   mapped linearly to G. Return-phase frames and actions never reach it (the input is cut at r
-  before the GRU). G is
-  fused at every step, also in the first phase: the scored steps (t >= r) only ever see G built
-  from frames in their past, so nothing leaks from the future.
+  before the GRU). G is fused at every step, also in the first phase: the scored steps (t >= r)
+  only ever see G built from frames in their past, so nothing leaks from the future.
 """
 from __future__ import annotations
 
@@ -23,7 +22,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor, nn
 
-from embodied_aux.models.agent import Agent, AgentOutput
+from embodied_aux.models import Agent, AgentOutput, PrevActionEmbedding, StateEncoder
 from embodied_aux.probe.vocab import KStepVocab
 
 GOAL_DIM = 32
@@ -70,9 +69,6 @@ class ReturnGoalEncoder(nn.Module):
 
     def __init__(self, obs_dim: int = 1568, hidden_size: int = 512, goal_dim: int = GOAL_DIM, prev_action_embed: int = 0) -> None:
         super().__init__()
-        from embodied_aux.models.action_embedding import PrevActionEmbedding
-        from embodied_aux.models.state_encoder import StateEncoder
-
         self.action_embedding = PrevActionEmbedding(prev_action_embed) if prev_action_embed > 0 else None
         self.encoder = StateEncoder(obs_dim + prev_action_embed, hidden_size)
         self.proj = nn.Linear(hidden_size, goal_dim)
