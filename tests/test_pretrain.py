@@ -28,7 +28,7 @@ def test_gradients_reach_compressor_gru_and_heads_not_backbone(explore_batch) ->
     module = _small().train()
     _, result = module(explore_batch, torch.Generator().manual_seed(0))
     result["loss"].backward()
-    for name in ("agent.compressor", "agent.state_encoder", "loss"):
+    for name in ("agent.compressor", "agent.action_embedding", "agent.state_encoder", "loss"):
         grads = [p.grad for n, p in module.named_parameters() if n.startswith(name)]
         assert grads and all(g is not None and g.abs().sum() > 0 for g in grads), name
     backbone = list(module.backbone.parameters())
@@ -64,3 +64,25 @@ def test_bad_loss_args_name_the_objective() -> None:
 def test_cli_strings_are_converted_to_declared_types() -> None:
     loss = build_loss("cpca", {"horizon": "8"})
     assert loss.horizon == 8
+
+
+@pytest.mark.parametrize("embed", [0, 6])
+def test_checkpoint_rebuilds_the_agent_with_its_action_embedding(explore_batch, tmp_path: Path, embed: int) -> None:
+    from embodied_aux.pretrain import load_pretrained_agent
+
+    module = _small(prev_action_embed=embed).eval()
+    path = tmp_path / "m.ckpt"
+    torch.save({"hyper_parameters": dict(module.hparams), "state_dict": module.state_dict()}, path)
+    loaded = load_pretrained_agent(path)
+    assert loaded.agent.prev_action_embed == embed
+    assert loaded.agent.state_encoder.input_size == 1568 + embed
+    with torch.no_grad():
+        feats = module.features(explore_batch)
+        a = module.agent(feats, explore_batch.lengths, explore_batch.mask, actions=explore_batch.actions).beliefs
+        b = loaded.agent(feats, explore_batch.lengths, explore_batch.mask, actions=explore_batch.actions).beliefs
+    assert torch.equal(a, b)
+
+
+def test_negative_prev_action_embed_is_a_user_error() -> None:
+    with pytest.raises(UserError, match="prev_action_embed"):
+        _small(prev_action_embed=-1)
