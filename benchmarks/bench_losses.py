@@ -22,7 +22,7 @@ from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
 from embodied_aux.data.schema import DONE
 from embodied_aux.losses import AgentDims
 from embodied_aux.losses.registry import load_all
-from embodied_aux.models import Agent
+from embodied_aux.models import PREV_ACTION_EMBED, Agent
 
 
 def fixed_batch(frames: int, episode_len: int, channels: int, seed: int = 0) -> TrajectoryBatch:
@@ -49,7 +49,7 @@ def sync(device: torch.device) -> None:
 def time_loss(cls: type, kwargs: dict, batch: TrajectoryBatch, channels: int, hidden: int, repeats: int, device: torch.device) -> list[float]:
     torch.manual_seed(0)
     loss = cls(**kwargs)
-    agent = Agent(channels, goal_dim=loss.goal_dim, hidden_size=hidden, prev_action_embed=6).to(device)
+    agent = Agent(channels, goal_dim=loss.goal_dim, hidden_size=hidden, prev_action_embed=PREV_ACTION_EMBED).to(device)
     loss.build(AgentDims(feature_channels=channels, obs_dim=agent.obs_dim, belief_dim=hidden))
     loss.to(device)
     batch = batch.to(device)

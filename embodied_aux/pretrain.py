@@ -19,6 +19,7 @@ from torch import Tensor, nn
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.errors import UserError
 from embodied_aux.losses.base import AgentDims, AuxLoss
+from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
 from embodied_aux.models.agent import Agent, AgentOutput
 
 # The frozen backbone is in eval mode on purpose; Lightning's generic warning about it is noise.
@@ -92,7 +93,7 @@ class PretrainModule(pl.LightningModule):
         backbone_args: dict[str, Any] | None = None,
         in_channels: int | None = None,
         hidden_size: int = 512,
-        prev_action_embed: int = 6,
+        prev_action_embed: int = PREV_ACTION_EMBED,
         lr: float = 3e-4,
         weight_decay: float = 0.0,
         seed: int = 0,

@@ -52,6 +52,7 @@ from torch import Tensor, nn
 from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
 from embodied_aux.data.schema import DONE, NUM_ACTIONS
 from embodied_aux.losses.base import AgentDims, AuxLoss
+from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
 from embodied_aux.models.agent import Agent, AgentOutput
 
 __all__ = [
@@ -134,7 +135,8 @@ def perturb_padding(batch: TrajectoryBatch, *, seed: int = 123) -> TrajectoryBat
     return replace(batch, frames=frames, actions=actions)
 
 
-def make_agent(goal_dim: int = 0, *, channels: int = 8, hidden_size: int = 32, seed: int = 0, prev_action_embed: int = 6) -> Agent:
+def make_agent(goal_dim: int = 0, *, channels: int = 8, hidden_size: int = 32, seed: int = 0,
+               prev_action_embed: int = PREV_ACTION_EMBED) -> Agent:
     """A small real agent (O stays 32x7x7 = 1568-d, as the design fixes it), with the previous-action
     embedding the pretraining module gives it by default."""
     torch.manual_seed(seed)

@@ -2,10 +2,10 @@
 embedding, GRU, agent."""
 from __future__ import annotations
 
-from embodied_aux.models.action_embedding import PrevActionEmbedding
+from embodied_aux.models.action_embedding import PREV_ACTION_EMBED, PrevActionEmbedding
 from embodied_aux.models.agent import Agent, AgentOutput, GoalFn
 from embodied_aux.models.compressor import Compressor
 from embodied_aux.models.fusion import GoalFusion
 from embodied_aux.models.state_encoder import StateEncoder
 
-__all__ = ["Agent", "AgentOutput", "Compressor", "GoalFn", "GoalFusion", "PrevActionEmbedding", "StateEncoder"]
+__all__ = ["PREV_ACTION_EMBED", "Agent", "AgentOutput", "Compressor", "GoalFn", "GoalFusion", "PrevActionEmbedding", "StateEncoder"]

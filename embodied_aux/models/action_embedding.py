@@ -6,6 +6,9 @@ from torch import Tensor, nn
 
 from embodied_aux.data.schema import NUM_ACTIONS
 
+#: the default embedding size: ProcTHOR-RL's ``add_prev_actions_embedding`` (GRU 1568 + 6 -> 512)
+PREV_ACTION_EMBED = 6
+
 
 class PrevActionEmbedding(nn.Module):
     """actions a_t [B, T] -> embed(a_{t-1}) [B, T, embed_dim] (AllenAct's ``FeatureEmbedding`` with a null token).

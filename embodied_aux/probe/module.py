@@ -20,6 +20,7 @@ from torchmetrics.classification import MulticlassAccuracy
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.schema import NUM_ACTIONS
 from embodied_aux.errors import UserError
+from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
 from embodied_aux.probe.net import ProbeNet
 from embodied_aux.probe.tasks import score_mask
 from embodied_aux.probe.vocab import IGNORE, step_targets
@@ -120,7 +121,7 @@ class ProbeModule(pl.LightningModule):
             if not in_channels:
                 raise UserError(f"backbone {backbone!r}: cannot tell its feature channels; set --in_channels")
             hidden_size = int(hidden_size or 512)
-            prev_action_embed = 6 if prev_action_embed is None else int(prev_action_embed)
+            prev_action_embed = PREV_ACTION_EMBED if prev_action_embed is None else int(prev_action_embed)
         self.save_hyperparameters()
         self.hparams.update(backbone=backbone, backbone_args=backbone_args, in_channels=in_channels, hidden_size=hidden_size,
                             prev_action_embed=prev_action_embed)

@@ -22,7 +22,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor, nn
 
-from embodied_aux.models import Agent, AgentOutput, PrevActionEmbedding, StateEncoder
+from embodied_aux.models import PREV_ACTION_EMBED, Agent, AgentOutput, PrevActionEmbedding, StateEncoder
 from embodied_aux.probe.vocab import KStepVocab
 
 GOAL_DIM = 32
@@ -108,7 +108,7 @@ class ProbeNet(nn.Module):
     """
 
     def __init__(self, task: ProbeTask, in_channels: int, hidden_size: int = 512, num_object_types: int = 1, k: int = 3,
-                 prev_action_embed: int = 6) -> None:
+                 prev_action_embed: int = PREV_ACTION_EMBED) -> None:
         super().__init__()
         if task not in ("objectnav", "leave_and_return"):
             raise ValueError(f"task must be 'objectnav' or 'leave_and_return', got {task!r}")
