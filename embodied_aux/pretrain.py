@@ -17,7 +17,7 @@ import torch
 from torch import Tensor, nn
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.errors import UserError
+from embodied_aux.errors import OptionError, UserError
 from embodied_aux.losses.base import AgentDims, AuxLoss
 from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
 from embodied_aux.models.agent import Agent, AgentOutput
@@ -113,7 +113,7 @@ class PretrainModule(pl.LightningModule):
         self.hparams["in_channels"] = int(channels)
         self.loss = loss if loss is not None else build_loss(loss_name, loss_args)
         if prev_action_embed < 0:
-            raise UserError(f"--model.prev_action_embed must be >= 0, got {prev_action_embed}")
+            raise OptionError(f"--model.prev_action_embed must be >= 0, got {prev_action_embed}")
         self.agent = Agent(int(channels), goal_dim=self.loss.goal_dim, hidden_size=hidden_size, prev_action_embed=prev_action_embed)
         self.loss.build(AgentDims(feature_channels=int(channels), obs_dim=self.agent.obs_dim, belief_dim=hidden_size))
 

@@ -96,9 +96,9 @@ class FreezeAndProbe(pl.Callback):
             raise OptionError(f"--probe.tasks: unknown task(s) {bad} (expected some of {list(PROBE_TASKS)})")
         self.seeds = [int(s) for s in seeds]
         if not self.seeds:
-            raise ValueError("--probe.seeds must name at least one seed")
+            raise OptionError("--probe.seeds must name at least one seed")
         if max_frames < 1:
-            raise ValueError(f"--probe.max_frames must be >= 1, got {max_frames!r}")
+            raise OptionError(f"--probe.max_frames must be >= 1, got {max_frames!r}")
         self.max_frames = int(max_frames)
         self.lr = float(lr)
         self.max_frames_per_batch = int(max_frames_per_batch)

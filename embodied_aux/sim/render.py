@@ -204,7 +204,7 @@ class Renderer:
     def render(self, poses: np.ndarray) -> np.ndarray:
         """uint8 [B, H, W, 3] first-person views at ``poses`` [B, 3] (x, z, heading_deg)."""
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-        b, h, w = len(poses), self.h, self.w
+        b, w = len(poses), self.w
         x, z = poses[:, 0], poses[:, 1]
         th = np.radians(poses[:, 2])
         fx, fz = np.sin(th), np.cos(th)

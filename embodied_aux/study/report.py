@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
-from embodied_aux.study.config import ObjectiveSpec, StudyConfig
+from embodied_aux.study.config import ObjectiveSpec
 from embodied_aux.study.results import (
     ResultRow,
     read_baselines_json,
