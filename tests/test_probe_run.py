@@ -100,6 +100,39 @@ def test_probe_trains_and_leaves_frozen_weights_identical(task: str, probe_data:
     assert json.loads((tmp_path / "p" / "result.json").read_text())["acc3"] == res["acc3"]
 
 
+@pytest.mark.parametrize("end_to_end", [False, True])
+def test_saved_checkpoint_holds_the_final_weights_and_reproduces_acc3(end_to_end: bool, probe_data: Path, pretrain_ckpt: Path,
+                                                                      tmp_path: Path) -> None:
+    """last.ckpt is the final step's weights (not the last multiple of save_every_n_steps), so
+    evaluating it gives result.json's acc3 exactly."""
+    from embodied_aux.data.datamodule import TrajectoryDataModule
+    from embodied_aux.probe.module import load_probe_module
+    from embodied_aux.probe.run import run_probe
+
+    res = run_probe(pretrain_ckpt, probe_data, "objectnav", seed=0, max_frames=300, max_frames_per_batch=32, end_to_end=end_to_end,
+                    out_dir=tmp_path / "p", lr=1e-2, save_every_n_steps=5)
+    assert res["steps"] > 5 and res["steps"] % 5 != 0, res["steps"]  # the stop step is not a periodic save: the case that was broken
+    last = Path(res["checkpoint"])
+    assert last == tmp_path / "p" / "checkpoints" / "last.ckpt"
+    assert torch.load(last, weights_only=True)["global_step"] == res["steps"]
+    module = load_probe_module(last)
+    trainer = pl.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False)
+    dm = TrajectoryDataModule(str(probe_data), tasks=["objectnav"], val_split=None, test_split="test", max_frames_per_batch=32, seed=0)
+    (metrics,) = trainer.test(module, datamodule=dm, verbose=False)
+    assert metrics["test/objectnav/acc3"] == res["acc3"]
+    assert json.loads((tmp_path / "p" / "result.json").read_text())["acc3"] == res["acc3"]
+
+
+def test_load_probe_module_rejects_a_pretraining_checkpoint(pretrain_ckpt: Path, tmp_path: Path) -> None:
+    from embodied_aux.errors import UserError
+    from embodied_aux.probe.module import load_probe_module
+
+    with pytest.raises(UserError, match="not a probe checkpoint"):
+        load_probe_module(pretrain_ckpt)
+    with pytest.raises(UserError, match="not found"):
+        load_probe_module(tmp_path / "missing.ckpt")
+
+
 class Interrupt(Exception):
     pass
 

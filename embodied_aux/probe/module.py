@@ -7,6 +7,7 @@ Trainer's ``ckpt_path``. Logged metrics are ``{stage}/{task}/loss|acc3|acc1`` wh
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import lightning.pytorch as pl
@@ -27,7 +28,7 @@ from embodied_aux.probe.vocab import IGNORE, step_targets
 
 STAGES = ("train", "val", "test")
 
-__all__ = ["FreezePretrained", "ProbeModule", "batch_targets"]
+__all__ = ["FreezePretrained", "ProbeModule", "batch_targets", "load_probe_module"]
 
 
 def batch_targets(batch: TrajectoryBatch, net: ProbeNet) -> Tensor:
@@ -197,3 +198,31 @@ class ProbeModule(pl.LightningModule):
     def frozen_state(self) -> dict[str, Tensor]:
         """Copies of the frozen modules' weights (to check they are unchanged after probing)."""
         return {f"{i}.{k}": v.detach().cpu().clone() for i, m in enumerate(self.net.frozen_modules()) for k, v in m.state_dict().items()}
+
+
+def load_probe_module(path: str | Path, map_location: str | torch.device = "cpu") -> ProbeModule:
+    """Rebuild a trained `ProbeModule` (backbone, frozen agent, goal encoder, fusion, readout) from a
+    probe run's ``checkpoints/last.ckpt``, in eval mode.
+
+    The hyperparameters are plain data (``weights_only=True``); a frozen probe's source pretraining
+    checkpoint must still exist (its path is recorded; it supplies backbone settings and sizes).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"--ckpt_path: {path}: probe checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:
+        raise UserError(f"--ckpt_path: {path}: not a loadable checkpoint ({type(exc).__name__}: {exc})") from None
+    hp = dict(ckpt.get("hyper_parameters", {}))
+    if "task" not in hp or "num_object_types" not in hp or not any(k.startswith("net.") for k in ckpt.get("state_dict", {})):
+        raise UserError(f"--ckpt_path: {path}: not a probe checkpoint (expected a probe run's checkpoints/last.ckpt; "
+                        f"a pretraining checkpoint must be probed first with 'embodied-aux probe')")
+    source = hp.get("ckpt_path")
+    if source is not None and not Path(source).is_file():
+        raise UserError(f"--ckpt_path: {path}: its pretraining checkpoint {source} no longer exists")
+    keys = ("task", "ckpt_path", "end_to_end", "num_object_types", "k", "lr", "weight_decay", "backbone", "backbone_args",
+            "in_channels", "hidden_size", "prev_action_embed", "seed")
+    module = ProbeModule(**{k: hp[k] for k in keys if k in hp})
+    module.load_state_dict(ckpt["state_dict"])
+    return module.eval()

@@ -4,8 +4,11 @@ A probe run lives in its own folder ``out_dir``:
 
 - ``probe-config.json``: the settings (a rerun with different settings is refused, not mixed);
 - ``checkpoints/last.ckpt``: the probe Trainer's checkpoint, saved every ``save_every_n_steps``
-  and at the end; a rerun resumes from it (Lightning ``ckpt_path``: weights, optimizer, step,
-  frame count, data epoch);
+  and, once training stops, with the final weights (the ones ``result.json`` reports: Lightning's
+  ``ModelCheckpoint`` rewrites ``last.ckpt`` at the end only when it already saved at that step,
+  so without the explicit final save a run stopping at step 206 left step 200's weights); a rerun
+  resumes from it (Lightning ``ckpt_path``: weights, optimizer, step, frame count, data epoch) and
+  ``embodied-aux evaluate`` rolls it out;
 - ``result.json``: the final metrics; a rerun of a finished probe just returns it.
 
 Training stops on a frame budget (`FrameBudget`), counted in real frames like the study's ~50M.
@@ -165,6 +168,8 @@ def run_probe(
     resume_from = str(last) if resume and last.is_file() else None
     trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
     fit_steps = int(trainer.global_step)
+    # The final weights, whatever step training stopped at: these produce the metrics below.
+    trainer.save_checkpoint(last)
 
     metrics: dict[str, dict[str, float]] = {}
     if val_split is not None:
@@ -186,6 +191,7 @@ def run_probe(
         "frames": int(budget.frames_seen), "steps": fit_steps, "resumed_from": resume_from,
         "wall_time_s": round(time.perf_counter() - start, 3), "frozen_unchanged": bool(unchanged) if not end_to_end else None,
         "lr": lr, "max_frames": max_frames, "max_frames_per_batch": max_frames_per_batch, "out_dir": str(out),
+        "checkpoint": str(last),
     }
     result_path.write_text(json.dumps(result, indent=1, sort_keys=True))
     return result
