@@ -37,3 +37,11 @@ class PrevActionEmbedding(nn.Module):
         index = torch.where(valid, actions + 1, torch.zeros_like(actions))
         prev = torch.cat([torch.zeros_like(index[:, :1]), index[:, :-1]], dim=1)
         return self.embedding(prev) * mask[:, :, None].to(self.embedding.weight.dtype)
+
+    def previous(self, prev_action: Tensor) -> Tensor:
+        """embed(a_{t-1}) for one step of live episodes: prev_action long [B], -1 at t = 0 (null token) -> [B, embed_dim].
+
+        The single-step form of `forward`, for rollouts that choose a_t only after embedding a_{t-1}.
+        """
+        valid = (prev_action >= 0) & (prev_action < self.num_actions)
+        return self.embedding(torch.where(valid, prev_action + 1, torch.zeros_like(prev_action)))

@@ -62,3 +62,9 @@ class StateEncoder(nn.Module):
         out = self.forward(inputs, lengths, h0)
         idx = (lengths.to(out.device) - 1).clamp(min=0)
         return out[torch.arange(out.shape[0], device=out.device), idx]
+
+    def step(self, inputs: Tensor, h: Tensor | None = None) -> Tensor:
+        """One step for a batch of live episodes (closed-loop rollouts): inputs [B, input_size] and
+        state [B, hidden_size] (zeros when None) -> the new state, which is also the belief B_t."""
+        _, h_new = self.gru(inputs[:, None, :], None if h is None else h.unsqueeze(0).contiguous())
+        return h_new.squeeze(0)

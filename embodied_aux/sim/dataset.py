@@ -25,7 +25,7 @@ from embodied_aux.data.shards import encode_episode, is_complete_shard, write_sh
 from embodied_aux.errors import UserError
 from embodied_aux.sim.world import ROOM_TYPES, object_type_names
 
-__all__ = ["PRESETS", "Settings", "make_dataset", "resolve_settings", "shard_jobs", "build_shard", "SIM_VERSION"]
+__all__ = ["PRESETS", "Settings", "make_dataset", "regenerate_episode", "resolve_settings", "shard_jobs", "build_shard", "SIM_VERSION"]
 
 SIM_VERSION = 2  #: bump when the world, renderer or experts change what a seed produces (2: move_back costs 3)
 DEFAULT_TASKS: tuple[str, ...] = ("explore", "objectnav", "leave_and_return")
@@ -129,6 +129,17 @@ def episode_key(house: int, episode: int, task: str) -> str:
     return f"h{house:06d}-e{episode:04d}-{task}"
 
 
+def regenerate_episode(settings: Settings, tasks: Any, house_index: int, task: str, episode: int) -> Any:
+    """Expert episode ``episode`` of ``task`` in house ``house_index`` (its `HouseTasks`): the one the
+    dataset holds, as its random draws (start, goal) come from a generator seeded by exactly these.
+
+    `house_samples` writes shards with it and ``embodied-aux evaluate`` rebuilds a split's episodes
+    with it, so the two cannot drift apart.
+    """
+    rng = np.random.default_rng([settings.seed, house_index, schema.TASKS.index(task), episode, 0xE915])
+    return tasks.episode(task, rng, random_walk_length=settings.random_walk_length)
+
+
 def house_samples(settings: Settings, house_index: int, split: str) -> list[dict[str, Any]]:
     """Encoded samples of every episode of one house (pure function of settings and index)."""
     from embodied_aux.sim.experts import HouseTasks, build_world, episode_meta
@@ -139,10 +150,8 @@ def house_samples(settings: Settings, house_index: int, split: str) -> list[dict
     renderer = Renderer(house, resolution=settings.resolution)
     samples = []
     for task in settings.tasks:
-        tid = schema.TASKS.index(task)
         for e in range(settings.episodes_per_house):
-            rng = np.random.default_rng([settings.seed, house_index, tid, e, 0xE915])
-            ep = tasks.episode(task, rng, random_walk_length=settings.random_walk_length)
+            ep = regenerate_episode(settings, tasks, house_index, task, e)
             meta = episode_meta(tasks, ep, house=house_index, split=split, episode=e)
             poses = np.array(meta["poses"], dtype=np.float64)
             frames = np.concatenate([renderer.render(poses[i:i + 128]) for i in range(0, len(poses), 128)])

@@ -1,0 +1,67 @@
+"""``embodied-aux evaluate``: roll a probed policy (or a reference policy) out in the embedded world."""
+from __future__ import annotations
+
+import json
+import sys
+from typing import Any, Literal, Sequence
+
+from jsonargparse import ArgumentParser
+
+from embodied_aux.errors import OptionError
+
+__all__ = ["evaluate_main", "evaluate_parser"]
+
+
+def evaluate_parser() -> ArgumentParser:
+    from embodied_aux.evaluate.rollout import DEFAULT_BATCH_EPISODES
+    from embodied_aux.evaluate.run import DEFAULT_MAX_STEPS
+
+    p = ArgumentParser(prog="embodied-aux evaluate", exit_on_error=False,
+                       description="Closed-loop evaluation: run a probe's policy (frozen representation + its trained goal "
+                       "encoder, fusion and readout) in the embedded simulator on a split's episodes; success, SPL, steps, "
+                       "collisions with 95%% CIs over episodes. Writes evaluate.json and evaluate.md.")
+    p.add_argument("--ckpt_path", type=str | None, default=None, help="probe checkpoint (a probe run's checkpoints/last.ckpt)")
+    p.add_argument("--data.root", type=str, required=True, help="dataset folder made by make-data (its dataset.json's settings)")
+    p.add_argument("--task", type=Literal["objectnav", "leave_and_return"] | None, default=None,
+                   help="default: the probe checkpoint's task")
+    p.add_argument("--policy", type=Literal["probe", "expert", "random", "move_ahead"], default="probe")
+    p.add_argument("--mode", type=Literal["first_action", "plan"], default="first_action",
+                   help="first_action: execute the plan's first action each step; plan: the whole k-step plan, then re-plan")
+    p.add_argument("--episodes", type=int | None, default=None, help="the first N episodes of the split (default: all)")
+    p.add_argument("--split", type=str, default="test")
+    p.add_argument("--max_steps", type=int, default=DEFAULT_MAX_STEPS, help="actions before an episode is cut off as a failure")
+    p.add_argument("--seed", type=int, default=0, help="random policy and bootstrap seed")
+    p.add_argument("--batch_episodes", type=int, default=DEFAULT_BATCH_EPISODES, help="episodes rolled out together")
+    p.add_argument("--accelerator", type=Literal["cpu", "cuda"], default="cpu")
+    p.add_argument("--out", type=str | None, default=None, help="output folder (default: PROBE_RUN/evaluate/SPLIT-MODE)")
+    p.add_argument("--wandb_mode", type=Literal["online", "offline", "disabled"] | None, default=None,
+                   help="default: WANDB_MODE, else online only with an account")
+    p.add_argument("--progress", type=bool, default=True)
+    return p
+
+
+def _parse(parser: ArgumentParser, argv: Sequence[str]) -> Any:
+    try:
+        return parser.parse_args(list(argv))
+    except SystemExit as exc:  # --help
+        if exc.code in (0, None):
+            raise
+        raise OptionError("bad arguments (see --help)") from None
+    except Exception as exc:  # jsonargparse's ArgumentError: keep its first line, which names the option
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise OptionError(f"{msg} (see --help)") from None
+
+
+def evaluate_main(argv: Sequence[str]) -> int:
+    """``embodied-aux evaluate --ckpt_path=CKPT --data.root=DIR [--task=...] [--policy=...] [--out=DIR]``."""
+    from embodied_aux.evaluate.result import markdown_table
+    from embodied_aux.evaluate.run import run_evaluate
+
+    a = _parse(evaluate_parser(), argv)
+    res = run_evaluate(a.data.root, a.ckpt_path, a.task, policy=a.policy, episodes=a.episodes, split=a.split, mode=a.mode,
+                       max_steps=a.max_steps, seed=a.seed, out_dir=a.out, batch_episodes=a.batch_episodes, device=a.accelerator,
+                       progress=a.progress, wandb_mode=a.wandb_mode)
+    print(markdown_table([res]), end="")
+    print(json.dumps({"task": res.task, "policy": res.policy, "episodes": len(res.episodes),
+                      **{m: round(res.metric(m), 4) for m in ("success", "spl")}, "wall_time_s": res.wall_time_s}), file=sys.stderr)
+    return 0

@@ -1,0 +1,178 @@
+"""`EvalResult`: what ``embodied-aux evaluate`` writes (``evaluate.json``) and the study reads.
+
+One dataclass with ``to_json``/``from_json`` and a schema version (STYLE.md 11): per-episode
+outcomes plus, per metric, the mean over episodes with a 95 % bootstrap CI over episodes
+(``scipy.stats.bootstrap``, percentile method; episodes are the independent units).
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from embodied_aux.errors import UserError
+
+__all__ = ["EVAL_SCHEMA_VERSION", "EpisodeOutcome", "EvalResult", "Interval", "METRICS", "bootstrap_interval", "markdown_table"]
+
+EVAL_SCHEMA_VERSION = 1
+METRICS = ("success", "spl", "steps", "collisions")
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A mean over episodes with its 95 % bootstrap CI."""
+
+    mean: float
+    low: float
+    high: float
+
+    def to_json(self) -> dict[str, float]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> "Interval":
+        return cls(float(data["mean"]), float(data["low"]), float(data["high"]))
+
+
+def bootstrap_interval(values: Sequence[float], seed: int = 0, confidence: float = 0.95, n_resamples: int = 2000) -> Interval:
+    """Mean of ``values`` with a percentile bootstrap CI (``scipy.stats.bootstrap``).
+
+    Constant values (every episode failed, say) have a zero-width interval; scipy would call the
+    resampling distribution degenerate and return NaN.
+
+    >>> bootstrap_interval([1.0, 1.0]).to_json()
+    {'mean': 1.0, 'low': 1.0, 'high': 1.0}
+    >>> iv = bootstrap_interval([0, 1] * 50)
+    >>> iv.low < 0.5 < iv.high
+    True
+    """
+    from scipy.stats import bootstrap
+
+    x = np.asarray(values, dtype=np.float64)
+    if x.size == 0:
+        return Interval(float("nan"), float("nan"), float("nan"))
+    mean = float(x.mean())
+    if x.size == 1 or np.all(x == x[0]):
+        return Interval(mean, mean, mean)
+    res = bootstrap((x,), np.mean, confidence_level=confidence, n_resamples=n_resamples, method="percentile",
+                    vectorized=True, rng=np.random.default_rng(seed))
+    return Interval(mean, float(res.confidence_interval.low), float(res.confidence_interval.high))
+
+
+@dataclass(frozen=True)
+class EpisodeOutcome:
+    """One rolled-out episode.
+
+    Attributes:
+        key: the shard sample key. house, episode: its indices.
+        success: ``done`` in a success state.
+        spl: success * expert_cost / max(path_cost, expert_cost).
+        steps: actions taken by the policy (``done`` included).
+        collisions: ``move_ahead``/``move_back`` actions that left the pose unchanged (blocked).
+        path_cost: the policy's summed action costs (the planner's units: 1, ``move_back`` 3).
+        expert_cost: the expert's least cost from the same state (SPL's shortest path).
+        ended: ``done`` or ``max_steps`` (cut off: a failure).
+    """
+
+    key: str
+    house: int
+    episode: int
+    success: bool
+    spl: float
+    steps: int
+    collisions: int
+    path_cost: int
+    expert_cost: int
+    ended: str
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class EvalResult:
+    """A closed-loop evaluation of one policy on one task and split.
+
+    Attributes:
+        task, split, policy, mode, max_steps, seed: what was run.
+        ckpt_path: the probe checkpoint (None for reference policies). data_root: the dataset.
+        summary: metric -> `Interval` (mean over episodes, 95 % CI).
+        episodes: per-episode outcomes, in (house, episode) order.
+        frames: frames rendered. wall_time_s: rollout time.
+    """
+
+    task: str
+    split: str
+    policy: str
+    mode: str
+    max_steps: int
+    seed: int
+    ckpt_path: str | None
+    data_root: str
+    summary: dict[str, Interval]
+    episodes: list[EpisodeOutcome]
+    frames: int = 0
+    wall_time_s: float = 0.0
+    schema_version: int = EVAL_SCHEMA_VERSION
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_outcomes(cls, outcomes: Sequence[EpisodeOutcome], *, seed: int = 0, **kw: Any) -> "EvalResult":
+        summary = {m: bootstrap_interval([float(getattr(o, m)) for o in outcomes], seed=seed) for m in METRICS}
+        return cls(summary=summary, episodes=list(outcomes), seed=seed, **kw)
+
+    def metric(self, name: str) -> float:
+        return self.summary[name].mean
+
+    def to_json(self) -> dict[str, Any]:
+        d = {k: v for k, v in asdict(self).items() if k not in ("summary", "episodes")}
+        d["summary"] = {k: v.to_json() for k, v in self.summary.items()}
+        d["episodes"] = [o.to_json() for o in self.episodes]
+        return d
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> "EvalResult":
+        version = data.get("schema_version")
+        if version != EVAL_SCHEMA_VERSION:
+            raise UserError(f"evaluate.json: schema_version {version!r}, expected {EVAL_SCHEMA_VERSION} (rerun 'embodied-aux evaluate')")
+        d = dict(data)
+        d["summary"] = {k: Interval.from_json(v) for k, v in d["summary"].items()}
+        d["episodes"] = [EpisodeOutcome(**o) for o in d["episodes"]]
+        return cls(**d)
+
+    def write(self, path: str | os.PathLike[str]) -> Path:
+        """Write atomically (a temporary name, then rename): never a half-written file."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(json.dumps(self.to_json(), indent=1, sort_keys=True))
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def read(cls, path: str | os.PathLike[str]) -> "EvalResult":
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise UserError(f"{path}: not a readable evaluate.json ({exc})") from None
+        return cls.from_json(data)
+
+
+def _fmt(iv: Interval, digits: int = 3) -> str:
+    return f"{iv.mean:.{digits}f} [{iv.low:.{digits}f}, {iv.high:.{digits}f}]"
+
+
+def markdown_table(results: Sequence[EvalResult]) -> str:
+    """One row per result: policy, task, episodes, success, SPL, steps, collisions (mean [95 % CI])."""
+    lines = ["| policy | task | split | mode | episodes | success | SPL | steps | collisions |",
+             "|---|---|---|---|---:|---|---|---|---|"]
+    for r in results:
+        s = r.summary
+        lines.append(f"| {r.policy} | {r.task} | {r.split} | {r.mode if r.policy == 'probe' else '-'} | {len(r.episodes)} | "
+                     f"{_fmt(s['success'])} | {_fmt(s['spl'])} | {_fmt(s['steps'], 1)} | {_fmt(s['collisions'], 1)} |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,125 @@
+"""`run_evaluate`: one closed-loop evaluation from options to ``evaluate.json``, a table and W&B."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from embodied_aux.errors import OptionError, UserError
+from embodied_aux.evaluate.episodes import count_split_episodes, dataset_settings, split_episodes
+from embodied_aux.evaluate.policies import POLICIES, ExpertPolicy, MoveAheadPolicy, Policy, ProbePolicy, RandomPolicy
+from embodied_aux.evaluate.result import METRICS, EvalResult, markdown_table
+from embodied_aux.evaluate.rollout import DEFAULT_BATCH_EPISODES, rollout
+
+__all__ = ["DEFAULT_MAX_STEPS", "default_out_dir", "run_evaluate"]
+
+#: ~4x the longest expert path of `small`'s test split (ObjectNav 54 actions, LeaveAndReturn's
+#: return 36); AI2-THOR's 500 is for 1 m/s-scale houses with 0.25 m steps, as ours, but far larger ones
+DEFAULT_MAX_STEPS = 200
+
+
+def default_out_dir(ckpt_path: str | None, task: str, policy: str, split: str, mode: str) -> Path:
+    """``PROBE_RUN/evaluate/SPLIT-MODE`` beside a probe checkpoint's run folder, else
+    ``runs/evaluate/TASK-POLICY-SPLIT``."""
+    if ckpt_path is not None and policy == "probe":
+        ckpt = Path(ckpt_path)
+        run = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
+        return run / "evaluate" / f"{split}-{mode}"
+    return Path("runs") / "evaluate" / f"{task}-{policy}-{split}"
+
+
+def build_policy(policy: str, ckpt_path: str | None, task: str | None, mode: str, seed: int,
+                 device: str = "cpu") -> tuple[Policy, str]:
+    """The policy and the task it runs (a probe's task comes from its checkpoint)."""
+    if policy not in POLICIES:
+        raise OptionError(f"--policy: expected one of {', '.join(POLICIES)}, got {policy!r}")
+    if mode not in ("first_action", "plan"):
+        raise OptionError(f"--mode: expected first_action or plan, got {mode!r}")
+    if policy == "probe":
+        if ckpt_path is None:
+            raise OptionError("--ckpt_path: the probe policy needs a probe checkpoint (a probe run's checkpoints/last.ckpt)")
+        from embodied_aux.probe.module import load_probe_module
+
+        module = load_probe_module(ckpt_path)
+        if task is not None and task != module.task:
+            raise OptionError(f"--task={task}: {ckpt_path} is a {module.task} probe")
+        if str(module.hparams.get("backbone")) == "precomputed":
+            raise UserError(f"--ckpt_path: {ckpt_path} was probed on precomputed features; closed-loop evaluation renders "
+                            f"frames and needs a probe whose backbone reads them (random_conv, clip_rn50)")
+        return ProbePolicy(module, mode=mode, device=device), module.task  # type: ignore[arg-type]
+    if task is None:
+        raise OptionError(f"--task: required with --policy={policy} (objectnav or leave_and_return)")
+    if policy == "expert":
+        return ExpertPolicy(), task
+    if policy == "random":
+        return RandomPolicy(seed), task
+    return MoveAheadPolicy(), task
+
+
+def run_evaluate(
+    data_root: str | os.PathLike[str],
+    ckpt_path: str | os.PathLike[str] | None = None,
+    task: str | None = None,
+    *,
+    policy: str = "probe",
+    episodes: int | None = None,
+    split: str = "test",
+    mode: str = "first_action",
+    max_steps: int = DEFAULT_MAX_STEPS,
+    seed: int = 0,
+    out_dir: str | os.PathLike[str] | None = None,
+    batch_episodes: int = DEFAULT_BATCH_EPISODES,
+    device: str = "cpu",
+    progress: bool = True,
+    wandb_mode: str | None = None,
+    wandb_project: str = "embodied-aux",
+) -> EvalResult:
+    """Roll a policy out on a split's episodes; write ``evaluate.json`` and ``evaluate.md`` in
+    ``out_dir`` (default: `default_out_dir`) and log to W&B (``wandb_mode``; see `resolve_wandb_mode`)."""
+    import torch
+
+    if max_steps < 1:
+        raise OptionError(f"--max_steps must be >= 1, got {max_steps}")
+    if batch_episodes < 1:
+        raise OptionError(f"--batch_episodes must be >= 1, got {batch_episodes}")
+    settings = dataset_settings(data_root)
+    ckpt = None if ckpt_path is None else str(Path(ckpt_path).resolve())
+    agent, task = build_policy(policy, ckpt, task, mode, seed, device)
+    houses = split_episodes(settings, split, task, episodes)
+    total = count_split_episodes(settings, split) if episodes is None else min(episodes, count_split_episodes(settings, split))
+    torch.manual_seed(seed)
+    outcomes, info = rollout(houses, agent, max_steps, batch_episodes=batch_episodes, total=total, progress=progress)
+    result = EvalResult.from_outcomes(outcomes, seed=seed, task=task, split=split, policy=policy, mode=mode, max_steps=max_steps,
+                                      ckpt_path=ckpt, data_root=str(Path(data_root).resolve()), frames=info["frames"],
+                                      wall_time_s=info["wall_time_s"])
+    out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, policy, split, mode)
+    result.write(out / "evaluate.json")
+    (out / "evaluate.md").write_text(markdown_table([result]))
+    log_to_wandb(result, out, wandb_mode, wandb_project)
+    return result
+
+
+def log_to_wandb(result: EvalResult, out: Path, mode: str | None, project: str) -> str | None:
+    """One short ``evaluate`` W&B run: totals with CIs as summary metrics, the episodes as a table."""
+    from embodied_aux.study.report import resolve_wandb_mode
+
+    mode = resolve_wandb_mode(mode)
+    if mode == "disabled":
+        return None
+    import wandb
+
+    name = f"evaluate-{result.task}-{result.policy}" + (f"-{result.mode}" if result.policy == "probe" else "")
+    config = {k: v for k, v in result.to_json().items() if k not in ("summary", "episodes")}
+    run = wandb.init(project=project, name=name, job_type="evaluate", dir=str(out), mode=mode, config=config, reinit="create_new")
+    try:
+        prefix = f"evaluate/{result.task}"
+        payload: dict[str, Any] = {}
+        for m in METRICS:
+            iv = result.summary[m]
+            payload.update({f"{prefix}/{m}": iv.mean, f"{prefix}/{m}_low": iv.low, f"{prefix}/{m}_high": iv.high})
+        cols = list(result.episodes[0].to_json()) if result.episodes else []
+        payload[f"{prefix}/episodes"] = wandb.Table(columns=cols, data=[list(o.to_json().values()) for o in result.episodes])
+        run.log(payload)
+        return str(run.dir)
+    finally:
+        run.finish()
