@@ -190,7 +190,7 @@ def test_probe_rollout_from_a_checkpoint_is_reproducible(tiny_data: Path, probe_
         assert runs[0].task == task and len(runs[0].episodes) == 4
         assert runs[0].episodes == runs[1].episodes and runs[2].episodes == runs[3].episodes
         assert runs[0].frames == sum(o.steps for o in runs[0].episodes)
-        written = EvalResult.read(tmp_path / f"{task}-first_action-0" / "evaluate.json")
+        written = EvalResult.from_json(tmp_path / f"{task}-first_action-0" / "evaluate.json")
         assert written == runs[0]
 
 
@@ -216,10 +216,10 @@ def test_evaluate_command_writes_json_table_and_an_offline_wandb_run(tiny_data: 
         main(["evaluate", f"--data.root={tiny_data}", "--task=leave_and_return", "--policy=expert", f"--out={tmp_path / 'e'}",
               "--progress=false"])
     assert exc.value.code == 0
-    res = EvalResult.read(tmp_path / "e" / "evaluate.json")
+    res = EvalResult.from_json(tmp_path / "e" / "evaluate.json")
     assert (res.policy, res.task, len(res.episodes), res.summary["success"].mean, res.summary["spl"].mean) == \
         ("expert", "leave_and_return", 4, 1.0, 1.0)
-    assert json.loads((tmp_path / "e" / "evaluate.json").read_text())["schema_version"] == 1
+    assert json.loads((tmp_path / "e" / "evaluate.json").read_text())["schema"] == "eval_result"
     assert "| expert | leave_and_return | test |" in (tmp_path / "e" / "evaluate.md").read_text()
     assert "| expert | leave_and_return |" in capsys.readouterr().out
     assert list((tmp_path / "e" / "wandb").glob("offline-run-*"))
@@ -263,3 +263,19 @@ def test_wrong_task_for_the_checkpoint_and_a_dataset_without_settings_are_errors
         main(["evaluate", f"--data.root={bare}", "--task=objectnav", "--policy=expert"])
     err = capsys.readouterr().err.strip()
     assert exc.value.code == 2 and len(err.splitlines()) == 1 and "generator" in err, err
+
+
+def test_eval_result_round_trip_and_refuses_other_schemas(tmp_path: Path) -> None:
+    from embodied_aux.errors import UserError
+    from embodied_aux.evaluate.result import EpisodeOutcome
+
+    outcomes = [EpisodeOutcome(f"k{i}", 0, i, bool(i % 2), 0.5 * (i % 2), 10 + i, i, 12, 10, "done") for i in range(6)]
+    res = EvalResult.from_outcomes(outcomes, seed=1, task="objectnav", split="test", policy="random", mode="first_action",
+                                   max_steps=30, ckpt_path=None, data_root="/d")
+    assert res.summary["success"].mean == 0.5 and res.summary["success"].low < 0.5 < res.summary["success"].high
+    assert EvalResult.from_json(res.to_json(tmp_path / "e.json")) == res
+    data = res.to_dict()
+    with pytest.raises(UserError, match="schema_version 99"):
+        EvalResult.from_dict({**data, "schema_version": 99}, where="x.json")
+    with pytest.raises(UserError, match="not an eval_result"):
+        EvalResult.from_dict({**data, "schema": "probe_result"}, where="x.json")

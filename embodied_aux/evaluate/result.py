@@ -1,6 +1,7 @@
 """`EvalResult`: what ``embodied-aux evaluate`` writes (``evaluate.json``) and the study reads.
 
-One dataclass with ``to_json``/``from_json`` and a schema version (STYLE.md 11): per-episode
+One dataclass with ``to_dict``/``from_dict`` (``to_json``/``from_json`` for files), a ``schema``
+name and a ``schema_version``, in the form of the artifacts module's `ProbeResult` (STYLE.md 11): per-episode
 outcomes plus, per metric, the mean over episodes with a 95 % bootstrap CI over episodes
 (``scipy.stats.bootstrap``, percentile method; episodes are the independent units).
 """
@@ -16,8 +17,9 @@ import numpy as np
 
 from embodied_aux.errors import UserError
 
-__all__ = ["EVAL_SCHEMA_VERSION", "EpisodeOutcome", "EvalResult", "Interval", "METRICS", "bootstrap_interval", "markdown_table"]
+__all__ = ["EVAL_SCHEMA", "EVAL_SCHEMA_VERSION", "EpisodeOutcome", "EvalResult", "Interval", "METRICS", "bootstrap_interval", "markdown_table"]
 
+EVAL_SCHEMA = "eval_result"
 EVAL_SCHEMA_VERSION = 1
 METRICS = ("success", "spl", "steps", "collisions")
 
@@ -30,11 +32,11 @@ class Interval:
     low: float
     high: float
 
-    def to_json(self) -> dict[str, float]:
+    def to_dict(self) -> dict[str, float]:
         return asdict(self)
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> "Interval":
+    def from_dict(cls, data: dict[str, Any]) -> "Interval":
         return cls(float(data["mean"]), float(data["low"]), float(data["high"]))
 
 
@@ -44,7 +46,7 @@ def bootstrap_interval(values: Sequence[float], seed: int = 0, confidence: float
     Constant values (every episode failed, say) have a zero-width interval; scipy would call the
     resampling distribution degenerate and return NaN.
 
-    >>> bootstrap_interval([1.0, 1.0]).to_json()
+    >>> bootstrap_interval([1.0, 1.0]).to_dict()
     {'mean': 1.0, 'low': 1.0, 'high': 1.0}
     >>> iv = bootstrap_interval([0, 1] * 50)
     >>> iv.low < 0.5 < iv.high
@@ -89,7 +91,7 @@ class EpisodeOutcome:
     expert_cost: int
     ended: str
 
-    def to_json(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
@@ -128,39 +130,49 @@ class EvalResult:
     def metric(self, name: str) -> float:
         return self.summary[name].mean
 
-    def to_json(self) -> dict[str, Any]:
-        d = {k: v for k, v in asdict(self).items() if k not in ("summary", "episodes")}
-        d["summary"] = {k: v.to_json() for k, v in self.summary.items()}
-        d["episodes"] = [o.to_json() for o in self.episodes]
-        return d
+    def to_dict(self) -> dict[str, Any]:
+        d = {k: v for k, v in asdict(self).items() if k not in ("summary", "episodes", "schema_version")}
+        d["summary"] = {k: v.to_dict() for k, v in self.summary.items()}
+        d["episodes"] = [o.to_dict() for o in self.episodes]
+        return {"schema": EVAL_SCHEMA, "schema_version": EVAL_SCHEMA_VERSION, **d}
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> "EvalResult":
+    def from_dict(cls, data: Any, where: str = EVAL_SCHEMA) -> "EvalResult":
+        if not isinstance(data, dict):
+            raise UserError(f"{where}: expected an {EVAL_SCHEMA} object, got {type(data).__name__}")
+        if data.get("schema") != EVAL_SCHEMA:
+            raise UserError(f"{where}: not an {EVAL_SCHEMA} (schema {data.get('schema')!r})")
         version = data.get("schema_version")
         if version != EVAL_SCHEMA_VERSION:
-            raise UserError(f"evaluate.json: schema_version {version!r}, expected {EVAL_SCHEMA_VERSION} (rerun 'embodied-aux evaluate')")
-        d = dict(data)
-        d["summary"] = {k: Interval.from_json(v) for k, v in d["summary"].items()}
-        d["episodes"] = [EpisodeOutcome(**o) for o in d["episodes"]]
-        return cls(**d)
+            raise UserError(f"{where}: {EVAL_SCHEMA} schema_version {version!r} is not supported (this version reads "
+                            f"{EVAL_SCHEMA_VERSION}; rerun 'embodied-aux evaluate')")
+        d = {k: v for k, v in data.items() if k != "schema"}
+        try:
+            d["summary"] = {k: Interval.from_dict(v) for k, v in d["summary"].items()}
+            d["episodes"] = [EpisodeOutcome(**o) for o in d["episodes"]]
+            return cls(**d)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise UserError(f"{where}: malformed {EVAL_SCHEMA} ({type(exc).__name__}: {exc})") from None
 
-    def write(self, path: str | os.PathLike[str]) -> Path:
+    def to_json(self, path: str | os.PathLike[str]) -> Path:
         """Write atomically (a temporary name, then rename): never a half-written file."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(json.dumps(self.to_json(), indent=1, sort_keys=True))
+        tmp.write_text(json.dumps(self.to_dict(), indent=1, sort_keys=True))
         os.replace(tmp, path)
         return path
 
     @classmethod
-    def read(cls, path: str | os.PathLike[str]) -> "EvalResult":
+    def from_json(cls, path: str | os.PathLike[str]) -> "EvalResult":
         path = Path(path)
         try:
             data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise UserError(f"{path}: not found") from None
         except (OSError, json.JSONDecodeError) as exc:
-            raise UserError(f"{path}: not a readable evaluate.json ({exc})") from None
-        return cls.from_json(data)
+            raise UserError(f"{path}: unreadable JSON ({exc})") from None
+        return cls.from_dict(data, where=str(path))
 
 
 def _fmt(iv: Interval, digits: int = 3) -> str:

@@ -13,8 +13,8 @@ from embodied_aux.evaluate.rollout import DEFAULT_BATCH_EPISODES, rollout
 
 __all__ = ["DEFAULT_MAX_STEPS", "default_out_dir", "run_evaluate"]
 
-#: ~4x the longest expert path of `small`'s test split (ObjectNav 54 actions, LeaveAndReturn's
-#: return 36); AI2-THOR's 500 is for 1 m/s-scale houses with 0.25 m steps, as ours, but far larger ones
+#: over twice the longest expert path of `small`'s test split (measured: ObjectNav 74 actions,
+#: LeaveAndReturn's return 89; medians 20 and 22). ProcTHOR's ObjectNav allows 500 in far larger houses.
 DEFAULT_MAX_STEPS = 200
 
 
@@ -93,7 +93,7 @@ def run_evaluate(
                                       ckpt_path=ckpt, data_root=str(Path(data_root).resolve()), frames=info["frames"],
                                       wall_time_s=info["wall_time_s"])
     out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, policy, split, mode)
-    result.write(out / "evaluate.json")
+    result.to_json(out / "evaluate.json")
     (out / "evaluate.md").write_text(markdown_table([result]))
     log_to_wandb(result, out, wandb_mode, wandb_project)
     return result
@@ -109,7 +109,7 @@ def log_to_wandb(result: EvalResult, out: Path, mode: str | None, project: str) 
     import wandb
 
     name = f"evaluate-{result.task}-{result.policy}" + (f"-{result.mode}" if result.policy == "probe" else "")
-    config = {k: v for k, v in result.to_json().items() if k not in ("summary", "episodes")}
+    config = {k: v for k, v in result.to_dict().items() if k not in ("summary", "episodes")}
     run = wandb.init(project=project, name=name, job_type="evaluate", dir=str(out), mode=mode, config=config, reinit="create_new")
     try:
         prefix = f"evaluate/{result.task}"
@@ -117,8 +117,8 @@ def log_to_wandb(result: EvalResult, out: Path, mode: str | None, project: str) 
         for m in METRICS:
             iv = result.summary[m]
             payload.update({f"{prefix}/{m}": iv.mean, f"{prefix}/{m}_low": iv.low, f"{prefix}/{m}_high": iv.high})
-        cols = list(result.episodes[0].to_json()) if result.episodes else []
-        payload[f"{prefix}/episodes"] = wandb.Table(columns=cols, data=[list(o.to_json().values()) for o in result.episodes])
+        cols = list(result.episodes[0].to_dict()) if result.episodes else []
+        payload[f"{prefix}/episodes"] = wandb.Table(columns=cols, data=[list(o.to_dict().values()) for o in result.episodes])
         run.log(payload)
         return str(run.dir)
     finally:
