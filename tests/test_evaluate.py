@@ -279,3 +279,18 @@ def test_eval_result_round_trip_and_refuses_other_schemas(tmp_path: Path) -> Non
         EvalResult.from_dict({**data, "schema_version": 99}, where="x.json")
     with pytest.raises(UserError, match="not an eval_result"):
         EvalResult.from_dict({**data, "schema": "probe_result"}, where="x.json")
+
+
+def test_rank_correlation_between_acc3_and_success() -> None:
+    import math
+
+    from embodied_aux.evaluate.correlate import rank_correlation
+
+    up = rank_correlation([0.40, 0.45, 0.50, 0.55, 0.60], [0.0, 0.1, 0.2, 0.3, 0.4])
+    assert (up.rho, up.low, up.high, up.rows) == (1.0, 1.0, 1.0, 5)
+    assert rank_correlation([0.4, 0.5, 0.6, 0.7], [0.3, 0.2, 0.1, 0.0]).rho == -1.0
+    mixed = rank_correlation([1, 2, 3, 4, 5, 6, 7, 8, 9, 10], [3, 1, 2, 5, 4, 7, 6, 9, 10, 8], seed=0)
+    assert -1.0 <= mixed.low < mixed.rho < mixed.high <= 1.0
+    assert mixed == rank_correlation([1, 2, 3, 4, 5, 6, 7, 8, 9, 10], [3, 1, 2, 5, 4, 7, 6, 9, 10, 8], seed=0)
+    assert math.isnan(rank_correlation([0.5, 0.6], [0.1, 0.2]).rho)  # two rows: no interval worth giving
+    assert math.isnan(rank_correlation([0.5, 0.6, 0.7], [0.0, 0.0, 0.0]).rho)  # every row failed: no ranking
