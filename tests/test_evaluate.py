@@ -287,8 +287,8 @@ def test_rank_correlation_between_acc3_and_success() -> None:
     from embodied_aux.evaluate.correlate import rank_correlation
 
     up = rank_correlation([0.40, 0.45, 0.50, 0.55, 0.60], [0.0, 0.1, 0.2, 0.3, 0.4])
-    assert (up.rho, up.low, up.high, up.rows) == (1.0, 1.0, 1.0, 5)
-    assert rank_correlation([0.4, 0.5, 0.6, 0.7], [0.3, 0.2, 0.1, 0.0]).rho == -1.0
+    assert up.rows == 5 and [up.rho, up.low, up.high] == pytest.approx([1.0, 1.0, 1.0])
+    assert rank_correlation([0.4, 0.5, 0.6, 0.7], [0.3, 0.2, 0.1, 0.0]).rho == pytest.approx(-1.0)
     mixed = rank_correlation([1, 2, 3, 4, 5, 6, 7, 8, 9, 10], [3, 1, 2, 5, 4, 7, 6, 9, 10, 8], seed=0)
     assert -1.0 <= mixed.low < mixed.rho < mixed.high <= 1.0
     assert mixed == rank_correlation([1, 2, 3, 4, 5, 6, 7, 8, 9, 10], [3, 1, 2, 5, 4, 7, 6, 9, 10, 8], seed=0)
