@@ -4,6 +4,7 @@
 
     embodied-aux study --config configs/study/smoke.yaml --out runs/smoke
     embodied-aux study --config configs/study/small.yaml --seeds=[0] --parallel 2
+    embodied-aux study --config configs/study/small.yaml --launcher=slurm --slurm.partition=gpu --slurm.gpus_per_node=1
     embodied-aux report runs/smoke
 """
 from __future__ import annotations
@@ -137,9 +138,10 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
     """Run (or resume) a study and write its report; 0 when every run finished, 1 when some failed."""
     import yaml
 
+    from embodied_aux.study.launchers import make_launcher
     from embodied_aux.study.plan import plan_jobs, runner_prefix
     from embodied_aux.study.report import build_report, log_to_wandb, resolve_wandb_mode
-    from embodied_aux.study.runner import run_jobs
+    from embodied_aux.study.runner import child_env, run_jobs
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -152,13 +154,15 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
         (log or (lambda m: print(m, flush=True)))(f"study {cfg.name}: {msg}")
 
     prefix = runner_prefix(cfg)
+    mode = resolve_wandb_mode(cfg.wandb.mode)
+    launcher = None if dry_run else make_launcher(cfg, out, child_env(cfg.parallel, mode))  # no sbatch: fail first
     with _StudyLock(out):
         _log(f"begin (pid {os.getpid()}): {len(cfg.objectives)} objectives x {len(cfg.seeds)} seeds, baselines "
-             f"{', '.join(cfg.baselines) or 'none'}, parallel {cfg.parallel}, out {out}")
+             f"{', '.join(cfg.baselines) or 'none'}, launcher {cfg.launcher}"
+             f"{'' if cfg.launcher == 'slurm' else f', parallel {cfg.parallel}'}, out {out}")
         data_root = (Path(cfg.data.root) if cfg.data.root else out / "data") if dry_run else _ensure_data(cfg, out, prefix, _log)
         (out / "study.yaml").write_text(yaml.safe_dump(_study_dump(cfg, data_root), sort_keys=False))
         jobs = plan_jobs(cfg, out, data_root)
-        mode = resolve_wandb_mode(cfg.wandb.mode)
         if dry_run:
             for job in jobs:
                 job.run_dir.mkdir(parents=True, exist_ok=True)
@@ -167,7 +171,8 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
                 _log(f"plan {job.name} ({'finished' if job.is_finished() else 'to run'}): {' '.join(job.command)}")
             return 0
         t0 = time.monotonic()
-        summary = run_jobs(jobs, parallel=cfg.parallel, wandb_mode=mode, rerun_failed=cfg.rerun_failed, log=_log)
+        summary = run_jobs(jobs, parallel=cfg.parallel, wandb_mode=mode, rerun_failed=cfg.rerun_failed, log=_log,
+                           launcher=launcher)
         _log(f"runs: {len(summary.finished)} finished now, {len(summary.skipped)} already finished, "
              f"{len(summary.failed)} failed, in {time.monotonic() - t0:.0f}s")
         for name, code, path in summary.failed:

@@ -15,12 +15,14 @@ from embodied_aux.errors import UserError
 
 __all__ = [
     "BASELINES",
+    "LAUNCHERS",
     "PRETRAIN_TASKS",
     "PROBE_TASKS",
     "DataSpec",
     "ObjectiveSpec",
     "PretrainSpec",
     "ProbeSpec",
+    "SlurmSpec",
     "StudyConfig",
     "WandbSpec",
     "validate_config",
@@ -130,6 +132,53 @@ class WandbSpec:
 
 
 @dataclass
+class SlurmSpec:
+    """SLURM resources of each job when ``launcher: slurm`` (see docs/cluster.md).
+
+    Every run of the study is one SLURM job; the runs of one invocation go in as job arrays. The
+    ``fit`` runs get all of the resources below; the end-to-end probes and the baselines are single
+    processes and get one task, one node and at most one GPU.
+
+    Args:
+        partition: ``sbatch --partition``; None: the cluster's default.
+        gpus_per_node: GPUs per node of each ``fit`` job (``--gpus-per-node``); None: none requested.
+        tasks_per_node: processes per node of each ``fit`` job (``--ntasks-per-node``). Lightning's
+            SLURM environment runs one DDP rank per task, so this must equal ``trainer.devices``;
+            None: ``trainer.devices`` when that is a number, else 1.
+        nodes: nodes per ``fit`` job (``--nodes``); must equal ``trainer.num_nodes`` when that is set.
+        cpus_per_task: CPU cores per task (``--cpus-per-task``); None: the cluster's default. Each
+            run's threads (``OMP_NUM_THREADS``...) follow the cores the task is given.
+        mem_gb: memory per node in GB (``--mem``); None: the cluster's default.
+        timeout_min: wall-clock limit of each job in minutes (``--time``); a run that hits it fails.
+        array_parallelism: at most this many jobs of one array run at once (``--array=0-N%P``).
+        job_name: ``--job-name``; default ``ea-`` plus the study's name.
+        setup: shell lines run in the batch script before the job (``module load ...``,
+            ``source .venv/bin/activate``).
+        additional_parameters: any other ``sbatch`` options as ``{name: value}``, e.g.
+            ``{account: myproj, qos: high, constraint: a100}`` (written ``#SBATCH --name=value``).
+        folder: where submitit keeps its batch scripts, pickles and SLURM's own logs; default
+            ``OUT/submitit``.
+    """
+
+    partition: str | None = None
+    gpus_per_node: int | None = None
+    tasks_per_node: int | None = None
+    nodes: int = 1
+    cpus_per_task: int | None = None
+    mem_gb: float | None = None
+    timeout_min: int = 24 * 60
+    array_parallelism: int = 256
+    job_name: str | None = None
+    setup: list[str] = field(default_factory=list)
+    additional_parameters: dict[str, Any] = field(default_factory=dict)
+    folder: str | None = None
+
+
+#: Where a study's jobs run: subprocesses here, SLURM jobs, or submitit's local executor (tests).
+LAUNCHERS = ("local", "slurm", "submitit_local")
+
+
+@dataclass
 class StudyConfig:
     """A sweep of objectives x seeds, pretrained and probed by ``embodied-aux fit`` runs.
 
@@ -146,10 +195,14 @@ class StudyConfig:
         pretrain: pretraining budget and optimiser.
         probe: probe budget.
         wandb: W&B project, group and mode.
-        parallel: runs at once on this machine; CPU threads are split between them.
+        parallel: runs at once on this machine (``local``, ``submitit_local``); CPU threads are
+            split between them. SLURM runs as many as the cluster allows (``slurm.array_parallelism``).
         trainer: extra ``trainer`` keys for every run (e.g. ``{accelerator: gpu, precision: bf16-mixed}``).
         fit_overrides: extra top-level keys merged into every run's ``fit`` config.
         rerun_failed: on a rerun, retry runs that failed before (otherwise they are reported and left).
+        launcher: where the runs go: ``local`` subprocesses, ``slurm`` jobs (through submitit), or
+            ``submitit_local`` (submitit's executor on this machine; what the tests use).
+        slurm: SLURM resources of each job when ``launcher`` is ``slurm``.
         runner: command prefix that runs ``embodied-aux`` subcommands; default this Python's
             ``-m embodied_aux`` (tests point it at a fake).
     """
@@ -170,6 +223,8 @@ class StudyConfig:
     trainer: dict[str, Any] = field(default_factory=dict)
     fit_overrides: dict[str, Any] = field(default_factory=dict)
     rerun_failed: bool = True
+    launcher: Literal["local", "slurm", "submitit_local"] = "local"
+    slurm: SlurmSpec = field(default_factory=SlurmSpec)
     runner: list[str] | None = None
 
     @property
@@ -207,6 +262,7 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
                        ("data.max_frames_per_batch", cfg.data.max_frames_per_batch)):
         if value <= 0:
             raise UserError(f"{key}: must be positive, got {value}")
+    _validate_slurm(cfg)
     if cfg.data.num_workers < 0:
         raise UserError(f"data.num_workers: must be >= 0, got {cfg.data.num_workers}")
     seen: dict[str, int] = {}
@@ -226,3 +282,23 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
         if label in seen:
             raise UserError(f"{key}.label: {label!r} is also objectives[{seen[label]}]'s label; give one of them a label")
         seen[label] = i
+
+
+def _validate_slurm(cfg: StudyConfig) -> None:
+    """SLURM sizes that cannot work: Lightning's SLURM environment wants one task per device."""
+    spec = cfg.slurm
+    for key in ("gpus_per_node", "tasks_per_node", "cpus_per_task", "mem_gb"):
+        value = getattr(spec, key)
+        if value is not None and value <= 0:
+            raise UserError(f"slurm.{key}: must be positive, got {value}")
+    for key in ("nodes", "timeout_min", "array_parallelism"):
+        if getattr(spec, key) < 1:
+            raise UserError(f"slurm.{key}: must be >= 1, got {getattr(spec, key)}")
+    if cfg.launcher != "slurm":
+        return
+    devices, num_nodes = cfg.trainer.get("devices"), cfg.trainer.get("num_nodes")
+    if spec.tasks_per_node is not None and isinstance(devices, int) and devices != spec.tasks_per_node:
+        raise UserError(f"slurm.tasks_per_node: {spec.tasks_per_node} tasks per node but trainer.devices is {devices}; "
+                        "Lightning runs one DDP rank per SLURM task, so they must match")
+    if isinstance(num_nodes, int) and num_nodes != spec.nodes:
+        raise UserError(f"slurm.nodes: {spec.nodes} but trainer.num_nodes is {num_nodes}; they must match")

@@ -1,23 +1,23 @@
-"""Run a study's jobs as subprocesses: skip finished ones, isolate failures, N at a time.
+"""Run a study's jobs: skip finished ones, isolate failures, N at a time.
 
 Each job is an ordinary ``embodied-aux`` command (what a user would type), so a study is just a
-resumable queue of them. Children get their own process group (stopping one stops its DataLoader
-workers too) and, on Linux, die with the study if it is killed. The study never holds more than
-``parallel`` children and splits the CPU threads between them so two runs on two cores do not each
-start two threads per op.
+resumable queue of them. Where they run is a launcher's business (`embodied_aux.study.launchers`):
+by default subprocesses of the study, in their own process groups (stopping one stops its DataLoader
+workers too), which on Linux die with the study if it is killed. The study never holds more than
+``parallel`` local children and splits the CPU threads between them so two runs on two cores do not
+each start two threads per op; on SLURM it submits everything and the cluster schedules.
 """
 from __future__ import annotations
 
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from embodied_aux.study.launchers import Handle, Launcher, LocalLauncher, reap_orphan
 from embodied_aux.study.plan import Job
 
 __all__ = ["RunSummary", "run_jobs", "child_env", "cpu_count"]
@@ -55,37 +55,8 @@ def child_env(parallel: int, wandb_mode: str | None, base: dict[str, str] | None
     return env
 
 
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
-    """Ask Linux to SIGTERM this child if the study process dies (even by SIGKILL)."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
-    except Exception:
-        pass
-
-
 class _Interrupted(Exception):
     pass
-
-
-def _stop(procs: list[subprocess.Popen[bytes]], grace_s: float = 10.0) -> None:
-    for p in procs:
-        if p.poll() is None:
-            try:
-                os.killpg(p.pid, signal.SIGTERM)
-            except (ProcessLookupError, PermissionError):
-                pass
-    deadline = time.monotonic() + grace_s
-    for p in procs:
-        try:
-            p.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
-            p.wait()
 
 
 def _write_status(job: Job, **fields_: object) -> None:
@@ -109,19 +80,21 @@ def run_jobs(
     wandb_mode: str | None = None,
     rerun_failed: bool = True,
     log: Callable[[str], None] = print,
+    launcher: Launcher | None = None,
 ) -> RunSummary:
     """Run every unfinished job; return what finished, was skipped and failed.
 
     A job that exits non-zero, or exits zero without its result file, is failed: its log stays in its
-    directory and the others go on. SIGINT/SIGTERM stop the running children and re-raise as
-    `KeyboardInterrupt`, leaving finished runs in place for the next invocation.
+    directory and the others go on. SIGINT/SIGTERM stop the running jobs and re-raise as
+    `KeyboardInterrupt`, leaving finished runs in place for the next invocation. ``launcher`` says
+    where the jobs run (`embodied_aux.study.launchers`; default: subprocesses of this one).
     """
     summary = RunSummary()
     pending: list[Job] = []
     for job in jobs:
         status = _read_status(job)
         if status.get("status") == "running":
-            _reap_orphan(job, status, log)
+            reap_orphan(job, status, log)
         if job.is_finished():
             summary.skipped.append(job.name)
             if status.get("fingerprint") not in (None, job.fingerprint):
@@ -135,8 +108,9 @@ def run_jobs(
         else:
             pending.append(job)
 
-    env = child_env(parallel, wandb_mode)
-    running: dict[subprocess.Popen[bytes], tuple[Job, float]] = {}
+    if launcher is None:
+        launcher = LocalLauncher(child_env(parallel, wandb_mode))
+    running: dict[Handle, float] = {}
 
     def on_signal(signum: int, frame: object) -> None:
         raise _Interrupted(signal.Signals(signum).name)
@@ -147,99 +121,48 @@ def run_jobs(
         signal.signal(signal.SIGTERM, on_signal)
     try:
         while pending or running:
-            while pending and len(running) < parallel:
-                job = pending.pop(0)
-                job.run_dir.mkdir(parents=True, exist_ok=True)
-                _rotate_log(job)
-                for name, text in job.files.items():
-                    (job.run_dir / name).write_text(text)
-                _write_status(job, status="running", started=time.time(), pid=os.getpid())
-                log(f"start {job.name}: {' '.join(job.command)}")
-                with job.log_path.open("wb") as fh:
-                    proc = subprocess.Popen(
-                        job.command, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                        env=env, cwd=job.run_dir, start_new_session=True,
-                        preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
-                    )
-                running[proc] = (job, time.monotonic())
-                _write_status(job, status="running", started=time.time(), pid=os.getpid(), child_pid=proc.pid)
+            room = launcher.capacity(parallel) - len(running)
+            if pending and room > 0:
+                batch, pending = pending[:room], pending[room:]
+                for job in batch:
+                    job.run_dir.mkdir(parents=True, exist_ok=True)
+                    _rotate_log(job)
+                    for name, text in job.files.items():
+                        (job.run_dir / name).write_text(text)
+                    log(f"start {job.name}: {' '.join(job.command)}")
+                for handle in launcher.start(batch):
+                    running[handle] = time.monotonic()
+                    fields_ = handle.status()
+                    _write_status(handle.job, status="running", started=time.time(), pid=os.getpid(), **fields_)
+                    if "job_id" in fields_:
+                        log(f"{handle.job.name}: {fields_['launcher']} job {fields_['job_id']}")
             time.sleep(_POLL_S)
-            for proc, code, cpu in _reap(list(running)):
-                job, t0 = running.pop(proc)
-                wall = time.monotonic() - t0
+            for handle in list(running):
+                outcome = handle.poll()
+                if outcome is None:
+                    continue
+                job, wall = handle.job, time.monotonic() - running.pop(handle)
+                code, cpu, where = outcome.returncode, outcome.cpu_s, handle.status()
                 if code == 0 and job.is_finished():
-                    _write_status(job, status="finished", returncode=0, wall_time_s=wall, cpu_s=cpu)
+                    _write_status(job, status="finished", returncode=0, wall_time_s=wall, cpu_s=cpu, **where)
                     summary.finished.append(job.name)
                     log(f"finished {job.name} in {wall:.0f}s ({cpu:.0f} CPU-s)")
                 else:
-                    why = f"exit {code}" if code != 0 else "exit 0 but no result file"
-                    _write_status(job, status="failed", returncode=code or 1, wall_time_s=wall, cpu_s=cpu)
-                    summary.failed.append((job.name, code or 1, job.log_path))
-                    log(f"FAILED {job.name} ({why}) after {wall:.0f}s; log: {job.log_path}{_tail(job.log_path)}")
+                    why = outcome.why or (f"exit {code}" if code != 0 else "exit 0 but no result file")
+                    shown = job.log_path if outcome.log is None or _has_text(job.log_path) else outcome.log
+                    _write_status(job, status="failed", returncode=code or 1, wall_time_s=wall, cpu_s=cpu, **where)
+                    summary.failed.append((job.name, code or 1, shown))
+                    log(f"FAILED {job.name} ({why}) after {wall:.0f}s; log: {shown}{_tail(shown)}")
     except (KeyboardInterrupt, _Interrupted) as exc:
         log(f"interrupted ({exc or 'SIGINT'}): stopping {len(running)} running job(s); finished runs are kept")
-        _stop(list(running))
-        for job, _ in running.values():
-            _write_status(job, status="interrupted")
+        launcher.stop(list(running))
+        for handle in running:
+            _write_status(handle.job, status="interrupted")
         raise KeyboardInterrupt from None
     finally:
         if in_main:
             signal.signal(signal.SIGTERM, old_term)
     return summary
-
-
-def _reap(procs: list[subprocess.Popen[bytes]]) -> list[tuple[subprocess.Popen[bytes], int, float]]:
-    """Children that exited, with exit code and CPU seconds (``wait4``: the cost that sizes budgets,
-    independent of how busy the machine was; wall time is not)."""
-    done = []
-    for proc in procs:
-        if proc.returncode is not None:
-            done.append((proc, int(proc.returncode), 0.0))
-            continue
-        try:
-            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
-        except ChildProcessError:  # already reaped elsewhere
-            proc.poll()
-            done.append((proc, int(proc.returncode if proc.returncode is not None else 1), 0.0))
-            continue
-        if pid == 0:
-            continue
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        done.append((proc, int(proc.returncode), usage.ru_utime + usage.ru_stime))
-    return done
-
-
-def _reap_orphan(job: Job, status: dict[str, object], log: Callable[[str], None]) -> None:
-    """Stop a child left running by a study that was killed (its lock is gone, so nobody owns it).
-
-    Without this a resumed study could start the same run in the same directory while the old one
-    is still writing there. The pid is trusted only if its command line names the job's directory.
-    """
-    pid = status.get("child_pid")
-    if not isinstance(pid, int) or not _cmdline_mentions(pid, str(job.run_dir)):
-        return
-    log(f"{job.name}: stopping process {pid} left running by an earlier study")
-    for sig, wait_s in ((signal.SIGTERM, 20.0), (signal.SIGKILL, 5.0)):
-        try:
-            os.killpg(pid, sig)
-        except (ProcessLookupError, PermissionError):
-            return
-        deadline = time.monotonic() + wait_s
-        while time.monotonic() < deadline and _cmdline_mentions(pid, str(job.run_dir)):
-            time.sleep(0.1)
-        if not _cmdline_mentions(pid, str(job.run_dir)):
-            return
-
-
-def _cmdline_mentions(pid: int, text: str) -> bool:
-    try:
-        raw = Path(f"/proc/{pid}/cmdline").read_bytes()
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    if stat.rsplit(")", 1)[-1].split()[0] == "Z":  # a zombie has finished
-        return False
-    return text.encode() in raw
 
 
 def _is_main_thread() -> bool:
@@ -256,6 +179,13 @@ def _rotate_log(job: Job) -> None:
     while (job.run_dir / f"log.{n}.txt").exists():
         n += 1
     job.log_path.rename(job.run_dir / f"log.{n}.txt")
+
+
+def _has_text(path: Path) -> bool:
+    try:
+        return path.stat().st_size > 0
+    except OSError:
+        return False
 
 
 def _tail(path: Path, lines: int = 3) -> str:
