@@ -113,11 +113,25 @@ def test_slurm_options_become_executor_parameters_and_sbatch_lines(tmp_path: Pat
 
 
 def test_slurm_launcher_errors(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = os.environ["PATH"]
     monkeypatch.setenv("PATH", str(tmp_path))  # no sbatch, no srun
     cfg = _fake_cfg(tmp_path, launcher="slurm")
     with pytest.raises(UserError, match="launcher: slurm needs sbatch and srun on PATH"):
         run_study(cfg, log=lambda m: None)
     assert not (Path(cfg.out) / "data").exists()  # refused before generating anything
+
+    # sbatch refuses the jobs: a one-line error quoting it, no run marked as started
+    bin_dir = _fake_slurm(tmp_path, monkeypatch)
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{path}")
+    (bin_dir / "sbatch").write_text('#!/bin/sh\necho "sbatch: error: invalid partition specified: nope" >&2\nexit 1\n')
+    cfg.slurm.partition = "nope"
+    logs: list[str] = []
+    with pytest.raises(UserError, match=r"launcher=slurm: could not submit \d job.*invalid partition specified: nope") as info:
+        run_study(cfg, log=logs.append)
+    assert "\n" not in str(info.value)
+    assert not any("start " in m for m in logs) and not list((Path(cfg.out) / "runs").glob("*/job.json"))
+    assert not (Path(cfg.out) / ".study.lock").exists()
+
     cfg.trainer = {"devices": 4}
     cfg.slurm.tasks_per_node = 2
     with pytest.raises(UserError, match=r"slurm.tasks_per_node: 2 tasks per node but trainer.devices is 4"):

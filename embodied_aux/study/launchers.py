@@ -326,8 +326,11 @@ class SubmititLauncher(Launcher):
         if key not in self._executors:
             import submitit
 
+            params = executor_parameters(self.spec, self.trainer, key, self.job_name)
+            if self.cluster == "local":  # no SLURM variables here: Lightning starts its own DDP processes
+                params.update(nodes=1, tasks_per_node=1)
             ex = submitit.AutoExecutor(folder=self.folder, cluster=self.cluster)
-            ex.update_parameters(**executor_parameters(self.spec, self.trainer, key, self.job_name))
+            ex.update_parameters(**params)
             self._executors[key] = ex
         return self._executors[key]
 
@@ -343,6 +346,7 @@ class SubmititLauncher(Launcher):
                 with ex.batch():
                     sjobs = [ex.submit(run_command, list(j.command), str(j.run_dir), dict(self.env), watch) for j in group]
             except Exception as exc:
+                self.stop(list(handles.values()))  # what this batch submitted before: nobody would watch it
                 line = next((ln.strip() for ln in str(exc).splitlines() if ln.strip() and "Traceback" not in ln), "")
                 raise UserError(f"launcher={self.name}: could not submit {len(group)} job(s) "
                                 f"({type(exc).__name__}: {line[:300]}); see {self.folder}") from None

@@ -129,10 +129,10 @@ def run_jobs(
                     _rotate_log(job)
                     for name, text in job.files.items():
                         (job.run_dir / name).write_text(text)
-                    log(f"start {job.name}: {' '.join(job.command)}")
-                for handle in launcher.start(batch):
+                for handle in launcher.start(batch):  # a refused submission raises UserError: nothing ran
                     running[handle] = time.monotonic()
                     fields_ = handle.status()
+                    log(f"start {handle.job.name}: {' '.join(handle.job.command)}")
                     _write_status(handle.job, status="running", started=time.time(), pid=os.getpid(), **fields_)
                     if "job_id" in fields_:
                         log(f"{handle.job.name}: {fields_['launcher']} job {fields_['job_id']}")
@@ -150,6 +150,8 @@ def run_jobs(
                 else:
                     why = outcome.why or (f"exit {code}" if code != 0 else "exit 0 but no result file")
                     shown = job.log_path if outcome.log is None or _has_text(job.log_path) else outcome.log
+                    if outcome.why and outcome.log is not None and shown != outcome.log:
+                        why += f"; scheduler log {outcome.log}"
                     _write_status(job, status="failed", returncode=code or 1, wall_time_s=wall, cpu_s=cpu, **where)
                     summary.failed.append((job.name, code or 1, shown))
                     log(f"FAILED {job.name} ({why}) after {wall:.0f}s; log: {shown}{_tail(shown)}")
