@@ -260,3 +260,35 @@ def test_smoke_study_through_submitit_local_gives_the_local_rows(tiny_data: Path
     assert len(rows["local"]) == 4 and {r["kind"] for r in rows["local"]} == {"objective", "baseline"}
     assert rows["submitit_local"] == rows["local"]
     assert json.loads((tmp_path / "submitit_local" / "runs" / "imitation-s0" / "job.json").read_text())["launcher"] == "submitit_local"
+
+
+def test_run_command_logs_per_rank_sets_threads_and_stops_when_the_study_is_gone(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """What each submitted job runs on its node, called directly."""
+    import socket
+
+    from embodied_aux.study.launchers import run_command
+
+    show = [sys.executable, "-c", "import os; print(os.environ['OMP_NUM_THREADS'], os.environ['WANDB_MODE'])"]
+    res = run_command(show, str(tmp_path), {"WANDB_MODE": "offline"})
+    assert res["returncode"] == 0 and res["rank"] == 0
+    assert (tmp_path / "log.txt").read_text().split() == [str(len(os.sched_getaffinity(0))), "offline"]
+    assert json.loads((tmp_path / "worker.json").read_text())["host"] == socket.gethostname()
+    assert run_command(show, str(tmp_path), {"WANDB_MODE": "disabled", "OMP_NUM_THREADS": "3"})["returncode"] == 0
+    assert (tmp_path / "log.txt").read_text().split()[2:] == ["3", "disabled"]  # appended: a requeue keeps the first try
+
+    # rank 1 of a multi-task job (submitit's local variables) writes its own log and no worker file
+    for var, value in {"SUBMITIT_EXECUTOR": "local", "SUBMITIT_LOCAL_JOB_ID": "7", "SUBMITIT_LOCAL_NTASKS": "2",
+                       "SUBMITIT_LOCAL_JOB_NUM_NODES": "1", "SUBMITIT_LOCAL_NODEID": "0",
+                       "SUBMITIT_LOCAL_GLOBALID": "1", "SUBMITIT_LOCAL_LOCALID": "1"}.items():
+        monkeypatch.setenv(var, value)
+    (tmp_path / "worker.json").unlink()
+    assert run_command([sys.executable, "-c", "print('rank one')"], str(tmp_path), {})["rank"] == 1
+    assert (tmp_path / "log.rank1.txt").read_text() == "rank one\n" and not (tmp_path / "worker.json").exists()
+    monkeypatch.delenv("SUBMITIT_EXECUTOR")
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    t0 = time.monotonic()
+    res = run_command([sys.executable, "-c", "import time; time.sleep(120)"], str(tmp_path), {}, watch_pid=gone.pid)
+    assert res["returncode"] == -signal.SIGTERM and time.monotonic() - t0 < 30

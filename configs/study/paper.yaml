@@ -8,6 +8,8 @@
 # docs/reproduce.md. One GPU runs one job at a time (parallel: 1); several GPUs: one study per GPU
 # with disjoint --seeds and the same --out is NOT supported (one live study per folder), use one
 # --out per seed and merge the CSVs.
+# On a SLURM cluster one study fans all runs out as jobs: add --launcher=slurm --slurm.partition=P
+# --slurm.gpus_per_node=N (docs/cluster.md, with a 4-GPU DDP run per job).
 name: paper
 out: studies/paper
 objectives:
