@@ -1,47 +1,74 @@
-"""Training throughput: frames per second of one pretraining step (forward + backward + AdamW).
+"""Training throughput: the project's pretraining step against a plain PyTorch step, same batch, same run.
 
-Prints the median over repeated steps on a fixed batch of whole episodes shaped like the `small`
-config (frame cap 2048, 64x64 frames, random_conv backbone, GRU 512), and the fraction of a plain
-matmul's FLOP rate, measured in the same run, that the step achieves.
+The plain step is what one would write by hand from DESIGN.md: 1x1 convs C->128->32 over the
+padded batch, a 6-d previous-action embedding concatenated to O, ``nn.GRU(1574, 512)`` over the
+padded batch, a linear head, masked cross-entropy, AdamW. The project's step is `PretrainModule`
+with ``imitation`` (the same arithmetic; `embodied_aux.models.gru` says how it differs).
+Both see the same batch of whole episodes (~64 steps, 2,048 real frames) and are timed
+alternately, so the ratio is fair on a noisy machine. Four settings: precomputed features and
+raw 64x64 frames (through the frozen ``random_conv`` backbone, no gradient), at C=128 and at
+C=2048 (CLIP RN50's channels).
 
-    python benchmarks/bench_train.py [--loss imitation] [--frames 2048] [--episode-len 100] [--repeats 7]
+    python benchmarks/bench_train.py [--frames 2048] [--episode-len 64] [--repeats 5] [--channels 128 2048]
+        [--inputs features frames] [--threads N] [--profile]
 """
 from __future__ import annotations
 
 import argparse
 import statistics
 import time
+from typing import Callable
 
 import numpy as np
 import torch
+from torch import nn
 
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.pretrain import PretrainModule
 
 
-def make_batch(frames: int, episode_len: int, resolution: int, seed: int = 0) -> TrajectoryBatch:
+def make_batch(frames: int, episode_len: int, *, channels: int | None = None, resolution: int = 64, seed: int = 0) -> TrajectoryBatch:
+    """Whole episodes of normally distributed lengths summing to ``frames``: features (fp16) or frames."""
     rng = np.random.default_rng(seed)
-    lengths = []
+    lengths: list[int] = []
     while sum(lengths) < frames:
         lengths.append(int(min(frames - sum(lengths), max(1, rng.normal(episode_len, episode_len / 4)))))
-    episodes = [
-        {"actions": rng.integers(0, 8, n).astype(np.int8),
-         "frames": rng.integers(0, 255, (n, resolution, resolution, 3), dtype=np.uint8),
-         "meta": {"task": "explore"}, "key": f"e{i}"}
-        for i, n in enumerate(lengths)
-    ]
+    episodes = []
+    for i, n in enumerate(lengths):
+        ep = {"actions": rng.integers(0, 8, n).astype(np.int8), "meta": {"task": "explore"}, "key": f"e{i}"}
+        if channels is not None:
+            ep["features"] = rng.standard_normal((n, channels, 7, 7)).astype(np.float16)
+        else:
+            ep["frames"] = rng.integers(0, 255, (n, resolution, resolution, 3), dtype=np.uint8)
+        episodes.append(ep)
     return TrajectoryBatch.collate(episodes)
 
 
-def step_flops(module: PretrainModule, batch: TrajectoryBatch) -> float:
+class PlainStep(nn.Module):
+    """The hand-written reference: compressor, 6-d previous-action embedding, nn.GRU, head, all on the padded batch."""
+
+    def __init__(self, in_channels: int, hidden: int = 512, embed: int = 6, num_actions: int = 8) -> None:
+        super().__init__()
+        self.compressor = nn.Sequential(nn.Conv2d(in_channels, 128, 1), nn.ReLU(), nn.Conv2d(128, 32, 1), nn.ReLU())
+        self.embed = nn.Embedding(num_actions + 1, embed)
+        self.gru = nn.GRU(32 * 49 + embed, hidden, batch_first=True)
+        self.head = nn.Linear(hidden, num_actions)
+
+    def forward(self, features: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        b, t = features.shape[:2]
+        obs = self.compressor(features.flatten(0, 1)).flatten(1).unflatten(0, (b, t))
+        prev = torch.cat([torch.zeros_like(actions[:, :1]), (actions[:, :-1] + 1).clamp(min=0)], dim=1)
+        beliefs, _ = self.gru(torch.cat([obs, self.embed(prev)], dim=-1))
+        logits = self.head(beliefs)
+        loss = nn.functional.cross_entropy(logits.flatten(0, 1), actions.clamp(min=0).flatten(), reduction="none")
+        return (loss * mask.flatten()).sum() / mask.sum()
+
+
+def step_flops(in_channels: int, frames: int, hidden: int = 512, obs_dim: int = 1568 + 6) -> float:
     """Multiply-adds x 2 x 3 (forward + backward) of compressor and GRU on the real frames."""
-    n = batch.num_frames
-    agent = module.agent
-    c = agent.in_channels
-    comp = 49 * (c * 128 + 128 * 32)
-    h, d = agent.hidden_size, agent.obs_dim
-    gru = 3 * (d * h + h * h)
-    return 2.0 * 3.0 * n * (comp + gru)
+    comp = 49 * (in_channels * 128 + 128 * 32)
+    gru = 3 * (obs_dim * hidden + hidden * hidden)
+    return 2.0 * 3.0 * frames * (comp + gru)
 
 
 def matmul_flops_per_s(size: int = 1024, repeats: int = 10) -> float:
@@ -55,40 +82,81 @@ def matmul_flops_per_s(size: int = 1024, repeats: int = 10) -> float:
     return 2.0 * size**3 / statistics.median(times)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--loss", default="imitation")
-    ap.add_argument("--frames", type=int, default=2048)
-    ap.add_argument("--episode-len", type=int, default=100)
-    ap.add_argument("--resolution", type=int, default=64)
-    ap.add_argument("--repeats", type=int, default=7)
-    args = ap.parse_args()
-
-    torch.manual_seed(0)
-    module = PretrainModule(loss_name=args.loss, backbone="random_conv", backbone_args={"channels": 128}).train()
+def project_step(module: PretrainModule, batch: TrajectoryBatch) -> Callable[[], None]:
     opt = module.configure_optimizers()
-    batch = make_batch(args.frames, args.episode_len, args.resolution)
     gen = torch.Generator().manual_seed(0)
 
-    def step() -> tuple[float, float]:
-        t0 = time.perf_counter()
-        with torch.no_grad():
-            module.features(batch)
-        t1 = time.perf_counter()
+    def step() -> None:
         _, result = module(batch, gen)
         result["loss"].backward()
         opt.step()
         opt.zero_grad(set_to_none=True)
-        return t1 - t0, time.perf_counter() - t0
 
-    step()  # warm-up
-    backbone_s, total_s = zip(*(step() for _ in range(args.repeats)))
-    med = statistics.median(total_s)
+    return step
+
+
+def plain_step(module: PretrainModule, plain: PlainStep, batch: TrajectoryBatch) -> Callable[[], None]:
+    opt = torch.optim.AdamW(plain.parameters(), lr=3e-4)
+
+    def step() -> None:
+        features = module.features(batch)  # the same frozen backbone (or features), no gradient
+        plain(features, batch.actions, batch.mask).backward()
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+
+    return step
+
+
+def time_alternately(steps: dict[str, Callable[[], None]], repeats: int) -> dict[str, float]:
+    for step in steps.values():
+        step()  # warm-up
+    times: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(repeats):
+        for name, step in steps.items():
+            t = time.perf_counter()
+            step()
+            times[name].append(time.perf_counter() - t)
+    return {name: statistics.median(ts) for name, ts in times.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--loss", default="imitation")
+    ap.add_argument("--frames", type=int, default=2048)
+    ap.add_argument("--episode-len", type=int, default=64)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--channels", type=int, nargs="+", default=[128, 2048])
+    ap.add_argument("--inputs", nargs="+", default=["features", "frames"], choices=["features", "frames"])
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's, one per core)")
+    ap.add_argument("--profile", action="store_true", help="print torch.profiler's top ops of the project's step")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
     peak = matmul_flops_per_s()
-    achieved = step_flops(module, batch) / (med - statistics.median(backbone_s))
-    print(f"threads={torch.get_num_threads()} loss={args.loss} batch: {batch.batch_size} episodes, {batch.num_frames} frames, T={batch.max_len}")
-    print(f"step median {med * 1e3:.0f} ms (backbone {statistics.median(backbone_s) * 1e3:.0f} ms) -> {batch.num_frames / med:,.0f} frames/s")
-    print(f"matmul 1024^2: {peak / 1e9:.1f} GFLOP/s; agent fwd+bwd: {achieved / 1e9:.1f} GFLOP/s = {achieved / peak:.1%} of matmul")
+    print(f"threads={torch.get_num_threads()} loss={args.loss} frames={args.frames} episode_len~{args.episode_len}; "
+          f"matmul 1024^2: {peak / 1e9:.0f} GFLOP/s")
+    print(f"{'input':<9} {'C':>5} {'B':>3} {'T':>4} {'plain f/s':>10} {'project f/s':>12} {'ratio':>6} {'%matmul':>8}")
+    for inputs in args.inputs:
+        for c in args.channels:
+            torch.manual_seed(0)
+            batch = make_batch(args.frames, args.episode_len, channels=c if inputs == "features" else None)
+            backbone = ("precomputed", {"channels": c}) if inputs == "features" else ("random_conv", {"channels": c})
+            module = PretrainModule(loss_name=args.loss, backbone=backbone[0], backbone_args=backbone[1]).train()
+            plain = PlainStep(c).train()
+            med = time_alternately({"plain": plain_step(module, plain, batch), "project": project_step(module, batch)}, args.repeats)
+            n = batch.num_frames
+            achieved = step_flops(c, n) / med["project"]
+            print(f"{inputs:<9} {c:>5} {batch.batch_size:>3} {batch.max_len:>4} {n / med['plain']:>10,.0f} {n / med['project']:>12,.0f} "
+                  f"{med['plain'] / med['project']:>5.2f}x {achieved / peak:>8.1%}")
+            if args.profile:
+                from torch.profiler import ProfilerActivity, profile
+
+                step = project_step(module, batch)
+                with profile(activities=[ProfilerActivity.CPU]) as prof:
+                    for _ in range(3):
+                        step()
+                print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
 
 
 if __name__ == "__main__":

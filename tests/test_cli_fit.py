@@ -152,3 +152,14 @@ def test_objective_without_arguments_builds(monkeypatch: pytest.MonkeyPatch) -> 
 
     monkeypatch.setitem(registry._REGISTERED, "no_args_for_test", NoArgs)  # undone after the test
     assert isinstance(build_loss("no_args_for_test", None), NoArgs)
+
+
+def test_fit_trains_under_bf16_mixed_precision_on_cpu(tmp_path: Path, tiny_data: Path) -> None:
+    """The autocast path end to end: convolutions and the GRU's input projection in bf16, the
+    recurrence in float32, weights and checkpoint in float32, a finite loss that was optimised."""
+    run = _fit(tmp_path, tiny_data, "--loss=imitation", "--trainer.precision=bf16-mixed")
+    summary = json.loads((run / "run.json").read_text())
+    assert summary["status"] == "finished"
+    assert all(torch.isfinite(torch.tensor(v)) for k, v in summary["pretrain_metrics"].items() if "loss" in k)
+    state = torch.load(summary["best_checkpoint"], weights_only=True)["state_dict"]
+    assert all(v.dtype == torch.float32 for k, v in state.items() if k.startswith("agent.") and v.is_floating_point())

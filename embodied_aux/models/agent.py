@@ -99,34 +99,71 @@ class Agent(nn.Module):
         return [m for m in (self.compressor, self.action_embedding, self.state_encoder) if m is not None]
 
     def compress(self, features: Tensor, mask: Tensor) -> Tensor:
-        """V [B, T, C, 7, 7] -> O [B, T, 32, 7, 7], zeroed at padded steps."""
-        b, t = features.shape[:2]
-        obs = self.compressor(features.flatten(0, 1)).unflatten(0, (b, t))
-        return obs * mask[:, :, None, None, None].to(obs.dtype)
+        """V [B, T, C, 7, 7] -> O [B, T, 32, 7, 7], zeroed at padded steps (computed on real steps only)."""
+        return _scatter(self._compress_rows(features, mask), mask)
+
+    def _compress_rows(self, features: Tensor, mask: Tensor) -> Tensor:
+        """O of the real steps [N, 32, 7, 7], batch-major (``x[mask]`` order), never computed for padding.
+
+        Each episode's real steps are one contiguous slab of the padded tensor, so the compressor
+        runs per episode on views: no gather copy of V (200 KB a frame at C=2048) and no work on
+        padded steps. Masks that are not right-padded prefixes fall back to a gather.
+        """
+        lengths = mask.sum(1)
+        if bool((mask == (torch.arange(mask.shape[1], device=mask.device)[None, :] < lengths[:, None])).all()):
+            return torch.cat([self.compressor(features[i, :n]) for i, n in enumerate(lengths.tolist()) if n > 0])
+        return self.compressor(_gather(features, mask))
 
     def fuse(self, obs: Tensor, goal: Tensor, mask: Tensor) -> Tensor:
         """O [B, T, 32, 7, 7] and goal [B, T, g] -> O' [B, T, 32, 7, 7] through ``goal_fusion``."""
+        return _scatter(self._fuse_rows(obs[mask], goal[mask]), mask)
+
+    def _fuse_rows(self, obs_rows: Tensor, goal_rows: Tensor) -> Tensor:
         if self.goal_fusion is None:
             raise ValueError("this agent was built with goal_dim=0 and has no goal fusion")
-        b, t = obs.shape[:2]
-        fused = self.goal_fusion(obs.flatten(0, 1), goal.flatten(0, 1)).unflatten(0, (b, t))
-        return fused * mask[:, :, None, None, None].to(fused.dtype)
+        return self.goal_fusion(obs_rows, goal_rows)
 
     def forward(self, features: Tensor, lengths: Tensor, mask: Tensor | None = None, goal_fn: GoalFn | None = None,
                 actions: Tensor | None = None) -> AgentOutput:
-        """V [B, T, C, 7, 7] -> beliefs. ``actions`` (a_t, long [B, T]) is needed with a previous-action embedding."""
+        """V [B, T, C, 7, 7] -> beliefs. ``actions`` (a_t, long [B, T]) is needed with a previous-action embedding.
+
+        Compressor, fusion and GRU run on the real steps only (``x[mask]``, batch-major rows);
+        the padded tensors in the output are zero at padded steps.
+        """
         if mask is None:
             mask = torch.arange(features.shape[1], device=features.device)[None, :] < lengths.to(features.device)[:, None]
-        obs = self.compress(features, mask)
+        obs_rows = self._compress_rows(features, mask)
+        obs = _scatter(obs_rows, mask)
         goal, info = None, {}
-        fused = obs
+        fused, fused_rows = obs, obs_rows
         if goal_fn is not None:
             goal, info = goal_fn(obs, mask)
-            fused = self.fuse(obs, goal, mask)
-        gru_in = fused.flatten(2)
+            fused_rows = self._fuse_rows(obs_rows, goal[mask])
+            fused = _scatter(fused_rows, mask)
+        gru_rows = fused_rows.flatten(1)
         if self.action_embedding is not None:
             if actions is None:
                 raise ValueError(f"this agent embeds the previous action (prev_action_embed={self.prev_action_embed}); pass actions")
-            gru_in = torch.cat([gru_in, self.action_embedding(actions, mask).to(gru_in.dtype)], dim=-1)
-        beliefs = self.state_encoder(gru_in, lengths)
+            prev = self.action_embedding(actions, mask)[mask]
+            gru_rows = torch.cat([gru_rows, prev.to(gru_rows.dtype)], dim=-1)
+        beliefs = _scatter(self.state_encoder.forward_rows(gru_rows, lengths), mask)
         return AgentOutput(features=features, obs=obs, fused_obs=fused, beliefs=beliefs, lengths=lengths, mask=mask, goal=goal, goal_info=info)
+
+
+def _gather(padded: Tensor, mask: Tensor) -> Tensor:
+    """Padded [B, T, ...] -> its real-step rows [N, ...] (batch-major), keeping a channels-last layout.
+
+    ``index_select`` on the flattened view copies whole rows in their memory order, so features
+    that arrive channels-last (`TrajectoryBatch.collate` writes them so) stay channels-last for the
+    compressor at the cost of one memcpy; boolean indexing would be slower and return NCHW.
+    """
+    index = mask.flatten().nonzero().squeeze(1)
+    flat = padded.flatten(0, 1)
+    if flat.dim() == 4:  # [BT, C, H, W]: gather in channels-last memory order, a plain row copy when it is so already
+        return flat.permute(0, 2, 3, 1).index_select(0, index).permute(0, 3, 1, 2)
+    return flat.index_select(0, index)
+
+
+def _scatter(rows: Tensor, mask: Tensor) -> Tensor:
+    """Real-step rows [N, ...] (batch-major, ``x[mask]`` order) -> padded [B, T, ...], zero at padded steps."""
+    return rows.new_zeros((*mask.shape, *rows.shape[1:])).index_put((mask,), rows)

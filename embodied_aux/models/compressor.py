@@ -1,6 +1,7 @@
 """Visual compressor: frozen-backbone features [C, 7, 7] -> observation embedding O [32, 7, 7]."""
 from __future__ import annotations
 
+import torch
 from torch import Tensor, nn
 
 
@@ -29,5 +30,19 @@ class Compressor(nn.Module):
         )
 
     def forward(self, features: Tensor) -> Tensor:
-        """features [N, C, 7, 7] -> O [N, out_channels, 7, 7]."""
-        return self.net(features)
+        """features [N, C, 7, 7] -> O [N, out_channels, 7, 7].
+
+        The convolutions run channels-last (one copy that also converts fp16 features): oneDNN's
+        1x1 convolutions are ~2x faster on CPU that way than on NCHW 7x7 maps, forward and backward
+        (docs/performance.md). The result's values do not depend on the memory format.
+        """
+        weight = self.net[0].weight
+        dtype = features.dtype if _autocast_enabled(features.device.type) else weight.dtype
+        return self.net(features.to(dtype=dtype, memory_format=torch.channels_last))
+
+
+def _autocast_enabled(device_type: str) -> bool:
+    try:
+        return torch.is_autocast_enabled(device_type)
+    except TypeError:  # torch < 2.4 takes no device type
+        return torch.is_autocast_cpu_enabled() if device_type == "cpu" else torch.is_autocast_enabled()

@@ -7,21 +7,30 @@ import torch
 from torch import Tensor, nn
 from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
+from embodied_aux.models.gru import PackedLayout, gru_packed
+
+Mode = Literal["auto", "fused", "packed", "padded"]
+
 
 class StateEncoder(nn.Module):
     """One-layer GRU (512 hidden by default) run over right-padded episodes.
 
-    Padded steps never influence real steps, and outputs at padded steps are zero. Two equivalent
-    ways to run it: as packed sequences (cuDNN's fast path on GPU), or over the padded tensor with
-    the outputs masked afterwards. With right padding the padded steps come after every real step,
-    so real outputs, and gradients through them, are identical either way; on CPU the padded path
-    is ~3x faster than PyTorch's packed GRU (``benchmarks/bench_train.py``), so ``mode="auto"``
-    packs only on CUDA.
+    Padded steps never influence real steps, and outputs at padded steps are zero. Three
+    equivalent ways to run it, all on ``nn.GRU``'s parameters (so checkpoints do not depend on it):
+
+    - ``"fused"``: the input projection once over the real steps only, then the recurrence over
+      length-sorted packed steps with a hand-written backward (`embodied_aux.models.gru`); the
+      fastest on CPU (``benchmarks/bench_train.py``; docs/performance.md);
+    - ``"packed"``: PyTorch's ``PackedSequence`` GRU, cuDNN's fast path on GPU;
+    - ``"padded"``: ``nn.GRU`` over the padded tensor with outputs masked afterwards (with right
+      padding the padded steps come after every real step, so real outputs are identical).
+
+    ``mode="auto"`` packs on CUDA and fuses elsewhere.
 
     Args:
-        input_size: size of the fused observation embedding (1568).
+        input_size: size of the fused observation embedding (1568, +6 with a previous-action embedding).
         hidden_size: belief size (512).
-        mode: ``"auto"``, ``"packed"`` or ``"padded"``.
+        mode: ``"auto"``, ``"fused"``, ``"packed"`` or ``"padded"``.
 
     >>> import torch
     >>> enc = StateEncoder(input_size=10, hidden_size=4)
@@ -29,17 +38,19 @@ class StateEncoder(nn.Module):
     torch.Size([2, 5, 4])
     """
 
-    def __init__(self, input_size: int = 1568, hidden_size: int = 512, mode: Literal["auto", "packed", "padded"] = "auto") -> None:
+    def __init__(self, input_size: int = 1568, hidden_size: int = 512, mode: Mode = "auto") -> None:
         super().__init__()
-        if mode not in ("auto", "packed", "padded"):
-            raise ValueError(f"mode must be 'auto', 'packed' or 'padded', got {mode!r}")
+        if mode not in ("auto", "fused", "packed", "padded"):
+            raise ValueError(f"mode must be 'auto', 'fused', 'packed' or 'padded', got {mode!r}")
         self.input_size = input_size
         self.hidden_size = hidden_size
         self.mode = mode
         self.gru = nn.GRU(input_size, hidden_size, num_layers=1, batch_first=True)
 
-    def _packed(self, inputs: Tensor) -> bool:
-        return self.mode == "packed" or (self.mode == "auto" and inputs.is_cuda)
+    def _mode(self, device: torch.device) -> str:
+        if self.mode == "auto":
+            return "packed" if device.type == "cuda" else "fused"
+        return self.mode
 
     def forward(self, inputs: Tensor, lengths: Tensor, h0: Tensor | None = None) -> Tensor:
         """inputs [B, T, input_size], lengths [B] -> beliefs [B, T, hidden_size] (zero where padded).
@@ -47,15 +58,42 @@ class StateEncoder(nn.Module):
         Args:
             h0: optional initial state [B, hidden_size] (zeros when None).
         """
+        mode = self._mode(inputs.device)
+        mask = torch.arange(inputs.shape[1], device=inputs.device)[None, :] < lengths.to(inputs.device)[:, None]
+        if mode == "fused":
+            rows = self.forward_rows(inputs[mask], lengths, h0)
+            out = rows.new_zeros((*mask.shape, self.hidden_size))
+            out[mask] = rows
+            return out
         h = None if h0 is None else h0.unsqueeze(0).contiguous()
-        if self._packed(inputs):
+        if mode == "packed":
             packed = pack_padded_sequence(inputs, lengths.detach().cpu(), batch_first=True, enforce_sorted=False)
             out, _ = self.gru(packed, h)
             out, _ = pad_packed_sequence(out, batch_first=True, total_length=inputs.shape[1])
             return out
         out, _ = self.gru(inputs, h)
-        mask = torch.arange(inputs.shape[1], device=inputs.device)[None, :] < lengths.to(inputs.device)[:, None]
         return out * mask[:, :, None].to(out.dtype)
+
+    def forward_rows(self, rows: Tensor, lengths: Tensor, h0: Tensor | None = None) -> Tensor:
+        """The GRU over real steps only: rows [N, input_size] -> [N, hidden_size].
+
+        ``rows`` are the real steps in batch-major order (``inputs[mask]`` of a padded batch with
+        these ``lengths``), and so are the outputs. Nothing is ever computed for padding.
+        """
+        if self._mode(rows.device) != "fused":
+            mask = torch.arange(int(lengths.max()), device=rows.device)[None, :] < lengths.to(rows.device)[:, None]
+            padded = rows.new_zeros((*mask.shape, rows.shape[-1]))
+            padded[mask] = rows
+            return self.forward(padded, lengths, h0)[mask]
+        layout = PackedLayout(lengths).to(rows.device)
+        gru = self.gru
+        gi = nn.functional.linear(rows, gru.weight_ih_l0, gru.bias_ih_l0).index_select(0, layout.unpack_index)
+        h = rows.new_zeros(lengths.numel(), self.hidden_size) if h0 is None else h0.index_select(0, layout.order)
+        # the recurrence runs in float32 (or wider): under autocast only the input projection is low precision
+        dtype = torch.promote_types(gru.weight_hh_l0.dtype, torch.float32)
+        with torch.autocast(device_type=rows.device.type, enabled=False):
+            out = gru_packed(gi.to(dtype), gru.weight_hh_l0.to(dtype), gru.bias_hh_l0.to(dtype), h.to(dtype), layout.batch_sizes)
+        return out.index_select(0, layout.packed_index)
 
     def final(self, inputs: Tensor, lengths: Tensor, h0: Tensor | None = None) -> Tensor:
         """The state after each sequence's last real step: [B, hidden_size]."""

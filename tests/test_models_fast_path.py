@@ -1,0 +1,132 @@
+"""The fast CPU step computes what the straightforward one does: fused GRU, real-step compressor, layouts."""
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.models import Agent, Compressor, StateEncoder
+from embodied_aux.models.gru import PackedLayout
+
+
+def _grads(module: nn.Module, *inputs: torch.Tensor) -> list[torch.Tensor]:
+    return [t.grad.clone() for t in inputs] + [p.grad.clone() for p in module.parameters()]
+
+
+@pytest.mark.parametrize("lengths", [[7, 4, 1], [5], [3, 3, 3], [1, 6, 2, 6, 6]])
+def test_fused_gru_matches_nn_gru_in_values_and_all_gradients(lengths: list[int]) -> None:
+    """Float64 so that any formula slip shows: values and gradients of inputs, h0 and all four
+    GRU parameters equal nn.GRU's to rounding."""
+    torch.manual_seed(0)
+    lens = torch.tensor(lengths)
+    ref = StateEncoder(input_size=6, hidden_size=5, mode="padded").double()
+    fused = StateEncoder(input_size=6, hidden_size=5, mode="fused").double()
+    fused.load_state_dict(ref.state_dict())
+    x = torch.randn(len(lengths), max(lengths), 6, dtype=torch.double, requires_grad=True)
+    h0 = torch.randn(len(lengths), 5, dtype=torch.double, requires_grad=True)
+    weight = torch.randn(len(lengths), max(lengths), 5, dtype=torch.double)
+    outs, grads = [], []
+    for enc in (ref, fused):
+        out = enc(x, lens, h0)
+        (out * weight).sum().backward()
+        outs.append(out)
+        grads.append(_grads(enc, x, h0))
+        x.grad = h0.grad = None
+    torch.testing.assert_close(outs[1], outs[0], rtol=0, atol=1e-12)
+    assert torch.all(outs[1][torch.arange(max(lengths))[None, :] >= lens[:, None]] == 0)  # zero where padded
+    for a, b in zip(grads[1], grads[0]):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+
+
+def test_fused_gru_gradient_flows_through_frozen_weights_to_inputs() -> None:
+    """The probe's case: a frozen GRU (no parameter gradients) still passes gradients to its inputs."""
+    enc = StateEncoder(input_size=4, hidden_size=3, mode="fused").requires_grad_(False)
+    x = torch.randn(2, 3, 4, requires_grad=True)
+    enc(x, torch.tensor([3, 2])).sum().backward()
+    assert x.grad is not None and x.grad.abs().sum() > 0 and all(p.grad is None for p in enc.parameters())
+    assert torch.all(x.grad[1, 2] == 0)  # a padded step gets no gradient
+
+
+def test_forward_rows_equals_padded_forward_on_real_steps() -> None:
+    torch.manual_seed(0)
+    enc = StateEncoder(input_size=4, hidden_size=3)
+    x, lens = torch.randn(3, 5, 4), torch.tensor([2, 5, 3])
+    mask = torch.arange(5)[None, :] < lens[:, None]
+    torch.testing.assert_close(enc.forward_rows(x[mask], lens), enc(x, lens)[mask])
+    padded = StateEncoder(input_size=4, hidden_size=3, mode="padded")
+    padded.load_state_dict(enc.state_dict())
+    torch.testing.assert_close(padded.forward_rows(x[mask], lens), enc(x, lens)[mask])
+
+
+def test_packed_layout_orders_by_length_and_round_trips() -> None:
+    lens = torch.tensor([2, 4, 1, 4])
+    layout = PackedLayout(lens)
+    assert layout.order.tolist() == [1, 3, 0, 2] and layout.batch_sizes == [4, 3, 2, 2]
+    rows = torch.arange(int(lens.sum()))  # real steps in batch-major order
+    packed = rows[layout.unpack_index]
+    assert torch.equal(packed[layout.packed_index], rows)
+    # time-major: the first four packed rows are step 0 of episodes 1, 3, 0, 2 (their batch-major row ids)
+    assert packed[:4].tolist() == [2, 7, 0, 6]
+    with pytest.raises(ValueError, match=">= 1"):
+        PackedLayout(torch.tensor([3, 0]))
+
+
+def test_fused_recurrence_runs_in_float32_under_bf16_autocast() -> None:
+    torch.manual_seed(0)
+    enc = StateEncoder(input_size=8, hidden_size=4)
+    x, lens = torch.randn(2, 5, 8, requires_grad=True), torch.tensor([5, 3])
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = enc(x, lens)
+    assert out.dtype == torch.float32
+    torch.testing.assert_close(out, enc(x, lens), atol=3e-2, rtol=0)  # only the input projection is bf16
+    out.sum().backward()
+    assert x.grad is not None and enc.gru.weight_hh_l0.grad is not None
+
+
+def test_compressor_channels_last_equals_plain_convolutions() -> None:
+    torch.manual_seed(0)
+    comp = Compressor(16)
+    x = torch.randn(5, 16, 7, 7)
+    torch.testing.assert_close(comp(x), comp.net(x))
+    torch.testing.assert_close(comp(x.half()), comp.net(x.half().float()))  # fp16 features are converted
+
+
+def _reference_agent_forward(agent: Agent, features: torch.Tensor, lengths: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """The straightforward agent: compressor and nn.GRU over the padded batch, outputs masked."""
+    b, t = features.shape[:2]
+    mask = torch.arange(t)[None, :] < lengths[:, None]
+    obs = agent.compressor.net(features.flatten(0, 1)).unflatten(0, (b, t)) * mask[:, :, None, None, None]
+    gru_in = torch.cat([obs.flatten(2), agent.action_embedding(actions, mask)], dim=-1)
+    out, _ = agent.state_encoder.gru(gru_in)
+    return out * mask[:, :, None]
+
+
+def test_agent_fast_path_matches_the_straightforward_agent_in_values_and_gradients() -> None:
+    torch.manual_seed(0)
+    agent = Agent(in_channels=8, hidden_size=16, prev_action_embed=6).double()
+    lengths = torch.tensor([6, 2, 4])
+    features = torch.randn(3, 6, 8, 7, 7, dtype=torch.double)
+    actions = torch.randint(0, 8, (3, 6))
+    weight = torch.randn(3, 6, 16, dtype=torch.double)
+    fast = agent(features, lengths, actions=actions).beliefs
+    (fast * weight).sum().backward()
+    fast_grads = [p.grad.clone() for p in agent.parameters()]
+    agent.zero_grad()
+    ref = _reference_agent_forward(agent, features, lengths, actions)
+    (ref * weight).sum().backward()
+    torch.testing.assert_close(fast, ref, rtol=0, atol=1e-10)
+    for a, (name, p) in zip(fast_grads, agent.named_parameters()):
+        torch.testing.assert_close(a, p.grad, rtol=0, atol=1e-10, msg=name)
+
+
+def test_collate_writes_features_channels_last_with_the_same_values() -> None:
+    import numpy as np
+
+    eps = [{"actions": np.zeros(n, np.int8), "features": np.random.default_rng(n).standard_normal((n, 4, 7, 7)).astype(np.float16),
+            "key": f"e{n}"} for n in (3, 1)]
+    batch = TrajectoryBatch.collate(eps)
+    assert batch.features.shape == (2, 3, 4, 7, 7) and batch.features.dtype == torch.float32
+    assert batch.features.flatten(0, 1).is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(batch.features[0], torch.from_numpy(eps[0]["features"]).float())
+    assert torch.all(batch.features[1, 1:] == 0)
