@@ -158,6 +158,11 @@ class PretrainModule(pl.LightningModule):
     def test_step(self, batch: TrajectoryBatch, batch_idx: int) -> Tensor:
         return self._shared_step(batch, batch_idx, "test")
 
+    def optimizer_step(self, *args: Any, **kwargs: Any) -> None:
+        """Step, then let the objective update what the optimizer does not train (``AuxLoss.after_optimizer_step``)."""
+        super().optimizer_step(*args, **kwargs)
+        self.loss.after_optimizer_step(self.agent)
+
     def configure_optimizers(self) -> torch.optim.Optimizer:
         params = [p for p in self.parameters() if p.requires_grad]
         return torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)

@@ -10,7 +10,7 @@ from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.schema import NUM_ACTIONS
-from embodied_aux.models.agent import AgentOutput
+from embodied_aux.models.agent import Agent, AgentOutput
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,10 @@ class AuxLoss(nn.Module):
     3. Per training step, with a ``torch.Generator`` seeded from the step: if ``goal_dim > 0``,
        :meth:`goal` supplies a per-step goal fused into O before the GRU; then :meth:`forward`
        returns ``{"loss": scalar, **metrics}``. Every other scalar in the dict is logged.
+    4. After every optimizer step, :meth:`after_optimizer_step` with the agent (default: nothing).
+       For state the optimizer does not train, e.g. an EMA target network (``pbl``). It runs on
+       every DDP rank after the same step, so a deterministic update keeps ranks in sync; keep
+       such state in frozen parameters or buffers so checkpoints save and restore it.
 
     Rules: never let pairs or windows cross an episode's end or padding (``out.mask``,
     ``out.lengths``); draw every random choice from ``generator``; keep the loss finite for
@@ -73,6 +77,9 @@ class AuxLoss(nn.Module):
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:  # noqa: D401
         """Return ``{"loss": scalar tensor, **metrics}``."""
         raise NotImplementedError
+
+    def after_optimizer_step(self, agent: Agent) -> None:
+        """Called by the trainer after each optimizer step (not on accumulation-only batches)."""
 
     def extra_repr(self) -> str:
         return f"goal_dim={self.goal_dim}"
