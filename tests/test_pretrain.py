@@ -86,3 +86,20 @@ def test_checkpoint_rebuilds_the_agent_with_its_action_embedding(explore_batch, 
 def test_negative_prev_action_embed_is_a_user_error() -> None:
     with pytest.raises(UserError, match="prev_action_embed"):
         _small(prev_action_embed=-1)
+
+
+def test_objective_hook_runs_after_each_optimizer_step_only(explore_batch, tmp_path: Path) -> None:
+    """`AuxLoss.after_optimizer_step` sees the post-step weights, once per step (not per accumulated batch)."""
+    import lightning.pytorch as pl
+
+    module = _small()
+    initial = module.agent.compressor.net[0].weight.detach().clone()
+    seen: list[torch.Tensor] = []
+    module.loss.after_optimizer_step = lambda agent: seen.append(agent.compressor.net[0].weight.detach().clone())  # type: ignore[method-assign]
+    trainer = pl.Trainer(max_steps=2, accumulate_grad_batches=2, accelerator="cpu", logger=False, enable_checkpointing=False,
+                         enable_progress_bar=False, enable_model_summary=False, default_root_dir=tmp_path)
+    loader = torch.utils.data.DataLoader([explore_batch] * 4, batch_size=None, collate_fn=lambda b: b)
+    trainer.fit(module, train_dataloaders=loader)
+    assert trainer.global_step == 2 and len(seen) == 2
+    assert not torch.equal(seen[0], initial) and not torch.equal(seen[1], seen[0])
+    assert torch.equal(seen[1], module.agent.compressor.net[0].weight.detach())

@@ -331,3 +331,127 @@ def test_ema_shape_mismatch_is_a_clear_error() -> None:
 def test_bad_arguments_quote_the_value(cls, kwargs, needle) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(ValueError, match=needle):
         cls(**kwargs)
+
+
+def _fit(module, batches, tmp_path, max_steps: int, ckpt_path=None):  # type: ignore[no-untyped-def]
+    import lightning.pytorch as pl
+
+    trainer = pl.Trainer(max_steps=max_steps, accelerator="cpu", logger=False, enable_progress_bar=False,
+                         enable_model_summary=False, default_root_dir=tmp_path, enable_checkpointing=False)
+    loader = torch.utils.data.DataLoader(batches, batch_size=None, collate_fn=lambda b: b)
+    trainer.fit(module, train_dataloaders=loader, ckpt_path=ckpt_path)
+    return trainer
+
+
+def test_pbl_ema_under_the_trainer_checkpoint_and_resume(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Through `PretrainModule`: the target follows the EMA of the post-step online weights, is not
+    trained, is saved in the checkpoint, and a resumed run continues the same average."""
+    from embodied_aux.pretrain import PretrainModule
+
+    def module() -> PretrainModule:
+        torch.manual_seed(0)
+        return PretrainModule(loss_name="pbl", loss_args={"horizon": 2, "ema_decay": 0.5}, backbone="precomputed",
+                              in_channels=8, hidden_size=16, lr=1e-2)
+
+    batches = [_batch([[1, 2, 3, 0, 7], [4, 7]], [5, 2], seed=i) for i in range(6)]
+    online: list[list[torch.Tensor]] = []
+
+    def record(m: PretrainModule) -> None:
+        hook = m.loss.after_optimizer_step
+        m.loss.after_optimizer_step = lambda agent: (online.append([p.detach().clone() for p in agent.compressor.parameters()]),
+                                                     hook(agent))[1]
+
+    first = module()
+    record(first)
+    trainer = _fit(first, batches[:3], tmp_path / "a", max_steps=3)
+    assert len(online) == 3
+    expected = online[0]
+    for step in online[1:]:
+        expected = [0.5 * e + 0.5 * o for e, o in zip(expected, step)]
+    for t, e in zip(first.loss.target.parameters(), expected):
+        torch.testing.assert_close(t, e)
+        assert not t.requires_grad
+    optimised = {id(p) for g in trainer.optimizers[0].param_groups for p in g["params"]}
+    assert not any(id(p) in optimised for p in first.loss.target.parameters())
+    assert not torch.equal(next(first.loss.target.parameters()), next(first.agent.compressor.parameters()))
+
+    path = tmp_path / "pbl.ckpt"
+    trainer.save_checkpoint(path)
+    state = torch.load(path, weights_only=True)["state_dict"]
+    assert bool(state["loss.ema_started"])
+    for (name, t) in first.loss.target.named_parameters():
+        assert torch.equal(state[f"loss.target.{name}"], t)
+
+    # resume for two more steps: the first update after resuming averages the *restored* target
+    resumed = module()
+    restored_target: list[list[torch.Tensor]] = []
+    hook = resumed.loss.after_optimizer_step
+    resumed.loss.after_optimizer_step = lambda agent: (  # type: ignore[method-assign]
+        restored_target.append([t.detach().clone() for t in resumed.loss.target.parameters()]), hook(agent))[1]
+    _fit(resumed, batches, tmp_path / "b", max_steps=5, ckpt_path=str(path))
+    assert len(restored_target) == 2
+    for r, t in zip(restored_target[0], first.loss.target.parameters()):
+        assert torch.equal(r, t.detach())
+
+
+DDP_SCRIPT = r'''
+import copy, sys, torch
+import lightning.pytorch as pl
+from embodied_aux.data.batch import TrajectoryBatch
+from embodied_aux.pretrain import PretrainModule
+
+out = sys.argv[1]
+def batch(seed):
+    g = torch.Generator().manual_seed(seed)
+    lengths = torch.tensor([5, 3])
+    mask = torch.arange(5)[None, :] < lengths[:, None]
+    actions = torch.randint(0, 6, (2, 5), generator=g).masked_fill(~mask, -1)
+    feats = torch.rand(2, 5, 8, 7, 7, generator=g) * mask[:, :, None, None, None]
+    return TrajectoryBatch(actions=actions, lengths=lengths, mask=mask, features=feats)
+
+torch.manual_seed(0)
+module = PretrainModule(loss_name="pbl", loss_args={"horizon": 2, "ema_decay": 0.5}, backbone="precomputed",
+                        in_channels=8, hidden_size=16, lr=1e-2)
+# a different batch on each rank (Lightning's distributed sampler splits the list)
+loader = torch.utils.data.DataLoader([batch(i) for i in range(8)], batch_size=None, collate_fn=copy.copy)
+trainer = pl.Trainer(max_steps=3, accelerator="cpu", devices=2, strategy="ddp", logger=False, enable_progress_bar=False,
+                     enable_model_summary=False, enable_checkpointing=False, default_root_dir=out)
+trainer.fit(module, train_dataloaders=loader)
+torch.save({"target": [p.detach() for p in module.loss.target.parameters()],
+            "online": [p.detach() for p in module.agent.compressor.parameters()],
+            "step": trainer.global_step}, f"{out}/rank{trainer.global_rank}.pt")
+'''
+
+
+@pytest.mark.slow
+def test_pbl_ema_stays_identical_across_ddp_ranks(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Two CPU DDP ranks on different data: after the steps, both hold the same EMA target, which is
+    not the online compressor (each rank applied the same update after the same averaged step)."""
+    import os
+    import signal
+    import socket
+    import subprocess
+    import sys
+
+    script = tmp_path / "ddp_pbl.py"
+    script.write_text(DDP_SCRIPT)
+    with socket.socket() as sock:  # a free port for the rendezvous
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_addr=127.0.0.1",
+                             f"--master_port={port}", str(script), str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True, env={**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"})
+    try:
+        _, stderr = proc.communicate(timeout=240)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)  # the launcher and both ranks
+        _, stderr = proc.communicate()
+        pytest.fail(f"DDP run timed out: {stderr[-3000:]}")
+    assert proc.returncode == 0, stderr[-3000:]
+    r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in (0, 1))
+    assert r0["step"] == r1["step"] == 3
+    for a, b in zip(r0["online"], r1["online"]):
+        assert torch.equal(a, b)
+    for a, b in zip(r0["target"], r1["target"]):
+        assert torch.equal(a, b)
+    assert not all(torch.equal(t, o) for t, o in zip(r0["target"], r0["online"]))
