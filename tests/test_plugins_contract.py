@@ -18,12 +18,15 @@ BUILT_IN = {
     "cpca_softmax": "embodied-aux-cpca",
     "hindsight_obs": "embodied-aux-hindsight",
     "hindsight_traj": "embodied-aux-hindsight",
+    "gid": "embodied-aux-ye",
+    "adp": "embodied-aux-ye",
+    "pbl": "embodied-aux-ye",
 }
-ACTION_ACC = {"imitation", "inv_dyn", "simple_inv_dyn", "hindsight_obs", "hindsight_traj"}
+ACTION_ACC = {"imitation", "inv_dyn", "simple_inv_dyn", "hindsight_obs", "hindsight_traj", "gid"}
 LOADED, ERRORS = load_all()
 
 
-def test_all_eleven_built_in_objectives_are_installed_from_their_distributions() -> None:
+def test_all_fourteen_built_in_objectives_are_installed_from_their_distributions() -> None:
     entries = discover_losses()
     assert not ERRORS, ERRORS
     for name, dist in BUILT_IN.items():
@@ -37,7 +40,8 @@ def test_one_name_everywhere() -> None:
     expected = {"imitation": "ImitationLoss", "inv_dyn": "InvDynLoss", "simple_inv_dyn": "SimpleInvDynLoss",
                 "fwd_dyn": "FwdDynLoss", "simple_fwd_dyn": "SimpleFwdDynLoss", "temp_dist": "TempDistLoss",
                 "simple_temp_dist": "SimpleTempDistLoss", "cpca": "CPCALoss", "cpca_softmax": "CPCASoftmaxLoss",
-                "hindsight_obs": "HindsightObsLoss", "hindsight_traj": "HindsightTrajLoss"}
+                "hindsight_obs": "HindsightObsLoss", "hindsight_traj": "HindsightTrajLoss",
+                "gid": "GIDLoss", "adp": "ADPLoss", "pbl": "PBLLoss"}
     for name, cls_name in expected.items():
         assert LOADED[name].__name__ == cls_name
 

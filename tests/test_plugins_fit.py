@@ -1,4 +1,4 @@
-"""``embodied-aux fit --loss=NAME`` end to end for each of the eleven built-in objectives.
+"""``embodied-aux fit --loss=NAME`` end to end for each of the fourteen built-in objectives.
 
 Runs the real CLI in-process (``embodied_aux.cli.main``) for a few steps on CPU, on the simulator's
 ``tiny`` dataset when the simulator is installed, else on a small synthetic feature dataset in the
@@ -22,9 +22,10 @@ pytestmark = pytest.mark.filterwarnings("ignore:.*treespec, LeafSpec:FutureWarni
 
 FAST = {"imitation", "hindsight_traj"}  # one goal-free, one goal-supplying objective
 ALL = ["imitation", "inv_dyn", "simple_inv_dyn", "fwd_dyn", "simple_fwd_dyn", "temp_dist", "simple_temp_dist",
-       "cpca", "cpca_softmax", "hindsight_obs", "hindsight_traj"]
+       "cpca", "cpca_softmax", "hindsight_obs", "hindsight_traj", "gid", "adp", "pbl"]
 EXPECTED_METRICS = {"imitation": {"action_acc"}, "simple_inv_dyn": {"action_acc"}, "hindsight_obs": {"action_acc"},
-                    "hindsight_traj": {"action_acc", "window_acc"}, "cpca": {"acc_h1", "acc_h2"}, "cpca_softmax": {"acc_h1", "acc_h2"}}
+                    "hindsight_traj": {"action_acc", "window_acc"}, "cpca": {"acc_h1", "acc_h2"}, "cpca_softmax": {"acc_h1", "acc_h2"},
+                    "gid": {"action_acc", "window_acc"}, "adp": {"mode_acc"}, "pbl": {"cos_h1", "cos_h2", "reverse_loss"}}
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +52,7 @@ def test_fit_runs_for_each_objective(name: str, fit_data: tuple[Path, list[str]]
             *model_opts, "--model.hidden_size=16", "--trainer.max_steps=2", "--trainer.limit_val_batches=1",
             "--trainer.logger=false", "--trainer.enable_progress_bar=false", "--trainer.enable_model_summary=false",
             "--probe.enabled=false", f"--trainer.default_root_dir={run}"]
-    if name in {"cpca", "cpca_softmax"}:
+    if name in {"cpca", "cpca_softmax", "gid", "adp", "pbl"}:
         argv.append("--loss_args.horizon=2")
     try:
         cli_main(argv)

@@ -122,7 +122,7 @@ def test_misspelt_argument_names_the_objective() -> None:
     assert registry.create_loss("cpca", horizon=8).horizon == 8
 
 
-def test_cli_lists_all_eleven_with_distributions() -> None:
+def test_cli_lists_all_fourteen_with_distributions() -> None:
     exe = Path(sys.executable).with_name("embodied-aux")
     proc = subprocess.run([str(exe), "losses"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
@@ -135,4 +135,5 @@ BUILT_IN_DISTS = {
     "fwd_dyn": "embodied-aux-dynamics", "simple_fwd_dyn": "embodied-aux-dynamics", "temp_dist": "embodied-aux-tempdist",
     "simple_temp_dist": "embodied-aux-tempdist", "cpca": "embodied-aux-cpca", "cpca_softmax": "embodied-aux-cpca",
     "hindsight_obs": "embodied-aux-hindsight", "hindsight_traj": "embodied-aux-hindsight",
+    "gid": "embodied-aux-ye", "adp": "embodied-aux-ye", "pbl": "embodied-aux-ye",
 }

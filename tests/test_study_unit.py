@@ -27,8 +27,8 @@ from embodied_aux.study.runner import child_env, cpu_count
 
 REPO = Path(__file__).resolve().parents[1]
 FAKE = [sys.executable, "-m", "embodied_aux.study.testing"]
-ELEVEN = {"imitation", "inv_dyn", "simple_inv_dyn", "fwd_dyn", "simple_fwd_dyn", "temp_dist", "simple_temp_dist",
-          "cpca", "cpca_softmax", "hindsight_obs", "hindsight_traj"}
+OBJECTIVES = {"imitation", "inv_dyn", "simple_inv_dyn", "fwd_dyn", "simple_fwd_dyn", "temp_dist", "simple_temp_dist",
+              "cpca", "cpca_softmax", "hindsight_obs", "hindsight_traj", "gid", "adp", "pbl"}
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
@@ -59,11 +59,11 @@ def _fake_study(tmp_path: Path, **over: object) -> StudyConfig:
 @pytest.mark.parametrize("name", ["smoke", "small", "paper"])
 def test_shipped_configs_parse_and_validate(name: str) -> None:
     cfg, _ = parse_study_args(["--config", str(REPO / "configs" / "study" / f"{name}.yaml")])
-    validate_config(cfg, ELEVEN)
+    validate_config(cfg, OBJECTIVES)
     assert cfg.objectives and cfg.seeds
     if name in ("small", "paper"):
-        assert {o.loss for o in cfg.objectives} == ELEVEN
-        assert len([o for o in cfg.objectives if "random_walk" not in o.pretrain_tasks]) == 13
+        assert {o.loss for o in cfg.objectives} == OBJECTIVES
+        assert len([o for o in cfg.objectives if "random_walk" not in o.pretrain_tasks]) == 16
         assert any(o.pretrain_tasks == ["random_walk"] for o in cfg.objectives)
         assert set(cfg.baselines) == {"move_ahead", "modal|A", "modal|T", "end_to_end"}
     if name == "paper":
@@ -98,7 +98,7 @@ def test_config_errors_name_the_key(tmp_path: Path, text: str, needle: str) -> N
     path.write_text(text + "\n")
     with pytest.raises(UserError) as info:
         cfg, _ = parse_study_args(["--config", str(path)])
-        validate_config(cfg, ELEVEN)
+        validate_config(cfg, OBJECTIVES)
     msg = str(info.value)
     assert needle in msg and "\n" not in msg
 

@@ -4,7 +4,8 @@
 #   embodied-aux make-data --preset large --out data/large
 #   embodied-aux embed --backbone clip_rn50 --data.root data/large --out data/large-clip   # needs CLIP weights
 #   embodied-aux study --config configs/study/paper.yaml --data.root=data/large-clip
-# Cost: 17 rows x 3 seeds = 51 fit runs of 100M + 2 x 50M frames each, plus 3 end-to-end runs; see
+# Rows: the reference study's objectives, plus Ye et al. 2021's gid, adp and pbl at their paper's horizons.
+# Cost: 20 rows x 3 seeds = 60 fit runs of 100M + 2 x 50M frames each, plus 3 end-to-end runs; see
 # docs/reproduce.md. One GPU runs one job at a time (parallel: 1); several GPUs: one study per GPU
 # with disjoint --seeds and the same --out is NOT supported (one live study per folder), use one
 # --out per seed and merge the CSVs.
@@ -24,6 +25,9 @@ objectives:
   - {loss: cpca_softmax, loss_args: {horizon: 8}, pretrain_tasks: [objectnav]}
   - {loss: hindsight_obs}
   - {loss: hindsight_traj}
+  - {loss: gid, loss_args: {horizon: 4}}
+  - {loss: adp, loss_args: {horizon: 6}}
+  - {loss: pbl, loss_args: {horizon: 8}}
   - {loss: imitation, pretrain_tasks: [random_walk]}
 seeds: [0, 1, 2]
 tasks: [objectnav, leave_and_return]

@@ -1,9 +1,10 @@
 # Small study: every objective row of the reference study (eleven objectives; CPC|A and CPC|A-softmax
-# at horizons 4 and 8, pretrained on objectnav trajectories as in the reference study's Table 2), plus a
+# at horizons 4 and 8, pretrained on objectnav trajectories as in the reference study's Table 2), Ye et al.
+# 2021's gid, adp and pbl at their paper's horizons (4, 6, 8; not in the reference study), plus a
 # random_walk control (imitation on random trajectories, which the reference study leaves open), the
 # statistical baselines and the end-to-end upper bound, on the `small` embedded dataset.
-# Sized for 2 CPU cores: 26 min for one seed (measured, docs/reproduce.md has the
-# numbers; x3 for three seeds). One seed:
+# Sized for 2 CPU cores: 26 min for one seed (measured before gid/adp/pbl were added, which add three
+# runs to the fourteen; docs/reproduce.md has the numbers; x3 for three seeds). One seed:
 #   embodied-aux study --config configs/study/small.yaml --seeds=[0]
 # all three seeds (the reference study's best-of-3):
 #   embodied-aux study --config configs/study/small.yaml
@@ -23,6 +24,9 @@ objectives:
   - {loss: cpca_softmax, loss_args: {horizon: 8}, pretrain_tasks: [objectnav]}
   - {loss: hindsight_obs}
   - {loss: hindsight_traj}
+  - {loss: gid, loss_args: {horizon: 4}}
+  - {loss: adp, loss_args: {horizon: 6}}
+  - {loss: pbl, loss_args: {horizon: 8}}
   - {loss: imitation, pretrain_tasks: [random_walk]}
 seeds: [0, 1, 2]
 tasks: [objectnav, leave_and_return]
