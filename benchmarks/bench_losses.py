@@ -64,6 +64,7 @@ def time_loss(cls: type, kwargs: dict, batch: TrajectoryBatch, channels: int, hi
         out = agent(batch.features, batch.lengths, batch.mask, goal_fn, actions=batch.actions)
         result = loss(out, batch, generator)
         result["loss"].backward()
+        loss.after_optimizer_step(agent)  # part of a training step (pbl's EMA update; a no-op for most)
         sync(device)
         if i:
             times.append(time.perf_counter() - start)
