@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -143,19 +144,99 @@ def test_resolve_backbone_for_datasets() -> None:
         resolve_backbone(FEATURES, "precomputed", {"channels": 16})
 
 
-def test_clip_missing_is_a_user_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(sys.modules, "open_clip", None)  # import fails as if not installed
-    with pytest.raises(UserError, match=r"pip install 'embodied-aux\[clip\]'"):
-        build_backbone("clip_rn50", weights=None)
+def _clip_weights(seed: int = 1) -> dict[str, torch.Tensor]:
+    """A full CLIP-style state dict (visual trunk with non-trivial batch-norm statistics, an attention
+    pool and a text tower key), as OpenAI's and open_clip's RN50 files lay it out."""
+    from embodied_aux.backbones.clip_rn50 import ModifiedResNetTrunk
+
+    torch.manual_seed(seed)
+    trunk = ModifiedResNetTrunk()
+    with torch.no_grad():
+        for m in trunk.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.1, 0.1)
+                m.running_var.uniform_(0.5, 1.5)
+                m.bias.uniform_(-0.1, 0.1)
+    state = {f"visual.{k}": v for k, v in trunk.state_dict().items()}
+    state["visual.attnpool.c_proj.weight"] = torch.zeros(1024, 2048)
+    state["token_embedding.weight"] = torch.zeros(4, 8)
+    return state
 
 
-def test_clip_rn50_random_init() -> None:
-    pytest.importorskip("open_clip")
-    bb = build_backbone("clip_rn50", weights=None)  # never downloads in tests
+def test_clip_rn50_random_init_maps_224_frames_to_layer4() -> None:
+    bb = build_backbone("clip_rn50", weights=None)  # random weights, nothing read or downloaded
     assert bb.out_channels == 2048 and not bb.training
-    assert bb.visual.attnpool is None
-    out = bb(frames(2, 64))
-    assert out.shape == (2, 2048, 7, 7)
+    assert not hasattr(bb.visual, "attnpool")
+    out = bb(frames(1, 224))
+    assert out.shape == (1, 2048, 7, 7) and out.dtype == torch.float32 and torch.isfinite(out).all()
+    assert bb(frames(1, 64)).shape == (1, 2048, 7, 7)  # other sizes are resized to 224 first
     assert not any(p.requires_grad for p in bb.parameters())
+    assert bb.state_dict() == {}  # rebuilt from (name, args), never checkpointed
+
+
+def test_clip_rn50_loads_a_weights_file(tmp_path: Path) -> None:
+    """open_clip's layout (a torch state dict of the whole CLIP model), stored in half precision."""
+    state = _clip_weights()
+    path = tmp_path / "open_clip_pytorch_model.bin"
+    torch.save({k: v.half() if v.is_floating_point() else v for k, v in state.items()}, path)
+    bb = build_backbone("clip_rn50", weights=str(path))
+    for name, value in bb.visual.state_dict().items():
+        assert value.dtype == state[f"visual.{name}"].dtype
+        torch.testing.assert_close(value, state[f"visual.{name}"].half().to(value.dtype))
+    assert bb.args == {"weights": str(path)}  # what a checkpoint or dataset.json records
+
+
+def test_clip_rn50_loads_a_torchscript_archive(tmp_path: Path) -> None:
+    """OpenAI's RN50.pt is a TorchScript archive of the whole model (its weights under ``visual.``)."""
+    from embodied_aux.backbones.clip_rn50 import ModifiedResNetTrunk
+
+    class Clip(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.visual = ModifiedResNetTrunk()
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return self.visual(x)
+
+    model = Clip()
+    model.visual.load_state_dict({k[len("visual."):]: v for k, v in _clip_weights(2).items() if k.startswith("visual.") and "attnpool" not in k})
+    path = tmp_path / "RN50.pt"
+    torch.jit.script(model.eval()).save(str(path))
+    bb = build_backbone("clip_rn50", weights=str(path))
+    x = torch.rand(1, 3, 64, 64)
+    with torch.no_grad():
+        torch.testing.assert_close(bb.visual(x), model.visual(x))
+
+
+def test_clip_rn50_openai_tag_reads_the_documented_place(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from embodied_aux.backbones.clip_rn50 import WEIGHTS_ENV
+
+    monkeypatch.setenv(WEIGHTS_ENV, str(tmp_path / "absent.pt"))
+    with pytest.raises(UserError, match=rf"no CLIP RN50 weights at .*absent.pt; put OpenAI's RN50.pt there, set {WEIGHTS_ENV}"):
+        build_backbone("clip_rn50")  # weights="openai" is the default
+    path = tmp_path / "RN50.bin"
+    torch.save(_clip_weights(), path)
+    monkeypatch.setenv(WEIGHTS_ENV, str(path))
+    assert build_backbone("clip_rn50").args == {"weights": "openai"}
+
+
+def test_clip_rn50_bad_weights_are_user_errors(tmp_path: Path) -> None:
     with pytest.raises(UserError, match="not found"):
         build_backbone("clip_rn50", weights="/nonexistent/RN50.pt")
+    other = tmp_path / "resnet18.pt"
+    torch.save({"conv1.weight": torch.zeros(64, 3, 7, 7), "fc.weight": torch.zeros(10, 512)}, other)
+    with pytest.raises(UserError, match=r"resnet18.pt is not a CLIP RN50 checkpoint \(missing"):
+        build_backbone("clip_rn50", weights=str(other))
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(UserError, match="could not read weights"):
+        build_backbone("clip_rn50", weights=str(junk))
+
+
+def test_clip_rn50_safetensors(tmp_path: Path) -> None:
+    """open_clip's ``open_clip_model.safetensors`` needs the [clip] extra (safetensors)."""
+    safetensors = pytest.importorskip("safetensors.torch")
+    path = tmp_path / "open_clip_model.safetensors"
+    safetensors.save_file(_clip_weights(), str(path))
+    bb = build_backbone("clip_rn50", weights=str(path))
+    torch.testing.assert_close(bb.visual.conv1.weight, _clip_weights()["visual.conv1.weight"])

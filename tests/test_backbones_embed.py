@@ -107,3 +107,30 @@ def test_cli_reports_errors_in_one_line(tmp_path: Path, capsys: pytest.CaptureFi
     assert exit_.value.code == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "no such dataset folder" in err
+
+
+@pytest.mark.slow
+def test_embed_with_clip_rn50_end_to_end(tmp_path: Path) -> None:
+    """224x224 frames through CLIP RN50 (weights from a file the test writes) into a feature dataset
+    that the datamodule reads back as [B, T, 2048, 7, 7]."""
+    from embodied_aux.backbones.clip_rn50 import ModifiedResNetTrunk
+
+    src = write_dataset(tmp_path / "frames", shards={"train": 1, "val": 1}, episodes_per_shard=1, lengths=(2, 3),
+                         frame_shape=(224, 224, 3))
+    torch.manual_seed(3)
+    weights = tmp_path / "RN50.bin"
+    torch.save({f"visual.{k}": v for k, v in ModifiedResNetTrunk().state_dict().items()}, weights)
+    out = tmp_path / "clip"
+    assert main([str(src), "--backbone", "clip_rn50", "--out", str(out), f"--backbone_args.weights={weights}",
+                 "--batch-size", "4", "--device", "cpu", "--no-progress"]) == 0
+    info = read_dataset_info(out)
+    assert info["feature_shape"] == [2048, 7, 7] and info["backbone"] == {"name": "clip_rn50", "args": {"weights": str(weights)}}
+    bb = build_backbone("clip_rn50", weights=str(weights))
+    for a, b in zip(episodes(src, "train"), episodes(out, "train")):
+        assert b["features"].shape == (len(a["actions"]), 2048, 7, 7)
+        np.testing.assert_allclose(b["features"].astype(np.float32), bb(torch.from_numpy(a["frames"])).numpy(), atol=2e-2, rtol=2e-2)
+    dm = TrajectoryDataModule(str(out), num_workers=0, batches_per_epoch=1)
+    dm.setup("fit")
+    assert dm.in_channels == 2048
+    batch = next(iter(dm.train_dataloader()))
+    assert batch.features is not None and batch.features.shape[2:] == (2048, 7, 7)

@@ -2,7 +2,7 @@
 
 ========================  =====================================================================
 ``random_conv``           seeded frozen random CNN (``channels=128``, ``seed=0``); default for frames
-``clip_rn50``             CLIP ResNet-50 layer4 via open_clip (``weights``: file, cached tag or None)
+``clip_rn50``             CLIP ResNet-50 layer4 (``weights``: a local file, ``openai`` or None)
 ``precomputed``           identity for feature datasets (``channels`` from ``feature_shape``)
 ========================  =====================================================================
 
@@ -60,7 +60,7 @@ def _precomputed(**kw: Any) -> FrozenBackbone:
     return PrecomputedFeatures(**kw)
 
 
-#: name -> factory (imports lazily: clip_rn50's module imports open_clip only when built)
+#: name -> factory (imports lazily: a backbone's module is imported only when it is built)
 BACKBONES: dict[str, Callable[..., FrozenBackbone]] = {
     "random_conv": _random_conv,
     "clip_rn50": _clip_rn50,
