@@ -11,7 +11,7 @@ import importlib
 import sys
 from typing import Sequence
 
-from embodied_aux.errors import UserError
+from embodied_aux.errors import UserError, one_line
 
 #: name -> (module, function, one-line help)
 EXTRA_COMMANDS: dict[str, tuple[str, str, str]] = {
@@ -58,8 +58,8 @@ def main(args: Sequence[str] | None = None) -> None:
 
             run_lightning_cli(argv)
             return
-    except UserError as exc:
-        print(f"embodied-aux {command}: error: {exc}", file=sys.stderr)
+    except UserError as exc:  # the one place a user error becomes one line (loader workers' included)
+        print(f"embodied-aux {command}: error: {one_line(exc)}", file=sys.stderr)
         raise SystemExit(2) from None
     except KeyboardInterrupt:
         print(f"embodied-aux {command}: interrupted", file=sys.stderr)

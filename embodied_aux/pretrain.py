@@ -49,8 +49,10 @@ def build_loss(loss_name: str, loss_args: dict[str, Any] | None) -> AuxLoss:
     try:
         cfg = parser.parse_object({"args": dict(loss_args or {})})
     except Exception as exc:  # jsonargparse raises ArgumentError with a readable message
-        msg = str(exc).replace("args.", "").strip().splitlines()[0]
-        raise UserError(f"loss {loss_name!r} ({entry.distribution}): bad loss_args: {msg}") from None
+        from embodied_aux.errors import option_error_line
+
+        msg = option_error_line(str(exc).replace('"args.', '"loss_args.').replace("'args'", "--loss_args"), "embodied-aux fit")
+        raise UserError(f"loss {loss_name!r} ({entry.distribution}): {msg}") from None
     args = cfg.get("args")  # absent when the objective takes no arguments
     try:
         return cls(**(args.as_dict() if args is not None else {}))

@@ -22,7 +22,7 @@ from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 from embodied_aux.callbacks import FrameBudget
 from embodied_aux.data.datamodule import TrajectoryDataModule
-from embodied_aux.errors import UserError
+from embodied_aux.errors import OneLineOptionErrors, OptionError, UserError
 from embodied_aux.pretrain import PretrainModule
 
 WANDB_LOGGER = "lightning.pytorch.loggers.WandbLogger"
@@ -47,8 +47,33 @@ def wandb_account_configured() -> bool:
         return False
 
 
+class CLIParser(OneLineOptionErrors, LightningArgumentParser):
+    """LightningCLI's parser with one-line option errors (option, value, what it accepts)."""
+
+
+#: ``--ckpt_path`` values Lightning resolves itself (not file names).
+SPECIAL_CKPT_PATHS = ("last", "best", "hpc", "registry")
+
+
 class EmbodiedAuxCLI(LightningCLI):
-    """LightningCLI with ``--loss``/``--loss_args``, frame budget, checkpointing and probe options."""
+    """LightningCLI with ``--loss``/``--loss_args``, frame budget, checkpointing and probe options.
+
+    Every option is checked before anything is written or trained: the dataset
+    (`embodied_aux.data.validate`), trainer limits that would train nothing, ``--ckpt_path``, and
+    the classes the options build (a ``ValueError`` from a constructor or Lightning's
+    ``MisconfigurationException`` becomes an `OptionError`). A command that fails with a user
+    error removes what it wrote under ``--trainer.default_root_dir`` (checkpoints excepted), so
+    the corrected rerun starts clean.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self._run_root: Path | None = None
+        self._files_before: set[Path] = set()
+        try:
+            super().__init__(*args, **kwargs)
+        except UserError:
+            self._discard_partial_run()
+            raise
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         parser.add_argument("--loss", type=_loss_name_type(), default="imitation",
@@ -79,9 +104,23 @@ class EmbodiedAuxCLI(LightningCLI):
             "trainer.log_every_n_steps": 10,
         })
 
+    def parse_arguments(self, parser: LightningArgumentParser, args: Any) -> None:
+        """Parse, then check the dataset and the options before Lightning prints or builds anything."""
+        super().parse_arguments(parser, args)
+        subcommand = self.config.get("subcommand")
+        config = self.config[subcommand] if subcommand else self.config
+        info = self._resolve_backbone(config)
+        check_tasks(config, info, fit=subcommand == "fit")
+        if subcommand == "fit":
+            check_trainer_limits(config["trainer"])
+        # before LightningCLI reads hyperparameters from it (a raw torch.load traceback otherwise)
+        check_ckpt_path(config.get("ckpt_path"), resume=subcommand == "fit")
+        root = Path(config["trainer"].get("default_root_dir") or os.getcwd())
+        self._run_root = root
+        self._files_before = set(root.rglob("*")) if root.exists() else set()
+
     def before_instantiate_classes(self) -> None:
         config = self.config[self.subcommand] if self.subcommand else self.config
-        self._resolve_backbone(config)
         trainer = config["trainer"]
         root = Path(trainer.get("default_root_dir") or os.getcwd())
         if config["checkpoint"].get("dirpath") is None:
@@ -102,25 +141,115 @@ class EmbodiedAuxCLI(LightningCLI):
                           f"upload later with 'wandb sync {init['save_dir']}/wandb/offline-run-*'", file=sys.stderr)
         self._started = time.time()
 
+    def instantiate_classes(self) -> None:
+        try:
+            super().instantiate_classes()
+        except UserError:
+            raise
+        except ValueError as exc:  # a constructor's check of an option value (STYLE.md 1)
+            raise OptionError(f"bad option value: {exc}") from None
+
+    def instantiate_trainer(self, **kwargs: Any) -> Any:
+        from lightning.fabric.utilities.exceptions import MisconfigurationException
+
+        try:
+            return super().instantiate_trainer(**kwargs)
+        except (MisconfigurationException, ValueError, ImportError) as exc:  # e.g. an accelerator not installed
+            raise OptionError(f"--trainer: {' '.join(str(exc).split())}") from None
+
+    def _discard_partial_run(self) -> None:
+        """Remove the files this command created under the run folder (never a checkpoint)."""
+        import shutil
+
+        root = self._run_root
+        if root is None or not root.exists():
+            return
+        new = sorted((p for p in root.rglob("*") if p not in self._files_before), key=lambda p: len(p.parts), reverse=True)
+        if any(p.suffix == ".ckpt" for p in new):
+            return  # training got far enough to save: keep the run (it can be resumed)
+        for p in new:
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+        if not self._files_before and root.is_dir() and not any(root.iterdir()):
+            root.rmdir()
+
     @staticmethod
-    def _resolve_backbone(config: Any) -> None:
+    def _resolve_backbone(config: Any) -> dict[str, Any]:
         """Pick/check the backbone against the dataset: features datasets get ``precomputed`` and
         their channels; a backbone that does not fit the data is a one-line error naming the option."""
         from embodied_aux.backbones import resolve_backbone
-        from embodied_aux.data.shards import read_dataset_info
+        from embodied_aux.data.validate import validate_dataset
 
         root = config["data"].get("root")
         if not root:
             raise UserError("--data.root is required: a dataset folder made by 'embodied-aux make-data' or 'embed'")
         model = config["model"]
-        spec = resolve_backbone(read_dataset_info(root), model.get("backbone"), model.get("backbone_args"))
+        info = validate_dataset(root)
+        spec = resolve_backbone(info, model.get("backbone"), model.get("backbone_args"))
         model["backbone"], model["backbone_args"] = spec.name, spec.args
         if model.get("in_channels") is None and spec.out_channels is not None:
             model["in_channels"] = spec.out_channels
+        return info
 
     def after_fit(self) -> None:
         write_run_summary(self, time.time() - getattr(self, "_started", time.time()))
         finish_wandb()
+
+
+def check_tasks(config: Any, info: dict[str, Any], fit: bool) -> None:
+    """``--data.tasks``, ``--loss``/``--loss_args`` and (for ``fit``) ``--probe.tasks`` against the
+    dataset, before the trainer starts (the same checks run again where the parts are used)."""
+    from embodied_aux.data.datamodule import _as_tasks
+    from embodied_aux.pretrain import build_loss
+
+    available = list(info.get("tasks", []))
+    unknown = [t for t in _as_tasks(config["data"].get("tasks") or []) if t not in available]
+    if unknown:
+        raise OptionError(f"--data.tasks: {', '.join(unknown)} not in dataset {config['data']['root']} "
+                          f"(available: {', '.join(available) or 'none'})")
+    if "loss" in config:
+        build_loss(config["loss"], config.get("loss_args"))
+    probe = config.get("probe")
+    if fit and probe is not None and probe.get("enabled"):
+        from embodied_aux.probe.callback import FreezeAndProbe
+
+        FreezeAndProbe.check_data(probe.get("data_root") or config["data"]["root"], list(probe.get("tasks") or []))
+
+
+def check_trainer_limits(trainer: Any) -> None:
+    """Limits that would make ``fit`` train nothing (and report "finished") or that Lightning
+    rejects only after the run has started."""
+    for key in ("max_steps", "max_epochs"):
+        value = trainer.get(key)
+        if value is None:
+            continue
+        if value == 0:
+            raise OptionError(f"--trainer.{key}=0: nothing would be trained (expected a positive number, or -1 for no limit)")
+        if value < -1:
+            raise OptionError(f"--trainer.{key}={value}: expected a positive number, or -1 for no limit")
+
+
+def check_ckpt_path(ckpt_path: str | None, resume: bool) -> None:
+    """``--ckpt_path`` must be an embodied-aux checkpoint that loads without unpickling code."""
+    if ckpt_path is None or str(ckpt_path) in SPECIAL_CKPT_PATHS:
+        return
+    import torch
+
+    path = Path(ckpt_path)
+    if not path.is_file():
+        raise OptionError(f"--ckpt_path={ckpt_path}: no such file")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        first = " ".join(str(exc).split())[:160]
+        raise OptionError(f"--ckpt_path={ckpt_path}: not a loadable checkpoint ({type(exc).__name__}: {first})") from None
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "loss_name" not in dict(ckpt.get("hyper_parameters") or {}):
+        raise OptionError(f"--ckpt_path={ckpt_path}: not an embodied-aux pretraining checkpoint (no state_dict/loss_name)")
+    if resume and not {"optimizer_states", "loops"} <= set(ckpt):
+        raise OptionError(f"--ckpt_path={ckpt_path}: holds weights only, not a training state to resume "
+                          "(use a checkpoint from the run's checkpoints/ folder)")
 
 
 def finish_wandb() -> None:
@@ -170,8 +299,11 @@ def run_lightning_cli(argv: Sequence[str]) -> EmbodiedAuxCLI:
     return EmbodiedAuxCLI(
         PretrainModule,
         TrajectoryDataModule,
+        parser_class=CLIParser,
         seed_everything_default=0,
         auto_configure_optimizers=False,
         save_config_kwargs={"overwrite": True},
-        args=list(argv),
+        # from the console script argv is sys.argv[1:]: let LightningCLI read it there (passing both
+        # prints a warning meant for notebooks)
+        args=None if list(argv) == sys.argv[1:] else list(argv),
     )

@@ -23,7 +23,8 @@ import torch
 from embodied_aux.backbones import FrozenBackbone, resolve_backbone
 from embodied_aux.data import schema
 from embodied_aux.data.index import read_raw_samples
-from embodied_aux.data.shards import decode_sample, encode_episode, is_complete_shard, list_shards, read_dataset_info, write_shard
+from embodied_aux.data.shards import decode_sample, encode_episode, is_complete_shard, list_shards, write_shard
+from embodied_aux.data.validate import validate_dataset
 from embodied_aux.errors import DataError, UserError
 
 STATE_FILE = ".embed-state.json"
@@ -110,7 +111,7 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
     src, dst = Path(dataset), Path(out)
     if not src.is_dir():
         raise UserError(f"{src}: no such dataset folder")
-    info = read_dataset_info(src)
+    info = validate_dataset(src)
     if info.get("storage", "frames") != "frames":
         raise UserError(f"{src}: already a feature dataset (storage={info.get('storage')!r}); embed needs frames")
     spec = resolve_backbone(info, backbone, backbone_args, option="--backbone")
@@ -134,8 +135,21 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
         if previous != wanted:
             raise UserError(f"--out={dst}: holds features of {previous.get('name')} {previous.get('args')} from "
                             f"{previous.get('source')}; choose another folder to embed with {spec.name} {model.args}")
+    created = not dst.exists()
     dst.mkdir(parents=True, exist_ok=True)
     _write_json(dst / STATE_FILE, wanted)
+    try:
+        return _embed_shards(src, dst, info, spec, model, dev, batch_size, splits, progress)
+    except BaseException:
+        if created and not any(dst.glob("*.tar")):  # nothing to resume: leave no folder behind
+            import shutil
+
+            shutil.rmtree(dst, ignore_errors=True)
+        raise
+
+
+def _embed_shards(src: Path, dst: Path, info: dict[str, Any], spec: Any, model: Any, dev: torch.device, batch_size: int,
+                  splits: Sequence[str] | None, progress: bool) -> dict[str, Any]:
 
     model = model.to(dev)
     all_splits = [s for s in schema.SPLITS if list_shards(src, s)] if splits is None else list(splits)

@@ -38,7 +38,7 @@ from webdataset.tariterators import group_by_keys, tar_file_expander
 from embodied_aux.data import schema
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.index import EpisodeRef, distribute, index_shards, pack, plan_batches, read_raw_samples, shards_with
-from embodied_aux.data.shards import decode_sample, list_shards, read_dataset_info
+from embodied_aux.data.shards import decode_sample, list_shards
 from embodied_aux.errors import DataError, UserError
 
 log = logging.getLogger(__name__)
@@ -310,7 +310,9 @@ class TrajectoryDataModule(pl.LightningDataModule):
         if self._info is None:
             if not Path(self.root).is_dir():
                 raise UserError(f"--data.root={self.root}: no such directory")
-            self._info = read_dataset_info(self.root)
+            from embodied_aux.data.validate import validate_dataset
+
+            self._info = validate_dataset(self.root)  # dataset.json against the shards, once per process
         return self._info
 
     @property

@@ -55,10 +55,12 @@ def write_shard(path: str | os.PathLike[str], samples: Iterable[dict[str, Any]])
     try:
         with open(tmp, "wb") as stream:
             writer = wds.TarWriter(stream, encoder=False, mtime=0.0, user="", group="", mode=0o444)
-            for sample in samples:
-                writer.write(sample)
-                count += 1
-            writer.close()
+            try:
+                for sample in samples:
+                    writer.write(sample)
+                    count += 1
+            finally:  # also when a sample fails: closed before its file, not by the garbage collector
+                writer.close()
         os.replace(tmp, path)
     finally:
         if tmp.exists():

@@ -143,8 +143,10 @@ def compute_baselines(data_root: str | os.PathLike[str], tasks: Sequence[str] = 
         ``{"k", "split", "counted_on": {...}, "results": {task: {baseline: {"acc3", "acc1", "steps",
         "episodes"}}}}``.
     """
+    from embodied_aux.data.validate import validate_dataset
     from embodied_aux.probe.episodes import iter_episode_actions
 
+    validate_dataset(data_root)
     count_eps = [e.actions for e in iter_episode_actions(data_root, count_split, [count_task])]
     if not count_eps:
         raise UserError(f"{data_root}: no {count_task!r} episodes in split {count_split!r} to count the baselines on")

@@ -123,12 +123,19 @@ class FreezeAndProbe(pl.Callback):
         """Check the probe tasks exist in the data before pretraining, not after hours of it."""
         if not self.enabled:
             return
+        self.check_data(self._data_root(trainer), self.tasks)
+
+    @staticmethod
+    def check_data(root: str, tasks: list[str]) -> None:
+        """The probe tasks must have train episodes in ``root`` (also checked by ``fit`` at parse time)."""
         from embodied_aux.data.shards import read_dataset_info
 
-        root = self._data_root(trainer)
+        bad = [t for t in tasks if t not in PROBE_TASKS]
+        if bad:
+            raise OptionError(f"--probe.tasks: unknown task(s) {bad} (expected some of {list(PROBE_TASKS)})")
         info = read_dataset_info(root)
         available = [t for t, n in info.get("counts", {}).get("train", {}).items() if t != "frames" and n]
-        missing = [t for t in self.tasks if t not in available]
+        missing = [t for t in tasks if t not in available]
         if missing:
             raise UserError(f"--probe.tasks: {', '.join(missing)} not in {root} (its train split has: "
                             f"{', '.join(available) or 'nothing'}); choose others or set --probe.enabled=false")
@@ -180,7 +187,8 @@ class FreezeAndProbe(pl.Callback):
                     log.info("probe: %s seed %d on %s", task, seed, ckpt)
                     res = run_probe(ckpt, data_root, task, seed, self.max_frames, self.lr, max_frames_per_batch=self.max_frames_per_batch,
                                     eval_split=self.eval_split, k=self.k, num_workers=self.num_workers,
-                                    accelerator=accelerator, devices=devices, out_dir=ckpt.parent / "probe" / f"{task}-seed{seed}")
+                                    accelerator=accelerator, devices=devices, out_dir=ckpt.parent / "probe" / f"{task}-seed{seed}",
+                                    progress_bar=trainer.progress_bar_callback is not None)
                     prev = {**res, "source": str(ckpt)}
                     self.results[key] = prev
                 per_seed[seed] = prev

@@ -8,23 +8,22 @@ from typing import Any, Literal, Sequence
 
 from jsonargparse import ArgumentParser
 
-from embodied_aux.errors import UserError
+from embodied_aux.errors import OneLineOptionErrors
 from embodied_aux.probe.run import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
 
 __all__ = ["baselines_main", "probe_main"]
 
 
+class OptionParser(OneLineOptionErrors, ArgumentParser):
+    """A bad option is one `OptionError` line naming it, its value and what it accepts."""
+
+
 def _parse(parser: ArgumentParser, argv: Sequence[str]) -> Any:
-    try:
-        return parser.parse_args(list(argv))
-    except SystemExit as exc:  # --help exits 0; a bad option is a user error
-        if exc.code in (0, None):
-            raise
-        raise UserError("bad arguments (see --help)") from None
+    return parser.parse_args(list(argv))
 
 
 def probe_parser() -> ArgumentParser:
-    p = ArgumentParser(prog="embodied-aux probe", description="Freeze a pretraining checkpoint and train the k-step "
+    p = OptionParser(prog="embodied-aux probe", description="Freeze a pretraining checkpoint and train the k-step "
                        "action probe on one downstream task; prints and writes result.json.")
     p.add_argument("--ckpt_path", type=str | None, default=None, help="pretraining checkpoint (frozen compressor + GRU)")
     p.add_argument("--data.root", type=str, required=True, help="dataset folder (dataset.json + shards)")
@@ -62,7 +61,7 @@ def probe_main(argv: Sequence[str]) -> int:
 
 
 def baselines_parser() -> ArgumentParser:
-    p = ArgumentParser(prog="embodied-aux baselines", description="Statistical baselines of the k-step probe: move_ahead, "
+    p = OptionParser(prog="embodied-aux baselines", description="Statistical baselines of the k-step probe: move_ahead, "
                        "modal|A, modal|T, counted on the exploration trajectories, scored on the evaluation split.")
     p.add_argument("--data.root", type=str, required=True)
     p.add_argument("--tasks", type=list[str], default=["objectnav", "leave_and_return"])

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -26,7 +27,7 @@ import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
 from embodied_aux.callbacks import FrameBudget
-from embodied_aux.data.shards import read_dataset_info
+from embodied_aux.data.validate import validate_dataset
 from embodied_aux.errors import UserError
 from embodied_aux.probe.module import FreezePretrained, ProbeModule
 
@@ -82,6 +83,7 @@ def run_probe(
     resume: bool = True,
     callbacks: Sequence[Callback] = (),
     logger: Any = False,
+    progress_bar: bool = True,
 ) -> dict[str, Any]:
     """Train the k-step probe on ``task`` and evaluate it on held-out houses.
 
@@ -105,6 +107,7 @@ def run_probe(
         resume: continue from ``out_dir/checkpoints/last.ckpt`` / return a finished ``result.json``.
         callbacks: extra callbacks for the probe Trainer (tests use one to interrupt it).
         logger: a Lightning logger for the probe Trainer, or False.
+        progress_bar: show Lightning's progress bar (a line per probe says task, seed and budget).
 
     Returns:
         ``{"task", "seed", "acc3", "acc1", "loss", "metrics": {split: {...}}, "frames", "steps",
@@ -117,7 +120,7 @@ def run_probe(
     if ckpt_path is None and not end_to_end:
         raise UserError("a frozen probe needs --ckpt_path (or --end_to_end)")
     ckpt = None if ckpt_path is None else str(ckpt_path)
-    info = read_dataset_info(data_root)
+    info = validate_dataset(data_root)
     n_types = max(1, len(info.get("object_types", [])))
     if end_to_end and ckpt is None and backbone is None:
         from embodied_aux.backbones import resolve_backbone
@@ -133,7 +136,6 @@ def run_probe(
     }
     if prev_action_embed is not None:  # only when set, so probe folders from before the option still resume
         config["prev_action_embed"] = prev_action_embed
-    out.mkdir(parents=True, exist_ok=True)
     config_path, result_path, last = out / "probe-config.json", out / "result.json", out / "checkpoints" / "last.ckpt"
     if config_path.is_file() and resume:
         previous = json.loads(config_path.read_text())
@@ -144,48 +146,74 @@ def run_probe(
             return json.loads(result_path.read_text())
     elif not resume and (result_path.exists() or last.exists()):
         raise UserError(f"{out}: holds a previous probe run; choose another --out or resume")
-    config_path.write_text(json.dumps(config, indent=1, sort_keys=True))
 
     start = time.perf_counter()
+    # built before anything is written: a bad checkpoint or option leaves no probe folder behind
     module = ProbeModule(task=task, ckpt_path=ckpt, end_to_end=end_to_end, num_object_types=n_types, k=k, lr=lr,
                          weight_decay=weight_decay, backbone=backbone, backbone_args=backbone_args, hidden_size=hidden_size,
                          prev_action_embed=prev_action_embed, seed=seed)
-    frozen_before = module.frozen_state()
-    budget = FrameBudget(max_frames)
-    checkpoint = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
-                                 every_n_train_steps=save_every_n_steps, auto_insert_metric_name=False)
-    trainer = pl.Trainer(
-        accelerator=accelerator, devices=devices, max_epochs=-1, max_steps=-1, logger=logger,
-        callbacks=[budget, FreezePretrained(), checkpoint, *callbacks], default_root_dir=str(out),
-        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0,
-        log_every_n_steps=10,
-    )
-    train_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
-                                    max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
-    resume_from = str(last) if resume and last.is_file() else None
-    trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
-    fit_steps = int(trainer.global_step)
+    existed = {p for p in out.rglob("*")} if out.exists() else None
+    out.mkdir(parents=True, exist_ok=True)
+    config_path.write_text(json.dumps(config, indent=1, sort_keys=True))
+    what = "end-to-end" if end_to_end else f"frozen {ckpt}"
+    print(f"probe: task {task}, seed {seed}, budget {max_frames:,} frames, {what} -> {out}", file=sys.stderr, flush=True)
+    try:
+        frozen_before = module.frozen_state()
+        budget = FrameBudget(max_frames)
+        checkpoint = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
+                                     every_n_train_steps=save_every_n_steps, auto_insert_metric_name=False)
+        trainer = pl.Trainer(
+            accelerator=accelerator, devices=devices, max_epochs=-1, max_steps=-1, logger=logger,
+            callbacks=[budget, FreezePretrained(), checkpoint, *callbacks], default_root_dir=str(out),
+            enable_progress_bar=progress_bar, enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0,
+            log_every_n_steps=10,
+        )
+        train_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
+                                        max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
+        resume_from = str(last) if resume and last.is_file() else None
+        trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
+        fit_steps = int(trainer.global_step)
 
-    metrics: dict[str, dict[str, float]] = {}
-    if val_split is not None:
-        val_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=val_split, test_split=eval_split,
-                                      max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
-        trainer.limit_val_batches = 1.0  # training ran with validation off; evaluate the whole split now
-        metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
-    test_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
-                                   max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
-    metrics[eval_split] = _metrics(trainer.test(module, datamodule=test_dm, verbose=False), "test", task)
+        metrics: dict[str, dict[str, float]] = {}
+        if val_split is not None:
+            val_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=val_split, test_split=eval_split,
+                                          max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
+            trainer.limit_val_batches = 1.0  # training ran with validation off; evaluate the whole split now
+            metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
+        test_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
+                                       max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
+        metrics[eval_split] = _metrics(trainer.test(module, datamodule=test_dm, verbose=False), "test", task)
 
-    frozen_after = module.frozen_state()
-    unchanged = all(torch.equal(frozen_before[key], frozen_after[key].cpu()) for key in frozen_before)
-    if not end_to_end and not unchanged:
-        raise RuntimeError("probe changed the frozen pretrained weights (bug): compressor/GRU differ after probing")
-    result: dict[str, Any] = {
-        "task": task, "seed": seed, "k": k, "end_to_end": end_to_end, "ckpt_path": config["ckpt_path"],
-        "eval_split": eval_split, **metrics[eval_split], "metrics": metrics,
-        "frames": int(budget.frames_seen), "steps": fit_steps, "resumed_from": resume_from,
-        "wall_time_s": round(time.perf_counter() - start, 3), "frozen_unchanged": bool(unchanged) if not end_to_end else None,
-        "lr": lr, "max_frames": max_frames, "max_frames_per_batch": max_frames_per_batch, "out_dir": str(out),
-    }
-    result_path.write_text(json.dumps(result, indent=1, sort_keys=True))
-    return result
+        frozen_after = module.frozen_state()
+        unchanged = all(torch.equal(frozen_before[key], frozen_after[key].cpu()) for key in frozen_before)
+        if not end_to_end and not unchanged:
+            raise RuntimeError("probe changed the frozen pretrained weights (bug): compressor/GRU differ after probing")
+        result: dict[str, Any] = {
+            "task": task, "seed": seed, "k": k, "end_to_end": end_to_end, "ckpt_path": config["ckpt_path"],
+            "eval_split": eval_split, **metrics[eval_split], "metrics": metrics,
+            "frames": int(budget.frames_seen), "steps": fit_steps, "resumed_from": resume_from,
+            "wall_time_s": round(time.perf_counter() - start, 3), "frozen_unchanged": bool(unchanged) if not end_to_end else None,
+            "lr": lr, "max_frames": max_frames, "max_frames_per_batch": max_frames_per_batch, "out_dir": str(out),
+        }
+        result_path.write_text(json.dumps(result, indent=1, sort_keys=True))
+        return result
+    except Exception:
+        _discard_unstarted(out, existed)
+        raise
+
+
+def _discard_unstarted(out: Path, existed: set[Path] | None) -> None:
+    """After a failure before the first probe checkpoint, remove what this call wrote (so the
+    corrected rerun is not refused as "different settings"); a run with a checkpoint stays resumable."""
+    import shutil
+
+    new = [p for p in out.rglob("*") if existed is None or p not in existed]
+    if any(p.suffix == ".ckpt" for p in new):
+        return
+    for p in sorted(new, key=lambda p: len(p.parts), reverse=True):
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+    if existed is None:
+        shutil.rmtree(out, ignore_errors=True)
