@@ -180,6 +180,19 @@ class PretrainedAgent:
     path: Path
 
 
+def describe_load_error(exc: BaseException) -> str:
+    """One short reason why ``torch.load(weights_only=True)`` refused a file (torch's text is a page)."""
+    import re
+
+    text = re.sub(r"\x1b\[[0-9;]*m", "", " ".join(str(exc).split()))
+    m = re.search(r"WeightsUnpickler error: (.*?)(?: Please use| Please file| Check the documentation|$)", text)
+    if m and "global" in m.group(1).lower():
+        return f"it holds pickled Python objects, refused by a weights-only load ({m.group(1).strip().rstrip('.')})"
+    if m:
+        return f"not a torch checkpoint file ({m.group(1).strip().rstrip('.')})"
+    return f"{type(exc).__name__}: {text[:160]}"
+
+
 def load_pretrained_agent(path: str | Path, map_location: str | torch.device = "cpu") -> PretrainedAgent:
     """Rebuild the frozen backbone and the agent (compressor, goal fusion, GRU) from a checkpoint.
 
@@ -193,7 +206,7 @@ def load_pretrained_agent(path: str | Path, map_location: str | torch.device = "
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:
-        raise UserError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {exc})") from None
+        raise UserError(f"{path}: not a loadable checkpoint ({describe_load_error(exc)})") from None
     hp = dict(ckpt.get("hyper_parameters", {}))
     if "loss_name" not in hp or "in_channels" not in hp:
         raise UserError(f"{path}: not an embodied-aux pretraining checkpoint (no loss_name/in_channels in hyper_parameters)")

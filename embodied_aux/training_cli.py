@@ -243,8 +243,9 @@ def check_ckpt_path(ckpt_path: str | None, resume: bool) -> None:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        first = " ".join(str(exc).split())[:160]
-        raise OptionError(f"--ckpt_path={ckpt_path}: not a loadable checkpoint ({type(exc).__name__}: {first})") from None
+        from embodied_aux.pretrain import describe_load_error
+
+        raise OptionError(f"--ckpt_path={ckpt_path}: not a loadable checkpoint ({describe_load_error(exc)})") from None
     if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "loss_name" not in dict(ckpt.get("hyper_parameters") or {}):
         raise OptionError(f"--ckpt_path={ckpt_path}: not an embodied-aux pretraining checkpoint (no state_dict/loss_name)")
     if resume and not {"optimizer_states", "loops"} <= set(ckpt):

@@ -217,7 +217,7 @@ def _check_sample(shard: Path, key: str, members: dict[str, Any], info: dict[str
 def _scan_shard(shard: Path, info: dict[str, Any], storage: str, shape: tuple[int, ...], counts: dict[str, int]) -> None:
     """Check one shard's members and samples, adding its episodes to ``counts``."""
     try:
-        tar = tarfile.open(shard)
+        tar = tarfile.open(shard, "r:")  # uncompressed only: no cascade of gz/bz2/xz attempts
     except (tarfile.TarError, OSError, EOFError) as exc:
         raise DataError(f"{shard}: not a tar archive ({exc})") from None
     seen: set[str] = set()
