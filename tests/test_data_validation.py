@@ -15,6 +15,7 @@ from _synthetic import write_dataset  # noqa: E402
 
 from embodied_aux.data import schema  # noqa: E402
 from embodied_aux.data.datamodule import TrajectoryDataModule  # noqa: E402
+from embodied_aux.data.index import read_raw_samples  # noqa: E402
 from embodied_aux.data.shards import decode_sample, encode_episode, write_shard  # noqa: E402
 from embodied_aux.errors import DataError  # noqa: E402
 
@@ -79,17 +80,33 @@ def test_bad_sample_names_shard_and_key(case: str) -> None:
     assert SHARD in str(err.value) and KEY in str(err.value), str(err.value)
 
 
-def test_bad_sample_inside_a_shard_surfaces_from_the_loaders(tmp_path: Path) -> None:
+def test_bad_sample_inside_a_shard_fails_when_the_datamodule_starts(tmp_path: Path) -> None:
     root = write_dataset(tmp_path / "d", shards={"train": 1, "val": 1}, episodes_per_shard=2)
     bad = set_(schema.ACTIONS_KEY, npy(np.array([0, 9, 7], np.int8)))
     bad.pop("__url__")
-    meta = json.loads(bad[schema.META_KEY])
-    assert meta["task"] == "explore"
     for split in ("train", "val"):
         write_shard(root / f"{split}-000001.tar", [bad])
+    info = json.loads((root / schema.DATASET_JSON).read_text())
+    info["shards"] = {s: [f"{s}-000000.tar", f"{s}-000001.tar"] for s in ("train", "val")}
+    (root / schema.DATASET_JSON).write_text(json.dumps(info))
+    dm = TrajectoryDataModule(str(root), tasks="explore", num_workers=0, batches_per_epoch=50)
+    with pytest.raises(DataError, match=rf"train-000001\.tar sample '{KEY}'.*action 9"):
+        dm.setup("fit")
+
+
+def test_non_finite_features_surface_from_the_loaders(tmp_path: Path) -> None:
+    """NaN/Inf need the whole array, so the loaders find them (startup validation reads headers only)."""
+    root = write_dataset(tmp_path / "d", shards={"train": 1, "val": 1}, episodes_per_shard=2, feature_shape=(4, 7, 7))
+    for split in ("train", "val"):
+        shard = root / f"{split}-000000.tar"
+        samples = [{k: v for k, v in s.items() if k != "__url__"} for s in read_raw_samples(shard)]
+        shape = np.load(io.BytesIO(samples[0][schema.FEATURES_KEY])).shape
+        samples[0][schema.FEATURES_KEY] = npy(np.full(shape, np.nan, np.float16))
+        shard.unlink()
+        write_shard(shard, samples)
     dm = TrajectoryDataModule(str(root), tasks="explore", num_workers=0, batches_per_epoch=50)
     dm.setup("fit")
     for loader in (dm.train_dataloader(), dm.val_dataloader()):
-        with pytest.raises(DataError, match=rf"-000001\.tar sample '{KEY}'.*out-of-range"):
+        with pytest.raises(DataError, match=r"-000000\.tar sample 'ep_000000'.*non-finite"):
             for _ in loader:
                 pass

@@ -55,7 +55,7 @@ def validate_dataset(root: str | os.PathLike[str]) -> dict[str, Any]:
     """
     root_path = Path(root)
     if not root_path.is_dir():
-        raise UserError(f"{root}: no such dataset folder")
+        raise UserError(f"{root}: no such dataset folder (a folder with dataset.json and shards, made by make-data or embed)")
     stamp = _stamp(root_path)
     cached = _CACHE.get(stamp)
     if cached is not None:
