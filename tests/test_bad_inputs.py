@@ -358,3 +358,33 @@ def test_loader_worker_error_is_one_line(features: Path, tmp_path: Path) -> None
     assert len(errors) == 1 and TRAIN0 in errors[0] and "non-finite" in errors[0], proc.stderr
     assert proc.stderr.strip().splitlines()[-1] == errors[0]
     assert not run.exists() or not list(run.rglob("*.ckpt"))
+
+
+def corrupt_pixels(root: Path) -> None:
+    """Damage the deflate stream of one sample's frames.npz past its .npy header: only decoding finds it."""
+    def change(samples: list[dict]) -> list[dict]:
+        data = bytearray(samples[1][schema.FRAMES_COMPRESSED_KEY])
+        for i in range(len(data) // 2, len(data) - 200):  # the zip directory (the last ~100 bytes) stays intact
+            data[i] ^= 0x5A
+        samples[1][schema.FRAMES_COMPRESSED_KEY] = bytes(data)
+        return samples
+    rewrite(root / TRAIN0, change)
+
+
+def test_embed_failing_mid_shard_is_one_line_and_leaves_nothing(frames: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    root = broken_copy_of(frames, tmp_path, corrupt_pixels)
+    out = tmp_path / "out"
+    code, err = run_main(["embed", str(root), "--out", str(out), "--no-progress"], capfd)
+    check_one_line(code, err, "sample 'ep_000001'")
+    assert "Exception ignored" not in err and not out.exists()
+    import gc
+
+    gc.collect()  # a TarWriter left to the garbage collector would complain now
+    assert "Exception ignored" not in capfd.readouterr().err
+
+
+def broken_copy_of(base: Path, tmp_path: Path, breaker: Callable[[Path], None]) -> Path:
+    root = tmp_path / "data"
+    shutil.copytree(base, root)
+    breaker(root)
+    return root
