@@ -173,9 +173,6 @@ def check_one_line(code: object, err: str, names: str) -> str:
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1, lines
     assert names in lines[0], lines[0]
-    if os.environ.get("SHOW_LINES"):
-        with open(os.environ["SHOW_LINES"], "a") as f:
-            f.write(lines[0] + "\n")
     return lines[0]
 
 
