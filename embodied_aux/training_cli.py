@@ -115,6 +115,8 @@ class EmbodiedAuxCLI(LightningCLI):
             check_trainer_limits(config["trainer"])
         # before LightningCLI reads hyperparameters from it (a raw torch.load traceback otherwise)
         check_ckpt_path(config.get("ckpt_path"), resume=subcommand == "fit")
+        if subcommand in ("validate", "test") and not config.get("ckpt_path"):
+            raise OptionError(f"{subcommand} needs --ckpt_path: a checkpoint to evaluate (without one it scores random weights)")
         root = Path(config["trainer"].get("default_root_dir") or os.getcwd())
         self._run_root = root
         self._files_before = set(root.rglob("*")) if root.exists() else set()

@@ -255,11 +255,9 @@ def test_bad_fit_option(case: str, features: Path, tmp_path: Path, capfd: pytest
         assert "imitatoin" in line and "imitation" in line and "cpca" in line  # the value and the accepted ones
 
 
-@pytest.mark.parametrize("command", ["fit", "validate"])
-@pytest.mark.parametrize("kind", ["text file", "pickled payload", "weights only (fit)"])
+@pytest.mark.parametrize(("command", "kind"), [("fit", "text file"), ("fit", "pickled payload"), ("fit", "weights only (fit)"),
+                                               ("validate", "text file"), ("validate", "pickled payload")])
 def test_bad_ckpt_path(command: str, kind: str, features: Path, ckpt: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
-    if kind == "weights only (fit)" and command != "fit":
-        pytest.skip("validate needs only weights")
     path = {"text file": lambda: (tmp_path / "x.ckpt").write_text("not a checkpoint") and tmp_path / "x.ckpt",
             "pickled payload": lambda: pickled_checkpoint(tmp_path / "x.ckpt"),
             "weights only (fit)": lambda: ckpt}[kind]()
@@ -302,6 +300,14 @@ OTHER_CASES: dict[str, tuple[list[str], str]] = {
     "baselines missing --data.root": (["baselines"], "--data.root"),
     "make-data unknown preset": (["make-data", "--preset", "huge", "--out", "OUT"], "huge"),
     "unknown command": (["fitt"], "fitt"),
+    "embed --batch-size=x": (["embed", "DATA", "--out", "OUT", "--batch-size=x"], "--batch-size"),
+    "study unknown option": (["study", "--nonsense", "--out=OUT"], "--nonsense"),
+    "study --config missing": (["study", "--config=/no/such.yaml"], "--config"),
+    "losses unknown option": (["losses", "--nonsense"], "--nonsense"),
+    "new-plugin without a name": (["new-plugin"], "name"),
+    "validate without --ckpt_path": (["validate", "--data.root=FEATURES", "--trainer.logger=false"], "--ckpt_path"),
+    "probe task missing from the data": (["probe", "--data.root=DATA", "--end_to_end=true", "--task=leave_and_return",
+                                          "--out=OUT"], "leave_and_return"),
 }
 
 

@@ -25,7 +25,7 @@ from embodied_aux.data import schema
 from embodied_aux.data.index import read_raw_samples
 from embodied_aux.data.shards import decode_sample, encode_episode, is_complete_shard, list_shards, write_shard
 from embodied_aux.data.validate import validate_dataset
-from embodied_aux.errors import DataError, UserError
+from embodied_aux.errors import ArgumentParser, DataError, UserError
 
 STATE_FILE = ".embed-state.json"
 
@@ -38,7 +38,7 @@ def _parse_value(text: str) -> Any:
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="embodied-aux embed",
         description="Run a frozen backbone over a frame dataset once and write a float16 feature dataset.",
         epilog="Backbone arguments: --backbone_args '{\"channels\": 64}' or --backbone_args.channels=64 (repeatable).",

@@ -7,11 +7,11 @@ distributions registering one name is an error (exit 2, one line naming both).
 """
 from __future__ import annotations
 
-import argparse
 import inspect
 import sys
 from typing import Sequence, TextIO
 
+from embodied_aux.errors import ArgumentParser
 from embodied_aux.losses.registry import PluginError, autoload_enabled, discover_losses
 
 __all__ = ["main", "rows"]
@@ -42,7 +42,7 @@ def _print_table(table: list[tuple[str, str, str, str, str | None]], stream: Tex
 
 def main(argv: Sequence[str] | None = None) -> int:
     """List installed objectives; return 1 if any plugin is broken."""
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="embodied-aux losses",
         description="List installed pretraining objectives (entry-point group 'embodied_aux.losses'). "
         "Exit status 1 when a plugin is broken.",

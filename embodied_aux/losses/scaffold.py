@@ -10,14 +10,13 @@ start. See ``docs/writing-a-plugin.md``.
 """
 from __future__ import annotations
 
-import argparse
 import keyword
 import re
 import sys
 from pathlib import Path
 from typing import Sequence
 
-from embodied_aux.errors import UserError
+from embodied_aux.errors import ArgumentParser, UserError
 
 __all__ = ["class_name_for", "main", "render", "write_plugin"]
 
@@ -203,7 +202,7 @@ def write_plugin(name: str, out: Path) -> list[Path]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="embodied-aux new-plugin", description="Scaffold a pretraining-objective plugin package.")
+    parser = ArgumentParser(prog="embodied-aux new-plugin", description="Scaffold a pretraining-objective plugin package.")
     parser.add_argument("name", help="entry-point name of the objective (snake_case), as users type it after --loss=")
     parser.add_argument("--out", type=Path, default=None, help="folder to create (default: ./embodied-aux-NAME)")
     args = parser.parse_args(list(argv or []))

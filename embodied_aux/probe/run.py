@@ -121,6 +121,10 @@ def run_probe(
         raise UserError("a frozen probe needs --ckpt_path (or --end_to_end)")
     ckpt = None if ckpt_path is None else str(ckpt_path)
     info = validate_dataset(data_root)
+    for split in dict.fromkeys(["train", val_split, eval_split]):
+        if split is not None and not info.get("counts", {}).get(split, {}).get(task):
+            have = [t for t, n in info.get("counts", {}).get(split, {}).items() if t != "frames" and n]
+            raise UserError(f"--task={task}: {data_root} has no {task} episodes in split {split!r} (it has: {', '.join(have) or 'none'})")
     n_types = max(1, len(info.get("object_types", [])))
     if end_to_end and ckpt is None and backbone is None:
         from embodied_aux.backbones import resolve_backbone

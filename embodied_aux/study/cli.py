@@ -23,16 +23,10 @@ __all__ = ["study_main", "report_main", "parse_study_args", "run_study"]
 
 
 def _one_line(exc: BaseException) -> str:
-    """jsonargparse's multi-line error as one line that still names the key."""
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    lines = [ln for ln in lines if not ln.startswith("Problem with given class_path")]
-    if not lines:
-        return type(exc).__name__
-    head, rest = lines[0], lines[1:]
-    given = [ln for ln in rest if ln.startswith("Given value:")]
-    detail = [ln for ln in rest if not ln.startswith(("Subtypes:", "Errors:", "Given value", "- Expected a <class 'NoneType'>"))]
-    msg = " ".join([head] + detail[:2] + given[:1])
-    return msg[:400]
+    """jsonargparse's multi-line error as one line naming the option, its value and what it accepts."""
+    from embodied_aux.errors import option_error_line
+
+    return option_error_line(str(exc), "embodied-aux study")
 
 
 def _study_parser() -> Any:

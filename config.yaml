@@ -1,0 +1,103 @@
+# lightning.pytorch==2.6.6
+seed_everything: 0
+trainer:
+  accelerator: auto
+  strategy: auto
+  devices: auto
+  num_nodes: 1
+  precision: null
+  logger: false
+  callbacks: null
+  fast_dev_run: false
+  max_epochs: -1
+  min_epochs: null
+  max_steps: -1
+  min_steps: null
+  max_time: null
+  limit_train_batches: null
+  limit_val_batches: null
+  limit_test_batches: null
+  limit_predict_batches: null
+  overfit_batches: 0.0
+  val_check_interval: null
+  check_val_every_n_epoch: 1
+  num_sanity_val_steps: null
+  log_every_n_steps: 10
+  enable_checkpointing: null
+  enable_progress_bar: null
+  enable_model_summary: null
+  accumulate_grad_batches: 1
+  gradient_clip_val: null
+  gradient_clip_algorithm: null
+  deterministic: null
+  benchmark: null
+  inference_mode: true
+  use_distributed_sampler: true
+  profiler: null
+  detect_anomaly: false
+  barebones: false
+  plugins: null
+  sync_batchnorm: false
+  reload_dataloaders_every_n_epochs: 0
+  default_root_dir: null
+  enable_autolog_hparams: true
+  model_registry: null
+model:
+  backbone: random_conv
+  backbone_args: {}
+  in_channels: 128
+  hidden_size: 512
+  prev_action_embed: 6
+  lr: 0.0003
+  weight_decay: 0.0
+  seed: 0
+  loss: null
+data:
+  root: /tmp/errs/ds
+  tasks: explore
+  train_split: train
+  val_split: val
+  test_split: test
+  max_frames_per_batch: 2048
+  num_workers: 1
+  shuffle_buffer: 64
+  batches_per_epoch: null
+  seed: 0
+loss: imitation
+loss_args: {}
+budget:
+  max_frames: null
+checkpoint:
+  dirpath: /work/wt/errors/checkpoints
+  filename: best-{epoch}-{step}
+  monitor: val/loss
+  verbose: false
+  save_last: true
+  save_top_k: 1
+  save_on_exception: false
+  save_weights_only: false
+  mode: min
+  auto_insert_metric_name: false
+  every_n_train_steps: null
+  train_time_interval: null
+  every_n_epochs: null
+  save_on_train_epoch_end: null
+  enable_version_counter: true
+probe:
+  tasks:
+  - objectnav
+  - leave_and_return
+  seeds:
+  - 0
+  max_frames: 150000
+  lr: 0.001
+  max_frames_per_batch: 512
+  data_root: null
+  eval_split: test
+  k: 3
+  num_workers: 0
+  enabled: true
+  barrier: true
+ckpt_path: null
+verbose: true
+weights_only: null
