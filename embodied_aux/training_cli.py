@@ -110,7 +110,7 @@ class EmbodiedAuxCLI(LightningCLI):
         subcommand = self.config.get("subcommand")
         config = self.config[subcommand] if subcommand else self.config
         info = self._resolve_backbone(config)
-        check_tasks(config, info, fit=subcommand == "fit")
+        check_options(config, info, fit=subcommand == "fit")
         if subcommand == "fit":
             check_trainer_limits(config["trainer"])
         # before LightningCLI reads hyperparameters from it (a raw torch.load traceback otherwise)
@@ -164,8 +164,8 @@ class EmbodiedAuxCLI(LightningCLI):
         import shutil
 
         root = self._run_root
-        if root is None or not root.exists():
-            return
+        if root is None or not root.exists() or int(os.environ.get("RANK", os.environ.get("LOCAL_RANK", 0))) != 0:
+            return  # (DDP: only rank 0 cleans up)
         new = sorted((p for p in root.rglob("*") if p not in self._files_before), key=lambda p: len(p.parts), reverse=True)
         if any(p.suffix == ".ckpt" for p in new):
             return  # training got far enough to save: keep the run (it can be resumed)
@@ -200,7 +200,7 @@ class EmbodiedAuxCLI(LightningCLI):
         finish_wandb()
 
 
-def check_tasks(config: Any, info: dict[str, Any], fit: bool) -> None:
+def check_options(config: Any, info: dict[str, Any], fit: bool) -> None:
     """``--data.tasks``, ``--loss``/``--loss_args`` and (for ``fit``) ``--probe.tasks`` against the
     dataset, before the trainer starts (the same checks run again where the parts are used)."""
     from embodied_aux.data.datamodule import _as_tasks
