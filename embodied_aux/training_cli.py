@@ -11,6 +11,7 @@ checkpoint, final validation metrics, frames and wall time, and the probe result
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
 import time
@@ -142,6 +143,22 @@ class EmbodiedAuxCLI(LightningCLI):
                     print(f"W&B: no account configured, logging offline under {init['save_dir']}/wandb; "
                           f"upload later with 'wandb sync {init['save_dir']}/wandb/offline-run-*'", file=sys.stderr)
         self._started = time.time()
+
+    def _set_seed(self) -> None:
+        """Seed as LightningCLI does, but say "Seed set to N" only once the classes are built, so an
+        option that a constructor rejects is the only line printed."""
+        seed_log = logging.getLogger("lightning.fabric.utilities.seed")
+        level = seed_log.level
+        seed_log.setLevel(logging.WARNING)
+        try:
+            super()._set_seed()
+        finally:
+            seed_log.setLevel(level)
+
+    def after_instantiate_classes(self) -> None:
+        seed = self._get(self.config, "seed_everything")
+        if seed is not False and self.trainer.is_global_zero:
+            logging.getLogger("lightning.fabric.utilities.seed").info(f"Seed set to {seed}")
 
     def instantiate_classes(self) -> None:
         try:

@@ -391,3 +391,25 @@ def broken_copy_of(base: Path, tmp_path: Path, breaker: Callable[[Path], None]) 
     shutil.copytree(base, root)
     breaker(root)
     return root
+
+
+SUBPROCESS_CASES: dict[str, tuple[list[str], str]] = {
+    "constructor rejects --data.max_frames_per_batch=0": (["--data.max_frames_per_batch=0"], "--data.max_frames_per_batch"),
+    "constructor rejects --budget.max_frames=0": (["--budget.max_frames=0"], "max_frames"),
+    "Trainer rejects --trainer.accelerator=tpu": (["--trainer.accelerator=tpu"], "--trainer"),
+    "--loss_args.horizon=abc": (["--loss=cpca", "--loss_args.horizon=abc"], "--loss_args.horizon"),
+}
+
+
+# one case runs by default (a subprocess costs seconds); the others with the slow tests
+@pytest.mark.parametrize("case", [c if c.startswith("constructor rejects --data") else pytest.param(c, marks=pytest.mark.slow)
+                                  for c in sorted(SUBPROCESS_CASES)])
+def test_bad_fit_option_in_a_real_process(case: str, features: Path, tmp_path: Path) -> None:
+    """As a user runs it: Lightning's own log lines (its "Seed set to N") must not precede the error."""
+    extra, names = SUBPROCESS_CASES[case]
+    run = tmp_path / "run"
+    env = {**os.environ, "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+    proc = subprocess.run([sys.executable, "-m", "embodied_aux", "fit", f"--data.root={features}",
+                           f"--trainer.default_root_dir={run}", *FIT, *extra], env=env, capture_output=True, text=True, timeout=120)
+    check_one_line(proc.returncode, proc.stderr, names)
+    assert not run.exists()
