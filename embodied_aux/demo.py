@@ -1,6 +1,8 @@
 """``make demo``: the main job on the embedded default, end to end, resumable.
 
-1. build the ``small`` dataset with the embedded simulator (skipped shards that already exist);
+1. build the ``small`` dataset with the embedded simulator (skipped shards that already exist),
+   and embed it once with the frozen backbone (float16 features cached next to the data, reused
+   by later runs; ``--embed=false`` trains on the frames instead);
 2. pretrain ``imitation`` on its exploration trajectories (``fit``, W&B offline by default), after
    which `FreezeAndProbe` freezes compressor and GRU and trains the 3-step probe on ObjectNav and
    LeaveAndReturn;
@@ -10,7 +12,7 @@
 Each step is skipped when its output is already complete, so an interrupted demo picks up where
 it stopped.
 
-    python -m embodied_aux.demo [--out demo] [--preset small] [--loss imitation]
+    python -m embodied_aux.demo [--out demo] [--preset small] [--loss imitation] [--embed=false]
 """
 from __future__ import annotations
 
@@ -37,6 +39,14 @@ def build_data(out: Path, preset: str, workers: int) -> Path:
     _log(f"dataset: make-data --preset {preset} --out {data}")
     make_data_main(["--preset", preset, "--out", str(data), "--workers", str(workers)])
     return data
+
+
+def _flag(text: str) -> bool:
+    if text.lower() in ("true", "1", "yes"):
+        return True
+    if text.lower() in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
 def pretrain(out: Path, data: Path, loss: str, pretrain_frames: int, probe_frames: int, seeds: Sequence[int]) -> dict:
@@ -79,6 +89,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--pretrain-frames", type=int, default=300_000)
     ap.add_argument("--probe-frames", type=int, default=100_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--embed", type=_flag, default=True, metavar="true|false",
+                    help="train and probe from the backbone's cached float16 features (default: true)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     started = time.time()
@@ -86,9 +98,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from embodied_aux.probe.baselines import compute_baselines
         from embodied_aux.probe.table import baseline_rows, probe_json_row, probe_results_row, write_results_table
 
+        from embodied_aux.backbones.cache import resolve_data_root
+
         data = build_data(out, args.preset, args.workers)
-        summary = pretrain(out, data, args.loss, args.pretrain_frames, args.probe_frames, args.seeds)
-        e2e = end_to_end(out, data, args.probe_frames, args.seeds)
+        train_data = resolve_data_root(data, "random_conv", {}, embed=args.embed)  # the features of the fit's backbone
+        summary = pretrain(out, train_data, args.loss, args.pretrain_frames, args.probe_frames, args.seeds)
+        e2e = end_to_end(out, train_data, args.probe_frames, args.seeds)
         _log("statistical baselines (counted on exploration train episodes, scored on test houses)")
         baselines = compute_baselines(str(data), TASKS, split="test")
     except UserError as exc:

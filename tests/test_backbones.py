@@ -133,14 +133,37 @@ def test_resolve_backbone_for_datasets() -> None:
     assert resolve_backbone(FRAMES, "random_conv", {"channels": 64}).out_channels == 64
     assert resolve_backbone(FRAMES, "clip_rn50").out_channels == 2048
     spec = resolve_backbone(FEATURES)
-    assert (spec.name, spec.out_channels, spec.args) == ("precomputed", 32, {"channels": 32})
-    assert spec.build().out_channels == 32
+    clip = {"name": "clip_rn50", "args": {"weights": "openai"}}  # the recorded backbone, defaults filled in
+    assert (spec.name, spec.out_channels, spec.args) == ("precomputed", 32, {"channels": 32, "source": clip})
+    assert spec.build().out_channels == 32 and spec.build().source == clip
+    unknown = {"storage": "features", "feature_shape": [32, 7, 7]}  # features from some other tool
+    assert resolve_backbone(unknown).args == {"channels": 32}
     with pytest.raises(UserError, match=r"--model.backbone=precomputed: this dataset holds frames"):
         resolve_backbone(FRAMES, "precomputed")
-    with pytest.raises(UserError, match=r"--model.backbone=random_conv: this dataset holds precomputed features \(made with clip_rn50\)"):
+    with pytest.raises(UserError, match=r"--model.backbone=random_conv: this dataset holds precomputed features \(made with clip_rn50 "):
         resolve_backbone(FEATURES, "random_conv")
     with pytest.raises(UserError, match="channels=16 but"):
         resolve_backbone(FEATURES, "precomputed", {"channels": 16})
+
+
+def test_frame_backbone_arguments_do_not_follow_onto_features() -> None:
+    """``fit --config pretrain_small.yaml --data.root=FEATURES --model.backbone=null``: the config's
+    random_conv arguments are not precomputed's, and must not make the run fail."""
+    made = {"name": "random_conv", "args": {"channels": 128, "seed": 0}}
+    feats = {"storage": "features", "feature_shape": [128, 7, 7], "backbone": made}
+    for name in (None, "precomputed"):
+        spec = resolve_backbone(feats, name, {"channels": 128, "seed": 0})
+        assert spec.name == "precomputed" and spec.args == {"channels": 128, "source": made}
+        assert spec.build().out_channels == 128
+    assert resolve_backbone(feats, None, {"channels": 2048, "seed": 3}).out_channels == 128  # ignored, not followed
+    # naming the backbone that made the features, in any spelling of its arguments, reads them
+    for args in ({}, {"channels": 128}, {"channels": 128, "seed": 0}):
+        assert resolve_backbone(feats, "random_conv", args).args == {"channels": 128, "source": made}
+    with pytest.raises(UserError, match=r'made with random_conv \{"channels": 128, "seed": 0\}.*features of random_conv \{"channels": 128, "seed": 1\}'):
+        resolve_backbone(feats, "random_conv", {"seed": 1})
+    other = {"name": "random_conv", "args": {"channels": 128, "seed": 1}}
+    with pytest.raises(UserError, match="trained on features of random_conv"):
+        resolve_backbone(feats, "precomputed", {"channels": 128, "source": other})
 
 
 def test_clip_missing_is_a_user_error(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -44,7 +44,7 @@ def _fake_study(tmp_path: Path, **over: object) -> StudyConfig:
                     ObjectiveSpec("cpca", {"horizon": 4}, ["objectnav"]),
                     ObjectiveSpec("cpca_softmax", {"horizon": 4}, ["objectnav"]),
                     ObjectiveSpec("imitation", {}, ["random_walk"])],
-        seeds=[0, 1], runner=FAKE,
+        seeds=[0, 1], runner=FAKE, embed=False,  # the fake make-data writes no frames to embed
     )
     cfg.data.preset = "tiny"
     cfg.wandb.mode = "disabled"
@@ -299,7 +299,7 @@ def test_failed_runs_left_alone_when_rerun_failed_false(tmp_path: Path, monkeypa
 def test_study_main_end_to_end_with_fake(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     cfg_path = tmp_path / "s.yaml"
     cfg_path.write_text(yaml.safe_dump({
-        "name": "viacli", "out": str(tmp_path / "o"), "runner": FAKE, "seeds": [0],
+        "name": "viacli", "out": str(tmp_path / "o"), "runner": FAKE, "seeds": [0], "embed": False,
         "data": {"preset": "tiny"}, "wandb": {"mode": "disabled"},
         "objectives": [{"loss": "imitation"}, {"loss": "hindsight_traj"}]}))
     assert study_main(["--config", str(cfg_path), "--parallel", "2"]) == 0
@@ -325,7 +325,7 @@ def test_kill_midway_then_resume_fake(tmp_path: Path, sig: signal.Signals) -> No
     out = tmp_path / "o"
     cfg_path = tmp_path / "s.yaml"
     cfg_path.write_text(yaml.safe_dump({
-        "name": "killme", "out": str(out), "runner": FAKE, "seeds": [0], "baselines": [],
+        "name": "killme", "out": str(out), "runner": FAKE, "seeds": [0], "baselines": [], "embed": False,
         "data": {"preset": "tiny"}, "wandb": {"mode": "disabled"},
         "objectives": [{"loss": "imitation"}, {"loss": "simple_inv_dyn"}, {"loss": "hindsight_obs"}]}))
     count = tmp_path / "count.txt"

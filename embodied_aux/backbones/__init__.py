@@ -16,6 +16,7 @@ so checkpoints store ``(name, args)`` rather than its weights (see `FrozenBackbo
 from __future__ import annotations
 
 import inspect
+import json
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
@@ -23,7 +24,7 @@ from embodied_aux.backbones.base import FrozenBackbone
 from embodied_aux.errors import UserError
 
 __all__ = ["BACKBONES", "BackboneSpec", "FrozenBackbone", "backbone_out_channels", "batch_features", "build_backbone",
-           "resolve_backbone"]
+           "feature_source", "normalize_backbone_args", "resolve_backbone"]
 
 
 def batch_features(backbone: Any, batch: Any) -> Any:
@@ -129,19 +130,73 @@ class BackboneSpec:
         return build_backbone(self.name, **self.args)
 
 
+def normalize_backbone_args(name: str, args: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """``args`` with the backbone's defaults filled in, so that two spellings of one backbone compare
+    equal (``{}`` and ``{"channels": 128, "seed": 0}`` for ``random_conv``); checked like `build_backbone`.
+
+    >>> normalize_backbone_args("random_conv", {"channels": 64})
+    {'channels': 64, 'seed': 0}
+    """
+    import importlib
+
+    if name not in BACKBONES:
+        raise UserError(f"unknown backbone {name!r} (available: {', '.join(BACKBONES)})")
+    args = dict(args or {})
+    _check_args(name, args)
+    module, cls = _SIGNATURES[name]
+    params = inspect.signature(getattr(importlib.import_module(module), cls).__init__).parameters
+    out = {k: p.default for k, p in params.items() if k != "self" and p.default is not inspect.Parameter.empty}
+    out.update(args)
+    return out
+
+
+def feature_source(name: str | None, args: Mapping[str, Any] | None = None) -> dict[str, Any] | None:
+    """The frame backbone whose features a module consumes, ``{"name", "args"}`` (args normalised):
+    the backbone itself for a frame backbone, the recorded ``source`` for ``precomputed``, None if unknown.
+
+    >>> feature_source("precomputed", {"channels": 8, "source": {"name": "random_conv", "args": {}}})
+    {'name': 'random_conv', 'args': {'channels': 128, 'seed': 0}}
+    """
+    name = name or "random_conv"
+    args = dict(args or {})
+    if name == "precomputed":
+        src = args.get("source")
+        if not isinstance(src, Mapping) or src.get("name") not in FRAME_BACKBONES:
+            return None
+        return {"name": src["name"], "args": normalize_backbone_args(src["name"], src.get("args"))}
+    return {"name": name, "args": normalize_backbone_args(name, args)}
+
+
+def _describe(source: Mapping[str, Any] | None) -> str:
+    if not source:
+        return "an unknown backbone"
+    return f"{source.get('name')} {json.dumps(source.get('args') or {}, sort_keys=True)}"
+
+
 def resolve_backbone(dataset_info: Mapping[str, Any], name: str | None = None, args: Mapping[str, Any] | None = None,
                      option: str = "--model.backbone") -> BackboneSpec:
     """Pick or check the backbone for a dataset (its ``dataset.json`` as a dict).
 
     ``name=None`` picks the default: ``random_conv`` for frame datasets, ``precomputed`` for
-    feature datasets. A frame dataset with ``precomputed``, or a feature dataset with a frame
-    backbone, is a `UserError` naming ``option``. For feature datasets the channels come from
-    ``feature_shape``, so the compressor's input channels follow the backbone either way.
+    feature datasets. A frame dataset with ``precomputed`` is a `UserError` naming ``option``.
+
+    On a feature dataset the backbone is a fact of the data (``dataset.json``'s ``backbone``), so:
+
+    - ``None`` or ``precomputed`` gives ``precomputed`` with the dataset's channels and, as its
+      ``source``, the backbone that made the features; ``args`` meant for a frame backbone (a config's
+      ``{channels: 128, seed: 0}`` for ``random_conv``) are ignored: they do not follow the user
+      onto a feature dataset. Only an explicit ``precomputed`` ``channels`` is checked.
+    - the frame backbone that made the features, with the same arguments (defaults filled in),
+      also gives ``precomputed``: "this backbone, read from its cache". Another backbone, or other
+      arguments, is a `UserError` that says what made the features.
 
     >>> resolve_backbone({"storage": "features", "feature_shape": [64, 7, 7]}).out_channels
     64
     >>> resolve_backbone({"storage": "frames", "frame_shape": [64, 64, 3]}, "random_conv", {"channels": 32})
     BackboneSpec(name='random_conv', args={'channels': 32}, out_channels=32)
+    >>> feats = {"storage": "features", "feature_shape": [128, 7, 7], "backbone": {"name": "random_conv", "args": {"channels": 128, "seed": 0}}}
+    >>> resolve_backbone(feats, "random_conv").args["source"]["name"]
+    'random_conv'
     """
     args = dict(args or {})
     storage = dataset_info.get("storage", "frames")
@@ -149,15 +204,33 @@ def resolve_backbone(dataset_info: Mapping[str, Any], name: str | None = None, a
         shape = dataset_info.get("feature_shape")
         if not shape or len(shape) != 3:
             raise UserError(f"dataset.json: storage is 'features' but feature_shape is {shape!r} (expected [C, 7, 7])")
-        made_by = dataset_info.get("backbone", {}).get("name", "an unknown backbone")
-        if name not in (None, "precomputed"):
-            raise UserError(f"{option}={name}: this dataset holds precomputed features (made with {made_by}), not frames; "
-                            f"use {option}=precomputed (or leave it unset)")
         channels = int(shape[0])
-        if args.get("channels") not in (None, channels):
-            raise UserError(f"{option}=precomputed: channels={args['channels']} but the dataset's features have {channels}")
-        args["channels"] = channels
-        return BackboneSpec("precomputed", args, channels)
+        recorded = dataset_info.get("backbone") or None
+        source = None
+        if isinstance(recorded, Mapping) and recorded.get("name") in FRAME_BACKBONES:
+            try:
+                source = {"name": recorded["name"], "args": normalize_backbone_args(recorded["name"], recorded.get("args"))}
+            except UserError:  # made by another version's arguments: keep it as recorded
+                source = {"name": recorded["name"], "args": dict(recorded.get("args") or {})}
+        made_by = _describe(source) if source else (recorded or {}).get("name", "an unknown backbone")
+        if name not in (None, "precomputed"):
+            if name not in BACKBONES:
+                raise UserError(f"unknown backbone {name!r} (available: {', '.join(BACKBONES)})")
+            wanted = {"name": name, "args": normalize_backbone_args(name, args)}
+            if source is None or wanted != source:
+                raise UserError(f"{option}={name}: this dataset holds precomputed features (made with {made_by}), not frames "
+                                f"nor features of {_describe(wanted)}; use {option}=precomputed (or leave it unset)")
+        elif name == "precomputed":
+            if args.get("channels") not in (None, channels):
+                raise UserError(f"{option}=precomputed: channels={args['channels']} but the dataset's features have {channels}")
+            wanted = feature_source("precomputed", args)
+            if wanted is not None and source is not None and wanted != source:
+                raise UserError(f"{option}=precomputed: trained on features of {_describe(wanted)}, but this dataset's "
+                                f"features were made with {made_by}")
+        out: dict[str, Any] = {"channels": channels}
+        if source is not None:
+            out["source"] = source
+        return BackboneSpec("precomputed", out, channels)
     if storage != "frames":
         raise UserError(f"dataset.json: unknown storage {storage!r} (expected 'frames' or 'features')")
     name = name or "random_conv"

@@ -22,7 +22,7 @@ import torch
 
 from embodied_aux.backbones import FrozenBackbone, resolve_backbone
 from embodied_aux.data import schema
-from embodied_aux.data.index import read_raw_samples
+from embodied_aux.data.index import index_shards, read_raw_samples
 from embodied_aux.data.shards import decode_sample, encode_episode, is_complete_shard, list_shards, read_dataset_info, write_shard
 from embodied_aux.errors import DataError, UserError
 
@@ -105,8 +105,11 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
 
 def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_conv", backbone_args: dict[str, Any] | None = None,
                   batch_size: int = 256, device: str = "auto", splits: Sequence[str] | None = None,
-                  progress: bool = True) -> dict[str, Any]:
-    """Write the feature dataset of ``dataset`` to ``out``; returns a summary (shards written/skipped, frames/s)."""
+                  progress: bool = True, extra_info: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write the feature dataset of ``dataset`` to ``out``; returns a summary (shards written/skipped, frames/s).
+
+    ``extra_info`` is merged into the new ``dataset.json`` (the feature cache records its key there).
+    """
     src, dst = Path(dataset), Path(out)
     if not src.is_dir():
         raise UserError(f"{src}: no such dataset folder")
@@ -152,11 +155,14 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
     written = skipped = frames = 0
     seconds = 0.0
     feature_shape: list[int] | None = None
-    bar = tqdm(jobs, unit="shard", desc=f"embed {spec.name}", disable=not progress or None, file=sys.stderr)
-    for shard in bar:
+    total = sum(int(info.get("counts", {}).get(s, {}).get("frames", 0)) for s in all_splits) or None
+    bar = tqdm(total=total, unit="frame", unit_scale=True, desc=f"embed {spec.name}", disable=not progress or None,
+               file=sys.stderr, dynamic_ncols=True)
+    for shard in jobs:
         target = dst / shard.name
         if target.is_file() and is_complete_shard(target):
             skipped += 1
+            bar.update(sum(r.length for r in index_shards([target])))
             continue
         t0 = time.perf_counter()
         count = [0]
@@ -171,6 +177,7 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
                     raise DataError(f"{shard} sample {key!r}: backbone {spec.name} gave non-finite features in float16")
                 feature_shape = list(feats.shape[1:])
                 count[0] += len(feats)
+                bar.update(len(feats))
                 yield encode_episode(key, ep["actions"], ep["meta"], features=feats)
 
         write_shard(target, samples())
@@ -179,6 +186,7 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
         seconds += time.perf_counter() - t0
         if seconds > 0:
             bar.set_postfix(frames_per_s=f"{frames / seconds:.0f}")
+    bar.close()
     if feature_shape is None:
         feature_shape = [int(spec.out_channels or 0), schema.FEATURE_GRID, schema.FEATURE_GRID]
     new_info = {k: v for k, v in info.items() if k != "frame_shape"}
@@ -189,6 +197,7 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
         "source": {"root": str(src.resolve()), "storage": "frames", "frame_shape": info.get("frame_shape")},
         "shards": {s: [p.name for p in list_shards(dst, s)] for s in all_splits},
         "counts": {s: info.get("counts", {}).get(s, {}) for s in all_splits},
+        **(extra_info or {}),
     })
     _write_json(dst / schema.DATASET_JSON, new_info)
     (dst / STATE_FILE).unlink(missing_ok=True)

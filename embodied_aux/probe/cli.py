@@ -41,6 +41,9 @@ def probe_parser() -> ArgumentParser:
     p.add_argument("--hidden_size", type=int | None, default=None, help="end-to-end without --ckpt_path: GRU size (512)")
     p.add_argument("--prev_action_embed", type=int | None, default=None,
                    help="end-to-end without --ckpt_path: previous-action embedding size (6; 0 for none)")
+    p.add_argument("--embed", type=bool | None, default=None,
+                   help="frame datasets: true reads the cached float16 features of the checkpoint's backbone (built if "
+                        "missing), false the frames; default: what the checkpoint was trained on")
     p.add_argument("--eval_split", type=str, default="test")
     p.add_argument("--accelerator", type=str, default="auto")
     p.add_argument("--out", type=str | None, default=None, help="probe run folder (default: beside the checkpoint)")
@@ -55,7 +58,7 @@ def probe_main(argv: Sequence[str]) -> int:
     res = run_probe(a.ckpt_path, a.data.root, a.task, a.seed, a.max_frames, a.lr, max_frames_per_batch=a.data.max_frames_per_batch,
                     end_to_end=a.end_to_end, out_dir=a.out, eval_split=a.eval_split, k=a.k, num_workers=a.data.num_workers,
                     backbone=a.backbone, backbone_args=a.backbone_args, hidden_size=a.hidden_size,
-                    prev_action_embed=a.prev_action_embed, accelerator=a.accelerator)
+                    prev_action_embed=a.prev_action_embed, accelerator=a.accelerator, embed=a.embed)
     print(json.dumps({k: res[k] for k in ("task", "seed", "end_to_end", "eval_split", "acc3", "acc1", "loss", "frames", "steps",
                                           "wall_time_s", "out_dir") if k in res}))
     return 0

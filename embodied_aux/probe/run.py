@@ -56,6 +56,36 @@ def _metrics(results: Sequence[dict[str, float]], stage: str, task: str) -> dict
     return out
 
 
+def _checkpoint_backbone(ckpt: str) -> tuple[str, dict[str, Any]]:
+    """(backbone, backbone_args) a pretraining checkpoint was trained with (plain data, weights_only)."""
+    try:
+        hp = torch.load(ckpt, map_location="cpu", weights_only=True).get("hyper_parameters", {})
+    except Exception as exc:
+        raise UserError(f"{ckpt}: not a loadable checkpoint ({type(exc).__name__}: {exc})") from None
+    return str(hp.get("backbone") or "random_conv"), dict(hp.get("backbone_args") or {})
+
+
+def _probe_data(ckpt: str | None, data_root: str | os.PathLike[str], backbone: str | None,
+                backbone_args: dict[str, Any] | None, embed: bool | None) -> tuple[Path, str | None, dict[str, Any] | None]:
+    """The folder the probe reads and, without a checkpoint, the backbone it builds.
+
+    With a checkpoint the backbone is the checkpoint's: its cached features are found by the
+    backbone it names (`precomputed` records the frame backbone that made them as ``source``), and
+    a feature dataset made by another backbone is refused.
+    """
+    from embodied_aux.backbones import resolve_backbone
+    from embodied_aux.backbones.cache import resolve_data_root
+
+    if ckpt is not None:
+        name, args = _checkpoint_backbone(ckpt)
+        root = resolve_data_root(data_root, name, args, embed)
+        resolve_backbone(read_dataset_info(root), name, args, option=f"{ckpt}: backbone")  # same features or an error
+        return root, backbone, backbone_args
+    root = resolve_data_root(data_root, backbone, backbone_args, embed)
+    spec = resolve_backbone(read_dataset_info(root), backbone, backbone_args, option="--backbone")
+    return root, spec.name, spec.args
+
+
 def run_probe(
     ckpt_path: str | os.PathLike[str] | None,
     data_root: str | os.PathLike[str],
@@ -82,6 +112,7 @@ def run_probe(
     resume: bool = True,
     callbacks: Sequence[Callback] = (),
     logger: Any = False,
+    embed: bool | None = None,
 ) -> dict[str, Any]:
     """Train the k-step probe on ``task`` and evaluate it on held-out houses.
 
@@ -105,6 +136,11 @@ def run_probe(
         resume: continue from ``out_dir/checkpoints/last.ckpt`` / return a finished ``result.json``.
         callbacks: extra callbacks for the probe Trainer (tests use one to interrupt it).
         logger: a Lightning logger for the probe Trainer, or False.
+        embed: which storage to read when ``data_root`` holds frames (`resolve_data_root`): None
+            reads what the checkpoint was trained on (the cached features of its backbone when it
+            trained on features, else the frames); True reads the cached features of the
+            checkpoint's backbone (built if missing); False reads frames. A feature dataset is
+            read as it is, after checking that the checkpoint's backbone made it.
 
     Returns:
         ``{"task", "seed", "acc3", "acc1", "loss", "metrics": {split: {...}}, "frames", "steps",
@@ -119,11 +155,6 @@ def run_probe(
     ckpt = None if ckpt_path is None else str(ckpt_path)
     info = read_dataset_info(data_root)
     n_types = max(1, len(info.get("object_types", [])))
-    if end_to_end and ckpt is None and backbone is None:
-        from embodied_aux.backbones import resolve_backbone
-
-        spec = resolve_backbone(info, None, backbone_args, option="--backbone")  # the dataset's default backbone
-        backbone, backbone_args = spec.name, spec.args
     out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, seed, end_to_end)
     config = {
         "ckpt_path": None if ckpt is None else str(Path(ckpt).resolve()), "data_root": str(Path(data_root).resolve()),
@@ -133,6 +164,8 @@ def run_probe(
     }
     if prev_action_embed is not None:  # only when set, so probe folders from before the option still resume
         config["prev_action_embed"] = prev_action_embed
+    if embed is not None:
+        config["embed"] = embed
     out.mkdir(parents=True, exist_ok=True)
     config_path, result_path, last = out / "probe-config.json", out / "result.json", out / "checkpoints" / "last.ckpt"
     if config_path.is_file() and resume:
@@ -147,6 +180,7 @@ def run_probe(
     config_path.write_text(json.dumps(config, indent=1, sort_keys=True))
 
     start = time.perf_counter()
+    data_root, backbone, backbone_args = _probe_data(ckpt, data_root, backbone, backbone_args, embed)
     module = ProbeModule(task=task, ckpt_path=ckpt, end_to_end=end_to_end, num_object_types=n_types, k=k, lr=lr,
                          weight_decay=weight_decay, backbone=backbone, backbone_args=backbone_args, hidden_size=hidden_size,
                          prev_action_embed=prev_action_embed, seed=seed)

@@ -126,9 +126,26 @@ def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[
     return root.resolve()
 
 
-def _study_dump(cfg: StudyConfig, data_root: Path | None) -> dict[str, Any]:
+def _feature_root(cfg: StudyConfig, data_root: Path, dry_run: bool, log: Callable[[str], None]) -> Path:
+    """What every run reads: the cached features of the study's backbone (embedded once, here, before
+    any run starts, so parallel runs never race to build it), or the data itself."""
+    from embodied_aux.backbones.cache import feature_cache_path, resolve_data_root
+
+    if not dry_run:
+        return resolve_data_root(data_root, cfg.backbone, cfg.backbone_args, embed=cfg.embed, log=log)
+    if not cfg.embed or not (data_root / "dataset.json").is_file() or cfg.backbone == "precomputed":
+        return data_root
+    from embodied_aux.data.shards import read_dataset_info
+
+    if read_dataset_info(data_root).get("storage", "frames") != "frames":
+        return data_root
+    return feature_cache_path(data_root, cfg.backbone, cfg.backbone_args)
+
+
+def _study_dump(cfg: StudyConfig, data_root: Path | None, run_root: Path | None = None) -> dict[str, Any]:
     d = dataclasses.asdict(cfg)
     d["resolved_data_root"] = str(data_root) if data_root else None
+    d["resolved_run_root"] = str(run_root or data_root) if data_root else None
     d["objectives"] = [{**o, "label": cfg.objectives[i].display_label()} for i, o in enumerate(d["objectives"])]
     return d
 
@@ -156,8 +173,9 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
         _log(f"begin (pid {os.getpid()}): {len(cfg.objectives)} objectives x {len(cfg.seeds)} seeds, baselines "
              f"{', '.join(cfg.baselines) or 'none'}, parallel {cfg.parallel}, out {out}")
         data_root = (Path(cfg.data.root) if cfg.data.root else out / "data") if dry_run else _ensure_data(cfg, out, prefix, _log)
-        (out / "study.yaml").write_text(yaml.safe_dump(_study_dump(cfg, data_root), sort_keys=False))
-        jobs = plan_jobs(cfg, out, data_root)
+        run_root = _feature_root(cfg, data_root, dry_run, _log)
+        (out / "study.yaml").write_text(yaml.safe_dump(_study_dump(cfg, data_root, run_root), sort_keys=False))
+        jobs = plan_jobs(cfg, out, run_root)
         mode = resolve_wandb_mode(cfg.wandb.mode)
         if dry_run:
             for job in jobs:

@@ -142,6 +142,8 @@ class StudyConfig:
         baselines: rows to add beside the objectives.
         backbone: frozen visual backbone (``random_conv`` for simulator frames, ``clip_rn50``, ``precomputed``).
         backbone_args: its keyword arguments.
+        embed: train and probe every run from the backbone's float16 features, embedded once and
+            cached next to the data (`embodied_aux.backbones.cache`); false: every run reads frames.
         data: dataset location or the preset to build it from.
         pretrain: pretraining budget and optimiser.
         probe: probe budget.
@@ -162,6 +164,7 @@ class StudyConfig:
     baselines: list[str] = field(default_factory=lambda: list(BASELINES))
     backbone: str = "random_conv"
     backbone_args: dict[str, Any] = field(default_factory=dict)
+    embed: bool = True
     data: DataSpec = field(default_factory=DataSpec)
     pretrain: PretrainSpec = field(default_factory=PretrainSpec)
     probe: ProbeSpec = field(default_factory=ProbeSpec)
