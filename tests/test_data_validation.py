@@ -58,6 +58,12 @@ BAD: dict[str, Callable[[], dict[str, Any]]] = {
     "features/actions length mismatch": lambda: set_(schema.FEATURES_KEY, npy(np.zeros((2, 4, 7, 7), np.float16)), features=True),
     "non-finite feature": lambda: set_(schema.FEATURES_KEY, npy(np.full((3, 4, 7, 7), np.nan, np.float16)), features=True),
     "infinite feature": lambda: set_(schema.FEATURES_KEY, npy(np.full((3, 4, 7, 7), np.inf, np.float16)), features=True),
+    "one nan among finite features": lambda: set_(schema.FEATURES_KEY, npy(_one(np.nan)), features=True),
+    "one -inf among finite features": lambda: set_(schema.FEATURES_KEY, npy(_one(-np.inf)), features=True),
+    "pickle in features refused": lambda: set_(schema.FEATURES_KEY, npy(np.array([{"a": 1}], dtype=object), allow_pickle=True),
+                                               features=True),
+    "truncated features": lambda: set_(schema.FEATURES_KEY, npy(np.zeros((3, 4, 7, 7), np.float16))[:-10], features=True),
+    "big-endian features": lambda: set_(schema.FEATURES_KEY, npy(np.zeros((3, 4, 7, 7), ">f2")), features=True),
     "unknown key": lambda: set_("evil.pyd", b"x"),
     "pickle in npy refused": lambda: set_(schema.ACTIONS_KEY, npy(np.array([{"a": 1}], dtype=object), allow_pickle=True)),
     "meta not json": lambda: set_(schema.META_KEY, b"{nope"),
@@ -67,9 +73,18 @@ BAD: dict[str, Callable[[], dict[str, Any]]] = {
 }
 
 
+def _one(value: float) -> np.ndarray:
+    a = np.linspace(-60000, 60000, 3 * 4 * 49).astype(np.float16).reshape(3, 4, 7, 7)  # large but finite
+    a[1, 2, 3, 4] = value
+    return a
+
+
 def test_good_samples_decode() -> None:
     assert decode_sample(good())["frames"].shape == (3, 8, 8, 3)
     assert decode_sample(good(features=True))["features"].dtype == np.float16
+    extreme = set_(schema.FEATURES_KEY, npy(_one(65504.0)), features=True)  # float16's largest finite value
+    feats = decode_sample(extreme)["features"]
+    assert np.array_equal(feats, _one(65504.0)) and not feats.flags.writeable  # a zero-copy view of the bytes
 
 
 @pytest.mark.parametrize("case", sorted(BAD))

@@ -1,14 +1,26 @@
 """`TrajectoryBatch`: whole episodes padded to a common length, with lengths and a mask."""
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Sequence
 
 import numpy as np
 import torch
 from torch import Tensor
+from torch.utils.data import get_worker_info
 
 PAD_ACTION = -1  # value of ``actions`` at padded steps (never a valid action index)
+
+
+def _empty(shape: tuple[int, ...], dtype: torch.dtype) -> Tensor:
+    """An uninitialised tensor; in a DataLoader worker, in shared memory from the start, as
+    ``default_collate`` does, so handing the batch to the training process copies nothing."""
+    if get_worker_info() is None:
+        return torch.empty(shape, dtype=dtype)
+    numel = int(np.prod(shape, dtype=np.int64))
+    proto = torch.empty(0, dtype=dtype)
+    return proto.new(proto._typed_storage()._new_shared(numel)).view(shape)
 
 
 @dataclass
@@ -82,16 +94,20 @@ class TrajectoryBatch:
             actions[i, : lengths[i]] = torch.as_tensor(np.asarray(e["actions"], dtype=np.int64))
         mask = torch.arange(t)[None, :] < lengths[:, None]
 
-        def pad(name: str, dtype: torch.dtype | None) -> Tensor | None:
+        def pad(name: str, dtype: torch.dtype) -> Tensor | None:
             arrays = [e.get(name) for e in episodes]
             if all(a is None for a in arrays):
                 return None
             if any(a is None for a in arrays):
                 raise ValueError(f"cannot mix episodes with and without {name!r} in one batch")
-            first = np.asarray(arrays[0])
-            out = torch.zeros((b, t, *first.shape[1:]), dtype=dtype or torch.from_numpy(first[:0]).dtype)
-            for i, a in enumerate(arrays):
-                out[i, : lengths[i]] = torch.from_numpy(np.ascontiguousarray(a)).to(out.dtype)
+            out = _empty((b, t, *np.shape(arrays[0])[1:]), dtype)
+            with warnings.catch_warnings():
+                # decoded features are read-only views of the shard's bytes; they are only read here
+                warnings.filterwarnings("ignore", message="The given NumPy array is not writable", category=UserWarning)
+                for i, a in enumerate(arrays):
+                    n = int(lengths[i])
+                    out[i, :n].copy_(torch.from_numpy(np.ascontiguousarray(a)))  # converts while copying: one pass
+                    out[i, n:].zero_()  # only the padding is cleared, not the whole batch first
             return out
 
         metas = [e.get("meta", {}) for e in episodes]

@@ -55,10 +55,12 @@ def write_shard(path: str | os.PathLike[str], samples: Iterable[dict[str, Any]])
     try:
         with open(tmp, "wb") as stream:
             writer = wds.TarWriter(stream, encoder=False, mtime=0.0, user="", group="", mode=0o444)
-            for sample in samples:
-                writer.write(sample)
-                count += 1
-            writer.close()
+            try:
+                for sample in samples:
+                    writer.write(sample)
+                    count += 1
+            finally:  # also when a sample fails: an unclosed tar stream errors later, at garbage collection
+                writer.close()
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -73,11 +75,39 @@ def _load_npy(data: bytes, where: str, field: str) -> np.ndarray:
         raise DataError(f"{where}: {field} is not a valid .npy array ({exc})") from None
 
 
+def _view_npy(data: bytes, where: str, field: str) -> np.ndarray:
+    """A read-only array over the bytes of a ``.npy`` member, without copying them.
+
+    ``np.load`` copies the payload out of the bytes WebDataset already holds; for float16
+    features that copy was a third of decoding. The header is parsed with numpy's own reader and
+    an object dtype is refused, so this never unpickles either.
+    """
+    buf = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(buf)
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, fortran_order, dtype = read_header(buf)
+        if dtype.hasobject:
+            raise ValueError("object arrays are not allowed")
+        if fortran_order:  # not what our writer makes; let numpy handle the layout
+            return _load_npy(data, where, field)
+        count = int(np.prod(shape, dtype=np.int64))
+        return np.frombuffer(data, dtype=dtype, count=count, offset=buf.tell()).reshape(shape)
+    except Exception as exc:
+        raise DataError(f"{where}: {field} is not a valid .npy array ({exc})") from None
+
+
+def _all_finite_f16(a: np.ndarray) -> bool:
+    """All finite, for float16: no value has its exponent bits all set (inf, nan). A bit test on the
+    uint16 view is ~5x faster than ``np.isfinite`` on float16, which converts as it goes."""
+    return bool(a.size == 0 or (a.view(np.uint16) & 0x7FFF).max() < 0x7C00)
+
+
 def decode_sample(sample: dict[str, Any]) -> dict[str, Any]:
     """Decode and validate one raw sample (as WebDataset yields it: ``__key__``, ``__url__``, bytes).
 
     Returns ``{"key", "actions" (int8 [T]), "frames" (uint8 [T,H,W,3]) or "features" (float16
-    [T,C,7,7]), "meta" (dict)}``.
+    [T,C,7,7], a read-only view of the sample's bytes), "meta" (dict)}``.
 
     Raises:
         DataError: naming ``shard/key`` and the field that is wrong.
@@ -110,10 +140,10 @@ def decode_sample(sample: dict[str, Any]) -> dict[str, Any]:
     field = visual[0]
     t = len(actions)
     if field == schema.FEATURES_KEY:
-        feats = _load_npy(sample[field], where, field)
+        feats = _view_npy(sample[field], where, field)  # read-only, zero-copy
         if feats.dtype != np.float16 or feats.ndim != 4 or feats.shape[2:] != (schema.FEATURE_GRID, schema.FEATURE_GRID):
             raise DataError(f"{where}: {field} must be float16 [T, C, 7, 7], got {feats.dtype} {list(feats.shape)}")
-        if not np.isfinite(feats).all():
+        if not _all_finite_f16(feats):
             raise DataError(f"{where}: {field} holds non-finite values")
         arr, name = feats, "features"
     else:

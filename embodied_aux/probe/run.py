@@ -220,6 +220,7 @@ def run_probe(
         "frames": int(budget.frames_seen), "steps": fit_steps, "resumed_from": resume_from,
         "wall_time_s": round(time.perf_counter() - start, 3), "frozen_unchanged": bool(unchanged) if not end_to_end else None,
         "lr": lr, "max_frames": max_frames, "max_frames_per_batch": max_frames_per_batch, "out_dir": str(out),
+        "data_root": str(data_root),  # the folder read: the frames, or the cached features of the checkpoint's backbone
     }
     result_path.write_text(json.dumps(result, indent=1, sort_keys=True))
     return result

@@ -1,0 +1,192 @@
+"""Pipeline throughput from precomputed features: real ``fit`` vs the bench step, the loader alone, the probe.
+
+One run, same data, same settings (``configs/pretrain_small.yaml``: imitation, 2,048-frame batches,
+one loader worker, W&B offline, logging every 10 steps), and prints:
+
+1. the feature cache: embedding rate and bytes per frame on disk (frames vs float16 features);
+2. the loader alone (``TrajectoryDataModule.train_dataloader``, the fit's workers): frames/s;
+3. the bench step: `PretrainModule` forward + backward + AdamW on one fixed batch of that loader;
+4. real ``fit`` through the CLI (Lightning loop, loader, logging) from the features, and from the
+   frames (the backbone on the fly) for comparison: frames/s between the end of a warm-up step and
+   the end of the last step, so loader waits and logging count;
+5. the probe's training loop (``run_probe``) on the frames with today's settings and on the cached
+   features with the new default.
+
+The data is a subset of ``small`` (``make-data --preset small --houses 10``, made once in --workdir)
+unless --data points at a frame dataset. Nothing under --workdir is deleted unless --clean.
+
+    python benchmarks/bench_pipeline.py [--data DIR] [--steps 30] [--channels 128] [--workdir /tmp/bench-pipeline] [--clean]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from lightning.pytorch.callbacks import Callback
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class StepTimer(Callback):
+    """Wall time and real frames from the end of step ``warmup`` to the end of the last step."""
+
+    def __init__(self, warmup: int = 3) -> None:
+        self.warmup = warmup
+        self.t0: float | None = None
+        self.t1: float | None = None
+        self.frames = 0
+        self.steps = 0
+        self._seen = 0
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:  # type: ignore[no-untyped-def]
+        self._seen += 1
+        now = time.perf_counter()
+        if self._seen == self.warmup:
+            self.t0 = now
+        elif self._seen > self.warmup:
+            self.frames += int(batch.num_frames)
+            self.steps += 1
+            self.t1 = now
+
+    @property
+    def rate(self) -> float:
+        return self.frames / (self.t1 - self.t0) if self.t0 and self.t1 else float("nan")
+
+
+def du(path: Path, pattern: str = "*.tar") -> int:
+    return sum(p.stat().st_size for p in path.glob(pattern))
+
+
+def frames_in(root: Path) -> int:
+    info = json.loads((root / "dataset.json").read_text())
+    return sum(int(c.get("frames", 0)) for c in info["counts"].values())
+
+
+def loader_rate(root: Path, frames_per_batch: int, workers: int, batches: int) -> tuple[float, object]:
+    from embodied_aux.data.datamodule import TrajectoryDataModule
+
+    dm = TrajectoryDataModule(str(root), tasks="explore", max_frames_per_batch=frames_per_batch, num_workers=workers,
+                              batches_per_epoch=batches)
+    dm.setup("fit")
+    loader = dm.train_dataloader()
+    rates, first = [], None
+    for _ in range(2):  # the first pass also warms the page cache
+        n, t = 0, time.perf_counter()
+        for b in loader:
+            first = first or b
+            n += b.num_frames
+        rates.append(n / (time.perf_counter() - t))
+    return rates[-1], first
+
+
+def bench_step_rate(batch: object, backbone: str, backbone_args: dict, steps: int) -> float:
+    from embodied_aux.pretrain import PretrainModule
+
+    torch.manual_seed(0)
+    module = PretrainModule(loss_name="imitation", backbone=backbone, backbone_args=backbone_args, lr=5e-4).train()
+    opt = module.configure_optimizers()
+    gen = torch.Generator().manual_seed(0)
+    times = []
+    for i in range(steps + 2):
+        t = time.perf_counter()
+        _, result = module(batch, gen)
+        result["loss"].backward()
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+        if i >= 2:
+            times.append(time.perf_counter() - t)
+    return batch.num_frames / statistics.median(times)  # type: ignore[attr-defined]
+
+
+def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: int) -> tuple[float, Path]:
+    from embodied_aux.training_cli import run_lightning_cli
+
+    argv = ["fit", f"--config={REPO / 'configs' / 'pretrain_small.yaml'}", f"--data.root={root}",
+            f"--trainer.default_root_dir={run}", f"--trainer.max_steps={steps + 3}", "--probe.enabled=false",
+            "--trainer.limit_val_batches=0", "--trainer.enable_progress_bar=false", "--trainer.enable_model_summary=false",
+            "--budget.max_frames=1000000000", "--trainer.callbacks+=__main__.StepTimer",
+            "--model.backbone=null" if backbone is None else f"--model.backbone={backbone}"]
+    if backbone is not None:
+        argv.append(f"--model.backbone_args={{channels: {channels}, seed: 0}}")
+    cli = run_lightning_cli(argv)
+    timer = next(c for c in cli.trainer.callbacks if type(c).__name__ == "StepTimer")
+    return timer.rate, Path(cli.trainer.checkpoint_callback.last_model_path)
+
+
+def probe_rate(ckpt: Path, root: Path, out: Path, frames: int, workers: int, embed: bool | None) -> float:
+    from embodied_aux.probe.run import run_probe
+
+    timer = StepTimer()
+    run_probe(ckpt, root, "objectnav", seed=0, max_frames=frames, out_dir=out, num_workers=workers, val_split=None,
+              callbacks=[timer], accelerator="cpu", resume=False, embed=embed)
+    return timer.rate
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=None, help="a frame dataset (default: a small subset made in --workdir)")
+    ap.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "bench-pipeline")
+    ap.add_argument("--houses", type=int, default=10, help="houses of the generated subset of 'small'")
+    ap.add_argument("--steps", type=int, default=30, help="timed steps of each fit")
+    ap.add_argument("--channels", type=int, default=128)
+    ap.add_argument("--frames", type=int, default=2048, help="frames per batch (the config's)")
+    ap.add_argument("--workers", type=int, default=1, help="loader workers (the config's)")
+    ap.add_argument("--probe-frames", type=int, default=30_000)
+    ap.add_argument("--clean", action="store_true", help="delete --workdir at the end")
+    args = ap.parse_args()
+    os.environ.setdefault("WANDB_MODE", "offline")
+    os.environ.setdefault("WANDB_SILENT", "true")
+
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    data = args.data
+    if data is None:
+        data = args.workdir / "data"
+        if not (data / "dataset.json").exists():
+            from embodied_aux.sim.cli import make_data_main
+
+            make_data_main(["--preset", "small", "--houses", str(args.houses), "--out", str(data), "--workers", "1", "--no-progress"])
+    from embodied_aux.backbones.cache import ensure_feature_cache, feature_cache_path, is_finished_cache
+
+    bb_args = {"channels": args.channels, "seed": 0}
+    built = not is_finished_cache(feature_cache_path(data, "random_conv", bb_args))
+    t = time.perf_counter()
+    feats = ensure_feature_cache(data, "random_conv", bb_args, progress=False, log=None)
+    embed_s = time.perf_counter() - t
+    n_frames = frames_in(data)
+    print(f"threads={torch.get_num_threads()} cpus={os.cpu_count()} data={data} ({n_frames:,} frames, all splits)")
+    print(f"cache: frames {du(data) / n_frames / 1e3:.2f} KB/frame on disk, features {du(feats) / n_frames / 1e3:.2f} KB/frame "
+          f"(C={args.channels}, float16); " + (f"embedded at {n_frames / embed_s:,.0f} frames/s ({embed_s:.0f} s)" if built else "reused"))
+
+    loader, batch = loader_rate(feats, args.frames, args.workers, batches=max(10, args.steps // 2))
+    print(f"loader alone (features, {args.workers} worker): {loader:,.0f} frames/s")
+    step_feat = bench_step_rate(batch, "precomputed", {"channels": args.channels}, args.steps)
+    print(f"bench step (features, imitation, {batch.num_frames} frames, T={batch.max_len}): {step_feat:,.0f} frames/s")  # type: ignore[attr-defined]
+    runs = args.workdir / "runs"
+    shutil.rmtree(runs, ignore_errors=True)
+    fit_feat, ckpt_feat = fit_rate(feats, runs / "features", args.steps, None, args.channels)
+    print(f"fit (features, --model.backbone=null): {fit_feat:,.0f} frames/s = {fit_feat / step_feat:.0%} of the bench step; "
+          f"loader alone = {loader / fit_feat:.1f}x the fit")
+    fit_frames, ckpt_frames = fit_rate(data, runs / "frames", args.steps, "random_conv", args.channels)
+    print(f"fit (frames, random_conv on the fly): {fit_frames:,.0f} frames/s; features are {fit_feat / fit_frames:.2f}x")
+    saved = 1 / fit_frames - 1 / fit_feat
+    if built and saved > 0:
+        print(f"embedding once pays for itself after {embed_s / saved:,.0f} training frames "
+              f"({embed_s / saved / n_frames:.1f} passes over every frame of every split)")
+
+    p_frames = probe_rate(ckpt_frames, data, runs / "probe-frames", args.probe_frames, 0, False)
+    print(f"probe train (objectnav, frames, num_workers=0 as before): {p_frames:,.0f} frames/s")
+    p_feat = probe_rate(ckpt_feat, data, runs / "probe-features", args.probe_frames, 1, None)
+    print(f"probe train (objectnav, cached features, num_workers=1): {p_feat:,.0f} frames/s = {p_feat / p_frames:.2f}x")
+    if args.clean:
+        shutil.rmtree(args.workdir, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
