@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import tempfile
@@ -41,6 +42,7 @@ class StepTimer(Callback):
         self.warmup = warmup
         self.t0: float | None = None
         self.t1: float | None = None
+        self.cpu0 = self.cpu1 = 0.0
         self.frames = 0
         self.steps = 0
         self._seen = 0
@@ -49,15 +51,26 @@ class StepTimer(Callback):
         self._seen += 1
         now = time.perf_counter()
         if self._seen == self.warmup:
-            self.t0 = now
+            self.t0, self.cpu0 = now, time.process_time()
         elif self._seen > self.warmup:
             self.frames += int(batch.num_frames)
             self.steps += 1
-            self.t1 = now
+            self.t1, self.cpu1 = now, time.process_time()
 
     @property
     def rate(self) -> float:
         return self.frames / (self.t1 - self.t0) if self.t0 and self.t1 else float("nan")
+
+    @property
+    def cpu_rate(self) -> float:
+        """Frames per CPU-second of the training process (all its threads; loader workers excluded)."""
+        return self.frames / (self.cpu1 - self.cpu0) if self.cpu1 > self.cpu0 else float("nan")
+
+
+def cpu_seconds() -> float:
+    """CPU time of this process and its reaped children (loader workers are reaped after each epoch)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def du(path: Path, pattern: str = "*.tar") -> int:
@@ -69,7 +82,7 @@ def frames_in(root: Path) -> int:
     return sum(int(c.get("frames", 0)) for c in info["counts"].values())
 
 
-def loader_rate(root: Path, frames_per_batch: int, workers: int, batches: int) -> tuple[float, object]:
+def loader_rate(root: Path, frames_per_batch: int, workers: int, batches: int) -> tuple[float, float, object]:
     from embodied_aux.data.datamodule import TrajectoryDataModule
 
     dm = TrajectoryDataModule(str(root), tasks="explore", max_frames_per_batch=frames_per_batch, num_workers=workers,
@@ -78,12 +91,12 @@ def loader_rate(root: Path, frames_per_batch: int, workers: int, batches: int) -
     loader = dm.train_dataloader()
     rates, first = [], None
     for _ in range(2):  # the first pass also warms the page cache
-        n, t = 0, time.perf_counter()
+        n, t, cpu = 0, time.perf_counter(), cpu_seconds()
         for b in loader:
             first = first or b
             n += b.num_frames
-        rates.append(n / (time.perf_counter() - t))
-    return rates[-1], first
+        rates.append((n / (time.perf_counter() - t), n / (cpu_seconds() - cpu)))
+    return rates[-1][0], rates[-1][1], first
 
 
 def bench_step_rate(batch: object, backbone: str, backbone_args: dict, steps: int) -> float:
@@ -105,7 +118,7 @@ def bench_step_rate(batch: object, backbone: str, backbone_args: dict, steps: in
     return batch.num_frames / statistics.median(times)  # type: ignore[attr-defined]
 
 
-def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: int) -> tuple[float, Path]:
+def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: int) -> tuple[float, float, Path]:
     from embodied_aux.training_cli import run_lightning_cli
 
     argv = ["fit", f"--config={REPO / 'configs' / 'pretrain_small.yaml'}", f"--data.root={root}",
@@ -117,7 +130,7 @@ def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: 
         argv.append(f"--model.backbone_args={{channels: {channels}, seed: 0}}")
     cli = run_lightning_cli(argv)
     timer = next(c for c in cli.trainer.callbacks if type(c).__name__ == "StepTimer")
-    return timer.rate, Path(cli.trainer.checkpoint_callback.last_model_path)
+    return timer.rate, timer.cpu_rate, Path(cli.trainer.checkpoint_callback.last_model_path)
 
 
 def probe_rate(ckpt: Path, root: Path, out: Path, frames: int, workers: int, embed: bool | None) -> float:
@@ -164,16 +177,17 @@ def main() -> None:
     print(f"cache: frames {du(data) / n_frames / 1e3:.2f} KB/frame on disk, features {du(feats) / n_frames / 1e3:.2f} KB/frame "
           f"(C={args.channels}, float16); " + (f"embedded at {n_frames / embed_s:,.0f} frames/s ({embed_s:.0f} s)" if built else "reused"))
 
-    loader, batch = loader_rate(feats, args.frames, args.workers, batches=max(10, args.steps // 2))
-    print(f"loader alone (features, {args.workers} worker): {loader:,.0f} frames/s")
+    loader, loader_cpu, batch = loader_rate(feats, args.frames, args.workers, batches=max(10, args.steps // 2))
+    print(f"loader alone (features, {args.workers} worker): {loader:,.0f} frames/s; {loader_cpu:,.0f} frames per CPU-second")
     step_feat = bench_step_rate(batch, "precomputed", {"channels": args.channels}, args.steps)
     print(f"bench step (features, imitation, {batch.num_frames} frames, T={batch.max_len}): {step_feat:,.0f} frames/s")  # type: ignore[attr-defined]
     runs = args.workdir / "runs"
     shutil.rmtree(runs, ignore_errors=True)
-    fit_feat, ckpt_feat = fit_rate(feats, runs / "features", args.steps, None, args.channels)
+    fit_feat, fit_cpu, ckpt_feat = fit_rate(feats, runs / "features", args.steps, None, args.channels)
     print(f"fit (features, --model.backbone=null): {fit_feat:,.0f} frames/s = {fit_feat / step_feat:.0%} of the bench step; "
-          f"loader alone = {loader / fit_feat:.1f}x the fit")
-    fit_frames, ckpt_frames = fit_rate(data, runs / "frames", args.steps, "random_conv", args.channels)
+          f"loader alone = {loader / fit_feat:.1f}x the fit in frames/s, {loader_cpu / fit_cpu:.1f}x in frames per CPU-second "
+          f"({fit_cpu:,.0f} for the training process)")
+    fit_frames, _, ckpt_frames = fit_rate(data, runs / "frames", args.steps, "random_conv", args.channels)
     print(f"fit (frames, random_conv on the fly): {fit_frames:,.0f} frames/s; features are {fit_feat / fit_frames:.2f}x")
     saved = 1 / fit_frames - 1 / fit_feat
     if built and saved > 0:
@@ -182,8 +196,8 @@ def main() -> None:
 
     p_frames = probe_rate(ckpt_frames, data, runs / "probe-frames", args.probe_frames, 0, False)
     print(f"probe train (objectnav, frames, num_workers=0 as before): {p_frames:,.0f} frames/s")
-    p_feat = probe_rate(ckpt_feat, data, runs / "probe-features", args.probe_frames, 1, None)
-    print(f"probe train (objectnav, cached features, num_workers=1): {p_feat:,.0f} frames/s = {p_feat / p_frames:.2f}x")
+    p_feat = probe_rate(ckpt_feat, data, runs / "probe-features", args.probe_frames, 0, None)
+    print(f"probe train (objectnav, the checkpoint's cached features, num_workers=0): {p_feat:,.0f} frames/s = {p_feat / p_frames:.2f}x")
     if args.clean:
         shutil.rmtree(args.workdir, ignore_errors=True)
 

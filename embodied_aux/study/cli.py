@@ -129,11 +129,13 @@ def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[
 def _feature_root(cfg: StudyConfig, data_root: Path, dry_run: bool, log: Callable[[str], None]) -> Path:
     """What every run reads: the cached features of the study's backbone (embedded once, here, before
     any run starts, so parallel runs never race to build it), or the data itself."""
-    from embodied_aux.backbones.cache import feature_cache_path, resolve_data_root
+    if not cfg.embed:
+        return data_root
+    from embodied_aux.backbones.cache import feature_cache_path, resolve_data_root  # imports torch: only when needed
 
     if not dry_run:
-        return resolve_data_root(data_root, cfg.backbone, cfg.backbone_args, embed=cfg.embed, log=log)
-    if not cfg.embed or not (data_root / "dataset.json").is_file() or cfg.backbone == "precomputed":
+        return resolve_data_root(data_root, cfg.backbone, cfg.backbone_args, embed=True, log=log)
+    if not (data_root / "dataset.json").is_file() or cfg.backbone == "precomputed":
         return data_root
     from embodied_aux.data.shards import read_dataset_info
 
