@@ -99,23 +99,25 @@ def loader_rate(root: Path, frames_per_batch: int, workers: int, batches: int) -
     return rates[-1][0], rates[-1][1], first
 
 
-def bench_step_rate(batch: object, backbone: str, backbone_args: dict, steps: int) -> float:
+def bench_step_rate(batch: object, backbone: str, backbone_args: dict, steps: int) -> tuple[float, float]:
     from embodied_aux.pretrain import PretrainModule
 
     torch.manual_seed(0)
     module = PretrainModule(loss_name="imitation", backbone=backbone, backbone_args=backbone_args, lr=5e-4).train()
     opt = module.configure_optimizers()
     gen = torch.Generator().manual_seed(0)
-    times = []
+    times, cpu = [], []
     for i in range(steps + 2):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         _, result = module(batch, gen)
         result["loss"].backward()
         opt.step()
         opt.zero_grad(set_to_none=True)
         if i >= 2:
             times.append(time.perf_counter() - t)
-    return batch.num_frames / statistics.median(times)  # type: ignore[attr-defined]
+            cpu.append(time.process_time() - c)
+    n = batch.num_frames  # type: ignore[attr-defined]
+    return n / statistics.median(times), n / statistics.median(cpu)
 
 
 def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: int) -> tuple[float, float, Path]:
@@ -179,12 +181,14 @@ def main() -> None:
 
     loader, loader_cpu, batch = loader_rate(feats, args.frames, args.workers, batches=max(10, args.steps // 2))
     print(f"loader alone (features, {args.workers} worker): {loader:,.0f} frames/s; {loader_cpu:,.0f} frames per CPU-second")
-    step_feat = bench_step_rate(batch, "precomputed", {"channels": args.channels}, args.steps)
-    print(f"bench step (features, imitation, {batch.num_frames} frames, T={batch.max_len}): {step_feat:,.0f} frames/s")  # type: ignore[attr-defined]
+    step_feat, step_cpu = bench_step_rate(batch, "precomputed", {"channels": args.channels}, args.steps)
+    print(f"bench step (features, imitation, {batch.num_frames} frames, T={batch.max_len}): {step_feat:,.0f} frames/s; "  # type: ignore[attr-defined]
+          f"{step_cpu:,.0f} frames per CPU-second")
     runs = args.workdir / "runs"
     shutil.rmtree(runs, ignore_errors=True)
     fit_feat, fit_cpu, ckpt_feat = fit_rate(feats, runs / "features", args.steps, None, args.channels)
-    print(f"fit (features, --model.backbone=null): {fit_feat:,.0f} frames/s = {fit_feat / step_feat:.0%} of the bench step; "
+    print(f"fit (features, --model.backbone=null): {fit_feat:,.0f} frames/s = {fit_feat / step_feat:.0%} of the bench step "
+          f"({fit_cpu / step_cpu:.0%} in frames per CPU-second of the training process); "
           f"loader alone = {loader / fit_feat:.1f}x the fit in frames/s, {loader_cpu / fit_cpu:.1f}x in frames per CPU-second "
           f"({fit_cpu:,.0f} for the training process)")
     fit_frames, _, ckpt_frames = fit_rate(data, runs / "frames", args.steps, "random_conv", args.channels)
