@@ -100,13 +100,19 @@ class TrajectoryBatch:
                 return None
             if any(a is None for a in arrays):
                 raise ValueError(f"cannot mix episodes with and without {name!r} in one batch")
-            out = _empty((b, t, *np.shape(arrays[0])[1:]), dtype)
+            shape = (b, t, *np.shape(arrays[0])[1:])
+            if name == "features" and len(shape) == 5:
+                # channels-last in memory ([B, T, 7, 7, C] viewed as [B, T, C, 7, 7]): the compressor's
+                # 1x1 convolutions run ~2x faster on it, and the conversion costs nothing here
+                out = _empty((b, t, shape[3], shape[4], shape[2]), dtype).permute(0, 1, 4, 2, 3)
+            else:
+                out = _empty(shape, dtype)
             with warnings.catch_warnings():
                 # decoded features are read-only views of the shard's bytes; they are only read here
                 warnings.filterwarnings("ignore", message="The given NumPy array is not writable", category=UserWarning)
                 for i, a in enumerate(arrays):
                     n = int(lengths[i])
-                    out[i, :n].copy_(torch.from_numpy(np.ascontiguousarray(a)))  # converts while copying: one pass
+                    out[i, :n].copy_(torch.from_numpy(np.ascontiguousarray(a)))  # converts (and permutes) in one pass
                     out[i, n:].zero_()  # only the padding is cleared, not the whole batch first
             return out
 
