@@ -142,7 +142,7 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
     dst.mkdir(parents=True, exist_ok=True)
     _write_json(dst / STATE_FILE, wanted)
     try:
-        return _embed_shards(src, dst, info, spec, model, dev, batch_size, splits, progress)
+        return _embed_shards(src, dst, info, spec, model, dev, batch_size, splits, progress, extra_info)
     except BaseException:
         if created and not any(dst.glob("*.tar")):  # nothing to resume: leave no folder behind
             import shutil
@@ -152,7 +152,7 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
 
 
 def _embed_shards(src: Path, dst: Path, info: dict[str, Any], spec: Any, model: Any, dev: torch.device, batch_size: int,
-                  splits: Sequence[str] | None, progress: bool) -> dict[str, Any]:
+                  splits: Sequence[str] | None, progress: bool, extra_info: dict[str, Any] | None) -> dict[str, Any]:
 
     model = model.to(dev)
     all_splits = [s for s in schema.SPLITS if list_shards(src, s)] if splits is None else list(splits)
