@@ -80,10 +80,10 @@ def _probe_data(ckpt: str | None, data_root: str | os.PathLike[str], backbone: s
     if ckpt is not None:
         name, args = _checkpoint_backbone(ckpt)
         root = resolve_data_root(data_root, name, args, embed)
-        resolve_backbone(read_dataset_info(root), name, args, option=f"{ckpt}: backbone")  # same features or an error
+        resolve_backbone(validate_dataset(root), name, args, option=f"{ckpt}: backbone")  # same features or an error
         return root, backbone, backbone_args
     root = resolve_data_root(data_root, backbone, backbone_args, embed)
-    spec = resolve_backbone(read_dataset_info(root), backbone, backbone_args, option="--backbone")
+    spec = resolve_backbone(validate_dataset(root), backbone, backbone_args, option="--backbone")
     return root, spec.name, spec.args
 
 
