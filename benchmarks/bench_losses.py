@@ -1,20 +1,43 @@
-"""Forward + backward time of every installed pretraining objective on one fixed batch.
+"""Speed of every installed pretraining objective: alone against AllenAct's, and as a training step against imitation's.
 
-Each objective is attached to the same agent (compressor, goal fusion when it supplies a goal, GRU
-512) on the same batch of whole episodes with precomputed backbone features, and the time of one
-training step without the optimiser (agent forward, ``goal``, objective forward, ``backward``) is
-measured; the table prints the median over repeats, the median relative to ``imitation`` (the
-cheapest possible objective: one linear readout) and frames per second.
+Two tables, both measured in this one run (only same-run ratios mean anything on a shared machine):
 
-    python benchmarks/bench_losses.py [--frames 1024] [--episode-len 64] [--channels 512] [--repeats 5]
-                                      [--device cpu|cuda] [--only cpca,cpca_softmax] [--loss-args cpca:horizon=8]
+1. *Objective alone*: the objective's forward + backward on fixed leaf tensors O [N, 1568] and
+   B [N, 512] (N = ``--frames`` real steps in episodes of ~``--episode-len`` steps), beside
+   AllenAct 0.5.4's counterpart (``InverseDynamicsLoss``, ``TemporalDistanceLoss``,
+   ``CPCA{k}Loss``, ``CPCA{k}SoftMaxLoss``) on the same sizes (T x N envs = ``--frames``, masks
+   giving ~``--episode-len``-step episodes), when ``allenact`` is importable. A goal-supplying
+   objective's ``goal()`` is included: its goal is back-propagated with a fixed random gradient,
+   as the agent's goal fusion would.
+2. *Training step*: one full ``PretrainModule`` step from precomputed features (C = ``--channels``):
+   agent forward, objective, backward, AdamW step; the median relative to ``imitation``'s step on
+   the same batch, and frames per second.
+
+Repeats are interleaved (every configuration once, then again), so load on the machine spreads
+over all of them alike. AllenAct is never a dependency: install it into a folder of its own
+without its pins and put it on the path (``../shared/bench/allenact/README.md``)::
+
+    .venv/bin/python -m pip install --no-deps --target /tmp/allenact-pkgs allenact==0.5.4
+    PYTHONPATH=/tmp/allenact-pkgs .venv/bin/python benchmarks/bench_losses.py
+
+Its model code imports ``gym`` (and ``attr``/``scipy`` names it never uses on these paths); the
+stand-ins in ``fake_gym.py`` (``--allenact-shim``, default ``$EMBODIED_AUX_ALLENACT_SHIM`` or
+``../shared/bench/allenact/fake_gym.py``) are installed only while AllenAct is imported.
+
+    python benchmarks/bench_losses.py [--frames 1024] [--episode-len 50] [--channels 128] [--repeats 5]
+        [--horizons 4,16] [--only cpca,hindsight_traj] [--skip-step] [--skip-alone] [--threads N]
 """
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import os
 import statistics
 import sys
 import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
 
 import torch
 
@@ -22,11 +45,19 @@ from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
 from embodied_aux.data.schema import DONE
 from embodied_aux.losses import AgentDims
 from embodied_aux.losses.registry import load_all
-from embodied_aux.models import PREV_ACTION_EMBED, Agent
+from embodied_aux.models import PREV_ACTION_EMBED, AgentOutput
+from embodied_aux.pretrain import PretrainModule
+
+OBS_DIM, HIDDEN = 1568, 512
+#: objectives that take a horizon; each runs at every ``--horizons`` value
+HORIZON_OBJECTIVES = ("cpca", "cpca_softmax")
+#: AllenAct's action space in its own benchmark (``time_allenact.py``): the six move actions
+ALLENACT_ACTIONS = 6
+SKIPPED = "AllenAct not importable: ratios vs AllenAct skipped"
 
 
 def fixed_batch(frames: int, episode_len: int, channels: int, seed: int = 0) -> TrajectoryBatch:
-    """Episodes of lengths around ``episode_len`` (one of length 1) totalling ``frames`` frames."""
+    """Episodes of lengths uniform in [L/2, 3L/2] (one of length 1) totalling ``frames`` frames."""
     gen = torch.Generator().manual_seed(seed)
     lengths = [1]
     while sum(lengths) < frames:
@@ -41,33 +72,142 @@ def fixed_batch(frames: int, episode_len: int, channels: int, seed: int = 0) -> 
     return TrajectoryBatch(actions=actions.masked_fill(~mask, PAD_ACTION), lengths=lengths_t, mask=mask, features=features)
 
 
-def sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
+@dataclass
+class Config:
+    """One objective with its arguments, and what to call it in the tables."""
+
+    name: str
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        return self.name + "".join(f" {k}={v}" for k, v in self.kwargs.items())
 
 
-def time_loss(cls: type, kwargs: dict, batch: TrajectoryBatch, channels: int, hidden: int, repeats: int, device: torch.device) -> list[float]:
+# -- the objective alone --------------------------------------------------------------------------------
+def alone_fn(cls: type, cfg: Config, batch: TrajectoryBatch) -> Callable[[int], None]:
+    """Forward + backward of the objective on leaf O and B (and its goal, when it supplies one)."""
     torch.manual_seed(0)
-    loss = cls(**kwargs)
-    agent = Agent(channels, goal_dim=loss.goal_dim, hidden_size=hidden, prev_action_embed=PREV_ACTION_EMBED).to(device)
-    loss.build(AgentDims(feature_channels=channels, obs_dim=agent.obs_dim, belief_dim=hidden))
-    loss.to(device)
-    batch = batch.to(device)
-    times = []
-    for i in range(repeats + 1):  # the first run warms up kernels and allocator
-        generator = torch.Generator(device=device).manual_seed(i)
-        agent.zero_grad(set_to_none=True)
+    loss = cls(**cfg.kwargs)
+    loss.build(AgentDims(feature_channels=batch.features.shape[2], obs_dim=OBS_DIM, belief_dim=HIDDEN))
+    gen = torch.Generator().manual_seed(1)
+    mask = batch.mask[:, :, None]
+    obs0 = torch.relu(torch.randn(*batch.mask.shape, 32, 7, 7, generator=gen)) * mask[..., None, None]
+    beliefs0 = torch.tanh(torch.randn(*batch.mask.shape, HIDDEN, generator=gen)) * mask
+    goal_grad = torch.randn(*batch.mask.shape, max(loss.goal_dim, 1), generator=gen)
+
+    def run(i: int) -> None:
         loss.zero_grad(set_to_none=True)
-        sync(device)
-        start = time.perf_counter()
-        goal_fn = (lambda obs, mask: loss.goal(obs, mask, batch, generator)) if loss.goal_dim else None
-        out = agent(batch.features, batch.lengths, batch.mask, goal_fn, actions=batch.actions)
-        result = loss(out, batch, generator)
+        generator = torch.Generator().manual_seed(i)
+        obs, beliefs = obs0.clone().requires_grad_(), beliefs0.clone().requires_grad_()
+        goal, info = (loss.goal(obs, batch.mask, batch, generator) if loss.goal_dim else (None, {}))
+        out = AgentOutput(features=batch.features, obs=obs, fused_obs=obs, beliefs=beliefs, lengths=batch.lengths,
+                          mask=batch.mask, goal=goal, goal_info=info)
+        total = loss(out, batch, generator)["loss"]
+        if goal is not None:
+            total = total + (goal * goal_grad).sum()
+        total.backward()
+
+    return run
+
+
+def import_allenact(shim: Path | None) -> tuple[Any, Any] | None:
+    """AllenAct's ``losses`` module and ``AuxiliaryModel``, or None when ``allenact`` is not importable.
+
+    The shim's stand-ins for gym/attr/scipy live in ``sys.modules`` only during the import, so no
+    other code in this process ever sees them.
+    """
+    if importlib.util.find_spec("allenact") is None:
+        return None
+    stubbed = ("gym", "gym.spaces", "gym.spaces.dict", "attr", "scipy", "scipy.special")
+    saved = {name: sys.modules.get(name) for name in stubbed}
+    try:
+        if shim is not None and shim.is_file() and importlib.util.find_spec("gym") is None:
+            spec = importlib.util.spec_from_file_location("_allenact_shim", shim)
+            assert spec is not None and spec.loader is not None
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+            module.install()
+        from allenact.embodiedai.aux_losses import losses as allenact_losses
+        from allenact.embodiedai.models.aux_models import AuxiliaryModel
+    except Exception as exc:  # a broken or partial install: say so, measure the rest
+        print(f"# allenact found but not importable ({type(exc).__name__}: {exc}); pass --allenact-shim", file=sys.stderr)
+        return None
+    finally:
+        for name, module in saved.items():
+            if module is None:
+                sys.modules.pop(name, None)
+            else:
+                sys.modules[name] = module
+    return allenact_losses, AuxiliaryModel
+
+
+def allenact_counterpart(losses: Any, cfg: Config) -> Any | None:
+    """AllenAct's loss for one of our objectives, or None when it has none."""
+    if cfg.name == "inv_dyn":
+        return losses.InverseDynamicsLoss()
+    if cfg.name == "temp_dist":
+        return losses.TemporalDistanceLoss()
+    k = cfg.kwargs.get("horizon", 4)
+    if cfg.name == "cpca":
+        return losses.CPCALoss(planning_steps=k)
+    if cfg.name == "cpca_softmax":
+        return losses.CPCASoftMaxLoss(planning_steps=k)
+    return None
+
+
+def allenact_fn(losses: Any, aux_model_cls: Any, cfg: Config, frames: int, episode_len: int) -> Callable[[int], None] | None:
+    """AllenAct's counterpart, forward + backward on T x N = ``frames`` synthetic steps (its benchmark's inputs)."""
+    loss = allenact_counterpart(losses, cfg)
+    if loss is None:
+        return None
+    envs = 8
+    steps = frames // envs
+    gen = torch.Generator().manual_seed(0)
+    obs0 = torch.randn(steps, envs, OBS_DIM, generator=gen)
+    beliefs0 = torch.randn(steps, envs, HIDDEN, generator=gen)
+    actions = torch.randint(0, ALLENACT_ACTIONS, (steps, envs), generator=gen)
+    masks = (torch.rand(steps, envs, 1, generator=gen) > 1 / episode_len).float()
+    masks[0] = 0
+    torch.manual_seed(0)
+    aux = aux_model_cls(loss.UUID, ALLENACT_ACTIONS, OBS_DIM, HIDDEN, action_embed_size=6)
+
+    def run(i: int) -> None:
+        aux.zero_grad(set_to_none=True)
+        obs, beliefs = obs0.clone().requires_grad_(), beliefs0.clone().requires_grad_()
+        value, _ = loss.get_aux_loss(aux_model=aux, observations={}, obs_embeds=obs, actions=actions, beliefs=beliefs, masks=masks)
+        value.backward()
+
+    return run
+
+
+# -- the training step -----------------------------------------------------------------------------------
+def step_fn(cfg: Config, batch: TrajectoryBatch, channels: int) -> Callable[[int], None]:
+    """One PretrainModule step from precomputed features: forward, objective, backward, AdamW."""
+    torch.manual_seed(0)
+    module = PretrainModule(loss_name=cfg.name, loss_args=cfg.kwargs, backbone="precomputed", backbone_args={"channels": channels},
+                            in_channels=channels, prev_action_embed=PREV_ACTION_EMBED).train()
+    opt = module.configure_optimizers()
+
+    def run(i: int) -> None:
+        _, result = module(batch, torch.Generator().manual_seed(i))
         result["loss"].backward()
-        sync(device)
-        if i:
-            times.append(time.perf_counter() - start)
-    return times
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+
+    return run
+
+
+def interleaved_medians(fns: dict[str, Callable[[int], None]], repeats: int) -> dict[str, float]:
+    """Median seconds of each function; one warm-up call each, then ``repeats`` rounds over all of them."""
+    times: dict[str, list[float]] = {key: [] for key in fns}
+    for i in range(repeats + 1):
+        for key, fn in fns.items():
+            start = time.perf_counter()
+            fn(i)
+            if i:
+                times[key].append(time.perf_counter() - start)
+    return {key: statistics.median(v) for key, v in times.items()}
 
 
 def parse_loss_args(items: list[str]) -> dict[str, dict]:
@@ -80,35 +220,77 @@ def parse_loss_args(items: list[str]) -> dict[str, dict]:
     return out
 
 
+def default_shim() -> Path:
+    env = os.environ.get("EMBODIED_AUX_ALLENACT_SHIM")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "bench" / "allenact" / "fake_gym.py"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=1024, help="real frames in the batch")
-    parser.add_argument("--episode-len", type=int, default=64)
-    parser.add_argument("--channels", type=int, default=512, help="backbone feature channels C (2048 for CLIP RN50)")
-    parser.add_argument("--hidden", type=int, default=512, help="GRU belief size")
+    parser.add_argument("--episode-len", type=int, default=50, help="typical episode length")
+    parser.add_argument("--channels", type=int, default=128, help="precomputed feature channels C (2048 for CLIP RN50)")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--horizons", default="4,16", help="horizons k for cpca and cpca_softmax")
     parser.add_argument("--only", default="", help="comma-separated objective names (default: every installed one)")
     parser.add_argument("--loss-args", nargs="*", default=[], help="NAME:key=value,key=value")
+    parser.add_argument("--skip-alone", action="store_true", help="skip the objective-alone / AllenAct table")
+    parser.add_argument("--skip-step", action="store_true", help="skip the training-step table")
+    parser.add_argument("--threads", type=int, default=0, help="torch intra-op threads (default: torch's)")
+    parser.add_argument("--allenact-shim", type=Path, default=default_shim(), help="fake_gym.py standing in for gym")
     args = parser.parse_args(argv)
-    device = torch.device(args.device)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     loaded, errors = load_all()
     for name, err in errors.items():
         print(f"skipping broken plugin {name}: {err}", file=sys.stderr)
     names = [n for n in (args.only.split(",") if args.only else sorted(loaded)) if n]
+    unknown = sorted(set(names) - set(loaded))
+    if unknown:
+        parser.error(f"--only: not installed: {', '.join(unknown)} (installed: {', '.join(sorted(loaded))})")
     extra = parse_loss_args(args.loss_args)
+    configs: list[Config] = []
+    for name in names:
+        if name in HORIZON_OBJECTIVES and "horizon" not in extra.get(name, {}):
+            configs += [Config(name, {**extra.get(name, {}), "horizon": int(k)}) for k in args.horizons.split(",")]
+        else:
+            configs.append(Config(name, extra.get(name, {})))
     batch = fixed_batch(args.frames, args.episode_len, args.channels)
-    print(f"# device={device} torch={torch.__version__} threads={torch.get_num_threads()} episodes={batch.batch_size} "
-          f"T={batch.max_len} frames={batch.num_frames} C={args.channels} hidden={args.hidden} repeats={args.repeats}")
-    medians: dict[str, float] = {}
-    for name in names:
-        times = time_loss(loaded[name], extra.get(name, {}), batch, args.channels, args.hidden, args.repeats, device)
-        medians[name] = statistics.median(times)
-    base = medians.get("imitation")
-    print(f"{'loss':<18} {'median ms':>10} {'x imitation':>12} {'frames/s':>10}")
-    for name in names:
-        rel = f"{medians[name] / base:.2f}" if base else "-"
-        print(f"{name:<18} {medians[name] * 1e3:>10.1f} {rel:>12} {batch.num_frames / medians[name]:>10.0f}")
+    print(f"# torch={torch.__version__} threads={torch.get_num_threads()} frames={batch.num_frames} episodes={batch.batch_size} "
+          f"(~{args.episode_len} steps) T={batch.max_len} O={OBS_DIM} B={HIDDEN} C={args.channels} repeats={args.repeats} (interleaved medians)")
+
+    if not args.skip_alone:
+        allenact = import_allenact(args.allenact_shim)
+        fns: dict[str, Callable[[int], None]] = {}
+        for cfg in configs:
+            fns[cfg.label] = alone_fn(loaded[cfg.name], cfg, batch)
+            if allenact is not None:
+                theirs = allenact_fn(*allenact, cfg, args.frames, args.episode_len)
+                if theirs is not None:
+                    fns["allenact " + cfg.label] = theirs
+        medians = interleaved_medians(fns, args.repeats)
+        print("\n## objective alone: forward + backward on fixed O and B" + ("" if allenact else f"  ({SKIPPED})"))
+        print(f"{'objective':<26} {'ours ms':>9} {'AllenAct ms':>12} {'AllenAct/ours':>14}")
+        for cfg in configs:
+            ours = medians[cfg.label]
+            theirs = medians.get("allenact " + cfg.label)
+            cols = (f"{theirs * 1e3:>12.1f} {theirs / ours:>13.2f}x") if theirs is not None else f"{'-':>12} {'-':>14}"
+            print(f"{cfg.label:<26} {ours * 1e3:>9.1f} {cols}")
+        if allenact is None:
+            print(SKIPPED)
+
+    if not args.skip_step:
+        base_cfg = Config("imitation", extra.get("imitation", {}))
+        step_configs = configs + ([base_cfg] if "imitation" in loaded and "imitation" not in names else [])
+        steps = {cfg.label: step_fn(cfg, batch, args.channels) for cfg in step_configs}
+        medians = interleaved_medians(steps, args.repeats)
+        base = medians.get(base_cfg.label)
+        print(f"\n## training step: PretrainModule from precomputed C={args.channels} features, forward + backward + AdamW")
+        print(f"{'objective':<26} {'step ms':>9} {'x imitation':>12} {'frames/s':>10}")
+        for cfg in step_configs:
+            m = medians[cfg.label]
+            rel = f"{m / base:.2f}" if base else "-"
+            print(f"{cfg.label:<26} {m * 1e3:>9.1f} {rel:>12} {batch.num_frames / m:>10.0f}")
     return 0
 
 

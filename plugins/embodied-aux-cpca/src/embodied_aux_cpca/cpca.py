@@ -70,14 +70,29 @@ class CPCALoss(AuxLoss):
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         ft = future_targets(out.mask, self.horizon)
         candidates = out.obs_flat.flatten(0, 1)[ft.positions]  # [N, 1568]
-        context = self.rollout(out.beliefs, batch.actions, out.mask, ft.query, self.horizon)  # [Q, k, H]
+        pred = self.rollout(out.beliefs, batch.actions, ft)  # c at the P valid (query, j)
         negatives = sample_negatives(ft.target, candidates.shape[0], generator)
-        pos = self.classifier(torch.cat([context, candidates[ft.target]], dim=-1)).squeeze(-1)
-        neg = self.classifier(torch.cat([context, candidates[negatives]], dim=-1)).squeeze(-1)
-        pos_loss = masked_mean(F.binary_cross_entropy_with_logits(pos, torch.ones_like(pos), reduction="none"), ft.valid)
-        neg_loss = masked_mean(F.binary_cross_entropy_with_logits(neg, torch.zeros_like(neg), reduction="none"), ft.valid)
+        # The classifier's first layer is linear in [c, O]: W [c, O] = W_c c + W_O O. Project each
+        # candidate frame once ([N, hidden]) and each c once ([P, hidden]) and add, instead of
+        # concatenating a [P, 512 + 1568] input twice (same arithmetic up to float rounding).
+        first, head = self.classifier[0], self.classifier[2]
+        belief_dim = pred.context.shape[1]
+        ctx = F.linear(pred.context, first.weight[:, :belief_dim], first.bias)
+        cand = F.linear(candidates, first.weight[:, belief_dim:])
+        pos = head(torch.relu(ctx + cand[pred.pick(ft.target)])).squeeze(-1)
+        neg = head(torch.relu(ctx + cand[pred.pick(negatives)])).squeeze(-1)
+        every = torch.ones_like(pos, dtype=torch.bool)
+        pos_loss = masked_mean(F.binary_cross_entropy_with_logits(pos, torch.ones_like(pos), reduction="none"), every)
+        neg_loss = masked_mean(F.binary_cross_entropy_with_logits(neg, torch.zeros_like(neg), reduction="none"), every)
         win = (pos > neg).float().detach()
-        result = {"loss": pos_loss + neg_loss, "positive_loss": pos_loss.detach(), "negative_loss": neg_loss.detach(), "acc": masked_mean(win, ft.valid)}
-        for j in range(self.horizon):
-            result[f"acc_h{j + 1}"] = masked_mean(win[:, j], ft.valid[:, j])
+        result = {"loss": pos_loss + neg_loss, "positive_loss": pos_loss.detach(), "negative_loss": neg_loss.detach(), "acc": masked_mean(win, every)}
+        result.update(per_horizon_accuracy(win, pred.horizon, self.horizon))
         return result
+
+
+def per_horizon_accuracy(hit: Tensor, horizon_of: Tensor, horizon: int) -> dict[str, Tensor]:
+    """``acc_h{j}``: the mean of ``hit`` over the rows at horizon j (0 when none), j = 1..horizon."""
+    sums = hit.new_zeros(horizon).index_add_(0, horizon_of, hit)
+    counts = hit.new_zeros(horizon).index_add_(0, horizon_of, torch.ones_like(hit))
+    acc = sums / counts.clamp(min=1.0)
+    return {f"acc_h{j + 1}": acc[j] for j in range(horizon)}

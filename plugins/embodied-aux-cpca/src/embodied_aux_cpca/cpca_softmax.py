@@ -8,6 +8,7 @@ from torch.nn import functional as F
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
 from embodied_aux.models import AgentOutput
+from embodied_aux_cpca.cpca import per_horizon_accuracy
 from embodied_aux_cpca.rollout import ActionRollout, future_targets
 
 
@@ -53,17 +54,15 @@ class CPCASoftmaxLoss(AuxLoss):
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         ft = future_targets(out.mask, self.horizon)
         keys = self.visual_mlp(out.obs_flat.flatten(0, 1)[ft.positions])  # [N, D]
-        context = self.rollout(out.beliefs, batch.actions, out.mask, ft.query, self.horizon)  # [Q, k, H]
-        queries = self.belief_mlp(context)  # [Q, k, D]
-        horizon_of = torch.arange(self.horizon, device=keys.device).expand_as(ft.valid)[ft.valid]
-        logits = queries[ft.valid] @ keys.T  # only valid (query, horizon) rows: [M, N]
-        target = ft.target[ft.valid]
+        pred = self.rollout(out.beliefs, batch.actions, ft)  # c at the M valid (query, j)
+        queries = self.belief_mlp(pred.context)  # [M, D]
+        logits = queries @ keys.T  # [M, N]
+        target = pred.pick(ft.target)
         ce = F.cross_entropy(logits, target, reduction="none")
         hit = (logits.argmax(-1) == target).float().detach()
         ones = torch.ones_like(ce, dtype=torch.bool)
         # when no row is valid (all episodes of length 1) keep the graph: a zero loss with gradient
         anchor = 0.0 * (queries.sum() + keys.sum())
         result = {"loss": masked_mean(ce, ones) + anchor, "acc": masked_mean(hit, ones)}
-        for j in range(self.horizon):
-            result[f"acc_h{j + 1}"] = masked_mean(hit, horizon_of == j)
+        result.update(per_horizon_accuracy(hit, pred.horizon, self.horizon))
         return result

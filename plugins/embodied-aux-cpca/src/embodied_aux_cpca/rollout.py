@@ -5,6 +5,9 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
+
+from embodied_aux_cpca.fused_gru import PackedRollout, gru_rollout
 
 
 @dataclass
@@ -50,12 +53,32 @@ def future_targets(mask: Tensor, horizon: int) -> FutureTargets:
     return FutureTargets(positions=positions, query=query, target=target, valid=valid)
 
 
+@dataclass
+class ValidPredictions:
+    """The rollout's c_{t+j} at every valid (query, j), one row each, and where each row belongs.
+
+    Attributes:
+        context: [P, H], P = ``ft.valid.sum()``: c_{t+j}, step-major (all j = 1 rows first).
+        query: long [P]: the row's query (index into ``ft.query``).
+        horizon: long [P]: j - 1 (0-based horizon).
+    """
+
+    context: Tensor
+    query: Tensor
+    horizon: Tensor
+
+    def pick(self, per_query: Tensor) -> Tensor:
+        """Select a [Q, k, ...] tensor's entries at this object's rows: [P, ...]."""
+        return per_query[self.query, self.horizon]
+
+
 class ActionRollout(nn.Module):
     """An auxiliary GRU started from B_t that reads embed(a_t) ... embed(a_{t+k-1}) -> c_{t+1..t+k}.
 
-    As in Guo et al. (2018) / Ye et al. (2020): the GRU has the belief's size, its initial state is
-    the agent's belief at the query step, and actions past the episode's end are zero vectors
-    (their outputs are never valid targets).
+    As in Guo et al. (2018) / Ye et al. (2020): the GRU has the belief's size and its initial state
+    is the agent's belief at the query step. Only the c_{t+j} with t + j inside the episode are
+    computed (each query runs ``ft.valid.sum(1)`` steps; every other output would be masked out
+    anyway), and the input projection is taken once per action (``fused_gru``).
     """
 
     def __init__(self, num_actions: int, belief_dim: int, action_embed_dim: int) -> None:
@@ -63,14 +86,18 @@ class ActionRollout(nn.Module):
         self.action_embed = nn.Embedding(num_actions, action_embed_dim)
         self.gru = nn.GRU(action_embed_dim, belief_dim, batch_first=True)
 
-    def forward(self, beliefs: Tensor, actions: Tensor, mask: Tensor, query: Tensor, horizon: int) -> Tensor:
-        """beliefs [B, T, H], actions [B, T], query [Q] flat indices -> c [Q, k, H]."""
-        b, t = actions.shape
-        qb, qt = query // t, query % t
-        idx = qt[:, None] + torch.arange(horizon, device=query.device)[None, :]  # a_t .. a_{t+k-1}
-        inside = (idx < t) & mask[qb[:, None], idx.clamp(max=t - 1)]
-        acts = actions[qb[:, None], idx.clamp(max=t - 1)].clamp(min=0)
-        inputs = self.action_embed(acts) * inside[..., None].to(beliefs.dtype)
-        h0 = beliefs.flatten(0, 1)[query][None].contiguous()
-        out, _ = self.gru(inputs, h0)
-        return out
+    def forward(self, beliefs: Tensor, actions: Tensor, ft: FutureTargets) -> ValidPredictions:
+        """beliefs [B, T, H], actions [B, T], the targets -> c at every valid (query, j)."""
+        packed = self.rollout(beliefs, actions, ft)
+        return ValidPredictions(context=packed.data, query=packed.sequence_of_rows(), horizon=packed.step_of_rows())
+
+    def rollout(self, beliefs: Tensor, actions: Tensor, ft: FutureTargets) -> PackedRollout:
+        """The packed GRU states; query q runs one step per valid future (``ft.valid[q]`` is a prefix)."""
+        t = actions.shape[1]
+        horizon = ft.valid.shape[1]
+        qb, qt = ft.query // t, ft.query % t
+        idx = (qt[:, None] + torch.arange(horizon, device=ft.query.device)[None, :]).clamp(max=t - 1)
+        acts = actions.to(ft.query.device)[qb[:, None], idx].clamp(min=0)  # a_t .. a_{t+k-1}; real at every step run
+        gates = F.linear(self.action_embed.weight, self.gru.weight_ih_l0, self.gru.bias_ih_l0)  # [A, 3H], one row per action
+        h0 = beliefs.flatten(0, 1)[ft.query]
+        return gru_rollout(gates, acts, ft.valid.sum(1), h0, self.gru.weight_hh_l0, self.gru.bias_hh_l0)

@@ -1,0 +1,153 @@
+"""The fast formulations against the straightforward ones they replaced (values and gradients).
+
+``fused_gru.gru_rollout`` against ``nn.GRU``; ``CPCALoss`` / ``CPCASoftmaxLoss`` against the
+original implementations kept below as references: ``nn.GRU`` run for all k steps of every query
+(zero inputs past the episode's end), every [Q, k] output scored, invalid entries masked out, and
+the binary classifier applied to the concatenation [c, O].
+"""
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import Tensor
+from torch.nn import functional as F
+
+from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
+from embodied_aux.losses import masked_mean
+from embodied_aux.losses.testing import build_loss, make_agent, single_thread
+from embodied_aux_cpca import CPCALoss, CPCASoftmaxLoss, future_targets, sample_negatives
+from embodied_aux_cpca.fused_gru import gru_rollout
+from embodied_aux_cpca.rollout import ActionRollout
+
+
+# -- references: the code before the fast path ------------------------------------------------------
+def reference_rollout(rollout: ActionRollout, beliefs: Tensor, actions: Tensor, mask: Tensor, query: Tensor, horizon: int) -> Tensor:
+    """c [Q, k, H] from ``nn.GRU`` over all k steps of every query."""
+    b, t = actions.shape
+    qb, qt = query // t, query % t
+    idx = qt[:, None] + torch.arange(horizon)[None, :]
+    inside = (idx < t) & mask[qb[:, None], idx.clamp(max=t - 1)]
+    acts = actions[qb[:, None], idx.clamp(max=t - 1)].clamp(min=0)
+    inputs = rollout.action_embed(acts) * inside[..., None].to(beliefs.dtype)
+    h0 = beliefs.flatten(0, 1)[query][None].contiguous()
+    out, _ = rollout.gru(inputs, h0)
+    return out
+
+
+def reference_cpca(loss: CPCALoss, obs_flat: Tensor, beliefs: Tensor, mask: Tensor, actions: Tensor, generator: torch.Generator) -> dict[str, Tensor]:
+    ft = future_targets(mask, loss.horizon)
+    candidates = obs_flat.flatten(0, 1)[ft.positions]
+    context = reference_rollout(loss.rollout, beliefs, actions, mask, ft.query, loss.horizon)
+    negatives = sample_negatives(ft.target, candidates.shape[0], generator)
+    pos = loss.classifier(torch.cat([context, candidates[ft.target]], dim=-1)).squeeze(-1)
+    neg = loss.classifier(torch.cat([context, candidates[negatives]], dim=-1)).squeeze(-1)
+    pos_loss = masked_mean(F.binary_cross_entropy_with_logits(pos, torch.ones_like(pos), reduction="none"), ft.valid)
+    neg_loss = masked_mean(F.binary_cross_entropy_with_logits(neg, torch.zeros_like(neg), reduction="none"), ft.valid)
+    win = (pos > neg).float().detach()
+    result = {"loss": pos_loss + neg_loss, "positive_loss": pos_loss.detach(), "negative_loss": neg_loss.detach(), "acc": masked_mean(win, ft.valid)}
+    for j in range(loss.horizon):
+        result[f"acc_h{j + 1}"] = masked_mean(win[:, j], ft.valid[:, j])
+    return result
+
+
+def reference_cpca_softmax(loss: CPCASoftmaxLoss, obs_flat: Tensor, beliefs: Tensor, mask: Tensor, actions: Tensor, generator: torch.Generator) -> dict[str, Tensor]:
+    ft = future_targets(mask, loss.horizon)
+    keys = loss.visual_mlp(obs_flat.flatten(0, 1)[ft.positions])
+    context = reference_rollout(loss.rollout, beliefs, actions, mask, ft.query, loss.horizon)
+    queries = loss.belief_mlp(context)
+    horizon_of = torch.arange(loss.horizon).expand_as(ft.valid)[ft.valid]
+    logits = queries[ft.valid] @ keys.T
+    target = ft.target[ft.valid]
+    ce = F.cross_entropy(logits, target, reduction="none")
+    hit = (logits.argmax(-1) == target).float().detach()
+    ones = torch.ones_like(ce, dtype=torch.bool)
+    anchor = 0.0 * (queries.sum() + keys.sum())
+    result = {"loss": masked_mean(ce, ones) + anchor, "acc": masked_mean(hit, ones)}
+    for j in range(loss.horizon):
+        result[f"acc_h{j + 1}"] = masked_mean(hit, horizon_of == j)
+    return result
+
+
+# -- the rollout --------------------------------------------------------------------------------------
+@pytest.mark.parametrize("rows", [9, 40])  # the input-gate gradient's one-hot and scatter paths
+@pytest.mark.parametrize("zero_h0", [False, True])
+def test_gru_rollout_matches_nn_gru(zero_h0: bool, rows: int) -> None:
+    """Every state and every gradient (inputs, initial state, all four GRU tensors) as nn.GRU's, in float64."""
+    torch.manual_seed(0)
+    seqs, steps, size, hidden = 6, 5, 3, 7
+    gru = torch.nn.GRU(size, hidden, batch_first=True).double()
+    x = torch.randn(rows, size, dtype=torch.double, requires_grad=True)
+    h0 = None if zero_h0 else torch.randn(seqs, hidden, dtype=torch.double, requires_grad=True)
+    index = torch.randint(0, rows, (seqs, steps))
+    lengths = torch.tensor([5, 1, 3, 5, 0, 2])
+    gates = F.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)
+    packed = gru_rollout(gates, index, lengths, h0, gru.weight_hh_l0, gru.bias_hh_l0)
+    ours = torch.zeros(seqs, steps, hidden, dtype=torch.double).index_put((packed.sequence_of_rows(), packed.step_of_rows()), packed.data)
+    ref, _ = gru(x[index], None if h0 is None else h0[None])
+    ref = ref * (torch.arange(steps)[None, :] < lengths[:, None])[..., None]
+    torch.testing.assert_close(ours, ref)
+    weight = torch.randn_like(ref)
+    leaves = [x] + ([] if h0 is None else [h0]) + list(gru.parameters())
+    for got, want in zip(torch.autograd.grad((ours * weight).sum(), leaves), torch.autograd.grad((ref * weight).sum(), leaves)):
+        torch.testing.assert_close(got, want)
+    # the final states: each sequence's last real step
+    finals = gru_rollout(gates, index, lengths.clamp(min=1), h0, gru.weight_hh_l0, gru.bias_hh_l0).final()
+    ref_all, _ = gru(x[index], None if h0 is None else h0[None])
+    torch.testing.assert_close(finals, ref_all[torch.arange(seqs), lengths.clamp(min=1) - 1])
+
+
+def test_gru_rollout_gradcheck() -> None:
+    torch.manual_seed(1)
+    gru = torch.nn.GRU(2, 3).double()
+    gates = torch.randn(4, 9, dtype=torch.double, requires_grad=True)
+    h0 = torch.randn(3, 3, dtype=torch.double, requires_grad=True)
+    w_hh = gru.weight_hh_l0.detach().clone().requires_grad_()
+    b_hh = gru.bias_hh_l0.detach().clone().requires_grad_()
+    index = torch.tensor([[0, 1, 2], [3, 3, 0], [1, 0, 0]])
+    lengths = torch.tensor([3, 2, 1])
+    assert torch.autograd.gradcheck(lambda g, h, w, b: gru_rollout(g, index, lengths, h, w, b).data, (gates, h0, w_hh, b_hh))
+
+
+# -- the objectives -------------------------------------------------------------------------------------
+def _random_batch(lengths: tuple[int, ...], seed: int = 0) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """obs_flat [B, T, 1568] and beliefs [B, T, H] leaves (zero at padding), mask, actions."""
+    gen = torch.Generator().manual_seed(seed)
+    lengths_t = torch.tensor(lengths)
+    b, t = len(lengths), int(lengths_t.max())
+    mask = torch.arange(t)[None, :] < lengths_t[:, None]
+    obs = torch.relu(torch.randn(b, t, 1568, generator=gen)) * mask[..., None]
+    beliefs = torch.tanh(torch.randn(b, t, 32, generator=gen)) * mask[..., None]
+    actions = torch.randint(0, 7, (b, t), generator=gen).masked_fill(~mask, PAD_ACTION)
+    return obs, beliefs, mask, actions
+
+
+class _Out:
+    """The two fields of AgentOutput the CPC|A objectives read, plus the mask."""
+
+    def __init__(self, obs: Tensor, beliefs: Tensor, mask: Tensor) -> None:
+        self.obs_flat, self.beliefs, self.mask = obs, beliefs, mask
+
+
+@pytest.mark.parametrize("cls, reference", [(CPCALoss, reference_cpca), (CPCASoftmaxLoss, reference_cpca_softmax)])
+@pytest.mark.parametrize("horizon", [1, 4, 16])
+def test_objective_matches_reference(cls, reference, horizon: int) -> None:
+    lengths = (20, 1, 7, 13, 2, 18)
+    loss = build_loss(cls(horizon=horizon), make_agent())
+    obs, beliefs, mask, actions = _random_batch(lengths)
+    batch = TrajectoryBatch(actions=actions, lengths=torch.tensor(lengths), mask=mask)
+    with single_thread():
+        results, grads = [], []
+        for run in ("fast", "reference"):
+            o, b = obs.clone().requires_grad_(), beliefs.clone().requires_grad_()
+            loss.zero_grad(set_to_none=True)
+            gen = torch.Generator().manual_seed(3)
+            result = loss(_Out(o, b, mask), batch, gen) if run == "fast" else reference(loss, o, b, mask, actions, gen)
+            result["loss"].backward()
+            results.append(result)
+            grads.append({"obs": o.grad, "beliefs": b.grad, **{n: p.grad for n, p in loss.named_parameters()}})
+    fast, ref = results
+    assert fast.keys() == ref.keys()
+    for key in ref:
+        torch.testing.assert_close(fast[key].detach(), ref[key].detach(), msg=f"{cls.__name__}: {key} differs")
+    for key, want in grads[1].items():
+        torch.testing.assert_close(grads[0][key], want, msg=f"{cls.__name__}: gradient of {key} differs")
