@@ -1,13 +1,15 @@
 """A GRU over many short sequences at once, from precomputed input gates, with a written-out backward.
 
-Why: the CPC|A rollout runs a 512-unit GRU from every query step's belief over the next k
-actions: ~1,000 short sequences per batch. ``nn.GRU`` on CPU would run every sequence for all k
-steps (past its episode's end too) and its autograd backward launches ~20 elementwise kernels per
-step on [Q, 1536] tensors. Here the sequences are sorted by length so that each step works on a
-shrinking prefix (no step whose output is never used is computed, as in a ``PackedSequence``), the
-input projection is done once per distinct input row (one of the 8 actions) instead of once per
-(sequence, step), and the backward pass is BPTT written out with the GRU's closed-form gate
-derivatives: a third of the kernels, and the same matmuls. The arithmetic is ``torch.nn.GRU``'s:
+Why: the CPC|A rollout (from every query step's belief over its next k actions) and the hindsight
+window encoder (over the next n + 1 frames of every step) run a 512-unit GRU over ~1,000 short
+sequences per batch. ``nn.GRU`` on CPU would run every sequence to the longest one's length,
+project the input again for every (sequence, step), and its autograd backward launches ~20
+elementwise kernels per step. Here the sequences are sorted by length so that each step works on
+a shrinking prefix (as in a ``PackedSequence``: no step whose output is unused is computed), the
+input projection is done once per distinct input row (a frame, or one of the 8 actions), and the
+backward pass is BPTT written out with the GRU's closed-form gate derivatives: fewer kernels, the
+weight gradient as one large matmul, the same recurrent matmuls. The arithmetic is
+``torch.nn.GRU``'s:
 
     r = sigmoid(gi_r + W_hr h + b_hr),  z = sigmoid(gi_z + W_hz h + b_hz)
     n = tanh(gi_n + r * (W_hn h + b_hn)),  h' = (1 - z) * n + z * h
@@ -15,8 +17,8 @@ derivatives: a third of the kernels, and the same matmuls. The arithmetic is ``t
 with ``gi = W_ih x + b_ih`` the precomputed input-gate row. The plugin's tests compare it with
 ``nn.GRU`` (values and gradients) on random inputs.
 
-This module is duplicated in ``embodied_aux_hindsight`` (plugins import only the core's public
-API); it belongs in ``embodied_aux.models`` once the core offers a batched rollout.
+This module is duplicated in ``embodied_aux_hindsight.fused_gru`` (plugins import only the
+core's public API); it belongs in ``embodied_aux.models`` once the core offers a batched rollout.
 """
 from __future__ import annotations
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
@@ -52,10 +53,13 @@ class FwdDynLoss(AuxLoss):
 
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         obs = out.obs_flat
-        b, t = obs.shape[:2]
         valid = subsample_mask(next_step_mask(out.mask), self.subsample_rate, generator)
-        act = self.action_embed(batch.actions.clamp(min=0))
-        final = out.belief_end[:, None, :].expand(b, t, -1)
-        pred = self.decoder(torch.cat([act, obs, final], dim=-1))
+        # The decoder is linear in [embed(a_t), O_t, B_end]: a table of its action part (one row per
+        # action), O_t scored directly and B_end once per episode, instead of concatenating a
+        # [B, T, 4 + 1568 + 512] input (same arithmetic up to float rounding).
+        e, d, w = self.action_embed_dim, obs.shape[-1], self.decoder.weight
+        per_action = F.linear(self.action_embed.weight, w[:, :e])  # [A, C]
+        final = F.linear(out.belief_end, w[:, e + d :])[:, None, :]
+        pred = F.linear(obs, w[:, e : e + d], self.decoder.bias) + per_action[batch.actions.clamp(min=0)] + final
         err = (pred - next_feature_target(out)).pow(2).mean(-1)
         return {"loss": masked_mean(err, valid)}

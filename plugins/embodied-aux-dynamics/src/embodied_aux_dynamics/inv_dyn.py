@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy
@@ -48,11 +49,16 @@ class InvDynLoss(AuxLoss):
 
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         obs = out.obs_flat
-        b, t = obs.shape[:2]
         valid = subsample_mask(next_step_mask(out.mask), self.subsample_rate, generator, min_count=self.subsample_min)
-        nxt = torch.cat([obs[:, 1:], torch.zeros_like(obs[:, :1])], dim=1)  # O_{t+1}; last column never valid
-        final = out.belief_end[:, None, :].expand(b, t, -1)
-        logits = self.decoder(torch.cat([obs, nxt, final], dim=-1))
+        # The decoder is linear in [O_t, O_{t+1}, B_end]: W_now O_t + W_next O_{t+1} + W_end B_end + b.
+        # Score every O once with [W_now; W_next] and shift the second half by a step, and B_end once
+        # per episode, instead of concatenating a [B, T, 2 * 1568 + 512] input (same arithmetic up to
+        # float rounding).
+        d, w = obs.shape[-1], self.decoder.weight
+        now, nxt = F.linear(obs, torch.cat([w[:, :d], w[:, d : 2 * d]])).chunk(2, dim=-1)
+        nxt = torch.cat([nxt[:, 1:], torch.zeros_like(nxt[:, :1])], dim=1)  # O_{t+1}; last column never valid
+        final = F.linear(out.belief_end, w[:, 2 * d :], self.decoder.bias)[:, None, :]
+        logits = now + nxt + final
         target = batch.actions.clamp(min=0)
         loss, acc = action_cross_entropy(logits, target, valid)
         return {"loss": loss, "action_acc": acc}

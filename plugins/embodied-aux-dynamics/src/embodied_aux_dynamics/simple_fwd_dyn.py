@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
@@ -42,7 +43,10 @@ class SimpleFwdDynLoss(AuxLoss):
 
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         valid = next_step_mask(out.mask)
-        act = self.action_embed(batch.actions.clamp(min=0))
-        pred = self.decoder(torch.cat([out.beliefs, act], dim=-1))
+        # The decoder is linear in [B_t, embed(a_t)]: its action part is a table with one row per action
+        # (same arithmetic up to float rounding as concatenating the embedding).
+        h, w = out.beliefs.shape[-1], self.decoder.weight
+        per_action = F.linear(self.action_embed.weight, w[:, h:])  # [A, C]
+        pred = F.linear(out.beliefs, w[:, :h], self.decoder.bias) + per_action[batch.actions.clamp(min=0)]
         err = (pred - next_feature_target(out)).pow(2).mean(-1)
         return {"loss": masked_mean(err, valid)}

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy
@@ -43,8 +44,12 @@ class SimpleInvDynLoss(AuxLoss):
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         obs = out.obs_flat
         valid = next_step_mask(out.mask)
-        nxt = torch.cat([obs[:, 1:], torch.zeros_like(obs[:, :1])], dim=1)
-        logits = self.decoder(torch.cat([out.beliefs, nxt], dim=-1))
+        # The decoder is linear in [B_t, O_{t+1}]: score every O once and shift by a step, instead of
+        # concatenating a [B, T, 512 + 1568] input (same arithmetic up to float rounding).
+        h, w = out.beliefs.shape[-1], self.decoder.weight
+        nxt = F.linear(obs, w[:, h:])
+        nxt = torch.cat([nxt[:, 1:], torch.zeros_like(nxt[:, :1])], dim=1)  # O_{t+1}; last column never valid
+        logits = F.linear(out.beliefs, w[:, :h], self.decoder.bias) + nxt
         target = batch.actions.clamp(min=0)
         loss, acc = action_cross_entropy(logits, target, valid, label_smoothing=self.label_smoothing)
         return {"loss": loss, "action_acc": acc}

@@ -5,6 +5,7 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy
@@ -55,7 +56,12 @@ class HindsightObsLoss(AuxLoss):
         flat = obs.flatten(2)
         future = sample_future_steps(mask, self.max_distance, generator)
         rows = torch.arange(flat.shape[0], device=flat.device)[:, None]
-        goal = self.goal_net(torch.cat([flat, flat[rows, future]], dim=-1))
+        # The goal net's first layer is linear in [O_t, O_t']: project every O once with
+        # [W_now; W_future] and pick the future half at t', instead of concatenating a [B, T, 2 * 1568]
+        # input (same arithmetic up to float rounding).
+        first, d = self.goal_net[0], flat.shape[-1]
+        now, later = F.linear(flat, torch.cat([first.weight[:, :d], first.weight[:, d:]])).chunk(2, dim=-1)
+        goal = self.goal_net[2](torch.relu(now + later[rows, future] + first.bias))
         return goal * mask[..., None].to(goal.dtype), {"future": future}
 
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:

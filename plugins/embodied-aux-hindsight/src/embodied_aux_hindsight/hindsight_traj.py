@@ -10,6 +10,7 @@ from torch.nn import functional as F
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
 from embodied_aux.models import AgentOutput, StateEncoder
+from embodied_aux_hindsight.fused_gru import gru_rollout
 from embodied_aux_hindsight.sampling import GOAL_DIM, sample_window_lengths
 
 
@@ -54,15 +55,19 @@ class HindsightTrajLoss(AuxLoss):
 
     def goal(self, obs: Tensor, mask: Tensor, batch: TrajectoryBatch, generator: torch.Generator) -> tuple[Tensor, dict[str, Any]]:
         flat = obs.flatten(2)
-        b, t, d = flat.shape
+        b, t, _ = flat.shape
         n = sample_window_lengths(mask, self.max_length, generator)  # [B, T]
         real = mask.flatten().nonzero().squeeze(1)
-        rb, rt = real // t, real % t
-        span = int(n.max()) + 1 if real.numel() else 1
-        idx = rt[:, None] + torch.arange(span, device=flat.device)[None, :]
-        idx = torch.minimum(idx, (rt + n.flatten()[real])[:, None])  # repeat the window's last frame; never read
-        windows = flat[rb[:, None], idx]  # [N, span, 1568]
-        final = self.window_encoder.final(windows, n.flatten()[real] + 1)
+        frames = n.flatten()[real] + 1  # the window O_t .. O_{t+n} has n + 1 frames
+        gru = self.window_encoder.gru
+        # The input projection W_ih O + b_ih once per real frame (not once per window and frame: a
+        # frame is in up to max_length + 1 windows). Real frames are in row-major order and a window
+        # never leaves its episode, so window i reads rows i, i + 1, ..., i + n_i of `gates`.
+        gates = F.linear(flat.flatten(0, 1)[real], gru.weight_ih_l0, gru.bias_ih_l0)
+        span = int(frames.max()) if real.numel() else 0
+        rows = torch.arange(real.numel(), device=flat.device)
+        index = (rows[:, None] + torch.arange(span, device=flat.device)[None, :]).clamp(max=max(real.numel() - 1, 0))
+        final = gru_rollout(gates, index, frames, None, gru.weight_hh_l0, gru.bias_hh_l0).final()  # [N, H]
         goal = flat.new_zeros(b * t, self.goal_dim).index_copy(0, real, self.goal_proj(final)).view(b, t, self.goal_dim)
         return goal, {"window": n}
 

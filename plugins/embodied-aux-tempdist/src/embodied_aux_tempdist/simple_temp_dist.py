@@ -49,7 +49,9 @@ class SimpleTempDistLoss(AuxLoss):
         b, t = obs.shape[:2]
         d, valid = sample_past_offsets(out.mask, self.max_distance, generator)
         past = (torch.arange(t, device=obs.device)[None, :] - d).clamp(min=0)
-        past_obs = obs[torch.arange(b, device=obs.device)[:, None], past]
-        pred = self.mlp(self.project(past_obs) * out.beliefs).squeeze(-1)
+        # project every O once, then pick O_{t-d}'s projection (512 wide, not 1568: a smaller gather
+        # and scatter-add backward; the same rows through the same layer)
+        past_proj = self.project(obs)[torch.arange(b, device=obs.device)[:, None], past]
+        pred = self.mlp(past_proj * out.beliefs).squeeze(-1)
         target = d.to(pred.dtype) / self.max_distance
         return {"loss": masked_mean((pred - target).pow(2), valid)}
