@@ -4,7 +4,7 @@
 ``HindsightObsLoss.goal`` against their original implementations, kept below as references: for
 ``hindsight_traj`` every window gathered as a [N, span, 1568] tensor and run through the window
 encoder (``StateEncoder.final``, ``nn.GRU`` with its input projection for every window and frame);
-for ``hindsight_obs`` the goal net on the concatenation [O_t, O_t'].
+for ``hindsight_obs`` the goal net on the concatenation [O_t, O_t'] over the padded grid.
 """
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """``simple_temp_dist`` against its straightforward formulation (values and gradients on random inputs).
 
-The reference below is the implementation before the projection moved in front of the gather:
-O_{t-d} gathered (1568 wide), then projected.
+The reference below is the implementation before the heads ran on the weighted steps only: the
+projection and the MLP over the whole padded [B, T] grid, then masked.
 """
 from __future__ import annotations
 

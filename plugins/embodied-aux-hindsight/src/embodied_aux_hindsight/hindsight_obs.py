@@ -54,15 +54,19 @@ class HindsightObsLoss(AuxLoss):
 
     def goal(self, obs: Tensor, mask: Tensor, batch: TrajectoryBatch, generator: torch.Generator) -> tuple[Tensor, dict[str, Any]]:
         flat = obs.flatten(2)
+        b, t, d = flat.shape
         future = sample_future_steps(mask, self.max_distance, generator)
-        rows = torch.arange(flat.shape[0], device=flat.device)[:, None]
-        # The goal net's first layer is linear in [O_t, O_t']: project every O once with
-        # [W_now; W_future] and pick the future half at t', instead of concatenating a [B, T, 2 * 1568]
-        # input (same arithmetic up to float rounding).
-        first, d = self.goal_net[0], flat.shape[-1]
-        now, later = F.linear(flat, torch.cat([first.weight[:, :d], first.weight[:, d:]])).chunk(2, dim=-1)
-        goal = self.goal_net[2](torch.relu(now + later[rows, future] + first.bias))
-        return goal * mask[..., None].to(goal.dtype), {"future": future}
+        # Real steps only (padding is ~1/3 of a batch; its goal is zero). The goal net's first layer
+        # is linear in [O_t, O_t']: project every real O once with [W_now; W_future] and pick the
+        # future half at t', instead of concatenating a [B, T, 2 * 1568] input (same arithmetic up to
+        # float rounding).
+        real = mask.flatten().nonzero().squeeze(1)
+        rank = torch.cumsum(mask.flatten().long(), 0) - 1  # row of each real step among `real`
+        first = self.goal_net[0]
+        now, later = F.linear(flat.flatten(0, 1)[real], torch.cat([first.weight[:, :d], first.weight[:, d:]])).chunk(2, dim=-1)
+        at_future = rank[(real // t) * t + future.flatten()[real]]  # t' is a real step of the same episode
+        goal = self.goal_net[2](torch.relu(now + later[at_future] + first.bias))
+        return flat.new_zeros(b * t, self.goal_dim).index_copy(0, real, goal).view(b, t, self.goal_dim), {"future": future}
 
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         logits = self.readout(out.beliefs)

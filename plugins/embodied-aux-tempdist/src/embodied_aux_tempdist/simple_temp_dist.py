@@ -45,13 +45,12 @@ class SimpleTempDistLoss(AuxLoss):
         self.mlp = nn.Sequential(nn.Linear(dims.belief_dim, self.hidden), nn.ReLU(), nn.Linear(self.hidden, 1))
 
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
-        obs = out.obs_flat
-        b, t = obs.shape[:2]
         d, valid = sample_past_offsets(out.mask, self.max_distance, generator)
-        past = (torch.arange(t, device=obs.device)[None, :] - d).clamp(min=0)
-        # project every O once, then pick O_{t-d}'s projection (512 wide, not 1568: a smaller gather
-        # and scatter-add backward; the same rows through the same layer)
-        past_proj = self.project(obs)[torch.arange(b, device=obs.device)[:, None], past]
-        pred = self.mlp(past_proj * out.beliefs).squeeze(-1)
-        target = d.to(pred.dtype) / self.max_distance
-        return {"loss": masked_mean((pred - target).pow(2), valid)}
+        # only the steps that carry weight (real, t >= 1) go through the heads: padding is ~1/3 of a
+        # batch; the same rows through the same layers as on the padded [B, T] grid
+        rows = valid.flatten().nonzero().squeeze(1)
+        dist = d.flatten()[rows]
+        past = rows - dist  # flat index of (b, t - d): t - d >= 0 stays in row b
+        pred = self.mlp(self.project(out.obs_flat.flatten(0, 1)[past]) * out.beliefs.flatten(0, 1)[rows]).squeeze(-1)
+        target = dist.to(pred.dtype) / self.max_distance
+        return {"loss": masked_mean((pred - target).pow(2), torch.ones_like(pred, dtype=torch.bool))}
