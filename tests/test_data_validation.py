@@ -15,6 +15,7 @@ from _synthetic import write_dataset  # noqa: E402
 
 from embodied_aux.data import schema  # noqa: E402
 from embodied_aux.data.datamodule import TrajectoryDataModule  # noqa: E402
+from embodied_aux.data.index import read_raw_samples  # noqa: E402
 from embodied_aux.data.shards import decode_sample, encode_episode, write_shard  # noqa: E402
 from embodied_aux.errors import DataError  # noqa: E402
 
@@ -58,6 +59,12 @@ BAD: dict[str, Callable[[], dict[str, Any]]] = {
     "features/actions length mismatch": lambda: set_(schema.FEATURES_KEY, npy(np.zeros((2, 4, 7, 7), np.float16)), features=True),
     "non-finite feature": lambda: set_(schema.FEATURES_KEY, npy(np.full((3, 4, 7, 7), np.nan, np.float16)), features=True),
     "infinite feature": lambda: set_(schema.FEATURES_KEY, npy(np.full((3, 4, 7, 7), np.inf, np.float16)), features=True),
+    "one nan among finite features": lambda: set_(schema.FEATURES_KEY, npy(_one(np.nan)), features=True),
+    "one -inf among finite features": lambda: set_(schema.FEATURES_KEY, npy(_one(-np.inf)), features=True),
+    "pickle in features refused": lambda: set_(schema.FEATURES_KEY, npy(np.array([{"a": 1}], dtype=object), allow_pickle=True),
+                                               features=True),
+    "truncated features": lambda: set_(schema.FEATURES_KEY, npy(np.zeros((3, 4, 7, 7), np.float16))[:-10], features=True),
+    "big-endian features": lambda: set_(schema.FEATURES_KEY, npy(np.zeros((3, 4, 7, 7), ">f2")), features=True),
     "unknown key": lambda: set_("evil.pyd", b"x"),
     "pickle in npy refused": lambda: set_(schema.ACTIONS_KEY, npy(np.array([{"a": 1}], dtype=object), allow_pickle=True)),
     "meta not json": lambda: set_(schema.META_KEY, b"{nope"),
@@ -67,9 +74,18 @@ BAD: dict[str, Callable[[], dict[str, Any]]] = {
 }
 
 
+def _one(value: float) -> np.ndarray:
+    a = np.linspace(-60000, 60000, 3 * 4 * 49).astype(np.float16).reshape(3, 4, 7, 7)  # large but finite
+    a[1, 2, 3, 4] = value
+    return a
+
+
 def test_good_samples_decode() -> None:
     assert decode_sample(good())["frames"].shape == (3, 8, 8, 3)
     assert decode_sample(good(features=True))["features"].dtype == np.float16
+    extreme = set_(schema.FEATURES_KEY, npy(_one(65504.0)), features=True)  # float16's largest finite value
+    feats = decode_sample(extreme)["features"]
+    assert np.array_equal(feats, _one(65504.0)) and not feats.flags.writeable  # a zero-copy view of the bytes
 
 
 @pytest.mark.parametrize("case", sorted(BAD))
@@ -79,17 +95,33 @@ def test_bad_sample_names_shard_and_key(case: str) -> None:
     assert SHARD in str(err.value) and KEY in str(err.value), str(err.value)
 
 
-def test_bad_sample_inside_a_shard_surfaces_from_the_loaders(tmp_path: Path) -> None:
+def test_bad_sample_inside_a_shard_fails_when_the_datamodule_starts(tmp_path: Path) -> None:
     root = write_dataset(tmp_path / "d", shards={"train": 1, "val": 1}, episodes_per_shard=2)
     bad = set_(schema.ACTIONS_KEY, npy(np.array([0, 9, 7], np.int8)))
     bad.pop("__url__")
-    meta = json.loads(bad[schema.META_KEY])
-    assert meta["task"] == "explore"
     for split in ("train", "val"):
         write_shard(root / f"{split}-000001.tar", [bad])
+    info = json.loads((root / schema.DATASET_JSON).read_text())
+    info["shards"] = {s: [f"{s}-000000.tar", f"{s}-000001.tar"] for s in ("train", "val")}
+    (root / schema.DATASET_JSON).write_text(json.dumps(info))
+    dm = TrajectoryDataModule(str(root), tasks="explore", num_workers=0, batches_per_epoch=50)
+    with pytest.raises(DataError, match=rf"train-000001\.tar sample '{KEY}'.*action 9"):
+        dm.setup("fit")
+
+
+def test_non_finite_features_surface_from_the_loaders(tmp_path: Path) -> None:
+    """NaN/Inf need the whole array, so the loaders find them (startup validation reads headers only)."""
+    root = write_dataset(tmp_path / "d", shards={"train": 1, "val": 1}, episodes_per_shard=2, feature_shape=(4, 7, 7))
+    for split in ("train", "val"):
+        shard = root / f"{split}-000000.tar"
+        samples = [{k: v for k, v in s.items() if k != "__url__"} for s in read_raw_samples(shard)]
+        shape = np.load(io.BytesIO(samples[0][schema.FEATURES_KEY])).shape
+        samples[0][schema.FEATURES_KEY] = npy(np.full(shape, np.nan, np.float16))
+        shard.unlink()
+        write_shard(shard, samples)
     dm = TrajectoryDataModule(str(root), tasks="explore", num_workers=0, batches_per_epoch=50)
     dm.setup("fit")
     for loader in (dm.train_dataloader(), dm.val_dataloader()):
-        with pytest.raises(DataError, match=rf"-000001\.tar sample '{KEY}'.*out-of-range"):
+        with pytest.raises(DataError, match=r"-000000\.tar sample 'ep_000000'.*non-finite"):
             for _ in loader:
                 pass
