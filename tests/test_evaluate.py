@@ -294,3 +294,29 @@ def test_rank_correlation_between_acc3_and_success() -> None:
     assert mixed == rank_correlation([1, 2, 3, 4, 5, 6, 7, 8, 9, 10], [3, 1, 2, 5, 4, 7, 6, 9, 10, 8], seed=0)
     assert math.isnan(rank_correlation([0.5, 0.6], [0.1, 0.2]).rho)  # two rows: no interval worth giving
     assert math.isnan(rank_correlation([0.5, 0.6, 0.7], [0.0, 0.0, 0.0]).rho)  # every row failed: no ranking
+
+
+def test_a_probe_trained_on_cached_features_runs_their_source_backbone_in_closed_loop(tiny_data: Path, tmp_path: Path) -> None:
+    """The study and the demo probe on cached features (backbone `precomputed`); closed loop renders
+    frames, so the policy runs the backbone that made the features, and sees what the probe saw."""
+    from embodied_aux.backbones.cache import ensure_feature_cache
+    from embodied_aux.evaluate.run import build_policy
+    from embodied_aux.probe.run import run_probe
+
+    args = {"channels": 16, "seed": 0}
+    res = run_probe(None, tiny_data, "objectnav", max_frames=100, end_to_end=True, hidden_size=16, backbone="random_conv",
+                    backbone_args=args, out_dir=tmp_path / "probe", val_split=None, accelerator="cpu", embed=True)
+    cache = ensure_feature_cache(tiny_data, "random_conv", args, progress=False, log=None)
+    assert res["data_root"] == str(cache)
+    policy, task = build_policy("probe", res["checkpoint"], None, "first_action", 0)
+    assert task == "objectnav" and policy.backbone.name == "random_conv" and policy.backbone.args == args
+    (world, eps), *_ = list(split_episodes(dataset_settings(tiny_data), "test", task))
+    frames = world.render(np.array(eps[0].expert_states))
+    from embodied_aux.data.index import read_raw_samples
+    from embodied_aux.data.shards import decode_sample, list_shards
+
+    cached = next(decode_sample(s) for s in read_raw_samples(list_shards(cache, "test")[0])
+                  if decode_sample(s)["meta"]["task"] == task)
+    # the split's first ObjectNav episode, regenerated and rendered, against its cached features (float16)
+    torch.testing.assert_close(policy.features(frames[:1]), torch.from_numpy(np.asarray(cached["features"][:1], np.float32)),
+                               atol=2e-2, rtol=1e-2)

@@ -44,8 +44,14 @@ def build_policy(policy: str, ckpt_path: str | None, task: str | None, mode: str
         if task is not None and task != module.task:
             raise OptionError(f"--task={task}: {ckpt_path} is a {module.task} probe")
         if str(module.hparams.get("backbone")) == "precomputed":
-            raise UserError(f"--ckpt_path: {ckpt_path} was probed on precomputed features; closed-loop evaluation renders "
-                            f"frames and needs a probe whose backbone reads them (random_conv, clip_rn50)")
+            # probed on cached features: closed loop renders frames, so run the backbone that made them
+            source = getattr(module.backbone, "source", None)
+            if not source:
+                raise UserError(f"--ckpt_path: {ckpt_path} was probed on precomputed features that do not record the backbone "
+                                f"that made them; closed-loop evaluation renders frames and needs that backbone")
+            from embodied_aux.backbones import build_backbone
+
+            module.backbone = build_backbone(source["name"], **dict(source.get("args") or {}))
         return ProbePolicy(module, mode=mode, device=device), module.task  # type: ignore[arg-type]
     if task is None:
         raise OptionError(f"--task: required with --policy={policy} (objectnav or leave_and_return)")
