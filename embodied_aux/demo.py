@@ -21,9 +21,10 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.errors import UserError
 
-TASKS = ("objectnav", "leave_and_return")
+TASKS = PROBE_TASKS
 
 
 def _log(msg: str) -> None:

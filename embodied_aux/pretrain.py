@@ -8,19 +8,19 @@ from __future__ import annotations
 
 import warnings
 import zlib
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import lightning.pytorch as pl
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
+from embodied_aux.artifacts import AgentSpec, PretrainedAgent
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.errors import OptionError, UserError
 from embodied_aux.losses.base import AgentDims, AuxLoss
 from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
-from embodied_aux.models.agent import Agent, AgentOutput
+from embodied_aux.models.agent import AgentOutput
 
 # The frozen backbone is in eval mode on purpose; Lightning's generic warning about it is noise.
 warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode", category=UserWarning)
@@ -114,7 +114,10 @@ class PretrainModule(pl.LightningModule):
         self.loss = loss if loss is not None else build_loss(loss_name, loss_args)
         if prev_action_embed < 0:
             raise OptionError(f"--model.prev_action_embed must be >= 0, got {prev_action_embed}")
-        self.agent = Agent(int(channels), goal_dim=self.loss.goal_dim, hidden_size=hidden_size, prev_action_embed=prev_action_embed)
+        spec = AgentSpec(in_channels=int(channels), goal_dim=int(self.loss.goal_dim), hidden_size=int(hidden_size),
+                         prev_action_embed=int(prev_action_embed), backbone=backbone, backbone_args=dict(backbone_args or {}))
+        self.hparams["agent_spec"] = spec.to_dict()  # the sizes, stated: PretrainedAgent.load reads them
+        self.agent = spec.build_agent()
         self.loss.build(AgentDims(feature_channels=int(channels), obs_dim=self.agent.obs_dim, belief_dim=hidden_size))
 
     # -- forward ---------------------------------------------------------------------------------
@@ -168,44 +171,6 @@ class PretrainModule(pl.LightningModule):
         return self
 
 
-@dataclass
-class PretrainedAgent:
-    """What a probe needs from a pretraining checkpoint, without the objective's plugin installed."""
-
-    agent: Agent
-    backbone: nn.Module
-    hparams: dict[str, Any]
-    path: Path
-
-
 def load_pretrained_agent(path: str | Path, map_location: str | torch.device = "cpu") -> PretrainedAgent:
-    """Rebuild the frozen backbone and the agent (compressor, goal fusion, GRU) from a checkpoint.
-
-    Loads with ``weights_only=True``; the loss plugin need not be installed.
-    """
-    from embodied_aux.backbones import build_backbone
-
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:
-        raise UserError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {exc})") from None
-    hp = dict(ckpt.get("hyper_parameters", {}))
-    if "loss_name" not in hp or "in_channels" not in hp:
-        raise UserError(f"{path}: not an embodied-aux pretraining checkpoint (no loss_name/in_channels in hyper_parameters)")
-    state = ckpt["state_dict"]
-    backbone = build_backbone(hp.get("backbone", "random_conv"), **dict(hp.get("backbone_args") or {}))
-    bb_state = {k[len("backbone."):]: v for k, v in state.items() if k.startswith("backbone.")}
-    if bb_state:
-        backbone.load_state_dict(bb_state)
-    goal_dim = 0
-    if "agent.goal_fusion.net.0.weight" in state:
-        goal_dim = int(state["agent.goal_fusion.net.0.weight"].shape[1]) - 32
-    embed = state.get("agent.action_embedding.embedding.weight")
-    prev_action_embed = 0 if embed is None else int(embed.shape[1])  # checkpoints from before the option have none
-    agent = Agent(int(hp["in_channels"]), goal_dim=goal_dim, hidden_size=int(hp.get("hidden_size", 512)),
-                  prev_action_embed=prev_action_embed)
-    agent.load_state_dict({k[len("agent."):]: v for k, v in state.items() if k.startswith("agent.")})
-    return PretrainedAgent(agent=agent, backbone=backbone, hparams=hp, path=path)
+    """Rebuild the frozen backbone and the agent from a checkpoint (`PretrainedAgent.load`)."""
+    return PretrainedAgent.load(path, map_location=map_location)

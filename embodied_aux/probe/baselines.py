@@ -32,13 +32,14 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from embodied_aux.artifacts import STAT_BASELINES
 from embodied_aux.data.schema import SUBDONE
 from embodied_aux.errors import UserError
 from embodied_aux.probe.tasks import PROBE_TASKS, episode_score_mask
 from embodied_aux.probe.vocab import IGNORE, KStepVocab, step_targets
 
 START = -1  # context marker before an episode's first action
-BASELINES: tuple[str, ...] = ("move_ahead", "modal|A", "modal|T")
+BASELINES = STAT_BASELINES
 
 __all__ = ["BASELINES", "START", "BaselineModel", "compute_baselines", "fit_baselines", "score_baselines"]
 

@@ -77,7 +77,7 @@ class FreezeAndProbe(pl.Callback):
 
     def __init__(
         self,
-        tasks: list[str] = ["objectnav", "leave_and_return"],  # noqa: B006 (copied; plain data for the CLI)
+        tasks: list[str] = list(PROBE_TASKS),  # noqa: B006 (copied; plain data for the CLI)
         seeds: list[int] = [0],  # noqa: B006
         max_frames: int = DEFAULT_MAX_FRAMES,
         lr: float = DEFAULT_LR,

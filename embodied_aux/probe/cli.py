@@ -8,6 +8,7 @@ from typing import Any, Literal, Sequence
 
 from jsonargparse import ArgumentParser
 
+from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.errors import UserError
 from embodied_aux.probe.run import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
 
@@ -30,7 +31,7 @@ def probe_parser() -> ArgumentParser:
     p.add_argument("--data.root", type=str, required=True, help="dataset folder (dataset.json + shards)")
     p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
     p.add_argument("--data.num_workers", type=int, default=0)
-    p.add_argument("--task", type=Literal["objectnav", "leave_and_return"], default="objectnav")
+    p.add_argument("--task", type=Literal[PROBE_TASKS], default=PROBE_TASKS[0])  # type: ignore[valid-type]
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max_frames", type=int, default=DEFAULT_MAX_FRAMES, help="training budget in real frames")
     p.add_argument("--lr", type=float, default=DEFAULT_LR)
@@ -65,7 +66,7 @@ def baselines_parser() -> ArgumentParser:
     p = ArgumentParser(prog="embodied-aux baselines", description="Statistical baselines of the k-step probe: move_ahead, "
                        "modal|A, modal|T, counted on the exploration trajectories, scored on the evaluation split.")
     p.add_argument("--data.root", type=str, required=True)
-    p.add_argument("--tasks", type=list[str], default=["objectnav", "leave_and_return"])
+    p.add_argument("--tasks", type=list[str], default=list(PROBE_TASKS))
     p.add_argument("--split", type=str, default="test", help="split the baselines are scored on")
     p.add_argument("--count_split", type=str, default="train", help="split whose exploration episodes are counted")
     p.add_argument("--k", type=int, default=3)

@@ -17,6 +17,7 @@ from torch import Tensor, nn
 from torchmetrics import MeanMetric
 from torchmetrics.classification import MulticlassAccuracy
 
+from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.schema import NUM_ACTIONS
 from embodied_aux.errors import UserError
@@ -99,8 +100,8 @@ class ProbeModule(pl.LightningModule):
         super().__init__()
         from embodied_aux.backbones import build_backbone
 
-        if task not in ("objectnav", "leave_and_return"):
-            raise UserError(f"probe task must be 'objectnav' or 'leave_and_return', got {task!r}")
+        if task not in PROBE_TASKS:
+            raise UserError(f"probe task must be one of {', '.join(PROBE_TASKS)}, got {task!r}")
         pretrained = None
         if ckpt_path is not None:
             from embodied_aux.pretrain import load_pretrained_agent

@@ -22,11 +22,12 @@ from typing import Any, Literal
 import torch
 from torch import Tensor, nn
 
+from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.models import PREV_ACTION_EMBED, Agent, AgentOutput, PrevActionEmbedding, StateEncoder
 from embodied_aux.probe.vocab import KStepVocab
 
 GOAL_DIM = 32
-ProbeTask = Literal["objectnav", "leave_and_return"]
+ProbeTask = Literal["objectnav", "leave_and_return"]  # for type checkers: artifacts.PROBE_TASKS
 
 __all__ = ["GOAL_DIM", "ObjectGoalEncoder", "ProbeNet", "ReturnGoalEncoder"]
 
@@ -110,8 +111,8 @@ class ProbeNet(nn.Module):
     def __init__(self, task: ProbeTask, in_channels: int, hidden_size: int = 512, num_object_types: int = 1, k: int = 3,
                  prev_action_embed: int = PREV_ACTION_EMBED) -> None:
         super().__init__()
-        if task not in ("objectnav", "leave_and_return"):
-            raise ValueError(f"task must be 'objectnav' or 'leave_and_return', got {task!r}")
+        if task not in PROBE_TASKS:
+            raise ValueError(f"task must be one of {', '.join(PROBE_TASKS)}, got {task!r}")
         self.task = task
         self.vocab = KStepVocab(k)
         # Residual, zero-initialised fusion: the frozen GRU first sees exactly the O it was pretrained

@@ -15,9 +15,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.errors import DataError
-
-PROBE_TASKS: tuple[str, ...] = ("objectnav", "leave_and_return")
 
 __all__ = ["PROBE_TASKS", "episode_score_mask", "score_mask"]
 

@@ -11,6 +11,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from embodied_aux.artifacts import END_TO_END, PROBE_TASKS, STAT_BASELINES
+from embodied_aux.data.schema import TASKS
 from embodied_aux.errors import UserError
 
 __all__ = [
@@ -27,11 +29,9 @@ __all__ = [
 ]
 
 #: Trajectory sets an objective may pretrain on (``make-data --tasks`` names).
-PRETRAIN_TASKS = ("explore", "objectnav", "leave_and_return", "random_walk")
-#: Downstream tasks the frozen representation is probed on.
-PROBE_TASKS = ("objectnav", "leave_and_return")
+PRETRAIN_TASKS = TASKS
 #: Rows the study can add beside the objectives (statistical lower bounds and the end-to-end upper bound).
-BASELINES = ("move_ahead", "modal|A", "modal|T", "end_to_end")
+BASELINES = (*STAT_BASELINES, END_TO_END)
 
 _LABEL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.@=+-]*$")
 

@@ -13,12 +13,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from embodied_aux.artifacts import STAT_BASELINES
 from embodied_aux.study.config import StudyConfig
 from embodied_aux.study.results import read_baselines_json, read_probe_json, read_run_json
 
 __all__ = ["Job", "plan_jobs", "fit_config", "runner_prefix", "jobs_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
 
-STAT_BASELINES = ("move_ahead", "modal|A", "modal|T")
 
 JobKind = Literal["fit", "end_to_end", "baselines"]
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
+from embodied_aux.artifacts import PROBE_TASKS, STAT_BASELINES
 from embodied_aux.study.config import ObjectiveSpec
 from embodied_aux.study.results import (
     ResultRow,
@@ -30,7 +31,7 @@ REFERENCE_LABEL = "reference study (ProcTHOR, CLIP RN50; not directly comparable
 TABLE1_OBJECTIVES = ("imitation", "simple_inv_dyn", "hindsight_obs", "hindsight_traj")
 #: Objectives whose loss is single-step action prediction (the reference study's winning group).
 ACTION_OBJECTIVES = TABLE1_OBJECTIVES
-STAT_ORDER = ("move_ahead", "modal|A", "modal|T")
+STAT_ORDER = STAT_BASELINES
 TASK_TITLES = {"objectnav": "ObjectNav", "leave_and_return": "LeaveAndReturn"}
 
 #: The reference study's published numbers (Li & Weihs 2023, Tables 1 and 2), copied from
@@ -171,7 +172,7 @@ def collect(out: Path) -> StudyResults:
         raise UserError(f"{out}: no study.yaml here; is this a study folder (the --out of 'embodied-aux study')?")
     data = yaml.safe_load(spec_path.read_text()) or {}
     objectives = _objectives_from(data)
-    tasks = list(data.get("tasks") or ["objectnav", "leave_and_return"])
+    tasks = list(data.get("tasks") or PROBE_TASKS)
     seeds = [int(s) for s in data.get("seeds") or [0]]
     baselines = list(data.get("baselines") or [])
     res = StudyResults(name=str(data.get("name", out.name)), tasks=tasks, seeds=seeds, objectives=objectives)
