@@ -15,14 +15,14 @@ it stopped.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 from typing import Sequence
 
-from embodied_aux.artifacts import PROBE_TASKS
+from embodied_aux.artifacts import PROBE_TASKS, ProbeResult, ProbeSummary
 from embodied_aux.errors import UserError
+from embodied_aux.study.results import RunRecord
 
 TASKS = PROBE_TASKS
 
@@ -40,12 +40,15 @@ def build_data(out: Path, preset: str, workers: int) -> Path:
     return data
 
 
-def pretrain(out: Path, data: Path, loss: str, pretrain_frames: int, probe_frames: int, seeds: Sequence[int]) -> dict:
+def pretrain(out: Path, data: Path, loss: str, pretrain_frames: int, probe_frames: int, seeds: Sequence[int]) -> RunRecord:
+    """``embodied-aux fit`` (with freeze-and-probe), in process: the command each study run is."""
+    from embodied_aux.study.results import read_run_json
     from embodied_aux.training_cli import run_lightning_cli
 
     run = out / f"run-{loss}"
     summary_path = run / "run.json"
-    if summary_path.is_file() and json.loads(summary_path.read_text()).get("status") == "finished":
+    done = read_run_json(summary_path)
+    if done is not None and done.status == "finished":
         _log(f"pretraining: {summary_path} is finished, skipping")
     else:
         _log(f"pretraining: fit --loss={loss} ({pretrain_frames:,} frames), then freeze and probe ({probe_frames:,} frames per task)")
@@ -56,18 +59,20 @@ def pretrain(out: Path, data: Path, loss: str, pretrain_frames: int, probe_frame
             f"--probe.tasks=[{','.join(TASKS)}]", f"--probe.seeds=[{','.join(map(str, seeds))}]",
             f"--probe.max_frames={probe_frames}", "--trainer.logger.init_args.name=" + f"demo-{loss}",
         ])
-    return json.loads(summary_path.read_text())
+    record = read_run_json(summary_path)
+    assert record is not None  # fit wrote it
+    return record
 
 
-def end_to_end(out: Path, data: Path, probe_frames: int, seeds: Sequence[int]) -> list[dict]:
-    from embodied_aux.probe.run import run_probe
+def end_to_end(out: Path, data: Path, probe_frames: int, seeds: Sequence[int]) -> list[ProbeResult]:
+    """The study's end-to-end job (`embodied_aux.study.jobs.end_to_end`), once per seed."""
+    from embodied_aux.study.jobs import end_to_end as end_to_end_job
 
-    results = []
-    for task in TASKS:
-        for seed in seeds:
-            _log(f"end-to-end upper bound: {task}, seed {seed} ({probe_frames:,} frames)")
-            results.append(run_probe(None, str(data), task, seed=seed, max_frames=probe_frames, end_to_end=True,
-                                     out_dir=out / "end_to_end" / f"{task}-seed{seed}"))
+    results: list[ProbeResult] = []
+    for seed in seeds:
+        _log(f"end-to-end upper bound: {', '.join(TASKS)}, seed {seed} ({probe_frames:,} frames)")
+        summary = end_to_end_job(str(data), TASKS, seed, probe_frames, out / "end_to_end" / f"probe-seed{seed}.json")
+        results.extend(summary.results)
     return results
 
 
@@ -85,10 +90,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = time.time()
     try:
         from embodied_aux.probe.baselines import compute_baselines
-        from embodied_aux.probe.table import baseline_rows, probe_json_row, probe_results_row, write_results_table
+        from embodied_aux.probe.table import baseline_rows, probe_row, write_results_table
 
         data = build_data(out, args.preset, args.workers)
-        summary = pretrain(out, data, args.loss, args.pretrain_frames, args.probe_frames, args.seeds)
+        run = pretrain(out, data, args.loss, args.pretrain_frames, args.probe_frames, args.seeds)
         e2e = end_to_end(out, data, args.probe_frames, args.seeds)
         _log("statistical baselines (counted on exploration train episodes, scored on test houses)")
         baselines = compute_baselines(str(data), TASKS, split="test")
@@ -96,16 +101,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"demo: error: {exc}", file=sys.stderr)
         return 2
     rows: dict[str, dict[str, float]] = {}
-    if summary.get("probe"):
-        rows[f"{args.loss} (pretrained, frozen)"] = probe_json_row(summary["probe"])
+    if run.probe is not None:
+        rows[f"{args.loss} (pretrained, frozen)"] = probe_row(run.probe)
     rows.update(baseline_rows(baselines))
-    rows["end_to_end (upper bound)"] = probe_results_row(e2e)
+    rows["end_to_end (upper bound)"] = probe_row(ProbeSummary(e2e))
     md_path, csv_path = write_results_table(rows, out / "results", TASKS)
     print()
     print(f"3-step accuracy on held-out test houses ({args.preset} dataset, best of seeds {args.seeds}):")
     print(md_path.read_text())
     print(f"table:       {md_path}  {csv_path}")
-    print(f"checkpoint:  {summary.get('best_checkpoint')}")
+    print(f"checkpoint:  {run.best_checkpoint}")
     wandb_runs = sorted((out / f"run-{args.loss}" / "wandb").glob("*run-*"))
     if wandb_runs:
         print(f"W&B run:     {wandb_runs[-1]}  (offline runs upload with: wandb sync {wandb_runs[-1]})")

@@ -13,7 +13,7 @@ from typing import Any
 
 import lightning.pytorch as pl
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from embodied_aux.artifacts import AgentSpec, PretrainedAgent
 from embodied_aux.data.batch import TrajectoryBatch
@@ -65,7 +65,34 @@ def plugin_version(loss_name: str) -> str:
     return entry.version if entry else ""
 
 
-class PretrainModule(pl.LightningModule):
+DEFAULT_BACKBONE = "random_conv"  # for simulator frames; feature datasets get ``precomputed`` (`resolve_backbone`)
+DEFAULT_HIDDEN_SIZE = 512  # the GRU belief size of the reference study
+
+
+class FrozenBackboneModule(pl.LightningModule):
+    """What pretraining and the probe share: a frozen ``self.backbone`` that stays in eval mode,
+    its features on real frames only, and AdamW over the trainable parameters
+    (``hparams.lr``, ``hparams.weight_decay``)."""
+
+    backbone: nn.Module
+
+    def features(self, batch: TrajectoryBatch) -> Tensor:
+        """Backbone features V [B, T, C, 7, 7]: precomputed, or the frozen backbone on real frames only."""
+        from embodied_aux.backbones import batch_features
+
+        return batch_features(self.backbone, batch)
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        params = [p for p in self.parameters() if p.requires_grad]
+        return torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+
+    def train(self, mode: bool = True) -> FrozenBackboneModule:
+        super().train(mode)
+        self.backbone.eval()  # frozen: batch-norm statistics and dropout never change
+        return self
+
+
+class PretrainModule(FrozenBackboneModule):
     """Pretrain compressor + GRU (+ goal fusion) with one auxiliary objective.
 
     Args:
@@ -92,7 +119,7 @@ class PretrainModule(pl.LightningModule):
         backbone: str | None = None,
         backbone_args: dict[str, Any] | None = None,
         in_channels: int | None = None,
-        hidden_size: int = 512,
+        hidden_size: int = DEFAULT_HIDDEN_SIZE,
         prev_action_embed: int = PREV_ACTION_EMBED,
         lr: float = 3e-4,
         weight_decay: float = 0.0,
@@ -102,7 +129,7 @@ class PretrainModule(pl.LightningModule):
         super().__init__()
         from embodied_aux.backbones import build_backbone
 
-        backbone = backbone or "random_conv"
+        backbone = backbone or DEFAULT_BACKBONE
         self.save_hyperparameters(ignore=["loss"])
         self.hparams["backbone"] = backbone
         self.hparams["loss_version"] = plugin_version(loss_name) if loss is None else ""
@@ -121,12 +148,6 @@ class PretrainModule(pl.LightningModule):
         self.loss.build(AgentDims(feature_channels=int(channels), obs_dim=self.agent.obs_dim, belief_dim=hidden_size))
 
     # -- forward ---------------------------------------------------------------------------------
-    def features(self, batch: TrajectoryBatch) -> Tensor:
-        """Backbone features V [B, T, C, 7, 7]: precomputed, or the frozen backbone on real frames only."""
-        from embodied_aux.backbones import batch_features
-
-        return batch_features(self.backbone, batch)
-
     def generator(self, stage: str, batch_idx: int) -> torch.Generator:
         """A CPU generator seeded from (seed, stage, global step, batch, rank): reproducible sampling."""
         key = f"{self.hparams.seed}/{stage}/{self.global_step}/{batch_idx}/{self.global_rank}"
@@ -160,15 +181,6 @@ class PretrainModule(pl.LightningModule):
 
     def test_step(self, batch: TrajectoryBatch, batch_idx: int) -> Tensor:
         return self._shared_step(batch, batch_idx, "test")
-
-    def configure_optimizers(self) -> torch.optim.Optimizer:
-        params = [p for p in self.parameters() if p.requires_grad]
-        return torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
-
-    def train(self, mode: bool = True) -> "PretrainModule":
-        super().train(mode)
-        self.backbone.eval()  # frozen: batch-norm statistics and dropout never change
-        return self
 
 
 def load_pretrained_agent(path: str | Path, map_location: str | torch.device = "cpu") -> PretrainedAgent:

@@ -154,7 +154,7 @@ def write_run_summary(cli: LightningCLI, wall_time_s: float) -> None:
         "frames": budget.frames_seen if budget else None,
         "steps": trainer.global_step,
         "wall_time_s": round(wall_time_s, 2),
-        "probe": getattr(probe, "summary", None),  # the content of probe.json
+        "probe": probe.summary.to_dict() if probe is not None and probe.summary is not None else None,  # = probe.json
     }
     out = Path(trainer.default_root_dir) / "run.json"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from embodied_aux.artifacts import ProbeSummary
+
 import lightning.pytorch as pl
 import pytest
 import torch
@@ -45,15 +47,15 @@ def test_callback_writes_probe_json_and_logs_to_wandb_offline(tmp_path: Path, mo
 
     best = Path(ckpt_cb.best_model_path)
     assert best.is_file()
-    summary = json.loads((best.parent / "probe.json").read_text())
-    assert summary["checkpoint"] == str(best)
+    summary = ProbeSummary.from_json(best.parent / "probe.json")
+    assert summary.checkpoint == str(best) and summary == probe.summary
     for task in ("objectnav", "leave_and_return"):
-        t = summary["tasks"][task]
-        assert set(t["per_seed"]) == {"0", "1"}
-        accs = [r["acc3"] for r in t["per_seed"].values()]
-        assert t["max"]["acc3"] == max(accs) and t["mean"]["acc3"] == pytest.approx(sum(accs) / 2)
-        assert t["frames"] >= 240 and all(r["frozen_unchanged"] for r in t["per_seed"].values())
-        assert all(r["wall_time_s"] > 0 for r in t["per_seed"].values())
+        runs = summary.of(task)
+        assert sorted(r.seed for r in runs) == [0, 1]
+        accs = [r.acc3 for r in runs]
+        assert summary.best(task) == max(accs) and summary.mean(task) == pytest.approx(sum(accs) / 2)
+        assert sum(r.frames for r in runs) >= 240 and all(r.frozen_unchanged for r in runs)
+        assert all(r.wall_time_s > 0 for r in runs)
     assert probe.state_dict()["results"].keys() == {"objectnav/0", "objectnav/1", "leave_and_return/0", "leave_and_return/1"}
 
     logged = dict(logger.experiment.summary)
@@ -63,5 +65,6 @@ def test_callback_writes_probe_json_and_logs_to_wandb_offline(tmp_path: Path, mo
     offline = list((tmp_path / "run" / "wandb").glob("offline-run-*"))
     assert offline, "no offline W&B run directory"
     assert list(offline[0].glob("run-*.wandb")), "no offline run file for 'wandb sync'"
-    assert logged["probe/objectnav/acc3"] == pytest.approx(summary["tasks"]["objectnav"]["max"]["acc3"])
+    assert logged["probe/objectnav/acc3"] == pytest.approx(summary.best("objectnav"))
+    assert logged["probe/objectnav/loss"] == pytest.approx(summary.best("objectnav", "loss"))  # lowest loss
     assert "probe/leave_and_return/seed1/acc1" in logged

@@ -16,7 +16,8 @@ C, H = 8, 16
 def frozen_net(task: str) -> ProbeNet:
     torch.manual_seed(0)
     net = ProbeNet(task, in_channels=C, hidden_size=H, num_object_types=4)  # type: ignore[arg-type]
-    net.load_pretrained(Agent(C, hidden_size=H, prev_action_embed=6), freeze=True)
+    net.load_pretrained(Agent(C, hidden_size=H, prev_action_embed=6))
+    net.freeze()
     return net
 
 
@@ -105,8 +106,10 @@ def test_probe_logits_never_see_the_actions_they_predict() -> None:
 
 
 def test_end_to_end_trains_everything() -> None:
-    module = ProbeModule(task="objectnav", end_to_end=True, backbone="precomputed", backbone_args={"channels": C},
-                         hidden_size=H, num_object_types=2)
+    from embodied_aux.probe.run import probe_spec
+
+    module = ProbeModule(task="objectnav", end_to_end=True, spec=probe_spec("precomputed", {"channels": C}, hidden_size=H),
+                         num_object_types=2)
     assert all(p.requires_grad for p in module.net.parameters())
     assert not module.net.frozen
 

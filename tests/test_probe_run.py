@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 import torch
 
+from embodied_aux.artifacts import PretrainedAgent
+
 from embodied_aux.data import schema
 from embodied_aux.data.shards import encode_episode, write_shard
 
@@ -81,14 +83,14 @@ def test_probe_trains_and_leaves_frozen_weights_identical(task: str, probe_data:
     from embodied_aux.probe.run import run_probe
 
     before = {k: v.clone() for k, v in load_pretrained_agent(pretrain_ckpt).agent.state_dict().items()}
-    res = run_probe(pretrain_ckpt, probe_data, task, seed=0, max_frames=300, max_frames_per_batch=64, out_dir=tmp_path / "p",
+    res = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, task, seed=0, max_frames=300, max_frames_per_batch=64, out_dir=tmp_path / "p",
                     lr=1e-2, save_every_n_steps=2)
-    assert res["frozen_unchanged"] is True
-    assert res["frames"] >= 300 and res["steps"] > 0
-    assert set(res["metrics"]) == {"val", "test"}
+    assert res.frozen_unchanged is True
+    assert res.frames >= 300 and res.steps > 0
+    assert set(res.metrics) == {"val", "test"}
     for split in ("val", "test"):  # both splits actually evaluated (not an empty dict)
-        assert set(res["metrics"][split]) == {"acc3", "acc1", "loss"}, res["metrics"]
-    assert 0.0 <= res["acc3"] <= res["acc1"] <= 1.0
+        assert set(res.metrics[split]) == {"acc3", "acc1", "loss"}, res.metrics
+    assert 0.0 <= res.acc3 <= res.acc1 <= 1.0
     # the checkpoint file itself is untouched, and the probe checkpoint holds the same frozen weights
     after = load_pretrained_agent(pretrain_ckpt).agent.state_dict()
     assert all(torch.equal(before[k], after[k]) for k in before)
@@ -97,7 +99,7 @@ def test_probe_trains_and_leaves_frozen_weights_identical(task: str, probe_data:
         for key, value in before.items():
             if key.startswith(name):
                 assert torch.equal(probe_state[f"net.agent.{key}"], value), key
-    assert json.loads((tmp_path / "p" / "result.json").read_text())["acc3"] == res["acc3"]
+    assert json.loads((tmp_path / "p" / "result.json").read_text())["acc3"] == res.acc3
 
 
 class Interrupt(Exception):
@@ -127,24 +129,24 @@ def test_probe_resumes_from_its_own_checkpoint(probe_data: Path, pretrain_ckpt: 
     from embodied_aux.probe.run import run_probe
 
     kw: dict[str, Any] = dict(seed=1, max_frames=400, max_frames_per_batch=48, save_every_n_steps=3, val_split=None)
-    full = run_probe(pretrain_ckpt, probe_data, "objectnav", out_dir=tmp_path / "full", **kw)
-    assert full["steps"] > 4
+    full = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "full", **kw)
+    assert full.steps > 4
     with pytest.raises(Interrupt):
-        run_probe(pretrain_ckpt, probe_data, "objectnav", out_dir=tmp_path / "cut", callbacks=[InterruptAt(3)], **kw)
+        run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "cut", callbacks=[InterruptAt(3)], **kw)
     assert not (tmp_path / "cut" / "result.json").exists()
     saved = torch.load(tmp_path / "cut" / "checkpoints" / "last.ckpt", weights_only=True)
     assert saved["global_step"] == 3
     first = FirstStep()
-    resumed = run_probe(pretrain_ckpt, probe_data, "objectnav", out_dir=tmp_path / "cut", callbacks=[first], **kw)
+    resumed = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "cut", callbacks=[first], **kw)
     assert first.first == 3  # continued from the saved step, not from 0
-    assert resumed["resumed_from"] and resumed["frames"] >= 400
-    assert resumed["frozen_unchanged"] is True
+    assert resumed.resumed_from and resumed.frames >= 400
+    assert resumed.frozen_unchanged is True
     # it finishes its budget like the uninterrupted run. The weights are not bitwise equal: a
     # mid-epoch resume restarts the data stream with the next epoch's shuffle (see docs/probe.md).
-    assert resumed["steps"] > 3 and full["frames"] >= 400
+    assert resumed.steps > 3 and full.frames >= 400
     # a finished probe is not run again, and different settings in the same folder are refused
-    assert run_probe(pretrain_ckpt, probe_data, "objectnav", out_dir=tmp_path / "cut", **kw) == resumed
+    assert run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "cut", **kw) == resumed
     from embodied_aux.errors import UserError
 
     with pytest.raises(UserError, match="max_frames"):
-        run_probe(pretrain_ckpt, probe_data, "objectnav", out_dir=tmp_path / "cut", **{**kw, "max_frames": 500})
+        run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "cut", **{**kw, "max_frames": 500})

@@ -22,6 +22,7 @@ from embodied_aux.study.cli import parse_study_args, report_main, run_study, stu
 from embodied_aux.study.config import ObjectiveSpec, StudyConfig, validate_config
 from embodied_aux.study.plan import fit_config, plan_jobs
 from embodied_aux.study.report import REFERENCE_LABEL, build_report, collect, load_reference, log_to_wandb
+from embodied_aux.artifacts import BaselineResult, BaselineScore, ProbeResult, ProbeSummary
 from embodied_aux.study.results import read_csv, read_run_json
 from embodied_aux.study.runner import child_env, cpu_count
 
@@ -160,8 +161,8 @@ def _write_synthetic_study(out: Path) -> None:
     for (label, seed), a in acc.items():
         d = out / "runs" / f"{label}-s{seed}"
         d.mkdir()
-        probe = {t: {"seeds": {str(seed): {"acc3": a + dt, "acc1": a + 0.3}}, "acc3_max": a + dt, "acc3_mean": a + dt}
-                 for t, dt in (("objectnav", 0.0), ("leave_and_return", 0.05))}
+        probe = ProbeSummary([ProbeResult(t, seed, acc3=a + dt, acc1=a + 0.3)
+                              for t, dt in (("objectnav", 0.0), ("leave_and_return", 0.05))]).to_dict()
         (d / "run.json").write_text(json.dumps({
             "status": "finished", "loss_name": label, "loss_args": {}, "seed": seed, "action_metric": "action_acc",
             "pretrain_metrics": {"val/loss": 1.2, "val/action_acc": 0.6 + seed / 10}, "frames": 1000 + seed,
@@ -172,14 +173,14 @@ def _write_synthetic_study(out: Path) -> None:
     (d / "log.txt").write_text("boom\n")
     b = out / "runs" / "baselines"
     b.mkdir()
-    (b / "baselines.json").write_text(json.dumps({"k": 3, "results": {
-        t: {"move_ahead": {"acc3": 0.1, "acc1": 0.4}, "modal|A": {"acc3": 0.15, "acc1": 0.4}, "modal|T": {"acc3": 0.2, "acc1": 0.4}}
-        for t in ("objectnav", "leave_and_return")}}))
+    BaselineResult(3, "test", {}, {
+        t: {"move_ahead": BaselineScore(0.1, 0.4, 9, 1), "modal|A": BaselineScore(0.15, 0.4, 9, 1), "modal|T": BaselineScore(0.2, 0.4, 9, 1)}
+        for t in ("objectnav", "leave_and_return")}).to_json(b / "baselines.json")
     for seed in (0, 1):
         e = out / "runs" / f"end_to_end-s{seed}"
         e.mkdir()
-        (e / "probe.json").write_text(json.dumps({t: {"seeds": {str(seed): {"acc3": 0.6 + seed / 100, "acc1": 0.8}}}
-                                                  for t in ("objectnav", "leave_and_return")}))
+        ProbeSummary([ProbeResult(t, seed, acc3=0.6 + seed / 100, acc1=0.8)
+                      for t in ("objectnav", "leave_and_return")]).to_json(e / "probe.json")
 
 
 def test_report_from_synthetic_runs(tmp_path: Path) -> None:

@@ -32,7 +32,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from embodied_aux.artifacts import STAT_BASELINES
+from embodied_aux.artifacts import STAT_BASELINES, BaselineResult, BaselineScore
 from embodied_aux.data.schema import SUBDONE
 from embodied_aux.errors import UserError
 from embodied_aux.probe.tasks import PROBE_TASKS, episode_score_mask
@@ -137,28 +137,20 @@ def score_baselines(model: BaselineModel, episodes: Iterable[tuple[Sequence[int]
 
 
 def compute_baselines(data_root: str | os.PathLike[str], tasks: Sequence[str] = PROBE_TASKS, split: str = "test", k: int = 3,
-                      count_split: str = "train", count_task: str = "explore") -> dict[str, Any]:
-    """Count on ``count_task`` episodes of ``count_split``; score on each of ``tasks`` in ``split``.
-
-    Returns:
-        ``{"k", "split", "counted_on": {...}, "results": {task: {baseline: {"acc3", "acc1", "steps",
-        "episodes"}}}}``.
-    """
+                      count_split: str = "train", count_task: str = "explore") -> BaselineResult:
+    """Count on ``count_task`` episodes of ``count_split``; score on each of ``tasks`` in ``split``."""
     from embodied_aux.probe.episodes import iter_episode_actions
 
     count_eps = [e.actions for e in iter_episode_actions(data_root, count_split, [count_task])]
     if not count_eps:
         raise UserError(f"{data_root}: no {count_task!r} episodes in split {count_split!r} to count the baselines on")
     model = fit_baselines(count_eps, k=k)
-    results: dict[str, Any] = {}
+    results: dict[str, dict[str, BaselineScore]] = {}
     for task in tasks:
         eps = [(e.actions, task, e.meta.get("return_start")) for e in iter_episode_actions(data_root, split, [task])]
         if not eps:
             raise UserError(f"{data_root}: no {task!r} episodes in split {split!r}")
-        results[task] = score_baselines(model, eps)
-    return {
-        "k": k,
-        "split": split,
-        "counted_on": {"split": count_split, "task": count_task, "episodes": model.episodes_counted, "steps": model.steps_counted},
-        "results": results,
-    }
+        results[task] = {name: BaselineScore(**s) for name, s in score_baselines(model, eps).items()}
+    return BaselineResult(k=k, split=split, results=results,
+                          counted_on={"split": count_split, "task": count_task, "episodes": model.episodes_counted,
+                                      "steps": model.steps_counted})

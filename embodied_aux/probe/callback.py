@@ -11,17 +11,18 @@ What happens in ``on_fit_end`` (after Lightning's teardown of the pretraining lo
 1. Global rank 0 only runs the probes (on one device, the one rank 0 trained on); the other ranks
    wait at a barrier when a process group is still up (``barrier=True``; the process group's
    timeout must then exceed the probing time, or set ``barrier=False``).
-2. The checkpoint: ``trainer.checkpoint_callback.best_model_path``, else its ``last_model_path``,
-   else the module's current weights written to ``ROOT/probe-source.ckpt``.
-3. For each task and seed: `run_probe` in ``CKPT_DIR/probe/TASK-seedS`` with the frame budget.
-4. ``probe/{task}/acc3``, ``acc1``, ``loss`` (max over seeds), ``.../acc3_mean``, the val split's
-   ``probe/{task}/val_acc3`` and per seed ``probe/{task}/seed{S}/acc3`` go to every logger of the
-   pretraining Trainer (W&B included), and ``probe.json`` is written beside the checkpoint: per
-   seed, max and mean over seeds, frames used and wall time.
+2. The agent: `PretrainedAgent.load` of ``trainer.checkpoint_callback.best_model_path``, else of
+   its ``last_model_path``, else the live module's agent (`PretrainedAgent.from_module`; nothing
+   is written to disk for it).
+3. For each task and seed: `run_probe` in ``CKPT_DIR/probe/TASK-seedS`` (``ROOT/probe/...`` for
+   the live module) with the frame budget.
+4. ``probe/{task}/acc3``, ``acc1`` (best over seeds), ``loss`` (lowest over seeds), ``.../acc3_mean``,
+   the val split's ``probe/{task}/val_acc3`` and per seed ``probe/{task}/seed{S}/acc3`` go to every
+   logger of the pretraining Trainer (W&B included), and ``probe.json`` (a `ProbeSummary`) is
+   written beside the checkpoint.
 """
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
@@ -30,32 +31,16 @@ from typing import Any
 import lightning.pytorch as pl
 import torch
 
+from embodied_aux.artifacts import PROBE_TASKS, PretrainedAgent, ProbeResult, ProbeSummary
 from embodied_aux.errors import OptionError, UserError
 from embodied_aux.probe.run import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH, run_probe
-from embodied_aux.probe.tasks import PROBE_TASKS
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FreezeAndProbe", "summarize"]
+__all__ = ["FreezeAndProbe"]
 
 METRICS = ("acc3", "acc1", "loss")
-
-
-def summarize(per_seed: dict[int, dict[str, Any]]) -> dict[str, Any]:
-    """Per-seed results -> ``{"per_seed", "max", "mean", "frames", "wall_time_s"}`` (loss: min, not max)."""
-    out: dict[str, Any] = {"per_seed": {str(s): r for s, r in per_seed.items()}, "max": {}, "mean": {}}
-    for m in METRICS:
-        vals = [float(r[m]) for r in per_seed.values() if r.get(m) is not None]
-        if vals:
-            out["max"][m] = min(vals) if m == "loss" else max(vals)
-            out["mean"][m] = sum(vals) / len(vals)
-    val = [float(r["metrics"]["val"]["acc3"]) for r in per_seed.values() if "acc3" in r.get("metrics", {}).get("val", {})]
-    if val:
-        out["max"]["val_acc3"] = max(val)
-        out["mean"]["val_acc3"] = sum(val) / len(val)
-    out["frames"] = sum(int(r.get("frames", 0)) for r in per_seed.values())
-    out["wall_time_s"] = round(sum(float(r.get("wall_time_s", 0.0)) for r in per_seed.values()), 3)
-    return out
+SUMMARY_METRICS = (*METRICS, "val_acc3")
 
 
 class FreezeAndProbe(pl.Callback):
@@ -108,15 +93,18 @@ class FreezeAndProbe(pl.Callback):
         self.num_workers = int(num_workers)
         self.enabled = bool(enabled)
         self.barrier = bool(barrier)
-        self.results: dict[str, dict[str, Any]] = {}  # "task/seed" -> run_probe result (the state)
-        self.summary: dict[str, Any] | None = None
+        self.results: dict[str, tuple[str, ProbeResult]] = {}  # "task/seed" -> (source, result): the state
+        self.summary: ProbeSummary | None = None
 
     # -- state, as BaseFinetuning keeps it ---------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"results": json.loads(json.dumps(self.results))}
+        return {"results": {key: {"source": src, "result": r.to_dict()} for key, (src, r) in self.results.items()}}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        self.results = dict(state_dict.get("results", {}))
+        self.results = {}
+        for key, entry in state_dict.get("results", {}).items():
+            if isinstance(entry, dict) and "result" in entry:  # state of an older version: those probes rerun
+                self.results[key] = (str(entry["source"]), ProbeResult.from_dict(entry["result"], where="FreezeAndProbe state"))
 
     # -- the hooks ---------------------------------------------------------------------------
     def on_fit_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
@@ -141,19 +129,15 @@ class FreezeAndProbe(pl.Callback):
         if self.barrier and torch.distributed.is_available() and torch.distributed.is_initialized():
             torch.distributed.barrier()
 
-    def source_checkpoint(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> Path:
+    @staticmethod
+    def source(trainer: pl.Trainer, pl_module: pl.LightningModule) -> PretrainedAgent:
+        """The agent to probe: the best (else last) checkpoint when one is on disk, else the live module."""
         cb = trainer.checkpoint_callback
         for attr in ("best_model_path", "last_model_path"):
             path = getattr(cb, attr, "") if cb is not None else ""
             if path and Path(path).is_file():
-                return Path(path).resolve()
-        # No checkpoint on disk: save the final weights in the format load_pretrained_agent reads.
-        # (Not trainer.save_checkpoint: it waits at a barrier that only rank 0 would reach.)
-        path = Path(trainer.default_root_dir) / "probe-source.ckpt"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        state = {k: v.detach().cpu() for k, v in pl_module.state_dict().items()}
-        torch.save({"state_dict": state, "hyper_parameters": dict(pl_module.hparams)}, path)
-        return path
+                return PretrainedAgent.load(Path(path).resolve())
+        return PretrainedAgent.from_module(pl_module)
 
     def _data_root(self, trainer: pl.Trainer) -> str:
         if self.data_root:
@@ -163,50 +147,52 @@ class FreezeAndProbe(pl.Callback):
             raise UserError("--probe.data_root is not set and the fit datamodule has no root")
         return str(root)
 
-    def probe(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> dict[str, Any]:
+    def probe(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> ProbeSummary:
         """Run every (task, seed) probe, log the metrics, write ``probe.json``; returns its content."""
         start = time.perf_counter()
-        ckpt = self.source_checkpoint(trainer, pl_module)
+        pretrained = self.source(trainer, pl_module)
+        source = str(pretrained.path) if pretrained.path is not None else "live module"
+        where = pretrained.path.parent if pretrained.path is not None else Path(trainer.default_root_dir)
         data_root = self._data_root(trainer)
         device = trainer.strategy.root_device
         accelerator, devices = ("gpu", [device.index or 0]) if device.type == "cuda" else ("cpu", 1)
-        tasks: dict[str, Any] = {}
+        results: list[ProbeResult] = []
         for task in self.tasks:
-            per_seed: dict[int, dict[str, Any]] = {}
             for seed in self.seeds:
                 key = f"{task}/{seed}"
                 prev = self.results.get(key)
-                if prev is None or prev.get("source") != str(ckpt):
-                    log.info("probe: %s seed %d on %s", task, seed, ckpt)
-                    res = run_probe(ckpt, data_root, task, seed, self.max_frames, self.lr, max_frames_per_batch=self.max_frames_per_batch,
-                                    eval_split=self.eval_split, k=self.k, num_workers=self.num_workers,
-                                    accelerator=accelerator, devices=devices, out_dir=ckpt.parent / "probe" / f"{task}-seed{seed}")
-                    prev = {**res, "source": str(ckpt)}
+                if prev is None or prev[0] != source:
+                    log.info("probe: %s seed %d on %s", task, seed, source)
+                    res = run_probe(pretrained, data_root, task, seed, self.max_frames, self.lr,
+                                    max_frames_per_batch=self.max_frames_per_batch, eval_split=self.eval_split, k=self.k,
+                                    num_workers=self.num_workers, accelerator=accelerator, devices=devices,
+                                    out_dir=where / "probe" / f"{task}-seed{seed}")
+                    prev = (source, res)
                     self.results[key] = prev
-                per_seed[seed] = prev
-            tasks[task] = summarize(per_seed)
-        summary = {
-            "checkpoint": str(ckpt), "data_root": data_root, "eval_split": self.eval_split, "k": self.k,
-            "max_frames": self.max_frames, "lr": self.lr, "seeds": self.seeds, "tasks": tasks,
-            "frames": sum(t["frames"] for t in tasks.values()), "wall_time_s": round(time.perf_counter() - start, 3),
-        }
-        (ckpt.parent / "probe.json").write_text(json.dumps(summary, indent=1, sort_keys=True))
+                results.append(prev[1])
+        summary = ProbeSummary(results, checkpoint=None if pretrained.path is None else str(pretrained.path), data_root=data_root,
+                               eval_split=self.eval_split, k=self.k, max_frames=self.max_frames, lr=self.lr, seeds=self.seeds,
+                               wall_time_s=round(time.perf_counter() - start, 3))
+        summary.to_json(where / "probe.json")
         self.log_summary(trainer, summary)
         return summary
 
     @staticmethod
-    def log_summary(trainer: pl.Trainer, summary: dict[str, Any]) -> None:
+    def log_summary(trainer: pl.Trainer, summary: ProbeSummary) -> None:
+        """``probe/TASK/M`` (best over seeds; for the loss its minimum), ``.../M_mean``, per seed, frames."""
         metrics: dict[str, float] = {}
-        for task, t in summary["tasks"].items():
-            for m, v in t["max"].items():
-                metrics[f"probe/{task}/{m}"] = float(v)
-            for m, v in t["mean"].items():
-                metrics[f"probe/{task}/{m}_mean"] = float(v)
-            for seed, r in t["per_seed"].items():
+        for task in summary.tasks:
+            for m in SUMMARY_METRICS:
+                best, mean = summary.best(task, m), summary.mean(task, m)
+                if best is not None and mean is not None:
+                    metrics[f"probe/{task}/{m}"] = best
+                    metrics[f"probe/{task}/{m}_mean"] = mean
+            for r in summary.of(task):
                 for m in METRICS:
-                    if r.get(m) is not None:
-                        metrics[f"probe/{task}/seed{seed}/{m}"] = float(r[m])
-            metrics[f"probe/{task}/frames"] = float(t["frames"])
+                    value = r.metric(m)
+                    if value is not None:
+                        metrics[f"probe/{task}/seed{r.seed}/{m}"] = value
+            metrics[f"probe/{task}/frames"] = float(sum(r.frames for r in summary.of(task)))
         for logger in trainer.loggers:
             logger.log_metrics(metrics, step=trainer.global_step)
             logger.save()

@@ -50,15 +50,17 @@ def probe_parser() -> ArgumentParser:
 
 def probe_main(argv: Sequence[str]) -> int:
     """``embodied-aux probe --ckpt_path=CKPT --data.root=DIR --task=objectnav [--end_to_end] [--out DIR]``."""
+    from embodied_aux.artifacts import PretrainedAgent
     from embodied_aux.probe.run import run_probe
 
     a = _parse(probe_parser(), argv)
-    res = run_probe(a.ckpt_path, a.data.root, a.task, a.seed, a.max_frames, a.lr, max_frames_per_batch=a.data.max_frames_per_batch,
+    pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path)
+    res = run_probe(pretrained, a.data.root, a.task, a.seed, a.max_frames, a.lr, max_frames_per_batch=a.data.max_frames_per_batch,
                     end_to_end=a.end_to_end, out_dir=a.out, eval_split=a.eval_split, k=a.k, num_workers=a.data.num_workers,
                     backbone=a.backbone, backbone_args=a.backbone_args, hidden_size=a.hidden_size,
                     prev_action_embed=a.prev_action_embed, accelerator=a.accelerator)
-    print(json.dumps({k: res[k] for k in ("task", "seed", "end_to_end", "eval_split", "acc3", "acc1", "loss", "frames", "steps",
-                                          "wall_time_s", "out_dir") if k in res}))
+    print(json.dumps({k: getattr(res, k) for k in ("task", "seed", "end_to_end", "eval_split", "acc3", "acc1", "loss", "frames",
+                                                   "steps", "wall_time_s", "out_dir")}))
     return 0
 
 
@@ -86,7 +88,7 @@ def baselines_main(argv: Sequence[str]) -> int:
     if a.out:
         out = Path(a.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(res, indent=1, sort_keys=True))
+        res.to_json(out)
         write_results_table(baseline_rows(res), out.with_suffix(""), tasks=a.tasks)
         print(f"wrote {out}", file=sys.stderr)
     return 0

@@ -7,8 +7,6 @@ Trainer's ``ckpt_path``. Logged metrics are ``{stage}/{task}/loss|acc3|acc1`` wh
 """
 from __future__ import annotations
 
-from typing import Any
-
 import lightning.pytorch as pl
 import torch
 import torch.nn.functional as F
@@ -17,11 +15,11 @@ from torch import Tensor, nn
 from torchmetrics import MeanMetric
 from torchmetrics.classification import MulticlassAccuracy
 
-from embodied_aux.artifacts import PROBE_TASKS
+from embodied_aux.artifacts import PROBE_TASKS, AgentSpec, PretrainedAgent
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.schema import NUM_ACTIONS
 from embodied_aux.errors import UserError
-from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
+from embodied_aux.pretrain import FrozenBackboneModule
 from embodied_aux.probe.net import ProbeNet
 from embodied_aux.probe.tasks import score_mask
 from embodied_aux.probe.vocab import IGNORE, step_targets
@@ -53,84 +51,63 @@ class FreezePretrained(BaseFinetuning):
     def freeze_before_training(self, pl_module: pl.LightningModule) -> None:
         net: ProbeNet = pl_module.net  # type: ignore[assignment]
         if not pl_module.hparams.get("end_to_end", False):
-            self.freeze(net.frozen_modules(), train_bn=False)
-            net.freeze()
+            net.freeze()  # no gradient, eval mode kept through .train(): the one place a probe freezes
 
     def finetune_function(self, pl_module: pl.LightningModule, epoch: int, optimizer: torch.optim.Optimizer) -> None:
         """Nothing to unfreeze: the pretrained modules stay frozen for the whole probe."""
 
 
-class ProbeModule(pl.LightningModule):
+class ProbeModule(FrozenBackboneModule):
     """Train the k-step readout (+ goal encoder and fusion) on one task.
 
     Args:
         task: ``objectnav`` or ``leave_and_return``.
-        ckpt_path: pretraining checkpoint whose compressor and GRU are frozen and probed. With
-            ``end_to_end`` it only supplies the backbone settings and sizes (weights unused).
+        pretrained: the pretrained agent whose compressor and GRU are copied, frozen and probed
+            (its backbone is shared). With ``end_to_end`` it only supplies backbone and sizes.
+        spec: backbone and sizes when there is no pretrained agent (end-to-end only).
         end_to_end: train every module from random weights (the upper bound).
         num_object_types: size of the ObjectNav goal embedding table (``len(object_types)``).
         k: plan horizon.
         lr: AdamW learning rate of the new modules.
         weight_decay: AdamW weight decay.
-        backbone: frozen backbone name when there is no checkpoint (``random_conv`` by default).
-        backbone_args: its arguments.
-        in_channels: feature channels when there is no checkpoint (default: the backbone's).
-        hidden_size: GRU size when there is no checkpoint (512).
-        prev_action_embed: previous-action embedding size when there is no checkpoint (6, as
-            `PretrainModule`); with a checkpoint it is the checkpoint's.
         seed: seeds the initialisation of the new modules.
     """
 
     def __init__(
         self,
         task: str = "objectnav",
-        ckpt_path: str | None = None,
+        pretrained: PretrainedAgent | None = None,
+        spec: AgentSpec | None = None,
         end_to_end: bool = False,
         num_object_types: int = 1,
         k: int = 3,
         lr: float = 1e-3,
         weight_decay: float = 0.0,
-        backbone: str | None = None,
-        backbone_args: dict[str, Any] | None = None,
-        in_channels: int | None = None,
-        hidden_size: int | None = None,
-        prev_action_embed: int | None = None,
         seed: int = 0,
     ) -> None:
         super().__init__()
-        from embodied_aux.backbones import build_backbone
-
         if task not in PROBE_TASKS:
             raise UserError(f"probe task must be one of {', '.join(PROBE_TASKS)}, got {task!r}")
-        pretrained = None
-        if ckpt_path is not None:
-            from embodied_aux.pretrain import load_pretrained_agent
-
-            pretrained = load_pretrained_agent(ckpt_path)
-            hp = pretrained.hparams
-            backbone, backbone_args = hp.get("backbone", "random_conv"), dict(hp.get("backbone_args") or {})
-            in_channels, hidden_size = int(hp["in_channels"]), int(hp.get("hidden_size", 512))
-            prev_action_embed = pretrained.agent.prev_action_embed
+        if pretrained is not None:
+            spec = pretrained.spec
             self.backbone = pretrained.backbone
         elif not end_to_end:
-            raise UserError("a frozen probe needs a pretraining checkpoint (--ckpt_path); use --end_to_end to train from scratch")
+            raise UserError("a frozen probe needs a pretrained agent (--ckpt_path); use --end_to_end to train from scratch")
+        elif spec is None:
+            raise ValueError("an end-to-end probe without a pretrained agent needs its spec")
         else:
-            backbone = backbone or "random_conv"
-            backbone_args = dict(backbone_args or {})
-            self.backbone = build_backbone(backbone, **backbone_args)
-            in_channels = int(in_channels or self.backbone.out_channels or 0)
-            if not in_channels:
-                raise UserError(f"backbone {backbone!r}: cannot tell its feature channels; set --in_channels")
-            hidden_size = int(hidden_size or 512)
-            prev_action_embed = PREV_ACTION_EMBED if prev_action_embed is None else int(prev_action_embed)
-        self.save_hyperparameters()
-        self.hparams.update(backbone=backbone, backbone_args=backbone_args, in_channels=in_channels, hidden_size=hidden_size,
-                            prev_action_embed=prev_action_embed)
+            self.backbone = spec.build_backbone()
+        # plain data only, so a probe checkpoint loads with weights_only=True
+        self.save_hyperparameters(ignore=["pretrained", "spec"])
+        self.hparams.update(ckpt_path=None if pretrained is None or pretrained.path is None else str(pretrained.path),
+                            backbone=spec.backbone, backbone_args=dict(spec.backbone_args), in_channels=spec.in_channels,
+                            hidden_size=spec.hidden_size, prev_action_embed=spec.prev_action_embed)
+        in_channels, hidden_size, prev_action_embed = spec.in_channels, spec.hidden_size, spec.prev_action_embed
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.net = ProbeNet(task, in_channels, hidden_size, num_object_types, k, prev_action_embed)  # type: ignore[arg-type]
         if pretrained is not None and not end_to_end:
-            self.net.load_pretrained(pretrained.agent, freeze=True)
+            self.net.load_pretrained(pretrained.agent)  # frozen by `FreezePretrained` when training starts
         # keys "m_<stage>": a ModuleDict key may not shadow nn.Module attributes such as ``train``
         self.metrics = nn.ModuleDict({
             f"m_{s}": nn.ModuleDict({
@@ -144,12 +121,6 @@ class ProbeModule(pl.LightningModule):
     @property
     def task(self) -> str:
         return str(self.hparams.task)
-
-    def features(self, batch: TrajectoryBatch) -> Tensor:
-        """Backbone features V [B, T, C, 7, 7] (the frozen backbone runs on real frames only)."""
-        from embodied_aux.backbones import batch_features
-
-        return batch_features(self.backbone, batch)
 
     def forward(self, batch: TrajectoryBatch) -> Tensor:
         logits, _ = self.net(self.features(batch), batch.lengths, batch.mask, batch.goal_object, batch.return_start, batch.actions)
@@ -185,15 +156,6 @@ class ProbeModule(pl.LightningModule):
 
     def test_step(self, batch: TrajectoryBatch, batch_idx: int) -> None:
         self._step(batch, "test")
-
-    def configure_optimizers(self) -> torch.optim.Optimizer:
-        params = [p for p in self.parameters() if p.requires_grad]
-        return torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
-
-    def train(self, mode: bool = True) -> "ProbeModule":
-        super().train(mode)
-        self.backbone.eval()
-        return self
 
     def frozen_state(self) -> dict[str, Tensor]:
         """Copies of the frozen modules' weights (to check they are unchanged after probing)."""

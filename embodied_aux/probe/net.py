@@ -135,17 +135,16 @@ class ProbeNet(nn.Module):
         embedding (when the agent has one) and GRU."""
         return self.agent.state_modules()
 
-    def load_pretrained(self, pretrained: Agent, freeze: bool = True) -> None:
+    def load_pretrained(self, pretrained: Agent) -> None:
         """Copy compressor, previous-action embedding and GRU weights from a pretrained agent (its
-        goal fusion is *not* reused)."""
+        goal fusion is *not* reused). Freezing is `freeze`'s, called by the probe Trainer's
+        `~embodied_aux.probe.module.FreezePretrained`."""
         mine = (self.agent.in_channels, self.agent.hidden_size, self.agent.prev_action_embed)
         theirs = (pretrained.in_channels, pretrained.hidden_size, pretrained.prev_action_embed)
         if mine != theirs:
             raise ValueError(f"pretrained agent has in_channels, hidden_size, prev_action_embed = {theirs}; probe built with {mine}")
         for dst, src in zip(self.agent.state_modules(), pretrained.state_modules()):
             dst.load_state_dict(src.state_dict())
-        if freeze:
-            self.freeze()
 
     def freeze(self) -> None:
         """No gradient for, and eval mode of, the pretrained modules (kept through ``.train()``)."""

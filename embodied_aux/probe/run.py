@@ -25,9 +25,11 @@ import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
+from embodied_aux.artifacts import AgentSpec, PretrainedAgent, ProbeResult
 from embodied_aux.callbacks import FrameBudget
 from embodied_aux.data.shards import read_dataset_info
 from embodied_aux.errors import UserError
+from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
 from embodied_aux.probe.module import FreezePretrained, ProbeModule
 
 log = logging.getLogger(__name__)
@@ -46,6 +48,23 @@ def default_out_dir(ckpt_path: str | None, task: str, seed: int, end_to_end: boo
     return base / name / f"{task}-seed{seed}"
 
 
+def probe_spec(backbone: str | None = None, backbone_args: dict[str, Any] | None = None, hidden_size: int | None = None,
+               prev_action_embed: int | None = None, in_channels: int | None = None) -> AgentSpec:
+    """The agent of an end-to-end probe without a pretrained one: `PretrainModule`'s defaults for
+    whatever is not given (its backbone, its channels, 512, 6)."""
+    from embodied_aux.backbones import backbone_out_channels
+    from embodied_aux.pretrain import DEFAULT_BACKBONE, DEFAULT_HIDDEN_SIZE
+
+    backbone = backbone or DEFAULT_BACKBONE
+    backbone_args = dict(backbone_args or {})
+    channels = in_channels or backbone_out_channels(backbone, **backbone_args)
+    if not channels:
+        raise UserError(f"backbone {backbone!r}: cannot tell its feature channels; set its channels")
+    return AgentSpec(in_channels=int(channels), goal_dim=0, hidden_size=int(hidden_size or DEFAULT_HIDDEN_SIZE),
+                     prev_action_embed=PREV_ACTION_EMBED if prev_action_embed is None else int(prev_action_embed),
+                     backbone=backbone, backbone_args=backbone_args)
+
+
 def _metrics(results: Sequence[dict[str, float]], stage: str, task: str) -> dict[str, float]:
     out: dict[str, float] = {}
     for res in results:
@@ -57,7 +76,7 @@ def _metrics(results: Sequence[dict[str, float]], stage: str, task: str) -> dict
 
 
 def run_probe(
-    ckpt_path: str | os.PathLike[str] | None,
+    pretrained: PretrainedAgent | None,
     data_root: str | os.PathLike[str],
     task: str,
     seed: int = 0,
@@ -86,8 +105,9 @@ def run_probe(
     """Train the k-step probe on ``task`` and evaluate it on held-out houses.
 
     Args:
-        ckpt_path: pretraining checkpoint (frozen compressor + GRU); with ``end_to_end`` optional
-            and used only for backbone settings and sizes.
+        pretrained: the pretrained agent whose compressor and GRU are frozen and probed (a live one
+            from `FreezeAndProbe`, or `PretrainedAgent.load` of a checkpoint in the CLI); with
+            ``end_to_end`` optional and used only for its backbone and sizes.
         data_root: dataset folder with ``task`` episodes in the train, val and test splits.
         task: ``objectnav`` or ``leave_and_return``.
         seed: initialisation and data-order seed.
@@ -107,23 +127,22 @@ def run_probe(
         logger: a Lightning logger for the probe Trainer, or False.
 
     Returns:
-        ``{"task", "seed", "acc3", "acc1", "loss", "metrics": {split: {...}}, "frames", "steps",
-        "wall_time_s", "frozen_unchanged", "out_dir", ...}``.
+        the `ProbeResult` (also written to ``out_dir/result.json``).
     """
     from embodied_aux.data.datamodule import TrajectoryDataModule
 
     if max_frames < 1:
         raise UserError(f"--max_frames must be >= 1, got {max_frames}")
-    if ckpt_path is None and not end_to_end:
-        raise UserError("a frozen probe needs --ckpt_path (or --end_to_end)")
-    ckpt = None if ckpt_path is None else str(ckpt_path)
+    if pretrained is None and not end_to_end:
+        raise UserError("a frozen probe needs a pretrained agent (--ckpt_path), or --end_to_end")
+    ckpt = None if pretrained is None or pretrained.path is None else str(pretrained.path)
     info = read_dataset_info(data_root)
     n_types = max(1, len(info.get("object_types", [])))
-    if end_to_end and ckpt is None and backbone is None:
+    if end_to_end and pretrained is None and backbone is None:
         from embodied_aux.backbones import resolve_backbone
 
-        spec = resolve_backbone(info, None, backbone_args, option="--backbone")  # the dataset's default backbone
-        backbone, backbone_args = spec.name, spec.args
+        bb = resolve_backbone(info, None, backbone_args, option="--backbone")  # the dataset's default backbone
+        backbone, backbone_args = bb.name, bb.args
     out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, seed, end_to_end)
     config = {
         "ckpt_path": None if ckpt is None else str(Path(ckpt).resolve()), "data_root": str(Path(data_root).resolve()),
@@ -141,15 +160,15 @@ def run_probe(
             changed = sorted(key for key in config if previous.get(key) != config[key])
             raise UserError(f"{out}: holds a probe run with different settings ({', '.join(changed)}); choose another --out")
         if result_path.is_file():
-            return json.loads(result_path.read_text())
+            return ProbeResult.from_json(result_path)
     elif not resume and (result_path.exists() or last.exists()):
         raise UserError(f"{out}: holds a previous probe run; choose another --out or resume")
     config_path.write_text(json.dumps(config, indent=1, sort_keys=True))
 
     start = time.perf_counter()
-    module = ProbeModule(task=task, ckpt_path=ckpt, end_to_end=end_to_end, num_object_types=n_types, k=k, lr=lr,
-                         weight_decay=weight_decay, backbone=backbone, backbone_args=backbone_args, hidden_size=hidden_size,
-                         prev_action_embed=prev_action_embed, seed=seed)
+    spec = None if pretrained is not None else probe_spec(backbone, backbone_args, hidden_size, prev_action_embed)
+    module = ProbeModule(task=task, pretrained=pretrained, spec=spec, end_to_end=end_to_end, num_object_types=n_types, k=k,
+                         lr=lr, weight_decay=weight_decay, seed=seed)
     frozen_before = module.frozen_state()
     budget = FrameBudget(max_frames)
     checkpoint = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
@@ -180,12 +199,13 @@ def run_probe(
     unchanged = all(torch.equal(frozen_before[key], frozen_after[key].cpu()) for key in frozen_before)
     if not end_to_end and not unchanged:
         raise RuntimeError("probe changed the frozen pretrained weights (bug): compressor/GRU differ after probing")
-    result: dict[str, Any] = {
-        "task": task, "seed": seed, "k": k, "end_to_end": end_to_end, "ckpt_path": config["ckpt_path"],
-        "eval_split": eval_split, **metrics[eval_split], "metrics": metrics,
-        "frames": int(budget.frames_seen), "steps": fit_steps, "resumed_from": resume_from,
-        "wall_time_s": round(time.perf_counter() - start, 3), "frozen_unchanged": bool(unchanged) if not end_to_end else None,
-        "lr": lr, "max_frames": max_frames, "max_frames_per_batch": max_frames_per_batch, "out_dir": str(out),
-    }
-    result_path.write_text(json.dumps(result, indent=1, sort_keys=True))
+    final = metrics[eval_split]
+    result = ProbeResult(
+        task=task, seed=seed, acc3=final.get("acc3"), acc1=final.get("acc1"), loss=final.get("loss"), k=k, end_to_end=end_to_end,
+        eval_split=eval_split, metrics=metrics, frames=int(budget.frames_seen), steps=fit_steps,
+        wall_time_s=round(time.perf_counter() - start, 3), ckpt_path=config["ckpt_path"], resumed_from=resume_from,
+        frozen_unchanged=bool(unchanged) if not end_to_end else None, lr=lr, max_frames=max_frames,
+        max_frames_per_batch=max_frames_per_batch, out_dir=str(out),
+    )
+    result.to_json(result_path)
     return result

@@ -1,7 +1,7 @@
 """The results table: k-step accuracy per task for pretrained objectives, baselines and end-to-end.
 
-Rows are plain ``{row name: {task: acc3 or None}}``; helpers turn `compute_baselines`, `run_probe`
-and ``probe.json`` outputs into rows, so the demo and the study build the same table.
+Rows are plain ``{row name: {task: acc3 or None}}``; helpers turn a `BaselineResult`, `ProbeResult`s
+and a `ProbeSummary` into rows, so the demo and the study build the same table.
 """
 from __future__ import annotations
 
@@ -11,31 +11,21 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from embodied_aux.probe.baselines import BASELINES
-from embodied_aux.probe.tasks import PROBE_TASKS
+from embodied_aux.artifacts import PROBE_TASKS, STAT_BASELINES, BaselineResult, ProbeSummary
 
 Rows = Mapping[str, Mapping[str, "float | None"]]
 
-__all__ = ["baseline_rows", "probe_json_row", "probe_results_row", "results_table", "write_results_table"]
+__all__ = ["baseline_rows", "probe_row", "results_table", "write_results_table"]
 
 
-def baseline_rows(baselines: Mapping[str, Any], metric: str = "acc3") -> dict[str, dict[str, float]]:
-    """Rows ``move_ahead``, ``modal|A``, ``modal|T`` from a `compute_baselines` result."""
-    res = baselines["results"]
-    return {name: {task: float(res[task][name][metric]) for task in res} for name in BASELINES}
+def baseline_rows(baselines: BaselineResult, metric: str = "acc3") -> dict[str, dict[str, float]]:
+    """Rows ``move_ahead``, ``modal|A``, ``modal|T`` from a `BaselineResult`."""
+    return {name: {task: float(getattr(baselines.score(task, name), metric)) for task in baselines.tasks} for name in STAT_BASELINES}
 
 
-def probe_results_row(results: Sequence[Mapping[str, Any]], metric: str = "acc3") -> dict[str, float]:
-    """One row from `run_probe` results (any tasks, any seeds): the max over seeds per task."""
-    row: dict[str, float] = {}
-    for r in results:
-        row[r["task"]] = max(row.get(r["task"], float("-inf")), float(r[metric]))
-    return row
-
-
-def probe_json_row(summary: Mapping[str, Any], metric: str = "acc3") -> dict[str, float]:
-    """One row from a ``probe.json`` (`FreezeAndProbe`): the max over seeds per task."""
-    return {task: float(t["max"][metric]) for task, t in summary["tasks"].items()}
+def probe_row(summary: ProbeSummary, metric: str = "acc3") -> dict[str, float]:
+    """One row from a `ProbeSummary`: the best over seeds per task."""
+    return {task: best for task in summary.tasks if (best := summary.best(task, metric)) is not None}
 
 
 def results_table(rows: Rows, tasks: Sequence[str] = PROBE_TASKS, metric: str = "acc3") -> tuple[str, str]:

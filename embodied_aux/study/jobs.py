@@ -1,74 +1,83 @@
-"""The study's two non-``fit`` jobs, run as subprocesses like the fit runs (own folder, own log).
+"""The study's jobs beside ``fit``, as functions the demo calls in-process and the study runs as subprocesses.
 
-``python -m embodied_aux.study.jobs end-to-end --data_root DIR --tasks '["objectnav"]' --seed 0 --out probe.json``
-trains the probe from random weights (all modules: the reference study's upper bound) on each task;
-``... baselines --data_root DIR --tasks ... --out baselines.json`` scores move_ahead, modal|A and
-modal|T. Both call the probe package's public functions (`run_probe`, `compute_baselines`) and write
-one JSON file atomically at the end, which is what tells the study the job finished.
+``python -m embodied_aux.study.jobs end-to-end --data.root=DIR --tasks='["objectnav"]' --seed=0 --out=probe.json``
+trains the probe from random weights (all modules: the reference study's upper bound) on each task
+and writes a `ProbeSummary`; the statistical baselines are ``embodied-aux baselines`` (a
+`BaselineResult`). Options are spelt as every other subcommand spells them (``--data.root``). The
+JSON file is written atomically at the end, which is what tells the study the job finished.
 """
 from __future__ import annotations
 
-import json
-import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
+from embodied_aux.artifacts import ProbeSummary
 from embodied_aux.errors import UserError
+from embodied_aux.probe.run import DEFAULT_LR, DEFAULT_MAX_FRAMES_PER_BATCH
+
+__all__ = ["end_to_end", "end_to_end_parser", "main"]
 
 
-def _write(path: Path, data: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True, default=str))
-    os.replace(tmp, path)
-
-
-def end_to_end(data_root: str, tasks: list[str], seed: int, max_frames: int, out: str, backbone: str | None = None,
-               backbone_args: dict[str, Any] | None = None, max_frames_per_batch: int = 2048, num_workers: int = 0,
-               accelerator: str = "auto", lr: float = 1e-3) -> dict[str, Any]:
-    """End-to-end probe on every task at one seed; ``probe.json`` as ``{task: {"seeds": {seed: result}}}``."""
+def end_to_end(data_root: str, tasks: Sequence[str], seed: int, max_frames: int, out: str | Path | None = None,
+               backbone: str | None = None, backbone_args: dict[str, Any] | None = None,
+               max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH, num_workers: int = 0, accelerator: str = "auto",
+               lr: float = DEFAULT_LR, probe_dir: str | Path | None = None) -> ProbeSummary:
+    """End-to-end probe on every task at one seed, each in ``probe_dir/TASK-seedS`` (default: beside
+    ``out``); the `ProbeSummary` is written to ``out`` when given."""
     from embodied_aux.probe.run import run_probe
 
-    out_path = Path(out)
-    results: dict[str, Any] = {}
+    base = Path(probe_dir) if probe_dir is not None else Path(out).parent if out is not None else Path("end_to_end")
+    results = []
     for task in tasks:
         res = run_probe(None, data_root, task, seed=seed, max_frames=max_frames, end_to_end=True,
-                        out_dir=out_path.parent / f"{task}-seed{seed}", backbone=backbone, backbone_args=backbone_args,
+                        out_dir=base / f"{task}-seed{seed}", backbone=backbone, backbone_args=backbone_args,
                         max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, accelerator=accelerator, lr=lr)
-        print(f"end_to_end {task} seed {seed}: acc3 {res.get('acc3')} acc1 {res.get('acc1')}", flush=True)
-        results[task] = {"seeds": {str(seed): res}, "acc3_max": res.get("acc3"), "acc3_mean": res.get("acc3")}
-    _write(out_path, results)
-    return results
+        print(f"end_to_end {task} seed {seed}: acc3 {res.acc3} acc1 {res.acc1}", flush=True)
+        results.append(res)
+    summary = ProbeSummary(results, data_root=str(data_root), max_frames=max_frames, lr=lr, seeds=[seed],
+                           wall_time_s=round(sum(r.wall_time_s for r in results), 3))
+    if out is not None:
+        summary.to_json(out)
+    return summary
 
 
-def baselines(data_root: str, tasks: list[str], out: str) -> dict[str, Any]:
-    """Statistical baselines counted on explore (train) and scored on each task (test)."""
-    from embodied_aux.probe.baselines import compute_baselines
+def end_to_end_parser() -> Any:
+    from jsonargparse import ArgumentParser
 
-    res = compute_baselines(data_root, tasks=tasks)
-    _write(Path(out), res)
-    return res
+    p = ArgumentParser(prog="embodied_aux.study.jobs end-to-end", exit_on_error=False,
+                       description="End-to-end probes (all modules from random weights) on each task at one seed.")
+    p.add_argument("--data.root", type=str, required=True)
+    p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
+    p.add_argument("--data.num_workers", type=int, default=0)
+    p.add_argument("--tasks", type=list[str], required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max_frames", type=int, required=True)
+    p.add_argument("--lr", type=float, default=DEFAULT_LR)
+    p.add_argument("--backbone", type=str | None, default=None)
+    p.add_argument("--backbone_args", type=dict[str, Any] | None, default=None)
+    p.add_argument("--accelerator", type=str, default="auto")
+    p.add_argument("--out", type=str, required=True, help="the ProbeSummary JSON to write")
+    return p
 
 
 def main(argv: list[str]) -> int:
-    from jsonargparse import ArgumentParser
-
-    parser = ArgumentParser(prog="embodied_aux.study.jobs", exit_on_error=False)
-    sub = parser.add_subcommands()
-    e2e = ArgumentParser()
-    e2e.add_function_arguments(end_to_end)
-    base = ArgumentParser()
-    base.add_function_arguments(baselines)
-    sub.add_subcommand("end-to-end", e2e)
-    sub.add_subcommand("baselines", base)
+    if not argv or argv[0] != "end-to-end":
+        print("usage: python -m embodied_aux.study.jobs end-to-end --data.root=DIR --tasks=[...] --max_frames=N --out=FILE",
+              file=sys.stderr)
+        return 2
     try:
-        cfg = parser.parse_args(argv)
-        name = cfg.subcommand
-        kwargs = dict(vars(cfg[name]))
-        kwargs.pop("config", None)
-        (end_to_end if name == "end-to-end" else baselines)(**kwargs)
+        a = end_to_end_parser().parse_args(argv[1:])
+        end_to_end(a.data.root, a.tasks, a.seed, a.max_frames, a.out, backbone=a.backbone, backbone_args=a.backbone_args,
+                   max_frames_per_batch=a.data.max_frames_per_batch, num_workers=a.data.num_workers,
+                   accelerator=a.accelerator, lr=a.lr)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # jsonargparse's bad option
+        if type(exc).__name__ != "ArgumentError":
+            raise
+        print(f"error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     return 0
 

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from embodied_aux.artifacts import STAT_BASELINES
+from embodied_aux.errors import UserError
 from embodied_aux.study.config import StudyConfig
 from embodied_aux.study.results import read_baselines_json, read_probe_json, read_run_json
 
@@ -56,7 +57,7 @@ class Job:
             if self.kind == "end_to_end":
                 return bool(read_probe_json(self.run_dir / "probe.json"))
             return bool(read_baselines_json(self.run_dir / "baselines.json"))
-        except (OSError, ValueError):
+        except (OSError, UserError):
             return False
 
 
@@ -138,18 +139,18 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
     jobs: list[Job] = []
     if any(b in STAT_BASELINES for b in cfg.baselines):
         run_dir = runs / "baselines"
-        argv = ["baselines", f"--data_root={data_root}", tasks_arg, f"--out={run_dir / 'baselines.json'}"]
-        jobs.append(Job("baselines", "baselines", run_dir, job_cmd + argv, fingerprint=config_hash([cfg.tasks])))
+        argv = ["baselines", f"--data.root={data_root}", tasks_arg, f"--out={run_dir / 'baselines.json'}"]
+        jobs.append(Job("baselines", "baselines", run_dir, fit_cmd + argv, fingerprint=config_hash([cfg.tasks])))
     accelerator = str(cfg.trainer.get("accelerator", "cpu"))
     for seed in cfg.seeds:
         if "end_to_end" in cfg.baselines:
             name = f"end_to_end-s{seed}"
             run_dir = runs / name
-            argv = ["end-to-end", f"--data_root={data_root}", tasks_arg, f"--seed={seed}",
+            argv = ["end-to-end", f"--data.root={data_root}", tasks_arg, f"--seed={seed}",
                     f"--max_frames={cfg.probe.max_frames}", f"--backbone={cfg.backbone}",
-                    f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--max_frames_per_batch={cfg.probe.max_frames_per_batch}",
+                    f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--data.max_frames_per_batch={cfg.probe.max_frames_per_batch}",
                     f"--lr={cfg.probe.lr}",
-                    f"--num_workers={cfg.data.num_workers}", f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
+                    f"--data.num_workers={cfg.data.num_workers}", f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
             jobs.append(Job(name, "end_to_end", run_dir, job_cmd + argv,
                             fingerprint=config_hash([cfg.tasks, seed, cfg.probe.max_frames, cfg.probe.max_frames_per_batch, cfg.probe.lr,
                                                      cfg.backbone, cfg.backbone_args,

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from embodied_aux.artifacts import PROBE_TASKS, STAT_BASELINES
+from embodied_aux.errors import UserError
 from embodied_aux.study.config import ObjectiveSpec
 from embodied_aux.study.results import (
     ResultRow,
@@ -167,8 +168,6 @@ def collect(out: Path) -> StudyResults:
 
     spec_path = out / "study.yaml"
     if not spec_path.exists():
-        from embodied_aux.errors import UserError
-
         raise UserError(f"{out}: no study.yaml here; is this a study folder (the --out of 'embodied-aux study')?")
     data = yaml.safe_load(spec_path.read_text()) or {}
     objectives = _objectives_from(data)
@@ -185,7 +184,7 @@ def collect(out: Path) -> StudyResults:
         bdir = runs / "baselines"
         try:
             scores = read_baselines_json(bdir / "baselines.json")
-        except ValueError:
+        except UserError:
             scores = {}
         if not scores:
             note(bdir)
@@ -199,7 +198,7 @@ def collect(out: Path) -> StudyResults:
             edir = runs / f"end_to_end-s{seed}"
             try:
                 scores_e = read_probe_json(edir / "probe.json")
-            except ValueError:
+            except UserError:
                 scores_e = []
             if not scores_e:
                 note(edir)
@@ -214,7 +213,7 @@ def collect(out: Path) -> StudyResults:
             rdir = runs / f"{label}-s{seed}"
             try:
                 rec = read_run_json(rdir / "run.json")
-            except ValueError:
+            except UserError:
                 rec = None
             if rec is None or rec.status != "finished":
                 note(rdir)

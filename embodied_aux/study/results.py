@@ -1,8 +1,8 @@
 """Read finished runs into flat result rows and write ``results.csv``.
 
-The formats of ``run.json`` (written by ``fit``), ``probe.json`` (freeze-and-probe, end-to-end) and
-``baselines.json`` belong to other modules; every assumption about their field names lives in the
-three ``read_*`` functions and ``_task_scores`` below, so a format change is a change here only.
+``probe.json`` is a `ProbeSummary`, ``baselines.json`` a `BaselineResult` (``embodied_aux.artifacts``),
+and ``run.json`` (written by ``fit``) carries the `ProbeSummary` under ``probe``. Each is read in its
+one shape; a file of another schema or version is a one-line `UserError` naming it.
 """
 from __future__ import annotations
 
@@ -13,15 +13,16 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Iterable
 
+from embodied_aux.artifacts import BaselineResult, ProbeSummary, read_json
+from embodied_aux.errors import UserError
+
 __all__ = ["RunRecord", "ResultRow", "TaskScore", "read_run_json", "read_probe_json", "read_baselines_json",
            "write_csv", "read_csv", "CSV_COLUMNS"]
-
-_TASK_NAMES = ("objectnav", "leave_and_return")
 
 
 @dataclass(frozen=True)
 class TaskScore:
-    """One probe result: task, probe seed (None when the file gives only an aggregate), accuracies."""
+    """One probe result: task, probe seed (None for a baseline), accuracies."""
 
     task: str
     seed: int | None
@@ -42,6 +43,8 @@ class RunRecord:
     frames: int | None = None
     wall_time_s: float | None = None
     scores: list[TaskScore] = field(default_factory=list)
+    probe: ProbeSummary | None = None
+    best_checkpoint: str | None = None
 
 
 def _num(value: Any) -> float | None:
@@ -59,113 +62,55 @@ def _int(value: Any) -> int | None:
     return None if out is None else int(out)
 
 
-def _first(d: dict[str, Any], *keys: str) -> Any:
-    for key in keys:
-        if key in d and d[key] is not None:
-            return d[key]
-    return None
-
-
-def _acc(d: dict[str, Any], k: int) -> float | None:
-    return _num(_first(d, f"acc{k}", f"acc_{k}", f"val/acc{k}", f"{k}step_acc", f"acc{k}_max"))
-
-
-def _task_scores(task: str, entry: Any) -> list[TaskScore]:
-    """Per-seed scores of one task from a probe file's entry (seed dict, seed list or aggregate)."""
-    if not isinstance(entry, dict):
-        return []
-    per_seed = _first(entry, "seeds", "per_seed", "runs")
-    out: list[TaskScore] = []
-    if isinstance(per_seed, dict):
-        for seed, d in per_seed.items():
-            if isinstance(d, dict):
-                out.append(TaskScore(task, _int(seed), _acc(d, 3), _acc(d, 1)))
-    elif isinstance(per_seed, list):
-        for d in per_seed:
-            if isinstance(d, dict):
-                out.append(TaskScore(task, _int(d.get("seed")), _acc(d, 3), _acc(d, 1)))
-    if not out and (_acc(entry, 3) is not None):
-        out.append(TaskScore(task, _int(entry.get("seed")), _acc(entry, 3), _acc(entry, 1)))
-    return out
-
-
-def _probe_scores(probe: Any) -> list[TaskScore]:
-    if isinstance(probe, list):  # a list of run_probe results, each naming its task and seed
-        return [TaskScore(str(d["task"]), _int(d.get("seed")), _acc(d, 3), _acc(d, 1))
-                for d in probe if isinstance(d, dict) and d.get("task") in _TASK_NAMES and _acc(d, 3) is not None]
-    if not isinstance(probe, dict):
-        return []
-    for wrapper in ("results", "tasks"):
-        if isinstance(probe.get(wrapper), (dict, list)) and not (set(probe) & set(_TASK_NAMES)):
-            return _probe_scores(probe[wrapper])
-    out: list[TaskScore] = []
-    for task, entry in probe.items():
-        if task in _TASK_NAMES:
-            out.extend(_task_scores(task, entry))
-        elif isinstance(task, str) and task.partition("/")[0] in _TASK_NAMES and isinstance(entry, dict):
-            # FreezeAndProbe.results: {"TASK/SEED": run_probe result}
-            name, _, seed = task.partition("/")
-            if _acc(entry, 3) is not None:
-                out.append(TaskScore(name, _int(seed), _acc(entry, 3), _acc(entry, 1)))
-    return out
-
-
-def _load(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        return None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: unreadable JSON ({exc})") from None
+def _scores(summary: ProbeSummary) -> list[TaskScore]:
+    return [TaskScore(r.task, r.seed, r.acc3, r.acc1) for r in summary.results]
 
 
 def read_probe_json(path: Path) -> list[TaskScore]:
-    """Scores in a ``probe.json`` (empty when the file is missing or holds none)."""
-    return _probe_scores(_load(path))
+    """Per (task, seed) scores of a ``probe.json`` (empty while the file does not exist)."""
+    if not path.exists():
+        return []
+    return _scores(ProbeSummary.from_json(path))
 
 
 def read_run_json(path: Path) -> RunRecord | None:
-    """The ``run.json`` of a fit run, or None when it does not exist yet."""
-    data = _load(path)
-    if not isinstance(data, dict):
+    """The ``run.json`` of a fit run, or None when it does not exist yet.
+
+    ``pretrain_action_acc`` is the validation value of the objective's own ``action_metric``
+    (recorded in ``run.json``; None for objectives that predict no action).
+    """
+    if not path.exists():
         return None
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: expected a JSON object")
     metrics = data.get("pretrain_metrics") or {}
-    metric = data.get("action_metric") or "action_acc"
-    action = _first(metrics, f"val/{metric}", metric, "val/action_acc", "action_acc")
+    metric = data.get("action_metric")
+    probe = None if data.get("probe") is None else ProbeSummary.from_dict(data["probe"], where=f"{path} (probe)")
     return RunRecord(
         status=str(data.get("status", "")),
         loss_name=str(data.get("loss_name", "")),
         loss_args=dict(data.get("loss_args") or {}),
         seed=_int(data.get("seed")),
-        pretrain_action_acc=_num(action),
-        pretrain_val_loss=_num(_first(metrics, "val/loss", "loss")),
+        pretrain_action_acc=_num(metrics.get(f"val/{metric}")) if metric else None,
+        pretrain_val_loss=_num(metrics.get("val/loss")),
         frames=_int(data.get("frames")),
         wall_time_s=_num(data.get("wall_time_s")),
-        scores=_probe_scores(data.get("probe")),
+        scores=_scores(probe) if probe is not None else [],
+        probe=probe,
+        best_checkpoint=data.get("best_checkpoint"),
     )
 
 
 def read_baselines_json(path: Path) -> dict[str, list[TaskScore]]:
-    """``{baseline: [TaskScore per task]}`` from ``baselines.json``, nested either way round."""
-    data = _load(path)
-    if not isinstance(data, dict):
+    """``{baseline: [TaskScore per task]}`` from a ``baselines.json`` (empty while it does not exist)."""
+    if not path.exists():
         return {}
-    for wrapper in ("results", "baselines"):  # compute_baselines nests under "results"
-        if isinstance(data.get(wrapper), dict):
-            data = data[wrapper]
-            break
+    res = BaselineResult.from_json(path)
     out: dict[str, list[TaskScore]] = {}
-    for outer, inner in data.items():
-        if not isinstance(inner, dict):
-            continue
-        if outer in _TASK_NAMES:  # {task: {baseline: scores}}
-            for name, d in inner.items():
-                if isinstance(d, dict):
-                    out.setdefault(name, []).append(TaskScore(outer, None, _acc(d, 3), _acc(d, 1)))
-        else:  # {baseline: {task: scores}}
-            for task, d in inner.items():
-                if task in _TASK_NAMES and isinstance(d, dict):
-                    out.setdefault(outer, []).append(TaskScore(task, None, _acc(d, 3), _acc(d, 1)))
+    for task, per in res.results.items():
+        for name, score in per.items():
+            out.setdefault(name, []).append(TaskScore(task, None, score.acc3, score.acc1))
     return out
 
 

@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+from embodied_aux.artifacts import STAT_BASELINES, BaselineResult, BaselineScore, ProbeResult, ProbeSummary
+
 
 def _score(*parts: object) -> float:
     digest = hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).digest()
@@ -42,12 +44,12 @@ def _opts(argv: list[str]) -> dict[str, str]:
     return out
 
 
-def _probe(tasks: list[str], seed: int, *key: object) -> dict[str, object]:
-    out: dict[str, object] = {}
+def _probe(tasks: list[str], seed: int, *key: object) -> ProbeSummary:
+    results = []
     for task in tasks:
         acc3 = 0.2 + 0.5 * _score("acc3", task, seed, *key)
-        out[task] = {"seeds": {str(seed): {"acc3": acc3, "acc1": min(1.0, acc3 + 0.2)}}, "acc3_max": acc3, "acc3_mean": acc3}
-    return out
+        results.append(ProbeResult(task, seed, acc3=acc3, acc1=min(1.0, acc3 + 0.2)))
+    return ProbeSummary(results, seeds=[seed])
 
 
 def _record(name: str) -> None:
@@ -80,7 +82,8 @@ def main(argv: list[str]) -> int:
         run = {"status": "finished", "loss_name": loss, "loss_args": args, "seed": seed,
                "best_checkpoint": str(run_dir / "best.ckpt"), "pretrain_metrics": metrics,
                "frames": cfg["budget"]["max_frames"], "wall_time_s": 1.5,
-               "probe": _probe(cfg["probe"]["tasks"], seed, *key)}
+               "action_metric": "action_acc" if "val/action_acc" in metrics else None,
+               "probe": _probe(cfg["probe"]["tasks"], seed, *key).to_dict()}
         (run_dir / "run.json").write_text(json.dumps(run, indent=2))
         return 0
     if command == "end-to-end":
@@ -89,14 +92,14 @@ def main(argv: list[str]) -> int:
         _record(f"end_to_end-s{seed}")
         if f"end_to_end-s{seed}" in fail:
             return 3
-        Path(opts["out"]).write_text(json.dumps(_probe(tasks, seed, "e2e")))
+        _probe(tasks, seed, "e2e").to_json(opts["out"])
         return 0
     if command == "baselines":
         _record("baselines")
         tasks = json.loads(opts["tasks"])
-        data = {t: {b: {"acc3": 0.05 + 0.1 * _score(b, t), "acc1": 0.3} for b in ("move_ahead", "modal|A", "modal|T")}
-                for t in tasks}
-        Path(opts["out"]).write_text(json.dumps({"k": 3, "split": "test", "results": data}))
+        results = {t: {b: BaselineScore(acc3=0.05 + 0.1 * _score(b, t), acc1=0.3, steps=10, episodes=1) for b in STAT_BASELINES}
+                   for t in tasks}
+        BaselineResult(3, "test", {"split": "train", "task": "explore", "episodes": 1, "steps": 10}, results).to_json(opts["out"])
         return 0
     if command == "make-data":
         out = Path(opts["out"])
