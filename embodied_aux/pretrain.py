@@ -18,7 +18,7 @@ from torch import Tensor, nn
 from embodied_aux.artifacts import AgentSpec, PretrainedAgent
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.errors import OptionError, UserError
-from embodied_aux.losses.base import AgentDims, AuxLoss
+from embodied_aux.losses.base import AgentDims, AuxLoss, run_objective
 from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
 from embodied_aux.models.agent import AgentOutput
 
@@ -32,30 +32,10 @@ warnings.filterwarnings("ignore", message=r".*LeafSpec.*", category=FutureWarnin
 
 
 def build_loss(loss_name: str, loss_args: dict[str, Any] | None) -> AuxLoss:
-    """Instantiate objective ``loss_name`` with ``loss_args`` checked (and typed) against its signature.
+    """Objective ``loss_name`` with ``loss_args`` (`embodied_aux.losses.create_loss`, the one builder)."""
+    from embodied_aux.losses.registry import create_loss
 
-    Arguments arriving as strings from the command line (``--loss_args.horizon=8``) are converted
-    to the declared types by jsonargparse; an unknown or mistyped argument is a one-line error that
-    names the objective.
-    """
-    from jsonargparse import ArgumentParser
-
-    from embodied_aux.losses.registry import get_entry
-
-    entry = get_entry(loss_name)
-    cls = entry.load()
-    parser = ArgumentParser(exit_on_error=False)
-    parser.add_class_arguments(cls, "args")
-    try:
-        cfg = parser.parse_object({"args": dict(loss_args or {})})
-    except Exception as exc:  # jsonargparse raises ArgumentError with a readable message
-        msg = str(exc).replace("args.", "").strip().splitlines()[0]
-        raise UserError(f"loss {loss_name!r} ({entry.distribution}): bad loss_args: {msg}") from None
-    args = cfg.get("args")  # absent when the objective takes no arguments
-    try:
-        return cls(**(args.as_dict() if args is not None else {}))
-    except ValueError as exc:  # the objective's own validation of a value
-        raise UserError(f"loss {loss_name!r} ({entry.distribution}): {exc}") from None
+    return create_loss(loss_name, **dict(loss_args or {}))
 
 
 def plugin_version(loss_name: str) -> str:
@@ -154,12 +134,7 @@ class PretrainModule(FrozenBackboneModule):
         return torch.Generator().manual_seed(zlib.crc32(key.encode()))
 
     def forward(self, batch: TrajectoryBatch, generator: torch.Generator) -> tuple[AgentOutput, dict[str, Tensor]]:
-        features = self.features(batch)
-        goal_fn = None
-        if self.loss.goal_dim:
-            goal_fn = lambda obs, mask: self.loss.goal(obs, mask, batch, generator)  # noqa: E731
-        out = self.agent(features, batch.lengths, batch.mask, goal_fn, actions=batch.actions)
-        return out, self.loss(out, batch, generator)
+        return run_objective(self.loss, self.agent, self.features(batch), batch, generator)
 
     def _shared_step(self, batch: TrajectoryBatch, batch_idx: int, stage: str) -> Tensor:
         _, result = self(batch, self.generator(stage, batch_idx))

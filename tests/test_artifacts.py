@@ -130,3 +130,19 @@ def test_pretrain_module_states_its_sizes_and_shares_live_modules() -> None:
     assert (spec.in_channels, spec.goal_dim, spec.hidden_size, spec.prev_action_embed) == (16, module.loss.goal_dim, 32, 6)
     live = PretrainedAgent.from_module(module)
     assert live.agent is module.agent and live.backbone is module.backbone and live.path is None
+
+
+def test_freeze_and_probe_hands_the_live_module_when_no_checkpoint_is_on_disk(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from embodied_aux.pretrain import PretrainModule
+    from embodied_aux.probe.callback import FreezeAndProbe
+
+    module = PretrainModule(backbone="random_conv", backbone_args={"channels": 16}, hidden_size=32)
+    no_ckpt = SimpleNamespace(checkpoint_callback=None)
+    live = FreezeAndProbe.source(no_ckpt, module)  # type: ignore[arg-type]
+    assert live.agent is module.agent and live.path is None and not list(tmp_path.iterdir())
+    saved = PretrainedAgent.from_module(module).save(tmp_path / "best.ckpt")
+    cb = SimpleNamespace(best_model_path=str(saved), last_model_path="")
+    loaded = FreezeAndProbe.source(SimpleNamespace(checkpoint_callback=cb), module)  # type: ignore[arg-type]
+    assert loaded.path == saved.resolve() and loaded.agent is not module.agent and loaded.spec == live.spec

@@ -105,3 +105,14 @@ def action_cross_entropy(logits: Tensor, target: Tensor, mask: Tensor, *, label_
                          label_smoothing=label_smoothing).view_as(target)
     correct = (logits.argmax(-1) == target).to(ce.dtype)
     return masked_mean(ce, mask), masked_mean(correct, mask).detach()
+
+
+def run_objective(loss: AuxLoss, agent: Any, features: Tensor, batch: TrajectoryBatch,
+                  generator: torch.Generator) -> tuple[AgentOutput, dict[str, Tensor]]:
+    """One pretraining step on backbone features V: the objective's goal (if any), the agent, the
+    objective. `~embodied_aux.pretrain.PretrainModule` and the plugin test kit both run this."""
+    goal_fn = None
+    if loss.goal_dim:
+        goal_fn = lambda obs, mask: loss.goal(obs, mask, batch, generator)  # noqa: E731
+    out = agent(features, batch.lengths, batch.mask, goal_fn, actions=batch.actions)
+    return out, loss(out, batch, generator)

@@ -128,11 +128,28 @@ def get_loss_class(name: str) -> type[AuxLoss]:
 
 
 def create_loss(name: str, **kwargs: Any) -> AuxLoss:
-    """Instantiate objective ``name``; a misspelt argument is an error naming the objective."""
-    cls = get_loss_class(name)
+    """Instantiate objective ``name`` with ``kwargs`` checked (and typed) against its signature: the
+    one builder of objectives (``fit``, the study, the test kit).
+
+    Arguments arriving as strings from the command line (``--loss_args.horizon=8``) are converted
+    to the declared types by jsonargparse; an unknown or mistyped argument, or a value the
+    objective rejects, is a one-line error that names the objective and its arguments.
+    """
+    from jsonargparse import ArgumentParser
+
+    entry = get_entry(name)
+    cls = entry.load()
+    parser = ArgumentParser(exit_on_error=False)
+    parser.add_class_arguments(cls, "args")
+    params = [p for p in inspect.signature(cls).parameters if p not in {"self", "args", "kwargs"}]
     try:
-        inspect.signature(cls).bind(**kwargs)
-    except TypeError as exc:
-        params = [p for p in inspect.signature(cls).parameters if p not in {"self", "args", "kwargs"}]
-        raise PluginError(f"loss {name!r}: {exc}; its arguments are: {', '.join(params) or 'none'}") from exc
-    return cls(**kwargs)
+        cfg = parser.parse_object({"args": dict(kwargs)})
+    except Exception as exc:  # jsonargparse raises ArgumentError with a readable message
+        msg = str(exc).replace("args.", "").strip().splitlines()[0]
+        raise PluginError(f"loss {name!r} ({entry.distribution}): bad loss_args: {msg}; its arguments are: "
+                          f"{', '.join(params) or 'none'}") from None
+    args = cfg.get("args")  # absent when the objective takes no arguments
+    try:
+        return cls(**(args.as_dict() if args is not None else {}))
+    except ValueError as exc:  # the objective's own validation of a value
+        raise PluginError(f"loss {name!r} ({entry.distribution}): {exc}") from None

@@ -51,7 +51,7 @@ from torch import Tensor, nn
 
 from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
 from embodied_aux.data.schema import DONE, NUM_ACTIONS
-from embodied_aux.losses.base import AgentDims, AuxLoss
+from embodied_aux.losses.base import AgentDims, AuxLoss, run_objective
 from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
 from embodied_aux.models.agent import Agent, AgentOutput
 
@@ -166,9 +166,8 @@ def run_loss(
         backbone = backbone if backbone is not None else FrozenBackbone(agent.in_channels)
         assert batch.frames is not None
         features = backbone(batch.frames)
-    goal_fn = (lambda obs, mask: loss.goal(obs, mask, batch, generator)) if loss.goal_dim else None
-    out = agent(features, batch.lengths, batch.mask, goal_fn, actions=batch.actions)
-    return loss(out, batch, generator), out
+    out, result = run_objective(loss, agent, features, batch, generator)
+    return result, out
 
 
 @contextlib.contextmanager
