@@ -52,13 +52,18 @@ def split_member_name(name: str) -> tuple[str, str] | None:
     return (m.group(1), m.group(2)) if m else None
 
 
-def read_raw_samples(shard: str | os.PathLike[str], keys: set[str] | None = None) -> Iterator[dict[str, Any]]:
+def read_raw_samples(shard: str | os.PathLike[str], keys: set[str] | None = None,
+                     exts: Iterable[str] | None = None) -> Iterator[dict[str, Any]]:
     """Raw samples (``__key__``, ``__url__``, extension -> bytes) of one shard, as WebDataset yields them.
 
-    With ``keys``, only those samples' members are read (the others are seeked past), which is how
-    a rank of the validation loader reads just its own episodes.
+    The one reader of shard members outside the WebDataset training stream: the episode index,
+    the validation loader, the probe's episode lists and the baselines all read through it.
+    With ``keys``, only those samples are read; with ``exts``, only those members of each sample
+    (the others, such as frames, are seeked past), which is how the index and the baselines read
+    just ``actions.npy`` and ``meta.json``.
     """
     url = str(shard)
+    wanted = None if exts is None else set(exts)
     current: dict[str, Any] | None = None
     try:
         with tarfile.open(url) as tar:
@@ -76,8 +81,9 @@ def read_raw_samples(shard: str | os.PathLike[str], keys: set[str] | None = None
                     current = None
                 if current is None:
                     current = {"__key__": key, "__url__": url}
-                f = tar.extractfile(member)
-                current[ext] = f.read() if f is not None else b""
+                if wanted is None or ext in wanted:
+                    f = tar.extractfile(member)
+                    current[ext] = f.read() if f is not None else b""
     except (tarfile.TarError, OSError, EOFError) as exc:
         raise DataError(f"{url}: not a readable shard ({exc})") from None
     if current is not None:
@@ -105,29 +111,9 @@ def _episode_ref(sample: dict[str, Any], order: int) -> EpisodeRef:
 def index_shards(shards: Sequence[str | os.PathLike[str]]) -> list[EpisodeRef]:
     """Every episode of ``shards`` in order, reading only ``actions.npy`` and ``meta.json``."""
     refs: list[EpisodeRef] = []
-    wanted = (schema.ACTIONS_KEY, schema.META_KEY)
     for shard in shards:
-        url = str(shard)
-        current: dict[str, Any] | None = None
-        try:
-            with tarfile.open(url) as tar:
-                for member in tar:
-                    parts = split_member_name(member.name) if member.isfile() else None
-                    if parts is None:
-                        continue
-                    key, ext = parts
-                    if current is not None and current["__key__"] != key:
-                        refs.append(_episode_ref(current, len(refs)))
-                        current = None
-                    if current is None:
-                        current = {"__key__": key, "__url__": url}
-                    if ext in wanted:
-                        f = tar.extractfile(member)
-                        current[ext] = f.read() if f is not None else b""
-        except (tarfile.TarError, OSError, EOFError) as exc:
-            raise DataError(f"{url}: not a readable shard ({exc})") from None
-        if current is not None:
-            refs.append(_episode_ref(current, len(refs)))
+        for sample in read_raw_samples(shard, exts=(schema.ACTIONS_KEY, schema.META_KEY)):
+            refs.append(_episode_ref(sample, len(refs)))
     return refs
 
 
