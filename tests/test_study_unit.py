@@ -219,6 +219,11 @@ def test_report_from_synthetic_runs(tmp_path: Path) -> None:
     assert "| imitation | objective | imitation | explore | 0.500 | 0.450 | 2 | 0.550 | 0.500 | 2 | 0.700 |" in md
     assert "end-to-end model" in md and "| agrees |" in md
     assert len(res.incomplete) == 1
+    # action objectives are those whose plugin declares an action_metric (inv_dyn does), not a fixed list
+    assert res.action_labels == {"imitation", "simple_inv_dyn", "inv_dyn"}
+    run = out / "runs" / "inv_dyn-s0" / "run.json"
+    run.write_text(json.dumps({**json.loads(run.read_text()), "action_metric": None}))
+    assert collect(out).action_labels == {"imitation", "simple_inv_dyn"}
 
 
 def test_report_main_and_not_a_study(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

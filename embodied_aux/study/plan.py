@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from embodied_aux.artifacts import STAT_BASELINES
+from embodied_aux.artifacts import END_TO_END, STAT_BASELINES
 from embodied_aux.errors import UserError
 from embodied_aux.study.config import StudyConfig
 from embodied_aux.study.results import read_baselines_json, read_probe_json, read_run_json
@@ -143,7 +143,7 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
         jobs.append(Job("baselines", "baselines", run_dir, fit_cmd + argv, fingerprint=config_hash([cfg.tasks])))
     accelerator = str(cfg.trainer.get("accelerator", "cpu"))
     for seed in cfg.seeds:
-        if "end_to_end" in cfg.baselines:
+        if END_TO_END in cfg.baselines:
             name = f"end_to_end-s{seed}"
             run_dir = runs / name
             argv = ["end-to-end", f"--data.root={data_root}", tasks_arg, f"--seed={seed}",

@@ -45,6 +45,7 @@ class RunRecord:
     scores: list[TaskScore] = field(default_factory=list)
     probe: ProbeSummary | None = None
     best_checkpoint: str | None = None
+    action_metric: str | None = None  # the objective's own single-step action accuracy metric, if it has one
 
 
 def _num(value: Any) -> float | None:
@@ -99,6 +100,7 @@ def read_run_json(path: Path) -> RunRecord | None:
         scores=_scores(probe) if probe is not None else [],
         probe=probe,
         best_checkpoint=data.get("best_checkpoint"),
+        action_metric=metric or None,
     )
 
 

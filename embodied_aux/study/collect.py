@@ -1,0 +1,187 @@
+"""Collect a study folder's finished runs into `StudyResults`: rows per run and task, what is missing.
+
+Everything is read from the study folder alone (``study.yaml`` plus each run's files), so a report
+works on a half-finished or copied study.
+"""
+from __future__ import annotations
+
+import json
+import statistics
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from embodied_aux.artifacts import END_TO_END, PROBE_TASKS, STAT_BASELINES
+from embodied_aux.errors import UserError
+from embodied_aux.study.config import ObjectiveSpec
+from embodied_aux.study.results import ResultRow, read_baselines_json, read_probe_json, read_run_json
+
+__all__ = ["Aggregate", "StudyResults", "collect"]
+
+
+
+@dataclass
+class Aggregate:
+    """A row's results on one task over its seeds (``best`` is what the reference study reports)."""
+
+    values: list[float]
+
+    @property
+    def best(self) -> float:
+        return max(self.values)
+
+    @property
+    def worst(self) -> float:
+        return min(self.values)
+
+    @property
+    def mean(self) -> float:
+        return statistics.fmean(self.values)
+
+
+@dataclass
+class StudyResults:
+    """All finished results of a study plus what is missing, in the study's row order."""
+
+    name: str
+    tasks: list[str]
+    seeds: list[int]
+    objectives: list[ObjectiveSpec]
+    rows: list[ResultRow] = field(default_factory=list)
+    incomplete: list[tuple[str, str, str]] = field(default_factory=list)  # run name, status, log path
+    #: objective rows whose plugin declares an ``action_metric`` (single-step action prediction, the
+    #: reference study's winning group), as recorded in their ``run.json``
+    action_labels: set[str] = field(default_factory=set)
+
+    def labels(self, kind: str | None = None) -> list[str]:
+        """Row labels in display order: objectives, statistical baselines, end-to-end."""
+        out: list[str] = []
+        for row in self.rows:
+            if (kind is None or row.kind == kind) and row.label not in out:
+                out.append(row.label)
+        order = {o.display_label(): i for i, o in enumerate(self.objectives)}
+        kind_rank = {"objective": 0, "baseline": 1, "end_to_end": 2}
+        kinds = {r.label: r.kind for r in self.rows}
+
+        def key(label: str) -> tuple[int, int, str]:
+            k = kinds[label]
+            if k == "baseline":
+                return (1, STAT_BASELINES.index(label) if label in STAT_BASELINES else 99, label)
+            return (kind_rank.get(k, 3), order.get(label, 999), label)
+
+        return sorted(out, key=key)
+
+    def acc3(self, label: str, task: str) -> Aggregate | None:
+        vals = [r.acc3 for r in self.rows if r.label == label and r.task == task and r.acc3 is not None]
+        return Aggregate(vals) if vals else None
+
+    def action_acc(self, label: str) -> Aggregate | None:
+        """Pretraining single-step action accuracy over the row's seeds (one value per run)."""
+        per_run: dict[Any, float] = {}
+        for r in self.rows:
+            if r.label == label and r.pretrain_action_acc is not None:
+                per_run[r.run_dir] = r.pretrain_action_acc
+        return Aggregate(list(per_run.values())) if per_run else None
+
+    def kind_of(self, label: str) -> str:
+        return next((r.kind for r in self.rows if r.label == label), "")
+
+    def objective(self, loss: str, pretrain: str = "explore", horizon: Any = None) -> str | None:
+        """Label of the first objective row with this loss (and horizon) pretrained on ``pretrain``."""
+        for o in self.objectives:
+            if o.loss == loss and list(o.pretrain_tasks) == [pretrain] and (
+                    horizon is None or o.loss_args.get("horizon") == horizon):
+                return o.display_label()
+        return None
+
+
+def _objectives_from(data: dict[str, Any]) -> list[ObjectiveSpec]:
+    out = []
+    for o in data.get("objectives") or []:
+        out.append(ObjectiveSpec(loss=o["loss"], loss_args=dict(o.get("loss_args") or {}),
+                                 pretrain_tasks=list(o.get("pretrain_tasks") or ["explore"]), label=o.get("label") or ""))
+    return out
+
+
+def _job_status(run_dir: Path) -> str:
+    try:
+        return str(json.loads((run_dir / "job.json").read_text()).get("status", "not started"))
+    except (OSError, ValueError):
+        return "not started"
+
+
+def collect(out: Path) -> StudyResults:
+    """Read every finished run of the study in ``out`` (described by ``out/study.yaml``)."""
+    import yaml
+
+    spec_path = out / "study.yaml"
+    if not spec_path.exists():
+        raise UserError(f"{out}: no study.yaml here; is this a study folder (the --out of 'embodied-aux study')?")
+    data = yaml.safe_load(spec_path.read_text()) or {}
+    objectives = _objectives_from(data)
+    tasks = list(data.get("tasks") or PROBE_TASKS)
+    seeds = [int(s) for s in data.get("seeds") or [0]]
+    baselines = list(data.get("baselines") or [])
+    res = StudyResults(name=str(data.get("name", out.name)), tasks=tasks, seeds=seeds, objectives=objectives)
+    runs = out / "runs"
+
+    def note(run_dir: Path) -> None:
+        res.incomplete.append((run_dir.name, _job_status(run_dir), str(run_dir / "log.txt")))
+
+    if any(b in STAT_BASELINES for b in baselines):
+        bdir = runs / "baselines"
+        try:
+            scores = read_baselines_json(bdir / "baselines.json")
+        except UserError:
+            scores = {}
+        if not scores:
+            note(bdir)
+        for name in baselines:
+            for s in scores.get(name, []):
+                if s.task in tasks:
+                    res.rows.append(ResultRow("baseline", name, "", "", "explore", None, None, s.task, s.acc3, s.acc1,
+                                              None, None, None, None, str(bdir.relative_to(out))))
+    for seed in seeds:
+        if END_TO_END in baselines:
+            edir = runs / f"end_to_end-s{seed}"
+            try:
+                scores_e = read_probe_json(edir / "probe.json")
+            except UserError:
+                scores_e = []
+            if not scores_e:
+                note(edir)
+            wall = _job_wall(edir)
+            for s in scores_e:
+                if s.task in tasks:
+                    res.rows.append(ResultRow("end_to_end", END_TO_END, "", "", "", seed,
+                                              s.seed if s.seed is not None else seed, s.task, s.acc3, s.acc1,
+                                              None, None, None, wall, str(edir.relative_to(out))))
+        for obj in objectives:
+            label = obj.display_label()
+            rdir = runs / f"{label}-s{seed}"
+            try:
+                rec = read_run_json(rdir / "run.json")
+            except UserError:
+                rec = None
+            if rec is None or rec.status != "finished":
+                note(rdir)
+                continue
+            if rec.action_metric:
+                res.action_labels.add(label)
+            for s in rec.scores:
+                if s.task not in tasks:
+                    continue
+                res.rows.append(ResultRow(
+                    "objective", label, obj.loss, json.dumps(obj.loss_args, sort_keys=True), "+".join(obj.pretrain_tasks),
+                    seed, s.seed if s.seed is not None else seed, s.task, s.acc3, s.acc1, rec.pretrain_action_acc,
+                    rec.pretrain_val_loss, rec.frames, rec.wall_time_s if rec.wall_time_s is not None else _job_wall(rdir),
+                    str(rdir.relative_to(out))))
+    return res
+
+
+def _job_wall(run_dir: Path) -> float | None:
+    try:
+        value = json.loads((run_dir / "job.json").read_text()).get("wall_time_s")
+        return float(value) if value is not None else None
+    except (OSError, ValueError, TypeError):
+        return None

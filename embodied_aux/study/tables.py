@@ -1,0 +1,133 @@
+"""The report's tables: the Figure-2 numbers, Table 1 (pretraining action accuracy) and Table 2
+(variants against their originals), ours beside the reference study's."""
+from __future__ import annotations
+
+import re
+from typing import Any, Iterable
+
+from embodied_aux.study.collect import StudyResults
+from embodied_aux.study.reference import REFERENCE_LABEL, TABLE1_OBJECTIVES
+
+__all__ = ["md_table", "md_summary", "summary_table", "table1", "table2", "table2_rows"]
+
+
+
+def _f(x: float | None, digits: int = 3) -> str:
+    return "—" if x is None else f"{x:.{digits}f}"
+
+
+def md_table(header: list[str], rows: Iterable[list[str]]) -> str:
+    def cell(text: str) -> str:  # "modal|A" would otherwise split the cell
+        return str(text).replace("|", "\\|").replace("\n", " ")
+
+    lines = ["| " + " | ".join(map(cell, header)) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(map(cell, r)) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def summary_table(res: StudyResults) -> tuple[list[str], list[list[Any]]]:
+    """Figure 2 as numbers: per row and task, best / mean / n of 3-step accuracy (also logged to W&B)."""
+    header = ["row", "kind", "loss", "pretrain"]
+    for t in res.tasks:
+        header += [f"{t} acc3 best", f"{t} acc3 mean", f"{t} seeds"]
+    header += ["pretrain action acc (best)"]
+    rows: list[list[Any]] = []
+    for label in res.labels():
+        first = next(r for r in res.rows if r.label == label)
+        row: list[Any] = [label, first.kind, first.loss or "", first.pretrain_tasks if first.kind == "objective" else ""]
+        for t in res.tasks:
+            agg = res.acc3(label, t)
+            row += [agg.best if agg else None, agg.mean if agg else None, len(agg.values) if agg else 0]
+        act = res.action_acc(label)
+        row.append(act.best if act else None)
+        rows.append(row)
+    return header, rows
+
+
+def md_summary(res: StudyResults) -> str:
+    header, rows = summary_table(res)
+    cells = [[str(c) if not isinstance(c, float) else _f(c) for c in r] for r in rows]
+    cells = [[c if c != "None" else "—" for c in r] for r in cells]
+    return md_table(header, cells)
+
+
+def table1(res: StudyResults, ref: dict[str, Any]) -> str:
+    """Pretraining single-step action accuracy of the action-predicting objectives, ours beside theirs."""
+    ref1 = ref["table1_pretraining_action_accuracy"]
+    n = len(res.seeds)
+    header = ["objective", "pretrained on", f"ours: best of {n} seed{'s' if n != 1 else ''}", "ours: mean", "ours: seeds",
+              REFERENCE_LABEL]
+    rows = []
+    shown: set[str] = set()
+    for loss in TABLE1_OBJECTIVES:
+        label = res.objective(loss)
+        agg = res.action_acc(label) if label else None
+        rows.append([loss, "explore", _f(agg.best if agg else None), _f(agg.mean if agg else None), str(len(agg.values) if agg else 0),
+                     _f(ref1.get(loss))])
+        if label:
+            shown.add(label)
+    for o in res.objectives:  # other rows that define a single-step action metric (no published number)
+        label = o.display_label()
+        agg = res.action_acc(label)
+        if label in shown or agg is None:
+            continue
+        rows.append([label, "+".join(o.pretrain_tasks), _f(agg.best), _f(agg.mean), str(len(agg.values)), "—"])
+    return md_table(header, rows)
+
+
+_REF_NAME = re.compile(r"^(?P<loss>[a-z_]+)(\(k=(?P<k>\d+)\))?$")
+
+
+def _resolve(res: StudyResults, ref_name: str, pretrain: str) -> tuple[str | None, str]:
+    """Our row for a reference name like ``cpca(k=4)``: same loss and horizon, same pretraining set
+    if we ran it, else the explore-pretrained one (flagged)."""
+    m = _REF_NAME.match(ref_name)
+    if not m:
+        return None, ""
+    loss, k = m.group("loss"), (int(m.group("k")) if m.group("k") else None)
+    label = res.objective(loss, pretrain, k)
+    if label:
+        return label, ""
+    for other in ("explore", "objectnav", "leave_and_return", "random_walk"):
+        label = res.objective(loss, other, k)
+        if label:
+            return label, f" (pretrained on {other})"
+    return None, ""
+
+
+def table2_rows(res: StudyResults, ref: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each reference variant/original pair with our best-of-seeds numbers beside theirs."""
+    out = []
+    for r in ref["table2_variants_acc3"]:
+        task = r["task"]
+        o_label, o_note = _resolve(res, r["original"], r["pretrain"])
+        v_label, v_note = _resolve(res, r["variant"], r["pretrain"])
+        o = res.acc3(o_label, task) if o_label and task in res.tasks else None
+        v = res.acc3(v_label, task) if v_label and task in res.tasks else None
+        ours_delta = (v.best - o.best) if (o and v) else None
+        ref_delta = r["variant_acc3"] - r["original_acc3"]
+        out.append({**r, "ours_original": o.best if o else None, "ours_variant": v.best if v else None,
+                    "ours_delta": ours_delta, "ref_delta": ref_delta, "original_label": (o_label or r["original"]) + o_note,
+                    "variant_label": (v_label or r["variant"]) + v_note})
+    return out
+
+
+def _agree(ours: float | None, theirs: float) -> str:
+    if ours is None:
+        return "not measured"
+    # The reference's claim is "variant >= original"; compare signs with a small tie band.
+    tie = 0.005
+    if theirs >= -tie:
+        return "agrees" if ours >= -tie else "disagrees"
+    return "agrees" if ours < tie else "disagrees"
+
+
+def table2(res: StudyResults, ref: dict[str, Any]) -> str:
+    header = ["pretrain", "task", "original", "ours", "variant", "ours", "ours: variant − original",
+              f"{REFERENCE_LABEL}: original", "reference: variant", "reference: variant − original", "same direction?"]
+    rows = []
+    for r in table2_rows(res, ref):
+        rows.append([r["pretrain"], r["task"], r["original_label"], _f(r["ours_original"]), r["variant_label"],
+                     _f(r["ours_variant"]), _f(r["ours_delta"]) if r["ours_delta"] is None else f"{r['ours_delta']:+.3f}",
+                     _f(r["original_acc3"]), _f(r["variant_acc3"]), f"{r['ref_delta']:+.3f}", _agree(r["ours_delta"], r["ref_delta"])])
+    return md_table(header, rows)

@@ -1,0 +1,55 @@
+"""Log a study's summary table, rows and chart to W&B as one short ``report`` run."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from embodied_aux.study.collect import StudyResults
+from embodied_aux.study.tables import summary_table
+
+__all__ = ["log_to_wandb", "resolve_wandb_mode"]
+
+def resolve_wandb_mode(mode: str | None) -> str:
+    """The study's W&B mode: explicit, else ``WANDB_MODE``, else online only when an account is
+    configured (the rule ``fit`` applies, so the report run lands where the training runs do)."""
+    import os
+
+    if mode:
+        return mode
+    env = os.environ.get("WANDB_MODE")
+    if env:
+        return {"dryrun": "offline", "run": "online"}.get(env, env)
+    try:
+        from embodied_aux.training_cli import wandb_account_configured
+    except ImportError:  # pragma: no cover - training CLI always ships; keep the report usable without it
+        return "online" if os.environ.get("WANDB_API_KEY") else "offline"
+    return "online" if wandb_account_configured() else "offline"
+
+
+def log_to_wandb(out: Path, res: StudyResults, project: str, group: str, mode: str | None = None,
+                 chart_name: str = "figure2.png") -> str | None:
+    """Log the summary table, all rows and the chart as one short ``report`` run in the study's group.
+
+    Returns the run's local directory (None when W&B is disabled).
+    """
+    import wandb
+
+    mode = resolve_wandb_mode(mode)
+    if mode == "disabled":
+        return None
+    (out / "wandb").mkdir(parents=True, exist_ok=True)
+    run = wandb.init(project=project, group=group, name=f"{group}-report", job_type="report", dir=str(out),
+                     mode=mode, config={"study": res.name, "seeds": res.seeds, "tasks": res.tasks}, reinit="create_new")
+    try:
+        header, rows = summary_table(res)
+        payload: dict[str, Any] = {"study/summary": wandb.Table(columns=header, data=rows)}
+        from embodied_aux.study.results import CSV_COLUMNS
+
+        payload["study/results"] = wandb.Table(columns=CSV_COLUMNS, data=[list(vars(r).values()) for r in res.rows])
+        chart = out / chart_name
+        if chart.exists():
+            payload["study/figure2"] = wandb.Image(str(chart), caption="3-step accuracy, best of seeds")
+        run.log(payload)
+        return str(run.dir)
+    finally:
+        run.finish()
