@@ -1,9 +1,32 @@
 """Training callbacks shared by pretraining and probing."""
 from __future__ import annotations
 
-from typing import Any
+import contextlib
+import warnings
+from typing import Any, Iterator
 
 import lightning.pytorch as pl
+
+#: Warnings of Lightning's that users cannot act on (pyproject.toml's test allow-list holds the same):
+#: the frozen backbone is in eval mode on purpose; our iterable datasets split shards per worker
+#: themselves, so the caution about ``__len__`` does not apply; Lightning 2.6 on torch 2.13 calls
+#: torch's deprecated pytree ``LeafSpec`` internally; and LightningCLI cautions against passing
+#: ``args`` while ``sys.argv`` has arguments, which ``embodied-aux fit`` always does by design.
+LIGHTNING_ADVISORIES: tuple[tuple[str, type[Warning]], ...] = (
+    (r"LightningCLI's args parameter is intended", UserWarning),
+    (r"Found \d+ module\(s\) in eval mode", UserWarning),
+    (r"Your `IterableDataset` has `__len__` defined", UserWarning),
+    (r".*LeafSpec.*", FutureWarning),
+)
+
+
+@contextlib.contextmanager
+def lightning_advisories_silenced() -> Iterator[None]:
+    """Hide `LIGHTNING_ADVISORIES` inside the block only (a Trainer run of ours), never at import."""
+    with warnings.catch_warnings():
+        for message, category in LIGHTNING_ADVISORIES:
+            warnings.filterwarnings("ignore", message=message, category=category)
+        yield
 
 
 class FrameBudget(pl.Callback):

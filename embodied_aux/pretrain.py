@@ -6,7 +6,6 @@ into the hyperparameters.
 """
 from __future__ import annotations
 
-import warnings
 import zlib
 from pathlib import Path
 from typing import Any
@@ -21,14 +20,6 @@ from embodied_aux.errors import OptionError, UserError
 from embodied_aux.losses.base import AgentDims, AuxLoss, run_objective
 from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
 from embodied_aux.models.agent import AgentOutput
-
-# The frozen backbone is in eval mode on purpose; Lightning's generic warning about it is noise.
-warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode", category=UserWarning)
-# Our iterable datasets split shards per worker themselves, so Lightning's __len__ caution does not apply;
-# Lightning 2.6 on torch 2.13 uses a deprecated pytree class internally (nothing for users to act on).
-warnings.filterwarnings("ignore", message=r"Your `IterableDataset` has `__len__` defined", category=UserWarning)
-warnings.filterwarnings("ignore", message=r".*LeafSpec.*", category=FutureWarning)
-
 
 
 def build_loss(loss_name: str, loss_args: dict[str, Any] | None) -> AuxLoss:

@@ -14,13 +14,14 @@ import json
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any, Literal, Sequence
 
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
-from embodied_aux.callbacks import FrameBudget
+from embodied_aux.callbacks import FrameBudget, lightning_advisories_silenced
 from embodied_aux.data.datamodule import TrajectoryDataModule
 from embodied_aux.errors import UserError
 from embodied_aux.pretrain import PretrainModule
@@ -167,6 +168,14 @@ def write_run_summary(cli: LightningCLI, wall_time_s: float) -> None:
 
 def run_lightning_cli(argv: Sequence[str]) -> EmbodiedAuxCLI:
     """Run ``fit``/``validate``/``test`` with the given arguments (the first is the subcommand)."""
+    with lightning_advisories_silenced(), warnings.catch_warnings():
+        # LightningCLI 2.6 calls jsonargparse functions that jsonargparse has since deprecated
+        # (Lightning's to update; nothing a user can act on). Only inside this call.
+        warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"lightning\.pytorch\.cli")
+        return _cli(argv)
+
+
+def _cli(argv: Sequence[str]) -> EmbodiedAuxCLI:
     return EmbodiedAuxCLI(
         PretrainModule,
         TrajectoryDataModule,

@@ -42,7 +42,8 @@ def test_callback_writes_probe_json_and_logs_to_wandb_offline(tmp_path: Path, mo
     probe = FreezeAndProbe(tasks=["objectnav", "leave_and_return"], seeds=[0, 1], max_frames=120, max_frames_per_batch=64, lr=1e-2)
     ckpt_cb = ModelCheckpoint(dirpath=tmp_path / "run" / "ckpts", monitor="val/loss", mode="min", save_last=True)
     trainer = pl.Trainer(max_epochs=2, logger=logger, callbacks=[ckpt_cb, probe], default_root_dir=str(tmp_path / "run"),
-                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0, accelerator="cpu")
+                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0, accelerator="cpu",
+                         log_every_n_steps=1)
     trainer.fit(model, datamodule=dm)
 
     best = Path(ckpt_cb.best_model_path)

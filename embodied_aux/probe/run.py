@@ -26,7 +26,7 @@ import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
 from embodied_aux.artifacts import AgentSpec, PretrainedAgent, ProbeResult
-from embodied_aux.callbacks import FrameBudget
+from embodied_aux.callbacks import FrameBudget, lightning_advisories_silenced
 from embodied_aux.data.shards import read_dataset_info
 from embodied_aux.errors import UserError
 from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
@@ -182,18 +182,19 @@ def run_probe(
     train_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
                                     max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
     resume_from = str(last) if resume and last.is_file() else None
-    trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
-    fit_steps = int(trainer.global_step)
+    with lightning_advisories_silenced():
+        trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
+        fit_steps = int(trainer.global_step)
 
-    metrics: dict[str, dict[str, float]] = {}
-    if val_split is not None:
-        val_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=val_split, test_split=eval_split,
-                                      max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
-        trainer.limit_val_batches = 1.0  # training ran with validation off; evaluate the whole split now
-        metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
-    test_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
-                                   max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
-    metrics[eval_split] = _metrics(trainer.test(module, datamodule=test_dm, verbose=False), "test", task)
+        metrics: dict[str, dict[str, float]] = {}
+        if val_split is not None:
+            val_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=val_split, test_split=eval_split,
+                                          max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
+            trainer.limit_val_batches = 1.0  # training ran with validation off; evaluate the whole split now
+            metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
+        test_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
+                                       max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
+        metrics[eval_split] = _metrics(trainer.test(module, datamodule=test_dm, verbose=False), "test", task)
 
     frozen_after = module.frozen_state()
     unchanged = all(torch.equal(frozen_before[key], frozen_after[key].cpu()) for key in frozen_before)
