@@ -10,15 +10,20 @@
 Each step is skipped when its output is already complete, so an interrupted demo picks up where
 it stopped.
 
-    python -m embodied_aux.demo [--out demo] [--preset small] [--loss imitation]
+    python -m embodied_aux.demo [--out=demo] [--data.preset=small] [--loss=imitation]
+        [--budget.max_frames=300000] [--probe.max_frames=100000] [--probe.seeds=[0]]
+
+Options are spelt as ``fit`` spells them (jsonargparse). Each step calls what the study runs: the
+``make-data`` function, ``fit`` through the same LightningCLI, the study's end-to-end job
+(`embodied_aux.study.jobs.end_to_end`) and `compute_baselines` (``embodied-aux baselines``).
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from types import SimpleNamespace
+from typing import Any, Sequence
 
 from embodied_aux.artifacts import PROBE_TASKS, ProbeResult, ProbeSummary
 from embodied_aux.errors import UserError
@@ -76,16 +81,30 @@ def end_to_end(out: Path, data: Path, probe_frames: int, seeds: Sequence[int]) -
     return results
 
 
+def parser() -> Any:
+    from jsonargparse import ArgumentParser
+
+    p = ArgumentParser(prog="python -m embodied_aux.demo", description=__doc__.splitlines()[0], exit_on_error=False)
+    p.add_argument("--out", type=str, default="demo", help="output folder")
+    p.add_argument("--data.preset", type=str, default="small", help="make-data preset")
+    p.add_argument("--data.workers", type=int, default=2, help="make-data worker processes")
+    p.add_argument("--loss", type=str, default="imitation", help="pretraining objective")
+    p.add_argument("--budget.max_frames", type=int, default=300_000, help="pretraining frames")
+    p.add_argument("--probe.max_frames", type=int, default=100_000, help="frames per probe (and end-to-end run)")
+    p.add_argument("--probe.seeds", type=list[int], default=[0], help="probe seeds")
+    return p
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m embodied_aux.demo", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="demo", help="output folder (default: demo)")
-    ap.add_argument("--preset", default="small", help="make-data preset (default: small)")
-    ap.add_argument("--workers", type=int, default=2, help="make-data worker processes")
-    ap.add_argument("--loss", default="imitation", help="pretraining objective (default: imitation)")
-    ap.add_argument("--pretrain-frames", type=int, default=300_000)
-    ap.add_argument("--probe-frames", type=int, default=100_000)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
-    args = ap.parse_args(argv)
+    try:
+        a = parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    except Exception as exc:  # jsonargparse's ArgumentError: a bad option
+        if type(exc).__name__ != "ArgumentError":
+            raise
+        print(f"demo: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    args = SimpleNamespace(out=a.out, preset=a.data.preset, workers=a.data.workers, loss=a.loss,
+                           pretrain_frames=a.budget.max_frames, probe_frames=a.probe.max_frames, seeds=list(a.probe.seeds))
     out = Path(args.out)
     started = time.time()
     try:

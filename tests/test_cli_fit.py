@@ -91,7 +91,8 @@ def test_wandb_offline_is_the_default_and_writes_a_run(tmp_path: Path, tiny_data
     monkeypatch.delenv("WANDB_MODE")  # as on a machine with no W&B account and no settings
     monkeypatch.setenv("NETRC", str(tmp_path / "no-netrc"))
     run = tmp_path / "run"
-    main(["fit", f"--data.root={tiny_data}", f"--trainer.default_root_dir={run}", *FAST])
+    # log every step: the tiny dataset has fewer batches than the default interval (Lightning warns)
+    main(["fit", f"--data.root={tiny_data}", f"--trainer.default_root_dir={run}", "--trainer.log_every_n_steps=1", *FAST])
     assert "offline" in capsys.readouterr().err
     runs = list((run / "wandb").glob("offline-run-*"))
     assert runs, list(run.rglob("*"))[:20]

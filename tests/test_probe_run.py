@@ -125,6 +125,9 @@ class FirstStep(pl.Callback):
         self.first = int(trainer.global_step)
 
 
+# The interrupted probe resumes mid-epoch on purpose; Lightning's caution about it is what docs/probe.md
+# describes (the data stream restarts with the next epoch's shuffle).
+@pytest.mark.filterwarnings("ignore:You're resuming from a checkpoint that ended before the epoch ended")
 def test_probe_resumes_from_its_own_checkpoint(probe_data: Path, pretrain_ckpt: Path, tmp_path: Path) -> None:
     from embodied_aux.probe.run import run_probe
 

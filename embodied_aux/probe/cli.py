@@ -10,7 +10,7 @@ from jsonargparse import ArgumentParser
 
 from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.errors import UserError
-from embodied_aux.probe.run import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
+from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
 
 __all__ = ["baselines_main", "probe_main"]
 

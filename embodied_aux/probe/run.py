@@ -30,13 +30,11 @@ from embodied_aux.callbacks import FrameBudget, lightning_advisories_silenced
 from embodied_aux.data.shards import read_dataset_info
 from embodied_aux.errors import UserError
 from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
+from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
 from embodied_aux.probe.module import FreezePretrained, ProbeModule
 
 log = logging.getLogger(__name__)
 
-DEFAULT_MAX_FRAMES = 150_000
-DEFAULT_LR = 1e-3
-DEFAULT_MAX_FRAMES_PER_BATCH = 512
 
 __all__ = ["DEFAULT_LR", "DEFAULT_MAX_FRAMES", "DEFAULT_MAX_FRAMES_PER_BATCH", "default_out_dir", "run_probe"]
 

@@ -9,7 +9,7 @@ import csv
 import io
 import os
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Mapping, Sequence
 
 from embodied_aux.artifacts import PROBE_TASKS, STAT_BASELINES, BaselineResult, ProbeSummary
 

@@ -14,7 +14,7 @@ from typing import Any, Sequence
 
 from embodied_aux.artifacts import ProbeSummary
 from embodied_aux.errors import UserError
-from embodied_aux.probe.run import DEFAULT_LR, DEFAULT_MAX_FRAMES_PER_BATCH
+from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES_PER_BATCH
 
 __all__ = ["end_to_end", "end_to_end_parser", "main"]
 

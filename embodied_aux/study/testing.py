@@ -17,6 +17,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from embodied_aux.artifacts import STAT_BASELINES, BaselineResult, BaselineScore, ProbeResult, ProbeSummary
 
@@ -26,22 +27,27 @@ def _score(*parts: object) -> float:
     return int.from_bytes(digest[:4], "big") / 2**32
 
 
-def _opts(argv: list[str]) -> dict[str, str]:
-    out: dict[str, str] = {}
-    i = 0
-    while i < len(argv):
-        arg = argv[i]
-        if arg.startswith("--"):
-            if "=" in arg:
-                k, v = arg[2:].split("=", 1)
-            elif i + 1 < len(argv) and not argv[i + 1].startswith("--") and arg != "--no-progress":
-                k, v = arg[2:], argv[i + 1]
-                i += 1
-            else:
-                k, v = arg[2:], "true"
-            out[k] = v
-        i += 1
-    return out
+def _opts(command: str, argv: list[str]) -> Any:
+    """The options of ``command``, parsed by the real command's own jsonargparse parser (same spelling)."""
+    from jsonargparse import ArgumentParser
+
+    if command == "end-to-end":
+        from embodied_aux.study.jobs import end_to_end_parser
+
+        return end_to_end_parser().parse_args(argv)
+    if command == "baselines":
+        from embodied_aux.probe.cli import baselines_parser
+
+        return baselines_parser().parse_args(argv)
+    p = ArgumentParser(prog=f"fake embodied-aux {command}", exit_on_error=False)
+    if command == "fit":
+        p.add_argument("--config", type=str, required=True)
+    else:  # make-data (argparse in the real command): only what the study passes
+        p.add_argument("--preset", type=str)
+        p.add_argument("--out", type=str, required=True)
+        p.add_argument("--tasks", type=str, default="")
+        p.add_argument("--no-progress", action="store_true")
+    return p.parse_args(argv)
 
 
 def _probe(tasks: list[str], seed: int, *key: object) -> ProbeSummary:
@@ -62,11 +68,15 @@ def _record(name: str) -> None:
 def main(argv: list[str]) -> int:
     import yaml
 
-    command, opts = argv[0], _opts(argv[1:])
+    command = argv[0]
+    if command not in ("fit", "end-to-end", "baselines", "make-data"):
+        print(f"fake embodied-aux: unknown command {command!r}", file=sys.stderr)
+        return 2
+    opts = _opts(command, argv[1:])
     time.sleep(float(os.environ.get("FAKE_SLEEP", "0")))
     fail = set(filter(None, os.environ.get("FAKE_FAIL", "").split(",")))
     if command == "fit":
-        cfg = yaml.safe_load(Path(opts["config"]).read_text())
+        cfg = yaml.safe_load(Path(opts.config).read_text())
         run_dir = Path(cfg["trainer"]["default_root_dir"])
         name = cfg["trainer"]["logger"]["init_args"]["name"]
         _record(name)
@@ -87,24 +97,23 @@ def main(argv: list[str]) -> int:
         (run_dir / "run.json").write_text(json.dumps(run, indent=2))
         return 0
     if command == "end-to-end":
-        seed = int(opts.get("seed", 0))
-        tasks = json.loads(opts["tasks"])
+        seed, tasks = int(opts.seed), list(opts.tasks)
         _record(f"end_to_end-s{seed}")
         if f"end_to_end-s{seed}" in fail:
             return 3
-        _probe(tasks, seed, "e2e").to_json(opts["out"])
+        _probe(tasks, seed, "e2e").to_json(opts.out)
         return 0
     if command == "baselines":
         _record("baselines")
-        tasks = json.loads(opts["tasks"])
+        tasks = list(opts.tasks)
         results = {t: {b: BaselineScore(acc3=0.05 + 0.1 * _score(b, t), acc1=0.3, steps=10, episodes=1) for b in STAT_BASELINES}
                    for t in tasks}
-        BaselineResult(3, "test", {"split": "train", "task": "explore", "episodes": 1, "steps": 10}, results).to_json(opts["out"])
+        BaselineResult(3, "test", {"split": "train", "task": "explore", "episodes": 1, "steps": 10}, results).to_json(opts.out)
         return 0
     if command == "make-data":
-        out = Path(opts["out"])
+        out = Path(opts.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "dataset.json").write_text(json.dumps({"fake": True, "tasks": opts.get("tasks", "")}))
+        (out / "dataset.json").write_text(json.dumps({"fake": True, "tasks": opts.tasks}))
         _record("make-data")
         return 0
     print(f"fake embodied-aux: unknown command {command!r}", file=sys.stderr)
