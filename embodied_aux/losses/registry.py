@@ -145,9 +145,10 @@ def create_loss(name: str, **kwargs: Any) -> AuxLoss:
     try:
         cfg = parser.parse_object({"args": dict(kwargs)})
     except Exception as exc:  # jsonargparse raises ArgumentError with a readable message
-        msg = str(exc).replace("args.", "").strip().splitlines()[0]
-        raise PluginError(f"loss {name!r} ({entry.distribution}): bad loss_args: {msg}; its arguments are: "
-                          f"{', '.join(params) or 'none'}") from None
+        from embodied_aux.errors import option_error_line
+
+        msg = option_error_line(str(exc).replace('"args.', '"loss_args.').replace("'args'", "--loss_args"), "embodied-aux fit")
+        raise PluginError(f"loss {name!r} ({entry.distribution}): {msg}; its arguments are: {', '.join(params) or 'none'}") from None
     args = cfg.get("args")  # absent when the objective takes no arguments
     try:
         return cls(**(args.as_dict() if args is not None else {}))

@@ -139,8 +139,10 @@ def score_baselines(model: BaselineModel, episodes: Iterable[tuple[Sequence[int]
 def compute_baselines(data_root: str | os.PathLike[str], tasks: Sequence[str] = PROBE_TASKS, split: str = "test", k: int = 3,
                       count_split: str = "train", count_task: str = "explore") -> BaselineResult:
     """Count on ``count_task`` episodes of ``count_split``; score on each of ``tasks`` in ``split``."""
+    from embodied_aux.data.validate import validate_dataset
     from embodied_aux.probe.episodes import iter_episode_actions
 
+    validate_dataset(data_root)
     count_eps = [e.actions for e in iter_episode_actions(data_root, count_split, [count_task])]
     if not count_eps:
         raise UserError(f"{data_root}: no {count_task!r} episodes in split {count_split!r} to count the baselines on")
