@@ -88,6 +88,8 @@ def test_negative_prev_action_embed_is_a_user_error() -> None:
         _small(prev_action_embed=-1)
 
 
+# trains on a bare loader on purpose (no validation), which Lightning points out
+@pytest.mark.filterwarnings("ignore:You defined a `validation_step` but have no `val_dataloader`")
 def test_objective_hook_runs_after_each_optimizer_step_only(explore_batch, tmp_path: Path) -> None:
     """`AuxLoss.after_optimizer_step` sees the post-step weights, once per step (not per accumulated batch)."""
     import lightning.pytorch as pl
