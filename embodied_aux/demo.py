@@ -12,20 +12,26 @@
 Each step is skipped when its output is already complete, so an interrupted demo picks up where
 it stopped.
 
-    python -m embodied_aux.demo [--out demo] [--preset small] [--loss imitation] [--embed=false]
+    python -m embodied_aux.demo [--out=demo] [--data.preset=small] [--loss=imitation]
+        [--budget.max_frames=300000] [--probe.max_frames=100000] [--probe.seeds=[0]] [--embed=false]
+
+Options are spelt as ``fit`` spells them (jsonargparse). Each step calls what the study runs: the
+``make-data`` function, ``fit`` through the same LightningCLI, the study's end-to-end job
+(`embodied_aux.study.jobs.end_to_end`) and `compute_baselines` (``embodied-aux baselines``).
 """
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from types import SimpleNamespace
+from typing import Any, Sequence
 
+from embodied_aux.artifacts import PROBE_TASKS, ProbeResult, ProbeSummary
 from embodied_aux.errors import UserError
+from embodied_aux.study.results import RunRecord
 
-TASKS = ("objectnav", "leave_and_return")
+TASKS = PROBE_TASKS
 
 
 def _log(msg: str) -> None:
@@ -41,20 +47,15 @@ def build_data(out: Path, preset: str, workers: int) -> Path:
     return data
 
 
-def _flag(text: str) -> bool:
-    if text.lower() in ("true", "1", "yes"):
-        return True
-    if text.lower() in ("false", "0", "no"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
-
-
-def pretrain(out: Path, data: Path, loss: str, pretrain_frames: int, probe_frames: int, seeds: Sequence[int]) -> dict:
+def pretrain(out: Path, data: Path, loss: str, pretrain_frames: int, probe_frames: int, seeds: Sequence[int]) -> RunRecord:
+    """``embodied-aux fit`` (with freeze-and-probe), in process: the command each study run is."""
+    from embodied_aux.study.results import read_run_json
     from embodied_aux.training_cli import run_lightning_cli
 
     run = out / f"run-{loss}"
     summary_path = run / "run.json"
-    if summary_path.is_file() and json.loads(summary_path.read_text()).get("status") == "finished":
+    done = read_run_json(summary_path)
+    if done is not None and done.status == "finished":
         _log(f"pretraining: {summary_path} is finished, skipping")
     else:
         _log(f"pretraining: fit --loss={loss} ({pretrain_frames:,} frames), then freeze and probe ({probe_frames:,} frames per task)")
@@ -65,44 +66,60 @@ def pretrain(out: Path, data: Path, loss: str, pretrain_frames: int, probe_frame
             f"--probe.tasks=[{','.join(TASKS)}]", f"--probe.seeds=[{','.join(map(str, seeds))}]",
             f"--probe.max_frames={probe_frames}", "--trainer.logger.init_args.name=" + f"demo-{loss}",
         ])
-    return json.loads(summary_path.read_text())
+    record = read_run_json(summary_path)
+    assert record is not None  # fit wrote it
+    return record
 
 
-def end_to_end(out: Path, data: Path, probe_frames: int, seeds: Sequence[int]) -> list[dict]:
-    from embodied_aux.probe.run import run_probe
+def end_to_end(out: Path, data: Path, probe_frames: int, seeds: Sequence[int]) -> list[ProbeResult]:
+    """The study's end-to-end job (`embodied_aux.study.jobs.end_to_end`), once per seed."""
+    from embodied_aux.study.jobs import end_to_end as end_to_end_job
 
-    results = []
-    for task in TASKS:
-        for seed in seeds:
-            _log(f"end-to-end upper bound: {task}, seed {seed} ({probe_frames:,} frames)")
-            results.append(run_probe(None, str(data), task, seed=seed, max_frames=probe_frames, end_to_end=True,
-                                     out_dir=out / "end_to_end" / f"{task}-seed{seed}"))
+    results: list[ProbeResult] = []
+    for seed in seeds:
+        _log(f"end-to-end upper bound: {', '.join(TASKS)}, seed {seed} ({probe_frames:,} frames)")
+        summary = end_to_end_job(str(data), TASKS, seed, probe_frames, out / "end_to_end" / f"probe-seed{seed}.json")
+        results.extend(summary.results)
     return results
 
 
+def parser() -> Any:
+    from jsonargparse import ArgumentParser
+
+    p = ArgumentParser(prog="python -m embodied_aux.demo", description=__doc__.splitlines()[0], exit_on_error=False)
+    p.add_argument("--out", type=str, default="demo", help="output folder")
+    p.add_argument("--data.preset", type=str, default="small", help="make-data preset")
+    p.add_argument("--data.workers", type=int, default=2, help="make-data worker processes")
+    p.add_argument("--loss", type=str, default="imitation", help="pretraining objective")
+    p.add_argument("--budget.max_frames", type=int, default=300_000, help="pretraining frames")
+    p.add_argument("--probe.max_frames", type=int, default=100_000, help="frames per probe (and end-to-end run)")
+    p.add_argument("--probe.seeds", type=list[int], default=[0], help="probe seeds")
+    p.add_argument("--embed", type=bool, default=True, help="train and probe from the backbone's cached float16 features")
+    return p
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m embodied_aux.demo", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="demo", help="output folder (default: demo)")
-    ap.add_argument("--preset", default="small", help="make-data preset (default: small)")
-    ap.add_argument("--workers", type=int, default=2, help="make-data worker processes")
-    ap.add_argument("--loss", default="imitation", help="pretraining objective (default: imitation)")
-    ap.add_argument("--pretrain-frames", type=int, default=300_000)
-    ap.add_argument("--probe-frames", type=int, default=100_000)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
-    ap.add_argument("--embed", type=_flag, default=True, metavar="true|false",
-                    help="train and probe from the backbone's cached float16 features (default: true)")
-    args = ap.parse_args(argv)
+    try:
+        a = parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    except Exception as exc:  # jsonargparse's ArgumentError: a bad option
+        if type(exc).__name__ != "ArgumentError":
+            raise
+        print(f"demo: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    args = SimpleNamespace(out=a.out, preset=a.data.preset, workers=a.data.workers, loss=a.loss,
+                           pretrain_frames=a.budget.max_frames, probe_frames=a.probe.max_frames, seeds=list(a.probe.seeds),
+                           embed=a.embed)
     out = Path(args.out)
     started = time.time()
     try:
         from embodied_aux.probe.baselines import compute_baselines
-        from embodied_aux.probe.table import baseline_rows, probe_json_row, probe_results_row, write_results_table
+        from embodied_aux.probe.table import baseline_rows, probe_row, write_results_table
 
         from embodied_aux.backbones.cache import resolve_data_root
 
         data = build_data(out, args.preset, args.workers)
         train_data = resolve_data_root(data, "random_conv", {}, embed=args.embed)  # the features of the fit's backbone
-        summary = pretrain(out, train_data, args.loss, args.pretrain_frames, args.probe_frames, args.seeds)
+        run = pretrain(out, train_data, args.loss, args.pretrain_frames, args.probe_frames, args.seeds)
         e2e = end_to_end(out, train_data, args.probe_frames, args.seeds)
         _log("statistical baselines (counted on exploration train episodes, scored on test houses)")
         baselines = compute_baselines(str(data), TASKS, split="test")
@@ -110,16 +127,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"demo: error: {exc}", file=sys.stderr)
         return 2
     rows: dict[str, dict[str, float]] = {}
-    if summary.get("probe"):
-        rows[f"{args.loss} (pretrained, frozen)"] = probe_json_row(summary["probe"])
+    if run.probe is not None:
+        rows[f"{args.loss} (pretrained, frozen)"] = probe_row(run.probe)
     rows.update(baseline_rows(baselines))
-    rows["end_to_end (upper bound)"] = probe_results_row(e2e)
+    rows["end_to_end (upper bound)"] = probe_row(ProbeSummary(e2e))
     md_path, csv_path = write_results_table(rows, out / "results", TASKS)
     print()
     print(f"3-step accuracy on held-out test houses ({args.preset} dataset, best of seeds {args.seeds}):")
     print(md_path.read_text())
     print(f"table:       {md_path}  {csv_path}")
-    print(f"checkpoint:  {summary.get('best_checkpoint')}")
+    print(f"checkpoint:  {run.best_checkpoint}")
     wandb_runs = sorted((out / f"run-{args.loss}" / "wandb").glob("*run-*"))
     if wandb_runs:
         print(f"W&B run:     {wandb_runs[-1]}  (offline runs upload with: wandb sync {wandb_runs[-1]})")

@@ -150,7 +150,7 @@ def probe_ckpts(tiny_data: Path, tmp_path_factory: pytest.TempPathFactory) -> di
     for task in ("objectnav", "leave_and_return"):
         res = run_probe(None, tiny_data, task, max_frames=200, end_to_end=True, hidden_size=16, backbone="random_conv",
                         backbone_args={"channels": 16}, out_dir=out / task, val_split=None, accelerator="cpu")
-        ckpts[task] = Path(res["checkpoint"])
+        ckpts[task] = Path(res.checkpoint)
     return ckpts
 
 
@@ -307,8 +307,8 @@ def test_a_probe_trained_on_cached_features_runs_their_source_backbone_in_closed
     res = run_probe(None, tiny_data, "objectnav", max_frames=100, end_to_end=True, hidden_size=16, backbone="random_conv",
                     backbone_args=args, out_dir=tmp_path / "probe", val_split=None, accelerator="cpu", embed=True)
     cache = ensure_feature_cache(tiny_data, "random_conv", args, progress=False, log=None)
-    assert res["data_root"] == str(cache)
-    policy, task = build_policy("probe", res["checkpoint"], None, "first_action", 0)
+    assert res.data_root == str(cache)
+    policy, task = build_policy("probe", res.checkpoint, None, "first_action", 0)
     assert task == "objectnav" and policy.backbone.name == "random_conv" and policy.backbone.args == args
     (world, eps), *_ = list(split_episodes(dataset_settings(tiny_data), "test", task))
     frames = world.render(np.array(eps[0].expert_states))

@@ -28,17 +28,18 @@ from __future__ import annotations
 import os
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 
+from embodied_aux.artifacts import STAT_BASELINES, BaselineResult, BaselineScore
 from embodied_aux.data.schema import SUBDONE
 from embodied_aux.errors import UserError
 from embodied_aux.probe.tasks import PROBE_TASKS, episode_score_mask
 from embodied_aux.probe.vocab import IGNORE, KStepVocab, step_targets
 
 START = -1  # context marker before an episode's first action
-BASELINES: tuple[str, ...] = ("move_ahead", "modal|A", "modal|T")
+BASELINES = STAT_BASELINES
 
 __all__ = ["BASELINES", "START", "BaselineModel", "compute_baselines", "fit_baselines", "score_baselines"]
 
@@ -136,13 +137,8 @@ def score_baselines(model: BaselineModel, episodes: Iterable[tuple[Sequence[int]
 
 
 def compute_baselines(data_root: str | os.PathLike[str], tasks: Sequence[str] = PROBE_TASKS, split: str = "test", k: int = 3,
-                      count_split: str = "train", count_task: str = "explore") -> dict[str, Any]:
-    """Count on ``count_task`` episodes of ``count_split``; score on each of ``tasks`` in ``split``.
-
-    Returns:
-        ``{"k", "split", "counted_on": {...}, "results": {task: {baseline: {"acc3", "acc1", "steps",
-        "episodes"}}}}``.
-    """
+                      count_split: str = "train", count_task: str = "explore") -> BaselineResult:
+    """Count on ``count_task`` episodes of ``count_split``; score on each of ``tasks`` in ``split``."""
     from embodied_aux.data.validate import validate_dataset
     from embodied_aux.probe.episodes import iter_episode_actions
 
@@ -151,15 +147,12 @@ def compute_baselines(data_root: str | os.PathLike[str], tasks: Sequence[str] = 
     if not count_eps:
         raise UserError(f"{data_root}: no {count_task!r} episodes in split {count_split!r} to count the baselines on")
     model = fit_baselines(count_eps, k=k)
-    results: dict[str, Any] = {}
+    results: dict[str, dict[str, BaselineScore]] = {}
     for task in tasks:
         eps = [(e.actions, task, e.meta.get("return_start")) for e in iter_episode_actions(data_root, split, [task])]
         if not eps:
             raise UserError(f"{data_root}: no {task!r} episodes in split {split!r}")
-        results[task] = score_baselines(model, eps)
-    return {
-        "k": k,
-        "split": split,
-        "counted_on": {"split": count_split, "task": count_task, "episodes": model.episodes_counted, "steps": model.steps_counted},
-        "results": results,
-    }
+        results[task] = {name: BaselineScore(**s) for name, s in score_baselines(model, eps).items()}
+    return BaselineResult(k=k, split=split, results=results,
+                          counted_on={"split": count_split, "task": count_task, "episodes": model.episodes_counted,
+                                      "steps": model.steps_counted})

@@ -29,16 +29,16 @@ import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
-from embodied_aux.callbacks import FrameBudget
+from embodied_aux.artifacts import AgentSpec, PretrainedAgent, ProbeResult
+from embodied_aux.callbacks import FrameBudget, lightning_advisories_silenced
 from embodied_aux.data.validate import validate_dataset
 from embodied_aux.errors import UserError
+from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
+from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
 from embodied_aux.probe.module import FreezePretrained, ProbeModule
 
 log = logging.getLogger(__name__)
 
-DEFAULT_MAX_FRAMES = 150_000
-DEFAULT_LR = 1e-3
-DEFAULT_MAX_FRAMES_PER_BATCH = 512
 
 __all__ = ["DEFAULT_LR", "DEFAULT_MAX_FRAMES", "DEFAULT_MAX_FRAMES_PER_BATCH", "default_out_dir", "run_probe"]
 
@@ -48,6 +48,23 @@ def default_out_dir(ckpt_path: str | None, task: str, seed: int, end_to_end: boo
     name = "probe-end_to_end" if end_to_end else "probe"
     base = Path(ckpt_path).parent if ckpt_path else Path("runs")
     return base / name / f"{task}-seed{seed}"
+
+
+def probe_spec(backbone: str | None = None, backbone_args: dict[str, Any] | None = None, hidden_size: int | None = None,
+               prev_action_embed: int | None = None, in_channels: int | None = None) -> AgentSpec:
+    """The agent of an end-to-end probe without a pretrained one: `PretrainModule`'s defaults for
+    whatever is not given (its backbone, its channels, 512, 6)."""
+    from embodied_aux.backbones import backbone_out_channels
+    from embodied_aux.pretrain import DEFAULT_BACKBONE, DEFAULT_HIDDEN_SIZE
+
+    backbone = backbone or DEFAULT_BACKBONE
+    backbone_args = dict(backbone_args or {})
+    channels = in_channels or backbone_out_channels(backbone, **backbone_args)
+    if not channels:
+        raise UserError(f"backbone {backbone!r}: cannot tell its feature channels; set its channels")
+    return AgentSpec(in_channels=int(channels), goal_dim=0, hidden_size=int(hidden_size or DEFAULT_HIDDEN_SIZE),
+                     prev_action_embed=PREV_ACTION_EMBED if prev_action_embed is None else int(prev_action_embed),
+                     backbone=backbone, backbone_args=backbone_args)
 
 
 def _metrics(results: Sequence[dict[str, float]], stage: str, task: str) -> dict[str, float]:
@@ -60,16 +77,7 @@ def _metrics(results: Sequence[dict[str, float]], stage: str, task: str) -> dict
     return out
 
 
-def _checkpoint_backbone(ckpt: str) -> tuple[str, dict[str, Any]]:
-    """(backbone, backbone_args) a pretraining checkpoint was trained with (plain data, weights_only)."""
-    try:
-        hp = torch.load(ckpt, map_location="cpu", weights_only=True).get("hyper_parameters", {})
-    except Exception as exc:
-        raise UserError(f"{ckpt}: not a loadable checkpoint ({type(exc).__name__}: {exc})") from None
-    return str(hp.get("backbone") or "random_conv"), dict(hp.get("backbone_args") or {})
-
-
-def _probe_data(ckpt: str | None, data_root: str | os.PathLike[str], backbone: str | None,
+def _probe_data(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[str], backbone: str | None,
                 backbone_args: dict[str, Any] | None, embed: bool | None) -> tuple[Path, str | None, dict[str, Any] | None]:
     """The folder the probe reads and, without a checkpoint, the backbone it builds.
 
@@ -80,10 +88,11 @@ def _probe_data(ckpt: str | None, data_root: str | os.PathLike[str], backbone: s
     from embodied_aux.backbones import resolve_backbone
     from embodied_aux.backbones.cache import resolve_data_root
 
-    if ckpt is not None:
-        name, args = _checkpoint_backbone(ckpt)
+    if pretrained is not None:
+        name, args = pretrained.spec.backbone, dict(pretrained.spec.backbone_args)
         root = resolve_data_root(data_root, name, args, embed)
-        resolve_backbone(validate_dataset(root), name, args, option=f"{ckpt}: backbone")  # same features or an error
+        where = pretrained.path or "the pretrained agent"
+        resolve_backbone(validate_dataset(root), name, args, option=f"{where}: backbone")  # same features or an error
         return root, backbone, backbone_args
     root = resolve_data_root(data_root, backbone, backbone_args, embed)
     spec = resolve_backbone(validate_dataset(root), backbone, backbone_args, option="--backbone")
@@ -91,7 +100,7 @@ def _probe_data(ckpt: str | None, data_root: str | os.PathLike[str], backbone: s
 
 
 def run_probe(
-    ckpt_path: str | os.PathLike[str] | None,
+    pretrained: PretrainedAgent | None,
     data_root: str | os.PathLike[str],
     task: str,
     seed: int = 0,
@@ -118,12 +127,13 @@ def run_probe(
     logger: Any = False,
     progress_bar: bool = True,
     embed: bool | None = None,
-) -> dict[str, Any]:
+) -> ProbeResult:
     """Train the k-step probe on ``task`` and evaluate it on held-out houses.
 
     Args:
-        ckpt_path: pretraining checkpoint (frozen compressor + GRU); with ``end_to_end`` optional
-            and used only for backbone settings and sizes.
+        pretrained: the pretrained agent whose compressor and GRU are frozen and probed (a live one
+            from `FreezeAndProbe`, or `PretrainedAgent.load` of a checkpoint in the CLI); with
+            ``end_to_end`` optional and used only for its backbone and sizes.
         data_root: dataset folder with ``task`` episodes in the train, val and test splits.
         task: ``objectnav`` or ``leave_and_return``.
         seed: initialisation and data-order seed.
@@ -149,16 +159,15 @@ def run_probe(
             read as it is, after checking that the checkpoint's backbone made it.
 
     Returns:
-        ``{"task", "seed", "acc3", "acc1", "loss", "metrics": {split: {...}}, "frames", "steps",
-        "wall_time_s", "frozen_unchanged", "out_dir", ...}``.
+        the `ProbeResult` (also written to ``out_dir/result.json``).
     """
     from embodied_aux.data.datamodule import TrajectoryDataModule
 
     if max_frames < 1:
         raise UserError(f"--max_frames must be >= 1, got {max_frames}")
-    if ckpt_path is None and not end_to_end:
-        raise UserError("a frozen probe needs --ckpt_path (or --end_to_end)")
-    ckpt = None if ckpt_path is None else str(ckpt_path)
+    if pretrained is None and not end_to_end:
+        raise UserError("a frozen probe needs a pretrained agent (--ckpt_path), or --end_to_end")
+    ckpt = None if pretrained is None or pretrained.path is None else str(pretrained.path)
     info = validate_dataset(data_root)
     for split in dict.fromkeys(["train", val_split, eval_split]):
         if split is not None and not info.get("counts", {}).get(split, {}).get(task):
@@ -183,16 +192,16 @@ def run_probe(
             changed = sorted(key for key in config if previous.get(key) != config[key])
             raise UserError(f"{out}: holds a probe run with different settings ({', '.join(changed)}); choose another --out")
         if result_path.is_file():
-            return json.loads(result_path.read_text())
+            return ProbeResult.from_json(result_path)
     elif not resume and (result_path.exists() or last.exists()):
         raise UserError(f"{out}: holds a previous probe run; choose another --out or resume")
 
     start = time.perf_counter()
-    data_root, backbone, backbone_args = _probe_data(ckpt, data_root, backbone, backbone_args, embed)
+    data_root, backbone, backbone_args = _probe_data(pretrained, data_root, backbone, backbone_args, embed)
     # built before anything is written: a bad checkpoint or option leaves no probe folder behind
-    module = ProbeModule(task=task, ckpt_path=ckpt, end_to_end=end_to_end, num_object_types=n_types, k=k, lr=lr,
-                         weight_decay=weight_decay, backbone=backbone, backbone_args=backbone_args, hidden_size=hidden_size,
-                         prev_action_embed=prev_action_embed, seed=seed)
+    spec = None if pretrained is not None else probe_spec(backbone, backbone_args, hidden_size, prev_action_embed)
+    module = ProbeModule(task=task, pretrained=pretrained, spec=spec, end_to_end=end_to_end, num_object_types=n_types, k=k,
+                         lr=lr, weight_decay=weight_decay, seed=seed)
     existed = {p for p in out.rglob("*")} if out.exists() else None
     out.mkdir(parents=True, exist_ok=True)
     config_path.write_text(json.dumps(config, indent=1, sort_keys=True))
@@ -212,7 +221,8 @@ def run_probe(
         train_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
                                         max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
         resume_from = str(last) if resume and last.is_file() else None
-        trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
+        with lightning_advisories_silenced():
+            trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
         fit_steps = int(trainer.global_step)
         # The final weights, whatever step training stopped at: these produce the metrics below.
         trainer.save_checkpoint(last)
@@ -222,25 +232,26 @@ def run_probe(
             val_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=val_split, test_split=eval_split,
                                           max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
             trainer.limit_val_batches = 1.0  # training ran with validation off; evaluate the whole split now
-            metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
+            with lightning_advisories_silenced():
+                metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
         test_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
                                        max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
-        metrics[eval_split] = _metrics(trainer.test(module, datamodule=test_dm, verbose=False), "test", task)
+        with lightning_advisories_silenced():
+            metrics[eval_split] = _metrics(trainer.test(module, datamodule=test_dm, verbose=False), "test", task)
 
         frozen_after = module.frozen_state()
         unchanged = all(torch.equal(frozen_before[key], frozen_after[key].cpu()) for key in frozen_before)
         if not end_to_end and not unchanged:
             raise RuntimeError("probe changed the frozen pretrained weights (bug): compressor/GRU differ after probing")
-        result: dict[str, Any] = {
-            "task": task, "seed": seed, "k": k, "end_to_end": end_to_end, "ckpt_path": config["ckpt_path"],
-            "eval_split": eval_split, **metrics[eval_split], "metrics": metrics,
-            "frames": int(budget.frames_seen), "steps": fit_steps, "resumed_from": resume_from,
-            "wall_time_s": round(time.perf_counter() - start, 3), "frozen_unchanged": bool(unchanged) if not end_to_end else None,
-            "lr": lr, "max_frames": max_frames, "max_frames_per_batch": max_frames_per_batch, "out_dir": str(out),
-            "data_root": str(data_root),  # the folder read: the frames, or the cached features of the checkpoint's backbone
-            "checkpoint": str(last),
-        }
-        result_path.write_text(json.dumps(result, indent=1, sort_keys=True))
+        final = metrics[eval_split]
+        result = ProbeResult(
+            task=task, seed=seed, acc3=final.get("acc3"), acc1=final.get("acc1"), loss=final.get("loss"), k=k,
+            end_to_end=end_to_end, eval_split=eval_split, metrics=metrics, frames=int(budget.frames_seen), steps=fit_steps,
+            wall_time_s=round(time.perf_counter() - start, 3), ckpt_path=config["ckpt_path"], resumed_from=resume_from,
+            frozen_unchanged=bool(unchanged) if not end_to_end else None, lr=lr, max_frames=max_frames,
+            max_frames_per_batch=max_frames_per_batch, out_dir=str(out), data_root=str(data_root), checkpoint=str(last),
+        )
+        result.to_json(result_path)
         return result
     except Exception:
         _discard_unstarted(out, existed)
