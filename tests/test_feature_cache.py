@@ -141,6 +141,8 @@ def test_resolve_data_root(frames: Path) -> None:
         ensure_feature_cache(cache, "random_conv", SMALL)
 
 
+# two steps, ended before the config's first validation: the best-checkpoint monitor has nothing yet
+@pytest.mark.filterwarnings("ignore:.*could not find the monitored key:UserWarning")
 def test_fit_on_cache_with_a_frame_config_then_probe_finds_the_same_features(tiny: Path, tmp_path: Path) -> None:
     """``fit --config pretrain_small.yaml --data.root=FEATURES --model.backbone=null`` runs (the config's
     random_conv arguments stay behind), the checkpoint records the backbone behind the features, and
@@ -182,13 +184,16 @@ def test_demo_trains_and_probes_from_the_cache(tiny: Path, tmp_path: Path, monke
     seen: dict[str, Path] = {}
     monkeypatch.setattr(demo, "build_data", lambda out, preset, workers: tiny)
 
-    def pretrain(out: Path, data: Path, *a: object) -> dict:
-        seen["fit"] = Path(data)
-        return {"status": "finished", "best_checkpoint": None, "probe": None}
+    from embodied_aux.artifacts import ProbeResult
+    from embodied_aux.study.results import RunRecord
 
-    def end_to_end(out: Path, data: Path, *a: object) -> list:
+    def pretrain(out: Path, data: Path, *a: object) -> RunRecord:
+        seen["fit"] = Path(data)
+        return RunRecord(status="finished")
+
+    def end_to_end(out: Path, data: Path, *a: object) -> list[ProbeResult]:
         seen["end_to_end"] = Path(data)
-        return [{"task": t, "seed": 0, "acc3": 0.1, "acc1": 0.2} for t in demo.TASKS]
+        return [ProbeResult(task=t, seed=0, acc3=0.1, acc1=0.2, end_to_end=True) for t in demo.TASKS]
 
     monkeypatch.setattr(demo, "pretrain", pretrain)
     monkeypatch.setattr(demo, "end_to_end", end_to_end)
