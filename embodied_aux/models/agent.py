@@ -105,13 +105,11 @@ class Agent(nn.Module):
     def _compress_rows(self, features: Tensor, mask: Tensor) -> Tensor:
         """O of the real steps [N, 32, 7, 7], batch-major (``x[mask]`` order), never computed for padding.
 
-        Each episode's real steps are one contiguous slab of the padded tensor, so the compressor
-        runs per episode on views: no gather copy of V (200 KB a frame at C=2048) and no work on
-        padded steps. Masks that are not right-padded prefixes fall back to a gather.
+        V's real steps are gathered in one channels-last copy and compressed in one call. Running
+        the compressor per episode on views of the padded tensor avoids that copy and was faster
+        with one thread, but with two threads oneDNN spent seconds on the ~34 differently shaped
+        small convolutions (docs/performance.md), so one call it is.
         """
-        lengths = mask.sum(1)
-        if bool((mask == (torch.arange(mask.shape[1], device=mask.device)[None, :] < lengths[:, None])).all()):
-            return torch.cat([self.compressor(features[i, :n]) for i, n in enumerate(lengths.tolist()) if n > 0])
         return self.compressor(_gather(features, mask))
 
     def fuse(self, obs: Tensor, goal: Tensor, mask: Tensor) -> Tensor:
