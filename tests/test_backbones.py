@@ -209,6 +209,8 @@ def test_clip_rn50_loads_a_weights_file(tmp_path: Path) -> None:
     assert bb.args == {"weights": str(path)}  # what a checkpoint or dataset.json records
 
 
+# OpenAI's RN50.pt is a TorchScript archive: the test must write one, and torch 2.13 deprecates jit.script
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
 def test_clip_rn50_loads_a_torchscript_archive(tmp_path: Path) -> None:
     """OpenAI's RN50.pt is a TorchScript archive of the whole model (its weights under ``visual.``)."""
     from embodied_aux.backbones.clip_rn50 import ModifiedResNetTrunk

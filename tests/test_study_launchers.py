@@ -53,6 +53,7 @@ def _fake_slurm(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 def _fake_cfg(tmp_path: Path, **over: object) -> StudyConfig:
     cfg = StudyConfig(name="fake", out=str(tmp_path / "study"), runner=FAKE, seeds=[0],
+                      embed=False,  # the fake make-data writes no frames to embed
                       objectives=[ObjectiveSpec("imitation"), ObjectiveSpec("inv_dyn"), ObjectiveSpec("simple_inv_dyn")])
     cfg.data.preset = "tiny"
     cfg.wandb.mode = "disabled"
@@ -203,6 +204,7 @@ def test_submitit_local_kill_then_resume_resubmits_only_unfinished(tmp_path: Pat
     cfg_path = tmp_path / "s.yaml"
     cfg_path.write_text(yaml.safe_dump({
         "name": "killme", "out": str(out), "runner": FAKE, "seeds": [0], "baselines": [], "launcher": "submitit_local",
+        "embed": False,  # the fake make-data writes no frames to embed
         "data": {"preset": "tiny"}, "wandb": {"mode": "disabled"},
         "objectives": [{"loss": "imitation"}, {"loss": "simple_inv_dyn"}, {"loss": "hindsight_obs"}]}))
     count = tmp_path / "count.txt"

@@ -15,6 +15,7 @@ or None for random initialisation (tests only).
 from __future__ import annotations
 
 import os
+import warnings
 import zipfile
 from collections import OrderedDict
 from pathlib import Path
@@ -119,7 +120,9 @@ def _read_state_dict(path: Path) -> Mapping[str, Tensor]:
         with zipfile.ZipFile(path) as zf:
             scripted = any(n.endswith("/constants.pkl") or n == "constants.pkl" for n in zf.namelist())
         if scripted:  # OpenAI's archive: TorchScript, no pickled Python objects
-            return torch.jit.load(str(path), map_location="cpu").state_dict()
+            with warnings.catch_warnings():  # OpenAI ships RN50.pt as TorchScript, which torch 2.13 deprecates
+                warnings.simplefilter("ignore", DeprecationWarning)
+                return torch.jit.load(str(path), map_location="cpu").state_dict()
     state = torch.load(path, map_location="cpu", weights_only=True)
     if isinstance(state, Mapping) and isinstance(state.get("state_dict"), Mapping):
         state = state["state_dict"]
