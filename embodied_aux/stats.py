@@ -1,0 +1,174 @@
+"""Interval estimates of accuracies: a bootstrap over test *episodes* (rliable, Agarwal et al. 2021).
+
+Steps of one episode are not independent (one house, one goal, one expert), so the unit resampled
+is the episode, never the step. An accuracy over a test split is a ratio of sums,
+``sum(correct) / sum(scored)`` over episodes, and every statistic here is computed that way on each
+resample of episodes (a mean of per-episode accuracies would weight a 5-step episode like a 60-step
+one, which the point estimate does not).
+
+Definitions this module fixes:
+
+1. **One model, one seed**: `accuracy_ci` resamples the E episodes with replacement and takes the
+   ratio of sums; the 95 % interval is the percentile interval of `N_RESAMPLES` resamples.
+2. **Paired comparison**: `difference_ci` resamples the *same* episode indices for both models
+   (they were scored on the same test episodes), so the episode-to-episode variation they share
+   cancels; the statistic is ``acc(a) - acc(b)``. A difference is *resolved* when its interval
+   excludes 0 (`Interval.resolved`).
+3. **Seeds**: the seeds of one model are probed on the same test episodes, so a resample draws the
+   episodes once for all seeds and combines the seeds' accuracies on it: ``"mean"`` (the default
+   for comparisons: the expected accuracy of a probe) or ``"max"`` (the reference study's
+   "best of the seeds", used where a table reports that value). The interval therefore covers
+   test-set sampling with the seeds held fixed; seed-to-seed variation enters through the combined
+   statistic, not as a second resampling level.
+4. The percentile method (not BCa): it stays defined when every resample gives the same value (two
+   identical models: the difference is 0 in every resample and its interval is [0, 0]).
+
+Everything is seeded (`SEED`), so a report is reproducible to the digit.
+
+>>> ci = accuracy_ci([3, 5, 0, 4], [4, 5, 2, 8])
+>>> round(ci.value, 4), ci.low <= ci.value <= ci.high
+(0.6316, True)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Literal, Sequence
+
+import numpy as np
+from scipy import stats as _scipy_stats
+
+CONFIDENCE = 0.95  #: confidence level of every interval
+N_RESAMPLES = 2000  #: bootstrap resamples (percentile endpoints move by < 0.002 between seeds at E = 200)
+SEED = 0  #: seed of the resampler: the same data always give the same interval
+
+Combine = Literal["mean", "max"]
+
+__all__ = ["CONFIDENCE", "N_RESAMPLES", "SEED", "Interval", "accuracy_ci", "difference_ci"]
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A point estimate with its bootstrap confidence interval ``[low, high]``."""
+
+    value: float
+    low: float
+    high: float
+
+    @property
+    def half_width(self) -> float:
+        return (self.high - self.low) / 2
+
+    def contains(self, x: float) -> bool:
+        return self.low <= x <= self.high
+
+    @property
+    def resolved(self) -> bool:
+        """For a difference: the interval excludes 0, so the sign of the difference is resolved."""
+        return not self.contains(0.0)
+
+    def to_list(self) -> list[float]:
+        """``[low, high]`` (how result files store an interval beside its value)."""
+        return [self.low, self.high]
+
+    def __format__(self, spec: str) -> str:
+        spec = spec or ".3f"
+        return f"{self.value:{spec}} [{self.low:{spec}}, {self.high:{spec}}]"
+
+
+def _as_counts(correct: Any, scored: Any, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """float [S, E] arrays of (correct, scored) counts; a 1-D input is one seed."""
+    c = np.asarray(correct, dtype=np.float64)
+    s = np.asarray(scored, dtype=np.float64)
+    if c.ndim == 1:
+        c, s = c[None], s[None]
+    if c.ndim != 2 or c.shape != s.shape:
+        raise ValueError(f"{what}: correct and scored must be [episodes] or [seeds, episodes] of one shape, got {c.shape} and {s.shape}")
+    if c.shape[1] == 0:
+        raise ValueError(f"{what}: no episodes")
+    if (c < 0).any() or (c > s).any():
+        raise ValueError(f"{what}: counts must satisfy 0 <= correct <= scored per episode")
+    return c, s
+
+
+def _combined(combine: Combine) -> Callable[..., np.ndarray]:
+    if combine not in ("mean", "max"):
+        raise ValueError(f"combine must be 'mean' or 'max', got {combine!r}")
+    reduce = np.mean if combine == "mean" else np.max
+
+    def accuracy(samples: Sequence[np.ndarray], axis: int) -> np.ndarray:
+        # samples alternate correct, scored per seed; axis is the episode axis of every one
+        with np.errstate(invalid="ignore", divide="ignore"):
+            accs = [samples[i].sum(axis=axis) / samples[i + 1].sum(axis=axis) for i in range(0, len(samples), 2)]
+        return reduce(np.stack(accs), axis=0)
+
+    return accuracy
+
+
+def _bootstrap(samples: list[np.ndarray], statistic: Callable[..., np.ndarray], confidence: float, n_resamples: int,
+               seed: int) -> tuple[float, float]:
+    # paired=True: scipy draws one set of episode indices per resample and applies it to every
+    # sample, which is what makes seeds (and the two sides of a difference) share their episodes.
+    res = _scipy_stats.bootstrap(samples, lambda *xs, axis=-1: statistic(xs, axis), paired=True, vectorized=True,
+                                 n_resamples=n_resamples, confidence_level=confidence, method="percentile",
+                                 rng=np.random.default_rng(seed))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def accuracy_ci(correct: Any, scored: Any, *, combine: Combine = "mean", confidence: float = CONFIDENCE,
+                n_resamples: int = N_RESAMPLES, seed: int = SEED) -> Interval | None:
+    """Accuracy ``sum(correct) / sum(scored)`` and its bootstrap CI over episodes.
+
+    Args:
+        correct, scored: per-episode counts, ``[E]`` for one seed or ``[S, E]`` for S seeds scored on
+            the same E episodes (same order); seeds are combined by ``combine`` (module docstring, 3).
+        combine: ``"mean"`` or ``"max"`` over seeds.
+        confidence, n_resamples, seed: the bootstrap's.
+
+    Returns:
+        the `Interval`, or None when no step is scored at all (an accuracy of nothing).
+
+    >>> accuracy_ci([1, 1], [1, 1])
+    Interval(value=1.0, low=1.0, high=1.0)
+    >>> print(accuracy_ci([], []))
+    Traceback (most recent call last):
+    ...
+    ValueError: accuracy: no episodes
+    """
+    c, s = _as_counts(correct, scored, "accuracy")
+    if (s.sum(axis=1) == 0).any():
+        return None
+    stat = _combined(combine)
+    samples = [x for pair in zip(c, s) for x in pair]
+    value = float(stat(samples, axis=-1))
+    low, high = _bootstrap(samples, stat, confidence, n_resamples, seed)
+    return Interval(value, low, high)
+
+
+def difference_ci(a_correct: Any, a_scored: Any, b_correct: Any, b_scored: Any, *, combine: Combine = "mean",
+                  confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES, seed: int = SEED) -> Interval | None:
+    """Paired bootstrap CI of ``acc(a) - acc(b)`` on the same episodes (module docstring, 2 and 3).
+
+    ``a`` and ``b`` are per-episode counts as in `accuracy_ci` (each may have its own number of
+    seeds) over the same E episodes in the same order; each side's seeds are combined by
+    ``combine`` on every resample before the difference is taken.
+
+    >>> d = difference_ci([3, 3, 3, 3], [3, 3, 3, 3], [2, 2, 2, 3], [3, 3, 3, 3])
+    >>> round(d.value, 4), d.resolved
+    (0.25, True)
+    """
+    ac, as_ = _as_counts(a_correct, a_scored, "difference: a")
+    bc, bs = _as_counts(b_correct, b_scored, "difference: b")
+    if ac.shape[1] != bc.shape[1]:
+        raise ValueError(f"difference: a and b must be scored on the same episodes, got {ac.shape[1]} and {bc.shape[1]}")
+    if (as_.sum(axis=1) == 0).any() or (bs.sum(axis=1) == 0).any():
+        return None
+    stat = _combined(combine)
+    na = 2 * ac.shape[0]
+    samples = [x for pair in zip(ac, as_) for x in pair] + [x for pair in zip(bc, bs) for x in pair]
+
+    def diff(xs: Sequence[np.ndarray], axis: int) -> np.ndarray:
+        return stat(xs[:na], axis) - stat(xs[na:], axis)
+
+    value = float(diff(samples, -1))
+    low, high = _bootstrap(samples, diff, confidence, n_resamples, seed)
+    return Interval(value, low, high)
