@@ -6,9 +6,7 @@ into the hyperparameters.
 """
 from __future__ import annotations
 
-import warnings
 import zlib
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -16,46 +14,19 @@ import lightning.pytorch as pl
 import torch
 from torch import Tensor, nn
 
+from embodied_aux.artifacts import AgentSpec, PretrainedAgent
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.errors import OptionError, UserError
-from embodied_aux.losses.base import AgentDims, AuxLoss
+from embodied_aux.losses.base import AgentDims, AuxLoss, run_objective
 from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
-from embodied_aux.models.agent import Agent, AgentOutput
-
-# The frozen backbone is in eval mode on purpose; Lightning's generic warning about it is noise.
-warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode", category=UserWarning)
-# Our iterable datasets split shards per worker themselves, so Lightning's __len__ caution does not apply;
-# Lightning 2.6 on torch 2.13 uses a deprecated pytree class internally (nothing for users to act on).
-warnings.filterwarnings("ignore", message=r"Your `IterableDataset` has `__len__` defined", category=UserWarning)
-warnings.filterwarnings("ignore", message=r".*LeafSpec.*", category=FutureWarning)
-
+from embodied_aux.models.agent import AgentOutput
 
 
 def build_loss(loss_name: str, loss_args: dict[str, Any] | None) -> AuxLoss:
-    """Instantiate objective ``loss_name`` with ``loss_args`` checked (and typed) against its signature.
+    """Objective ``loss_name`` with ``loss_args`` (`embodied_aux.losses.create_loss`, the one builder)."""
+    from embodied_aux.losses.registry import create_loss
 
-    Arguments arriving as strings from the command line (``--loss_args.horizon=8``) are converted
-    to the declared types by jsonargparse; an unknown or mistyped argument is a one-line error that
-    names the objective.
-    """
-    from jsonargparse import ArgumentParser
-
-    from embodied_aux.losses.registry import get_entry
-
-    entry = get_entry(loss_name)
-    cls = entry.load()
-    parser = ArgumentParser(exit_on_error=False)
-    parser.add_class_arguments(cls, "args")
-    try:
-        cfg = parser.parse_object({"args": dict(loss_args or {})})
-    except Exception as exc:  # jsonargparse raises ArgumentError with a readable message
-        msg = str(exc).replace("args.", "").strip().splitlines()[0]
-        raise UserError(f"loss {loss_name!r} ({entry.distribution}): bad loss_args: {msg}") from None
-    args = cfg.get("args")  # absent when the objective takes no arguments
-    try:
-        return cls(**(args.as_dict() if args is not None else {}))
-    except ValueError as exc:  # the objective's own validation of a value
-        raise UserError(f"loss {loss_name!r} ({entry.distribution}): {exc}") from None
+    return create_loss(loss_name, **dict(loss_args or {}))
 
 
 def plugin_version(loss_name: str) -> str:
@@ -65,7 +36,34 @@ def plugin_version(loss_name: str) -> str:
     return entry.version if entry else ""
 
 
-class PretrainModule(pl.LightningModule):
+DEFAULT_BACKBONE = "random_conv"  # for simulator frames; feature datasets get ``precomputed`` (`resolve_backbone`)
+DEFAULT_HIDDEN_SIZE = 512  # the GRU belief size of the reference study
+
+
+class FrozenBackboneModule(pl.LightningModule):
+    """What pretraining and the probe share: a frozen ``self.backbone`` that stays in eval mode,
+    its features on real frames only, and AdamW over the trainable parameters
+    (``hparams.lr``, ``hparams.weight_decay``)."""
+
+    backbone: nn.Module
+
+    def features(self, batch: TrajectoryBatch) -> Tensor:
+        """Backbone features V [B, T, C, 7, 7]: precomputed, or the frozen backbone on real frames only."""
+        from embodied_aux.backbones import batch_features
+
+        return batch_features(self.backbone, batch)
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        params = [p for p in self.parameters() if p.requires_grad]
+        return torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+
+    def train(self, mode: bool = True) -> FrozenBackboneModule:
+        super().train(mode)
+        self.backbone.eval()  # frozen: batch-norm statistics and dropout never change
+        return self
+
+
+class PretrainModule(FrozenBackboneModule):
     """Pretrain compressor + GRU (+ goal fusion) with one auxiliary objective.
 
     Args:
@@ -92,7 +90,7 @@ class PretrainModule(pl.LightningModule):
         backbone: str | None = None,
         backbone_args: dict[str, Any] | None = None,
         in_channels: int | None = None,
-        hidden_size: int = 512,
+        hidden_size: int = DEFAULT_HIDDEN_SIZE,
         prev_action_embed: int = PREV_ACTION_EMBED,
         lr: float = 3e-4,
         weight_decay: float = 0.0,
@@ -102,7 +100,7 @@ class PretrainModule(pl.LightningModule):
         super().__init__()
         from embodied_aux.backbones import build_backbone
 
-        backbone = backbone or "random_conv"
+        backbone = backbone or DEFAULT_BACKBONE
         self.save_hyperparameters(ignore=["loss"])
         self.hparams["backbone"] = backbone
         self.hparams["loss_version"] = plugin_version(loss_name) if loss is None else ""
@@ -114,28 +112,20 @@ class PretrainModule(pl.LightningModule):
         self.loss = loss if loss is not None else build_loss(loss_name, loss_args)
         if prev_action_embed < 0:
             raise OptionError(f"--model.prev_action_embed must be >= 0, got {prev_action_embed}")
-        self.agent = Agent(int(channels), goal_dim=self.loss.goal_dim, hidden_size=hidden_size, prev_action_embed=prev_action_embed)
+        spec = AgentSpec(in_channels=int(channels), goal_dim=int(self.loss.goal_dim), hidden_size=int(hidden_size),
+                         prev_action_embed=int(prev_action_embed), backbone=backbone, backbone_args=dict(backbone_args or {}))
+        self.hparams["agent_spec"] = spec.to_dict()  # the sizes, stated: PretrainedAgent.load reads them
+        self.agent = spec.build_agent()
         self.loss.build(AgentDims(feature_channels=int(channels), obs_dim=self.agent.obs_dim, belief_dim=hidden_size))
 
     # -- forward ---------------------------------------------------------------------------------
-    def features(self, batch: TrajectoryBatch) -> Tensor:
-        """Backbone features V [B, T, C, 7, 7]: precomputed, or the frozen backbone on real frames only."""
-        from embodied_aux.backbones import batch_features
-
-        return batch_features(self.backbone, batch)
-
     def generator(self, stage: str, batch_idx: int) -> torch.Generator:
         """A CPU generator seeded from (seed, stage, global step, batch, rank): reproducible sampling."""
         key = f"{self.hparams.seed}/{stage}/{self.global_step}/{batch_idx}/{self.global_rank}"
         return torch.Generator().manual_seed(zlib.crc32(key.encode()))
 
     def forward(self, batch: TrajectoryBatch, generator: torch.Generator) -> tuple[AgentOutput, dict[str, Tensor]]:
-        features = self.features(batch)
-        goal_fn = None
-        if self.loss.goal_dim:
-            goal_fn = lambda obs, mask: self.loss.goal(obs, mask, batch, generator)  # noqa: E731
-        out = self.agent(features, batch.lengths, batch.mask, goal_fn, actions=batch.actions)
-        return out, self.loss(out, batch, generator)
+        return run_objective(self.loss, self.agent, self.features(batch), batch, generator)
 
     def _shared_step(self, batch: TrajectoryBatch, batch_idx: int, stage: str) -> Tensor:
         _, result = self(batch, self.generator(stage, batch_idx))
@@ -158,54 +148,7 @@ class PretrainModule(pl.LightningModule):
     def test_step(self, batch: TrajectoryBatch, batch_idx: int) -> Tensor:
         return self._shared_step(batch, batch_idx, "test")
 
-    def configure_optimizers(self) -> torch.optim.Optimizer:
-        params = [p for p in self.parameters() if p.requires_grad]
-        return torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
-
-    def train(self, mode: bool = True) -> "PretrainModule":
-        super().train(mode)
-        self.backbone.eval()  # frozen: batch-norm statistics and dropout never change
-        return self
-
-
-@dataclass
-class PretrainedAgent:
-    """What a probe needs from a pretraining checkpoint, without the objective's plugin installed."""
-
-    agent: Agent
-    backbone: nn.Module
-    hparams: dict[str, Any]
-    path: Path
-
 
 def load_pretrained_agent(path: str | Path, map_location: str | torch.device = "cpu") -> PretrainedAgent:
-    """Rebuild the frozen backbone and the agent (compressor, goal fusion, GRU) from a checkpoint.
-
-    Loads with ``weights_only=True``; the loss plugin need not be installed.
-    """
-    from embodied_aux.backbones import build_backbone
-
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:
-        raise UserError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {exc})") from None
-    hp = dict(ckpt.get("hyper_parameters", {}))
-    if "loss_name" not in hp or "in_channels" not in hp:
-        raise UserError(f"{path}: not an embodied-aux pretraining checkpoint (no loss_name/in_channels in hyper_parameters)")
-    state = ckpt["state_dict"]
-    backbone = build_backbone(hp.get("backbone", "random_conv"), **dict(hp.get("backbone_args") or {}))
-    bb_state = {k[len("backbone."):]: v for k, v in state.items() if k.startswith("backbone.")}
-    if bb_state:
-        backbone.load_state_dict(bb_state)
-    goal_dim = 0
-    if "agent.goal_fusion.net.0.weight" in state:
-        goal_dim = int(state["agent.goal_fusion.net.0.weight"].shape[1]) - 32
-    embed = state.get("agent.action_embedding.embedding.weight")
-    prev_action_embed = 0 if embed is None else int(embed.shape[1])  # checkpoints from before the option have none
-    agent = Agent(int(hp["in_channels"]), goal_dim=goal_dim, hidden_size=int(hp.get("hidden_size", 512)),
-                  prev_action_embed=prev_action_embed)
-    agent.load_state_dict({k[len("agent."):]: v for k, v in state.items() if k.startswith("agent.")})
-    return PretrainedAgent(agent=agent, backbone=backbone, hparams=hp, path=path)
+    """Rebuild the frozen backbone and the agent from a checkpoint (`PretrainedAgent.load`)."""
+    return PretrainedAgent.load(path, map_location=map_location)

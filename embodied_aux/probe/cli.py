@@ -8,8 +8,9 @@ from typing import Any, Literal, Sequence
 
 from jsonargparse import ArgumentParser
 
+from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.errors import UserError
-from embodied_aux.probe.run import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
+from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
 
 __all__ = ["baselines_main", "probe_main"]
 
@@ -30,7 +31,7 @@ def probe_parser() -> ArgumentParser:
     p.add_argument("--data.root", type=str, required=True, help="dataset folder (dataset.json + shards)")
     p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
     p.add_argument("--data.num_workers", type=int, default=0)
-    p.add_argument("--task", type=Literal["objectnav", "leave_and_return"], default="objectnav")
+    p.add_argument("--task", type=Literal[PROBE_TASKS], default=PROBE_TASKS[0])  # type: ignore[valid-type]
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max_frames", type=int, default=DEFAULT_MAX_FRAMES, help="training budget in real frames")
     p.add_argument("--lr", type=float, default=DEFAULT_LR)
@@ -49,15 +50,17 @@ def probe_parser() -> ArgumentParser:
 
 def probe_main(argv: Sequence[str]) -> int:
     """``embodied-aux probe --ckpt_path=CKPT --data.root=DIR --task=objectnav [--end_to_end] [--out DIR]``."""
+    from embodied_aux.artifacts import PretrainedAgent
     from embodied_aux.probe.run import run_probe
 
     a = _parse(probe_parser(), argv)
-    res = run_probe(a.ckpt_path, a.data.root, a.task, a.seed, a.max_frames, a.lr, max_frames_per_batch=a.data.max_frames_per_batch,
+    pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path)
+    res = run_probe(pretrained, a.data.root, a.task, a.seed, a.max_frames, a.lr, max_frames_per_batch=a.data.max_frames_per_batch,
                     end_to_end=a.end_to_end, out_dir=a.out, eval_split=a.eval_split, k=a.k, num_workers=a.data.num_workers,
                     backbone=a.backbone, backbone_args=a.backbone_args, hidden_size=a.hidden_size,
                     prev_action_embed=a.prev_action_embed, accelerator=a.accelerator)
-    print(json.dumps({k: res[k] for k in ("task", "seed", "end_to_end", "eval_split", "acc3", "acc1", "loss", "frames", "steps",
-                                          "wall_time_s", "out_dir") if k in res}))
+    print(json.dumps({k: getattr(res, k) for k in ("task", "seed", "end_to_end", "eval_split", "acc3", "acc1", "loss", "frames",
+                                                   "steps", "wall_time_s", "out_dir")}))
     return 0
 
 
@@ -65,7 +68,7 @@ def baselines_parser() -> ArgumentParser:
     p = ArgumentParser(prog="embodied-aux baselines", description="Statistical baselines of the k-step probe: move_ahead, "
                        "modal|A, modal|T, counted on the exploration trajectories, scored on the evaluation split.")
     p.add_argument("--data.root", type=str, required=True)
-    p.add_argument("--tasks", type=list[str], default=["objectnav", "leave_and_return"])
+    p.add_argument("--tasks", type=list[str], default=list(PROBE_TASKS))
     p.add_argument("--split", type=str, default="test", help="split the baselines are scored on")
     p.add_argument("--count_split", type=str, default="train", help="split whose exploration episodes are counted")
     p.add_argument("--k", type=int, default=3)
@@ -85,7 +88,7 @@ def baselines_main(argv: Sequence[str]) -> int:
     if a.out:
         out = Path(a.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(res, indent=1, sort_keys=True))
+        res.to_json(out)
         write_results_table(baseline_rows(res), out.with_suffix(""), tasks=a.tasks)
         print(f"wrote {out}", file=sys.stderr)
     return 0

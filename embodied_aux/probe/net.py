@@ -22,11 +22,12 @@ from typing import Any, Literal
 import torch
 from torch import Tensor, nn
 
+from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.models import PREV_ACTION_EMBED, Agent, AgentOutput, PrevActionEmbedding, StateEncoder
 from embodied_aux.probe.vocab import KStepVocab
 
 GOAL_DIM = 32
-ProbeTask = Literal["objectnav", "leave_and_return"]
+ProbeTask = Literal["objectnav", "leave_and_return"]  # for type checkers: artifacts.PROBE_TASKS
 
 __all__ = ["GOAL_DIM", "ObjectGoalEncoder", "ProbeNet", "ReturnGoalEncoder"]
 
@@ -110,8 +111,8 @@ class ProbeNet(nn.Module):
     def __init__(self, task: ProbeTask, in_channels: int, hidden_size: int = 512, num_object_types: int = 1, k: int = 3,
                  prev_action_embed: int = PREV_ACTION_EMBED) -> None:
         super().__init__()
-        if task not in ("objectnav", "leave_and_return"):
-            raise ValueError(f"task must be 'objectnav' or 'leave_and_return', got {task!r}")
+        if task not in PROBE_TASKS:
+            raise ValueError(f"task must be one of {', '.join(PROBE_TASKS)}, got {task!r}")
         self.task = task
         self.vocab = KStepVocab(k)
         # Residual, zero-initialised fusion: the frozen GRU first sees exactly the O it was pretrained
@@ -134,17 +135,16 @@ class ProbeNet(nn.Module):
         embedding (when the agent has one) and GRU."""
         return self.agent.state_modules()
 
-    def load_pretrained(self, pretrained: Agent, freeze: bool = True) -> None:
+    def load_pretrained(self, pretrained: Agent) -> None:
         """Copy compressor, previous-action embedding and GRU weights from a pretrained agent (its
-        goal fusion is *not* reused)."""
+        goal fusion is *not* reused). Freezing is `freeze`'s, called by the probe Trainer's
+        `~embodied_aux.probe.module.FreezePretrained`."""
         mine = (self.agent.in_channels, self.agent.hidden_size, self.agent.prev_action_embed)
         theirs = (pretrained.in_channels, pretrained.hidden_size, pretrained.prev_action_embed)
         if mine != theirs:
             raise ValueError(f"pretrained agent has in_channels, hidden_size, prev_action_embed = {theirs}; probe built with {mine}")
         for dst, src in zip(self.agent.state_modules(), pretrained.state_modules()):
             dst.load_state_dict(src.state_dict())
-        if freeze:
-            self.freeze()
 
     def freeze(self) -> None:
         """No gradient for, and eval mode of, the pretrained modules (kept through ``.train()``)."""
