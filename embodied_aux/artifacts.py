@@ -159,12 +159,30 @@ class ProbeResult(_Artifact):
     max_frames: int | None = None
     max_frames_per_batch: int | None = None
     out_dir: str | None = None
+    #: acc3 on the scored steps whose target is not the training split's modal plan (`embodied_aux.probe.scores`)
+    acc3_nontrivial: float | None = None
+    #: acc3 per plan class of the target (``forward``, ``turn``, ``back``, ``done``)
+    plan_classes: dict[str, float | None] = field(default_factory=dict)
+    #: 95 % bootstrap CI over test episodes, ``[low, high]``, of every accuracy above (``acc3``,
+    #: ``acc1``, ``acc3_nontrivial``, ``acc3_<class>``)
+    ci: dict[str, list[float]] = field(default_factory=dict)
+    #: the per-episode scores on ``eval_split`` (an `~embodied_aux.probe.scores.EpisodeScores` file,
+    #: ``episodes.npz`` in ``out_dir``), for paired comparisons across runs
+    episodes: str | None = None
 
     def metric(self, name: str) -> float | None:
-        """``acc3``, ``acc1`` or ``loss`` on ``eval_split``; ``val_acc3`` etc. on the val split."""
+        """``acc3``, ``acc1``, ``loss`` or ``acc3_nontrivial`` on ``eval_split``, ``acc3_<class>`` per
+        plan class; ``val_acc3`` etc. on the val split."""
         if name.startswith("val_"):
             return _opt_float(self.metrics.get("val", {}).get(name[4:]))
+        if name.startswith("acc3_") and name != "acc3_nontrivial":
+            return _opt_float(self.plan_classes.get(name[5:]))
         return _opt_float(getattr(self, name))
+
+    def interval(self, name: str) -> tuple[float, float] | None:
+        """The CI ``(low, high)`` of an accuracy, or None where it was not measured (older results)."""
+        ci = self.ci.get(name)
+        return None if not ci else (float(ci[0]), float(ci[1]))
 
 
 _BEST = {"acc3": max, "acc1": max, "loss": min, "val_acc3": max}  # "best" of a loss is its minimum
@@ -251,6 +269,19 @@ class BaselineScore:
     acc1: float
     steps: int
     episodes: int
+    acc3_nontrivial: float | None = None
+    plan_classes: dict[str, float | None] = field(default_factory=dict)
+    ci: dict[str, list[float]] = field(default_factory=dict)  # as `ProbeResult.ci`
+    episode_scores: str | None = None  # as `ProbeResult.episodes`
+
+    def metric(self, name: str) -> float | None:
+        if name.startswith("acc3_") and name != "acc3_nontrivial":
+            return _opt_float(self.plan_classes.get(name[5:]))
+        return _opt_float(getattr(self, name))
+
+    def interval(self, name: str) -> tuple[float, float] | None:
+        ci = self.ci.get(name)
+        return None if not ci else (float(ci[0]), float(ci[1]))
 
 
 @dataclass

@@ -31,6 +31,7 @@ Everything is seeded (`SEED`), so a report is reproducible to the digit.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any, Callable, Literal, Sequence
 
@@ -105,13 +106,18 @@ def _combined(combine: Combine) -> Callable[..., np.ndarray]:
 
 
 def _bootstrap(samples: list[np.ndarray], statistic: Callable[..., np.ndarray], confidence: float, n_resamples: int,
-               seed: int) -> tuple[float, float]:
+               seed: int) -> tuple[float, float] | None:
     # paired=True: scipy draws one set of episode indices per resample and applies it to every
     # sample, which is what makes seeds (and the two sides of a difference) share their episodes.
-    res = _scipy_stats.bootstrap(samples, lambda *xs, axis=-1: statistic(xs, axis), paired=True, vectorized=True,
-                                 n_resamples=n_resamples, confidence_level=confidence, method="percentile",
-                                 rng=np.random.default_rng(seed))
-    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+    with warnings.catch_warnings():
+        # a resample without a single scored step has no accuracy (NaN); scipy warns and returns NaN
+        # endpoints, which we report as "no interval" (too few episodes hold such steps)
+        warnings.simplefilter("ignore", _scipy_stats.DegenerateDataWarning)
+        res = _scipy_stats.bootstrap(samples, lambda *xs, axis=-1: statistic(xs, axis), paired=True, vectorized=True,
+                                     n_resamples=n_resamples, confidence_level=confidence, method="percentile",
+                                     rng=np.random.default_rng(seed))
+    low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    return None if np.isnan(low) or np.isnan(high) else (low, high)
 
 
 def accuracy_ci(correct: Any, scored: Any, *, combine: Combine = "mean", confidence: float = CONFIDENCE,
@@ -125,7 +131,8 @@ def accuracy_ci(correct: Any, scored: Any, *, combine: Combine = "mean", confide
         confidence, n_resamples, seed: the bootstrap's.
 
     Returns:
-        the `Interval`, or None when no step is scored at all (an accuracy of nothing).
+        the `Interval`, or None when no step is scored at all (an accuracy of nothing) or when some
+        resample holds none (so few episodes have such steps that the interval is undefined).
 
     >>> accuracy_ci([1, 1], [1, 1])
     Interval(value=1.0, low=1.0, high=1.0)
@@ -140,8 +147,8 @@ def accuracy_ci(correct: Any, scored: Any, *, combine: Combine = "mean", confide
     stat = _combined(combine)
     samples = [x for pair in zip(c, s) for x in pair]
     value = float(stat(samples, axis=-1))
-    low, high = _bootstrap(samples, stat, confidence, n_resamples, seed)
-    return Interval(value, low, high)
+    bounds = _bootstrap(samples, stat, confidence, n_resamples, seed)
+    return None if bounds is None else Interval(value, *bounds)
 
 
 def difference_ci(a_correct: Any, a_scored: Any, b_correct: Any, b_scored: Any, *, combine: Combine = "mean",
@@ -170,5 +177,5 @@ def difference_ci(a_correct: Any, a_scored: Any, b_correct: Any, b_scored: Any, 
         return stat(xs[:na], axis) - stat(xs[na:], axis)
 
     value = float(diff(samples, -1))
-    low, high = _bootstrap(samples, diff, confidence, n_resamples, seed)
-    return Interval(value, low, high)
+    bounds = _bootstrap(samples, diff, confidence, n_resamples, seed)
+    return None if bounds is None else Interval(value, *bounds)

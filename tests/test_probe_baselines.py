@@ -58,3 +58,24 @@ def test_scores_hand_computed() -> None:
     # after-M (M,R,D) miss (acc1 hit); t3 (R,M,M)->(D) vs (L,D) miss; t4 (M,M,L): unseen -> after-L unseen -> (D) hit.
     assert res["modal|T"]["acc3"] == pytest.approx(5 / 7)
     assert res["modal|T"]["acc1"] == pytest.approx(6 / 7)
+
+
+def test_per_episode_scores_hand_computed() -> None:
+    from embodied_aux.probe.scores import EpisodeScorer
+
+    m = fit_baselines(CORPUS)
+    eps = [([M, M, R, DONE], "objectnav", None), ([R, M, M, L, DONE], "leave_and_return", 2)]
+    modal = m.vocab.index((DONE,))  # leave out the lone done, as if it were the training split's modal plan
+    scorers = {name: EpisodeScorer(m.vocab, modal) for name in ("move_ahead", "modal|A", "modal|T")}
+    res = score_baselines(m, eps, scorers=scorers, keys=["/x/test-0.tar/a", "/x/test-0.tar/b"])
+    sc = scorers["modal|A"].result()
+    assert sc.keys == ["test-0.tar/a", "test-0.tar/b"]
+    # modal|A (see above): ep1 hits t0, t1, t3 of 4; ep2 hits t4 of 3 scored steps (t2..t4)
+    assert sc.correct["acc3"].tolist() == [3, 1] and sc.scored["acc3"].tolist() == [4, 3]
+    assert sc.accuracy("acc3") == pytest.approx(res["modal|A"]["acc3"]) and sc.accuracy("acc1") == pytest.approx(res["modal|A"]["acc1"])
+    # nontrivial drops the (DONE,) targets: ep1 t3 (a hit), ep2 t4 (a hit) -> ep1 2/3, ep2 0/2
+    assert sc.correct["acc3_nontrivial"].tolist() == [2, 0] and sc.scored["acc3_nontrivial"].tolist() == [3, 2]
+    # classes: targets MMR, MRD, RD, D | MLD, LD, D. turn: MMR, MRD, RD | MLD, LD; done: all but MMR; forward: none
+    assert sc.scored["acc3_turn"].tolist() == [3, 2] and sc.correct["acc3_turn"].tolist() == [2, 0]
+    assert sc.scored["acc3_done"].tolist() == [3, 3] and sc.scored["acc3_forward"].tolist() == [0, 0]
+    assert sc.scored["acc3_back"].tolist() == [0, 0] and sc.accuracy("acc3_back") is None

@@ -100,6 +100,18 @@ def test_probe_trains_and_leaves_frozen_weights_identical(task: str, probe_data:
             if key.startswith(name):
                 assert torch.equal(probe_state[f"net.agent.{key}"], value), key
     assert json.loads((tmp_path / "p" / "result.json").read_text())["acc3"] == res.acc3
+    # per-episode scores of the test evaluation: the same acc3/acc1 as the torchmetrics ones, every
+    # test episode once, and a CI around every accuracy that has one
+    from embodied_aux.probe.episodes import iter_episode_actions
+    from embodied_aux.probe.scores import EpisodeScores, episode_id
+
+    scores = EpisodeScores.load(res.episodes)
+    assert sorted(scores.keys) == sorted(episode_id(e.key) for e in iter_episode_actions(probe_data, "test", [task]))
+    assert scores.accuracy("acc3") == pytest.approx(res.acc3) and scores.accuracy("acc1") == pytest.approx(res.acc1)
+    assert res.acc3_nontrivial == scores.accuracy("acc3_nontrivial") and set(res.plan_classes) == {"forward", "turn", "back", "done"}
+    assert (scores.scored["acc3_nontrivial"] <= scores.scored["acc3"]).all()
+    low, high = res.interval("acc3")
+    assert low <= res.acc3 <= high and high - low > 0
 
 
 class Interrupt(Exception):

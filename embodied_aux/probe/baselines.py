@@ -28,20 +28,23 @@ from __future__ import annotations
 import os
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
 from embodied_aux.artifacts import STAT_BASELINES, BaselineResult, BaselineScore
 from embodied_aux.data.schema import SUBDONE
 from embodied_aux.errors import UserError
+from embodied_aux.probe.scores import PLAN_CLASSES, EpisodeScorer, EpisodeScores, task_modal_plan
 from embodied_aux.probe.tasks import PROBE_TASKS, episode_score_mask
 from embodied_aux.probe.vocab import IGNORE, KStepVocab, step_targets
 
 START = -1  # context marker before an episode's first action
 BASELINES = STAT_BASELINES
 
-__all__ = ["BASELINES", "START", "BaselineModel", "compute_baselines", "fit_baselines", "score_baselines"]
+__all__ = ["BASELINES", "START", "BaselineModel", "baseline_scores_dir", "compute_baselines", "fit_baselines", "save_baselines",
+           "score_baselines"]
 
 
 def _contexts(stream: Sequence[int], t: int, k: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
@@ -109,11 +112,14 @@ def fit_baselines(episodes: Iterable[Sequence[int]], k: int = 3) -> BaselineMode
 
 
 def score_baselines(model: BaselineModel, episodes: Iterable[tuple[Sequence[int], str, int | None]],
-                    names: Sequence[str] = BASELINES) -> dict[str, dict[str, float]]:
+                    names: Sequence[str] = BASELINES, scorers: Mapping[str, EpisodeScorer] | None = None,
+                    keys: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
     """acc3 (exact k-step plan) and acc1 (first action) of each baseline on scored steps.
 
     Args:
         episodes: ``(actions, task, return_start)`` per downstream episode.
+        scorers: per baseline, an `EpisodeScorer` that also receives every episode's scored steps
+            (per-episode scores for CIs and paired comparisons), named by ``keys``.
 
     Returns:
         ``{name: {"acc3", "acc1", "steps", "episodes"}}``.
@@ -126,13 +132,20 @@ def score_baselines(model: BaselineModel, episodes: Iterable[tuple[Sequence[int]
         stream = [int(a) for a in actions if int(a) != SUBDONE]
         targets = step_targets(stream, model.vocab)
         scored = episode_score_mask(task, len(stream), return_start)
-        eps += 1
-        for t in np.flatnonzero(scored & (targets != IGNORE)).tolist():
+        preds: dict[str, list[int]] = {name: [] for name in names}
+        at = np.flatnonzero(scored & (targets != IGNORE))
+        for t in at.tolist():
             steps += 1
             for name in names:
                 pred = model.predict(stream, t, name)
+                preds[name].append(pred)
                 hits3[name] += int(pred == targets[t])
                 hits1[name] += int(first[pred] == first[targets[t]])
+        if scorers is not None:
+            key = keys[eps] if keys is not None else f"episode{eps}"
+            for name in names:
+                scorers[name].add(key, targets[at], preds[name])
+        eps += 1
     return {n: {"acc3": hits3[n] / max(steps, 1), "acc1": hits1[n] / max(steps, 1), "steps": steps, "episodes": eps} for n in names}
 
 
@@ -146,11 +159,48 @@ def compute_baselines(data_root: str | os.PathLike[str], tasks: Sequence[str] = 
         raise UserError(f"{data_root}: no {count_task!r} episodes in split {count_split!r} to count the baselines on")
     model = fit_baselines(count_eps, k=k)
     results: dict[str, dict[str, BaselineScore]] = {}
+    all_scores: dict[str, dict[str, EpisodeScores]] = {}
     for task in tasks:
-        eps = [(e.actions, task, e.meta.get("return_start")) for e in iter_episode_actions(data_root, split, [task])]
-        if not eps:
+        listed = list(iter_episode_actions(data_root, split, [task]))
+        if not listed:
             raise UserError(f"{data_root}: no {task!r} episodes in split {split!r}")
-        results[task] = {name: BaselineScore(**s) for name, s in score_baselines(model, eps).items()}
-    return BaselineResult(k=k, split=split, results=results,
-                          counted_on={"split": count_split, "task": count_task, "episodes": model.episodes_counted,
-                                      "steps": model.steps_counted})
+        eps = [(e.actions, task, e.meta.get("return_start")) for e in listed]
+        modal = task_modal_plan(data_root, task, model.vocab, split="train")  # the probe's training split, as in run_probe
+        scorers = {name: EpisodeScorer(model.vocab, modal) for name in BASELINES}
+        results[task] = {}
+        all_scores[task] = {}
+        for name, s in score_baselines(model, eps, scorers=scorers, keys=[e.key for e in listed]).items():
+            scores = scorers[name].result()
+            values, cis = scores.summary()
+            results[task][name] = BaselineScore(**s, acc3_nontrivial=values["acc3_nontrivial"], ci=cis,
+                                                plan_classes={c: values[f"acc3_{c}"] for c in PLAN_CLASSES})
+            all_scores[task][name] = scores
+    res = BaselineResult(k=k, split=split, results=results,
+                         counted_on={"split": count_split, "task": count_task, "episodes": model.episodes_counted,
+                                     "steps": model.steps_counted})
+    res.scores = all_scores  # type: ignore[attr-defined]  # live per-episode scores; `save_baseline_scores` writes them beside baselines.json
+    return res
+
+
+def baseline_scores_dir(json_path: str | os.PathLike[str]) -> Path:
+    """Where the per-episode scores of a ``baselines.json`` live: ``<stem>-episodes/`` beside it."""
+    p = Path(json_path)
+    return p.with_name(p.stem + "-episodes")
+
+
+def baseline_scores_file(task: str, name: str) -> str:
+    """``TASK/NAME.npz`` (``|`` of ``modal|A`` spelt ``_``), relative to `baseline_scores_dir`."""
+    return f"{task}/{name.replace('|', '_')}.npz"
+
+
+def save_baselines(res: BaselineResult, json_path: str | os.PathLike[str]) -> Path:
+    """Write ``baselines.json`` and, from a live `compute_baselines` result, each baseline's
+    ``episodes.npz``-style scores under `baseline_scores_dir` (recorded in ``episode_scores``)."""
+    scores = getattr(res, "scores", None) or {}
+    base = baseline_scores_dir(json_path)
+    for task, per in scores.items():
+        for name, sc in per.items():
+            rel = baseline_scores_file(task, name)
+            sc.save(base / rel)
+            res.results[task][name].episode_scores = str(base / rel)
+    return res.to_json(json_path)

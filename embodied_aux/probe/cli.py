@@ -78,7 +78,7 @@ def baselines_parser() -> ArgumentParser:
 
 def baselines_main(argv: Sequence[str]) -> int:
     """``embodied-aux baselines --data.root=DIR [--out FILE]``: prints a table, optionally writes JSON."""
-    from embodied_aux.probe.baselines import compute_baselines
+    from embodied_aux.probe.baselines import compute_baselines, save_baselines
     from embodied_aux.probe.table import baseline_rows, results_table, write_results_table
 
     a = _parse(baselines_parser(), argv)
@@ -88,7 +88,7 @@ def baselines_main(argv: Sequence[str]) -> int:
     if a.out:
         out = Path(a.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        res.to_json(out)
+        save_baselines(res, out)  # baselines.json and the per-episode scores beside it
         write_results_table(baseline_rows(res), out.with_suffix(""), tasks=a.tasks)
         print(f"wrote {out}", file=sys.stderr)
     return 0

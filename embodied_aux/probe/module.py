@@ -21,6 +21,7 @@ from embodied_aux.data.schema import NUM_ACTIONS
 from embodied_aux.errors import UserError
 from embodied_aux.pretrain import FrozenBackboneModule
 from embodied_aux.probe.net import ProbeNet
+from embodied_aux.probe.scores import EpisodeScorer
 from embodied_aux.probe.tasks import score_mask
 from embodied_aux.probe.vocab import IGNORE, step_targets
 
@@ -117,6 +118,8 @@ class ProbeModule(FrozenBackboneModule):
             }) for s in STAGES
         })
         self.register_buffer("_first_action", torch.from_numpy(self.net.vocab.first_action), persistent=False)
+        #: set by `run_probe` around the test evaluation: collects per-episode scores (`EpisodeScorer`)
+        self.scorer: EpisodeScorer | None = None
 
     @property
     def task(self) -> str:
@@ -129,8 +132,11 @@ class ProbeModule(FrozenBackboneModule):
     def _step(self, batch: TrajectoryBatch, stage: str) -> Tensor:
         targets = batch_targets(batch, self.net)
         valid = targets != IGNORE
-        logits = self(batch)[valid]
+        full = self(batch)
+        logits = full[valid]
         tgt = targets[valid]
+        if stage == "test" and self.scorer is not None:
+            self._record(batch, full.argmax(-1), targets, valid)
         n = int(tgt.numel())
         loss = F.cross_entropy(logits, tgt) if n else logits.sum() * 0.0
         if n:
@@ -147,6 +153,14 @@ class ProbeModule(FrozenBackboneModule):
                 self.log(f"train/{self.task}/loss_step", loss.detach(), on_step=True, on_epoch=False, batch_size=n)
                 self.log("train/frames", float(batch.num_frames), on_step=True, on_epoch=False, reduce_fx="sum", batch_size=1)
         return loss
+
+    def _record(self, batch: TrajectoryBatch, pred: Tensor, targets: Tensor, valid: Tensor) -> None:
+        """Per-episode counts of the test evaluation (every episode, also one with no scored step)."""
+        assert self.scorer is not None
+        pred, targets, valid = pred.cpu().numpy(), targets.cpu().numpy(), valid.cpu().numpy()
+        keys = batch.keys or [f"episode{i}" for i in range(batch.batch_size)]
+        for i, key in enumerate(keys):
+            self.scorer.add(key, targets[i][valid[i]], pred[i][valid[i]])
 
     def training_step(self, batch: TrajectoryBatch, batch_idx: int) -> Tensor:
         return self._step(batch, "train")

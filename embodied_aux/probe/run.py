@@ -6,7 +6,10 @@ A probe run lives in its own folder ``out_dir``:
 - ``checkpoints/last.ckpt``: the probe Trainer's checkpoint, saved every ``save_every_n_steps``
   and at the end; a rerun resumes from it (Lightning ``ckpt_path``: weights, optimizer, step,
   frame count, data epoch);
-- ``result.json``: the final metrics; a rerun of a finished probe just returns it.
+- ``result.json``: the final metrics (a `ProbeResult`: acc3, acc1, acc3_nontrivial, acc3 per plan
+  class, each with its 95 % bootstrap CI over test episodes); a rerun of a finished probe just returns it;
+- ``episodes.npz``: the per-episode scores of the test evaluation (`EpisodeScores`), for paired
+  comparisons with other probes and the baselines on the same episodes.
 
 Training stops on a frame budget (`FrameBudget`), counted in real frames like the study's ~50M.
 Evaluation runs once at the end on the ``val`` split and on ``eval_split`` (``test``): held-out
@@ -32,6 +35,7 @@ from embodied_aux.errors import UserError
 from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
 from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
 from embodied_aux.probe.module import FreezePretrained, ProbeModule
+from embodied_aux.probe.scores import PLAN_CLASSES, EpisodeScorer, task_modal_plan
 
 log = logging.getLogger(__name__)
 
@@ -192,19 +196,25 @@ def run_probe(
             metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
         test_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
                                        max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
+        module.scorer = EpisodeScorer(module.net.vocab, task_modal_plan(data_root, task, module.net.vocab))
         metrics[eval_split] = _metrics(trainer.test(module, datamodule=test_dm, verbose=False), "test", task)
+        scores, module.scorer = module.scorer.result(), None
 
     frozen_after = module.frozen_state()
     unchanged = all(torch.equal(frozen_before[key], frozen_after[key].cpu()) for key in frozen_before)
     if not end_to_end and not unchanged:
         raise RuntimeError("probe changed the frozen pretrained weights (bug): compressor/GRU differ after probing")
     final = metrics[eval_split]
+    episodes_path = scores.save(out / "episodes.npz")
+    values, cis = scores.summary()
     result = ProbeResult(
         task=task, seed=seed, acc3=final.get("acc3"), acc1=final.get("acc1"), loss=final.get("loss"), k=k, end_to_end=end_to_end,
         eval_split=eval_split, metrics=metrics, frames=int(budget.frames_seen), steps=fit_steps,
         wall_time_s=round(time.perf_counter() - start, 3), ckpt_path=config["ckpt_path"], resumed_from=resume_from,
         frozen_unchanged=bool(unchanged) if not end_to_end else None, lr=lr, max_frames=max_frames,
         max_frames_per_batch=max_frames_per_batch, out_dir=str(out),
+        acc3_nontrivial=values["acc3_nontrivial"], plan_classes={c: values[f"acc3_{c}"] for c in PLAN_CLASSES}, ci=cis,
+        episodes=str(episodes_path),
     )
     result.to_json(result_path)
     return result
