@@ -26,7 +26,7 @@ from typing import Any, ClassVar, Mapping, TypeVar
 from embodied_aux.errors import UserError
 
 __all__ = [
-    "AGENT_SPEC_VERSION", "END_TO_END", "PROBE_TASKS", "STAT_BASELINES", "AgentSpec", "BaselineResult", "BaselineScore",
+    "ACCURACIES", "AGENT_SPEC_VERSION", "END_TO_END", "PLAN_CLASSES", "PROBE_TASKS", "STAT_BASELINES", "AgentSpec", "BaselineResult", "BaselineScore",
     "PretrainedAgent", "ProbeResult", "ProbeSummary", "read_json", "write_json",
 ]
 
@@ -36,6 +36,11 @@ PROBE_TASKS: tuple[str, ...] = ("objectnav", "leave_and_return")
 STAT_BASELINES: tuple[str, ...] = ("move_ahead", "modal|A", "modal|T")
 #: The upper bound: every module trained from random weights on the downstream task.
 END_TO_END = "end_to_end"
+#: Plan classes of a k-step target (`embodied_aux.probe.scores`): all ``move_ahead``, contains a
+#: rotation, contains ``move_back``, ends in ``done``.
+PLAN_CLASSES: tuple[str, ...] = ("forward", "turn", "back", "done")
+#: Every accuracy a probe or baseline reports on its test split, in report order; each has a CI.
+ACCURACIES: tuple[str, ...] = ("acc3", "acc1", "acc3_nontrivial", *(f"acc3_{c}" for c in PLAN_CLASSES))
 
 #: Version of the ``agent_spec`` a pretraining checkpoint's hyperparameters carry.
 AGENT_SPEC_VERSION = 1

@@ -5,7 +5,9 @@
    which `FreezeAndProbe` freezes compressor and GRU and trains the 3-step probe on ObjectNav and
    LeaveAndReturn;
 3. train the end-to-end upper bound and count the statistical baselines;
-4. print the 3-step accuracy table and write it as Markdown and CSV.
+4. print the 3-step accuracy table (``acc3``) and the one of ``acc3_nontrivial`` (steps whose plan
+   is not the training split's modal plan), each cell with its 95 % CI over test episodes, and
+   write them as Markdown and CSV (``results.*``, ``results-acc3_nontrivial.*``).
 
 Each step is skipped when its output is already complete, so an interrupted demo picks up where
 it stopped.
@@ -119,16 +121,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UserError as exc:
         print(f"demo: error: {exc}", file=sys.stderr)
         return 2
-    rows: dict[str, dict[str, float]] = {}
-    if run.probe is not None:
-        rows[f"{args.loss} (pretrained, frozen)"] = probe_row(run.probe)
-    rows.update(baseline_rows(baselines))
-    rows["end_to_end (upper bound)"] = probe_row(ProbeSummary(e2e))
-    md_path, csv_path = write_results_table(rows, out / "results", TASKS)
-    print()
-    print(f"3-step accuracy on held-out test houses ({args.preset} dataset, best of seeds {args.seeds}):")
-    print(md_path.read_text())
-    print(f"table:       {md_path}  {csv_path}")
+    paths = []
+    for metric, what in (("acc3", "3-step accuracy"),
+                         ("acc3_nontrivial", "3-step accuracy on steps whose plan is not the training split's modal plan")):
+        rows: dict[str, Any] = {}
+        if run.probe is not None:
+            rows[f"{args.loss} (pretrained, frozen)"] = probe_row(run.probe, metric)
+        rows.update(baseline_rows(baselines, metric))
+        rows["end_to_end (upper bound)"] = probe_row(ProbeSummary(e2e), metric)
+        md_path, csv_path = write_results_table(rows, out / ("results" if metric == "acc3" else f"results-{metric}"), TASKS, metric)
+        paths += [md_path, csv_path]
+        print()
+        print(f"{what} on held-out test houses ({args.preset} dataset, best of seeds {args.seeds}; "
+              "95 % CI from a bootstrap over test episodes):")
+        print(md_path.read_text())
+    print(f"tables:      {'  '.join(map(str, paths))}")
     print(f"checkpoint:  {run.best_checkpoint}")
     wandb_runs = sorted((out / f"run-{args.loss}" / "wandb").glob("*run-*"))
     if wandb_runs:

@@ -146,6 +146,28 @@ def test_child_env_splits_threads() -> None:
 # ----------------------------------------------------------------------------------------------- report
 
 
+def _episode_scores(path: Path, acc: float, salt: str) -> dict:
+    """Per-episode scores of a synthetic result: 300 test episodes shared by every row (same lengths
+    and difficulty), each step right with probability ``acc`` shifted by its episode's difficulty."""
+    import hashlib
+
+    import numpy as np
+
+    from embodied_aux.artifacts import ACCURACIES
+    from embodied_aux.probe.scores import EpisodeScores
+
+    shared = np.random.default_rng(0)
+    scored = shared.integers(10, 30, size=300)
+    hard = shared.normal(0.0, 0.1, size=300)
+    rng = np.random.default_rng(int(hashlib.sha256(salt.encode()).hexdigest()[:8], 16))
+    correct = rng.binomial(scored, np.clip(acc + hard, 0.0, 1.0))
+    keys = [f"test-000000.tar/ep{i:04d}" for i in range(300)]
+    scores = EpisodeScores(keys, {n: correct for n in ACCURACIES}, {n: scored for n in ACCURACIES}, modal_unit=0)
+    scores.save(path)
+    values, cis = scores.summary()  # as run_probe / compute_baselines record them
+    return {"acc3_nontrivial": values["acc3_nontrivial"], "ci": cis}
+
+
 def _write_synthetic_study(out: Path) -> None:
     """A study folder by hand: two objectives x two seeds, one missing run, baselines, end-to-end."""
     objectives = [{"loss": "imitation", "loss_args": {}, "pretrain_tasks": ["explore"], "label": "imitation"},
@@ -160,8 +182,9 @@ def _write_synthetic_study(out: Path) -> None:
            ("inv_dyn", 0): 0.30}
     for (label, seed), a in acc.items():
         d = out / "runs" / f"{label}-s{seed}"
-        d.mkdir()
-        probe = ProbeSummary([ProbeResult(t, seed, acc3=a + dt, acc1=a + 0.3)
+        probe = ProbeSummary([ProbeResult(t, seed, acc3=a + dt, acc1=a + 0.3,
+                                          episodes=str(d / "probe" / f"{t}-seed{seed}" / "episodes.npz"),
+                                          **_episode_scores(d / "probe" / f"{t}-seed{seed}" / "episodes.npz", a + dt, f"{label}{seed}{t}"))
                               for t, dt in (("objectnav", 0.0), ("leave_and_return", 0.05))]).to_dict()
         (d / "run.json").write_text(json.dumps({
             "status": "finished", "loss_name": label, "loss_args": {}, "seed": seed, "action_metric": "action_acc",
@@ -174,12 +197,16 @@ def _write_synthetic_study(out: Path) -> None:
     b = out / "runs" / "baselines"
     b.mkdir()
     BaselineResult(3, "test", {}, {
-        t: {"move_ahead": BaselineScore(0.1, 0.4, 9, 1), "modal|A": BaselineScore(0.15, 0.4, 9, 1), "modal|T": BaselineScore(0.2, 0.4, 9, 1)}
+        t: {name: BaselineScore(a, 0.4, 9, 1, episode_scores=str(b / "baselines-episodes" / t / f"{name[-1]}.npz"),
+                                **_episode_scores(b / "baselines-episodes" / t / f"{name[-1]}.npz", a, name + t))
+            for name, a in (("move_ahead", 0.1), ("modal|A", 0.15), ("modal|T", 0.2))}
         for t in ("objectnav", "leave_and_return")}).to_json(b / "baselines.json")
     for seed in (0, 1):
         e = out / "runs" / f"end_to_end-s{seed}"
         e.mkdir()
-        ProbeSummary([ProbeResult(t, seed, acc3=0.6 + seed / 100, acc1=0.8)
+        ProbeSummary([ProbeResult(t, seed, acc3=0.6 + seed / 100, acc1=0.8,
+                                  episodes=str(e / f"{t}-seed{seed}" / "episodes.npz"),
+                                  **_episode_scores(e / f"{t}-seed{seed}" / "episodes.npz", 0.6 + seed / 100, f"e2e{seed}{t}"))
                       for t in ("objectnav", "leave_and_return")]).to_json(e / "probe.json")
 
 
@@ -216,7 +243,22 @@ def test_report_from_synthetic_runs(tmp_path: Path) -> None:
     assert "modal\\|A" in md  # pipes inside cells are escaped
     assert "| inv_dyn-s1 | failed |" in md
     # summary table: best and mean over seeds
-    assert "| imitation | objective | imitation | explore | 0.500 | 0.450 | 2 | 0.550 | 0.500 | 2 | 0.700 |" in md
+    line = next(x for x in md.splitlines() if x.startswith("| imitation | objective |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[:6] == ["imitation", "objective", "imitation", "explore", "0.500", "0.450"] and cells[-1] == "0.700"
+    low, high = map(float, cells[6].strip("[]").split(","))  # the mean's 95 % CI over the 300 test episodes
+    assert 0.42 < low < high < 0.48 and high - low < 0.05 and cells[9] == "2"
+    # every row of results.csv with per-episode scores carries CIs around its accuracies
+    for r in rows:
+        assert r["episodes"] and float(r["acc3_ci_low"]) < float(r["acc3_ci_high"]) and r["acc3_nontrivial_ci_low"]
+    # findings: deciding differences with their CIs; the clear ones resolved
+    from embodied_aux.study.findings import findings
+
+    verdicts = {f[:40]: (v, e) for f, v, e in findings(res, load_reference(None))}
+    e2e = next(v for k, v in verdicts.items() if k.startswith("The end-to-end"))
+    assert e2e[0] == "agrees" and "end_to_end − best objective" in e2e[1] and "[+" in e2e[1]
+    beat = next(v for k, v in verdicts.items() if k.startswith("All pretrained"))
+    assert beat[0] == "agrees" and "weakest inv_dyn − modal|T" in beat[1]
     assert "end-to-end model" in md and "| agrees |" in md
     assert len(res.incomplete) == 1
     # action objectives are those whose plugin declares an action_metric (inv_dyn does), not a fixed list

@@ -197,7 +197,7 @@ def save_baselines(res: BaselineResult, json_path: str | os.PathLike[str]) -> Pa
     """Write ``baselines.json`` and, from a live `compute_baselines` result, each baseline's
     ``episodes.npz``-style scores under `baseline_scores_dir` (recorded in ``episode_scores``)."""
     scores = getattr(res, "scores", None) or {}
-    base = baseline_scores_dir(json_path)
+    base = baseline_scores_dir(Path(json_path).resolve())
     for task, per in scores.items():
         for name, sc in per.items():
             rel = baseline_scores_file(task, name)

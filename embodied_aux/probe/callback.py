@@ -31,7 +31,7 @@ from typing import Any
 import lightning.pytorch as pl
 import torch
 
-from embodied_aux.artifacts import PROBE_TASKS, PretrainedAgent, ProbeResult, ProbeSummary
+from embodied_aux.artifacts import PLAN_CLASSES, PROBE_TASKS, PretrainedAgent, ProbeResult, ProbeSummary
 from embodied_aux.errors import OptionError, UserError
 from embodied_aux.probe.run import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH, run_probe
 
@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["FreezeAndProbe"]
 
-METRICS = ("acc3", "acc1", "loss")
+METRICS = ("acc3", "acc1", "loss", "acc3_nontrivial", *(f"acc3_{c}" for c in PLAN_CLASSES))
 SUMMARY_METRICS = (*METRICS, "val_acc3")
 
 
@@ -192,6 +192,9 @@ class FreezeAndProbe(pl.Callback):
                     value = r.metric(m)
                     if value is not None:
                         metrics[f"probe/{task}/seed{r.seed}/{m}"] = value
+                    ci = r.interval(m) if m != "loss" else None
+                    if ci is not None:  # the 95 % bootstrap CI over test episodes
+                        metrics[f"probe/{task}/seed{r.seed}/{m}_ci_low"], metrics[f"probe/{task}/seed{r.seed}/{m}_ci_high"] = ci
             metrics[f"probe/{task}/frames"] = float(sum(r.frames for r in summary.of(task)))
         for logger in trainer.loggers:
             logger.log_metrics(metrics, step=trainer.global_step)

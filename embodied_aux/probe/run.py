@@ -214,7 +214,7 @@ def run_probe(
         frozen_unchanged=bool(unchanged) if not end_to_end else None, lr=lr, max_frames=max_frames,
         max_frames_per_batch=max_frames_per_batch, out_dir=str(out),
         acc3_nontrivial=values["acc3_nontrivial"], plan_classes={c: values[f"acc3_{c}"] for c in PLAN_CLASSES}, ci=cis,
-        episodes=str(episodes_path),
+        episodes=str(episodes_path.resolve()),
     )
     result.to_json(result_path)
     return result

@@ -26,15 +26,13 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from embodied_aux.data.schema import Action, DONE
+from embodied_aux.artifacts import ACCURACIES, PLAN_CLASSES
+from embodied_aux.data.schema import DONE, Action
 from embodied_aux.errors import UserError
 from embodied_aux.probe.tasks import episode_score_mask
 from embodied_aux.probe.vocab import IGNORE, KStepVocab, step_targets
 from embodied_aux.stats import Interval, accuracy_ci
 
-PLAN_CLASSES: tuple[str, ...] = ("forward", "turn", "back", "done")
-#: every accuracy an `EpisodeScores` holds, in report order
-ACCURACIES: tuple[str, ...] = ("acc3", "acc1", "acc3_nontrivial", *(f"acc3_{c}" for c in PLAN_CLASSES))
 _TURNS = {int(Action.ROTATE_RIGHT), int(Action.SMALL_ROTATE_RIGHT), int(Action.ROTATE_LEFT), int(Action.SMALL_ROTATE_LEFT)}
 SCORES_VERSION = 1
 

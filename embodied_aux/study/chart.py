@@ -1,4 +1,11 @@
-"""The Figure-2-style chart of a study: downstream 3-step accuracy per row and task."""
+"""The Figure-2-style chart of a study: downstream 3-step accuracy per row, one panel per task.
+
+Readable at the accuracies a study produces (rows within a few points of each other): each task's
+panel has its own y-axis spanning its data (bars start at the panel's floor, not at 0), the
+statistical baselines are horizontal reference lines instead of bars, bars are the mean over
+probe seeds with whiskers for its 95 % bootstrap CI over test episodes (`StudyResults.interval`;
+min..max over seeds where a row has no per-episode scores), and dots are the seeds.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,49 +15,68 @@ from embodied_aux.study.collect import StudyResults
 __all__ = ["TASK_TITLES", "plot_figure2"]
 
 TASK_TITLES = {"objectnav": "ObjectNav", "leave_and_return": "LeaveAndReturn"}
-
+_BASELINE_STYLES = {"move_ahead": ":", "modal|A": "-.", "modal|T": "--"}
 
 
 def plot_figure2(res: StudyResults, path: Path) -> Path:
-    """Grouped bars of 3-step accuracy, one group per row and one bar per task: bar = best seed,
-    whisker = min..max over seeds, dots = each seed (as the reference study's Figure 2, plus spread)."""
+    """Bars (mean of seeds, whisker 95 % CI, dots per seed) for objectives and end-to-end, baselines
+    as reference lines, one panel per task; every row and task appears."""
     from matplotlib.figure import Figure
 
-    labels = res.labels()
+    bars = [lab for lab in res.labels() if res.kind_of(lab) != "baseline"]
+    lines = [lab for lab in res.labels() if res.kind_of(lab) == "baseline"]
     tasks = res.tasks
-    width = 0.8 / max(1, len(tasks))
     colors = ["#3b75af", "#ef8636", "#519e3e", "#c53a32"]
-    fig = Figure(figsize=(max(6.0, 0.55 * len(labels) + 2.5), 4.2), dpi=120)
-    ax = fig.add_subplot(1, 1, 1)
-    for ti, task in enumerate(tasks):
-        xs, best, lo, hi, dots_x, dots_y = [], [], [], [], [], []
-        for li, label in enumerate(labels):
+    fig = Figure(figsize=(max(7.0, 0.45 * len(bars) + 4.5), 2.9 * max(1, len(tasks)) + 1.0), dpi=120)
+    axes = fig.subplots(max(1, len(tasks)), 1, squeeze=False)[:, 0]
+    n = len(res.seeds)
+    for ti, (ax, task) in enumerate(zip(axes, tasks)):
+        xs, means, lo, hi, dots_x, dots_y, span = [], [], [], [], [], [], []
+        for li, label in enumerate(bars):
             agg = res.acc3(label, task)
             if agg is None:
                 continue
-            x = li - 0.4 + width * (ti + 0.5)
-            xs.append(x)
-            best.append(agg.best)
-            lo.append(agg.best - agg.worst)
-            hi.append(0.0)
-            dots_x += [x] * len(agg.values)
+            ci = res.interval(label, task)
+            low, high = (ci.low, ci.high) if ci is not None else (agg.worst, agg.best)
+            xs.append(li)
+            means.append(agg.mean)
+            lo.append(max(0.0, agg.mean - low))
+            hi.append(max(0.0, high - agg.mean))
+            dots_x += [li] * len(agg.values)
             dots_y += agg.values
-        ax.bar(xs, best, width=width * 0.95, color=colors[ti % len(colors)], label=TASK_TITLES.get(task, task))
-        if any(v > 0 for v in lo):
-            ax.errorbar(xs, best, yerr=[lo, hi], fmt="none", ecolor="black", elinewidth=0.8, capsize=2)
-        ax.scatter(dots_x, dots_y, s=7, color="black", zorder=3, linewidths=0)
-    for li, label in enumerate(labels):  # shade baselines / end-to-end so the objectives stand out
-        if res.kind_of(label) != "objective":
-            ax.axvspan(li - 0.5, li + 0.5, color="0.93", zorder=0)
-    ax.set_xticks(range(len(labels)))
-    ax.set_xticklabels(labels, rotation=55, ha="right", fontsize=8)
-    ax.set_xlim(-0.6, len(labels) - 0.4)
-    ax.set_ylabel("3-step accuracy (best of seeds)")
-    ax.set_ylim(0, 1)
-    n = len(res.seeds)
-    ax.set_title(f"{res.name}: downstream 3-step accuracy, best of {n} seed{'s' if n != 1 else ''} (whisker: range)", fontsize=9)
-    ax.legend(fontsize=8, loc="upper right")
-    ax.grid(axis="y", alpha=0.3)
+            span += [low, high, *agg.values]
+        base_vals = []
+        for label in lines:
+            agg = res.acc3(label, task)
+            if agg is not None:
+                base_vals.append((label, agg.mean))
+                span.append(agg.mean)
+        if not span:
+            ax.set_title(f"{TASK_TITLES.get(task, task)}: no results", fontsize=9)
+            continue
+        pad = max(0.01, 0.08 * (max(span) - min(span)))
+        floor, top = max(0.0, min(span) - pad), min(1.0, max(span) + pad)
+        color = colors[ti % len(colors)]
+        for x, label in zip(xs, (bars[x] for x in xs)):  # end-to-end (and any non-objective row) shaded
+            if res.kind_of(label) != "objective":
+                ax.axvspan(x - 0.5, x + 0.5, color="0.93", zorder=0)
+        ax.bar(xs, [m - floor for m in means], bottom=floor, width=0.7, color=color, zorder=2)
+        ax.errorbar(xs, means, yerr=[lo, hi], fmt="none", ecolor="black", elinewidth=0.9, capsize=2.5, zorder=3)
+        ax.scatter(dots_x, dots_y, s=8, color="black", zorder=4, linewidths=0)
+        for label, value in base_vals:
+            ax.axhline(value, color="0.25", linestyle=_BASELINE_STYLES.get(label, "--"), linewidth=1.0, zorder=1,
+                       label=f"{label} {value:.3f}")
+        ax.set_ylim(floor, top)
+        ax.set_xlim(-0.6, len(bars) - 0.4)
+        ax.set_xticks(range(len(bars)))
+        ax.set_xticklabels(bars if ti == len(tasks) - 1 else [], rotation=55, ha="right", fontsize=8)
+        ax.set_ylabel("3-step accuracy", fontsize=8)
+        ax.set_title(f"{TASK_TITLES.get(task, task)}", fontsize=9)
+        if base_vals:
+            ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="baselines", title_fontsize=7)
+        ax.grid(axis="y", alpha=0.3)
+    fig.suptitle(f"{res.name}: downstream 3-step accuracy, mean of {n} seed{'s' if n != 1 else ''}\n"
+                 "whisker: 95 % CI over test episodes; dots: seeds; lines: statistical baselines", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, format="png")

@@ -52,6 +52,9 @@ class StudyResults:
     #: objective rows whose plugin declares an ``action_metric`` (single-step action prediction, the
     #: reference study's winning group), as recorded in their ``run.json``
     action_labels: set[str] = field(default_factory=set)
+    #: the study folder (per-episode score paths in `rows` are relative to it)
+    root: Path | None = None
+    _scores: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def labels(self, kind: str | None = None) -> list[str]:
         """Row labels in display order: objectives, statistical baselines, end-to-end."""
@@ -74,6 +77,60 @@ class StudyResults:
     def acc3(self, label: str, task: str) -> Aggregate | None:
         vals = [r.acc3 for r in self.rows if r.label == label and r.task == task and r.acc3 is not None]
         return Aggregate(vals) if vals else None
+
+    def episode_scores(self, label: str, task: str) -> list[Any] | None:
+        """The per-episode scores (`EpisodeScores`) of each seed of a row on a task, aligned on the
+        same episode order; None when a seed has none (results from before they were saved)."""
+        from embodied_aux.probe.scores import EpisodeScores
+
+        rows = [r for r in self.rows if r.label == label and r.task == task and r.acc3 is not None]
+        if not rows or any(not r.episodes for r in rows):
+            return None
+        out = []
+        for r in rows:
+            path = Path(r.episodes) if self.root is None else self.root / r.episodes
+            if str(path) not in self._scores:
+                try:
+                    self._scores[str(path)] = EpisodeScores.load(path)
+                except UserError:
+                    return None
+            out.append(self._scores[str(path)])
+        return [s.aligned(out[0].keys, where=f"{label} on {task}") for s in out]
+
+    def interval(self, label: str, task: str, metric: str = "acc3", combine: str = "mean") -> Any:
+        """CI over test episodes of a row's ``metric`` on a task, its seeds combined by ``combine``
+        (`embodied_aux.stats`, definition 3); None without per-episode scores."""
+        from embodied_aux.stats import accuracy_ci
+
+        scores = self.episode_scores(label, task)
+        if not scores:
+            return None
+        return accuracy_ci([s.correct[metric] for s in scores], [s.scored[metric] for s in scores], combine=combine)  # type: ignore[arg-type]
+
+    def difference(self, a: str | list[str], b: str | list[str], task: str, metric: str = "acc3") -> Any:
+        """Paired CI of ``acc(a) - acc(b)`` on the same test episodes; a side that is a list of rows
+        is their pooled mean over rows and seeds. None where a side has no per-episode scores."""
+        from embodied_aux.stats import difference_ci
+
+        sides = []
+        for side in (a, b):
+            labels = [side] if isinstance(side, str) else list(side)
+            pooled = []
+            for label in labels:
+                scores = self.episode_scores(label, task)
+                if not scores:
+                    return None
+                pooled += scores
+            sides.append(pooled)
+        if not sides[0] or not sides[1]:
+            return None
+        keys = sides[0][0].keys
+        try:
+            sa, sb = ([s.aligned(keys, where=f"{task}") for s in side] for side in sides)
+        except UserError:
+            return None
+        return difference_ci([s.correct[metric] for s in sa], [s.scored[metric] for s in sa],
+                             [s.correct[metric] for s in sb], [s.scored[metric] for s in sb])
 
     def action_acc(self, label: str) -> Aggregate | None:
         """Pretraining single-step action accuracy over the row's seeds (one value per run)."""
@@ -122,7 +179,7 @@ def collect(out: Path) -> StudyResults:
     tasks = list(data.get("tasks") or PROBE_TASKS)
     seeds = [int(s) for s in data.get("seeds") or [0]]
     baselines = list(data.get("baselines") or [])
-    res = StudyResults(name=str(data.get("name", out.name)), tasks=tasks, seeds=seeds, objectives=objectives)
+    res = StudyResults(name=str(data.get("name", out.name)), tasks=tasks, seeds=seeds, objectives=objectives, root=out)
     runs = out / "runs"
 
     def note(run_dir: Path) -> None:
@@ -140,7 +197,8 @@ def collect(out: Path) -> StudyResults:
             for s in scores.get(name, []):
                 if s.task in tasks:
                     res.rows.append(ResultRow("baseline", name, "", "", "explore", None, None, s.task, s.acc3, s.acc1,
-                                              None, None, None, None, str(bdir.relative_to(out))))
+                                              None, None, None, None, str(bdir.relative_to(out)), **s.cells,
+                                              episodes=_rel(s.episodes, out)))
     for seed in seeds:
         if END_TO_END in baselines:
             edir = runs / f"end_to_end-s{seed}"
@@ -155,7 +213,8 @@ def collect(out: Path) -> StudyResults:
                 if s.task in tasks:
                     res.rows.append(ResultRow("end_to_end", END_TO_END, "", "", "", seed,
                                               s.seed if s.seed is not None else seed, s.task, s.acc3, s.acc1,
-                                              None, None, None, wall, str(edir.relative_to(out))))
+                                              None, None, None, wall, str(edir.relative_to(out)), **s.cells,
+                                              episodes=_rel(s.episodes, out)))
         for obj in objectives:
             label = obj.display_label()
             rdir = runs / f"{label}-s{seed}"
@@ -175,8 +234,20 @@ def collect(out: Path) -> StudyResults:
                     "objective", label, obj.loss, json.dumps(obj.loss_args, sort_keys=True), "+".join(obj.pretrain_tasks),
                     seed, s.seed if s.seed is not None else seed, s.task, s.acc3, s.acc1, rec.pretrain_action_acc,
                     rec.pretrain_val_loss, rec.frames, rec.wall_time_s if rec.wall_time_s is not None else _job_wall(rdir),
-                    str(rdir.relative_to(out))))
+                    str(rdir.relative_to(out)), **s.cells, episodes=_rel(s.episodes, out)))
     return res
+
+
+def _rel(path: str | None, out: Path) -> str:
+    """A per-episode scores file relative to the study folder when it lies inside (so a copied study
+    still finds it), else as recorded; "" for none."""
+    if not path:
+        return ""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(out.resolve()))
+    except ValueError:
+        return str(p)
 
 
 def _job_wall(run_dir: Path) -> float | None:

@@ -44,8 +44,12 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         "",
         "## Figure 2: downstream 3-step accuracy",
         "",
-        f"Bar: best of {n} seed{'s' if n != 1 else ''} (as the reference study reports); whisker: min..max over seeds; "
-        "dots: each seed. Grey background: statistical baselines and the end-to-end upper bound.",
+        f"One panel per task, its y-axis spanning the data. Bar: mean of {n} seed{'s' if n != 1 else ''}; whisker: its 95 % "
+        "bootstrap CI over test episodes (episodes resampled jointly for all seeds; min..max over seeds for rows without "
+        "per-episode scores); dots: each seed. Lines: the statistical baselines. Grey background: the end-to-end upper bound. "
+        "The table gives best of seeds (as the reference study reports), mean with its CI, and `acc3_nontrivial` (acc3 on "
+        "steps whose target is not the training split's modal plan) with its CI; `results.csv` holds every accuracy, "
+        "its CI and the breakdown by plan class per run, task and seed.",
         "",
         f"![Figure 2]({chart_name})" if res.rows else "_No finished runs yet._",
         "",
@@ -62,6 +66,11 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         table2(res, ref),
         "",
         "## The reference study's findings, checked mechanically",
+        "",
+        "Each verdict is decided by a difference of 3-step accuracy on the same test episodes (paired bootstrap over "
+        "episodes, 95 %, seeds averaged): `agrees` / `disagrees` when its CI excludes 0 on the side the finding "
+        "predicts / the other side, `unresolved` when it contains 0. The evidence gives each deciding difference "
+        "`value [low, high]`.",
         "",
         md_table(["finding (reference study)", "ours", "evidence"], [[a, b, c] for a, b, c in findings(res, ref)]),
         "",

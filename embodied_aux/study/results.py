@@ -13,21 +13,39 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Iterable
 
-from embodied_aux.artifacts import BaselineResult, ProbeSummary, read_json
+from embodied_aux.artifacts import ACCURACIES, BaselineResult, ProbeSummary, read_json
 from embodied_aux.errors import UserError
 
-__all__ = ["RunRecord", "ResultRow", "TaskScore", "read_run_json", "read_probe_json", "read_baselines_json",
+__all__ = ["ACCURACY_CELLS", "OTHER_ACCURACIES", "RunRecord", "ResultRow", "TaskScore", "accuracy_cells", "read_run_json", "read_probe_json", "read_baselines_json",
            "write_csv", "read_csv", "CSV_COLUMNS"]
+
+
+#: the accuracies a row reports beside acc3/acc1, each with ``_ci_low``/``_ci_high`` (`embodied_aux.probe.scores`)
+OTHER_ACCURACIES: tuple[str, ...] = tuple(a for a in ACCURACIES if a not in ("acc3", "acc1"))
+
+
+def accuracy_cells(src: Any) -> dict[str, float | None]:
+    """``{name, name_ci_low, name_ci_high}`` for every accuracy except acc3/acc1's values, from a
+    `ProbeResult` or `BaselineScore` (None where it was not measured)."""
+    out: dict[str, float | None] = {}
+    for name in ACCURACIES:
+        if name not in ("acc3", "acc1"):
+            out[name] = src.metric(name)
+        ci = src.interval(name)
+        out[f"{name}_ci_low"], out[f"{name}_ci_high"] = (None, None) if ci is None else ci
+    return out
 
 
 @dataclass(frozen=True)
 class TaskScore:
-    """One probe result: task, probe seed (None for a baseline), accuracies."""
+    """One probe result: task, probe seed (None for a baseline), accuracies, per-episode scores file."""
 
     task: str
     seed: int | None
     acc3: float | None
     acc1: float | None
+    cells: dict[str, float | None] = field(default_factory=dict)  # `accuracy_cells`
+    episodes: str | None = None
 
 
 @dataclass
@@ -64,7 +82,7 @@ def _int(value: Any) -> int | None:
 
 
 def _scores(summary: ProbeSummary) -> list[TaskScore]:
-    return [TaskScore(r.task, r.seed, r.acc3, r.acc1) for r in summary.results]
+    return [TaskScore(r.task, r.seed, r.acc3, r.acc1, accuracy_cells(r), r.episodes) for r in summary.results]
 
 
 def read_probe_json(path: Path) -> list[TaskScore]:
@@ -112,7 +130,7 @@ def read_baselines_json(path: Path) -> dict[str, list[TaskScore]]:
     out: dict[str, list[TaskScore]] = {}
     for task, per in res.results.items():
         for name, score in per.items():
-            out.setdefault(name, []).append(TaskScore(task, None, score.acc3, score.acc1))
+            out.setdefault(name, []).append(TaskScore(task, None, score.acc3, score.acc1, accuracy_cells(score), score.episode_scores))
     return out
 
 
@@ -135,9 +153,32 @@ class ResultRow:
     frames: int | None
     wall_time_s: float | None
     run_dir: str
+    # 95 % bootstrap CIs over test episodes, and the accuracies beside acc3 (embodied_aux.probe.scores)
+    acc3_ci_low: float | None = None
+    acc3_ci_high: float | None = None
+    acc1_ci_low: float | None = None
+    acc1_ci_high: float | None = None
+    acc3_nontrivial: float | None = None
+    acc3_nontrivial_ci_low: float | None = None
+    acc3_nontrivial_ci_high: float | None = None
+    acc3_forward: float | None = None
+    acc3_forward_ci_low: float | None = None
+    acc3_forward_ci_high: float | None = None
+    acc3_turn: float | None = None
+    acc3_turn_ci_low: float | None = None
+    acc3_turn_ci_high: float | None = None
+    acc3_back: float | None = None
+    acc3_back_ci_low: float | None = None
+    acc3_back_ci_high: float | None = None
+    acc3_done: float | None = None
+    acc3_done_ci_low: float | None = None
+    acc3_done_ci_high: float | None = None
+    episodes: str = ""  # the per-episode scores file (paired comparisons), "" where none was saved
 
 
 CSV_COLUMNS = [f.name for f in fields(ResultRow)]
+#: every accuracy column of `ResultRow` other than acc3/acc1 themselves (values and CI ends)
+ACCURACY_CELLS: tuple[str, ...] = tuple(c for c in CSV_COLUMNS if c.startswith(("acc3_", "acc1_")))
 
 
 def _fmt(value: Any) -> str:
@@ -162,7 +203,7 @@ def write_csv(rows: Iterable[ResultRow], path: Path) -> None:
 def read_csv(path: Path) -> list[ResultRow]:
     """Rows back from ``results.csv`` (empty cells become None)."""
     ints = {"seed", "probe_seed", "frames"}
-    floats = {"acc3", "acc1", "pretrain_action_acc", "pretrain_val_loss", "wall_time_s"}
+    floats = {"acc3", "acc1", "pretrain_action_acc", "pretrain_val_loss", "wall_time_s", *ACCURACY_CELLS}
     rows: list[ResultRow] = []
     with path.open(newline="") as fh:
         for raw in csv.DictReader(fh):

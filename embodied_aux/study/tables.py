@@ -26,10 +26,13 @@ def md_table(header: list[str], rows: Iterable[list[str]]) -> str:
 
 
 def summary_table(res: StudyResults) -> tuple[list[str], list[list[Any]]]:
-    """Figure 2 as numbers: per row and task, best / mean / n of 3-step accuracy (also logged to W&B)."""
+    """Figure 2 as numbers, per row and task: best and mean over seeds of 3-step accuracy, the mean's
+    95 % CI over test episodes (seeds resampled jointly), acc3_nontrivial's mean and CI, the number
+    of seeds (also logged to W&B). CI columns end in ``ci_low``/``ci_high``; None where unmeasured."""
     header = ["row", "kind", "loss", "pretrain"]
     for t in res.tasks:
-        header += [f"{t} acc3 best", f"{t} acc3 mean", f"{t} seeds"]
+        header += [f"{t} acc3 best", f"{t} acc3 mean", f"{t} acc3 ci_low", f"{t} acc3 ci_high",
+                   f"{t} acc3_nontrivial mean", f"{t} acc3_nontrivial ci_low", f"{t} acc3_nontrivial ci_high", f"{t} seeds"]
     header += ["pretrain action acc (best)"]
     rows: list[list[Any]] = []
     for label in res.labels():
@@ -37,7 +40,12 @@ def summary_table(res: StudyResults) -> tuple[list[str], list[list[Any]]]:
         row: list[Any] = [label, first.kind, first.loss or "", first.pretrain_tasks if first.kind == "objective" else ""]
         for t in res.tasks:
             agg = res.acc3(label, t)
-            row += [agg.best if agg else None, agg.mean if agg else None, len(agg.values) if agg else 0]
+            ci = res.interval(label, t) if agg else None
+            nt = res.interval(label, t, "acc3_nontrivial") if agg else None
+            nt_vals = [r.acc3_nontrivial for r in res.rows if r.label == label and r.task == t and r.acc3_nontrivial is not None]
+            row += [agg.best if agg else None, agg.mean if agg else None, ci.low if ci else None, ci.high if ci else None,
+                    sum(nt_vals) / len(nt_vals) if nt_vals else None, nt.low if nt else None, nt.high if nt else None,
+                    len(agg.values) if agg else 0]
         act = res.action_acc(label)
         row.append(act.best if act else None)
         rows.append(row)
@@ -45,10 +53,20 @@ def summary_table(res: StudyResults) -> tuple[list[str], list[list[Any]]]:
 
 
 def md_summary(res: StudyResults) -> str:
+    """`summary_table` in Markdown, each ``ci_low``/``ci_high`` pair as one ``[low, high]`` cell."""
     header, rows = summary_table(res)
-    cells = [[str(c) if not isinstance(c, float) else _f(c) for c in r] for r in rows]
-    cells = [[c if c != "None" else "—" for c in r] for r in cells]
-    return md_table(header, cells)
+    keep = [i for i, h in enumerate(header) if not h.endswith("ci_high")]
+    out_header = [header[i].replace("ci_low", "95% CI") for i in keep]
+    cells = []
+    for r in rows:
+        line = []
+        for i in keep:
+            if header[i].endswith("ci_low"):
+                line.append("—" if r[i] is None or r[i + 1] is None else f"[{r[i]:.3f}, {r[i + 1]:.3f}]")
+            else:
+                line.append("—" if r[i] is None else _f(r[i]) if isinstance(r[i], float) else str(r[i]))
+        cells.append(line)
+    return md_table(out_header, cells)
 
 
 def table1(res: StudyResults, ref: dict[str, Any]) -> str:
@@ -107,7 +125,8 @@ def table2_rows(res: StudyResults, ref: dict[str, Any]) -> list[dict[str, Any]]:
         ours_delta = (v.best - o.best) if (o and v) else None
         ref_delta = r["variant_acc3"] - r["original_acc3"]
         out.append({**r, "ours_original": o.best if o else None, "ours_variant": v.best if v else None,
-                    "ours_delta": ours_delta, "ref_delta": ref_delta, "original_label": (o_label or r["original"]) + o_note,
+                    "ours_delta": ours_delta, "ref_delta": ref_delta, "original_row": o_label, "variant_row": v_label,
+                    "original_label": (o_label or r["original"]) + o_note,
                     "variant_label": (v_label or r["variant"]) + v_note})
     return out
 
