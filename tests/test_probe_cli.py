@@ -21,7 +21,15 @@ def test_baselines_cli_writes_json_and_tables(tmp_path: Path, capsys: pytest.Cap
     assert res["counted_on"]["task"] == "explore" and res["split"] == "test"
     assert set(res["results"]["objectnav"]) == {"move_ahead", "modal|A", "modal|T"}
     assert "| modal\\|T |" in (tmp_path / "b.md").read_text()  # "|" escaped inside a Markdown cell
-    assert (tmp_path / "b.csv").read_text().startswith("model,objectnav_acc3,leave_and_return_acc3")
+    assert (tmp_path / "b.csv").read_text().startswith(
+        "model,objectnav_acc3,objectnav_acc3_ci_low,objectnav_acc3_ci_high,leave_and_return_acc3,")
+    # every baseline's per-episode scores saved beside the JSON, and its CIs in it
+    from embodied_aux.probe.scores import EpisodeScores
+
+    score = res["results"]["objectnav"]["modal|T"]
+    assert score["ci"]["acc3"][0] <= score["acc3"] <= score["ci"]["acc3"][1] and "acc3_nontrivial" in score
+    assert EpisodeScores.load(score["episode_scores"]).accuracy("acc3") == pytest.approx(score["acc3"])
+    assert (tmp_path / "b-episodes" / "objectnav" / "modal_T.npz").is_file()
     assert "move_ahead" in capsys.readouterr().out
 
 
