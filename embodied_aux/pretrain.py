@@ -14,7 +14,7 @@ import lightning.pytorch as pl
 import torch
 from torch import Tensor, nn
 
-from embodied_aux.artifacts import AgentSpec, PretrainedAgent
+from embodied_aux.artifacts import AgentSpec, PretrainedAgent, describe_load_error  # noqa: F401 (re-exported)
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.errors import OptionError, UserError
 from embodied_aux.losses.base import AgentDims, AuxLoss, run_objective
@@ -147,6 +147,11 @@ class PretrainModule(FrozenBackboneModule):
 
     def test_step(self, batch: TrajectoryBatch, batch_idx: int) -> Tensor:
         return self._shared_step(batch, batch_idx, "test")
+
+    def optimizer_step(self, *args: Any, **kwargs: Any) -> None:
+        """Step, then let the objective update what the optimizer does not train (``AuxLoss.after_optimizer_step``)."""
+        super().optimizer_step(*args, **kwargs)
+        self.loss.after_optimizer_step(self.agent)
 
 
 def load_pretrained_agent(path: str | Path, map_location: str | torch.device = "cpu") -> PretrainedAgent:

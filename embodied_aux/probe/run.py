@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -30,7 +31,7 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
 from embodied_aux.artifacts import AgentSpec, PretrainedAgent, ProbeResult
 from embodied_aux.callbacks import FrameBudget, lightning_advisories_silenced
-from embodied_aux.data.shards import read_dataset_info
+from embodied_aux.data.validate import validate_dataset
 from embodied_aux.errors import UserError
 from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
 from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
@@ -103,7 +104,8 @@ def run_probe(
     resume: bool = True,
     callbacks: Sequence[Callback] = (),
     logger: Any = False,
-) -> dict[str, Any]:
+    progress_bar: bool = True,
+) -> ProbeResult:
     """Train the k-step probe on ``task`` and evaluate it on held-out houses.
 
     Args:
@@ -127,6 +129,7 @@ def run_probe(
         resume: continue from ``out_dir/checkpoints/last.ckpt`` / return a finished ``result.json``.
         callbacks: extra callbacks for the probe Trainer (tests use one to interrupt it).
         logger: a Lightning logger for the probe Trainer, or False.
+        progress_bar: show Lightning's progress bar (a line per probe says task, seed and budget).
 
     Returns:
         the `ProbeResult` (also written to ``out_dir/result.json``).
@@ -138,7 +141,11 @@ def run_probe(
     if pretrained is None and not end_to_end:
         raise UserError("a frozen probe needs a pretrained agent (--ckpt_path), or --end_to_end")
     ckpt = None if pretrained is None or pretrained.path is None else str(pretrained.path)
-    info = read_dataset_info(data_root)
+    info = validate_dataset(data_root)
+    for split in dict.fromkeys(["train", val_split, eval_split]):
+        if split is not None and not info.get("counts", {}).get(split, {}).get(task):
+            have = [t for t, n in info.get("counts", {}).get(split, {}).items() if t != "frames" and n]
+            raise UserError(f"--task={task}: {data_root} has no {task} episodes in split {split!r} (it has: {', '.join(have) or 'none'})")
     n_types = max(1, len(info.get("object_types", [])))
     if end_to_end and pretrained is None and backbone is None:
         from embodied_aux.backbones import resolve_backbone
@@ -154,7 +161,6 @@ def run_probe(
     }
     if prev_action_embed is not None:  # only when set, so probe folders from before the option still resume
         config["prev_action_embed"] = prev_action_embed
-    out.mkdir(parents=True, exist_ok=True)
     config_path, result_path, last = out / "probe-config.json", out / "result.json", out / "checkpoints" / "last.ckpt"
     if config_path.is_file() and resume:
         previous = json.loads(config_path.read_text())
@@ -165,27 +171,33 @@ def run_probe(
             return ProbeResult.from_json(result_path)
     elif not resume and (result_path.exists() or last.exists()):
         raise UserError(f"{out}: holds a previous probe run; choose another --out or resume")
-    config_path.write_text(json.dumps(config, indent=1, sort_keys=True))
 
     start = time.perf_counter()
+    # built before anything is written: a bad checkpoint or option leaves no probe folder behind
     spec = None if pretrained is not None else probe_spec(backbone, backbone_args, hidden_size, prev_action_embed)
     module = ProbeModule(task=task, pretrained=pretrained, spec=spec, end_to_end=end_to_end, num_object_types=n_types, k=k,
                          lr=lr, weight_decay=weight_decay, seed=seed)
-    frozen_before = module.frozen_state()
-    budget = FrameBudget(max_frames)
-    checkpoint = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
-                                 every_n_train_steps=save_every_n_steps, auto_insert_metric_name=False)
-    trainer = pl.Trainer(
-        accelerator=accelerator, devices=devices, max_epochs=-1, max_steps=-1, logger=logger,
-        callbacks=[budget, FreezePretrained(), checkpoint, *callbacks], default_root_dir=str(out),
-        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0,
-        log_every_n_steps=10,
-    )
-    train_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
-                                    max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
-    resume_from = str(last) if resume and last.is_file() else None
-    with lightning_advisories_silenced():
-        trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
+    existed = {p for p in out.rglob("*")} if out.exists() else None
+    out.mkdir(parents=True, exist_ok=True)
+    config_path.write_text(json.dumps(config, indent=1, sort_keys=True))
+    what = "end-to-end" if end_to_end else f"frozen {ckpt}"
+    print(f"probe: task {task}, seed {seed}, budget {max_frames:,} frames, {what} -> {out}", file=sys.stderr, flush=True)
+    try:
+        frozen_before = module.frozen_state()
+        budget = FrameBudget(max_frames)
+        checkpoint = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
+                                     every_n_train_steps=save_every_n_steps, auto_insert_metric_name=False)
+        trainer = pl.Trainer(
+            accelerator=accelerator, devices=devices, max_epochs=-1, max_steps=-1, logger=logger,
+            callbacks=[budget, FreezePretrained(), checkpoint, *callbacks], default_root_dir=str(out),
+            enable_progress_bar=progress_bar, enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0,
+            log_every_n_steps=10,
+        )
+        train_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
+                                        max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
+        resume_from = str(last) if resume and last.is_file() else None
+        with lightning_advisories_silenced():
+            trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
         fit_steps = int(trainer.global_step)
 
         metrics: dict[str, dict[str, float]] = {}
@@ -193,28 +205,50 @@ def run_probe(
             val_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=val_split, test_split=eval_split,
                                           max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
             trainer.limit_val_batches = 1.0  # training ran with validation off; evaluate the whole split now
-            metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
+            with lightning_advisories_silenced():
+                metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
         test_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
                                        max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
         module.scorer = EpisodeScorer(module.net.vocab, task_modal_plan(data_root, task, module.net.vocab))
-        metrics[eval_split] = _metrics(trainer.test(module, datamodule=test_dm, verbose=False), "test", task)
+        with lightning_advisories_silenced():
+            metrics[eval_split] = _metrics(trainer.test(module, datamodule=test_dm, verbose=False), "test", task)
         scores, module.scorer = module.scorer.result(), None
 
-    frozen_after = module.frozen_state()
-    unchanged = all(torch.equal(frozen_before[key], frozen_after[key].cpu()) for key in frozen_before)
-    if not end_to_end and not unchanged:
-        raise RuntimeError("probe changed the frozen pretrained weights (bug): compressor/GRU differ after probing")
-    final = metrics[eval_split]
-    episodes_path = scores.save(out / "episodes.npz")
-    values, cis = scores.summary()
-    result = ProbeResult(
-        task=task, seed=seed, acc3=final.get("acc3"), acc1=final.get("acc1"), loss=final.get("loss"), k=k, end_to_end=end_to_end,
-        eval_split=eval_split, metrics=metrics, frames=int(budget.frames_seen), steps=fit_steps,
-        wall_time_s=round(time.perf_counter() - start, 3), ckpt_path=config["ckpt_path"], resumed_from=resume_from,
-        frozen_unchanged=bool(unchanged) if not end_to_end else None, lr=lr, max_frames=max_frames,
-        max_frames_per_batch=max_frames_per_batch, out_dir=str(out),
-        acc3_nontrivial=values["acc3_nontrivial"], plan_classes={c: values[f"acc3_{c}"] for c in PLAN_CLASSES}, ci=cis,
-        episodes=str(episodes_path.resolve()),
-    )
-    result.to_json(result_path)
-    return result
+        frozen_after = module.frozen_state()
+        unchanged = all(torch.equal(frozen_before[key], frozen_after[key].cpu()) for key in frozen_before)
+        if not end_to_end and not unchanged:
+            raise RuntimeError("probe changed the frozen pretrained weights (bug): compressor/GRU differ after probing")
+        final = metrics[eval_split]
+        episodes_path = scores.save(out / "episodes.npz")
+        values, cis = scores.summary()
+        result = ProbeResult(
+            task=task, seed=seed, acc3=final.get("acc3"), acc1=final.get("acc1"), loss=final.get("loss"), k=k,
+            end_to_end=end_to_end, eval_split=eval_split, metrics=metrics, frames=int(budget.frames_seen), steps=fit_steps,
+            wall_time_s=round(time.perf_counter() - start, 3), ckpt_path=config["ckpt_path"], resumed_from=resume_from,
+            frozen_unchanged=bool(unchanged) if not end_to_end else None, lr=lr, max_frames=max_frames,
+            max_frames_per_batch=max_frames_per_batch, out_dir=str(out),
+            acc3_nontrivial=values["acc3_nontrivial"], plan_classes={c: values[f"acc3_{c}"] for c in PLAN_CLASSES}, ci=cis,
+            episodes=str(episodes_path.resolve()),
+        )
+        result.to_json(result_path)
+        return result
+    except Exception:
+        _discard_unstarted(out, existed)
+        raise
+
+
+def _discard_unstarted(out: Path, existed: set[Path] | None) -> None:
+    """After a failure before the first probe checkpoint, remove what this call wrote (so the
+    corrected rerun is not refused as "different settings"); a run with a checkpoint stays resumable."""
+    import shutil
+
+    new = [p for p in out.rglob("*") if existed is None or p not in existed]
+    if any(p.suffix == ".ckpt" for p in new):
+        return
+    for p in sorted(new, key=lambda p: len(p.parts), reverse=True):
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+    if existed is None:
+        shutil.rmtree(out, ignore_errors=True)
