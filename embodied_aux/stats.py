@@ -39,7 +39,7 @@ import numpy as np
 from scipy import stats as _scipy_stats
 
 CONFIDENCE = 0.95  #: confidence level of every interval
-N_RESAMPLES = 2000  #: bootstrap resamples (percentile endpoints move by < 0.002 between seeds at E = 200)
+N_RESAMPLES = 2000  #: bootstrap resamples (measured: endpoints of a +-0.025 CI at E = 200 vary by ~0.003 over 20 resampler seeds)
 SEED = 0  #: seed of the resampler: the same data always give the same interval
 
 Combine = Literal["mean", "max"]

@@ -48,7 +48,7 @@ def log_to_wandb(out: Path, res: StudyResults, project: str, group: str, mode: s
         payload["study/results"] = wandb.Table(columns=CSV_COLUMNS, data=[list(vars(r).values()) for r in res.rows])
         chart = out / chart_name
         if chart.exists():
-            payload["study/figure2"] = wandb.Image(str(chart), caption="3-step accuracy, best of seeds")
+            payload["study/figure2"] = wandb.Image(str(chart), caption="3-step accuracy, mean of seeds, 95 % CI over test episodes; lines: baselines")
         run.log(payload)
         return str(run.dir)
     finally:
