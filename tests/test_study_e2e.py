@@ -56,6 +56,12 @@ def test_smoke_study_end_to_end(tiny_data: Path, tmp_path: Path, monkeypatch: py
     assert {r["task"] for r in by_kind["end_to_end"]} == tasks
     for r in rows:
         assert 0.0 <= float(r["acc3"]) <= float(r["acc1"]) <= 1.0, r
+        # real probes and baselines: every row has its CI and its per-episode scores in the study folder
+        assert float(r["acc3_ci_low"]) - 1e-6 <= float(r["acc3"]) <= float(r["acc3_ci_high"]) + 1e-6, r
+        assert r["acc3_nontrivial"] != "" and (out / r["episodes"]).is_file(), r
+    findings = (out / "report.md").read_text().split("## The reference study's findings")[1].split("\n## ")[0]
+    verdicts = [ln.split("|")[2].strip() for ln in findings.splitlines() if ln.startswith("| ")][1:]  # the finding has no "|"
+    assert verdicts and set(verdicts) <= {"agrees", "disagrees", "unresolved", "not measured"}, findings
     for r in by_kind["objective"]:
         assert r["seed"] == "0" and int(r["frames"]) >= 3000 and float(r["wall_time_s"]) > 0
         if r["loss"] in ("imitation", "simple_inv_dyn"):  # objectives with a single-step action metric

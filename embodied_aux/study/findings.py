@@ -16,7 +16,7 @@ from embodied_aux.artifacts import END_TO_END, STAT_BASELINES
 from embodied_aux.stats import Interval
 from embodied_aux.study.collect import StudyResults
 from embodied_aux.study.reference import TABLE1_OBJECTIVES
-from embodied_aux.study.tables import _f, table2_rows
+from embodied_aux.study.tables import table2_rows
 
 __all__ = ["findings", "verdict_of"]
 
