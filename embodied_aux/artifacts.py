@@ -164,6 +164,10 @@ class ProbeResult(_Artifact):
     max_frames: int | None = None
     max_frames_per_batch: int | None = None
     out_dir: str | None = None
+    #: the folder read: the frames, or the cached features of the agent's backbone (`resolve_data_root`)
+    data_root: str | None = None
+    #: the probe's final weights (``checkpoints/last.ckpt``), the ones these metrics come from
+    checkpoint: str | None = None
     #: acc3 on the scored steps whose target is not the training split's modal plan (`embodied_aux.probe.scores`)
     acc3_nontrivial: float | None = None
     #: acc3 per plan class of the target (``forward``, ``turn``, ``back``, ``done``)

@@ -1,6 +1,8 @@
 """``make demo``: the main job on the embedded default, end to end, resumable.
 
-1. build the ``small`` dataset with the embedded simulator (skipped shards that already exist);
+1. build the ``small`` dataset with the embedded simulator (skipped shards that already exist),
+   and embed it once with the frozen backbone (float16 features cached next to the data, reused
+   by later runs; ``--embed=false`` trains on the frames instead);
 2. pretrain ``imitation`` on its exploration trajectories (``fit``, W&B offline by default), after
    which `FreezeAndProbe` freezes compressor and GRU and trains the 3-step probe on ObjectNav and
    LeaveAndReturn;
@@ -13,7 +15,7 @@ Each step is skipped when its output is already complete, so an interrupted demo
 it stopped.
 
     python -m embodied_aux.demo [--out=demo] [--data.preset=small] [--loss=imitation]
-        [--budget.max_frames=300000] [--probe.max_frames=100000] [--probe.seeds=[0]]
+        [--budget.max_frames=300000] [--probe.max_frames=100000] [--probe.seeds=[0]] [--embed=false]
 
 Options are spelt as ``fit`` spells them (jsonargparse). Each step calls what the study runs: the
 ``make-data`` function, ``fit`` through the same LightningCLI, the study's end-to-end job
@@ -94,6 +96,7 @@ def parser() -> Any:
     p.add_argument("--budget.max_frames", type=int, default=300_000, help="pretraining frames")
     p.add_argument("--probe.max_frames", type=int, default=100_000, help="frames per probe (and end-to-end run)")
     p.add_argument("--probe.seeds", type=list[int], default=[0], help="probe seeds")
+    p.add_argument("--embed", type=bool, default=True, help="train and probe from the backbone's cached float16 features")
     return p
 
 
@@ -106,16 +109,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"demo: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     args = SimpleNamespace(out=a.out, preset=a.data.preset, workers=a.data.workers, loss=a.loss,
-                           pretrain_frames=a.budget.max_frames, probe_frames=a.probe.max_frames, seeds=list(a.probe.seeds))
+                           pretrain_frames=a.budget.max_frames, probe_frames=a.probe.max_frames, seeds=list(a.probe.seeds),
+                           embed=a.embed)
     out = Path(args.out)
     started = time.time()
     try:
         from embodied_aux.probe.baselines import compute_baselines
         from embodied_aux.probe.table import baseline_rows, probe_row, write_results_table
 
+        from embodied_aux.backbones.cache import resolve_data_root
+
         data = build_data(out, args.preset, args.workers)
-        run = pretrain(out, data, args.loss, args.pretrain_frames, args.probe_frames, args.seeds)
-        e2e = end_to_end(out, data, args.probe_frames, args.seeds)
+        train_data = resolve_data_root(data, "random_conv", {}, embed=args.embed)  # the features of the fit's backbone
+        run = pretrain(out, train_data, args.loss, args.pretrain_frames, args.probe_frames, args.seeds)
+        e2e = end_to_end(out, train_data, args.probe_frames, args.seeds)
         _log("statistical baselines (counted on exploration train episodes, scored on test houses)")
         baselines = compute_baselines(str(data), TASKS, split="test")
     except UserError as exc:

@@ -7,6 +7,9 @@ Trainer's ``ckpt_path``. Logged metrics are ``{stage}/{task}/loss|acc3|acc1`` wh
 """
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import lightning.pytorch as pl
 import torch
 import torch.nn.functional as F
@@ -27,7 +30,7 @@ from embodied_aux.probe.vocab import IGNORE, step_targets
 
 STAGES = ("train", "val", "test")
 
-__all__ = ["FreezePretrained", "ProbeModule", "batch_targets"]
+__all__ = ["FreezePretrained", "ProbeModule", "batch_targets", "load_probe_module"]
 
 
 def batch_targets(batch: TrajectoryBatch, net: ProbeNet) -> Tensor:
@@ -174,3 +177,35 @@ class ProbeModule(FrozenBackboneModule):
     def frozen_state(self) -> dict[str, Tensor]:
         """Copies of the frozen modules' weights (to check they are unchanged after probing)."""
         return {f"{i}.{k}": v.detach().cpu().clone() for i, m in enumerate(self.net.frozen_modules()) for k, v in m.state_dict().items()}
+
+
+def load_probe_module(path: str | Path, map_location: str | torch.device = "cpu") -> ProbeModule:
+    """Rebuild a trained `ProbeModule` (backbone, frozen agent, goal encoder, fusion, readout) from a
+    probe run's ``checkpoints/last.ckpt``, in eval mode.
+
+    The hyperparameters are plain data (``weights_only=True``) and state the probe's sizes and
+    backbone, so the pretraining checkpoint it was probed from is not needed.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"--ckpt_path: {path}: probe checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:
+        raise UserError(f"--ckpt_path: {path}: not a loadable checkpoint ({type(exc).__name__}: {exc})") from None
+    hp = dict(ckpt.get("hyper_parameters", {}))
+    if "task" not in hp or "num_object_types" not in hp or not any(k.startswith("net.") for k in ckpt.get("state_dict", {})):
+        raise UserError(f"--ckpt_path: {path}: not a probe checkpoint (expected a probe run's checkpoints/last.ckpt; "
+                        f"a pretraining checkpoint must be probed first with 'embodied-aux probe')")
+    # Everything the probe needs is in its own checkpoint (the frozen agent's copy included), so it is
+    # rebuilt from its recorded spec; the pretraining checkpoint it came from need not exist any more.
+    spec = AgentSpec(in_channels=int(hp["in_channels"]), goal_dim=0, hidden_size=int(hp["hidden_size"]),
+                     prev_action_embed=int(hp["prev_action_embed"]), backbone=str(hp["backbone"]),
+                     backbone_args=dict(hp.get("backbone_args") or {}))
+    keys = ("num_object_types", "k", "lr", "weight_decay", "seed")
+    module = ProbeModule(task=hp["task"], spec=spec, end_to_end=True, **{k: hp[k] for k in keys if k in hp})
+    module.load_state_dict(ckpt["state_dict"])
+    module.hparams.update(end_to_end=bool(hp.get("end_to_end")), ckpt_path=hp.get("ckpt_path"))
+    if not hp.get("end_to_end"):
+        module.net.freeze()
+    return module.eval()

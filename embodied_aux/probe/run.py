@@ -4,8 +4,11 @@ A probe run lives in its own folder ``out_dir``:
 
 - ``probe-config.json``: the settings (a rerun with different settings is refused, not mixed);
 - ``checkpoints/last.ckpt``: the probe Trainer's checkpoint, saved every ``save_every_n_steps``
-  and at the end; a rerun resumes from it (Lightning ``ckpt_path``: weights, optimizer, step,
-  frame count, data epoch);
+  and, once training stops, with the final weights (the ones ``result.json`` reports: Lightning's
+  ``ModelCheckpoint`` rewrites ``last.ckpt`` at the end only when it already saved at that step,
+  so without the explicit final save a run stopping at step 206 left step 200's weights); a rerun
+  resumes from it (Lightning ``ckpt_path``: weights, optimizer, step, frame count, data epoch) and
+  ``embodied-aux evaluate`` rolls it out;
 - ``result.json``: the final metrics (a `ProbeResult`: acc3, acc1, acc3_nontrivial, acc3 per plan
   class, each with its 95 % bootstrap CI over test episodes); a rerun of a finished probe just returns it;
 - ``episodes.npz``: the per-episode scores of the test evaluation (`EpisodeScores`), for paired
@@ -78,6 +81,28 @@ def _metrics(results: Sequence[dict[str, float]], stage: str, task: str) -> dict
     return out
 
 
+def _probe_data(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[str], backbone: str | None,
+                backbone_args: dict[str, Any] | None, embed: bool | None) -> tuple[Path, str | None, dict[str, Any] | None]:
+    """The folder the probe reads and, without a checkpoint, the backbone it builds.
+
+    With a checkpoint the backbone is the checkpoint's: its cached features are found by the
+    backbone it names (`precomputed` records the frame backbone that made them as ``source``), and
+    a feature dataset made by another backbone is refused.
+    """
+    from embodied_aux.backbones import resolve_backbone
+    from embodied_aux.backbones.cache import resolve_data_root
+
+    if pretrained is not None:
+        name, args = pretrained.spec.backbone, dict(pretrained.spec.backbone_args)
+        root = resolve_data_root(data_root, name, args, embed)
+        where = pretrained.path or "the pretrained agent"
+        resolve_backbone(validate_dataset(root), name, args, option=f"{where}: backbone")  # same features or an error
+        return root, backbone, backbone_args
+    root = resolve_data_root(data_root, backbone, backbone_args, embed)
+    spec = resolve_backbone(validate_dataset(root), backbone, backbone_args, option="--backbone")
+    return root, spec.name, spec.args
+
+
 def run_probe(
     pretrained: PretrainedAgent | None,
     data_root: str | os.PathLike[str],
@@ -105,6 +130,7 @@ def run_probe(
     callbacks: Sequence[Callback] = (),
     logger: Any = False,
     progress_bar: bool = True,
+    embed: bool | None = None,
 ) -> ProbeResult:
     """Train the k-step probe on ``task`` and evaluate it on held-out houses.
 
@@ -130,6 +156,11 @@ def run_probe(
         callbacks: extra callbacks for the probe Trainer (tests use one to interrupt it).
         logger: a Lightning logger for the probe Trainer, or False.
         progress_bar: show Lightning's progress bar (a line per probe says task, seed and budget).
+        embed: which storage to read when ``data_root`` holds frames (`resolve_data_root`): None
+            reads what the checkpoint was trained on (the cached features of its backbone when it
+            trained on features, else the frames); True reads the cached features of the
+            checkpoint's backbone (built if missing); False reads frames. A feature dataset is
+            read as it is, after checking that the checkpoint's backbone made it.
 
     Returns:
         the `ProbeResult` (also written to ``out_dir/result.json``).
@@ -147,11 +178,6 @@ def run_probe(
             have = [t for t, n in info.get("counts", {}).get(split, {}).items() if t != "frames" and n]
             raise UserError(f"--task={task}: {data_root} has no {task} episodes in split {split!r} (it has: {', '.join(have) or 'none'})")
     n_types = max(1, len(info.get("object_types", [])))
-    if end_to_end and pretrained is None and backbone is None:
-        from embodied_aux.backbones import resolve_backbone
-
-        bb = resolve_backbone(info, None, backbone_args, option="--backbone")  # the dataset's default backbone
-        backbone, backbone_args = bb.name, bb.args
     out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, seed, end_to_end)
     config = {
         "ckpt_path": None if ckpt is None else str(Path(ckpt).resolve()), "data_root": str(Path(data_root).resolve()),
@@ -161,6 +187,8 @@ def run_probe(
     }
     if prev_action_embed is not None:  # only when set, so probe folders from before the option still resume
         config["prev_action_embed"] = prev_action_embed
+    if embed is not None:
+        config["embed"] = embed
     config_path, result_path, last = out / "probe-config.json", out / "result.json", out / "checkpoints" / "last.ckpt"
     if config_path.is_file() and resume:
         previous = json.loads(config_path.read_text())
@@ -173,6 +201,7 @@ def run_probe(
         raise UserError(f"{out}: holds a previous probe run; choose another --out or resume")
 
     start = time.perf_counter()
+    data_root, backbone, backbone_args = _probe_data(pretrained, data_root, backbone, backbone_args, embed)
     # built before anything is written: a bad checkpoint or option leaves no probe folder behind
     spec = None if pretrained is not None else probe_spec(backbone, backbone_args, hidden_size, prev_action_embed)
     module = ProbeModule(task=task, pretrained=pretrained, spec=spec, end_to_end=end_to_end, num_object_types=n_types, k=k,
@@ -199,6 +228,8 @@ def run_probe(
         with lightning_advisories_silenced():
             trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
         fit_steps = int(trainer.global_step)
+        # The final weights, whatever step training stopped at: these produce the metrics below.
+        trainer.save_checkpoint(last)
 
         metrics: dict[str, dict[str, float]] = {}
         if val_split is not None:
@@ -226,7 +257,7 @@ def run_probe(
             end_to_end=end_to_end, eval_split=eval_split, metrics=metrics, frames=int(budget.frames_seen), steps=fit_steps,
             wall_time_s=round(time.perf_counter() - start, 3), ckpt_path=config["ckpt_path"], resumed_from=resume_from,
             frozen_unchanged=bool(unchanged) if not end_to_end else None, lr=lr, max_frames=max_frames,
-            max_frames_per_batch=max_frames_per_batch, out_dir=str(out),
+            max_frames_per_batch=max_frames_per_batch, out_dir=str(out), data_root=str(data_root), checkpoint=str(last),
             acc3_nontrivial=values["acc3_nontrivial"], plan_classes={c: values[f"acc3_{c}"] for c in PLAN_CLASSES}, ci=cis,
             episodes=str(episodes_path.resolve()),
         )
