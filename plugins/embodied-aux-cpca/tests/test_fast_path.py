@@ -1,6 +1,6 @@
 """The fast formulations against the straightforward ones they replaced (values and gradients).
 
-``fused_gru.gru_rollout`` against ``nn.GRU``; ``CPCALoss`` / ``CPCASoftmaxLoss`` against the
+``embodied_aux.models.gru_rollout`` against ``nn.GRU``; ``CPCALoss`` / ``CPCASoftmaxLoss`` against the
 original implementations kept below as references: ``nn.GRU`` run for all k steps of every query
 (zero inputs past the episode's end), every [Q, k] output scored, invalid entries masked out, and
 the binary classifier applied to the concatenation [c, O].
@@ -16,7 +16,7 @@ from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
 from embodied_aux.losses import masked_mean
 from embodied_aux.losses.testing import build_loss, make_agent, single_thread
 from embodied_aux_cpca import CPCALoss, CPCASoftmaxLoss, future_targets, sample_negatives
-from embodied_aux_cpca.fused_gru import gru_rollout
+from embodied_aux.models import gru_rollout
 from embodied_aux_cpca.rollout import ActionRollout
 
 

@@ -1,6 +1,6 @@
 """The fast formulations against the straightforward ones they replaced (values and gradients).
 
-``fused_gru.gru_rollout`` against ``nn.GRU``; ``HindsightTrajLoss.goal`` and
+``embodied_aux.models.gru_rollout`` against ``nn.GRU``; ``HindsightTrajLoss.goal`` and
 ``HindsightObsLoss.goal`` against their original implementations, kept below as references: for
 ``hindsight_traj`` every window gathered as a [N, span, 1568] tensor and run through the window
 encoder (``StateEncoder.final``, ``nn.GRU`` with its input projection for every window and frame);
@@ -16,7 +16,7 @@ from torch.nn import functional as F
 from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
 from embodied_aux.losses.testing import build_loss, make_agent, single_thread
 from embodied_aux_hindsight import HindsightObsLoss, HindsightTrajLoss, sample_future_steps, sample_window_lengths
-from embodied_aux_hindsight.fused_gru import gru_rollout
+from embodied_aux.models import gru_rollout
 
 
 def reference_goal(loss: HindsightTrajLoss, obs: Tensor, mask: Tensor, generator: torch.Generator) -> Tensor:

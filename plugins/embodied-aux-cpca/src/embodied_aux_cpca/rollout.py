@@ -7,7 +7,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from embodied_aux_cpca.fused_gru import PackedRollout, gru_rollout
+from embodied_aux.models import PackedRollout, gru_rollout
 
 
 @dataclass
@@ -78,7 +78,7 @@ class ActionRollout(nn.Module):
     As in Guo et al. (2018) / Ye et al. (2020): the GRU has the belief's size and its initial state
     is the agent's belief at the query step. Only the c_{t+j} with t + j inside the episode are
     computed (each query runs ``ft.valid.sum(1)`` steps; every other output would be masked out
-    anyway), and the input projection is taken once per action (``fused_gru``).
+    anyway), and the input projection is taken once per action (``embodied_aux.models.gru_rollout``).
     """
 
     def __init__(self, num_actions: int, belief_dim: int, action_embed_dim: int) -> None:

@@ -10,7 +10,7 @@ from torch.nn import functional as F
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
 from embodied_aux.models import AgentOutput, StateEncoder
-from embodied_aux_hindsight.fused_gru import gru_rollout
+from embodied_aux.models import gru_rollout
 from embodied_aux_hindsight.sampling import GOAL_DIM, sample_window_lengths
 
 

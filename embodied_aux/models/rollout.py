@@ -17,8 +17,9 @@ weight gradient as one large matmul, the same recurrent matmuls. The arithmetic 
 with ``gi = W_ih x + b_ih`` the precomputed input-gate row. The plugin's tests compare it with
 ``nn.GRU`` (values and gradients) on random inputs.
 
-This module is duplicated in ``embodied_aux_hindsight.fused_gru`` (plugins import only the
-core's public API); it belongs in ``embodied_aux.models`` once the core offers a batched rollout.
+Public (``embodied_aux.models``) so objective plugins share it: ``cpca``/``cpca_softmax`` and
+``hindsight_traj`` use it. The agent's own belief GRU uses the sibling `embodied_aux.models.gru`
+(whole episodes from a zero state, input rows given directly).
 """
 from __future__ import annotations
 
