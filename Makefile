@@ -32,6 +32,8 @@ bench: install
 	$(PY) benchmarks/bench_sim.py
 	$(PY) benchmarks/bench_train.py
 	$(PY) benchmarks/bench_losses.py
+	$(PY) benchmarks/bench_pipeline.py
+	$(PY) benchmarks/bench_evaluate.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache
