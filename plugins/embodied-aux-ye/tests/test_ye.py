@@ -345,6 +345,8 @@ def _fit(module, batches, tmp_path, max_steps: int, ckpt_path=None):  # type: ig
 
 # trains without validation on purpose (only the EMA after each optimizer step matters here)
 @pytest.mark.filterwarnings("ignore:You defined a `validation_step` but have no `val_dataloader`")
+# and resumes mid-epoch on purpose: the EMA must continue from the checkpoint whatever the data order
+@pytest.mark.filterwarnings("ignore:You're resuming from a checkpoint that ended before the epoch ended")
 def test_pbl_ema_under_the_trainer_checkpoint_and_resume(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """Through `PretrainModule`: the target follows the EMA of the post-step online weights, is not
     trained, is saved in the checkpoint, and a resumed run continues the same average."""
