@@ -444,15 +444,8 @@ class PretrainedAgent:
         The sizes come from ``hyper_parameters["agent_spec"]``; a checkpoint from before it existed
         is read by `_legacy_spec`.
         """
-        import torch
-
         path = Path(path)
-        if not path.is_file():
-            raise UserError(f"{path}: checkpoint not found")
-        try:
-            ckpt = torch.load(path, map_location=map_location, weights_only=True)
-        except Exception as exc:
-            raise UserError(f"{path}: not a loadable checkpoint ({describe_load_error(exc)})") from None
+        ckpt = read_checkpoint(path, map_location=map_location)
         hp = dict(ckpt.get("hyper_parameters", {}))
         if "loss_name" not in hp or "in_channels" not in hp:
             raise UserError(f"{path}: not an embodied-aux pretraining checkpoint (no loss_name/in_channels in hyper_parameters)")
@@ -468,6 +461,21 @@ class PretrainedAgent:
         except RuntimeError as exc:
             raise UserError(f"{path}: weights do not match its agent_spec ({str(exc).splitlines()[0]})") from None
         return cls(spec, agent, backbone, hp, path)
+
+
+def read_checkpoint(path: str | os.PathLike[str], *, map_location: Any = "cpu", where: str = "",
+                    noun: str = "checkpoint") -> dict[str, Any]:
+    """The one way a checkpoint file is opened: ``weights_only=True`` (no pickled objects ever run),
+    a missing or unreadable file a one-line `UserError` (``where`` prefixes it, e.g. ``--ckpt_path: ``)."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{where}{path}: {noun} not found")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:
+        raise UserError(f"{where}{path}: not a loadable checkpoint ({describe_load_error(exc)})") from None
 
 
 def describe_load_error(exc: BaseException) -> str:

@@ -18,7 +18,7 @@ from torch import Tensor, nn
 from torchmetrics import MeanMetric
 from torchmetrics.classification import MulticlassAccuracy
 
-from embodied_aux.artifacts import PROBE_TASKS, AgentSpec, PretrainedAgent
+from embodied_aux.artifacts import PROBE_TASKS, AgentSpec, PretrainedAgent, read_checkpoint
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.schema import NUM_ACTIONS
 from embodied_aux.errors import UserError
@@ -187,12 +187,7 @@ def load_probe_module(path: str | Path, map_location: str | torch.device = "cpu"
     backbone, so the pretraining checkpoint it was probed from is not needed.
     """
     path = Path(path)
-    if not path.is_file():
-        raise UserError(f"--ckpt_path: {path}: probe checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:
-        raise UserError(f"--ckpt_path: {path}: not a loadable checkpoint ({type(exc).__name__}: {exc})") from None
+    ckpt = read_checkpoint(path, map_location=map_location, where="--ckpt_path: ", noun="probe checkpoint")
     hp = dict(ckpt.get("hyper_parameters", {}))
     if "task" not in hp or "num_object_types" not in hp or not any(k.startswith("net.") for k in ckpt.get("state_dict", {})):
         raise UserError(f"--ckpt_path: {path}: not a probe checkpoint (expected a probe run's checkpoints/last.ckpt; "
