@@ -45,7 +45,7 @@ class Preset:
 #: tiny: 5 train shards (odd, for DDP tests), 2 val, 2 test; small: 36/4/4 shards; large: the study's shape
 PRESETS: dict[str, Preset] = {
     "tiny": Preset(train_houses=5, val_houses=2, test_houses=2, episodes_per_house=2, houses_per_shard=1),
-    "small": Preset(train_houses=180, val_houses=20, test_houses=20, episodes_per_house=10, houses_per_shard=5),
+    "small": Preset(train_houses=180, val_houses=100, test_houses=100, episodes_per_house=10, houses_per_shard=5),
     "large": Preset(train_houses=9500, val_houses=1000, test_houses=1000, episodes_per_house=10, houses_per_shard=10),
 }
 
