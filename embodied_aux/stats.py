@@ -20,7 +20,9 @@ Definitions this module fixes:
    "best of the seeds", used where a table reports that value). The interval therefore covers
    test-set sampling with the seeds held fixed; seed-to-seed variation enters through the combined
    statistic, not as a second resampling level.
-4. The percentile method (not BCa): it stays defined when every resample gives the same value (two
+4. **Per-episode values** (closed-loop success, SPL, steps: `mean_ci`): the mean over episodes,
+   each episode one value; seeds as in 3 (the same episodes drawn for every seed).
+5. The percentile method (not BCa): it stays defined when every resample gives the same value (two
    identical models: the difference is 0 in every resample and its interval is [0, 0]).
 
 Everything is seeded (`SEED`), so a report is reproducible to the digit.
@@ -44,7 +46,7 @@ SEED = 0  #: seed of the resampler: the same data always give the same interval
 
 Combine = Literal["mean", "max"]
 
-__all__ = ["CONFIDENCE", "N_RESAMPLES", "SEED", "Interval", "accuracy_ci", "difference_ci"]
+__all__ = ["CONFIDENCE", "N_RESAMPLES", "SEED", "Interval", "accuracy_ci", "difference_ci", "mean_ci"]
 
 
 @dataclass(frozen=True)
@@ -179,3 +181,39 @@ def difference_ci(a_correct: Any, a_scored: Any, b_correct: Any, b_scored: Any, 
     value = float(diff(samples, -1))
     bounds = _bootstrap(samples, diff, confidence, n_resamples, seed)
     return None if bounds is None else Interval(value, *bounds)
+
+
+def mean_ci(values: Any, *, combine: Combine = "mean", confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES,
+            seed: int = SEED) -> Interval:
+    """Mean over episodes of a per-episode value and its bootstrap CI over episodes (definition 4).
+
+    Args:
+        values: ``[E]`` for one seed, or ``[S, E]`` for S seeds run on the same E episodes (same
+            order), combined by ``combine`` on every resample (definition 3).
+        combine, confidence, n_resamples, seed: as in `accuracy_ci`.
+
+    Constant values (every episode failed) give a zero-width interval without resampling.
+
+    >>> mean_ci([1.0, 1.0])
+    Interval(value=1.0, low=1.0, high=1.0)
+    >>> ci = mean_ci([0, 1] * 50)
+    >>> ci.value, ci.low < 0.5 < ci.high
+    (0.5, True)
+    """
+    x = np.asarray(values, dtype=np.float64)
+    if x.ndim == 1:
+        x = x[None]
+    if x.ndim != 2 or x.shape[1] == 0:
+        raise ValueError(f"mean: values must be [episodes] or [seeds, episodes] with episodes, got shape {x.shape}")
+    reduce = {"mean": np.mean, "max": np.max}.get(combine)
+    if reduce is None:
+        raise ValueError(f"combine must be 'mean' or 'max', got {combine!r}")
+
+    def stat(samples: Sequence[np.ndarray], axis: int) -> np.ndarray:
+        return reduce(np.stack([s.mean(axis=axis) for s in samples]), axis=0)
+
+    value = float(stat(list(x), -1))
+    if x.shape[1] == 1 or np.all(x == x[:, :1]):  # nothing varies over episodes: no sampling error to show
+        return Interval(value, value, value)
+    bounds = _bootstrap(list(x), stat, confidence, n_resamples, seed)
+    return Interval(value, *bounds) if bounds is not None else Interval(value, float("nan"), float("nan"))

@@ -26,6 +26,7 @@ from embodied_aux.callbacks import FrameBudget, lightning_advisories_silenced
 from embodied_aux.data.datamodule import TrajectoryDataModule
 from embodied_aux.errors import OneLineOptionErrors, OptionError, UserError
 from embodied_aux.pretrain import PretrainModule
+from embodied_aux.wandb_mode import wandb_account_configured
 
 WANDB_LOGGER = "lightning.pytorch.loggers.WandbLogger"
 
@@ -36,17 +37,6 @@ def _loss_name_type() -> Any:
 
     names = tuple(discover_losses())
     return Literal[names] if names else str  # type: ignore[valid-type]
-
-
-def wandb_account_configured() -> bool:
-    """True when W&B has credentials: an API key in the environment or a netrc entry."""
-    if os.environ.get("WANDB_API_KEY"):
-        return True
-    netrc = Path(os.environ.get("NETRC", Path.home() / ".netrc"))
-    try:
-        return "api.wandb.ai" in netrc.read_text()
-    except OSError:
-        return False
 
 
 class CLIParser(OneLineOptionErrors, LightningArgumentParser):

@@ -3,7 +3,7 @@
 One dataclass with ``to_dict``/``from_dict`` (``to_json``/``from_json`` for files), a ``schema``
 name and a ``schema_version``, in the form of the artifacts module's `ProbeResult` (STYLE.md 11): per-episode
 outcomes plus, per metric, the mean over episodes with a 95 % bootstrap CI over episodes
-(``scipy.stats.bootstrap``, percentile method; episodes are the independent units).
+(`embodied_aux.stats.mean_ci`: percentile method; episodes are the independent units).
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import numpy as np
 
 from embodied_aux.errors import UserError
 
-__all__ = ["EVAL_SCHEMA", "EVAL_SCHEMA_VERSION", "EpisodeOutcome", "EvalResult", "Interval", "METRICS", "bootstrap_interval", "markdown_table"]
+__all__ = ["EVAL_SCHEMA", "EVAL_SCHEMA_VERSION", "EpisodeOutcome", "EvalResult", "Interval", "METRICS", "episode_interval", "markdown_table"]
 
 EVAL_SCHEMA = "eval_result"
 EVAL_SCHEMA_VERSION = 1
@@ -40,29 +40,22 @@ class Interval:
         return cls(float(data["mean"]), float(data["low"]), float(data["high"]))
 
 
-def bootstrap_interval(values: Sequence[float], seed: int = 0, confidence: float = 0.95, n_resamples: int = 2000) -> Interval:
-    """Mean of ``values`` with a percentile bootstrap CI (``scipy.stats.bootstrap``).
+def episode_interval(values: Sequence[float], seed: int = 0) -> Interval:
+    """Mean of per-episode ``values`` with its 95 % CI over episodes: `embodied_aux.stats.mean_ci`
+    (the one bootstrap of the package), in this file's ``mean``/``low``/``high`` form.
 
-    Constant values (every episode failed, say) have a zero-width interval; scipy would call the
-    resampling distribution degenerate and return NaN.
-
-    >>> bootstrap_interval([1.0, 1.0]).to_dict()
+    >>> episode_interval([1.0, 1.0]).to_dict()
     {'mean': 1.0, 'low': 1.0, 'high': 1.0}
-    >>> iv = bootstrap_interval([0, 1] * 50)
+    >>> iv = episode_interval([0, 1] * 50)
     >>> iv.low < 0.5 < iv.high
     True
     """
-    from scipy.stats import bootstrap
+    from embodied_aux.stats import mean_ci
 
-    x = np.asarray(values, dtype=np.float64)
-    if x.size == 0:
+    if len(values) == 0:
         return Interval(float("nan"), float("nan"), float("nan"))
-    mean = float(x.mean())
-    if x.size == 1 or np.all(x == x[0]):
-        return Interval(mean, mean, mean)
-    res = bootstrap((x,), np.mean, confidence_level=confidence, n_resamples=n_resamples, method="percentile",
-                    vectorized=True, rng=np.random.default_rng(seed))
-    return Interval(mean, float(res.confidence_interval.low), float(res.confidence_interval.high))
+    ci = mean_ci(values, seed=seed)
+    return Interval(ci.value, ci.low, ci.high)
 
 
 @dataclass(frozen=True)
@@ -124,7 +117,7 @@ class EvalResult:
 
     @classmethod
     def from_outcomes(cls, outcomes: Sequence[EpisodeOutcome], *, seed: int = 0, **kw: Any) -> "EvalResult":
-        summary = {m: bootstrap_interval([float(getattr(o, m)) for o in outcomes], seed=seed) for m in METRICS}
+        summary = {m: episode_interval([float(getattr(o, m)) for o in outcomes], seed=seed) for m in METRICS}
         return cls(summary=summary, episodes=list(outcomes), seed=seed, **kw)
 
     def metric(self, name: str) -> float:

@@ -10,6 +10,7 @@ from embodied_aux.evaluate.episodes import count_split_episodes, dataset_setting
 from embodied_aux.evaluate.policies import POLICIES, ExpertPolicy, MoveAheadPolicy, Policy, ProbePolicy, RandomPolicy
 from embodied_aux.evaluate.result import METRICS, EvalResult, markdown_table
 from embodied_aux.evaluate.rollout import DEFAULT_BATCH_EPISODES, rollout
+from embodied_aux.wandb_mode import resolve_wandb_mode
 
 __all__ = ["DEFAULT_MAX_STEPS", "default_out_dir", "run_evaluate"]
 
@@ -79,9 +80,12 @@ def run_evaluate(
     progress: bool = True,
     wandb_mode: str | None = None,
     wandb_project: str = "embodied-aux",
+    wandb_group: str | None = None,
+    wandb_name: str | None = None,
 ) -> EvalResult:
     """Roll a policy out on a split's episodes; write ``evaluate.json`` and ``evaluate.md`` in
-    ``out_dir`` (default: `default_out_dir`) and log to W&B (``wandb_mode``; see `resolve_wandb_mode`)."""
+    ``out_dir`` (default: `default_out_dir`) and log to W&B (``wandb_mode``; see `resolve_wandb_mode`;
+    a study passes its group and the job's name)."""
     import torch
 
     if max_steps < 1:
@@ -101,22 +105,22 @@ def run_evaluate(
     out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, policy, split, mode)
     result.to_json(out / "evaluate.json")
     (out / "evaluate.md").write_text(markdown_table([result]))
-    log_to_wandb(result, out, wandb_mode, wandb_project)
+    log_to_wandb(result, out, wandb_mode, wandb_project, group=wandb_group, name=wandb_name)
     return result
 
 
-def log_to_wandb(result: EvalResult, out: Path, mode: str | None, project: str) -> str | None:
+def log_to_wandb(result: EvalResult, out: Path, mode: str | None, project: str, group: str | None = None,
+                 name: str | None = None) -> str | None:
     """One short ``evaluate`` W&B run: totals with CIs as summary metrics, the episodes as a table."""
-    from embodied_aux.study.report import resolve_wandb_mode
-
     mode = resolve_wandb_mode(mode)
     if mode == "disabled":
         return None
     import wandb
 
-    name = f"evaluate-{result.task}-{result.policy}" + (f"-{result.mode}" if result.policy == "probe" else "")
+    name = name or f"evaluate-{result.task}-{result.policy}" + (f"-{result.mode}" if result.policy == "probe" else "")
     config = {k: v for k, v in result.to_dict().items() if k not in ("summary", "episodes")}
-    run = wandb.init(project=project, name=name, job_type="evaluate", dir=str(out), mode=mode, config=config, reinit="create_new")
+    run = wandb.init(project=project, group=group, name=name, job_type="evaluate", dir=str(out), mode=mode, config=config,
+                     reinit="create_new")
     try:
         prefix = f"evaluate/{result.task}"
         payload: dict[str, Any] = {}

@@ -153,7 +153,8 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
 
     from embodied_aux.study.launchers import make_launcher
     from embodied_aux.study.plan import plan_jobs, runner_prefix
-    from embodied_aux.study.report import build_report, log_to_wandb, resolve_wandb_mode
+    from embodied_aux.study.report import build_report, log_to_wandb
+    from embodied_aux.wandb_mode import resolve_wandb_mode
     from embodied_aux.study.runner import child_env, run_jobs
 
     out = Path(cfg.out)
@@ -176,7 +177,7 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
         data_root = (Path(cfg.data.root) if cfg.data.root else out / "data") if dry_run else _ensure_data(cfg, out, prefix, _log)
         run_root = _feature_root(cfg, data_root, dry_run, _log)
         (out / "study.yaml").write_text(yaml.safe_dump(_study_dump(cfg, data_root, run_root), sort_keys=False))
-        jobs = plan_jobs(cfg, out, run_root)
+        jobs = plan_jobs(cfg, out, run_root, frames_root=data_root)
         if dry_run:
             for job in jobs:
                 job.run_dir.mkdir(parents=True, exist_ok=True)
@@ -191,6 +192,8 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
              f"{len(summary.failed)} failed, in {time.monotonic() - t0:.0f}s")
         for name, code, path in summary.failed:
             _log(f"failed: {name} (exit {code}), log {path}")
+        for name, needs in summary.blocked:
+            _log(f"not run: {name} (it needs {needs}, which did not finish)")
         if report:
             res = build_report(out)
             _log(f"report: {out / 'report.md'}, {out / 'results.csv'} ({len(res.rows)} rows)")

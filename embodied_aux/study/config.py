@@ -21,6 +21,8 @@ __all__ = [
     "PRETRAIN_TASKS",
     "PROBE_TASKS",
     "DataSpec",
+    "EvaluateSpec",
+    "REFERENCE_POLICIES",
     "ObjectiveSpec",
     "PretrainSpec",
     "ProbeSpec",
@@ -174,6 +176,44 @@ class SlurmSpec:
     folder: str | None = None
 
 
+#: Policies the closed-loop evaluation runs beside the probes, once per task (`embodied_aux.evaluate.policies`).
+REFERENCE_POLICIES = ("expert", "random", "move_ahead")
+
+
+@dataclass
+class EvaluateSpec:
+    """Closed-loop evaluation (``embodied-aux evaluate``, docs/evaluate.md) of every probed checkpoint.
+
+    With this section the study adds one job per probe it trains (each objective x seed x task
+    probe of a ``fit`` run, each end-to-end seed x task) that rolls the probe out as a policy in
+    the simulator after its run finished, plus the reference policies once per task. Without it
+    (or with ``enabled: false`` or ``episodes: 0``) the study plans exactly the jobs it planned
+    before the section existed, so adding it to a running study's config only adds jobs.
+
+    Args:
+        enabled: false turns the evaluation off and keeps the section.
+        episodes: the first N episodes of ``split`` per task (0: off; None: the whole split).
+        split: the dataset split whose houses, starts and goals are rolled out.
+        mode: ``first_action`` (execute the plan's first action each step) or ``plan`` (the whole
+            k-step plan open-loop, then re-plan).
+        max_steps: actions before an episode is cut off as a failure.
+        seeds: the study seeds whose probes are evaluated (None: all of them).
+        policies: reference policies evaluated once per task on the same episodes.
+    """
+
+    enabled: bool = True
+    episodes: int | None = 200
+    split: str = "test"
+    mode: Literal["first_action", "plan"] = "first_action"
+    max_steps: int = 200
+    seeds: list[int] | None = None
+    policies: list[str] = field(default_factory=lambda: list(REFERENCE_POLICIES))
+
+    @property
+    def active(self) -> bool:
+        return self.enabled and self.episodes != 0
+
+
 #: Where a study's jobs run: subprocesses here, SLURM jobs, or submitit's local executor (tests).
 LAUNCHERS = ("local", "slurm", "submitit_local")
 
@@ -205,6 +245,7 @@ class StudyConfig:
         launcher: where the runs go: ``local`` subprocesses, ``slurm`` jobs (through submitit), or
             ``submitit_local`` (submitit's executor on this machine; what the tests use).
         slurm: SLURM resources of each job when ``launcher`` is ``slurm``.
+        evaluate: closed-loop evaluation of every probe (success, SPL); None (the default): none.
         runner: command prefix that runs ``embodied-aux`` subcommands; default this Python's
             ``-m embodied_aux`` (tests point it at a fake).
     """
@@ -229,6 +270,7 @@ class StudyConfig:
     launcher: Literal["local", "slurm", "submitit_local"] = "local"
     slurm: SlurmSpec = field(default_factory=SlurmSpec)
     runner: list[str] | None = None
+    evaluate: EvaluateSpec | None = None
 
     @property
     def group(self) -> str:
@@ -236,6 +278,10 @@ class StudyConfig:
 
     def labels(self) -> list[str]:
         return [o.display_label() for o in self.objectives]
+
+    def evaluation(self) -> EvaluateSpec | None:
+        """The closed-loop evaluation section when it is on, else None."""
+        return self.evaluate if self.evaluate is not None and self.evaluate.active else None
 
 
 def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> None:
@@ -266,6 +312,7 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
         if value <= 0:
             raise UserError(f"{key}: must be positive, got {value}")
     _validate_slurm(cfg)
+    _validate_evaluate(cfg)
     if cfg.data.num_workers < 0:
         raise UserError(f"data.num_workers: must be >= 0, got {cfg.data.num_workers}")
     seen: dict[str, int] = {}
@@ -285,6 +332,32 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
         if label in seen:
             raise UserError(f"{key}.label: {label!r} is also objectives[{seen[label]}]'s label; give one of them a label")
         seen[label] = i
+
+
+def _validate_evaluate(cfg: StudyConfig) -> None:
+    """The closed-loop section (checked even when it is off, so a typo does not wait for ``enabled: true``)."""
+    spec = cfg.evaluate
+    if spec is None:
+        return
+    if spec.episodes is not None and spec.episodes < 0:
+        raise UserError(f"evaluate.episodes: must be >= 0 (0 turns the evaluation off; null: the whole split), got {spec.episodes}")
+    if spec.max_steps < 1:
+        raise UserError(f"evaluate.max_steps: must be >= 1, got {spec.max_steps}")
+    if not spec.split:
+        raise UserError("evaluate.split: expected a split name such as test or val")
+    if spec.seeds is not None:
+        if not spec.seeds:
+            raise UserError("evaluate.seeds: empty; list study seeds to evaluate, or null for all of them")
+        unknown = [s for s in spec.seeds if s not in cfg.seeds]
+        if unknown:
+            raise UserError(f"evaluate.seeds: {unknown[0]} is not one of the study's seeds {cfg.seeds}")
+        if len(set(spec.seeds)) != len(spec.seeds):
+            raise UserError(f"evaluate.seeds: duplicate seeds in {spec.seeds}")
+    for p in spec.policies:
+        if p not in REFERENCE_POLICIES:
+            raise UserError(f"evaluate.policies: unknown policy {p!r}; expected some of {', '.join(REFERENCE_POLICIES)}")
+    if len(set(spec.policies)) != len(spec.policies):
+        raise UserError(f"evaluate.policies: duplicate policies in {spec.policies}")
 
 
 def _validate_slurm(cfg: StudyConfig) -> None:

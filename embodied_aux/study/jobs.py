@@ -3,7 +3,10 @@
 ``python -m embodied_aux.study.jobs end-to-end --data.root=DIR --tasks='["objectnav"]' --seed=0 --out=probe.json``
 trains the probe from random weights (all modules: the reference study's upper bound) on each task
 and writes a `ProbeSummary`; the statistical baselines are ``embodied-aux baselines`` (a
-`BaselineResult`). Options are spelt as every other subcommand spells them (``--data.root``). The
+`BaselineResult`). ``python -m embodied_aux.study.jobs evaluate --source=RUN/run.json --task=objectnav
+--probe_seed=0 --data.root=DIR --out=DIR`` is ``embodied-aux evaluate`` on the probe a finished run
+recorded (its final weights, found in the run's ``run.json`` or ``probe.json``, so the study plans it
+before the checkpoint exists), or with ``--policy`` on a reference policy; it writes an `EvalResult`. Options are spelt as every other subcommand spells them (``--data.root``). The
 JSON file is written atomically at the end, which is what tells the study the job finished.
 """
 from __future__ import annotations
@@ -16,7 +19,7 @@ from embodied_aux.artifacts import ProbeSummary
 from embodied_aux.errors import UserError
 from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES_PER_BATCH
 
-__all__ = ["end_to_end", "end_to_end_parser", "main"]
+__all__ = ["end_to_end", "end_to_end_parser", "evaluate", "evaluate_parser", "main", "probe_checkpoint"]
 
 
 def end_to_end(data_root: str, tasks: Sequence[str], seed: int, max_frames: int, out: str | Path | None = None,
@@ -61,12 +64,86 @@ def end_to_end_parser() -> Any:
     return p
 
 
+def probe_checkpoint(source: str | Path, task: str, seed: int) -> str:
+    """The final weights of the (task, seed) probe a finished run recorded: ``run.json`` of a
+    ``fit`` run (its ``probe`` summary) or ``probe.json`` of an end-to-end job."""
+    from embodied_aux.artifacts import read_json
+
+    path = Path(source)
+    if not path.is_file():
+        raise UserError(f"--source: {path} does not exist (the run it belongs to has not finished)")
+    data = read_json(path)
+    if isinstance(data, dict) and data.get("schema") != ProbeSummary.SCHEMA and "probe" in data:  # run.json
+        if data.get("probe") is None:
+            raise UserError(f"--source: {path} records no probe results (the run was not probed)")
+        summary = ProbeSummary.from_dict(data["probe"], where=f"{path} (probe)")
+    else:
+        summary = ProbeSummary.from_dict(data, where=str(path))
+    for r in summary.results:
+        if r.task == task and r.seed == seed:
+            if not r.checkpoint:
+                raise UserError(f"--source: {path}: the {task} probe of seed {seed} records no checkpoint")
+            return r.checkpoint
+    have = ", ".join(f"{r.task}/{r.seed}" for r in summary.results) or "none"
+    raise UserError(f"--source: {path} has no {task} probe of seed {seed} (it has: {have})")
+
+
+def evaluate(data_root: str, out: str | Path, task: str, *, source: str | None = None, probe_seed: int = 0,
+             policy: str = "probe", episodes: int | None = None, split: str = "test", mode: str = "first_action",
+             max_steps: int = 200, accelerator: str = "cpu", wandb_project: str = "embodied-aux",
+             wandb_group: str | None = None, wandb_name: str | None = None) -> Any:
+    """Closed-loop evaluation of the probe ``source`` recorded for (``task``, ``probe_seed``), or of
+    the reference ``policy``; ``evaluate.json`` in ``out`` (`embodied_aux.evaluate.run.run_evaluate`)."""
+    from embodied_aux.evaluate.run import run_evaluate
+
+    if (source is None) == (policy == "probe"):
+        raise UserError("--source: needed with --policy=probe (a run's run.json or probe.json), and only then")
+    ckpt = probe_checkpoint(source, task, probe_seed) if source is not None else None
+    res = run_evaluate(data_root, ckpt, task, policy=policy, episodes=episodes, split=split, mode=mode, max_steps=max_steps,
+                       out_dir=out, device="cuda" if accelerator in ("gpu", "cuda") else "cpu", progress=False,
+                       wandb_project=wandb_project, wandb_group=wandb_group, wandb_name=wandb_name)
+    print(f"evaluate {policy} {task}: success {res.metric('success'):.3f} SPL {res.metric('spl'):.3f} "
+          f"over {len(res.episodes)} episodes in {res.wall_time_s:.0f}s", flush=True)
+    return res
+
+
+def evaluate_parser() -> Any:
+    from jsonargparse import ArgumentParser
+
+    p = ArgumentParser(prog="embodied_aux.study.jobs evaluate", exit_on_error=False,
+                       description="Closed-loop evaluation of a finished run's probe, or of a reference policy.")
+    p.add_argument("--data.root", type=str, required=True, help="the frame dataset (its dataset.json's simulator settings)")
+    p.add_argument("--task", type=str, required=True)
+    p.add_argument("--source", type=str | None, default=None, help="run.json of a fit run or probe.json of an end-to-end job")
+    p.add_argument("--probe_seed", type=int, default=0)
+    p.add_argument("--policy", type=str, default="probe")
+    p.add_argument("--episodes", type=int | None, default=None)
+    p.add_argument("--split", type=str, default="test")
+    p.add_argument("--mode", type=str, default="first_action")
+    p.add_argument("--max_steps", type=int, default=200)
+    p.add_argument("--accelerator", type=str, default="cpu")
+    p.add_argument("--wandb.project", type=str, default="embodied-aux")
+    p.add_argument("--wandb.group", type=str | None, default=None)
+    p.add_argument("--wandb.name", type=str | None, default=None)
+    p.add_argument("--out", type=str, required=True, help="folder of evaluate.json")
+    return p
+
+
+_USAGE = ("usage: python -m embodied_aux.study.jobs end-to-end --data.root=DIR --tasks=[...] --max_frames=N --out=FILE\n"
+          "       python -m embodied_aux.study.jobs evaluate --data.root=DIR --task=TASK (--source=RUN.json | --policy=P) --out=DIR")
+
+
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] != "end-to-end":
-        print("usage: python -m embodied_aux.study.jobs end-to-end --data.root=DIR --tasks=[...] --max_frames=N --out=FILE",
-              file=sys.stderr)
+    if not argv or argv[0] not in ("end-to-end", "evaluate"):
+        print(_USAGE, file=sys.stderr)
         return 2
     try:
+        if argv[0] == "evaluate":
+            e = evaluate_parser().parse_args(argv[1:])
+            evaluate(e.data.root, e.out, e.task, source=e.source, probe_seed=e.probe_seed, policy=e.policy, episodes=e.episodes,
+                     split=e.split, mode=e.mode, max_steps=e.max_steps, accelerator=e.accelerator,
+                     wandb_project=e.wandb.project, wandb_group=e.wandb.group, wandb_name=e.wandb.name)
+            return 0
         a = end_to_end_parser().parse_args(argv[1:])
         end_to_end(a.data.root, a.tasks, a.seed, a.max_frames, a.out, backbone=a.backbone, backbone_args=a.backbone_args,
                    max_frames_per_batch=a.data.max_frames_per_batch, num_workers=a.data.num_workers,

@@ -1,4 +1,5 @@
-"""Turn a `StudyConfig` into jobs: one ``fit`` run per (objective, seed), end-to-end probes, baselines.
+"""Turn a `StudyConfig` into jobs: one ``fit`` run per (objective, seed), end-to-end probes, baselines,
+and with an ``evaluate`` section the closed-loop evaluations of their probes (`embodied_aux.study.evaluations`).
 
 Each job is an ``embodied-aux`` subcommand with its own directory under ``OUT/runs/``; the job knows
 how to tell from its directory whether it already finished, which is what makes a study resumable.
@@ -21,7 +22,7 @@ from embodied_aux.study.results import read_baselines_json, read_probe_json, rea
 __all__ = ["Job", "plan_jobs", "fit_config", "runner_prefix", "jobs_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
 
 
-JobKind = Literal["fit", "end_to_end", "baselines"]
+JobKind = Literal["fit", "end_to_end", "baselines", "evaluate"]
 
 
 @dataclass
@@ -30,11 +31,14 @@ class Job:
 
     Args:
         name: directory name under ``OUT/runs/`` (``LABEL-sSEED``); also the W&B run name.
-        kind: ``fit`` (pretrain + freeze-and-probe), ``end_to_end`` (probe from random init) or ``baselines``.
+        kind: ``fit`` (pretrain + freeze-and-probe), ``end_to_end`` (probe from random init), ``baselines``
+            or ``evaluate`` (closed loop, `embodied_aux.study.evaluations`).
         run_dir: the job's directory; its log is ``run_dir/log.txt``.
         command: the full command line.
         files: files to write into ``run_dir`` before starting (the run's YAML config).
         fingerprint: hash of what determines the result, to warn when a finished run is stale.
+        after: names of the jobs that must have finished before this one starts (an evaluation
+            waits for the run that trains its probe); the runner holds it until then.
     """
 
     name: str
@@ -43,6 +47,7 @@ class Job:
     command: list[str]
     files: dict[str, str] = field(default_factory=dict)
     fingerprint: str = ""
+    after: list[str] = field(default_factory=list)
 
     @property
     def log_path(self) -> Path:
@@ -56,6 +61,10 @@ class Job:
                 return rec is not None and rec.status == "finished"
             if self.kind == "end_to_end":
                 return bool(read_probe_json(self.run_dir / "probe.json"))
+            if self.kind == "evaluate":
+                from embodied_aux.study.evaluations import read_eval_json
+
+                return read_eval_json(self.run_dir / "evaluate.json") is not None
             return bool(read_baselines_json(self.run_dir / "baselines.json"))
         except (OSError, UserError):
             return False
@@ -128,9 +137,11 @@ def _fingerprint(run: dict[str, Any]) -> str:
     return config_hash(trimmed)
 
 
-def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
+def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path, frames_root: Path | None = None) -> list[Job]:
     """All jobs of the study in run order: baselines, then seed by seed (so an interrupted study
-    already has a complete picture for its first seeds), end-to-end before the objectives."""
+    already has a complete picture for its first seeds), end-to-end before the objectives; each
+    closed-loop evaluation right after the run it waits for. ``frames_root``: the frame dataset the
+    evaluations rebuild their episodes from (default ``data_root``, which may be its feature cache)."""
     import yaml
 
     runs = out / "runs"
@@ -162,4 +173,6 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
             text = yaml.safe_dump(run, sort_keys=False)
             jobs.append(Job(name, "fit", run_dir, fit_cmd + ["fit", f"--config={run_dir / 'run.yaml'}"],
                             files={"run.yaml": text}, fingerprint=_fingerprint(run)))
-    return jobs
+    from embodied_aux.study.evaluations import add_evaluate_jobs, plan_evaluate_jobs  # imports this module
+
+    return add_evaluate_jobs(jobs, plan_evaluate_jobs(cfg, out, frames_root or data_root, jobs))

@@ -6,6 +6,10 @@ by default subprocesses of the study, in their own process groups (stopping one 
 workers too), which on Linux die with the study if it is killed. The study never holds more than
 ``parallel`` local children and splits the CPU threads between them so two runs on two cores do not
 each start two threads per op; on SLURM it submits everything and the cluster schedules.
+
+A job that names others in ``Job.after`` (a closed-loop evaluation and the run that trains its
+probe) is held until they have finished, whatever the launcher, and starts in the first free slot
+after that; when one of them failed it is not started at all (``RunSummary.blocked``).
 """
 from __future__ import annotations
 
@@ -33,6 +37,7 @@ class RunSummary:
     skipped: list[str] = field(default_factory=list)
     failed: list[tuple[str, int, Path]] = field(default_factory=list)  # name, exit code, log
     stale: list[str] = field(default_factory=list)
+    blocked: list[tuple[str, str]] = field(default_factory=list)  # name, the job it waited for that failed
 
 
 def cpu_count() -> int:
@@ -108,6 +113,11 @@ def run_jobs(
         else:
             pending.append(job)
 
+    known = {j.name for j in jobs}
+    for job in pending:
+        missing = [n for n in job.after if n not in known]
+        if missing:
+            raise ValueError(f"job {job.name} waits for {missing[0]!r}, which is not a job of this study")
     if launcher is None:
         launcher = LocalLauncher(child_env(parallel, wandb_mode))
     running: dict[Handle, float] = {}
@@ -121,9 +131,13 @@ def run_jobs(
         signal.signal(signal.SIGTERM, on_signal)
     try:
         while pending or running:
+            pending = _drop_blocked(pending, summary, running, log)
             room = launcher.capacity(parallel) - len(running)
-            if pending and room > 0:
-                batch, pending = pending[:room], pending[room:]
+            ready = [j for j in pending if _ready(j, summary)]
+            if ready and room > 0:
+                batch = ready[:room]
+                started = {id(j) for j in batch}
+                pending = [j for j in pending if id(j) not in started]
                 for job in batch:
                     job.run_dir.mkdir(parents=True, exist_ok=True)
                     _rotate_log(job)
@@ -165,6 +179,33 @@ def run_jobs(
         if in_main:
             signal.signal(signal.SIGTERM, old_term)
     return summary
+
+
+def _ready(job: Job, summary: RunSummary) -> bool:
+    """Every job ``job`` waits for has finished (now, or before this invocation)."""
+    done = set(summary.finished) | set(summary.skipped)
+    return all(name in done for name in job.after)
+
+
+def _drop_blocked(pending: list[Job], summary: RunSummary, running: dict[Handle, float], log: Callable[[str], None]) -> list[Job]:
+    """Take out the jobs that wait for a failed job (they cannot run), and, when nothing runs and
+    nothing is ready, the jobs that wait for ones that never finish (so the queue cannot hang)."""
+    failed = {name for name, *_ in summary.failed} | {name for name, _ in summary.blocked}
+    keep: list[Job] = []
+    for job in pending:
+        bad = next((n for n in job.after if n in failed), None)
+        if bad is None:
+            keep.append(job)
+            continue
+        summary.blocked.append((job.name, bad))
+        failed.add(job.name)
+        log(f"skip {job.name}: it needs {bad}, which did not finish")
+    if keep and not running and not any(_ready(j, summary) for j in keep):
+        for job in keep:
+            summary.blocked.append((job.name, next(iter(job.after), "")))
+            log(f"skip {job.name}: it needs {', '.join(job.after)}, which will not run")
+        return []
+    return keep
 
 
 def _is_main_thread() -> bool:

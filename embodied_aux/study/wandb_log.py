@@ -6,24 +6,9 @@ from typing import Any
 
 from embodied_aux.study.collect import StudyResults
 from embodied_aux.study.tables import summary_table
+from embodied_aux.wandb_mode import resolve_wandb_mode
 
-__all__ = ["log_to_wandb", "resolve_wandb_mode"]
-
-def resolve_wandb_mode(mode: str | None) -> str:
-    """The study's W&B mode: explicit, else ``WANDB_MODE``, else online only when an account is
-    configured (the rule ``fit`` applies, so the report run lands where the training runs do)."""
-    import os
-
-    if mode:
-        return mode
-    env = os.environ.get("WANDB_MODE")
-    if env:
-        return {"dryrun": "offline", "run": "online"}.get(env, env)
-    try:
-        from embodied_aux.training_cli import wandb_account_configured
-    except ImportError:  # pragma: no cover - training CLI always ships; keep the report usable without it
-        return "online" if os.environ.get("WANDB_API_KEY") else "offline"
-    return "online" if wandb_account_configured() else "offline"
+__all__ = ["log_to_wandb", "resolve_wandb_mode"]  # resolve_wandb_mode: re-exported from embodied_aux.wandb_mode
 
 
 def log_to_wandb(out: Path, res: StudyResults, project: str, group: str, mode: str | None = None,
