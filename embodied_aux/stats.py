@@ -22,7 +22,12 @@ Definitions this module fixes:
    statistic, not as a second resampling level.
 4. **Per-episode values** (closed-loop success, SPL, steps: `mean_ci`): the mean over episodes,
    each episode one value; seeds as in 3 (the same episodes drawn for every seed).
-5. The percentile method (not BCa): it stays defined when every resample gives the same value (two
+5. **Rank correlation across rows** (`rank_correlation_ci`: does acc3 rank representations as
+   closed-loop success does?): Spearman's rho between two per-row values, with rows resampled
+   whole (a row keeps its pair of values). The rows are the study's representations, not a
+   sample of independent episodes, so the interval says how much the ranking rests on a few rows;
+   resamples in which a column is constant have no ranking and are left out of its percentiles.
+6. The percentile method (not BCa): it stays defined when every resample gives the same value (two
    identical models: the difference is 0 in every resample and its interval is [0, 0]).
 
 Everything is seeded (`SEED`), so a report is reproducible to the digit.
@@ -46,7 +51,7 @@ SEED = 0  #: seed of the resampler: the same data always give the same interval
 
 Combine = Literal["mean", "max"]
 
-__all__ = ["CONFIDENCE", "N_RESAMPLES", "SEED", "Interval", "accuracy_ci", "difference_ci", "mean_ci"]
+__all__ = ["CONFIDENCE", "N_RESAMPLES", "SEED", "Interval", "accuracy_ci", "difference_ci", "mean_ci", "rank_correlation_ci"]
 
 
 @dataclass(frozen=True)
@@ -108,16 +113,25 @@ def _combined(combine: Combine) -> Callable[..., np.ndarray]:
 
 
 def _bootstrap(samples: list[np.ndarray], statistic: Callable[..., np.ndarray], confidence: float, n_resamples: int,
-               seed: int) -> tuple[float, float] | None:
+               seed: int, drop_undefined: bool = False) -> tuple[float, float] | None:
     # paired=True: scipy draws one set of episode indices per resample and applies it to every
     # sample, which is what makes seeds (and the two sides of a difference) share their episodes.
     with warnings.catch_warnings():
         # a resample without a single scored step has no accuracy (NaN); scipy warns and returns NaN
         # endpoints, which we report as "no interval" (too few episodes hold such steps)
         warnings.simplefilter("ignore", _scipy_stats.DegenerateDataWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)  # NaN statistics of degenerate resamples
         res = _scipy_stats.bootstrap(samples, lambda *xs, axis=-1: statistic(xs, axis), paired=True, vectorized=True,
                                      n_resamples=n_resamples, confidence_level=confidence, method="percentile",
                                      rng=np.random.default_rng(seed))
+    if drop_undefined:  # percentiles of the resamples where the statistic is defined (definition 5)
+        dist = np.asarray(res.bootstrap_distribution, dtype=np.float64)
+        dist = dist[np.isfinite(dist)]
+        if dist.size == 0:
+            return None
+        alpha = (1 - confidence) / 2
+        low, high = np.percentile(dist, [100 * alpha, 100 * (1 - alpha)])
+        return float(low), float(high)
     low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
     return None if np.isnan(low) or np.isnan(high) else (low, high)
 
@@ -216,4 +230,41 @@ def mean_ci(values: Any, *, combine: Combine = "mean", confidence: float = CONFI
     if x.shape[1] == 1 or np.all(x == x[:, :1]):  # nothing varies over episodes: no sampling error to show
         return Interval(value, value, value)
     bounds = _bootstrap(list(x), stat, confidence, n_resamples, seed)
+    return Interval(value, *bounds) if bounds is not None else Interval(value, float("nan"), float("nan"))
+
+
+def _spearman(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Spearman's rho along ``axis`` (average ranks for ties, as `scipy.stats.spearmanr`); NaN where
+    a column is constant (no ranking)."""
+    rx = _scipy_stats.rankdata(x, axis=axis)
+    ry = _scipy_stats.rankdata(y, axis=axis)
+    rx = rx - rx.mean(axis=axis, keepdims=True)
+    ry = ry - ry.mean(axis=axis, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (rx * ry).sum(axis=axis) / np.sqrt((rx * rx).sum(axis=axis) * (ry * ry).sum(axis=axis))
+
+
+def rank_correlation_ci(x: Any, y: Any, *, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES,
+                        seed: int = SEED) -> Interval | None:
+    """Spearman's rank correlation between paired per-row values and its bootstrap CI over rows
+    (definition 5): does ranking rows by ``x`` (acc3) rank them as ``y`` (closed-loop success) does?
+
+    Returns:
+        the `Interval` of rho, or None when it is undefined: fewer than 3 rows, or a column that is
+        constant (every row failed closed loop, say), so there is no ranking to compare.
+
+    >>> r = rank_correlation_ci([0.1, 0.2, 0.3, 0.4, 0.5, 0.6], [0.0, 0.1, 0.1, 0.3, 0.5, 0.4])
+    >>> round(r.value, 3), r.low <= r.value <= r.high
+    (0.928, True)
+    >>> print(rank_correlation_ci([0.4, 0.5, 0.6], [0.0, 0.0, 0.0]))
+    None
+    """
+    a, b = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if a.ndim != 1 or a.shape != b.shape:
+        raise ValueError(f"rank correlation: x and y must be paired per-row values, got shapes {a.shape} and {b.shape}")
+    if a.size < 3 or np.all(a == a[0]) or np.all(b == b[0]):
+        return None
+    value = float(_spearman(a, b))
+    bounds = _bootstrap([a, b], lambda xs, axis: _spearman(xs[0], xs[1], axis), confidence, n_resamples, seed,
+                        drop_undefined=True)
     return Interval(value, *bounds) if bounds is not None else Interval(value, float("nan"), float("nan"))

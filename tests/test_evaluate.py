@@ -281,21 +281,6 @@ def test_eval_result_round_trip_and_refuses_other_schemas(tmp_path: Path) -> Non
         EvalResult.from_dict({**data, "schema": "probe_result"}, where="x.json")
 
 
-def test_rank_correlation_between_acc3_and_success() -> None:
-    import math
-
-    from embodied_aux.evaluate.correlate import rank_correlation
-
-    up = rank_correlation([0.40, 0.45, 0.50, 0.55, 0.60], [0.0, 0.1, 0.2, 0.3, 0.4])
-    assert up.rows == 5 and [up.rho, up.low, up.high] == pytest.approx([1.0, 1.0, 1.0])
-    assert rank_correlation([0.4, 0.5, 0.6, 0.7], [0.3, 0.2, 0.1, 0.0]).rho == pytest.approx(-1.0)
-    mixed = rank_correlation([1, 2, 3, 4, 5, 6, 7, 8, 9, 10], [3, 1, 2, 5, 4, 7, 6, 9, 10, 8], seed=0)
-    assert -1.0 <= mixed.low < mixed.rho < mixed.high <= 1.0
-    assert mixed == rank_correlation([1, 2, 3, 4, 5, 6, 7, 8, 9, 10], [3, 1, 2, 5, 4, 7, 6, 9, 10, 8], seed=0)
-    assert math.isnan(rank_correlation([0.5, 0.6], [0.1, 0.2]).rho)  # two rows: no interval worth giving
-    assert math.isnan(rank_correlation([0.5, 0.6, 0.7], [0.0, 0.0, 0.0]).rho)  # every row failed: no ranking
-
-
 def test_a_probe_trained_on_cached_features_runs_their_source_backbone_in_closed_loop(tiny_data: Path, tmp_path: Path) -> None:
     """The study and the demo probe on cached features (backbone `precomputed`); closed loop renders
     frames, so the policy runs the backbone that made the features, and sees what the probe saw."""

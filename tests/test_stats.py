@@ -109,3 +109,41 @@ def test_bad_counts_are_refused_and_nothing_scored_is_none() -> None:
         accuracy_ci([1], [1], combine="median")  # type: ignore[arg-type]
     assert accuracy_ci([0, 0], [0, 0]) is None
     assert difference_ci([0, 0], [0, 0], [1, 1], [1, 1]) is None
+
+
+def test_rank_correlation_of_hand_made_rows() -> None:
+    """Spearman's rho across rows (acc3 vs closed-loop success) with its bootstrap CI over rows."""
+    import scipy.stats
+
+    from embodied_aux.stats import rank_correlation_ci
+
+    up = rank_correlation_ci([0.40, 0.45, 0.50, 0.55, 0.60], [0.0, 0.1, 0.2, 0.3, 0.4])
+    assert up is not None and up.to_list() == pytest.approx([1.0, 1.0]) and up.value == pytest.approx(1.0)
+    down = rank_correlation_ci([0.4, 0.5, 0.6, 0.7], [0.3, 0.2, 0.1, 0.0])
+    assert down is not None and down.value == pytest.approx(-1.0)
+    # a known value: d = rank differences (0, 1, -1, 0, 0, 1, -1), rho = 1 - 6 * sum(d^2) / (n (n^2 - 1)) = 1 - 24 / 336
+    x, y = [1, 2, 3, 4, 5, 6, 7], [1, 3, 2, 4, 5, 7, 6]
+    rho = rank_correlation_ci(x, y)
+    assert rho is not None and rho.value == pytest.approx(1 - 24 / 336) and rho.value == pytest.approx(scipy.stats.spearmanr(x, y).statistic)
+    assert -1.0 <= rho.low < rho.value <= rho.high <= 1.0 and rho.low < 0.9  # seven rows cannot pin it down
+    # ties take average ranks, as scipy's; the interval is seeded
+    tx, ty = [0.50, 0.52, 0.55, 0.55, 0.60, 0.61, 0.70, 0.71], [0.0, 0.0, 0.1, 0.0, 0.2, 0.1, 0.3, 0.4]
+    tied = rank_correlation_ci(tx, ty)
+    assert tied is not None and tied.value == pytest.approx(scipy.stats.spearmanr(tx, ty).statistic)
+    assert tied == rank_correlation_ci(tx, ty) and tied != rank_correlation_ci(tx, ty, seed=1)
+    assert rank_correlation_ci([0.5, 0.6], [0.1, 0.2]) is None  # two rows: no ranking worth a number
+    assert rank_correlation_ci([0.5, 0.6, 0.7], [0.0, 0.0, 0.0]) is None  # every row failed closed loop: no ranking
+    with pytest.raises(ValueError, match="paired"):
+        rank_correlation_ci([0.1, 0.2, 0.3], [0.1, 0.2])
+
+
+def test_mean_ci_over_episodes_combines_seeds_on_the_same_episodes() -> None:
+    from embodied_aux.stats import mean_ci
+
+    assert mean_ci([0.0] * 20).to_list() == [0.0, 0.0]
+    one = mean_ci([1, 0, 1, 1, 0, 1, 0, 1, 1, 1])
+    assert one.value == pytest.approx(0.7) and 0.3 < one.low < 0.7 < one.high <= 1.0
+    two = mean_ci([[1, 0, 1, 1, 0, 1, 0, 1, 1, 1], [1, 1, 1, 1, 0, 1, 0, 1, 1, 1]])
+    assert two.value == pytest.approx(0.75)
+    best = mean_ci([[1, 0, 1, 1, 0, 1, 0, 1, 1, 1], [1, 1, 1, 1, 0, 1, 0, 1, 1, 1]], combine="max")
+    assert best.value == pytest.approx(0.8)

@@ -144,6 +144,8 @@ def _study_dump(cfg: StudyConfig, data_root: Path | None, run_root: Path | None 
     d["resolved_data_root"] = str(data_root) if data_root else None
     d["resolved_run_root"] = str(run_root or data_root) if data_root else None
     d["objectives"] = [{**o, "label": cfg.objectives[i].display_label()} for i, o in enumerate(d["objectives"])]
+    if d.get("evaluate") is None:  # a study without closed-loop evaluation records what it did before the section existed
+        d.pop("evaluate", None)
     return d
 
 
@@ -153,8 +155,7 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
 
     from embodied_aux.study.launchers import make_launcher
     from embodied_aux.study.plan import plan_jobs, runner_prefix
-    from embodied_aux.study.report import build_report, log_to_wandb
-    from embodied_aux.wandb_mode import resolve_wandb_mode
+    from embodied_aux.study.report import build_report, log_to_wandb, resolve_wandb_mode
     from embodied_aux.study.runner import child_env, run_jobs
 
     out = Path(cfg.out)
@@ -192,8 +193,6 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
              f"{len(summary.failed)} failed, in {time.monotonic() - t0:.0f}s")
         for name, code, path in summary.failed:
             _log(f"failed: {name} (exit {code}), log {path}")
-        for name, needs in summary.blocked:
-            _log(f"not run: {name} (it needs {needs}, which did not finish)")
         if report:
             res = build_report(out)
             _log(f"report: {out / 'report.md'}, {out / 'results.csv'} ({len(res.rows)} rows)")

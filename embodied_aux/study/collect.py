@@ -52,6 +52,9 @@ class StudyResults:
     #: objective rows whose plugin declares an ``action_metric`` (single-step action prediction, the
     #: reference study's winning group), as recorded in their ``run.json``
     action_labels: set[str] = field(default_factory=set)
+    #: the closed-loop evaluations (`embodied_aux.study.evaluations.ClosedLoop`; set by its
+    #: ``collect_evaluations``, None before)
+    closed_loop: Any = None
     #: the study folder (per-episode score paths in `rows` are relative to it)
     root: Path | None = None
     _scores: dict[str, Any] = field(default_factory=dict, repr=False)

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from embodied_aux.artifacts import END_TO_END, PROBE_TASKS, STAT_BASELINES
-from embodied_aux.data.schema import TASKS
+from embodied_aux.data.schema import SPLITS, TASKS
 from embodied_aux.errors import UserError
 
 __all__ = [
@@ -192,7 +192,10 @@ class EvaluateSpec:
 
     Args:
         enabled: false turns the evaluation off and keeps the section.
-        episodes: the first N episodes of ``split`` per task (0: off; None: the whole split).
+        episodes: the first N episodes of ``split`` per task (0: off; None: the whole split). The
+            default, 200, bounds each job: 200 ObjectNav episodes take at most ~2 minutes on 2
+            cores even when no episode stops before ``max_steps`` (docs/evaluate.md), and give a
+            success CI of about +-0.07 at a success rate of 0.5.
         split: the dataset split whose houses, starts and goals are rolled out.
         mode: ``first_action`` (execute the plan's first action each step) or ``plan`` (the whole
             k-step plan open-loop, then re-plan).
@@ -343,8 +346,8 @@ def _validate_evaluate(cfg: StudyConfig) -> None:
         raise UserError(f"evaluate.episodes: must be >= 0 (0 turns the evaluation off; null: the whole split), got {spec.episodes}")
     if spec.max_steps < 1:
         raise UserError(f"evaluate.max_steps: must be >= 1, got {spec.max_steps}")
-    if not spec.split:
-        raise UserError("evaluate.split: expected a split name such as test or val")
+    if spec.split not in SPLITS:
+        raise UserError(f"evaluate.split: expected one of {', '.join(SPLITS)}, got {spec.split!r}")
     if spec.seeds is not None:
         if not spec.seeds:
             raise UserError("evaluate.seeds: empty; list study seeds to evaluate, or null for all of them")

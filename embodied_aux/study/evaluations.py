@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 from embodied_aux.artifacts import END_TO_END
 from embodied_aux.errors import UserError
 from embodied_aux.study.config import EvaluateSpec, StudyConfig
-from embodied_aux.study.plan import Job, config_hash, fit_config, jobs_prefix
+from embodied_aux.study.plan import Job, config_hash, jobs_prefix
 
 if TYPE_CHECKING:
     from embodied_aux.evaluate.result import EvalResult
@@ -33,7 +33,8 @@ if TYPE_CHECKING:
     from embodied_aux.study.collect import StudyResults
 
 __all__ = ["EVALUATE_DIR", "CLOSED_LOOP_METRICS", "ClosedLoop", "add_evaluate_jobs", "closed_loop_interval",
-           "collect_evaluations", "evaluate_dir_name", "plan_evaluate_jobs", "read_eval_json"]
+           "closed_loop_section", "closed_loop_table", "collect_evaluations", "evaluate_dir_name", "plan_evaluate_jobs",
+           "rank_correlations", "read_eval_json"]
 
 #: folder under ``OUT/runs`` that holds every evaluation's own folder
 EVALUATE_DIR = "evaluate"
@@ -71,6 +72,8 @@ def plan_evaluate_jobs(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[
     spec = cfg.evaluation()
     if spec is None:
         return []
+    import yaml
+
     runs = out / "runs"
     prefix = jobs_prefix(cfg)
     seeds = set(cfg.seeds if spec.seeds is None else spec.seeds)
@@ -95,11 +98,11 @@ def plan_evaluate_jobs(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[
             for task in cfg.tasks:
                 add(evaluate_dir_name(END_TO_END, task, seed), [f"--source={e2e.run_dir / 'probe.json'}", f"--probe_seed={seed}"],
                     ["probe", e2e.fingerprint, task, seed], [e2e.name], task)
-        for i, obj in enumerate(cfg.objectives):
+        for obj in cfg.objectives:
             fit = by_name.get(f"{obj.display_label()}-s{seed}")
             if fit is None or fit.kind != "fit":
                 continue
-            probe = fit_config(cfg, i, seed, fit.run_dir, data_root).get("probe") or {}
+            probe = yaml.safe_load(fit.files["run.yaml"]).get("probe") or {}  # fit_overrides included
             for task in probe.get("tasks") or cfg.tasks:
                 for ps in probe.get("seeds") or [seed]:
                     add(evaluate_dir_name(obj.display_label(), task, seed, ps),
@@ -162,6 +165,7 @@ class ClosedLoop:
 
 
 def _spec_from(data: Any) -> EvaluateSpec | None:
+    """The section as ``study.yaml`` records it (None when absent or unreadable: nothing to collect)."""
     if not isinstance(data, dict):
         return None
     known = {k: v for k, v in data.items() if k in EvaluateSpec.__dataclass_fields__}
@@ -171,12 +175,20 @@ def _spec_from(data: Any) -> EvaluateSpec | None:
         return None
 
 
-def collect_evaluations(res: StudyResults, out: Path, study: dict[str, Any]) -> ClosedLoop:
-    """Read the study's finished evaluations, fill the closed-loop cells of ``res.rows`` and note
-    the evaluations still missing in ``res.incomplete``; also stored as ``res.closed_loop``."""
+def collect_evaluations(res: StudyResults, out: Path) -> ClosedLoop:
+    """Read the finished evaluations of the study in ``out``, fill the closed-loop cells of
+    ``res.rows`` (``success``, ``spl`` and their CIs), note the evaluations still missing in
+    ``res.incomplete``, and keep the lot as ``res.closed_loop``. A study without an active
+    ``evaluate`` section gets an empty `ClosedLoop` and unchanged rows."""
+    import yaml
+
     from embodied_aux.study.collect import _job_status
 
-    loop = ClosedLoop(_spec_from(study.get("evaluate")))
+    try:
+        study = yaml.safe_load((out / "study.yaml").read_text()) or {}
+    except OSError:
+        study = {}
+    loop = ClosedLoop(_spec_from(study.get("evaluate")) if isinstance(study, dict) else None)
     res.closed_loop = loop
     if not loop.active:
         return loop
@@ -185,7 +197,7 @@ def collect_evaluations(res: StudyResults, out: Path, study: dict[str, Any]) -> 
     base = out / "runs" / EVALUATE_DIR
     seeds = set(res.seeds if spec.seeds is None else spec.seeds)
 
-    def read(name: str) -> Any:
+    def read(name: str) -> EvalResult | None:
         path = base / name / "evaluate.json"
         try:
             ev = read_eval_json(path)
@@ -217,21 +229,158 @@ def collect_evaluations(res: StudyResults, out: Path, study: dict[str, Any]) -> 
 
 
 def closed_loop_interval(res: StudyResults, label: str, task: str, metric: str = "success") -> Interval | None:
-    """A probed row's closed-loop ``metric`` on ``task``, its seeds combined by their mean on the
-    same episodes, with the 95 % CI over episodes (`embodied_aux.stats.mean_ci`, definitions 3 and
-    4); None when none of its seeds was evaluated. Seeds evaluated on other episodes than the first
-    seed's (the section changed in between) are a `UserError`."""
+    """A probed row's closed-loop ``metric`` on ``task``, its evaluated seeds combined by their mean
+    on the same episodes, with the 95 % CI over episodes (`embodied_aux.stats.mean_ci`, definitions
+    3 and 4); None when none of its seeds was evaluated. Seeds evaluated on different episodes (the
+    section changed in between, and only some were rerun) cannot be paired: the mean of their means,
+    without an interval (NaN ends)."""
     import numpy as np
 
     from embodied_aux.stats import mean_ci
 
-    loop: ClosedLoop | None = getattr(res, "closed_loop", None)
+    loop = res.closed_loop
     evs = [e for e in (loop.of(label, task) if loop is not None else []) if e.episodes]
     if not evs:
         return None
+    from embodied_aux.stats import Interval as StatInterval
+
     keys = [o.key for o in evs[0].episodes]
-    for e in evs[1:]:
-        if [o.key for o in e.episodes] != keys:
-            raise UserError(f"{label} on {task}: its seeds were evaluated on different episodes; delete "
-                            f"runs/{EVALUATE_DIR}/{label}-s*-{task} and rerun the study to evaluate them alike")
+    if any([o.key for o in e.episodes] != keys for e in evs[1:]):
+        value = float(np.mean([e.summary[metric].mean for e in evs]))
+        return StatInterval(value, float("nan"), float("nan"))
     return mean_ci(np.array([[float(getattr(o, metric)) for o in e.episodes] for e in evs]))
+
+
+def _evaluated_acc3(res: StudyResults, label: str, task: str) -> tuple[float | None, Interval | None]:
+    """acc3 of a row over the seeds that were evaluated closed loop (so both columns describe the
+    same probes): their mean, and its CI over test episodes when they saved per-episode scores."""
+    from embodied_aux.stats import accuracy_ci
+
+    rows = [r for r in res.rows if r.label == label and r.task == task and r.acc3 is not None]
+    picked = [i for i, r in enumerate(rows) if r.success is not None]
+    if not picked:
+        return None, None
+    mean = sum(rows[i].acc3 for i in picked) / len(picked)  # type: ignore[misc]
+    scores = res.episode_scores(label, task)  # aligned, in the order of ``rows``
+    if not scores:
+        return mean, None
+    chosen = [scores[i] for i in picked]
+    return mean, accuracy_ci([s.correct["acc3"] for s in chosen], [s.scored["acc3"] for s in chosen])
+
+
+def rank_correlations(res: StudyResults, metric: str = "success") -> dict[str, tuple[Interval | None, int]]:
+    """Per task: Spearman's rho between acc3 and closed-loop ``metric`` across the probed rows
+    (objectives and end-to-end, each its mean over the evaluated seeds) with its bootstrap CI over
+    rows (`embodied_aux.stats.rank_correlation_ci`), and the number of rows."""
+    from embodied_aux.stats import rank_correlation_ci
+
+    out: dict[str, tuple[Interval | None, int]] = {}
+    for task in res.tasks:
+        xs, ys = [], []
+        for label in res.labels():
+            if res.kind_of(label) not in ("objective", "end_to_end"):
+                continue
+            acc3, _ = _evaluated_acc3(res, label, task)
+            closed = closed_loop_interval(res, label, task, metric)
+            if acc3 is not None and closed is not None:
+                xs.append(acc3)
+                ys.append(closed.value)
+        out[task] = (rank_correlation_ci(xs, ys), len(xs))
+    return out
+
+
+def _cell(iv: Any) -> str:
+    if iv is None:
+        return "—"
+    value = iv.value if hasattr(iv, "value") else iv.mean
+    if iv.low != iv.low or iv.high != iv.high:  # NaN: no interval
+        return f"{value:.3f}"
+    return f"{value:.3f} [{iv.low:.3f}, {iv.high:.3f}]"
+
+
+def closed_loop_table(res: StudyResults) -> str:
+    """Per probed row and task: acc3, closed-loop success and SPL (each mean over the evaluated seeds
+    [95 % CI over episodes]) and the seeds evaluated; then the reference policies on the same episodes."""
+    from embodied_aux.stats import Interval as StatInterval
+    from embodied_aux.study.tables import md_table
+
+    loop = res.closed_loop
+    assert loop is not None
+    header = ["row", "kind"]
+    for t in res.tasks:
+        header += [f"{t} acc3", f"{t} success", f"{t} SPL", f"{t} seeds"]
+    rows: list[list[str]] = []
+    for label in res.labels():
+        kind = res.kind_of(label)
+        if kind not in ("objective", "end_to_end"):
+            continue
+        line = [label, kind]
+        for t in res.tasks:
+            acc3, acc3_ci = _evaluated_acc3(res, label, t)
+            line += [_cell(acc3_ci) if acc3_ci is not None else ("—" if acc3 is None else f"{acc3:.3f}"),
+                     _cell(closed_loop_interval(res, label, t, "success")), _cell(closed_loop_interval(res, label, t, "spl")),
+                     str(len(loop.of(label, t)))]
+        rows.append(line)
+    for policy in (loop.spec.policies if loop.spec else []):
+        line = [policy, "reference policy"]
+        for t in res.tasks:
+            ev = loop.references.get((policy, t))
+            base = next((r for r in res.rows if r.kind == "baseline" and r.label == policy and r.task == t), None)
+            acc3 = "—" if base is None or base.acc3 is None else (
+                _cell(StatInterval(base.acc3, base.acc3_ci_low, base.acc3_ci_high))
+                if base.acc3_ci_low is not None and base.acc3_ci_high is not None
+                else f"{base.acc3:.3f}")
+            line += [acc3, _cell(ev.summary["success"]) if ev else "—", _cell(ev.summary["spl"]) if ev else "—", "—"]
+        rows.append(line)
+    return md_table(header, rows)
+
+
+def closed_loop_section(res: StudyResults) -> list[str]:
+    """The report's closed-loop section (empty without an active ``evaluate`` section)."""
+    from embodied_aux.study.tables import md_table
+
+    loop = res.closed_loop
+    if loop is None or not loop.active or loop.spec is None:
+        return []
+    spec = loop.spec
+    n = "every" if spec.episodes is None else f"the first {spec.episodes}"
+    lines = [
+        "## Closed loop: success and SPL beside acc3",
+        "",
+        f"Each probe rolled out as a policy in the simulator (`embodied-aux evaluate`, docs/evaluate.md) on {n} "
+        f"episodes of the {spec.split} split per task (`{spec.mode}` mode, cut off after {spec.max_steps} actions), from "
+        "its final weights. success / SPL: mean over the row's evaluated seeds [95 % CI over episodes, seeds combined on "
+        "the same episodes]; acc3: the offline 3-step accuracy of the same probes [95 % CI over test episodes]. The "
+        "reference policies run on the same episodes (their acc3 is the statistical baseline of that name, where there "
+        "is one). `results.csv` holds each run's success and SPL with their CIs.",
+        "",
+        closed_loop_table(res),
+        "",
+        "### Does acc3 rank representations as closed-loop success does?",
+        "",
+        "The reference study's open question. Spearman's rank correlation between acc3 and the closed-loop metric "
+        "across the probed rows (objectives and end-to-end, each row's mean over its evaluated seeds), with a 95 % "
+        "bootstrap CI over rows (rows resampled whole; `embodied_aux.stats`, definition 5). A CI that contains 0 "
+        "leaves the question unresolved.",
+        "",
+    ]
+    table = []
+    by_metric = {m: rank_correlations(res, m) for m in CLOSED_LOOP_METRICS}
+    for t in res.tasks:
+        line = [t]
+        for m in CLOSED_LOOP_METRICS:
+            rho, rows = by_metric[m][t]
+            if rho is None:
+                line += ["undefined" + (" (under 3 rows)" if rows < 3 else f" (every row has the same {m} or acc3)"),
+                         str(rows), "—"]
+            else:
+                verdict = "—" if rho.low != rho.low else ("unresolved" if rho.contains(0.0) else
+                                                         ("positive" if rho.low > 0 else "negative"))
+                line += [_cell(rho), str(rows), verdict]
+        table.append(line)
+    header = ["task"]
+    for m in CLOSED_LOOP_METRICS:
+        name = "SPL" if m == "spl" else m
+        header += [f"Spearman(acc3, {name}) [95% CI]", "rows", "sign"]
+    lines += [md_table(header, table), ""]
+    return lines

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Literal, Sequence
 
-from embodied_aux.artifacts import ProbeSummary
+from embodied_aux.artifacts import ProbeResult, ProbeSummary
 from embodied_aux.errors import UserError
 from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES_PER_BATCH
 
-__all__ = ["end_to_end", "end_to_end_parser", "evaluate", "evaluate_parser", "main", "probe_checkpoint"]
+__all__ = ["end_to_end", "end_to_end_parser", "evaluate", "evaluate_parser", "main", "probe_checkpoint", "probe_result"]
 
 
 def end_to_end(data_root: str, tasks: Sequence[str], seed: int, max_frames: int, out: str | Path | None = None,
@@ -64,9 +64,9 @@ def end_to_end_parser() -> Any:
     return p
 
 
-def probe_checkpoint(source: str | Path, task: str, seed: int) -> str:
-    """The final weights of the (task, seed) probe a finished run recorded: ``run.json`` of a
-    ``fit`` run (its ``probe`` summary) or ``probe.json`` of an end-to-end job."""
+def probe_result(source: str | Path, task: str, seed: int) -> ProbeResult:
+    """The (task, seed) probe result a finished run recorded: in ``run.json`` of a ``fit`` run (its
+    ``probe`` summary) or in ``probe.json`` of an end-to-end job."""
     from embodied_aux.artifacts import read_json
 
     path = Path(source)
@@ -81,11 +81,18 @@ def probe_checkpoint(source: str | Path, task: str, seed: int) -> str:
         summary = ProbeSummary.from_dict(data, where=str(path))
     for r in summary.results:
         if r.task == task and r.seed == seed:
-            if not r.checkpoint:
-                raise UserError(f"--source: {path}: the {task} probe of seed {seed} records no checkpoint")
-            return r.checkpoint
+            return r
     have = ", ".join(f"{r.task}/{r.seed}" for r in summary.results) or "none"
     raise UserError(f"--source: {path} has no {task} probe of seed {seed} (it has: {have})")
+
+
+def probe_checkpoint(source: str | Path, task: str, seed: int) -> str:
+    """The final weights (the ones its ``result.json`` reports) of the (task, seed) probe a
+    finished run recorded (`probe_result`)."""
+    r = probe_result(source, task, seed)
+    if not r.checkpoint:
+        raise UserError(f"--source: {source}: the {task} probe of seed {seed} records no checkpoint")
+    return r.checkpoint
 
 
 def evaluate(data_root: str, out: str | Path, task: str, *, source: str | None = None, probe_seed: int = 0,
@@ -113,13 +120,13 @@ def evaluate_parser() -> Any:
     p = ArgumentParser(prog="embodied_aux.study.jobs evaluate", exit_on_error=False,
                        description="Closed-loop evaluation of a finished run's probe, or of a reference policy.")
     p.add_argument("--data.root", type=str, required=True, help="the frame dataset (its dataset.json's simulator settings)")
-    p.add_argument("--task", type=str, required=True)
+    p.add_argument("--task", type=Literal["objectnav", "leave_and_return"], required=True)
     p.add_argument("--source", type=str | None, default=None, help="run.json of a fit run or probe.json of an end-to-end job")
     p.add_argument("--probe_seed", type=int, default=0)
-    p.add_argument("--policy", type=str, default="probe")
+    p.add_argument("--policy", type=Literal["probe", "expert", "random", "move_ahead"], default="probe")
     p.add_argument("--episodes", type=int | None, default=None)
     p.add_argument("--split", type=str, default="test")
-    p.add_argument("--mode", type=str, default="first_action")
+    p.add_argument("--mode", type=Literal["first_action", "plan"], default="first_action")
     p.add_argument("--max_steps", type=int, default=200)
     p.add_argument("--accelerator", type=str, default="cpu")
     p.add_argument("--wandb.project", type=str, default="embodied-aux")

@@ -37,8 +37,8 @@ class Job:
         command: the full command line.
         files: files to write into ``run_dir`` before starting (the run's YAML config).
         fingerprint: hash of what determines the result, to warn when a finished run is stale.
-        after: names of the jobs that must have finished before this one starts (an evaluation
-            waits for the run that trains its probe); the runner holds it until then.
+        after: names of jobs that must have finished before this one starts (the runner holds it
+            until then, and does not start it when one of them failed).
     """
 
     name: str

@@ -12,6 +12,7 @@ from typing import Any
 
 from embodied_aux.study.chart import plot_figure2
 from embodied_aux.study.collect import Aggregate, StudyResults, collect
+from embodied_aux.study.evaluations import closed_loop_section, collect_evaluations
 from embodied_aux.study.findings import findings
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
 from embodied_aux.study.results import write_csv
@@ -27,7 +28,8 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
     """Write ``results.csv``, the chart and ``report.md`` into ``out`` from its finished runs."""
     ref = ref or REFERENCE
     res = collect(out)
-    write_csv(res.rows, out / "results.csv")
+    loop = collect_evaluations(res, out)  # closed-loop success/SPL into the rows (a study with an evaluate section)
+    write_csv(res.rows, out / "results.csv", closed_loop=loop.active)
     chart = out / chart_name
     if res.rows:
         plot_figure2(res, chart)
@@ -75,6 +77,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         md_table(["finding (reference study)", "ours", "evidence"], [[a, b, c] for a, b, c in findings(res, ref)]),
         "",
     ]
+    lines += closed_loop_section(res)
     if res.incomplete:
         lines += ["## Runs without results", "",
                   md_table(["run", "status", "log"], [[a, b, f"`{Path(c).relative_to(out) if Path(c).is_relative_to(out) else c}`"]

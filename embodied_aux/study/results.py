@@ -17,7 +17,7 @@ from embodied_aux.artifacts import ACCURACIES, BaselineResult, ProbeSummary, rea
 from embodied_aux.errors import UserError
 
 __all__ = ["ACCURACY_CELLS", "OTHER_ACCURACIES", "RunRecord", "ResultRow", "TaskScore", "accuracy_cells", "read_run_json", "read_probe_json", "read_baselines_json",
-           "write_csv", "read_csv", "CSV_COLUMNS"]
+           "write_csv", "read_csv", "CSV_COLUMNS", "CLOSED_LOOP_COLUMNS"]
 
 
 #: the accuracies a row reports beside acc3/acc1, each with ``_ci_low``/``_ci_high`` (`embodied_aux.probe.scores`)
@@ -173,10 +173,20 @@ class ResultRow:
     acc3_done: float | None = None
     acc3_done_ci_low: float | None = None
     acc3_done_ci_high: float | None = None
+    # closed loop (a study with an ``evaluate`` section): mean over episodes with its 95 % CI over
+    # episodes, of this run's probe rolled out as a policy (`embodied_aux.study.evaluations`)
+    success: float | None = None
+    success_ci_low: float | None = None
+    success_ci_high: float | None = None
+    spl: float | None = None
+    spl_ci_low: float | None = None
+    spl_ci_high: float | None = None
     episodes: str = ""  # the per-episode scores file (paired comparisons), "" where none was saved
 
 
 CSV_COLUMNS = [f.name for f in fields(ResultRow)]
+#: the closed-loop columns, written only by a study that evaluates closed loop
+CLOSED_LOOP_COLUMNS: tuple[str, ...] = tuple(f"{m}{end}" for m in ("success", "spl") for end in ("", "_ci_low", "_ci_high"))
 #: every accuracy column of `ResultRow` other than acc3/acc1 themselves (values and CI ends)
 ACCURACY_CELLS: tuple[str, ...] = tuple(c for c in CSV_COLUMNS if c.startswith(("acc3_", "acc1_")))
 
@@ -189,11 +199,13 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def write_csv(rows: Iterable[ResultRow], path: Path) -> None:
-    """Write rows atomically (a reader never sees half a file)."""
+def write_csv(rows: Iterable[ResultRow], path: Path, closed_loop: bool = False) -> None:
+    """Write rows atomically (a reader never sees half a file); the `CLOSED_LOOP_COLUMNS` only with
+    ``closed_loop`` (a study without an ``evaluate`` section keeps the columns it always had)."""
+    columns = CSV_COLUMNS if closed_loop else [c for c in CSV_COLUMNS if c not in CLOSED_LOOP_COLUMNS]
     tmp = path.with_suffix(".csv.tmp")
     with tmp.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS)
+        writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
         for row in rows:
             writer.writerow({k: _fmt(v) for k, v in asdict(row).items()})
@@ -204,6 +216,7 @@ def read_csv(path: Path) -> list[ResultRow]:
     """Rows back from ``results.csv`` (empty cells become None)."""
     ints = {"seed", "probe_seed", "frames"}
     floats = {"acc3", "acc1", "pretrain_action_acc", "pretrain_val_loss", "wall_time_s", *ACCURACY_CELLS}
+    floats |= set(CLOSED_LOOP_COLUMNS)
     rows: list[ResultRow] = []
     with path.open(newline="") as fh:
         for raw in csv.DictReader(fh):

@@ -6,10 +6,6 @@ by default subprocesses of the study, in their own process groups (stopping one 
 workers too), which on Linux die with the study if it is killed. The study never holds more than
 ``parallel`` local children and splits the CPU threads between them so two runs on two cores do not
 each start two threads per op; on SLURM it submits everything and the cluster schedules.
-
-A job that names others in ``Job.after`` (a closed-loop evaluation and the run that trains its
-probe) is held until they have finished, whatever the launcher, and starts in the first free slot
-after that; when one of them failed it is not started at all (``RunSummary.blocked``).
 """
 from __future__ import annotations
 
@@ -37,7 +33,6 @@ class RunSummary:
     skipped: list[str] = field(default_factory=list)
     failed: list[tuple[str, int, Path]] = field(default_factory=list)  # name, exit code, log
     stale: list[str] = field(default_factory=list)
-    blocked: list[tuple[str, str]] = field(default_factory=list)  # name, the job it waited for that failed
 
 
 def cpu_count() -> int:
@@ -90,7 +85,8 @@ def run_jobs(
     """Run every unfinished job; return what finished, was skipped and failed.
 
     A job that exits non-zero, or exits zero without its result file, is failed: its log stays in its
-    directory and the others go on. SIGINT/SIGTERM stop the running jobs and re-raise as
+    directory and the others go on. A job starts only once the jobs in its ``after`` list have
+    finished (in this invocation or before); when one of them failed, it is reported failed unstarted. SIGINT/SIGTERM stop the running jobs and re-raise as
     `KeyboardInterrupt`, leaving finished runs in place for the next invocation. ``launcher`` says
     where the jobs run (`embodied_aux.study.launchers`; default: subprocesses of this one).
     """
@@ -112,12 +108,8 @@ def run_jobs(
             log(f"skip {job.name}: failed before (exit {status.get('returncode')}); see {job.log_path}")
         else:
             pending.append(job)
+    _check_after(jobs)
 
-    known = {j.name for j in jobs}
-    for job in pending:
-        missing = [n for n in job.after if n not in known]
-        if missing:
-            raise ValueError(f"job {job.name} waits for {missing[0]!r}, which is not a job of this study")
     if launcher is None:
         launcher = LocalLauncher(child_env(parallel, wandb_mode))
     running: dict[Handle, float] = {}
@@ -131,13 +123,14 @@ def run_jobs(
         signal.signal(signal.SIGTERM, on_signal)
     try:
         while pending or running:
-            pending = _drop_blocked(pending, summary, running, log)
             room = launcher.capacity(parallel) - len(running)
-            ready = [j for j in pending if _ready(j, summary)]
-            if ready and room > 0:
-                batch = ready[:room]
+            pending = _drop_blocked(pending, summary, log)
+            if pending and room > 0:
+                batch = _ready(pending, summary, room)
                 started = {id(j) for j in batch}
                 pending = [j for j in pending if id(j) not in started]
+                if not batch and not running:  # only jobs waiting on each other: cannot happen with plan_jobs
+                    raise RuntimeError(f"study jobs wait on each other: {', '.join(j.name for j in pending)}")
                 for job in batch:
                     job.run_dir.mkdir(parents=True, exist_ok=True)
                     _rotate_log(job)
@@ -181,31 +174,34 @@ def run_jobs(
     return summary
 
 
-def _ready(job: Job, summary: RunSummary) -> bool:
-    """Every job ``job`` waits for has finished (now, or before this invocation)."""
+def _check_after(jobs: list[Job]) -> None:
+    names = {j.name for j in jobs}
+    for job in jobs:
+        unknown = [d for d in job.after if d not in names]
+        if unknown:
+            raise ValueError(f"job {job.name} runs after {unknown}, which are not jobs of this study")
+
+
+def _ready(pending: list[Job], summary: RunSummary, room: int) -> list[Job]:
+    """The first ``room`` pending jobs, in order, whose ``after`` jobs have all finished."""
     done = set(summary.finished) | set(summary.skipped)
-    return all(name in done for name in job.after)
+    return [j for j in pending if all(d in done for d in j.after)][:room]
 
 
-def _drop_blocked(pending: list[Job], summary: RunSummary, running: dict[Handle, float], log: Callable[[str], None]) -> list[Job]:
-    """Take out the jobs that wait for a failed job (they cannot run), and, when nothing runs and
-    nothing is ready, the jobs that wait for ones that never finish (so the queue cannot hang)."""
-    failed = {name for name, *_ in summary.failed} | {name for name, _ in summary.blocked}
-    keep: list[Job] = []
+def _drop_blocked(pending: list[Job], summary: RunSummary, log: Callable[[str], None]) -> list[Job]:
+    """Pending jobs whose ``after`` job failed are not started: each is reported failed, with the
+    failed job's log (its own ``job.json`` is left alone, so a rerun that fixes the failure runs it)."""
+    failed = {name: path for name, _, path in summary.failed}
+    kept = []
     for job in pending:
-        bad = next((n for n in job.after if n in failed), None)
-        if bad is None:
-            keep.append(job)
+        cause = next((d for d in job.after if d in failed), None)
+        if cause is None:
+            kept.append(job)
             continue
-        summary.blocked.append((job.name, bad))
-        failed.add(job.name)
-        log(f"skip {job.name}: it needs {bad}, which did not finish")
-    if keep and not running and not any(_ready(j, summary) for j in keep):
-        for job in keep:
-            summary.blocked.append((job.name, next(iter(job.after), "")))
-            log(f"skip {job.name}: it needs {', '.join(job.after)}, which will not run")
-        return []
-    return keep
+        summary.failed.append((job.name, 1, failed[cause]))
+        failed[job.name] = failed[cause]
+        log(f"not started {job.name}: it runs after {cause}, which failed; log: {failed[cause]}")
+    return kept
 
 
 def _is_main_thread() -> bool:

@@ -8,6 +8,11 @@ derived from the objective, its arguments and the seed) in the run's ``default_r
 - ``FAKE_FAIL``: comma-separated run names (``LABEL-sSEED``) that exit with status 3.
 - ``FAKE_SLEEP``: seconds each command sleeps before writing (to interrupt a study midway).
 - ``FAKE_COUNT_FILE``: a file each command appends its name to (to count what ran).
+
+``python -m embodied_aux.study.testing evaluate ...`` takes the options of the study's closed-loop
+job (`embodied_aux.study.jobs.evaluate_parser`) and writes an ``evaluate.json`` whose episodes
+succeed with a probability that rises with the evaluated probe's recorded acc3 (episode i succeeds
+when a draw shared by every row, u_i, is below it), so success ranks rows as acc3 does.
 """
 from __future__ import annotations
 
@@ -65,7 +70,40 @@ def _record(name: str) -> None:
             fh.write(name + "\n")
 
 
+def _evaluate(argv: list[str]) -> int:
+    """The closed-loop job, faked (module docstring); fails like the real one without its source."""
+    from embodied_aux.errors import UserError
+    from embodied_aux.evaluate.result import EpisodeOutcome, EvalResult
+    from embodied_aux.study.jobs import evaluate_parser, probe_result
+
+    opts = evaluate_parser().parse_args(argv)
+    name = opts.wandb.name or Path(opts.out).name
+    _record(name)
+    if name in set(filter(None, os.environ.get("FAKE_FAIL", "").split(","))):
+        return 3
+    if opts.policy == "probe":
+        try:
+            acc3 = probe_result(opts.source, opts.task, opts.probe_seed).acc3 or 0.0
+        except UserError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        p = min(1.0, max(0.0, 2.0 * (acc3 - 0.25)))
+    else:
+        p = 1.0 if opts.policy == "expert" else 0.0
+    outcomes = []
+    for i in range(opts.episodes if opts.episodes is not None else 20):
+        ok = _score("episode", opts.task, i) < p
+        steps = 10 + i % 7
+        outcomes.append(EpisodeOutcome(f"h{i:06d}-e0000-{opts.task}", i, 0, ok, (0.5 + 0.5 * _score("spl", i)) if ok else 0.0,
+                                       steps if ok else opts.max_steps, 0, steps, 10, "done" if ok else "max_steps"))
+    EvalResult.from_outcomes(outcomes, task=opts.task, split=opts.split, policy=opts.policy, mode=opts.mode,
+                             max_steps=opts.max_steps, ckpt_path=None, data_root=opts.data.root).to_json(Path(opts.out) / "evaluate.json")
+    return 0
+
+
 def main(argv: list[str]) -> int:
+    if argv and argv[0] == "evaluate":  # the study's closed-loop job (`_evaluate`)
+        return _evaluate(argv[1:])
     import yaml
 
     command = argv[0]
