@@ -47,6 +47,9 @@ def option_error_line(message: str, prog: str) -> str:
     "--loss: 'c' is not accepted (expected one of: a, b)"
     >>> option_error_line('Parser key "trainer.max_steps":\\n  Expected a <class \\'int\\'>. Got value: abc', "x fit")
     "--trainer.max_steps: 'abc' is not accepted (expected int)"
+    >>> option_error_line('Parser key "evaluate": Errors: - Problem with given class_path \\'m.Spec\\': Parser key "mode": '
+    ...                   "Expected a typing.Literal['a', 'b']. Got value: c - Expected a <class 'NoneType'>", "x study")
+    "--evaluate.mode: 'c' is not accepted (expected one of: a, b)"
     """
     prog = re.sub(r"^\S*(?:__main__\.py|embodied-aux|embodied_aux)\b", "embodied-aux", prog.strip()) or "embodied-aux"
     text = " ".join(line.strip() for line in str(message).strip().splitlines() if line.strip())
@@ -64,6 +67,9 @@ def option_error_line(message: str, prog: str) -> str:
     key, rest = m.group(1), m.group(2)
     cls_path = re.search(r"Problem with given class_path '([^']*)': (.*?)(?: - |$)", rest)
     if cls_path:
+        inner = re.match(r'Parser key "([^"]+)":\s*(.*)', cls_path.group(2).strip())
+        if inner:  # a key of an optional section (``evaluate: {mode: ...}``): name it in full
+            return option_error_line(f'Parser key "{key}.{inner.group(1)}": {inner.group(2)}', prog)
         return f"--{key}: class_path {cls_path.group(1)!r}: {cls_path.group(2).strip()}"
     got = re.search(r"(?:Got value|Given value): (.*?)(?: - |$)", rest)
     expected: list[str] = []
