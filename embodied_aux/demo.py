@@ -9,13 +9,18 @@
 3. train the end-to-end upper bound and count the statistical baselines;
 4. print the 3-step accuracy table (``acc3``) and the one of ``acc3_nontrivial`` (steps whose plan
    is not the training split's modal plan), each cell with its 95 % CI over test episodes, and
-   write them as Markdown and CSV (``results.*``, ``results-acc3_nontrivial.*``).
+   write them as Markdown and CSV (``results.*``, ``results-acc3_nontrivial.*``);
+5. roll the pretrained probes and the end-to-end probes out closed loop on the first
+   ``--evaluate.episodes`` test episodes per task (``embodied-aux evaluate``, docs/evaluate.md),
+   beside the reference policies on the same episodes, and print the success and SPL tables
+   (``results-success.*``, ``results-spl.*``; 0 episodes: skipped).
 
 Each step is skipped when its output is already complete, so an interrupted demo picks up where
 it stopped.
 
     python -m embodied_aux.demo [--out=demo] [--data.preset=small] [--loss=imitation]
         [--budget.max_frames=300000] [--probe.max_frames=100000] [--probe.seeds=[0]] [--embed=false]
+        [--evaluate.episodes=200]
 
 Options are spelt as ``fit`` spells them (jsonargparse). Each step calls what the study runs: the
 ``make-data`` function, ``fit`` through the same LightningCLI, the study's end-to-end job
@@ -85,6 +90,40 @@ def end_to_end(out: Path, data: Path, probe_frames: int, seeds: Sequence[int]) -
     return results
 
 
+REFERENCE_POLICIES = ("expert", "random", "move_ahead")
+
+
+def closed_loop(out: Path, data: Path, probes: dict[str, list[ProbeResult]], episodes: int) -> dict[str, dict[str, Any]]:
+    """``embodied-aux evaluate`` of each row's probes (their final weights) and of the reference
+    policies on the first ``episodes`` test episodes per task; ``{metric: {row: {task: Interval}}}``
+    for success and SPL, a row's seeds combined by their mean on the same episodes (an evaluation
+    already in ``out/evaluate`` is reused)."""
+    import numpy as np
+
+    from embodied_aux.evaluate.result import EvalResult
+    from embodied_aux.evaluate.run import run_evaluate
+    from embodied_aux.stats import mean_ci
+
+    def evaluate(name: str, ckpt: str | None, task: str, policy: str = "probe") -> EvalResult:
+        folder = out / "evaluate" / name
+        if (folder / "evaluate.json").is_file():
+            done = EvalResult.from_json(folder / "evaluate.json")
+            if len(done.episodes) == episodes:
+                return done
+        _log(f"closed loop: {name} on {episodes} test episodes")
+        return run_evaluate(data, ckpt, task, policy=policy, episodes=episodes, out_dir=folder)
+
+    runs: dict[str, dict[str, list[EvalResult]]] = {}
+    for row, results in probes.items():
+        for r in results:
+            runs.setdefault(row, {}).setdefault(r.task, []).append(
+                evaluate(f"{row.split()[0]}-seed{r.seed}-{r.task}", r.checkpoint, r.task))
+    for policy in REFERENCE_POLICIES:
+        runs[policy] = {task: [evaluate(f"{policy}-{task}", None, task, policy)] for task in TASKS}
+    return {m: {row: {task: mean_ci(np.array([[float(getattr(o, m)) for o in e.episodes] for e in evs]))
+                      for task, evs in per.items()} for row, per in runs.items()} for m in ("success", "spl")}
+
+
 def parser() -> Any:
     from jsonargparse import ArgumentParser
 
@@ -97,6 +136,8 @@ def parser() -> Any:
     p.add_argument("--probe.max_frames", type=int, default=100_000, help="frames per probe (and end-to-end run)")
     p.add_argument("--probe.seeds", type=list[int], default=[0], help="probe seeds")
     p.add_argument("--embed", type=bool, default=True, help="train and probe from the backbone's cached float16 features")
+    p.add_argument("--evaluate.episodes", type=int, default=200,
+                   help="closed-loop test episodes per task and probe (0: no closed-loop evaluation)")
     return p
 
 
@@ -110,7 +151,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     args = SimpleNamespace(out=a.out, preset=a.data.preset, workers=a.data.workers, loss=a.loss,
                            pretrain_frames=a.budget.max_frames, probe_frames=a.probe.max_frames, seeds=list(a.probe.seeds),
-                           embed=a.embed)
+                           embed=a.embed, episodes=a.evaluate.episodes)
+    if args.episodes < 0:
+        print(f"demo: error: --evaluate.episodes: must be >= 0, got {args.episodes}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     started = time.time()
     try:
@@ -125,6 +169,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         e2e = end_to_end(out, train_data, args.probe_frames, args.seeds)
         _log("statistical baselines (counted on exploration train episodes, scored on test houses)")
         baselines = compute_baselines(str(data), TASKS, split="test")
+        probes = {f"{args.loss} (pretrained, frozen)": list(run.probe.results) if run.probe is not None else [],
+                  "end_to_end (upper bound)": e2e}
+        closed = closed_loop(out, data, probes, args.episodes) if args.episodes else {}
     except UserError as exc:
         print(f"demo: error: {exc}", file=sys.stderr)
         return 2
@@ -141,6 +188,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print()
         print(f"{what} on held-out test houses ({args.preset} dataset, best of seeds {args.seeds}; "
               "95 % CI from a bootstrap over test episodes):")
+        print(md_path.read_text())
+    for metric, what in (("success", "closed-loop success"), ("spl", "closed-loop SPL (success weighted by path length)")):
+        if metric not in closed:
+            continue
+        md_path, csv_path = write_results_table(closed[metric], out / f"results-{metric}", TASKS, metric)
+        paths += [md_path, csv_path]
+        print()
+        print(f"{what} on the first {args.episodes} test episodes per task (mean of seeds {args.seeds}; "
+              "95 % CI from a bootstrap over those episodes; docs/evaluate.md):")
         print(md_path.read_text())
     print(f"tables:      {'  '.join(map(str, paths))}")
     print(f"checkpoint:  {run.best_checkpoint}")

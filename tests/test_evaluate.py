@@ -305,3 +305,32 @@ def test_a_probe_trained_on_cached_features_runs_their_source_backbone_in_closed
     # the split's first ObjectNav episode, regenerated and rendered, against its cached features (float16)
     torch.testing.assert_close(policy.features(frames[:1]), torch.from_numpy(np.asarray(cached["features"][:1], np.float32)),
                                atol=2e-2, rtol=1e-2)
+
+
+def test_the_demo_prints_closed_loop_success_and_spl_beside_the_reference_policies(
+        tiny_data: Path, probe_ckpts: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """``make demo`` rolls its probes (their final weights) out closed loop, reuses what it already evaluated."""
+    import embodied_aux.demo as demo
+    from embodied_aux.artifacts import ProbeResult, ProbeSummary
+    from embodied_aux.study.results import RunRecord
+
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+    results = [ProbeResult(task=t, seed=0, acc3=0.3, acc1=0.5, checkpoint=str(probe_ckpts[t])) for t in demo.TASKS]
+    monkeypatch.setattr(demo, "build_data", lambda out, preset, workers: tiny_data)
+    monkeypatch.setattr(demo, "pretrain", lambda *a: RunRecord(status="finished", probe=ProbeSummary(results)))
+    monkeypatch.setattr(demo, "end_to_end", lambda *a: results)
+    out = tmp_path / "demo"
+    assert demo.main(["--out", str(out), "--embed=false", "--evaluate.episodes=3"]) == 0
+    text = capsys.readouterr().out
+    assert "closed-loop success on the first 3 test episodes" in text and "closed-loop SPL" in text
+    rows = {line.split(",")[0]: line.split(",")[1:] for line in (out / "results-success.csv").read_text().splitlines()[1:]}
+    assert set(rows) == {"imitation (pretrained, frozen)", "end_to_end (upper bound)", "expert", "random", "move_ahead"}
+    assert [float(v) for v in rows["expert"][::3]] == [1.0, 1.0] and [float(v) for v in rows["move_ahead"][::3]] == [0.0, 0.0]
+    for name in ("imitation-seed0-objectnav", "end_to_end-seed0-leave_and_return", "random-objectnav"):
+        assert len(EvalResult.from_json(out / "evaluate" / name / "evaluate.json").episodes) == 3
+    stamp = (out / "evaluate" / "expert-objectnav" / "evaluate.json").stat().st_mtime_ns
+    assert demo.main(["--out", str(out), "--embed=false", "--evaluate.episodes=3"]) == 0  # resumed: nothing re-run
+    assert (out / "evaluate" / "expert-objectnav" / "evaluate.json").stat().st_mtime_ns == stamp
+    assert demo.main(["--out", str(out), "--evaluate.episodes=-1"]) == 2
+    assert "--evaluate.episodes" in capsys.readouterr().err

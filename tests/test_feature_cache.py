@@ -197,7 +197,7 @@ def test_demo_trains_and_probes_from_the_cache(tiny: Path, tmp_path: Path, monke
 
     monkeypatch.setattr(demo, "pretrain", pretrain)
     monkeypatch.setattr(demo, "end_to_end", end_to_end)
-    assert demo.main(["--out", str(tmp_path / "demo"), f"--embed={str(embed).lower()}"]) == 0
+    assert demo.main(["--out", str(tmp_path / "demo"), f"--embed={str(embed).lower()}", "--evaluate.episodes=0"]) == 0
     want = feature_cache_path(tiny, "random_conv", {}) if embed else tiny
     assert seen == {"fit": want, "end_to_end": want}
     assert is_finished_cache(want) == embed
