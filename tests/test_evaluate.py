@@ -324,7 +324,9 @@ def test_the_demo_prints_closed_loop_success_and_spl_beside_the_reference_polici
     assert demo.main(["--out", str(out), "--embed=false", "--evaluate.episodes=3"]) == 0
     text = capsys.readouterr().out
     assert "closed-loop success on the first 3 test episodes" in text and "closed-loop SPL" in text
-    rows = {line.split(",")[0]: line.split(",")[1:] for line in (out / "results-success.csv").read_text().splitlines()[1:]}
+    import csv
+
+    rows = {r[0]: r[1:] for r in list(csv.reader((out / "results-success.csv").read_text().splitlines()))[1:]}
     assert set(rows) == {"imitation (pretrained, frozen)", "end_to_end (upper bound)", "expert", "random", "move_ahead"}
     assert [float(v) for v in rows["expert"][::3]] == [1.0, 1.0] and [float(v) for v in rows["move_ahead"][::3]] == [0.0, 0.0]
     for name in ("imitation-seed0-objectnav", "end_to_end-seed0-leave_and_return", "random-objectnav"):

@@ -337,6 +337,26 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
         seen[label] = i
 
 
+def _validate_slurm(cfg: StudyConfig) -> None:
+    """SLURM sizes that cannot work: Lightning's SLURM environment wants one task per device."""
+    spec = cfg.slurm
+    for key in ("gpus_per_node", "tasks_per_node", "cpus_per_task", "mem_gb"):
+        value = getattr(spec, key)
+        if value is not None and value <= 0:
+            raise UserError(f"slurm.{key}: must be positive, got {value}")
+    for key in ("nodes", "timeout_min", "array_parallelism"):
+        if getattr(spec, key) < 1:
+            raise UserError(f"slurm.{key}: must be >= 1, got {getattr(spec, key)}")
+    if cfg.launcher != "slurm":
+        return
+    devices, num_nodes = cfg.trainer.get("devices"), cfg.trainer.get("num_nodes")
+    if spec.tasks_per_node is not None and isinstance(devices, int) and devices != spec.tasks_per_node:
+        raise UserError(f"slurm.tasks_per_node: {spec.tasks_per_node} tasks per node but trainer.devices is {devices}; "
+                        "Lightning runs one DDP rank per SLURM task, so they must match")
+    if isinstance(num_nodes, int) and num_nodes != spec.nodes:
+        raise UserError(f"slurm.nodes: {spec.nodes} but trainer.num_nodes is {num_nodes}; they must match")
+
+
 def _validate_evaluate(cfg: StudyConfig) -> None:
     """The closed-loop section (checked even when it is off, so a typo does not wait for ``enabled: true``)."""
     spec = cfg.evaluate
@@ -361,23 +381,3 @@ def _validate_evaluate(cfg: StudyConfig) -> None:
             raise UserError(f"evaluate.policies: unknown policy {p!r}; expected some of {', '.join(REFERENCE_POLICIES)}")
     if len(set(spec.policies)) != len(spec.policies):
         raise UserError(f"evaluate.policies: duplicate policies in {spec.policies}")
-
-
-def _validate_slurm(cfg: StudyConfig) -> None:
-    """SLURM sizes that cannot work: Lightning's SLURM environment wants one task per device."""
-    spec = cfg.slurm
-    for key in ("gpus_per_node", "tasks_per_node", "cpus_per_task", "mem_gb"):
-        value = getattr(spec, key)
-        if value is not None and value <= 0:
-            raise UserError(f"slurm.{key}: must be positive, got {value}")
-    for key in ("nodes", "timeout_min", "array_parallelism"):
-        if getattr(spec, key) < 1:
-            raise UserError(f"slurm.{key}: must be >= 1, got {getattr(spec, key)}")
-    if cfg.launcher != "slurm":
-        return
-    devices, num_nodes = cfg.trainer.get("devices"), cfg.trainer.get("num_nodes")
-    if spec.tasks_per_node is not None and isinstance(devices, int) and devices != spec.tasks_per_node:
-        raise UserError(f"slurm.tasks_per_node: {spec.tasks_per_node} tasks per node but trainer.devices is {devices}; "
-                        "Lightning runs one DDP rank per SLURM task, so they must match")
-    if isinstance(num_nodes, int) and num_nodes != spec.nodes:
-        raise UserError(f"slurm.nodes: {spec.nodes} but trainer.num_nodes is {num_nodes}; they must match")

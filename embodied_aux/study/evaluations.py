@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Sequence
 
 from embodied_aux.artifacts import END_TO_END
 from embodied_aux.errors import UserError
@@ -43,8 +43,9 @@ CLOSED_LOOP_METRICS = ("success", "spl")
 
 
 def evaluate_dir_name(row: str, task: str, seed: int | None = None, probe_seed: int | None = None) -> str:
-    """``LABEL-sSEED-TASK`` for a probe (``-pP`` when its probe seed is not the run's), ``POLICY-TASK``
-    for a reference policy: unique, since labels and policies never contain ``-sN-`` both ways."""
+    """The folder (and, with ``evaluate-`` before it, the job name) of one evaluation:
+    ``LABEL-sSEED-TASK`` for a probe (``-pP`` after it when its probe seed is not the run's), and
+    ``POLICY-TASK`` for a reference policy."""
     if seed is None:
         return f"{row}-{task}"
     tail = "" if probe_seed is None or probe_seed == seed else f"-p{probe_seed}"
@@ -157,6 +158,13 @@ class ClosedLoop:
     @property
     def active(self) -> bool:
         return self.spec is not None and self.spec.active
+
+    def csv_columns(self, columns: Sequence[str]) -> list[str]:
+        """``columns`` of ``results.csv`` less the closed-loop ones in a study that does not evaluate
+        (whose ``results.csv`` is then as before the ``evaluate`` section existed)."""
+        from embodied_aux.study.results import CLOSED_LOOP_COLUMNS
+
+        return [c for c in columns if self.active or c not in CLOSED_LOOP_COLUMNS]
 
     def of(self, label: str, task: str) -> list[Any]:
         """The evaluations of a row's probes on a task, one per seed, in seed order."""

@@ -15,7 +15,7 @@ from embodied_aux.study.collect import Aggregate, StudyResults, collect
 from embodied_aux.study.evaluations import closed_loop_section, collect_evaluations
 from embodied_aux.study.findings import findings
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
-from embodied_aux.study.results import write_csv
+from embodied_aux.study.results import CSV_COLUMNS, write_csv
 from embodied_aux.study.tables import md_summary, md_table, table1, table2
 from embodied_aux.study.wandb_log import log_to_wandb, resolve_wandb_mode
 
@@ -29,7 +29,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
     ref = ref or REFERENCE
     res = collect(out)
     loop = collect_evaluations(res, out)  # closed-loop success/SPL into the rows (a study with an evaluate section)
-    write_csv(res.rows, out / "results.csv", closed_loop=loop.active)
+    write_csv(res.rows, out / "results.csv", loop.csv_columns(CSV_COLUMNS))
     chart = out / chart_name
     if res.rows:
         plot_figure2(res, chart)
