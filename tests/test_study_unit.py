@@ -404,3 +404,24 @@ def test_kill_midway_then_resume_fake(tmp_path: Path, sig: signal.Signals) -> No
     assert sorted(count.read_text().split()) == ["hindsight_obs-s0", "simple_inv_dyn-s0"]
     assert first.stat().st_mtime_ns == mtime
     assert len(_csv_rows(out / "results.csv")) == 3 * 2
+
+
+def test_controls_compare_against_the_best_baseline_per_task_and_metric(tmp_path: Path) -> None:
+    from embodied_aux.study.findings import best_baseline, controls
+
+    out = tmp_path / "s"
+    _write_synthetic_study(out)
+    res = collect(out)
+    # modal|T (0.2) is the highest baseline on both tasks in the synthetic study
+    assert best_baseline(res, "objectnav", "acc3") == "modal|T"
+    rows = controls(res)
+    # no imitation@random_walk row: two comparisons x two tasks x two metrics
+    assert [(c, t, m) for c, t, m, _ in rows][:2] == [("end_to_end − modal|T", "objectnav", "acc3"),
+                                                      ("imitation − modal|T", "objectnav", "acc3")]
+    assert len(rows) == 2 * 2 * 2
+    e2e = dict(((c, t, m), v) for c, t, m, v in rows)[("end_to_end − modal|T", "objectnav", "acc3")]
+    verdict, diff = e2e.split(": ")
+    value = float(diff.split(" ")[0])
+    assert verdict == "agrees" and value == pytest.approx(0.605 - 0.2, abs=0.03)
+    md = (build_report(out), (out / "report.md").read_text())[1]
+    assert "## Controls: does the study resolve anything?" in md and "| end_to_end − modal\\|T | objectnav | acc3 | agrees:" in md

@@ -18,7 +18,7 @@ from embodied_aux.study.collect import StudyResults
 from embodied_aux.study.reference import TABLE1_OBJECTIVES
 from embodied_aux.study.tables import table2_rows
 
-__all__ = ["findings", "verdict_of"]
+__all__ = ["CONTROL_METRICS", "best_baseline", "controls", "findings", "verdict_of"]
 
 #: "equal or better" (finding 4) holds when the difference's CI lies above -EQUIVALENCE
 EQUIVALENCE = 0.005
@@ -159,4 +159,46 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
                 parts.append(f"{t}: imitation@random_walk − {floor} {_d(res.difference(rw, floor, t))}")
         out.append(("(Open in the reference study) imitation on random trajectories should learn little.", _combine(verdicts),
                     "; ".join(parts)))
+    return out
+
+
+#: the metrics every control is decided on: the reference study's headline and the steps where a
+#: baseline has nothing to copy (`acc3_nontrivial`, docs/probe.md)
+CONTROL_METRICS = ("acc3", "acc3_nontrivial")
+
+
+def best_baseline(res: StudyResults, task: str, metric: str) -> str | None:
+    """The statistical baseline with the highest ``metric`` on ``task`` (its episode-pooled value;
+    the mean over seeds where a baseline has no per-episode scores)."""
+    stat = [b for b in STAT_BASELINES if b in res.labels("baseline")]
+
+    def value(label: str) -> float:
+        iv = res.interval(label, task, metric)
+        if iv is not None:
+            return float(iv.value)
+        agg = res.acc3(label, task) if metric == "acc3" else None
+        return agg.mean if agg else float("-inf")
+
+    return max(stat, key=value) if stat else None
+
+
+def controls(res: StudyResults) -> list[tuple[str, str, str, str]]:
+    """The comparisons a study must resolve before its findings mean anything (issue #16 item 6):
+    ``end_to_end`` and ``imitation`` (explore) each against the best statistical baseline, and
+    ``imitation`` on exploration against ``imitation`` on random walks; per task and metric in
+    `CONTROL_METRICS`. Returns (comparison, task, metric, verdict: difference [CI]) rows; a positive
+    difference is the expected side (`verdict_of`). Rows a study did not run are left out.
+    """
+    present = set(res.labels())
+    imit, rw = res.objective("imitation"), res.objective("imitation", "random_walk")
+    out: list[tuple[str, str, str, str]] = []
+    for task in res.tasks:
+        for metric in CONTROL_METRICS:
+            best = best_baseline(res, task, metric)
+            pairs = [(END_TO_END, best), (imit, best), (imit, rw)]
+            for a, b in pairs:
+                if a not in present or b not in present:
+                    continue
+                d = res.difference(a, b, task, metric)
+                out.append((f"{a} − {b}", task, metric, f"{verdict_of(d)}: {_d(d)}"))
     return out

@@ -12,7 +12,7 @@ from typing import Any
 
 from embodied_aux.study.chart import plot_figure2
 from embodied_aux.study.collect import Aggregate, StudyResults, collect
-from embodied_aux.study.findings import findings
+from embodied_aux.study.findings import controls, findings
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
 from embodied_aux.study.results import write_csv
 from embodied_aux.study.tables import md_summary, md_table, table1, table2
@@ -33,6 +33,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         plot_figure2(res, chart)
     n = len(res.seeds)
     done = len({r.run_dir for r in res.rows})
+    ctl = controls(res)
     lines = [
         f"# Study `{res.name}`",
         "",
@@ -64,6 +65,16 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         "## Table 2: loss variants against their originals (downstream 3-step accuracy, best of seeds)",
         "",
         table2(res, ref),
+        "",
+        "## Controls: does the study resolve anything?",
+        "",
+        "Before its findings mean anything, a study must separate its controls: the end-to-end ceiling and imitation "
+        "(explore) each from the best statistical baseline, and imitation on exploration from imitation on random walks. "
+        "Paired bootstrap over test episodes as below, on acc3 and on `acc3_nontrivial`; `unresolved` means the budgets "
+        "or test sets are too small to tell.",
+        "",
+        md_table(["comparison", "task", "metric", "verdict: difference [95 % CI]"], [list(r) for r in ctl])
+        if ctl else "_No control rows finished yet._",
         "",
         "## The reference study's findings, checked mechanically",
         "",

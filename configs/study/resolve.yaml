@@ -1,0 +1,36 @@
+# A study sized to resolve what it compares on 2 CPU cores (issue #16 item 6): the reference study's
+# objectives (without the k=8 CPC|A pair and Ye et al.'s GID/ADP/PBL, which no finding decides),
+# 2 seeds, the `small` preset's 1,000 test episodes per probe task, paired bootstrap CIs.
+# docs/results/resolve/ holds its committed output; docs/reproduce.md reads it.
+#
+#   embodied-aux study --config configs/study/resolve.yaml
+name: resolve
+out: studies/resolve
+objectives:
+  - {loss: imitation}
+  - {loss: inv_dyn}
+  - {loss: simple_inv_dyn}
+  - {loss: fwd_dyn}
+  - {loss: simple_fwd_dyn}
+  - {loss: temp_dist}
+  - {loss: simple_temp_dist}
+  - {loss: cpca, loss_args: {horizon: 4}, pretrain_tasks: [objectnav]}
+  - {loss: cpca_softmax, loss_args: {horizon: 4}, pretrain_tasks: [objectnav]}
+  - {loss: hindsight_obs}
+  - {loss: hindsight_traj}
+  - {loss: imitation, pretrain_tasks: [random_walk]}
+seeds: [0, 1]
+tasks: [objectnav, leave_and_return]
+baselines: [move_ahead, modal|A, modal|T, end_to_end]
+backbone: random_conv
+backbone_args: {channels: 128, seed: 0}
+data:
+  root: null            # default OUT/data, generated from the preset when missing
+  preset: small
+  max_frames_per_batch: 1024   # ~150 optimiser steps of pretraining within the frame budget
+  num_workers: 0               # two runs at once on two cores: no spare core for loader workers
+pretrain: {max_frames: 150000, lr: 0.0005}
+probe: {max_frames: 60000, max_frames_per_batch: 256, lr: 0.001}
+wandb: {project: embodied-aux, group: null, mode: null}
+parallel: 2
+trainer: {accelerator: cpu, devices: 1, enable_progress_bar: false, log_every_n_steps: 10}
