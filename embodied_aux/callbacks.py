@@ -46,6 +46,12 @@ class FrameBudget(pl.Callback):
         self.max_frames = max_frames
         self.frames_seen = 0
 
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        """A run resumed from a checkpoint that had already spent its budget trains no further step
+        (the study resumes an interrupted fit job this way to reach its probes)."""
+        if self.max_frames is not None and self.frames_seen >= self.max_frames:
+            trainer.should_stop = True
+
     def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int) -> None:
         frames = int(getattr(batch, "num_frames", 0))
         if trainer.world_size > 1:

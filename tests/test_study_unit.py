@@ -425,3 +425,77 @@ def test_controls_compare_against_the_best_baseline_per_task_and_metric(tmp_path
     assert verdict == "agrees" and value == pytest.approx(0.605 - 0.2, abs=0.03)
     md = (build_report(out), (out / "report.md").read_text())[1]
     assert "## Controls: does the study resolve anything?" in md and "| end_to_end − modal\\|T | objectnav | acc3 | agrees:" in md
+
+
+def test_an_interrupted_fit_job_resumes_from_its_training_checkpoint(tmp_path: Path) -> None:
+    """The study reruns an unfinished fit job with ``--ckpt_path`` at its ``last.ckpt`` (rerun from
+    scratch, its probes' folders would refuse the renamed best checkpoint); a job without one, or
+    of another kind, starts as planned."""
+    import sys
+
+    from embodied_aux.study.plan import Job
+    from embodied_aux.study.runner import run_jobs
+
+    def job(name: str, kind: str, with_ckpt: bool) -> Job:
+        run_dir = tmp_path / name
+        if with_ckpt:
+            (run_dir / "checkpoints").mkdir(parents=True)
+            (run_dir / "checkpoints" / "last.ckpt").write_bytes(b"x")
+        argv_file = tmp_path / f"{name}.argv.json"
+        code = "import sys, json, pathlib; pathlib.Path(sys.argv[1]).write_text(json.dumps(sys.argv[2:]))"
+        return Job(name, kind, run_dir, [sys.executable, "-c", code, str(argv_file), "fit", "--config=run.yaml"])  # type: ignore[arg-type]
+
+    jobs = [job("interrupted", "fit", True), job("fresh", "fit", False), job("e2e", "end_to_end", True)]
+    logs: list[str] = []
+    summary = run_jobs(jobs, parallel=1, log=logs.append)
+    assert len(summary.failed) == 3  # the stand-in commands write no result: what matters is what they were given
+    argv = {j.name: json.loads((tmp_path / f"{j.name}.argv.json").read_text()) for j in jobs}
+    assert argv["interrupted"] == ["fit", "--config=run.yaml", f"--ckpt_path={tmp_path / 'interrupted' / 'checkpoints' / 'last.ckpt'}"]
+    assert argv["fresh"] == ["fit", "--config=run.yaml"] and argv["e2e"] == ["fit", "--config=run.yaml"]
+    assert any("interrupted: resuming from" in line for line in logs)
+    assert jobs[0].command[-1] == "--config=run.yaml"  # the plan's job is left as planned
+
+
+def test_frame_budget_spent_before_a_resume_trains_no_further_step(tmp_path: Path) -> None:
+    import lightning.pytorch as pl
+    import torch
+
+    from embodied_aux.callbacks import FrameBudget
+
+    class Frames(torch.Tensor):
+        pass
+
+    class Tiny(pl.LightningModule):
+        def __init__(self) -> None:
+            super().__init__()
+            self.layer = torch.nn.Linear(2, 1)
+
+        def training_step(self, batch: torch.Tensor, batch_idx: int) -> torch.Tensor:
+            return self.layer(batch).pow(2).mean()
+
+        def configure_optimizers(self) -> torch.optim.Optimizer:
+            return torch.optim.SGD(self.parameters(), lr=0.1)
+
+        def train_dataloader(self) -> Any:
+            class Batches(torch.utils.data.IterableDataset):
+                def __iter__(self) -> Any:
+                    for _ in range(100):
+                        b = torch.randn(4, 2).as_subclass(Frames)
+                        b.num_frames = 4  # type: ignore[attr-defined]
+                        yield b
+            return torch.utils.data.DataLoader(Batches(), batch_size=None)
+
+    def trainer(budget: FrameBudget) -> pl.Trainer:
+        return pl.Trainer(max_epochs=-1, callbacks=[budget], logger=False, enable_progress_bar=False,
+                          enable_model_summary=False, default_root_dir=str(tmp_path), enable_checkpointing=False)
+
+    first = trainer(FrameBudget(12))
+    first.fit(Tiny())
+    assert first.global_step == 3
+    first.save_checkpoint(tmp_path / "last.ckpt")
+    model = Tiny()
+    resumed = trainer(FrameBudget(12))
+    resumed.fit(model, ckpt_path=str(tmp_path / "last.ckpt"))
+    assert resumed.global_step == 3  # no fourth step: the restored count already met the budget
+    saved = torch.load(tmp_path / "last.ckpt", weights_only=True)["state_dict"]
+    assert torch.equal(model.layer.weight, saved["layer.weight"])

@@ -9,6 +9,7 @@ each start two threads per op; on SLURM it submits everything and the cluster sc
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -123,7 +124,7 @@ def run_jobs(
         while pending or running:
             room = launcher.capacity(parallel) - len(running)
             if pending and room > 0:
-                batch, pending = pending[:room], pending[room:]
+                batch, pending = [_resumable(job, log) for job in pending[:room]], pending[room:]
                 for job in batch:
                     job.run_dir.mkdir(parents=True, exist_ok=True)
                     _rotate_log(job)
@@ -165,6 +166,17 @@ def run_jobs(
         if in_main:
             signal.signal(signal.SIGTERM, old_term)
     return summary
+
+
+def _resumable(job: Job, log: Callable[[str], None]) -> Job:
+    """A fit job that an interrupted study left with a training checkpoint resumes from it. Rerun
+    from scratch, its best checkpoint would get a new name, and its probes, resumed from their own
+    folders, would refuse the changed ``ckpt_path``."""
+    last = job.run_dir / "checkpoints" / "last.ckpt"
+    if job.kind != "fit" or not last.is_file() or any(a.startswith("--ckpt_path=") for a in job.command):
+        return job
+    log(f"{job.name}: resuming from {last}")
+    return dataclasses.replace(job, command=[*job.command, f"--ckpt_path={last}"])
 
 
 def _is_main_thread() -> bool:
