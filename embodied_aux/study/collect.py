@@ -54,6 +54,11 @@ class StudyResults:
     action_labels: set[str] = field(default_factory=set)
     #: the study folder (per-episode score paths in `rows` are relative to it)
     root: Path | None = None
+    #: learning curves (``probe.budgets``): the main probe's budget, the curve's budgets (the main one
+    #: included; empty without budgets) and the rows of the budget runs, one per run, task and seed
+    main_frames: int | None = None
+    budgets: list[int] = field(default_factory=list)
+    curve_rows: list[ResultRow] = field(default_factory=list)
     _scores: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def labels(self, kind: str | None = None) -> list[str]:
@@ -81,9 +86,19 @@ class StudyResults:
     def episode_scores(self, label: str, task: str) -> list[Any] | None:
         """The per-episode scores (`EpisodeScores`) of each seed of a row on a task, aligned on the
         same episode order; None when a seed has none (results from before they were saved)."""
+        rows = [r for r in self.rows if r.label == label and r.task == task and r.acc3 is not None]
+        return self.scores_of(rows, f"{label} on {task}")
+
+    def rows_at(self, label: str, task: str, frames: int) -> list[ResultRow]:
+        """A row's results on a task at one probe budget (a learning-curve point), one per seed: the
+        main rows at ``probe.max_frames``, else the budget runs' (`curve_rows`)."""
+        pool = self.rows if frames == self.main_frames else self.curve_rows
+        return [r for r in pool if r.label == label and r.task == task and r.probe_frames == frames and r.acc3 is not None]
+
+    def scores_of(self, rows: list[ResultRow], where: str) -> list[Any] | None:
+        """The per-episode scores of ``rows`` aligned on the first one's episodes; None when one has none."""
         from embodied_aux.probe.scores import EpisodeScores
 
-        rows = [r for r in self.rows if r.label == label and r.task == task and r.acc3 is not None]
         if not rows or any(not r.episodes for r in rows):
             return None
         out = []
@@ -95,7 +110,7 @@ class StudyResults:
                 except UserError:
                     return None
             out.append(self._scores[str(path)])
-        return [s.aligned(out[0].keys, where=f"{label} on {task}") for s in out]
+        return [s.aligned(out[0].keys, where=where) for s in out]
 
     def interval(self, label: str, task: str, metric: str = "acc3", combine: str = "mean") -> Any:
         """CI over test episodes of a row's ``metric`` on a task, its seeds combined by ``combine``
@@ -235,7 +250,62 @@ def collect(out: Path) -> StudyResults:
                     seed, s.seed if s.seed is not None else seed, s.task, s.acc3, s.acc1, rec.pretrain_action_acc,
                     rec.pretrain_val_loss, rec.frames, rec.wall_time_s if rec.wall_time_s is not None else _job_wall(rdir),
                     str(rdir.relative_to(out)), **s.cells, episodes=_rel(s.episodes, out)))
+    _collect_curves(res, out, data, note)
     return res
+
+
+def _collect_curves(res: StudyResults, out: Path, data: dict[str, Any], note: Any) -> None:
+    """The learning curves' budget runs (``LABEL-sSEED-probeB``, ``end_to_end-sSEED-probeB``) into
+    `StudyResults.curve_rows`; the main rows get their budget, ``probe.max_frames``."""
+    from embodied_aux.study.plan import budget_job_name
+
+    probe = data.get("probe") or {}
+    res.main_frames = int(probe["max_frames"]) if probe.get("max_frames") is not None else None
+    for r in res.rows:
+        if r.kind != "baseline":
+            r.probe_frames = res.main_frames
+    budgets = [int(b) for b in probe.get("budgets") or []]
+    if not budgets:
+        return
+    res.budgets = sorted({*budgets, *([res.main_frames] if res.main_frames is not None else [])})
+    runs = out / "runs"
+    for seed in res.seeds:
+        for budget in res.budgets:
+            if budget == res.main_frames:
+                continue
+            sources: list[tuple[str, ObjectiveSpec | None]] = []
+            if END_TO_END in (data.get("baselines") or []):
+                sources.append((f"{END_TO_END}-s{seed}", None))
+            sources += [(f"{o.display_label()}-s{seed}", o) for o in res.objectives]
+            for source, obj in sources:
+                bdir = runs / budget_job_name(source, budget)
+                try:
+                    scores = read_probe_json(bdir / "probe.json")
+                except UserError:
+                    scores = []
+                if not scores:
+                    note(bdir)
+                    continue
+                try:
+                    rec = read_run_json(runs / source / "run.json") if obj is not None else None
+                except UserError:
+                    rec = None
+                wall = _job_wall(bdir)
+                for s in scores:
+                    if s.task not in res.tasks:
+                        continue
+                    fields_: dict[str, Any] = {"kind": "end_to_end", "label": END_TO_END, "loss": "", "loss_args": "",
+                                               "pretrain_tasks": "", "pretrain_action_acc": None, "pretrain_val_loss": None,
+                                               "frames": None}
+                    if obj is not None:
+                        fields_ = {"kind": "objective", "label": obj.display_label(), "loss": obj.loss,
+                                   "loss_args": json.dumps(obj.loss_args, sort_keys=True), "pretrain_tasks": "+".join(obj.pretrain_tasks),
+                                   "pretrain_action_acc": rec.pretrain_action_acc if rec else None,
+                                   "pretrain_val_loss": rec.pretrain_val_loss if rec else None, "frames": rec.frames if rec else None}
+                    res.curve_rows.append(ResultRow(
+                        **fields_, seed=seed, probe_seed=s.seed if s.seed is not None else seed, task=s.task, acc3=s.acc3,
+                        acc1=s.acc1, wall_time_s=wall, run_dir=str(bdir.relative_to(out)), **s.cells,
+                        episodes=_rel(s.episodes, out), probe_frames=budget))
 
 
 def _rel(path: str | None, out: Path) -> str:

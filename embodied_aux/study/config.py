@@ -108,11 +108,25 @@ class ProbeSpec:
         max_frames_per_batch: frames per probe batch; with small budgets, smaller batches give the
             probe enough optimiser steps to leave the majority-action solution.
         lr: AdamW learning rate of the probe.
+        budgets: probe budgets (frames per task and seed) of the learning curves, the low-data
+            regime: every pretrained checkpoint and ``end_to_end`` is also probed at each of them,
+            with the same lr, batch and seed, one probe run per budget (`embodied_aux.study.curves`).
+            The main probe (``max_frames``) is always a point of the curve and is reused where a
+            budget equals it. Kept sorted; None (or empty): no learning curves.
     """
 
     max_frames: int = 100_000
     max_frames_per_batch: int = 512
     lr: float = 1e-3
+    budgets: list[int] | None = None
+
+    def __post_init__(self) -> None:
+        if self.budgets is not None:
+            self.budgets = sorted(self.budgets)
+
+    def curve_budgets(self) -> list[int]:
+        """The points of a learning curve: every budget plus the main probe's; empty without budgets."""
+        return sorted({*self.budgets, self.max_frames}) if self.budgets else []
 
 
 @dataclass
@@ -265,6 +279,7 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
                        ("data.max_frames_per_batch", cfg.data.max_frames_per_batch)):
         if value <= 0:
             raise UserError(f"{key}: must be positive, got {value}")
+    _validate_budgets(cfg.probe.budgets)
     _validate_slurm(cfg)
     if cfg.data.num_workers < 0:
         raise UserError(f"data.num_workers: must be >= 0, got {cfg.data.num_workers}")
@@ -285,6 +300,16 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
         if label in seen:
             raise UserError(f"{key}.label: {label!r} is also objectives[{seen[label]}]'s label; give one of them a label")
         seen[label] = i
+
+
+def _validate_budgets(budgets: list[int] | None) -> None:
+    """Learning-curve budgets: positive frame counts, each once."""
+    for b in budgets or []:
+        if isinstance(b, bool) or not isinstance(b, int) or b <= 0:
+            raise UserError(f"probe.budgets: every budget must be a positive number of frames, got {b!r}")
+    if budgets and len(set(budgets)) != len(budgets):
+        dup = sorted({b for b in budgets if budgets.count(b) > 1})
+        raise UserError(f"probe.budgets: duplicate budgets {dup} in {sorted(budgets)}")
 
 
 def _validate_slurm(cfg: StudyConfig) -> None:

@@ -2,8 +2,10 @@
 
 ``python -m embodied_aux.study.jobs end-to-end --data.root=DIR --tasks='["objectnav"]' --seed=0 --out=probe.json``
 trains the probe from random weights (all modules: the reference study's upper bound) on each task
-and writes a `ProbeSummary`; the statistical baselines are ``embodied-aux baselines`` (a
-`BaselineResult`). Options are spelt as every other subcommand spells them (``--data.root``). The
+and writes a `ProbeSummary`; ``python -m embodied_aux.study.jobs probe --fit_run=RUN_DIR ...``
+freezes the checkpoint a finished ``fit`` run's own probe used and probes it again at another
+budget (a point of a learning curve), also a `ProbeSummary`; the statistical baselines are
+``embodied-aux baselines`` (a `BaselineResult`). Options are spelt as every other subcommand spells them (``--data.root``). The
 JSON file is written atomically at the end, which is what tells the study the job finished.
 """
 from __future__ import annotations
@@ -16,7 +18,7 @@ from embodied_aux.artifacts import ProbeSummary
 from embodied_aux.errors import UserError
 from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES_PER_BATCH
 
-__all__ = ["end_to_end", "end_to_end_parser", "main"]
+__all__ = ["end_to_end", "end_to_end_parser", "fit_run_checkpoint", "main", "probe_fit_run", "probe_parser"]
 
 
 def end_to_end(data_root: str, tasks: Sequence[str], seed: int, max_frames: int, out: str | Path | None = None,
@@ -42,6 +44,66 @@ def end_to_end(data_root: str, tasks: Sequence[str], seed: int, max_frames: int,
     return summary
 
 
+def fit_run_checkpoint(fit_run: str | Path) -> Path:
+    """The checkpoint a finished ``fit`` run's main probe froze (``run.json``: its probe's
+    ``checkpoint``, else ``best_checkpoint``), so every point of a curve probes the same weights."""
+    from embodied_aux.study.results import read_run_json
+
+    run_json = Path(fit_run) / "run.json"
+    rec = read_run_json(run_json)
+    if rec is None or rec.status != "finished":
+        raise UserError(f"--fit_run: {run_json} does not say the fit run finished; run it first")
+    for path in ((rec.probe.checkpoint if rec.probe is not None else None), rec.best_checkpoint):
+        if path and Path(path).is_file():
+            return Path(path)
+    raise UserError(f"--fit_run: {run_json} names no checkpoint on disk (probe checkpoint "
+                    f"{rec.probe.checkpoint if rec.probe else None!r}, best_checkpoint {rec.best_checkpoint!r})")
+
+
+def probe_fit_run(fit_run: str | Path, data_root: str, tasks: Sequence[str], seed: int, max_frames: int, out: str | Path,
+                  lr: float = DEFAULT_LR, max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH, k: int = 3,
+                  eval_split: str = "test", num_workers: int = 0, accelerator: str = "auto") -> ProbeSummary:
+    """Frozen probes of a finished fit run's checkpoint on each task at ``max_frames`` frames, each in
+    ``OUT_DIR/TASK-seedS`` (beside ``out``); writes the `ProbeSummary` to ``out``."""
+    from embodied_aux.artifacts import PretrainedAgent
+    from embodied_aux.probe.run import run_probe
+
+    ckpt = fit_run_checkpoint(fit_run)
+    pretrained = PretrainedAgent.load(ckpt.resolve())
+    base = Path(out).parent
+    results = []
+    for task in tasks:
+        res = run_probe(pretrained, data_root, task, seed=seed, max_frames=max_frames, lr=lr,
+                        max_frames_per_batch=max_frames_per_batch, k=k, eval_split=eval_split, num_workers=num_workers,
+                        accelerator=accelerator, out_dir=base / f"{task}-seed{seed}", progress_bar=False)
+        print(f"probe {Path(fit_run).name} {task} seed {seed} at {max_frames} frames: acc3 {res.acc3} acc1 {res.acc1}", flush=True)
+        results.append(res)
+    summary = ProbeSummary(results, checkpoint=str(pretrained.path), data_root=str(data_root), eval_split=eval_split, k=k,
+                           max_frames=max_frames, lr=lr, seeds=[seed], wall_time_s=round(sum(r.wall_time_s for r in results), 3))
+    summary.to_json(out)
+    return summary
+
+
+def probe_parser() -> Any:
+    from jsonargparse import ArgumentParser
+
+    p = ArgumentParser(prog="embodied_aux.study.jobs probe", exit_on_error=False,
+                       description="Frozen probes of a finished fit run's checkpoint on each task at one budget.")
+    p.add_argument("--fit_run", type=str, required=True, help="the fit run's folder (its run.json names the checkpoint)")
+    p.add_argument("--data.root", type=str, required=True)
+    p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
+    p.add_argument("--data.num_workers", type=int, default=0)
+    p.add_argument("--tasks", type=list[str], required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max_frames", type=int, required=True)
+    p.add_argument("--lr", type=float, default=DEFAULT_LR)
+    p.add_argument("--k", type=int, default=3)
+    p.add_argument("--eval_split", type=str, default="test")
+    p.add_argument("--accelerator", type=str, default="auto")
+    p.add_argument("--out", type=str, required=True, help="the ProbeSummary JSON to write")
+    return p
+
+
 def end_to_end_parser() -> Any:
     from jsonargparse import ArgumentParser
 
@@ -62,11 +124,18 @@ def end_to_end_parser() -> Any:
 
 
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] != "end-to-end":
-        print("usage: python -m embodied_aux.study.jobs end-to-end --data.root=DIR --tasks=[...] --max_frames=N --out=FILE",
+    if not argv or argv[0] not in ("end-to-end", "probe"):
+        print("usage: python -m embodied_aux.study.jobs end-to-end --data.root=DIR --tasks=[...] --max_frames=N --out=FILE\n"
+              "       python -m embodied_aux.study.jobs probe --fit_run=DIR --data.root=DIR --tasks=[...] --max_frames=N --out=FILE",
               file=sys.stderr)
         return 2
     try:
+        if argv[0] == "probe":
+            a = probe_parser().parse_args(argv[1:])
+            probe_fit_run(a.fit_run, a.data.root, a.tasks, a.seed, a.max_frames, a.out, lr=a.lr,
+                          max_frames_per_batch=a.data.max_frames_per_batch, k=a.k, eval_split=a.eval_split,
+                          num_workers=a.data.num_workers, accelerator=a.accelerator)
+            return 0
         a = end_to_end_parser().parse_args(argv[1:])
         end_to_end(a.data.root, a.tasks, a.seed, a.max_frames, a.out, backbone=a.backbone, backbone_args=a.backbone_args,
                    max_frames_per_batch=a.data.max_frames_per_batch, num_workers=a.data.num_workers,

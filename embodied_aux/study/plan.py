@@ -18,10 +18,10 @@ from embodied_aux.errors import UserError
 from embodied_aux.study.config import StudyConfig
 from embodied_aux.study.results import read_baselines_json, read_probe_json, read_run_json
 
-__all__ = ["Job", "plan_jobs", "fit_config", "runner_prefix", "jobs_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
+__all__ = ["Job", "plan_jobs", "with_budget_jobs", "budget_job_name", "fit_config", "runner_prefix", "jobs_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
 
 
-JobKind = Literal["fit", "end_to_end", "baselines"]
+JobKind = Literal["fit", "end_to_end", "baselines", "probe"]
 
 
 @dataclass
@@ -30,11 +30,14 @@ class Job:
 
     Args:
         name: directory name under ``OUT/runs/`` (``LABEL-sSEED``); also the W&B run name.
-        kind: ``fit`` (pretrain + freeze-and-probe), ``end_to_end`` (probe from random init) or ``baselines``.
+        kind: ``fit`` (pretrain + freeze-and-probe), ``end_to_end`` (probe from random init), ``baselines``,
+            or ``probe`` (a finished fit run's checkpoint probed at another budget: learning curves).
         run_dir: the job's directory; its log is ``run_dir/log.txt``.
         command: the full command line.
         files: files to write into ``run_dir`` before starting (the run's YAML config).
         fingerprint: hash of what determines the result, to warn when a finished run is stale.
+        after: names of jobs that must have finished before this one starts (the runner holds it
+            until then, and does not start it when one of them failed).
     """
 
     name: str
@@ -43,6 +46,7 @@ class Job:
     command: list[str]
     files: dict[str, str] = field(default_factory=dict)
     fingerprint: str = ""
+    after: list[str] = field(default_factory=list)
 
     @property
     def log_path(self) -> Path:
@@ -54,7 +58,7 @@ class Job:
             if self.kind == "fit":
                 rec = read_run_json(self.run_dir / "run.json")
                 return rec is not None and rec.status == "finished"
-            if self.kind == "end_to_end":
+            if self.kind in ("end_to_end", "probe"):
                 return bool(read_probe_json(self.run_dir / "probe.json"))
             return bool(read_baselines_json(self.run_dir / "baselines.json"))
         except (OSError, UserError):
@@ -134,27 +138,16 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
     import yaml
 
     runs = out / "runs"
-    fit_cmd, job_cmd = runner_prefix(cfg), jobs_prefix(cfg)
+    fit_cmd = runner_prefix(cfg)
     tasks_arg = f"--tasks={json.dumps(list(cfg.tasks))}"
     jobs: list[Job] = []
     if any(b in STAT_BASELINES for b in cfg.baselines):
         run_dir = runs / "baselines"
         argv = ["baselines", f"--data.root={data_root}", tasks_arg, f"--out={run_dir / 'baselines.json'}"]
         jobs.append(Job("baselines", "baselines", run_dir, fit_cmd + argv, fingerprint=config_hash([cfg.tasks])))
-    accelerator = str(cfg.trainer.get("accelerator", "cpu"))
     for seed in cfg.seeds:
         if END_TO_END in cfg.baselines:
-            name = f"end_to_end-s{seed}"
-            run_dir = runs / name
-            argv = ["end-to-end", f"--data.root={data_root}", tasks_arg, f"--seed={seed}",
-                    f"--max_frames={cfg.probe.max_frames}", f"--backbone={cfg.backbone}",
-                    f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--data.max_frames_per_batch={cfg.probe.max_frames_per_batch}",
-                    f"--lr={cfg.probe.lr}",
-                    f"--data.num_workers={cfg.data.num_workers}", f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
-            jobs.append(Job(name, "end_to_end", run_dir, job_cmd + argv,
-                            fingerprint=config_hash([cfg.tasks, seed, cfg.probe.max_frames, cfg.probe.max_frames_per_batch, cfg.probe.lr,
-                                                     cfg.backbone, cfg.backbone_args,
-                                                     cfg.data.max_frames_per_batch])))
+            jobs.append(_end_to_end_job(cfg, seed, cfg.probe.max_frames, f"end_to_end-s{seed}", runs, data_root))
         for i, obj in enumerate(cfg.objectives):
             name = f"{obj.display_label()}-s{seed}"
             run_dir = runs / name
@@ -162,4 +155,74 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
             text = yaml.safe_dump(run, sort_keys=False)
             jobs.append(Job(name, "fit", run_dir, fit_cmd + ["fit", f"--config={run_dir / 'run.yaml'}"],
                             files={"run.yaml": text}, fingerprint=_fingerprint(run)))
-    return jobs
+    return with_budget_jobs(cfg, jobs, out, data_root)
+
+
+def _end_to_end_job(cfg: StudyConfig, seed: int, max_frames: int, name: str, runs: Path, data_root: Path) -> Job:
+    """The end-to-end probes of every task at one seed and budget (the main one: ``probe.max_frames``)."""
+    run_dir = runs / name
+    accelerator = str(cfg.trainer.get("accelerator", "cpu"))
+    argv = ["end-to-end", f"--data.root={data_root}", f"--tasks={json.dumps(list(cfg.tasks))}", f"--seed={seed}",
+            f"--max_frames={max_frames}", f"--backbone={cfg.backbone}",
+            f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--data.max_frames_per_batch={cfg.probe.max_frames_per_batch}",
+            f"--lr={cfg.probe.lr}",
+            f"--data.num_workers={cfg.data.num_workers}", f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
+    return Job(name, "end_to_end", run_dir, jobs_prefix(cfg) + argv,
+               fingerprint=config_hash([cfg.tasks, seed, max_frames, cfg.probe.max_frames_per_batch, cfg.probe.lr,
+                                        cfg.backbone, cfg.backbone_args, cfg.data.max_frames_per_batch]))
+
+
+def budget_job_name(source: str, budget: int) -> str:
+    """``LABEL-sSEED-probeB``: the probes of the ``LABEL-sSEED`` representation at ``budget`` frames."""
+    return f"{source}-probe{budget}"
+
+
+def with_budget_jobs(cfg: StudyConfig, jobs: list[Job], out: Path, data_root: Path) -> list[Job]:
+    """``jobs`` with the learning curves' probe jobs (``probe.budgets``) inserted after the job each
+    one probes; the jobs already there are returned as they were (a running study that gains
+    budgets only gains jobs).
+
+    For every budget other than ``probe.max_frames`` (whose point is the main probe, run inside the
+    ``fit`` run or the end-to-end job): a ``probe`` job per ``fit`` job, which freezes the checkpoint
+    that run's main probe used and probes every task at that budget with the main probe's settings
+    (read from the fit config, so ``fit_overrides`` apply) and runs only after the fit finished
+    (`Job.after`); and an ``end_to_end`` job per seed at that budget.
+    """
+    budgets = [b for b in cfg.probe.curve_budgets() if b != cfg.probe.max_frames]
+    if not budgets:
+        return jobs
+    import yaml
+
+    runs = out / "runs"
+    fits = {f"{o.display_label()}-s{seed}": seed for seed in cfg.seeds for o in cfg.objectives}
+    e2e = {f"{END_TO_END}-s{seed}": seed for seed in cfg.seeds}
+    planned: list[Job] = []
+    for job in jobs:
+        planned.append(job)
+        if job.kind == "end_to_end" and job.name in e2e:
+            planned += [_end_to_end_job(cfg, e2e[job.name], b, budget_job_name(job.name, b), runs, data_root) for b in budgets]
+        elif job.kind == "fit" and job.name in fits:
+            run = yaml.safe_load(job.files["run.yaml"])
+            planned += [_probe_job(cfg, job, fits[job.name], b, run, runs) for b in budgets]
+    return planned
+
+
+def _probe_job(cfg: StudyConfig, fit: Job, seed: int, budget: int, run: dict[str, Any], runs: Path) -> Job:
+    """Frozen probes of ``fit``'s checkpoint on every task at ``budget`` frames, after ``fit``, with
+    the settings of its main probe (``run``: the fit config, ``fit_overrides`` merged in)."""
+    probe = dict(run.get("probe") or {})
+    name = budget_job_name(fit.name, budget)
+    run_dir = runs / name
+    settings = {"tasks": list(probe.get("tasks", cfg.tasks)), "seed": seed, "max_frames": budget,
+                "lr": float(probe.get("lr", cfg.probe.lr)),
+                "max_frames_per_batch": int(probe.get("max_frames_per_batch", cfg.probe.max_frames_per_batch)),
+                "k": int(probe.get("k", 3)), "eval_split": str(probe.get("eval_split", "test"))}
+    root = probe.get("data_root") or run["data"]["root"]
+    accelerator = str(cfg.trainer.get("accelerator", "cpu"))
+    argv = ["probe", f"--fit_run={fit.run_dir}", f"--data.root={root}", f"--tasks={json.dumps(settings['tasks'])}",
+            f"--seed={seed}", f"--max_frames={budget}", f"--lr={settings['lr']}",
+            f"--data.max_frames_per_batch={settings['max_frames_per_batch']}", f"--k={settings['k']}",
+            f"--eval_split={settings['eval_split']}", f"--data.num_workers={cfg.data.num_workers}",
+            f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
+    return Job(name, "probe", run_dir, jobs_prefix(cfg) + argv, after=[fit.name],
+               fingerprint=config_hash([fit.fingerprint, settings]))

@@ -12,6 +12,7 @@ from typing import Any
 
 from embodied_aux.study.chart import plot_figure2
 from embodied_aux.study.collect import Aggregate, StudyResults, collect
+from embodied_aux.study.curves import curves_section, learning_curves, plot_learning_curves, write_curves_csv
 from embodied_aux.study.findings import findings
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
 from embodied_aux.study.results import write_csv
@@ -24,13 +25,18 @@ __all__ = ["REFERENCE", "REFERENCE_LABEL", "StudyResults", "Aggregate", "collect
 
 
 def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str = "figure2.png") -> StudyResults:
-    """Write ``results.csv``, the chart and ``report.md`` into ``out`` from its finished runs."""
+    """Write ``results.csv``, the chart and ``report.md`` into ``out`` from its finished runs (and,
+    with ``probe.budgets``, ``curves.csv`` and a learning-curve figure per task)."""
     ref = ref or REFERENCE
     res = collect(out)
-    write_csv(res.rows, out / "results.csv")
+    write_csv(res.rows + res.curve_rows, out / "results.csv")
     chart = out / chart_name
     if res.rows:
         plot_figure2(res, chart)
+    curves = learning_curves(res)  # None without probe.budgets
+    if curves is not None:
+        write_curves_csv(curves, out / "curves.csv")
+        plot_learning_curves(res, curves, out)
     n = len(res.seeds)
     done = len({r.run_dir for r in res.rows})
     lines = [
@@ -55,6 +61,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         "",
         md_summary(res) if res.rows else "",
         "",
+        *curves_section(res, curves),
         "## Table 1: pretraining single-step action accuracy",
         "",
         "Accuracy of the objective's own single-step action prediction on held-out pretraining (explore) trajectories.",

@@ -174,6 +174,9 @@ class ResultRow:
     acc3_done_ci_low: float | None = None
     acc3_done_ci_high: float | None = None
     episodes: str = ""  # the per-episode scores file (paired comparisons), "" where none was saved
+    # probe training budget (frames per task and seed) of this result: probe.max_frames for the main
+    # probe, a probe.budgets entry for a learning-curve point; empty for the statistical baselines
+    probe_frames: int | None = None
 
 
 CSV_COLUMNS = [f.name for f in fields(ResultRow)]
@@ -202,7 +205,7 @@ def write_csv(rows: Iterable[ResultRow], path: Path) -> None:
 
 def read_csv(path: Path) -> list[ResultRow]:
     """Rows back from ``results.csv`` (empty cells become None)."""
-    ints = {"seed", "probe_seed", "frames"}
+    ints = {"seed", "probe_seed", "frames", "probe_frames"}
     floats = {"acc3", "acc1", "pretrain_action_acc", "pretrain_val_loss", "wall_time_s", *ACCURACY_CELLS}
     rows: list[ResultRow] = []
     with path.open(newline="") as fh:

@@ -85,7 +85,8 @@ def run_jobs(
     """Run every unfinished job; return what finished, was skipped and failed.
 
     A job that exits non-zero, or exits zero without its result file, is failed: its log stays in its
-    directory and the others go on. SIGINT/SIGTERM stop the running jobs and re-raise as
+    directory and the others go on. A job starts only once the jobs in its ``after`` list have
+    finished (in this invocation or before); when one of them failed, it is reported failed unstarted. SIGINT/SIGTERM stop the running jobs and re-raise as
     `KeyboardInterrupt`, leaving finished runs in place for the next invocation. ``launcher`` says
     where the jobs run (`embodied_aux.study.launchers`; default: subprocesses of this one).
     """
@@ -107,6 +108,7 @@ def run_jobs(
             log(f"skip {job.name}: failed before (exit {status.get('returncode')}); see {job.log_path}")
         else:
             pending.append(job)
+    _check_after(jobs)
 
     if launcher is None:
         launcher = LocalLauncher(child_env(parallel, wandb_mode))
@@ -122,8 +124,13 @@ def run_jobs(
     try:
         while pending or running:
             room = launcher.capacity(parallel) - len(running)
+            pending = _drop_blocked(pending, summary, log)
             if pending and room > 0:
-                batch, pending = pending[:room], pending[room:]
+                batch = _ready(pending, summary, room)
+                started = {id(j) for j in batch}
+                pending = [j for j in pending if id(j) not in started]
+                if not batch and not running:  # only jobs waiting on each other: cannot happen with plan_jobs
+                    raise RuntimeError(f"study jobs wait on each other: {', '.join(j.name for j in pending)}")
                 for job in batch:
                     job.run_dir.mkdir(parents=True, exist_ok=True)
                     _rotate_log(job)
@@ -165,6 +172,36 @@ def run_jobs(
         if in_main:
             signal.signal(signal.SIGTERM, old_term)
     return summary
+
+
+def _check_after(jobs: list[Job]) -> None:
+    names = {j.name for j in jobs}
+    for job in jobs:
+        unknown = [d for d in job.after if d not in names]
+        if unknown:
+            raise ValueError(f"job {job.name} runs after {unknown}, which are not jobs of this study")
+
+
+def _ready(pending: list[Job], summary: RunSummary, room: int) -> list[Job]:
+    """The first ``room`` pending jobs, in order, whose ``after`` jobs have all finished."""
+    done = set(summary.finished) | set(summary.skipped)
+    return [j for j in pending if all(d in done for d in j.after)][:room]
+
+
+def _drop_blocked(pending: list[Job], summary: RunSummary, log: Callable[[str], None]) -> list[Job]:
+    """Pending jobs whose ``after`` job failed are not started: each is reported failed, with the
+    failed job's log (its own ``job.json`` is left alone, so a rerun that fixes the failure runs it)."""
+    failed = {name: path for name, _, path in summary.failed}
+    kept = []
+    for job in pending:
+        cause = next((d for d in job.after if d in failed), None)
+        if cause is None:
+            kept.append(job)
+            continue
+        summary.failed.append((job.name, 1, failed[cause]))
+        failed[job.name] = failed[cause]
+        log(f"not started {job.name}: it runs after {cause}, which failed; log: {failed[cause]}")
+    return kept
 
 
 def _is_main_thread() -> bool:

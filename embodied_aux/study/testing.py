@@ -1,11 +1,13 @@
 """A fake ``embodied-aux`` for testing study configs and the study machinery without training.
 
 ``python -m embodied_aux.study.testing fit --config RUN.yaml`` writes a plausible ``run.json`` (numbers
-derived from the objective, its arguments and the seed) in the run's ``default_root_dir``; ``probe``,
-``baselines`` and ``make-data`` write their files the same way. Set ``runner`` in a study config to
+derived from the objective, its arguments and the seed) in the run's ``default_root_dir``; ``end-to-end``,
+``probe`` (a learning-curve point: the fit run's main probe shifted by 0.05 per decade of budget; it
+fails unless that fit run has finished, as the real job does), ``baselines`` and ``make-data`` write
+their files the same way. Set ``runner`` in a study config to
 ``[python, -m, embodied_aux.study.testing]`` to use it. Environment knobs:
 
-- ``FAKE_FAIL``: comma-separated run names (``LABEL-sSEED``) that exit with status 3.
+- ``FAKE_FAIL``: comma-separated run names (``LABEL-sSEED``, ``LABEL-sSEED-probeB``) that exit with status 3.
 - ``FAKE_SLEEP``: seconds each command sleeps before writing (to interrupt a study midway).
 - ``FAKE_COUNT_FILE``: a file each command appends its name to (to count what ran).
 """
@@ -35,6 +37,10 @@ def _opts(command: str, argv: list[str]) -> Any:
         from embodied_aux.study.jobs import end_to_end_parser
 
         return end_to_end_parser().parse_args(argv)
+    if command == "probe":
+        from embodied_aux.study.jobs import probe_parser
+
+        return probe_parser().parse_args(argv)
     if command == "baselines":
         from embodied_aux.probe.cli import baselines_parser
 
@@ -50,12 +56,19 @@ def _opts(command: str, argv: list[str]) -> Any:
     return p.parse_args(argv)
 
 
-def _probe(tasks: list[str], seed: int, *key: object) -> ProbeSummary:
+def _probe(tasks: list[str], seed: int, *key: object, shift: float = 0.0) -> ProbeSummary:
     results = []
     for task in tasks:
-        acc3 = 0.2 + 0.5 * _score("acc3", task, seed, *key)
+        acc3 = min(1.0, max(0.0, 0.2 + 0.5 * _score("acc3", task, seed, *key) + shift))
         results.append(ProbeResult(task, seed, acc3=acc3, acc1=min(1.0, acc3 + 0.2)))
     return ProbeSummary(results, seeds=[seed])
+
+
+def _decades(frames: int, main: int) -> float:
+    """0.05 accuracy per decade of probe frames away from the main budget: a plausible curve."""
+    import math
+
+    return 0.05 * math.log10(frames / main)
 
 
 def _record(name: str) -> None:
@@ -69,7 +82,7 @@ def main(argv: list[str]) -> int:
     import yaml
 
     command = argv[0]
-    if command not in ("fit", "end-to-end", "baselines", "make-data"):
+    if command not in ("fit", "end-to-end", "probe", "baselines", "make-data"):
         print(f"fake embodied-aux: unknown command {command!r}", file=sys.stderr)
         return 2
     opts = _opts(command, argv[1:])
@@ -101,7 +114,22 @@ def main(argv: list[str]) -> int:
         _record(f"end_to_end-s{seed}")
         if f"end_to_end-s{seed}" in fail:
             return 3
-        _probe(tasks, seed, "e2e").to_json(opts.out)
+        _probe(tasks, seed, "e2e", shift=_decades(int(opts.max_frames), 100_000)).to_json(opts.out)
+        return 0
+    if command == "probe":
+        fit_run = Path(opts.fit_run)
+        name = Path(opts.out).parent.name
+        _record(name)
+        if name in fail:
+            return 3
+        run_json = fit_run / "run.json"
+        if not run_json.is_file() or json.loads(run_json.read_text()).get("status") != "finished":
+            print(f"fake probe: {run_json} is not a finished fit run", file=sys.stderr)
+            return 3
+        fit = yaml.safe_load((fit_run / "run.yaml").read_text())
+        key = (fit["loss"], fit.get("loss_args", {}), fit["data"]["tasks"])
+        shift = _decades(int(opts.max_frames), int(fit["probe"]["max_frames"]))
+        _probe(list(opts.tasks), int(opts.seed), *key, shift=shift).to_json(opts.out)
         return 0
     if command == "baselines":
         _record("baselines")

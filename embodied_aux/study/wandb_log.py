@@ -28,7 +28,8 @@ def resolve_wandb_mode(mode: str | None) -> str:
 
 def log_to_wandb(out: Path, res: StudyResults, project: str, group: str, mode: str | None = None,
                  chart_name: str = "figure2.png") -> str | None:
-    """Log the summary table, all rows and the chart as one short ``report`` run in the study's group.
+    """Log the summary table, all rows and the chart (and the learning curves: a table of their
+    points and a figure per task) as one short ``report`` run in the study's group.
 
     Returns the run's local directory (None when W&B is disabled).
     """
@@ -45,10 +46,13 @@ def log_to_wandb(out: Path, res: StudyResults, project: str, group: str, mode: s
         payload: dict[str, Any] = {"study/summary": wandb.Table(columns=header, data=rows)}
         from embodied_aux.study.results import CSV_COLUMNS
 
-        payload["study/results"] = wandb.Table(columns=CSV_COLUMNS, data=[list(vars(r).values()) for r in res.rows])
+        payload["study/results"] = wandb.Table(columns=CSV_COLUMNS, data=[list(vars(r).values()) for r in res.rows + res.curve_rows])
         chart = out / chart_name
         if chart.exists():
             payload["study/figure2"] = wandb.Image(str(chart), caption="3-step accuracy, mean of seeds, 95 % CI over test episodes; lines: baselines")
+        from embodied_aux.study.curves import learning_curves, wandb_curves
+
+        payload.update(wandb_curves(out, res, learning_curves(res)))  # learning curves, with probe.budgets
         run.log(payload)
         return str(run.dir)
     finally:

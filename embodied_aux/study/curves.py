@@ -1,0 +1,374 @@
+"""Learning curves over probe budgets (the low-data regime) and the sample-efficiency summary.
+
+With ``probe.budgets`` set, every pretrained checkpoint and the end-to-end model are probed at each
+budget (`embodied_aux.study.plan.with_budget_jobs`: one probe training run per budget, the main
+probe at ``probe.max_frames`` being the point at that budget). A **curve point** of a row on a task
+is the mean over its seeds of the accuracy on the test episodes of the probes trained with that
+many frames, with the 95 % CI of the main table (`embodied_aux.stats`, definitions 1 and 3:
+bootstrap over test episodes, the seeds resampled jointly and averaged).
+
+The **sample-efficiency summary** reads two numbers off each curve, per task and metric:
+
+- *frames to target*: the probe frames at which the curve first reaches the target accuracy
+  ``T = b + (c - b) / 2``, half-way from the best statistical baseline ``b`` to the ceiling ``c``
+  (``end_to_end`` at its largest budget; without it, the highest point of any row), interpolated
+  linearly in log frames between the two budgets around the crossing; ``≤ B`` when the smallest
+  budget B already reaches it, ``not reached`` when no budget does.
+- *resolved from*: the smallest budget at which the row is above the best baseline with a paired CI
+  (`embodied_aux.stats`, definition 2: the difference row − baseline on the same test episodes,
+  seeds averaged) whose lower end is above 0; ``not resolved`` when no budget is.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from embodied_aux.errors import UserError
+from embodied_aux.stats import Interval, accuracy_ci, difference_ci
+from embodied_aux.study.collect import StudyResults
+
+__all__ = ["CURVE_COLUMNS", "CURVE_METRICS", "Curves", "CurvePoint", "curve_filename", "curves_section", "frames_to_reach",
+           "learning_curves", "plot_learning_curves", "wandb_curves", "write_curves_csv"]
+
+#: the accuracies a learning curve shows
+CURVE_METRICS = ("acc3", "acc3_nontrivial")
+#: columns of ``curves.csv`` (one line per row, task and budget)
+CURVE_COLUMNS = ["row", "kind", "task", "probe_frames", "seeds", *(f"{m}{s}" for m in CURVE_METRICS for s in ("", "_ci_low", "_ci_high"))]
+_METRIC_TITLES = {"acc3": "acc3", "acc3_nontrivial": "acc3_nontrivial (target ≠ modal plan)"}
+_BASELINE_STYLES = {"move_ahead": ":", "modal|A": "-.", "modal|T": "--"}
+
+
+def curve_filename(task: str) -> str:
+    """The learning-curve figure of ``task``, written next to ``figure2.png``."""
+    return f"learning_curves_{task}.png"
+
+
+@dataclass(frozen=True)
+class CurvePoint:
+    """One row's accuracy on one task at one probe budget: mean over ``seeds`` and its 95 % CI."""
+
+    label: str
+    kind: str
+    task: str
+    frames: int
+    metric: str
+    seeds: int
+    mean: float | None
+    ci: Interval | None
+
+
+@dataclass
+class Curves:
+    """A study's learning curves: its points, the baselines' levels and the sample-efficiency summary."""
+
+    budgets: list[int]
+    main_frames: int | None
+    labels: list[str]  # curve rows in display order: objectives, then end_to_end
+    points: list[CurvePoint]
+    baselines: dict[tuple[str, str], dict[str, float]]  # (task, metric) -> {baseline: mean}
+    targets: dict[tuple[str, str], tuple[float, str] | None]  # (task, metric) -> (T, how it was set)
+    reach: dict[tuple[str, str, str], tuple[str, float | None]]  # (label, task, metric) -> frames to target
+    resolved: dict[tuple[str, str, str], tuple[int | None, Interval | None]]  # -> (first budget, its difference)
+
+    def curve(self, label: str, task: str, metric: str) -> list[CurvePoint]:
+        return [p for p in self.points if p.label == label and p.task == task and p.metric == metric]
+
+
+def _value(row: Any, metric: str) -> float | None:
+    return row.acc3 if metric == "acc3" else getattr(row, metric)
+
+
+def _points(res: StudyResults, label: str, task: str, metric: str) -> list[CurvePoint]:
+    out = []
+    for frames in res.budgets:
+        rows = res.rows_at(label, task, frames)
+        vals = [v for r in rows if (v := _value(r, metric)) is not None]
+        if not vals:
+            continue
+        scores = res.scores_of(rows, f"{label} on {task} at {frames} probe frames")
+        ci = accuracy_ci([s.correct[metric] for s in scores], [s.scored[metric] for s in scores]) if scores else None
+        out.append(CurvePoint(label, rows[0].kind, task, frames, metric, len(vals), sum(vals) / len(vals), ci))
+    return out
+
+
+def frames_to_reach(curve: list[tuple[int, float]], target: float) -> tuple[str, float | None]:
+    """Probe frames at which ``curve`` ((frames, accuracy) by frames) first reaches ``target``,
+    interpolated linearly in log frames: ``("at", F)``, ``("at_most", smallest budget)`` when the
+    first point already reaches it, ``("not_reached", None)``.
+
+    >>> frames_to_reach([(1000, 0.2), (100000, 0.4)], 0.3)
+    ('at', 10000.0)
+    >>> frames_to_reach([(1000, 0.5)], 0.3), frames_to_reach([(1000, 0.1), (10000, 0.2)], 0.3)
+    (('at_most', 1000.0), ('not_reached', None))
+    """
+    prev: tuple[int, float] | None = None
+    for frames, acc in curve:
+        if acc >= target:
+            if prev is None:
+                return "at_most", float(frames)
+            (f0, a0), lf0, lf1 = prev, math.log10(prev[0]), math.log10(frames)
+            return "at", float(round(10 ** (lf0 + (target - a0) / (acc - a0) * (lf1 - lf0)), 6))
+        prev = (frames, acc)
+    return "not_reached", None
+
+
+def _resolved(res: StudyResults, label: str, task: str, metric: str, baseline: str | None) -> tuple[int | None, Interval | None]:
+    """Smallest budget at which ``label`` − ``baseline`` on ``metric`` has a paired CI above 0."""
+    if baseline is None:
+        return None, None
+    base = res.episode_scores(baseline, task)
+    if not base:
+        return None, None
+    for frames in res.budgets:
+        scores = res.scores_of(res.rows_at(label, task, frames), f"{label} on {task} at {frames} probe frames")
+        if not scores:
+            continue
+        try:
+            b = base[0].aligned(scores[0].keys, where=f"{baseline} on {task}")
+        except UserError:
+            continue
+        diff = difference_ci([s.correct[metric] for s in scores], [s.scored[metric] for s in scores],
+                             b.correct[metric], b.scored[metric])
+        if diff is not None and diff.low > 0:
+            return frames, diff
+    return None, None
+
+
+def learning_curves(res: StudyResults) -> Curves | None:
+    """Every curve point and the sample-efficiency summary of a study; None without ``probe.budgets``."""
+    if not res.budgets:
+        return None
+    labels = [lab for lab in res.labels() if res.kind_of(lab) != "baseline"]
+    points: list[CurvePoint] = []
+    baselines: dict[tuple[str, str], dict[str, float]] = {}
+    targets: dict[tuple[str, str], tuple[float, str] | None] = {}
+    reach: dict[tuple[str, str, str], tuple[str, float | None]] = {}
+    resolved: dict[tuple[str, str, str], tuple[int | None, Interval | None]] = {}
+    for task in res.tasks:
+        for metric in CURVE_METRICS:
+            level: dict[str, float] = {}
+            for b in res.labels("baseline"):
+                vals = [v for r in res.rows if r.label == b and r.task == task and (v := _value(r, metric)) is not None]
+                if vals:
+                    level[b] = sum(vals) / len(vals)
+            baselines[(task, metric)] = level
+            curves = {lab: _points(res, lab, task, metric) for lab in labels}
+            points += [p for c in curves.values() for p in c]
+            best = max(level, key=level.__getitem__) if level else None
+            e2e = [p for p in curves.get("end_to_end", []) if p.mean is not None]
+            if e2e:
+                ceiling, how = e2e[-1].mean, f"end_to_end at {_frames(e2e[-1].frames)} frames"
+            else:
+                tops = [(p.mean, p) for c in curves.values() for p in c if p.mean is not None]
+                ceiling, how = (max(tops, key=lambda t: t[0])[0], "the highest point of any row") if tops else (None, "")
+            if best is None or ceiling is None or ceiling <= level[best]:
+                targets[(task, metric)] = None
+            else:
+                target = level[best] + (ceiling - level[best]) / 2  # type: ignore[operator]
+                targets[(task, metric)] = (target, f"half-way from {best} ({level[best]:.3f}) to {how} ({ceiling:.3f})")
+            for lab, c in curves.items():
+                t = targets[(task, metric)]
+                if t is not None:
+                    reach[(lab, task, metric)] = frames_to_reach([(p.frames, p.mean) for p in c if p.mean is not None], t[0])
+                resolved[(lab, task, metric)] = _resolved(res, lab, task, metric, best)
+    return Curves(list(res.budgets), res.main_frames, labels, points, baselines, targets, reach, resolved)
+
+
+# ------------------------------------------------------------------------------------------------ output
+
+
+def _frames(n: float) -> str:
+    """``10K``, ``12.5K``, ``1M``: budgets as people say them.
+
+    >>> _frames(10000), _frames(12500), _frames(300), _frames(2_000_000), _frames(31622.8)
+    ('10K', '12.5K', '300', '2M', '31.6K')
+    """
+    for scale, unit in ((1e6, "M"), (1e3, "K")):
+        if n >= scale:
+            return f"{n / scale:.3g}{unit}"
+    return f"{n:.3g}"
+
+
+def _cell(p: CurvePoint | None) -> str:
+    if p is None or p.mean is None:
+        return "—"
+    return f"{p.mean:.3f}" + ("" if p.ci is None else f" [{p.ci.low:.3f}, {p.ci.high:.3f}]")
+
+
+def _reach_cell(r: tuple[str, float | None] | None) -> str:
+    if r is None:
+        return "—"
+    how, frames = r
+    return {"at": f"{_frames(frames or 0)}", "at_most": f"≤ {_frames(frames or 0)}"}.get(how, "not reached")
+
+
+def _resolved_cell(r: tuple[int | None, Interval | None] | None) -> str:
+    if r is None or r[0] is None:
+        return "not resolved"
+    return f"{_frames(r[0])} ({r[1].value:+.3f} [{r[1].low:+.3f}, {r[1].high:+.3f}])" if r[1] else _frames(r[0])
+
+
+def curves_section(res: StudyResults, curves: Curves | None) -> list[str]:
+    """The report's learning-curve section (Markdown lines); empty without ``probe.budgets``."""
+    from embodied_aux.study.chart import TASK_TITLES
+    from embodied_aux.study.tables import md_table
+
+    if curves is None:
+        return []
+    main = f"`probe.max_frames` = {_frames(curves.main_frames)}" if curves.main_frames else "`probe.max_frames`"
+    lines = [
+        "## Learning curves: the low-data regime",
+        "",
+        f"Every pretrained checkpoint and the end-to-end model probed at each budget of `probe.budgets` "
+        f"({', '.join(_frames(b) for b in curves.budgets)} frames per task and seed): one probe training run per budget, "
+        f"with the main probe's learning rate, batch size and seed; the point at {main} is the main probe (Figure 2). "
+        "A point is the mean over seeds of the accuracy on the test episodes, its band (and the bracket in the tables) the "
+        "95 % bootstrap CI over test episodes with the seeds resampled jointly, as in Figure 2. Lines: the statistical "
+        "baselines, which need no training. `curves.csv` holds every point; `results.csv` the probe runs behind them "
+        "(column `probe_frames`).",
+        "",
+    ]
+    for task in res.tasks:
+        title = TASK_TITLES.get(task, task)
+        lines += [f"### {title}", "", f"![Learning curves: {title}]({curve_filename(task)})", ""]
+        for metric in CURVE_METRICS:
+            rows = []
+            for lab in curves.labels:
+                by = {p.frames: p for p in curves.curve(lab, task, metric)}
+                rows.append([lab, *(_cell(by.get(b)) for b in curves.budgets)])
+            lines += [f"`{metric}` by probe frames:", "", md_table(["row", *(_frames(b) for b in curves.budgets)], rows), ""]
+    lines += [
+        "### Sample efficiency",
+        "",
+        "Two readings of each curve. **Frames to target**: the probe frames at which the row's curve first reaches the "
+        "target accuracy T, half-way from the best statistical baseline to the ceiling (end_to_end at its largest budget; "
+        "without end_to_end, the highest point of any row), interpolated linearly in log frames between the budgets "
+        "around the crossing; `≤ B` when the smallest budget already reaches it, `not reached` when no budget does. "
+        "**Resolved from**: the smallest budget at which the row is above the best statistical baseline with a paired "
+        "95 % CI (the difference row − baseline on the same test episodes, seeds averaged) whose lower end is above 0; "
+        "the difference and its CI in brackets.",
+        "",
+    ]
+    for task in res.tasks:
+        notes = []
+        for metric in CURVE_METRICS:
+            t = curves.targets.get((task, metric))
+            notes.append(f"`{metric}` T = {t[0]:.3f} ({t[1]})" if t else f"`{metric}`: no target (no row above the best baseline)")
+        lines += [f"{TASK_TITLES.get(task, task)}: " + "; ".join(notes) + ".", ""]
+        header = ["row"] + [f"{m}: {what}" for m in CURVE_METRICS for what in ("frames to T", "resolved from")]
+        rows = [[lab] + [cell for m in CURVE_METRICS for cell in (_reach_cell(curves.reach.get((lab, task, m))) if curves.targets.get((task, m)) else "—",
+                                                                   _resolved_cell(curves.resolved.get((lab, task, m))))]
+                for lab in curves.labels]
+        lines += [md_table(header, rows), ""]
+    return lines
+
+
+def curve_table(curves: Curves) -> list[list[Any]]:
+    """The points as `CURVE_COLUMNS` lines (``curves.csv``, the W&B table)."""
+    out: list[list[Any]] = []
+    keys = sorted({(p.label, p.task, p.frames) for p in curves.points},
+                  key=lambda k: (curves.labels.index(k[0]), k[1], k[2]))
+    by = {(p.label, p.task, p.frames, p.metric): p for p in curves.points}
+    for label, task, frames in keys:
+        first = next(p for m in CURVE_METRICS if (p := by.get((label, task, frames, m))) is not None)
+        line: list[Any] = [label, first.kind, task, frames, first.seeds]
+        for m in CURVE_METRICS:
+            p = by.get((label, task, frames, m))
+            line += [p.mean if p else None, p.ci.low if p and p.ci else None, p.ci.high if p and p.ci else None]
+        out.append(line)
+    return out
+
+
+def write_curves_csv(curves: Curves, path: Path) -> Path:
+    """``curves.csv``: one line per row, task and probe budget (atomically)."""
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(CURVE_COLUMNS)
+        for line in curve_table(curves):
+            w.writerow(["" if v is None else f"{v:.6g}" if isinstance(v, float) else v for v in line])
+    tmp.replace(path)
+    return path
+
+
+def plot_learning_curves(res: StudyResults, curves: Curves, out: Path) -> list[Path]:
+    """One figure per task (`curve_filename`): acc3 and acc3_nontrivial against probe frames on a log
+    axis, a line per objective and end_to_end with its 95 % CI band, the baselines as horizontal lines."""
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import FixedLocator, NullLocator
+
+    from embodied_aux.study.chart import TASK_TITLES
+
+    palette = colormaps["tab20"] if len(curves.labels) > 10 else colormaps["tab10"]
+    colors = {lab: palette(i % palette.N) for i, lab in enumerate(lab for lab in curves.labels if lab != "end_to_end")}
+    written = []
+    n = len(res.seeds)
+    for task in res.tasks:
+        fig = Figure(figsize=(11.5, 4.4), dpi=120)
+        axes = fig.subplots(1, len(CURVE_METRICS), squeeze=False)[0]
+        for ax, metric in zip(axes, CURVE_METRICS):
+            span: list[float] = []
+            for lab in curves.labels:
+                pts = [p for p in curves.curve(lab, task, metric) if p.mean is not None]
+                if not pts:
+                    continue
+                xs, ys = [p.frames for p in pts], [p.mean for p in pts]
+                e2e = lab == "end_to_end"
+                color = "black" if e2e else colors[lab]
+                ax.plot(xs, ys, marker="o", markersize=3.5, linewidth=2.0 if e2e else 1.3, linestyle="--" if e2e else "-",
+                        color=color, label=lab, zorder=3)
+                band = [(p.frames, p.ci.low, p.ci.high) for p in pts if p.ci is not None]
+                if band:
+                    bx, lo, hi = zip(*band)
+                    ax.fill_between(bx, lo, hi, color=color, alpha=0.12, linewidth=0, zorder=2)
+                    span += [*lo, *hi]
+                span += ys  # type: ignore[arg-type]
+            for b, value in curves.baselines.get((task, metric), {}).items():
+                ax.axhline(value, color="0.35", linestyle=_BASELINE_STYLES.get(b, "--"), linewidth=1.0, zorder=1,
+                           label=f"{b} {value:.3f}")
+                span.append(value)
+            ax.set_xscale("log")
+            ax.xaxis.set_major_locator(FixedLocator(curves.budgets))
+            ax.xaxis.set_minor_locator(NullLocator())
+            ax.set_xticklabels([_frames(b) for b in curves.budgets], fontsize=8)
+            if len(curves.budgets) > 1:
+                lo_x, hi_x = curves.budgets[0], curves.budgets[-1]
+                ax.set_xlim(lo_x / 1.25, hi_x * 1.25)
+            if span:
+                pad = max(0.01, 0.08 * (max(span) - min(span)))
+                ax.set_ylim(max(0.0, min(span) - pad), min(1.0, max(span) + pad))
+            ax.set_xlabel("probe frames per task and seed (log scale)", fontsize=8)
+            ax.set_ylabel(metric, fontsize=8)
+            ax.set_title(_METRIC_TITLES[metric], fontsize=9)
+            ax.tick_params(axis="y", labelsize=8)
+            ax.grid(alpha=0.3)
+        handles, names = axes[0].get_legend_handles_labels()
+        fig.legend(handles, names, fontsize=7, loc="center left", bbox_to_anchor=(0.80, 0.5), frameon=False)
+        fig.suptitle(f"{res.name}: {TASK_TITLES.get(task, task)}, learning curves over probe budgets, mean of {n} "
+                     f"seed{'s' if n != 1 else ''}; band: 95 % CI over test episodes; horizontal lines: baselines", fontsize=9)
+        fig.tight_layout(rect=(0, 0, 0.80, 0.94))
+        path = out / curve_filename(task)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, format="png")
+        written.append(path)
+    return written
+
+
+def wandb_curves(out: Path, res: StudyResults, curves: Curves | None) -> dict[str, Any]:
+    """The curves for the W&B report run: ``study/curves`` (a table of every point, which W&B's line
+    plots read) and ``study/learning_curves/TASK`` (the figures); empty without budgets."""
+    import wandb
+
+    if curves is None:
+        return {}
+    payload: dict[str, Any] = {"study/curves": wandb.Table(columns=CURVE_COLUMNS, data=curve_table(curves))}
+    for task in res.tasks:
+        path = out / curve_filename(task)
+        if path.exists():
+            payload[f"study/learning_curves/{task}"] = wandb.Image(
+                str(path), caption=f"{task}: acc3 and acc3_nontrivial against probe frames, 95 % CI bands; lines: baselines")
+    return payload
