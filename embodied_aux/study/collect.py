@@ -60,6 +60,7 @@ class StudyResults:
     budgets: list[int] = field(default_factory=list)
     curve_rows: list[ResultRow] = field(default_factory=list)
     _scores: dict[str, Any] = field(default_factory=dict, repr=False)
+    _curves: Any = field(default=None, repr=False)  # `embodied_aux.study.curves.learning_curves`, once computed
 
     def labels(self, kind: str | None = None) -> list[str]:
         """Row labels in display order: objectives, statistical baselines, end-to-end."""
@@ -91,9 +92,16 @@ class StudyResults:
 
     def rows_at(self, label: str, task: str, frames: int) -> list[ResultRow]:
         """A row's results on a task at one probe budget (a learning-curve point), one per seed: the
-        main rows at ``probe.max_frames``, else the budget runs' (`curve_rows`)."""
-        pool = self.rows if frames == self.main_frames else self.curve_rows
-        return [r for r in pool if r.label == label and r.task == task and r.probe_frames == frames and r.acc3 is not None]
+        main rows at ``probe.max_frames``, the budget runs' (`curve_rows`) at the other budgets."""
+        return [r for r in (*self.rows, *self.curve_rows)
+                if r.label == label and r.task == task and r.probe_frames == frames and r.acc3 is not None]
+
+    def csv_columns(self) -> list[str]:
+        """The columns of ``results.csv``: `CSV_COLUMNS`, less ``probe_frames`` in a study without
+        learning curves (whose ``results.csv`` is then as before ``probe.budgets`` existed)."""
+        from embodied_aux.study.results import CSV_COLUMNS
+
+        return list(CSV_COLUMNS) if self.budgets else [c for c in CSV_COLUMNS if c != "probe_frames"]
 
     def scores_of(self, rows: list[ResultRow], where: str) -> list[Any] | None:
         """The per-episode scores of ``rows`` aligned on the first one's episodes; None when one has none."""

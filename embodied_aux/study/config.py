@@ -110,9 +110,10 @@ class ProbeSpec:
         lr: AdamW learning rate of the probe.
         budgets: probe budgets (frames per task and seed) of the learning curves, the low-data
             regime: every pretrained checkpoint and ``end_to_end`` is also probed at each of them,
-            with the same lr, batch and seed, one probe run per budget (`embodied_aux.study.curves`).
-            The main probe (``max_frames``) is always a point of the curve and is reused where a
-            budget equals it. Kept sorted; None (or empty): no learning curves.
+            with the main probe's lr, batch and seed, one probe training run per budget
+            (`embodied_aux.study.curves`). The main probe (``max_frames``) is always a point of the
+            curve and is reused where a budget equals it. Any order, each budget once; None (or
+            empty): no learning curves, and the study is as without this option.
     """
 
     max_frames: int = 100_000
@@ -120,12 +121,8 @@ class ProbeSpec:
     lr: float = 1e-3
     budgets: list[int] | None = None
 
-    def __post_init__(self) -> None:
-        if self.budgets is not None:
-            self.budgets = sorted(self.budgets)
-
     def curve_budgets(self) -> list[int]:
-        """The points of a learning curve: every budget plus the main probe's; empty without budgets."""
+        """The points of a learning curve, sorted: every budget plus the main probe's; empty without budgets."""
         return sorted({*self.budgets, self.max_frames}) if self.budgets else []
 
 
@@ -302,14 +299,18 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
         seen[label] = i
 
 
-def _validate_budgets(budgets: list[int] | None) -> None:
-    """Learning-curve budgets: positive frame counts, each once."""
-    for b in budgets or []:
+def _validate_budgets(budgets: Any) -> None:
+    """Learning-curve budgets: a list of positive whole frame counts, each once (any order)."""
+    if budgets is None:
+        return
+    if not isinstance(budgets, (list, tuple)):
+        raise UserError(f"probe.budgets: expected a list of positive frame counts, e.g. [10000, 30000], got {budgets!r}")
+    for b in budgets:
         if isinstance(b, bool) or not isinstance(b, int) or b <= 0:
-            raise UserError(f"probe.budgets: every budget must be a positive number of frames, got {b!r}")
-    if budgets and len(set(budgets)) != len(budgets):
-        dup = sorted({b for b in budgets if budgets.count(b) > 1})
-        raise UserError(f"probe.budgets: duplicate budgets {dup} in {sorted(budgets)}")
+            raise UserError(f"probe.budgets: every budget must be a positive whole number of frames, got {b!r} in {list(budgets)}")
+    dup = sorted({b for b in budgets if budgets.count(b) > 1})
+    if dup:
+        raise UserError(f"probe.budgets: each budget may appear once, got {', '.join(map(str, dup))} more than once in {list(budgets)}")
 
 
 def _validate_slurm(cfg: StudyConfig) -> None:

@@ -1,20 +1,25 @@
 """Learning curves over probe budgets (the low-data regime) and the sample-efficiency summary.
 
 With ``probe.budgets`` set, every pretrained checkpoint and the end-to-end model are probed at each
-budget (`embodied_aux.study.plan.with_budget_jobs`: one probe training run per budget, the main
-probe at ``probe.max_frames`` being the point at that budget). A **curve point** of a row on a task
-is the mean over its seeds of the accuracy on the test episodes of the probes trained with that
-many frames, with the 95 % CI of the main table (`embodied_aux.stats`, definitions 1 and 3:
-bootstrap over test episodes, the seeds resampled jointly and averaged).
+budget (`embodied_aux.study.plan.with_budget_jobs`: one probe training run per budget, from the same
+frozen checkpoint as the main probe; the main probe at ``probe.max_frames`` is the point at that
+budget). A **curve point** of a row on a task is the mean over its seeds of the accuracy on the test
+episodes of the probes trained with that many frames, with the 95 % CI of the main table
+(`embodied_aux.stats`, definitions 1 and 3: bootstrap over test episodes, the seeds resampled
+jointly and averaged).
 
-The **sample-efficiency summary** reads two numbers off each curve, per task and metric:
+The **sample-efficiency summary** reads three numbers off each curve, per task and metric, all
+against the best statistical baseline ``b`` (the one with the highest accuracy on that task and
+metric; the baselines need no training):
 
-- *frames to target*: the probe frames at which the curve first reaches the target accuracy
-  ``T = b + (c - b) / 2``, half-way from the best statistical baseline ``b`` to the ceiling ``c``
-  (``end_to_end`` at its largest budget; without it, the highest point of any row), interpolated
-  linearly in log frames between the two budgets around the crossing; ``≤ B`` when the smallest
-  budget B already reaches it, ``not reached`` when no budget does.
-- *resolved from*: the smallest budget at which the row is above the best baseline with a paired CI
+- *frames to baseline*: the probe frames at which the curve first reaches ``b``'s accuracy,
+  interpolated linearly in log frames between the two budgets around the crossing
+  (`frames_to_reach`); ``≤ B`` when the smallest budget B already reaches it, ``not reached`` when no
+  budget does.
+- *frames to target*: the same for ``T = b + (c - b) / 2``, half-way from ``b`` to the ceiling ``c``
+  (``end_to_end`` at its largest budget; without it, the highest point of any row); no target when
+  ``c <= b``.
+- *resolved from*: the smallest budget at which the row is above ``b`` with a paired CI
   (`embodied_aux.stats`, definition 2: the difference row − baseline on the same test episodes,
   seeds averaged) whose lower end is above 0; ``not resolved`` when no budget is.
 """
@@ -26,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from embodied_aux.artifacts import END_TO_END
 from embodied_aux.errors import UserError
 from embodied_aux.stats import Interval, accuracy_ci, difference_ci
 from embodied_aux.study.collect import StudyResults
@@ -39,6 +45,8 @@ CURVE_METRICS = ("acc3", "acc3_nontrivial")
 CURVE_COLUMNS = ["row", "kind", "task", "probe_frames", "seeds", *(f"{m}{s}" for m in CURVE_METRICS for s in ("", "_ci_low", "_ci_high"))]
 _METRIC_TITLES = {"acc3": "acc3", "acc3_nontrivial": "acc3_nontrivial (target ≠ modal plan)"}
 _BASELINE_STYLES = {"move_ahead": ":", "modal|A": "-.", "modal|T": "--"}
+
+Reach = tuple[str, float | None]  # ("at", F) | ("at_most", smallest budget) | ("not_reached", None)
 
 
 def curve_filename(task: str) -> str:
@@ -56,22 +64,25 @@ class CurvePoint:
     frames: int
     metric: str
     seeds: int
-    mean: float | None
+    mean: float
     ci: Interval | None
 
 
 @dataclass
 class Curves:
-    """A study's learning curves: its points, the baselines' levels and the sample-efficiency summary."""
+    """A study's learning curves: their points, the baselines' levels and the sample-efficiency summary
+    (keys: ``(task, metric)``, or ``(label, task, metric)`` per row)."""
 
     budgets: list[int]
     main_frames: int | None
     labels: list[str]  # curve rows in display order: objectives, then end_to_end
     points: list[CurvePoint]
-    baselines: dict[tuple[str, str], dict[str, float]]  # (task, metric) -> {baseline: mean}
-    targets: dict[tuple[str, str], tuple[float, str] | None]  # (task, metric) -> (T, how it was set)
-    reach: dict[tuple[str, str, str], tuple[str, float | None]]  # (label, task, metric) -> frames to target
-    resolved: dict[tuple[str, str, str], tuple[int | None, Interval | None]]  # -> (first budget, its difference)
+    baselines: dict[tuple[str, str], dict[str, float]]  # {baseline: mean accuracy}
+    best: dict[tuple[str, str], str | None]  # the best baseline's name
+    targets: dict[tuple[str, str], tuple[float, str] | None]  # (T, how it was set)
+    to_baseline: dict[tuple[str, str, str], Reach]  # frames to the best baseline's accuracy
+    to_target: dict[tuple[str, str, str], Reach]  # frames to T
+    resolved: dict[tuple[str, str, str], tuple[int | None, Interval | None] | None]  # (first budget, its difference)
 
     def curve(self, label: str, task: str, metric: str) -> list[CurvePoint]:
         return [p for p in self.points if p.label == label and p.task == task and p.metric == metric]
@@ -94,10 +105,11 @@ def _points(res: StudyResults, label: str, task: str, metric: str) -> list[Curve
     return out
 
 
-def frames_to_reach(curve: list[tuple[int, float]], target: float) -> tuple[str, float | None]:
-    """Probe frames at which ``curve`` ((frames, accuracy) by frames) first reaches ``target``,
-    interpolated linearly in log frames: ``("at", F)``, ``("at_most", smallest budget)`` when the
-    first point already reaches it, ``("not_reached", None)``.
+def frames_to_reach(curve: list[tuple[int, float]], target: float) -> Reach:
+    """Probe frames at which ``curve`` ((frames, accuracy), by frames) first reaches ``target``,
+    interpolated linearly in log frames between the last point below it and the first at or above:
+    ``("at", F)``; ``("at_most", smallest budget)`` when the first point already reaches it;
+    ``("not_reached", None)``.
 
     >>> frames_to_reach([(1000, 0.2), (100000, 0.4)], 0.3)
     ('at', 10000.0)
@@ -109,19 +121,22 @@ def frames_to_reach(curve: list[tuple[int, float]], target: float) -> tuple[str,
         if acc >= target:
             if prev is None:
                 return "at_most", float(frames)
-            (f0, a0), lf0, lf1 = prev, math.log10(prev[0]), math.log10(frames)
+            (f0, a0), lf1 = prev, math.log10(frames)
+            lf0 = math.log10(f0)
             return "at", float(round(10 ** (lf0 + (target - a0) / (acc - a0) * (lf1 - lf0)), 6))
         prev = (frames, acc)
     return "not_reached", None
 
 
-def _resolved(res: StudyResults, label: str, task: str, metric: str, baseline: str | None) -> tuple[int | None, Interval | None]:
-    """Smallest budget at which ``label`` − ``baseline`` on ``metric`` has a paired CI above 0."""
+def _resolved(res: StudyResults, label: str, task: str, metric: str, baseline: str | None) -> tuple[int | None, Interval | None] | None:
+    """Smallest budget at which ``label`` − ``baseline`` on ``metric`` has a paired CI above 0
+    (``(None, None)``: at none); None when no budget has per-episode scores to compare."""
     if baseline is None:
-        return None, None
+        return None
     base = res.episode_scores(baseline, task)
     if not base:
-        return None, None
+        return None
+    compared = False
     for frames in res.budgets:
         scores = res.scores_of(res.rows_at(label, task, frames), f"{label} on {task} at {frames} probe frames")
         if not scores:
@@ -130,51 +145,60 @@ def _resolved(res: StudyResults, label: str, task: str, metric: str, baseline: s
             b = base[0].aligned(scores[0].keys, where=f"{baseline} on {task}")
         except UserError:
             continue
+        compared = True
         diff = difference_ci([s.correct[metric] for s in scores], [s.scored[metric] for s in scores],
                              b.correct[metric], b.scored[metric])
         if diff is not None and diff.low > 0:
             return frames, diff
-    return None, None
+    return (None, None) if compared else None
 
 
 def learning_curves(res: StudyResults) -> Curves | None:
-    """Every curve point and the sample-efficiency summary of a study; None without ``probe.budgets``."""
+    """Every curve point and the sample-efficiency summary of a study; None without ``probe.budgets``.
+
+    Computed once per `StudyResults` (the report and W&B share it: the bootstraps are the cost)."""
     if not res.budgets:
         return None
-    labels = [lab for lab in res.labels() if res.kind_of(lab) != "baseline"]
-    points: list[CurvePoint] = []
-    baselines: dict[tuple[str, str], dict[str, float]] = {}
-    targets: dict[tuple[str, str], tuple[float, str] | None] = {}
-    reach: dict[tuple[str, str, str], tuple[str, float | None]] = {}
-    resolved: dict[tuple[str, str, str], tuple[int | None, Interval | None]] = {}
+    if res._curves is not None:
+        return res._curves  # type: ignore[no-any-return]
+    present = {r.label for r in (*res.rows, *res.curve_rows) if r.kind != "baseline"}
+    labels = [lab for lab in (*(o.display_label() for o in res.objectives), END_TO_END) if lab in present]
+    curves = Curves(list(res.budgets), res.main_frames, labels, [], {}, {}, {}, {}, {}, {})
     for task in res.tasks:
         for metric in CURVE_METRICS:
+            key = (task, metric)
             level: dict[str, float] = {}
             for b in res.labels("baseline"):
                 vals = [v for r in res.rows if r.label == b and r.task == task and (v := _value(r, metric)) is not None]
                 if vals:
                     level[b] = sum(vals) / len(vals)
-            baselines[(task, metric)] = level
-            curves = {lab: _points(res, lab, task, metric) for lab in labels}
-            points += [p for c in curves.values() for p in c]
+            curves.baselines[key] = level
+            by_label = {lab: _points(res, lab, task, metric) for lab in labels}
+            curves.points += [p for c in by_label.values() for p in c]
             best = max(level, key=level.__getitem__) if level else None
-            e2e = [p for p in curves.get("end_to_end", []) if p.mean is not None]
+            curves.best[key] = best
+            e2e = by_label.get(END_TO_END, [])
             if e2e:
-                ceiling, how = e2e[-1].mean, f"end_to_end at {_frames(e2e[-1].frames)} frames"
+                ceiling, how = e2e[-1].mean, f"{END_TO_END} at {_frames(e2e[-1].frames)} frames"
             else:
-                tops = [(p.mean, p) for c in curves.values() for p in c if p.mean is not None]
-                ceiling, how = (max(tops, key=lambda t: t[0])[0], "the highest point of any row") if tops else (None, "")
+                tops = [p for c in by_label.values() for p in c]
+                top = max(tops, key=lambda p: p.mean) if tops else None
+                ceiling, how = (top.mean, f"the highest point, {top.label} at {_frames(top.frames)}") if top else (None, "")
             if best is None or ceiling is None or ceiling <= level[best]:
-                targets[(task, metric)] = None
+                curves.targets[key] = None
             else:
-                target = level[best] + (ceiling - level[best]) / 2  # type: ignore[operator]
-                targets[(task, metric)] = (target, f"half-way from {best} ({level[best]:.3f}) to {how} ({ceiling:.3f})")
-            for lab, c in curves.items():
-                t = targets[(task, metric)]
+                curves.targets[key] = (level[best] + (ceiling - level[best]) / 2,
+                                       f"half-way from {best} ({level[best]:.3f}) to {how} ({ceiling:.3f})")
+            for lab, c in by_label.items():
+                pts = [(p.frames, p.mean) for p in c]
+                if best is not None:
+                    curves.to_baseline[(lab, task, metric)] = frames_to_reach(pts, level[best])
+                t = curves.targets[key]
                 if t is not None:
-                    reach[(lab, task, metric)] = frames_to_reach([(p.frames, p.mean) for p in c if p.mean is not None], t[0])
-                resolved[(lab, task, metric)] = _resolved(res, lab, task, metric, best)
-    return Curves(list(res.budgets), res.main_frames, labels, points, baselines, targets, reach, resolved)
+                    curves.to_target[(lab, task, metric)] = frames_to_reach(pts, t[0])
+                curves.resolved[(lab, task, metric)] = _resolved(res, lab, task, metric, best)  # None: nothing to compare
+    res._curves = curves
+    return curves
 
 
 # ------------------------------------------------------------------------------------------------ output
@@ -193,20 +217,22 @@ def _frames(n: float) -> str:
 
 
 def _cell(p: CurvePoint | None) -> str:
-    if p is None or p.mean is None:
+    if p is None:
         return "—"
     return f"{p.mean:.3f}" + ("" if p.ci is None else f" [{p.ci.low:.3f}, {p.ci.high:.3f}]")
 
 
-def _reach_cell(r: tuple[str, float | None] | None) -> str:
+def _reach_cell(r: Reach | None) -> str:
     if r is None:
         return "—"
     how, frames = r
-    return {"at": f"{_frames(frames or 0)}", "at_most": f"≤ {_frames(frames or 0)}"}.get(how, "not reached")
+    return {"at": _frames(frames or 0), "at_most": f"≤ {_frames(frames or 0)}"}.get(how, "not reached")
 
 
 def _resolved_cell(r: tuple[int | None, Interval | None] | None) -> str:
-    if r is None or r[0] is None:
+    if r is None:
+        return "— (no per-episode scores)"
+    if r[0] is None:
         return "not resolved"
     return f"{_frames(r[0])} ({r[1].value:+.3f} [{r[1].low:+.3f}, {r[1].high:+.3f}])" if r[1] else _frames(r[0])
 
@@ -224,17 +250,20 @@ def curves_section(res: StudyResults, curves: Curves | None) -> list[str]:
         "",
         f"Every pretrained checkpoint and the end-to-end model probed at each budget of `probe.budgets` "
         f"({', '.join(_frames(b) for b in curves.budgets)} frames per task and seed): one probe training run per budget, "
-        f"with the main probe's learning rate, batch size and seed; the point at {main} is the main probe (Figure 2). "
-        "A point is the mean over seeds of the accuracy on the test episodes, its band (and the bracket in the tables) the "
-        "95 % bootstrap CI over test episodes with the seeds resampled jointly, as in Figure 2. Lines: the statistical "
-        "baselines, which need no training. `curves.csv` holds every point; `results.csv` the probe runs behind them "
-        "(column `probe_frames`).",
+        f"from the checkpoint the main probe froze, with its learning rate, batch size and seed; the point at {main} is "
+        "the main probe (Figure 2). A point is the mean over seeds of the accuracy on the test episodes, its band (and the "
+        "bracket in the tables) the 95 % bootstrap CI over test episodes with the seeds resampled jointly, as in Figure 2. "
+        "Horizontal lines: the statistical baselines, which need no training. `curves.csv` holds every point; "
+        "`results.csv` the probe runs behind them (column `probe_frames`).",
         "",
     ]
     for task in res.tasks:
         title = TASK_TITLES.get(task, task)
         lines += [f"### {title}", "", f"![Learning curves: {title}]({curve_filename(task)})", ""]
         for metric in CURVE_METRICS:
+            if not any(p.task == task and p.metric == metric for p in curves.points):
+                lines += [f"`{metric}`: not recorded by any run.", ""]
+                continue
             rows = []
             for lab in curves.labels:
                 by = {p.frames: p for p in curves.curve(lab, task, metric)}
@@ -243,34 +272,39 @@ def curves_section(res: StudyResults, curves: Curves | None) -> list[str]:
     lines += [
         "### Sample efficiency",
         "",
-        "Two readings of each curve. **Frames to target**: the probe frames at which the row's curve first reaches the "
-        "target accuracy T, half-way from the best statistical baseline to the ceiling (end_to_end at its largest budget; "
-        "without end_to_end, the highest point of any row), interpolated linearly in log frames between the budgets "
-        "around the crossing; `≤ B` when the smallest budget already reaches it, `not reached` when no budget does. "
-        "**Resolved from**: the smallest budget at which the row is above the best statistical baseline with a paired "
-        "95 % CI (the difference row − baseline on the same test episodes, seeds averaged) whose lower end is above 0; "
-        "the difference and its CI in brackets.",
+        "Three readings of each curve against the best statistical baseline B of the task and metric. **Frames to B**: "
+        "the probe frames at which the row's mean first reaches B's accuracy, interpolated linearly in log frames between "
+        "the budgets around the crossing; `≤ F` when the smallest budget F already reaches it, `not reached` when no "
+        "budget does. **Frames to T**: the same for the target T half-way from B to the ceiling (end_to_end at its "
+        "largest budget; without end_to_end, the highest point of any row). **Resolved from**: the smallest budget at "
+        "which the row is above B with a paired 95 % CI (the difference row − B on the same test episodes, seeds "
+        "averaged) whose lower end is above 0; the difference and its CI in brackets.",
         "",
     ]
     for task in res.tasks:
-        notes = []
         for metric in CURVE_METRICS:
-            t = curves.targets.get((task, metric))
-            notes.append(f"`{metric}` T = {t[0]:.3f} ({t[1]})" if t else f"`{metric}`: no target (no row above the best baseline)")
-        lines += [f"{TASK_TITLES.get(task, task)}: " + "; ".join(notes) + ".", ""]
-        header = ["row"] + [f"{m}: {what}" for m in CURVE_METRICS for what in ("frames to T", "resolved from")]
-        rows = [[lab] + [cell for m in CURVE_METRICS for cell in (_reach_cell(curves.reach.get((lab, task, m))) if curves.targets.get((task, m)) else "—",
-                                                                   _resolved_cell(curves.resolved.get((lab, task, m))))]
-                for lab in curves.labels]
-        lines += [md_table(header, rows), ""]
+            key = (task, metric)
+            best, t = curves.best.get(key), curves.targets.get(key)
+            title = f"{TASK_TITLES.get(task, task)}, `{metric}`"
+            if best is None or not any(p.task == task and p.metric == metric for p in curves.points):
+                lines += [f"{title}: " + ("no statistical baseline to compare with." if best is None else "not recorded by any run."), ""]
+                continue
+            b = curves.baselines[key][best]
+            lines += [f"{title}: B = {best} ({b:.3f}); " + (f"T = {t[0]:.3f} ({t[1]})." if t else "no T (no row above B)."), ""]
+            header = ["row", f"frames to B ({b:.3f})", "frames to T" + (f" ({t[0]:.3f})" if t else ""), "resolved from"]
+            rows = [[lab, _reach_cell(curves.to_baseline.get((lab, task, metric))),
+                     _reach_cell(curves.to_target.get((lab, task, metric))) if t else "—",
+                     _resolved_cell(curves.resolved.get((lab, task, metric)))] for lab in curves.labels]
+            lines += [md_table(header, rows), ""]
     return lines
 
 
 def curve_table(curves: Curves) -> list[list[Any]]:
     """The points as `CURVE_COLUMNS` lines (``curves.csv``, the W&B table)."""
     out: list[list[Any]] = []
+    tasks = list(dict.fromkeys(p.task for p in curves.points))
     keys = sorted({(p.label, p.task, p.frames) for p in curves.points},
-                  key=lambda k: (curves.labels.index(k[0]), k[1], k[2]))
+                  key=lambda k: (curves.labels.index(k[0]), tasks.index(k[1]), k[2]))
     by = {(p.label, p.task, p.frames, p.metric): p for p in curves.points}
     for label, task, frames in keys:
         first = next(p for m in CURVE_METRICS if (p := by.get((label, task, frames, m))) is not None)
@@ -313,7 +347,7 @@ def plot_learning_curves(res: StudyResults, curves: Curves, out: Path) -> list[P
         for ax, metric in zip(axes, CURVE_METRICS):
             span: list[float] = []
             for lab in curves.labels:
-                pts = [p for p in curves.curve(lab, task, metric) if p.mean is not None]
+                pts = curves.curve(lab, task, metric)
                 if not pts:
                     continue
                 xs, ys = [p.frames for p in pts], [p.mean for p in pts]
@@ -328,8 +362,7 @@ def plot_learning_curves(res: StudyResults, curves: Curves, out: Path) -> list[P
                     span += [*lo, *hi]
                 span += ys  # type: ignore[arg-type]
             for b, value in curves.baselines.get((task, metric), {}).items():
-                ax.axhline(value, color="0.35", linestyle=_BASELINE_STYLES.get(b, "--"), linewidth=1.0, zorder=1,
-                           label=f"{b} {value:.3f}")
+                ax.axhline(value, color="0.35", linestyle=_BASELINE_STYLES.get(b, "--"), linewidth=1.0, zorder=1, label=b)
                 span.append(value)
             ax.set_xscale("log")
             ax.xaxis.set_major_locator(FixedLocator(curves.budgets))
@@ -344,6 +377,8 @@ def plot_learning_curves(res: StudyResults, curves: Curves, out: Path) -> list[P
             ax.set_xlabel("probe frames per task and seed (log scale)", fontsize=8)
             ax.set_ylabel(metric, fontsize=8)
             ax.set_title(_METRIC_TITLES[metric], fontsize=9)
+            if not any(p.task == task and p.metric == metric for p in curves.points):
+                ax.text(0.5, 0.5, "not recorded by any run", transform=ax.transAxes, ha="center", va="center", fontsize=9, color="0.4")
             ax.tick_params(axis="y", labelsize=8)
             ax.grid(alpha=0.3)
         handles, names = axes[0].get_legend_handles_labels()

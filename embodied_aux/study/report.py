@@ -29,7 +29,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
     with ``probe.budgets``, ``curves.csv`` and a learning-curve figure per task)."""
     ref = ref or REFERENCE
     res = collect(out)
-    write_csv(res.rows + res.curve_rows, out / "results.csv")
+    write_csv(res.rows + res.curve_rows, out / "results.csv", res.csv_columns())
     chart = out / chart_name
     if res.rows:
         plot_figure2(res, chart)

@@ -11,7 +11,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 from embodied_aux.artifacts import ACCURACIES, BaselineResult, ProbeSummary, read_json
 from embodied_aux.errors import UserError
@@ -192,11 +192,11 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def write_csv(rows: Iterable[ResultRow], path: Path) -> None:
-    """Write rows atomically (a reader never sees half a file)."""
+def write_csv(rows: Iterable[ResultRow], path: Path, columns: Sequence[str] = CSV_COLUMNS) -> None:
+    """Write rows atomically (a reader never sees half a file); ``columns``: which of `CSV_COLUMNS`."""
     tmp = path.with_suffix(".csv.tmp")
     with tmp.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS)
+        writer = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
         writer.writeheader()
         for row in rows:
             writer.writerow({k: _fmt(v) for k, v in asdict(row).items()})

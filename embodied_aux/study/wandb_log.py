@@ -44,9 +44,8 @@ def log_to_wandb(out: Path, res: StudyResults, project: str, group: str, mode: s
     try:
         header, rows = summary_table(res)
         payload: dict[str, Any] = {"study/summary": wandb.Table(columns=header, data=rows)}
-        from embodied_aux.study.results import CSV_COLUMNS
-
-        payload["study/results"] = wandb.Table(columns=CSV_COLUMNS, data=[list(vars(r).values()) for r in res.rows + res.curve_rows])
+        columns = res.csv_columns()
+        payload["study/results"] = wandb.Table(columns=columns, data=[[getattr(r, c) for c in columns] for r in res.rows + res.curve_rows])
         chart = out / chart_name
         if chart.exists():
             payload["study/figure2"] = wandb.Image(str(chart), caption="3-step accuracy, mean of seeds, 95 % CI over test episodes; lines: baselines")
