@@ -111,8 +111,9 @@ def main(argv: list[str]) -> int:
         return 0
     if command == "end-to-end":
         seed, tasks = int(opts.seed), list(opts.tasks)
-        _record(f"end_to_end-s{seed}")
-        if f"end_to_end-s{seed}" in fail:
+        name = Path(opts.out).parent.name  # end_to_end-sSEED, or end_to_end-sSEED-probeB for a curve point
+        _record(name)
+        if name in fail:
             return 3
         _probe(tasks, seed, "e2e", shift=_decades(int(opts.max_frames), 100_000)).to_json(opts.out)
         return 0
