@@ -429,3 +429,22 @@ def test_without_budgets_the_report_is_as_before(tmp_path: Path) -> None:
     build_report(out)
     assert (out / "report.md").read_text() == md and (out / "results.csv").read_text().splitlines()[0] == header
     assert learning_curves(collect(out)) is None
+
+
+def test_wandb_offline_logs_the_curves(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from embodied_aux.study.report import log_to_wandb
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    out = tmp_path / "s"
+    _write_curve_study(out)
+    res = build_report(out)
+    assert log_to_wandb(out, res, "p", "g", None) is not None
+    (offline,) = (out / "wandb").glob("offline-run-*")
+    media = [p for p in offline.rglob("*") if p.is_file()]
+    tables = [p for p in media if p.name.endswith(".table.json")]
+    curves = [p for p in tables if "curves" in p.name]
+    assert curves and json.loads(curves[0].read_text())["columns"][:4] == ["row", "kind", "task", "probe_frames"]
+    assert len(json.loads(curves[0].read_text())["data"]) == 3 * 2 * 3
+    results = next(p for p in tables if "results" in p.name)
+    assert "probe_frames" in json.loads(results.read_text())["columns"]
+    assert sum(p.name.endswith(".png") and "learning_curves" in str(p) for p in media) == 2

@@ -229,8 +229,9 @@ def _watch(pid: int, proc: subprocess.Popen[bytes]) -> None:
 def executor_parameters(spec: SlurmSpec, trainer: dict[str, Any], kind: str, name: str) -> dict[str, Any]:
     """``AutoExecutor.update_parameters`` arguments for one kind of job.
 
-    ``fit`` jobs get the full request (nodes, a task per device, the GPUs); the end-to-end probes
-    and baselines are one process each and get one task on one node and at most one GPU.
+    ``fit`` jobs get the full request (nodes, a task per device, the GPUs); the end-to-end probes,
+    budget probes (``probe``) and baselines are one process each and get one task on one node and
+    at most one GPU.
     """
     devices = trainer.get("devices")
     if kind == "fit":

@@ -1,4 +1,5 @@
-"""Turn a `StudyConfig` into jobs: one ``fit`` run per (objective, seed), end-to-end probes, baselines.
+"""Turn a `StudyConfig` into jobs: one ``fit`` run per (objective, seed), end-to-end probes, baselines,
+and with ``probe.budgets`` the learning curves' probes at each budget (`with_budget_jobs`).
 
 Each job is an ``embodied-aux`` subcommand with its own directory under ``OUT/runs/``; the job knows
 how to tell from its directory whether it already finished, which is what makes a study resumable.
@@ -138,16 +139,27 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
     import yaml
 
     runs = out / "runs"
-    fit_cmd = runner_prefix(cfg)
+    fit_cmd, job_cmd = runner_prefix(cfg), jobs_prefix(cfg)
     tasks_arg = f"--tasks={json.dumps(list(cfg.tasks))}"
     jobs: list[Job] = []
     if any(b in STAT_BASELINES for b in cfg.baselines):
         run_dir = runs / "baselines"
         argv = ["baselines", f"--data.root={data_root}", tasks_arg, f"--out={run_dir / 'baselines.json'}"]
         jobs.append(Job("baselines", "baselines", run_dir, fit_cmd + argv, fingerprint=config_hash([cfg.tasks])))
+    accelerator = str(cfg.trainer.get("accelerator", "cpu"))
     for seed in cfg.seeds:
         if END_TO_END in cfg.baselines:
-            jobs.append(_end_to_end_job(cfg, seed, cfg.probe.max_frames, f"end_to_end-s{seed}", runs, data_root))
+            name = f"end_to_end-s{seed}"
+            run_dir = runs / name
+            argv = ["end-to-end", f"--data.root={data_root}", tasks_arg, f"--seed={seed}",
+                    f"--max_frames={cfg.probe.max_frames}", f"--backbone={cfg.backbone}",
+                    f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--data.max_frames_per_batch={cfg.probe.max_frames_per_batch}",
+                    f"--lr={cfg.probe.lr}",
+                    f"--data.num_workers={cfg.data.num_workers}", f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
+            jobs.append(Job(name, "end_to_end", run_dir, job_cmd + argv,
+                            fingerprint=config_hash([cfg.tasks, seed, cfg.probe.max_frames, cfg.probe.max_frames_per_batch, cfg.probe.lr,
+                                                     cfg.backbone, cfg.backbone_args,
+                                                     cfg.data.max_frames_per_batch])))
         for i, obj in enumerate(cfg.objectives):
             name = f"{obj.display_label()}-s{seed}"
             run_dir = runs / name
@@ -155,21 +167,7 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
             text = yaml.safe_dump(run, sort_keys=False)
             jobs.append(Job(name, "fit", run_dir, fit_cmd + ["fit", f"--config={run_dir / 'run.yaml'}"],
                             files={"run.yaml": text}, fingerprint=_fingerprint(run)))
-    return with_budget_jobs(cfg, jobs, out, data_root)
-
-
-def _end_to_end_job(cfg: StudyConfig, seed: int, max_frames: int, name: str, runs: Path, data_root: Path) -> Job:
-    """The end-to-end probes of every task at one seed and budget (the main one: ``probe.max_frames``)."""
-    run_dir = runs / name
-    accelerator = str(cfg.trainer.get("accelerator", "cpu"))
-    argv = ["end-to-end", f"--data.root={data_root}", f"--tasks={json.dumps(list(cfg.tasks))}", f"--seed={seed}",
-            f"--max_frames={max_frames}", f"--backbone={cfg.backbone}",
-            f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--data.max_frames_per_batch={cfg.probe.max_frames_per_batch}",
-            f"--lr={cfg.probe.lr}",
-            f"--data.num_workers={cfg.data.num_workers}", f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
-    return Job(name, "end_to_end", run_dir, jobs_prefix(cfg) + argv,
-               fingerprint=config_hash([cfg.tasks, seed, max_frames, cfg.probe.max_frames_per_batch, cfg.probe.lr,
-                                        cfg.backbone, cfg.backbone_args, cfg.data.max_frames_per_batch]))
+    return with_budget_jobs(cfg, jobs, out)
 
 
 def budget_job_name(source: str, budget: int) -> str:
@@ -177,7 +175,7 @@ def budget_job_name(source: str, budget: int) -> str:
     return f"{source}-probe{budget}"
 
 
-def with_budget_jobs(cfg: StudyConfig, jobs: list[Job], out: Path, data_root: Path) -> list[Job]:
+def with_budget_jobs(cfg: StudyConfig, jobs: list[Job], out: Path) -> list[Job]:
     """``jobs`` with the learning curves' probe jobs (``probe.budgets``) inserted after the job each
     one probes; the jobs already there are returned as they were (a running study that gains
     budgets only gains jobs).
@@ -186,7 +184,8 @@ def with_budget_jobs(cfg: StudyConfig, jobs: list[Job], out: Path, data_root: Pa
     ``fit`` run or the end-to-end job): a ``probe`` job per ``fit`` job, which freezes the checkpoint
     that run's main probe used and probes every task at that budget with the main probe's settings
     (read from the fit config, so ``fit_overrides`` apply) and runs only after the fit finished
-    (`Job.after`); and an ``end_to_end`` job per seed at that budget.
+    (`Job.after`); and an ``end_to_end`` job per seed at that budget (the main one's command with
+    another ``--max_frames``).
     """
     budgets = [b for b in cfg.probe.curve_budgets() if b != cfg.probe.max_frames]
     if not budgets:
@@ -200,11 +199,24 @@ def with_budget_jobs(cfg: StudyConfig, jobs: list[Job], out: Path, data_root: Pa
     for job in jobs:
         planned.append(job)
         if job.kind == "end_to_end" and job.name in e2e:
-            planned += [_end_to_end_job(cfg, e2e[job.name], b, budget_job_name(job.name, b), runs, data_root) for b in budgets]
+            planned += [_end_to_end_budget_job(job, b) for b in budgets]
         elif job.kind == "fit" and job.name in fits:
             run = yaml.safe_load(job.files["run.yaml"])
             planned += [_probe_job(cfg, job, fits[job.name], b, run, runs) for b in budgets]
     return planned
+
+
+def _end_to_end_budget_job(main: Job, budget: int) -> Job:
+    """The end-to-end job ``main`` at ``budget`` frames: its command with only ``--max_frames`` and
+    ``--out`` changed, so the ceiling line is trained as the main end-to-end probe is."""
+    name = budget_job_name(main.name, budget)
+    run_dir = main.run_dir.parent / name
+    swap = {"--max_frames=": f"--max_frames={budget}", "--out=": f"--out={run_dir / 'probe.json'}"}
+    command = [next((v for k, v in swap.items() if arg.startswith(k)), arg) for arg in main.command]
+    for key in swap:
+        if sum(arg.startswith(key) for arg in main.command) != 1:
+            raise RuntimeError(f"{main.name}: expected one {key}... in its command, got {main.command}")
+    return Job(name, "end_to_end", run_dir, command, fingerprint=config_hash([main.fingerprint, {"max_frames": budget}]))
 
 
 def _probe_job(cfg: StudyConfig, fit: Job, seed: int, budget: int, run: dict[str, Any], runs: Path) -> Job:
@@ -222,7 +234,7 @@ def _probe_job(cfg: StudyConfig, fit: Job, seed: int, budget: int, run: dict[str
     argv = ["probe", f"--fit_run={fit.run_dir}", f"--data.root={root}", f"--tasks={json.dumps(settings['tasks'])}",
             f"--seed={seed}", f"--max_frames={budget}", f"--lr={settings['lr']}",
             f"--data.max_frames_per_batch={settings['max_frames_per_batch']}", f"--k={settings['k']}",
-            f"--eval_split={settings['eval_split']}", f"--data.num_workers={cfg.data.num_workers}",
+            f"--eval_split={settings['eval_split']}", f"--data.num_workers={int(probe.get('num_workers', 0))}",
             f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
     return Job(name, "probe", run_dir, jobs_prefix(cfg) + argv, after=[fit.name],
                fingerprint=config_hash([fit.fingerprint, settings]))
