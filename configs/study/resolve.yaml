@@ -1,6 +1,9 @@
 # A study sized to resolve what it compares on 2 CPU cores (issue #16 item 6): the reference study's
-# objectives (without the k=8 CPC|A pair and Ye et al.'s GID/ADP/PBL, which no finding decides),
-# 2 seeds, the `small` preset's 1,000 test episodes per probe task, paired bootstrap CIs.
+# single-step action objectives, the dynamics and temporal-distance objectives with their simple
+# variants (the rows its five findings turn on), an imitation-on-random-walks control, 2 seeds, the
+# `small` preset's 1,000 test episodes per probe task, paired bootstrap CIs. CPC|A and the hindsight
+# objectives (1.7-4x a step's cost, docs/performance.md) are left to `configs/study/small.yaml`: with
+# them the study does not fit in one 3-hour session on 2 shared cores.
 # docs/results/resolve/ holds its committed output; docs/reproduce.md reads it.
 #
 #   embodied-aux study --config configs/study/resolve.yaml
@@ -14,10 +17,6 @@ objectives:
   - {loss: simple_fwd_dyn}
   - {loss: temp_dist}
   - {loss: simple_temp_dist}
-  - {loss: cpca, loss_args: {horizon: 4}, pretrain_tasks: [objectnav]}
-  - {loss: cpca_softmax, loss_args: {horizon: 4}, pretrain_tasks: [objectnav]}
-  - {loss: hindsight_obs}
-  - {loss: hindsight_traj}
   - {loss: imitation, pretrain_tasks: [random_walk]}
 seeds: [0, 1]
 tasks: [objectnav, leave_and_return]
