@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any
 
 from embodied_aux.artifacts import END_TO_END
 from embodied_aux.errors import UserError
@@ -158,13 +158,6 @@ class ClosedLoop:
     @property
     def active(self) -> bool:
         return self.spec is not None and self.spec.active
-
-    def csv_columns(self, columns: Sequence[str]) -> list[str]:
-        """``columns`` of ``results.csv`` less the closed-loop ones in a study that does not evaluate
-        (whose ``results.csv`` is then as before the ``evaluate`` section existed)."""
-        from embodied_aux.study.results import CLOSED_LOOP_COLUMNS
-
-        return [c for c in columns if self.active or c not in CLOSED_LOOP_COLUMNS]
 
     def of(self, label: str, task: str) -> list[Any]:
         """The evaluations of a row's probes on a task, one per seed, in seed order."""

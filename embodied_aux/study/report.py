@@ -12,10 +12,11 @@ from typing import Any
 
 from embodied_aux.study.chart import plot_figure2
 from embodied_aux.study.collect import Aggregate, StudyResults, collect
+from embodied_aux.study.curves import curves_section, learning_curves, plot_learning_curves, write_curves_csv
 from embodied_aux.study.evaluations import closed_loop_section, collect_evaluations
-from embodied_aux.study.findings import findings
+from embodied_aux.study.findings import controls, findings
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
-from embodied_aux.study.results import CSV_COLUMNS, write_csv
+from embodied_aux.study.results import write_csv
 from embodied_aux.study.tables import md_summary, md_table, table1, table2
 from embodied_aux.study.wandb_log import log_to_wandb, resolve_wandb_mode
 
@@ -25,16 +26,22 @@ __all__ = ["REFERENCE", "REFERENCE_LABEL", "StudyResults", "Aggregate", "collect
 
 
 def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str = "figure2.png") -> StudyResults:
-    """Write ``results.csv``, the chart and ``report.md`` into ``out`` from its finished runs."""
+    """Write ``results.csv``, the chart and ``report.md`` into ``out`` from its finished runs (and,
+    with ``probe.budgets``, ``curves.csv`` and a learning-curve figure per task)."""
     ref = ref or REFERENCE
     res = collect(out)
-    loop = collect_evaluations(res, out)  # closed-loop success/SPL into the rows (a study with an evaluate section)
-    write_csv(res.rows, out / "results.csv", loop.csv_columns(CSV_COLUMNS))
+    collect_evaluations(res, out)  # closed-loop success/SPL into the rows (a study with an evaluate section)
+    write_csv(res.rows + res.curve_rows, out / "results.csv", res.csv_columns())
     chart = out / chart_name
     if res.rows:
         plot_figure2(res, chart)
+    curves = learning_curves(res)  # None without probe.budgets
+    if curves is not None:
+        write_curves_csv(curves, out / "curves.csv")
+        plot_learning_curves(res, curves, out)
     n = len(res.seeds)
     done = len({r.run_dir for r in res.rows})
+    ctl = controls(res)
     lines = [
         f"# Study `{res.name}`",
         "",
@@ -57,6 +64,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         "",
         md_summary(res) if res.rows else "",
         "",
+        *curves_section(res, curves),
         "## Table 1: pretraining single-step action accuracy",
         "",
         "Accuracy of the objective's own single-step action prediction on held-out pretraining (explore) trajectories.",
@@ -66,6 +74,16 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         "## Table 2: loss variants against their originals (downstream 3-step accuracy, best of seeds)",
         "",
         table2(res, ref),
+        "",
+        "## Controls: does the study resolve anything?",
+        "",
+        "Before its findings mean anything, a study must separate its controls: the end-to-end ceiling and imitation "
+        "(explore) each from the best statistical baseline, and imitation on exploration from imitation on random walks. "
+        "Paired bootstrap over test episodes as below, on acc3 and on `acc3_nontrivial`; `unresolved` means the budgets "
+        "or test sets are too small to tell.",
+        "",
+        md_table(["comparison", "task", "metric", "verdict: difference [95 % CI]"], [list(r) for r in ctl])
+        if ctl else "_No control rows finished yet._",
         "",
         "## The reference study's findings, checked mechanically",
         "",

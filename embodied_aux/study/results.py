@@ -182,6 +182,9 @@ class ResultRow:
     spl_ci_low: float | None = None
     spl_ci_high: float | None = None
     episodes: str = ""  # the per-episode scores file (paired comparisons), "" where none was saved
+    # probe training budget (frames per task and seed) of this result: probe.max_frames for the main
+    # probe, a probe.budgets entry for a learning-curve point; empty for the statistical baselines
+    probe_frames: int | None = None
 
 
 CSV_COLUMNS = [f.name for f in fields(ResultRow)]
@@ -212,7 +215,7 @@ def write_csv(rows: Iterable[ResultRow], path: Path, columns: Sequence[str] = CS
 
 def read_csv(path: Path) -> list[ResultRow]:
     """Rows back from ``results.csv`` (empty cells become None)."""
-    ints = {"seed", "probe_seed", "frames"}
+    ints = {"seed", "probe_seed", "frames", "probe_frames"}
     floats = {"acc3", "acc1", "pretrain_action_acc", "pretrain_val_loss", "wall_time_s", *ACCURACY_CELLS}
     floats |= set(CLOSED_LOOP_COLUMNS)
     rows: list[ResultRow] = []

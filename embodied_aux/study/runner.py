@@ -9,6 +9,7 @@ each start two threads per op; on SLURM it submits everything and the cluster sc
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -131,6 +132,7 @@ def run_jobs(
                 pending = [j for j in pending if id(j) not in started]
                 if not batch and not running:  # only jobs waiting on each other: cannot happen with plan_jobs
                     raise RuntimeError(f"study jobs wait on each other: {', '.join(j.name for j in pending)}")
+                batch = [_resumable(job, log) for job in batch]
                 for job in batch:
                     job.run_dir.mkdir(parents=True, exist_ok=True)
                     _rotate_log(job)
@@ -172,6 +174,17 @@ def run_jobs(
         if in_main:
             signal.signal(signal.SIGTERM, old_term)
     return summary
+
+
+def _resumable(job: Job, log: Callable[[str], None]) -> Job:
+    """A fit job that an interrupted study left with a training checkpoint resumes from it. Rerun
+    from scratch, its best checkpoint would get a new name, and its probes, resumed from their own
+    folders, would refuse the changed ``ckpt_path``."""
+    last = job.run_dir / "checkpoints" / "last.ckpt"
+    if job.kind != "fit" or not last.is_file() or any(a.startswith("--ckpt_path=") for a in job.command):
+        return job
+    log(f"{job.name}: resuming from {last}")
+    return dataclasses.replace(job, command=[*job.command, f"--ckpt_path={last}"])
 
 
 def _check_after(jobs: list[Job]) -> None:
