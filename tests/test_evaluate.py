@@ -336,3 +336,23 @@ def test_the_demo_prints_closed_loop_success_and_spl_beside_the_reference_polici
     assert (out / "evaluate" / "expert-objectnav" / "evaluate.json").stat().st_mtime_ns == stamp
     assert demo.main(["--out", str(out), "--evaluate.episodes=-1"]) == 2
     assert "--evaluate.episodes" in capsys.readouterr().err
+
+
+def test_the_study_job_evaluates_the_checkpoint_its_run_recorded(tiny_data: Path, probe_ckpts: dict[str, Path], tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """``python -m embodied_aux.study.jobs evaluate --source=probe.json``: the real job a study runs."""
+    from embodied_aux.artifacts import ProbeResult, ProbeSummary
+    from embodied_aux.study.jobs import main
+
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+    source = ProbeSummary([ProbeResult(task=t, seed=0, acc3=0.3, acc1=0.5, checkpoint=str(probe_ckpts[t]))
+                           for t in ("objectnav", "leave_and_return")]).to_json(tmp_path / "probe.json")
+    common = [f"--data.root={tiny_data}", "--episodes=2", "--max_steps=20", "--wandb.name=evaluate-x"]
+    assert main(["evaluate", "--task=leave_and_return", f"--source={source}", "--probe_seed=0", f"--out={tmp_path / 'p'}", *common]) == 0
+    res = EvalResult.from_json(tmp_path / "p" / "evaluate.json")
+    assert res.policy == "probe" and res.task == "leave_and_return" and len(res.episodes) == 2 and res.max_steps == 20
+    assert res.ckpt_path == str(probe_ckpts["leave_and_return"].resolve())
+    assert main(["evaluate", "--task=objectnav", "--policy=expert", f"--out={tmp_path / 'x'}", *common]) == 0
+    assert EvalResult.from_json(tmp_path / "x" / "evaluate.json").metric("success") == 1.0
+    assert main(["evaluate", "--task=objectnav", f"--source={source}", "--probe_seed=5", f"--out={tmp_path / 'n'}", *common]) == 2
+    assert not (tmp_path / "n" / "evaluate.json").exists()

@@ -92,6 +92,21 @@ def test_the_section_only_adds_evaluate_jobs(tmp_path: Path) -> None:
     assert fewer_added["evaluate-imitation-s1-objectnav"].fingerprint == by["evaluate-imitation-s1-objectnav"].fingerprint
 
 
+def test_with_learning_curves_the_section_adds_only_evaluations_of_the_main_probes(tmp_path: Path) -> None:
+    out, data = tmp_path / "out", tmp_path / "data"
+    cfg = _study(tmp_path, seeds=[0])
+    cfg.probe.budgets = [1000]
+    before = plan_jobs(cfg, out, data)
+    cfg.evaluate = EvaluateSpec(policies=[])
+    after = plan_jobs(cfg, out, data)
+    old = {j.name: j for j in before}
+    assert any(j.kind == "probe" for j in before)  # the budget probes are planned
+    assert [j.name for j in after if j.name in old] == [j.name for j in before]
+    assert all(_same_job(j, old[j.name]) for j in after if j.name in old)
+    added = [j.name for j in after if j.name not in old]
+    assert len(added) == 6 * 2 and not any("probe1000" in n for n in added)
+
+
 @pytest.mark.parametrize("spec", [EvaluateSpec(enabled=False), EvaluateSpec(episodes=0)])
 def test_a_section_that_is_off_plans_what_no_section_plans(tmp_path: Path, spec: EvaluateSpec) -> None:
     out, data = tmp_path / "out", tmp_path / "data"
