@@ -9,14 +9,10 @@ from typing import Any, Literal, Sequence
 from jsonargparse import ArgumentParser
 
 from embodied_aux.artifacts import PROBE_TASKS
-from embodied_aux.errors import OneLineOptionErrors
+from embodied_aux.options import OptionParser
 from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
 
 __all__ = ["baselines_main", "probe_main"]
-
-
-class OptionParser(OneLineOptionErrors, ArgumentParser):
-    """A bad option is one `OptionError` line naming it, its value and what it accepts."""
 
 
 def _parse(parser: ArgumentParser, argv: Sequence[str]) -> Any:

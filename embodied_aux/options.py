@@ -1,0 +1,92 @@
+"""The one option parser of the ``embodied-aux`` subcommands outside LightningCLI.
+
+Every subcommand spells its options as ``fit`` does (jsonargparse): underscores
+(``--episodes_per_house``), dots for groups (``--data.root``), lists and dicts as YAML
+(``--tasks=[objectnav]``, ``--backbone_args.channels=64``). Options that were once spelt with
+dashes keep that spelling as an alias (``--episodes-per-house``), so old scripts still run; the
+help and the error messages use the underscore spelling. A bad option raises `OptionError`: the
+top-level CLI prints it as one line naming the option and exits 2; ``--help`` exits 0.
+
+>>> p = OptionParser(prog="embodied-aux example")
+>>> add_option(p, "--episodes_per_house", "--episodes-per-house", type=int, default=1)
+>>> add_flag(p, "--no_progress", "--no-progress", help="no progress bar")
+>>> a = p.parse_args(["--episodes-per-house", "3", "--no-progress"])
+>>> (a.episodes_per_house, a.no_progress)
+(3, True)
+>>> p.parse_args(["--episodes_per_house=x"])
+Traceback (most recent call last):
+...
+embodied_aux.errors.OptionError: --episodes_per_house: 'x' is not accepted (expected int)
+"""
+from __future__ import annotations
+
+import re
+from typing import Any, Sequence
+
+from jsonargparse import ArgumentParser
+
+from embodied_aux.errors import OneLineOptionErrors, OptionError
+
+__all__ = ["OptionParser", "add_flag", "add_option", "dataset_root", "as_name_list"]
+
+
+class OptionParser(OneLineOptionErrors, ArgumentParser):
+    """jsonargparse's parser whose mistakes are one `OptionError` line (option, value, what it accepts).
+
+    Environment variables never set options (``default_env=False``): a subcommand does what its
+    command line says. Abbreviations are not options (``--name`` is not ``--names``): a typo is
+    reported, not guessed.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("default_env", False)
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str, ex: Exception | None = None) -> Any:
+        """A missing positional is named as the help names it (``NAME``), not as an option."""
+        missing = re.match(r'(?:Key "([^"]+)" is required|the following arguments are required: (\w+)$)', str(message).strip())
+        if missing and getattr(self, "exit_on_error", True):
+            for action in self._actions:
+                if action.dest == (missing.group(1) or missing.group(2)) and not action.option_strings:
+                    raise OptionError(f"{action.metavar or action.dest} is required (see '{self.prog} --help')") from None
+        return super().error(message, ex)
+
+
+def add_option(parser: ArgumentParser, name: str, *aliases: str, **kwargs: Any) -> None:
+    """``parser.add_argument(name, *aliases, ...)``; the first spelling is canonical (shown in help and errors)."""
+    if "_" not in name and "-" in name.lstrip("-"):
+        raise ValueError(f"{name}: the canonical spelling uses underscores; give the dashed one as an alias")
+    parser.add_argument(name, *aliases, **kwargs)
+
+
+def add_flag(parser: ArgumentParser, name: str, *aliases: str, help: str) -> None:  # noqa: A002 (argparse's name)
+    """A boolean option, default false, that may be given bare (``--no_progress``) or with a value
+    (``--no_progress=false``), as argparse's ``store_true`` flags were."""
+    add_option(parser, name, *aliases, type=bool, nargs="?", const=True, default=False, help=help)
+
+
+def dataset_root(option: str | None, positional: str | None, prog: str) -> str:
+    """The dataset folder given as ``--data.root`` (the spelling of every subcommand) or as the
+    positional DATASET (the older spelling); exactly one is needed."""
+    if option and positional and option != positional:
+        raise OptionError(f"--data.root={option} and DATASET {positional}: give the dataset folder once")
+    root = option or positional
+    if not root:
+        raise OptionError(f"--data.root is required: the dataset folder (see '{prog} --help')")
+    return root
+
+
+def as_name_list(value: str | Sequence[str] | None, option: str) -> list[str] | None:
+    """A list option given as YAML (``[explore,objectnav]``) or comma-separated (``explore,objectnav``).
+
+    >>> as_name_list("explore, objectnav", "--tasks"), as_name_list(["test"], "--splits"), as_name_list(None, "--tasks")
+    (['explore', 'objectnav'], ['test'], None)
+    """
+    if value is None:
+        return None
+    items = value.split(",") if isinstance(value, str) else list(value)
+    names = [str(v).strip() for v in items if str(v).strip()]
+    if not names:
+        raise OptionError(f"{option}: no names given (expected e.g. {option}=[a,b] or {option}=a,b)")
+    return names
