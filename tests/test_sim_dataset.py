@@ -109,8 +109,8 @@ def test_termination_criteria_hold_on_every_episode(tiny_data: Path) -> None:
 
 
 def _build(out: Path, *extra: str) -> int | None:
-    return make_data_main(["--preset", "tiny", "--out", str(out), "--houses", "3", "--episodes-per-house", "1",
-                           "--no-progress", *extra])
+    return make_data_main(["--preset", "tiny", "--out", str(out), "--houses", "3", "--episodes_per_house", "1",
+                           "--no_progress", *extra])
 
 
 def _bytes(root: Path) -> dict[str, bytes]:
@@ -163,13 +163,14 @@ def test_other_settings_in_existing_dataset_is_one_clear_error(tmp_path: Path) -
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--preset", "huge"], "unknown preset"),
+    (["--preset", "huge"], "--preset: 'huge' is not accepted"),
     (["--tasks", "explore,fly"], "unknown task 'fly'"),
     (["--houses", "0"], "at least 3 houses"),
-    (["--episodes-per-house", "0"], "at least 1"),
+    (["--episodes_per_house", "0"], "--episodes_per_house: must be at least 1"),
+    (["--episodes-per-house", "0"], "--episodes_per_house: must be at least 1"),  # the old spelling, same option
     (["--resolution", "4"], "between 16 and 512"),
     (["--workers", "-1"], "--workers"),
-    (["--bogus"], "unrecognized arguments"),
+    (["--bogus"], "unknown option.*--bogus"),
 ])
 def test_bad_options_are_user_errors(tmp_path: Path, args: list[str], message: str) -> None:
     with pytest.raises(UserError, match=message):
@@ -201,13 +202,13 @@ def test_cli_prints_one_line_and_exits_2(tmp_path: Path, capsys: pytest.CaptureF
         main(["make-data", "--preset", "nope", "--out", str(tmp_path / "y")])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "unknown preset" in err[0]
+    assert len(err) == 1 and "--preset: 'nope' is not accepted" in err[0]
 
 
 def test_preview_writes_a_png(tiny_data: Path, tmp_path: Path) -> None:
     for key in (None, "h000000-e0000-leave_and_return", "h000000-e0001-objectnav"):
         out = tmp_path / f"{key}.png"
-        assert preview_main([str(tiny_data), "--out", str(out)] + (["--episode", key] if key else [])) == 0
+        assert preview_main([f"--data.root={tiny_data}", "--out", str(out)] + (["--episode", key] if key else [])) == 0
         assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
     with pytest.raises(UserError, match="no episode"):
-        preview_main([str(tiny_data), "--out", str(tmp_path / "z.png"), "--episode", "h999999-e0000-explore"])
+        preview_main([str(tiny_data), "--out", str(tmp_path / "z.png"), "--episode", "h999999-e0000-explore"])  # positional DATASET too

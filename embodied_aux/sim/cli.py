@@ -1,41 +1,42 @@
 """``embodied-aux make-data`` and ``embodied-aux preview``.
 
-Both parse with argparse; a bad option raises `UserError`, which the top-level CLI prints as one
-line (exit status 2).
+Both parse with jsonargparse in the spelling of every subcommand (`embodied_aux.options`):
+``--episodes_per_house``, ``--data.root``; the older dashed spellings (``--episodes-per-house``,
+``--no-progress``) and ``preview``'s positional DATASET are still accepted. A bad option raises
+`OptionError`, which the top-level CLI prints as one line (exit status 2).
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
-from typing import NoReturn, Sequence
+from typing import Literal, Sequence
 
 from embodied_aux.data import schema
 from embodied_aux.errors import UserError
+from embodied_aux.options import OptionParser, add_flag, add_option, as_name_list, dataset_root
 
-__all__ = ["make_data_main", "preview_main"]
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        raise UserError(message)
+__all__ = ["make_data_main", "make_data_parser", "preview_main", "preview_parser"]
 
 
-def _make_data_parser() -> _Parser:
+def make_data_parser() -> OptionParser:
     from embodied_aux.sim.dataset import PRESETS
 
-    p = _Parser(prog="embodied-aux make-data", description="Generate a trajectory dataset with the embedded house simulator.")
-    p.add_argument("--preset", default="small", help=f"dataset shape: {', '.join(PRESETS)} (default small)")
-    p.add_argument("--out", required=True, help="output directory (created; resumable)")
-    p.add_argument("--tasks", default=None, help="comma-separated tasks (default explore,objectnav,leave_and_return; also random_walk)")
-    p.add_argument("--houses", type=int, default=None, help="total houses, split 80/10/10 (default: the preset's)")
-    p.add_argument("--episodes-per-house", type=int, default=None, help="episodes per house and task (default: the preset's)")
-    p.add_argument("--resolution", type=int, default=None, help="frame side in pixels (default 64)")
-    p.add_argument("--workers", type=int, default=0, help="worker processes (default 0 = one per CPU, at most 4)")
-    p.add_argument("--seed", type=int, default=0, help="generation seed (same seed, same bytes)")
-    p.add_argument("--random-walk-length", type=int, default=64, help="steps of a random_walk episode, done included")
-    p.add_argument("--houses-per-shard", type=int, default=None, help="houses per shard (default: the preset's)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p = OptionParser(prog="embodied-aux make-data", description="Generate a trajectory dataset with the embedded house simulator.")
+    add_option(p, "--preset", type=Literal[tuple(PRESETS)], default="small", help="dataset shape")  # type: ignore[misc]
+    add_option(p, "--out", type=str, required=True, help="output directory (created; resumable)")
+    add_option(p, "--tasks", type=list[str] | str | None, default=None,
+               help="tasks, [a,b] or comma-separated (default explore,objectnav,leave_and_return; also random_walk)")
+    add_option(p, "--houses", type=int | None, default=None, help="total houses, split 80/10/10 (default: the preset's)")
+    add_option(p, "--episodes_per_house", "--episodes-per-house", type=int | None, default=None,
+               help="episodes per house and task (default: the preset's)")
+    add_option(p, "--resolution", type=int | None, default=None, help="frame side in pixels (default: the preset's, 64)")
+    add_option(p, "--workers", type=int, default=0, help="worker processes (0 = one per CPU, at most 4)")
+    add_option(p, "--seed", type=int, default=0, help="generation seed (same seed, same bytes)")
+    add_option(p, "--random_walk_length", "--random-walk-length", type=int, default=64,
+               help="steps of a random_walk episode, done included")
+    add_option(p, "--houses_per_shard", "--houses-per-shard", type=int | None, default=None,
+               help="houses per shard (default: the preset's)")
+    add_flag(p, "--no_progress", "--no-progress", help="no progress bar")
     return p
 
 
@@ -43,11 +44,10 @@ def make_data_main(argv: Sequence[str]) -> int:
     """Entry point of ``embodied-aux make-data``."""
     from embodied_aux.sim.dataset import make_dataset, resolve_settings
 
-    args = _make_data_parser().parse_args(list(argv))
-    tasks = None if args.tasks is None else [t.strip() for t in args.tasks.split(",") if t.strip()]
+    args = make_data_parser().parse_args(list(argv))
     settings = resolve_settings(args.preset, seed=args.seed, houses=args.houses, episodes_per_house=args.episodes_per_house,
-                                resolution=args.resolution, tasks=tasks, random_walk_length=args.random_walk_length,
-                                houses_per_shard=args.houses_per_shard)
+                                resolution=args.resolution, tasks=as_name_list(args.tasks, "--tasks"),
+                                random_walk_length=args.random_walk_length, houses_per_shard=args.houses_per_shard)
     if args.workers < 0:
         raise UserError(f"--workers: must be 0 (auto) or more, got {args.workers}")
     workers = args.workers or min(4, os.cpu_count() or 1)
@@ -58,16 +58,24 @@ def make_data_main(argv: Sequence[str]) -> int:
     return 0
 
 
+def preview_parser() -> OptionParser:
+    p = OptionParser(prog="embodied-aux preview", description="Draw a house from above with an episode's path and frames.")
+    add_option(p, "dataset", metavar="DATASET", type=str | None, nargs="?", default=None,
+               help="dataset directory (or --data.root)")
+    add_option(p, "--data.root", type=str | None, default=None, help="dataset directory")
+    add_option(p, "--episode", type=str | None, default=None,
+               help="sample key, e.g. h000000-e0000-explore (default: the first episode)")
+    add_option(p, "--out", type=str, required=True, help="PNG file to write")
+    add_option(p, "--frames", type=int, default=8, help="frames in the strip")
+    return p
+
+
 def preview_main(argv: Sequence[str]) -> int:
     """Entry point of ``embodied-aux preview``."""
-    p = _Parser(prog="embodied-aux preview", description="Draw a house from above with an episode's path and frames.")
-    p.add_argument("data", help="dataset directory")
-    p.add_argument("--episode", default=None, help="sample key, e.g. h000000-e0000-explore (default: the first episode)")
-    p.add_argument("--out", required=True, help="PNG file to write")
-    p.add_argument("--frames", type=int, default=8, help="frames in the strip (default 8)")
-    args = p.parse_args(list(argv))
+    args = preview_parser().parse_args(list(argv))
+    root = dataset_root(args.data.root, args.dataset, "embodied-aux preview")
     from embodied_aux.sim.preview import preview
 
-    preview(args.data, args.out, episode=args.episode, n_frames=args.frames)
+    preview(root, args.out, episode=args.episode, n_frames=args.frames)
     print(f"wrote {args.out}", file=sys.stderr)
     return 0

@@ -95,15 +95,15 @@ def resolve_settings(preset: str = "small", *, seed: int = 0, houses: int | None
         split_houses = {"train": houses - 2 * val, "val": val, "test": val}
     epi = p.episodes_per_house if episodes_per_house is None else episodes_per_house
     if epi < 1:
-        raise UserError(f"--episodes-per-house: must be at least 1, got {epi}")
+        raise UserError(f"--episodes_per_house: must be at least 1, got {epi}")
     res = p.resolution if resolution is None else resolution
     if not 16 <= res <= 512:
         raise UserError(f"--resolution: must be between 16 and 512 pixels, got {res}")
     if random_walk_length < 2:
-        raise UserError(f"--random-walk-length: must be at least 2, got {random_walk_length}")
+        raise UserError(f"--random_walk_length: must be at least 2, got {random_walk_length}")
     hps = p.houses_per_shard if houses_per_shard is None else houses_per_shard
     if hps < 1:
-        raise UserError(f"--houses-per-shard: must be at least 1, got {hps}")
+        raise UserError(f"--houses_per_shard: must be at least 1, got {hps}")
     ranges, lo = {}, 0
     for split in schema.SPLITS:
         ranges[split] = [lo, lo + split_houses[split]]
