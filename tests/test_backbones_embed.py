@@ -32,7 +32,7 @@ def episodes(root: Path, split: str) -> list[dict]:
 def test_round_trip(frames_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "feats"
     assert main([str(frames_data), "--backbone", "random_conv", "--out", str(out), "--backbone_args.channels=16",
-                 "--batch-size", "5", "--device", "cpu", "--no-progress"]) == 0
+                 "--batch_size", "5", "--device", "cpu", "--no_progress"]) == 0
     assert "3 shard(s) written" in capsys.readouterr().out
     info = read_dataset_info(out)
     assert info["storage"] == "features" and info["feature_shape"] == [16, 7, 7] and "frame_shape" not in info
@@ -92,8 +92,11 @@ def test_refuses_to_mix_backbones_or_reembed(frames_data: Path, tmp_path: Path) 
 def test_arguments(frames_data: Path, tmp_path: Path) -> None:
     ns = parse_args(["D", "--out", "O", "--backbone_args", '{"channels": 4}', "--backbone_args.seed", "3"])
     assert ns.backbone_args == {"channels": 4, "seed": 3} and ns.backbone == "random_conv"
-    with pytest.raises(UserError, match="unrecognised argument '--chanels=3'"):
+    assert ns.dataset == "D" and parse_args(["--data.root=D", "--out=O"]).dataset == "D"
+    with pytest.raises(UserError, match="unknown option.*--chanels=3"):
         parse_args(["D", "--out", "O", "--chanels=3"])
+    with pytest.raises(UserError, match="give the dataset folder once"):
+        parse_args(["D", "--data.root=E", "--out=O"])
     with pytest.raises(UserError, match="unknown argument"):
         embed_dataset(frames_data, tmp_path / "x", "random_conv", {"chanels": 3})
     assert not (tmp_path / "x").exists()
@@ -122,7 +125,7 @@ def test_embed_with_clip_rn50_end_to_end(tmp_path: Path) -> None:
     torch.save({f"visual.{k}": v for k, v in ModifiedResNetTrunk().state_dict().items()}, weights)
     out = tmp_path / "clip"
     assert main([str(src), "--backbone", "clip_rn50", "--out", str(out), f"--backbone_args.weights={weights}",
-                 "--batch-size", "4", "--device", "cpu", "--no-progress"]) == 0
+                 "--batch_size", "4", "--device", "cpu", "--no_progress"]) == 0
     info = read_dataset_info(out)
     assert info["feature_shape"] == [2048, 7, 7] and info["backbone"] == {"name": "clip_rn50", "args": {"weights": str(weights)}}
     bb = build_backbone("clip_rn50", weights=str(weights))

@@ -214,7 +214,7 @@ def test_bad_dataset_other_commands(command: str, case: str, request: pytest.Fix
     argv = {
         "baselines": ["baselines", f"--data.root={root}", "--out", str(out / "b.json")],
         "probe": ["probe", f"--ckpt_path={ckpt}", f"--data.root={root}", "--task=objectnav", "--max_frames=20", f"--out={out}"],
-        "embed": ["embed", str(root), "--out", str(out), "--no-progress"],
+        "embed": ["embed", f"--data.root={root}", "--out", str(out), "--no_progress"],
     }[command]
     code, err = run_main(argv, capfd)
     check_one_line(code, err, names)
@@ -293,18 +293,19 @@ def test_bad_probe_input(case: str, features: Path, ckpt: Path, tmp_path: Path, 
 
 
 OTHER_CASES: dict[str, tuple[list[str], str]] = {
-    "embed --batch-size=0": (["embed", "DATA", "--out", "OUT", "--batch-size", "0"], "--batch-size"),
+    "embed --batch_size=0": (["embed", "--data.root=DATA", "--out", "OUT", "--batch_size", "0"], "--batch_size"),
     "embed unknown backbone": (["embed", "DATA", "--out", "OUT", "--backbone", "nope"], "nope"),
     "embed a feature dataset": (["embed", "FEATURES", "--out", "OUT"], "feature dataset"),
     "baselines --k=x": (["baselines", "--data.root=DATA", "--k=x"], "--k"),
     "baselines missing --data.root": (["baselines"], "--data.root"),
     "make-data unknown preset": (["make-data", "--preset", "huge", "--out", "OUT"], "huge"),
     "unknown command": (["fitt"], "fitt"),
-    "embed --batch-size=x": (["embed", "DATA", "--out", "OUT", "--batch-size=x"], "--batch-size"),
+    "embed --batch_size=x": (["embed", "--data.root=DATA", "--out", "OUT", "--batch_size=x"], "--batch_size"),
+    "embed --batch-size=x (old spelling)": (["embed", "DATA", "--out", "OUT", "--batch-size=x"], "--batch_size"),
     "study unknown option": (["study", "--nonsense", "--out=OUT"], "--nonsense"),
     "study --config missing": (["study", "--config=/no/such.yaml"], "--config"),
     "losses unknown option": (["losses", "--nonsense"], "--nonsense"),
-    "new-plugin without a name": (["new-plugin"], "name"),
+    "new-plugin without a name": (["new-plugin"], "NAME is required"),
     "validate without --ckpt_path": (["validate", "--data.root=FEATURES", "--trainer.logger=false"], "--ckpt_path"),
     "probe task missing from the data": (["probe", "--data.root=DATA", "--end_to_end=true", "--task=leave_and_return",
                                           "--out=OUT"], "leave_and_return"),
@@ -377,7 +378,7 @@ def corrupt_pixels(root: Path) -> None:
 def test_embed_failing_mid_shard_is_one_line_and_leaves_nothing(frames: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
     root = broken_copy_of(frames, tmp_path, corrupt_pixels)
     out = tmp_path / "out"
-    code, err = run_main(["embed", str(root), "--out", str(out), "--no-progress"], capfd)
+    code, err = run_main(["embed", f"--data.root={root}", "--out", str(out), "--no_progress"], capfd)
     check_one_line(code, err, "sample 'ep_000001'")
     assert "Exception ignored" not in err and not out.exists()
     import gc

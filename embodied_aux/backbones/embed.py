@@ -1,4 +1,4 @@
-"""``embodied-aux embed DATASET --backbone NAME --out DIR``: pay for a frozen backbone once.
+"""``embodied-aux embed --data.root=DATASET --backbone=NAME --out=DIR``: pay for a frozen backbone once.
 
 Runs the backbone over every frame of a frame dataset and writes a feature dataset with the same
 splits, shard names and sample keys, ``features.npy`` float16 [T, C, 7, 7] in place of the frames,
@@ -9,7 +9,6 @@ dataset is never mistaken for a finished one.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -25,55 +24,40 @@ from embodied_aux.data import schema
 from embodied_aux.data.index import index_shards, read_raw_samples
 from embodied_aux.data.shards import decode_sample, encode_episode, is_complete_shard, list_shards, write_shard
 from embodied_aux.data.validate import validate_dataset
-from embodied_aux.errors import ArgumentParser, DataError, UserError
+from embodied_aux.errors import DataError, OptionError, UserError
+from embodied_aux.options import OptionParser, add_flag, add_option, as_name_list, dataset_root
 
 STATE_FILE = ".embed-state.json"
 
 
-def _parse_value(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def parse_args(argv: Sequence[str]) -> argparse.Namespace:
-    parser = ArgumentParser(
+def parser() -> OptionParser:
+    p = OptionParser(
         prog="embodied-aux embed",
         description="Run a frozen backbone over a frame dataset once and write a float16 feature dataset.",
-        epilog="Backbone arguments: --backbone_args '{\"channels\": 64}' or --backbone_args.channels=64 (repeatable).",
+        epilog="Backbone arguments: --backbone_args='{\"channels\": 64}' or --backbone_args.channels=64 (repeatable).",
     )
-    parser.add_argument("dataset", help="frame dataset folder (holds dataset.json)")
-    parser.add_argument("--backbone", default="random_conv", help="random_conv (default) or clip_rn50")
-    parser.add_argument("--out", required=True, help="folder for the feature dataset (created; resumed if partial)")
-    parser.add_argument("--backbone_args", "--backbone-args", default=None, help="JSON object of backbone arguments")
-    parser.add_argument("--batch-size", "--batch_size", type=int, default=256, help="frames per backbone forward pass")
-    parser.add_argument("--device", default="auto", help="cpu, cuda, cuda:1, ... or auto (cuda when available)")
-    parser.add_argument("--splits", nargs="*", default=None, help="splits to embed (default: every split with shards)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    ns, extra = parser.parse_known_args(list(argv))
-    args: dict[str, Any] = {}
-    if ns.backbone_args:
-        try:
-            args = json.loads(ns.backbone_args)
-        except json.JSONDecodeError as exc:
-            raise UserError(f"--backbone_args: not a JSON object ({exc})") from None
-        if not isinstance(args, dict):
-            raise UserError(f"--backbone_args: expected a JSON object, got {ns.backbone_args!r}")
-    rest = list(extra)
-    while rest:
-        item = rest.pop(0)
-        if not item.startswith(("--backbone_args.", "--backbone-args.")):
-            raise UserError(f"unrecognised argument {item!r} (see 'embodied-aux embed --help')")
-        name, sep, value = item.split(".", 1)[1].partition("=")
-        if not sep:
-            if not rest:
-                raise UserError(f"{item}: missing a value")
-            value = rest.pop(0)
-        args[name] = _parse_value(value)
-    ns.backbone_args = args
+    add_option(p, "dataset", metavar="DATASET", type=str | None, nargs="?", default=None,
+               help="frame dataset folder (holds dataset.json); or --data.root")
+    add_option(p, "--data.root", type=str | None, default=None, help="frame dataset folder (holds dataset.json)")
+    add_option(p, "--backbone", type=str, default="random_conv", help="random_conv or clip_rn50")
+    add_option(p, "--out", type=str, required=True, help="folder for the feature dataset (created; resumed if partial)")
+    add_option(p, "--backbone_args", "--backbone-args", type=dict[str, Any] | None, default=None, help="the backbone's arguments")
+    add_option(p, "--batch_size", "--batch-size", type=int, default=256, help="frames per backbone forward pass")
+    add_option(p, "--device", type=str, default="auto", help="cpu, cuda, cuda:1, ... or auto (cuda when available)")
+    add_option(p, "--splits", type=list[str] | str | None, default=None,
+               help="splits to embed, [a,b] or comma-separated (default: every split with shards)")
+    add_flag(p, "--no_progress", "--no-progress", help="no progress bar")
+    return p
+
+
+def parse_args(argv: Sequence[str]) -> Any:
+    """The options of ``embodied-aux embed``; ``dataset`` is the folder however it was given."""
+    ns = parser().parse_args(list(argv))
+    ns.dataset = dataset_root(ns.data.root, ns.dataset, "embodied-aux embed")
+    ns.backbone_args = dict(ns.backbone_args or {})
+    ns.splits = as_name_list(ns.splits, "--splits")
     if ns.batch_size < 1:
-        raise UserError(f"--batch-size must be >= 1, got {ns.batch_size}")
+        raise OptionError(f"--batch_size: must be >= 1, got {ns.batch_size}")
     return ns
 
 
