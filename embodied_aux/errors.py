@@ -1,9 +1,8 @@
 """User-facing errors: the CLI prints these as one line and exits non-zero, no traceback."""
 from __future__ import annotations
 
-import argparse
 import re
-from typing import Any, NoReturn
+from typing import Any
 
 
 class UserError(Exception):
@@ -81,13 +80,6 @@ def option_error_line(message: str, prog: str) -> str:
     value = got.group(1).strip()
     accepted = f" (expected {' or '.join(dict.fromkeys(expected))})" if expected else ""
     return f"--{key}: {value!r} is not accepted{accepted}"
-
-
-class ArgumentParser(argparse.ArgumentParser):
-    """`argparse.ArgumentParser` whose errors are one `OptionError` line instead of usage + exit."""
-
-    def error(self, message: str) -> NoReturn:
-        raise OptionError(f"{message} (see '{self.prog} --help')")
 
 
 class OneLineOptionErrors:

@@ -11,8 +11,8 @@ import inspect
 import sys
 from typing import Sequence, TextIO
 
-from embodied_aux.errors import ArgumentParser
 from embodied_aux.losses.registry import PluginError, autoload_enabled, discover_losses
+from embodied_aux.options import OptionParser, add_flag
 
 __all__ = ["main", "rows"]
 
@@ -42,12 +42,12 @@ def _print_table(table: list[tuple[str, str, str, str, str | None]], stream: Tex
 
 def main(argv: Sequence[str] | None = None) -> int:
     """List installed objectives; return 1 if any plugin is broken."""
-    parser = ArgumentParser(
+    parser = OptionParser(
         prog="embodied-aux losses",
         description="List installed pretraining objectives (entry-point group 'embodied_aux.losses'). "
         "Exit status 1 when a plugin is broken.",
     )
-    parser.add_argument("--names", action="store_true", help="print only the names, one per line")
+    add_flag(parser, "--names", help="print only the names, one per line")
     args = parser.parse_args(list(argv or []))
     table = rows()
     if args.names:

@@ -16,7 +16,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from embodied_aux.errors import ArgumentParser, UserError
+from embodied_aux.errors import UserError
+from embodied_aux.options import OptionParser, add_option
 
 __all__ = ["class_name_for", "main", "render", "write_plugin"]
 
@@ -202,11 +203,12 @@ def write_plugin(name: str, out: Path) -> list[Path]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = ArgumentParser(prog="embodied-aux new-plugin", description="Scaffold a pretraining-objective plugin package.")
-    parser.add_argument("name", help="entry-point name of the objective (snake_case), as users type it after --loss=")
-    parser.add_argument("--out", type=Path, default=None, help="folder to create (default: ./embodied-aux-NAME)")
+    parser = OptionParser(prog="embodied-aux new-plugin", description="Scaffold a pretraining-objective plugin package.")
+    add_option(parser, "name", metavar="NAME", type=str,
+               help="entry-point name of the objective (snake_case), as users type it after --loss=")
+    add_option(parser, "--out", type=str | None, default=None, help="folder to create (default: ./embodied-aux-NAME)")
     args = parser.parse_args(list(argv or []))
-    out = args.out if args.out is not None else Path(f"embodied-aux-{args.name.replace('_', '-')}")
+    out = Path(args.out) if args.out is not None else Path(f"embodied-aux-{args.name.replace('_', '-')}")
     write_plugin(args.name, out)
     cls = class_name_for(args.name)
     print(f"wrote plugin {args.name!r} ({cls}) to {out}/")

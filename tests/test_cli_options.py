@@ -1,0 +1,109 @@
+"""Every subcommand outside LightningCLI parses with jsonargparse in one spelling (`embodied_aux.options`).
+
+The underscore spelling is canonical (``--episodes_per_house``), the old dashed one is still
+accepted and means the same; ``--help`` exits 0; an unknown option and a bad value are each one
+line on stderr naming the option, exit status 2, and nothing is written.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable
+
+import pytest
+
+from embodied_aux.cli import main
+
+
+def _make_data(argv: list[str]) -> Any:
+    from embodied_aux.sim.cli import make_data_parser
+
+    return make_data_parser().parse_args(argv)
+
+
+def _embed(argv: list[str]) -> Any:
+    from embodied_aux.backbones.embed import parse_args
+
+    return parse_args(argv)
+
+
+def _preview(argv: list[str]) -> Any:
+    from embodied_aux.sim.cli import preview_parser
+
+    return preview_parser().parse_args(argv)
+
+
+#: (parser, canonical argv, the same options in the old spelling)
+SPELLINGS: dict[str, tuple[Callable[[list[str]], Any], list[str], list[str]]] = {
+    "make-data": (_make_data,
+                  ["--out=D", "--episodes_per_house=3", "--random_walk_length=9", "--houses_per_shard=2", "--no_progress"],
+                  ["--out", "D", "--episodes-per-house", "3", "--random-walk-length", "9", "--houses-per-shard", "2", "--no-progress"]),
+    "make-data --tasks": (_make_data, ["--out=D", "--tasks=[explore,objectnav]"], ["--out=D", "--tasks", "explore,objectnav"]),
+    "embed": (_embed, ["--data.root=D", "--out=O", "--batch_size=7", "--backbone_args.channels=16", "--no_progress", "--splits=[val]"],
+              ["D", "--out", "O", "--batch-size", "7", "--backbone-args", '{"channels": 16}', "--no-progress", "--splits", "val"]),
+    "preview": (_preview, ["--data.root=D", "--out=p.png"], ["D", "--out", "p.png"]),
+}
+
+
+def _plain(ns: Any) -> dict[str, Any]:
+    d = ns.as_dict()
+    if "tasks" in d and isinstance(d["tasks"], str):  # comma-separated and YAML lists are one value
+        d["tasks"] = d["tasks"].split(",")
+    if "data" in d and "dataset" in d:  # the positional DATASET and --data.root name one folder
+        d["dataset"] = d.pop("data")["root"] or d["dataset"]
+    return d
+
+
+@pytest.mark.parametrize("case", sorted(SPELLINGS))
+def test_old_dashed_spelling_means_the_same(case: str) -> None:
+    parse, canonical, old = SPELLINGS[case]
+    new_ns, old_ns = _plain(parse(canonical)), _plain(parse(old))
+    assert new_ns == old_ns
+    if case == "make-data":
+        assert new_ns["episodes_per_house"] == 3 and new_ns["no_progress"] is True
+    if case == "embed":
+        assert new_ns["batch_size"] == 7 and new_ns["backbone_args"] == {"channels": 16} and new_ns["splits"] == ["val"]
+
+
+@pytest.mark.parametrize("command", ["make-data", "preview", "embed", "losses", "new-plugin", "probe", "baselines",
+                                     "evaluate", "study", "report"])
+def test_help_exits_0_and_shows_the_canonical_spelling(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code in (0, None)
+    out = capsys.readouterr().out
+    assert f"embodied-aux {command}" in out
+    if command == "make-data":
+        assert "--episodes_per_house" in out and "--no_progress" in out
+    if command == "embed":
+        assert "--batch_size" in out and "--data.root" in out
+
+
+#: command -> (an unknown option, a bad value and what its line must name: the option, or the positional NAME)
+MISTAKES: dict[str, tuple[list[str], list[str], str]] = {
+    "make-data": (["make-data", "--out=OUT", "--episode_per_house=3"],
+                  ["make-data", "--out=OUT", "--episodes-per-house=three"], "--episodes_per_house"),
+    "preview": (["preview", "--data.root=OUT", "--out=OUT/p.png", "--frame=3"],
+                ["preview", "--data.root=OUT", "--out=OUT/p.png", "--frames=many"], "--frames"),
+    "embed": (["embed", "--data.root=OUT", "--out=OUT/f", "--batchsize=3"],
+              ["embed", "--data.root=OUT", "--out=OUT/f", "--batch-size=big"], "--batch_size"),
+    "losses": (["losses", "--name"], ["losses", "--names=perhaps"], "--names"),
+    "new-plugin": (["new-plugin", "my_loss", "--out=OUT", "--force"], ["new-plugin", "Bad-Name", "--out=OUT"], "plugin name 'Bad-Name'"),
+}
+
+
+@pytest.mark.parametrize("kind", ["unknown option", "bad value"])
+@pytest.mark.parametrize("command", sorted(MISTAKES))
+def test_mistakes_are_one_line_naming_the_option(command: str, kind: str, tmp_path: Path,
+                                                 capfd: pytest.CaptureFixture[str]) -> None:
+    unknown, bad, option = MISTAKES[command]
+    out = tmp_path / "out"
+    argv = [a.replace("OUT", str(out)) for a in (unknown if kind == "unknown option" else bad)]
+    capfd.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capfd.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert exc.value.code == 2 and len(lines) == 1 and "Traceback" not in err, err
+    named = unknown[-1].split("=")[0] if kind == "unknown option" else option
+    assert lines[0].startswith(f"embodied-aux {command}: error: ") and named in lines[0], lines[0]
+    assert not out.exists()
