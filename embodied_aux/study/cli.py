@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+from embodied_aux.data.schema import TASKS
 from embodied_aux.errors import UserError
 from embodied_aux.study.config import StudyConfig, validate_config
 
@@ -106,10 +107,11 @@ def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[
         return root.resolve()
     if cfg.data.preset is None:
         raise UserError(f"data.root: {root} has no dataset.json; point --data.root at a dataset or set --data.preset")
-    tasks = sorted({t for o in cfg.objectives for t in o.pretrain_tasks} | set(cfg.tasks) | {"explore"})
+    wanted = {t for o in cfg.objectives for t in o.pretrain_tasks} | set(cfg.tasks) | {"explore"}
+    tasks = [t for t in TASKS if t in wanted]  # the simulator's order: the study of the default tasks makes the default dataset
     root.parent.mkdir(parents=True, exist_ok=True)
     log_path = out / "make-data.log"
-    argv = ["make-data", "--preset", cfg.data.preset, "--out", str(root), "--tasks", ",".join(tasks), "--no-progress"]
+    argv = ["make-data", f"--preset={cfg.data.preset}", f"--out={root}", f"--tasks=[{','.join(tasks)}]", "--no_progress"]
     log(f"data: generating the {cfg.data.preset!r} dataset into {root} ({' '.join(argv)}; log {log_path})")
     t0 = time.monotonic()
     with log_path.open("wb") as fh:

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from embodied_aux.artifacts import STAT_BASELINES, BaselineResult, BaselineScore, ProbeResult, ProbeSummary
+from embodied_aux.options import as_name_list
 
 
 def _score(*parts: object) -> float:
@@ -39,14 +40,12 @@ def _opts(command: str, argv: list[str]) -> Any:
         from embodied_aux.probe.cli import baselines_parser
 
         return baselines_parser().parse_args(argv)
+    if command == "make-data":
+        from embodied_aux.sim.cli import make_data_parser
+
+        return make_data_parser().parse_args(argv)
     p = ArgumentParser(prog=f"fake embodied-aux {command}", exit_on_error=False)
-    if command == "fit":
-        p.add_argument("--config", type=str, required=True)
-    else:  # make-data (argparse in the real command): only what the study passes
-        p.add_argument("--preset", type=str)
-        p.add_argument("--out", type=str, required=True)
-        p.add_argument("--tasks", type=str, default="")
-        p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--config", type=str, required=True)  # fit: the study passes only its run config
     return p.parse_args(argv)
 
 
@@ -113,7 +112,7 @@ def main(argv: list[str]) -> int:
     if command == "make-data":
         out = Path(opts.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "dataset.json").write_text(json.dumps({"fake": True, "tasks": opts.tasks}))
+        (out / "dataset.json").write_text(json.dumps({"fake": True, "tasks": as_name_list(opts.tasks, "--tasks")}))
         _record("make-data")
         return 0
     print(f"fake embodied-aux: unknown command {command!r}", file=sys.stderr)
