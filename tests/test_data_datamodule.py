@@ -74,8 +74,8 @@ def test_task_filtering(data: Path) -> None:
         assert seen <= want and seen
         seen_val = {t for b in dm.val_dataloader() for t in b.tasks}
         assert seen_val == want
-    eps = list(dm_for(data).iter_episodes("val", "objectnav"))
-    assert eps and {e["meta"]["task"] for e in eps} == {"objectnav"}
+    refs = dm_for(data).episode_index("val", "objectnav")
+    assert refs and {r.task for r in refs} == {"objectnav"}
 
 
 def test_seeded_and_epochs_differ(data: Path) -> None:
@@ -91,7 +91,7 @@ def test_seeded_and_epochs_differ(data: Path) -> None:
 def test_val_is_every_episode_once_in_fixed_order(data: Path) -> None:
     dm = dm_for(data)
     keys = [k for b in dm.val_dataloader() for k in b.keys]
-    assert sorted(keys) == sorted(e["key"] for e in dm.iter_episodes("val", "explore"))
+    assert sorted(keys) == sorted(f"{r.shard}/{r.key}" for r in dm.episode_index("val", "explore"))
     assert keys == [k for b in dm.val_dataloader() for k in b.keys]
     assert len(dm.val_dataloader()) == len(list(dm.val_dataloader()))
 
@@ -108,7 +108,7 @@ def test_simulated_ranks_get_equal_batch_counts(data: Path, monkeypatch: pytest.
     assert len({len(t) for t in train}) == 1 and len(train[0]) >= 1
     assert len({len(v) for v in val}) == 1
     val_keys = [k for v in val for b in v for k in b]
-    assert sorted(val_keys) == sorted(e["key"] for e in dm.iter_episodes("val", "explore"))  # once each overall
+    assert sorted(val_keys) == sorted(f"{r.shard}/{r.key}" for r in dm.episode_index("val", "explore"))  # once each overall
     assert len({k for b in train[0] for k in b} & {k for b in train[1] for k in b}) < len(train[0]) * 4
 
 

@@ -13,8 +13,10 @@ from embodied_aux.pretrain import PretrainModule, build_loss
 
 @pytest.fixture(scope="module")
 def explore_batch(tiny_data: Path):
-    dm = TrajectoryDataModule(root=str(tiny_data), tasks="explore", max_frames_per_batch=400)
-    batch = next(iter(dm.iter_batches("train", ["explore"])))
+    dm = TrajectoryDataModule(root=str(tiny_data), tasks="explore", max_frames_per_batch=400, num_workers=0)
+    batches = iter(dm.train_dataloader())  # what fit trains on (seeded: the same batches every time)
+    batch = next(b for b in batches if not bool(b.mask.all()))  # the first with padding
+    batches.close()
     assert batch.frames is not None and batch.batch_size > 1 and not bool(batch.mask.all())
     return batch
 

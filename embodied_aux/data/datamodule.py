@@ -378,21 +378,6 @@ class TrajectoryDataModule(pl.LightningDataModule):
             raise UserError(f"{self.root}: split {split!r} has no episodes of task(s) {', '.join(tasks)}")
         return refs
 
-    # -- plain-python access (probe, baselines) ----------------------------------------------
-    def iter_episodes(self, split: str, tasks: Sequence[str] | str | None = None) -> Iterator[dict[str, Any]]:
-        """Decoded episodes of ``split`` (all tasks when None), in the split's deterministic order."""
-        chosen = None if tasks is None else set(self._check_tasks(_as_tasks(tasks)))
-        for shard in self.shards(split):
-            for ep in map(decode_sample, read_raw_samples(shard)):
-                if chosen is None or ep["meta"].get("task") in chosen:
-                    yield ep
-
-    def iter_batches(self, split: str, tasks: Sequence[str] | str | None = None, max_frames_per_batch: int | None = None,
-                     rank: int = 0, world_size: int = 1) -> Iterator[TrajectoryBatch]:
-        """Deterministic length-sorted batches of ``split`` (each episode once), in this process."""
-        tasks = self.tasks if tasks is None else _as_tasks(tasks)
-        yield from PlannedStream(self.plan(split, tasks, max_frames_per_batch, rank, world_size))
-
     def plan(self, split: str, tasks: Sequence[str] | None = None, max_frames_per_batch: int | None = None,
              rank: int = 0, world_size: int = 1) -> list[list[EpisodeRef]]:
         """Rank ``rank``'s batches of ``split``: same count on every rank, each episode once overall."""
