@@ -16,7 +16,7 @@ def evaluate_parser() -> ArgumentParser:
     from embodied_aux.evaluate.rollout import DEFAULT_BATCH_EPISODES
     from embodied_aux.evaluate.run import DEFAULT_MAX_STEPS
 
-    p = ArgumentParser(prog="embodied-aux evaluate", exit_on_error=False,
+    p = ArgumentParser(prog="embodied-aux evaluate", exit_on_error=False, allow_abbrev=False,
                        description="Closed-loop evaluation: run a probe's policy (frozen representation + its trained goal "
                        "encoder, fusion and readout) in the embedded simulator on a split's episodes; success, SPL, steps, "
                        "collisions with 95%% CIs over episodes. Writes evaluate.json and evaluate.md.")

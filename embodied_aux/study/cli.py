@@ -21,20 +21,20 @@ from embodied_aux.data.schema import TASKS
 from embodied_aux.errors import UserError
 from embodied_aux.study.config import StudyConfig, validate_config
 
-__all__ = ["study_main", "report_main", "parse_study_args", "run_study"]
+__all__ = ["study_main", "report_main", "parse_study_args", "run_parsed_study", "run_study"]
 
 
-def _one_line(exc: BaseException) -> str:
+def _one_line(exc: BaseException, prog: str = "embodied-aux study") -> str:
     """jsonargparse's multi-line error as one line naming the option, its value and what it accepts."""
     from embodied_aux.errors import option_error_line
 
-    return option_error_line(str(exc), "embodied-aux study")
+    return option_error_line(str(exc), prog)
 
 
-def _study_parser() -> Any:
+def _study_parser(prog: str = "embodied-aux study") -> Any:
     from jsonargparse import ActionConfigFile, ArgumentParser
 
-    parser = ArgumentParser(prog="embodied-aux study", exit_on_error=False, default_env=False,
+    parser = ArgumentParser(prog=prog, exit_on_error=False, default_env=False, allow_abbrev=False,
                             description="Pretrain and probe every objective x seed of a study config; resumable.")
     parser.add_argument("--config", action=ActionConfigFile, help="study YAML (configs/study/*.yaml)")
     parser.add_class_arguments(StudyConfig, None, as_group=False)
@@ -43,15 +43,15 @@ def _study_parser() -> Any:
     return parser
 
 
-def parse_study_args(argv: list[str]) -> tuple[StudyConfig, dict[str, Any]]:
+def parse_study_args(argv: list[str], prog: str = "embodied-aux study") -> tuple[StudyConfig, dict[str, Any]]:
     """Parse ``embodied-aux study`` arguments into a `StudyConfig` (types checked) and the extra flags."""
-    parser = _study_parser()
+    parser = _study_parser(prog)
     try:
         ns = parser.parse_args(argv)
     except SystemExit as exc:  # --help
         raise SystemExit(exc.code) from None
     except Exception as exc:
-        raise UserError(_one_line(exc)) from None
+        raise UserError(_one_line(exc, prog)) from None
     extras = {"dry_run": bool(ns.pop("dry_run")), "no_report": bool(ns.pop("no_report"))}
     ns.pop("config", None)
     init = parser.instantiate(ns)
@@ -208,11 +208,18 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
 def study_main(argv: list[str]) -> int:
     """``embodied-aux study --config configs/study/NAME.yaml [--data.root=DIR] [--out DIR] [--parallel N] ...``"""
     cfg, extras = parse_study_args(argv)
+    return run_parsed_study(cfg, extras)
+
+
+def run_parsed_study(cfg: StudyConfig, extras: dict[str, Any], log: Callable[[str], None] | None = None,
+                     command: str = "embodied-aux study") -> int:
+    """What ``embodied-aux study`` does once its options are parsed (``make demo`` runs its study
+    through here too): check the config, run or resume it; 130 when interrupted."""
     validate_config(cfg, None if cfg.runner else _known_losses())
     try:
-        return run_study(cfg, dry_run=extras["dry_run"], report=not extras["no_report"])
+        return run_study(cfg, dry_run=extras["dry_run"], report=not extras["no_report"], log=log)
     except KeyboardInterrupt:
-        print(f"embodied-aux study: interrupted; rerun the same command to resume ({cfg.out})", file=sys.stderr)
+        print(f"{command}: interrupted; rerun the same command to resume ({cfg.out})", file=sys.stderr)
         return 130
 
 
@@ -224,7 +231,7 @@ def report_main(argv: list[str]) -> int:
 
     from embodied_aux.study.report import build_report, log_to_wandb
 
-    parser = ArgumentParser(prog="embodied-aux report", exit_on_error=False,
+    parser = ArgumentParser(prog="embodied-aux report", exit_on_error=False, allow_abbrev=False,
                             description="Rebuild results.csv, report.md and the chart of a study folder; log them to W&B.")
     parser.add_argument("dir", type=str, help="the study's --out folder")
     parser.add_argument("--wandb_mode", type=str | None, default=None, help="online, offline or disabled (default: the study's)")

@@ -45,7 +45,7 @@ def end_to_end(data_root: str, tasks: Sequence[str], seed: int, max_frames: int,
 def end_to_end_parser() -> Any:
     from jsonargparse import ArgumentParser
 
-    p = ArgumentParser(prog="embodied_aux.study.jobs end-to-end", exit_on_error=False,
+    p = ArgumentParser(prog="embodied_aux.study.jobs end-to-end", exit_on_error=False, allow_abbrev=False,
                        description="End-to-end probes (all modules from random weights) on each task at one seed.")
     p.add_argument("--data.root", type=str, required=True)
     p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)

@@ -18,10 +18,19 @@ from embodied_aux.errors import UserError
 from embodied_aux.study.config import StudyConfig
 from embodied_aux.study.results import read_baselines_json, read_probe_json, read_run_json
 
-__all__ = ["Job", "plan_jobs", "fit_config", "runner_prefix", "jobs_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
+__all__ = ["BASELINES_RUN", "Job", "plan_jobs", "fit_config", "run_name", "runner_prefix", "jobs_prefix", "deep_merge", "config_hash",
+           "STAT_BASELINES"]
 
 
 JobKind = Literal["fit", "end_to_end", "baselines"]
+
+#: The baselines job's directory under ``OUT/runs/`` (it holds ``baselines.json``).
+BASELINES_RUN = "baselines"
+
+
+def run_name(label: str, seed: int) -> str:
+    """``LABEL-sSEED``: a run's directory under ``OUT/runs/`` and its W&B name (``end_to_end-s0`` too)."""
+    return f"{label}-s{seed}"
 
 
 @dataclass
@@ -97,7 +106,7 @@ def _logger(cfg: StudyConfig, name: str, run_dir: Path, job_type: str) -> dict[s
 def fit_config(cfg: StudyConfig, index: int, seed: int, run_dir: Path, data_root: Path) -> dict[str, Any]:
     """The ``embodied-aux fit`` config of objective ``index`` at ``seed``: the study's one-run unit."""
     obj = cfg.objectives[index]
-    name = f"{obj.display_label()}-s{seed}"
+    name = run_name(obj.display_label(), seed)
     trainer = deep_merge({"default_root_dir": str(run_dir), "max_epochs": -1, "accelerator": "cpu"}, cfg.trainer)
     trainer["logger"] = _logger(cfg, name, run_dir, "pretrain")
     run: dict[str, Any] = {
@@ -138,13 +147,13 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
     tasks_arg = f"--tasks={json.dumps(list(cfg.tasks))}"
     jobs: list[Job] = []
     if any(b in STAT_BASELINES for b in cfg.baselines):
-        run_dir = runs / "baselines"
+        run_dir = runs / BASELINES_RUN
         argv = ["baselines", f"--data.root={data_root}", tasks_arg, f"--out={run_dir / 'baselines.json'}"]
-        jobs.append(Job("baselines", "baselines", run_dir, fit_cmd + argv, fingerprint=config_hash([cfg.tasks])))
+        jobs.append(Job(BASELINES_RUN, "baselines", run_dir, fit_cmd + argv, fingerprint=config_hash([cfg.tasks])))
     accelerator = str(cfg.trainer.get("accelerator", "cpu"))
     for seed in cfg.seeds:
         if END_TO_END in cfg.baselines:
-            name = f"end_to_end-s{seed}"
+            name = run_name(END_TO_END, seed)
             run_dir = runs / name
             argv = ["end-to-end", f"--data.root={data_root}", tasks_arg, f"--seed={seed}",
                     f"--max_frames={cfg.probe.max_frames}", f"--backbone={cfg.backbone}",
@@ -156,7 +165,7 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
                                                      cfg.backbone, cfg.backbone_args,
                                                      cfg.data.max_frames_per_batch])))
         for i, obj in enumerate(cfg.objectives):
-            name = f"{obj.display_label()}-s{seed}"
+            name = run_name(obj.display_label(), seed)
             run_dir = runs / name
             run = fit_config(cfg, i, seed, run_dir, data_root)
             text = yaml.safe_dump(run, sort_keys=False)
