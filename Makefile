@@ -20,7 +20,7 @@ $(VENV)/.installed: pyproject.toml $(PLUGINS)
 	touch $@
 
 demo: install
-	$(PY) -m embodied_aux.demo --out=$(DEMO_DIR)
+	$(PY) -m embodied_aux demo --out=$(DEMO_DIR)
 
 test: install
 	WANDB_MODE=offline $(PY) -m pytest -q

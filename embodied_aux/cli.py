@@ -25,6 +25,7 @@ EXTRA_COMMANDS: dict[str, tuple[str, str, str]] = {
     "baselines": ("embodied_aux.probe.cli", "baselines_main", "score the statistical baselines (move_ahead, modal|A, modal|T)"),
     "study": ("embodied_aux.study.cli", "study_main", "run a sweep of objectives and seeds and write the report"),
     "report": ("embodied_aux.study.cli", "report_main", "rebuild a study's tables and chart from finished runs"),
+    "demo": ("embodied_aux.demo", "demo_main", "make demo: the study configs/study/demo.yaml, then its acc3 tables"),
 }
 LIGHTNING_COMMANDS = ("fit", "validate", "test")
 

@@ -1,155 +1,129 @@
-"""``make demo``: the main job on the embedded default, end to end, resumable.
+"""``make demo``: the main job on the embedded default, end to end, resumable, as a study of one row.
 
-1. build the ``small`` dataset with the embedded simulator (skipped shards that already exist),
-   and embed it once with the frozen backbone (float16 features cached next to the data, reused
-   by later runs; ``--embed=false`` trains on the frames instead);
-2. pretrain ``imitation`` on its exploration trajectories (``fit``, W&B offline by default), after
-   which `FreezeAndProbe` freezes compressor and GRU and trains the 3-step probe on ObjectNav and
-   LeaveAndReturn;
-3. train the end-to-end upper bound and count the statistical baselines;
-4. print the 3-step accuracy table (``acc3``) and the one of ``acc3_nontrivial`` (steps whose plan
-   is not the training split's modal plan), each cell with its 95 % CI over test episodes, and
-   write them as Markdown and CSV (``results.*``, ``results-acc3_nontrivial.*``).
+The demo is the study ``configs/study/demo.yaml``, run by the study's own code
+(`embodied_aux.study.cli.run_parsed_study`, what ``embodied-aux study`` runs): build the ``small``
+dataset (``make-data``) and embed it once with the frozen backbone (float16 features cached next to
+the data); count the statistical baselines (``baselines``); train the end-to-end upper bound
+(`embodied_aux.study.jobs`); pretrain ``imitation`` on the exploration trajectories (``fit``,
+W&B offline by default), after which `FreezeAndProbe` freezes compressor and GRU and trains the
+3-step probe on ObjectNav and LeaveAndReturn; then write the study's report. Each finished run is
+skipped on a rerun, so an interrupted demo picks up where it stopped.
 
-Each step is skipped when its output is already complete, so an interrupted demo picks up where
-it stopped.
+What the demo adds is its two tables, printed and written as Markdown and CSV in the study folder
+(``table-acc3.*``, ``table-acc3_nontrivial.*``): the 3-step accuracy (``acc3``) and the one on steps
+whose plan is not the training split's modal plan (``acc3_nontrivial``), each cell with its 95 % CI
+over test episodes.
 
-    python -m embodied_aux.demo [--out=demo] [--data.preset=small] [--loss=imitation]
-        [--budget.max_frames=300000] [--probe.max_frames=100000] [--probe.seeds=[0]] [--embed=false]
+    embodied-aux demo [--out=demo] [--data.preset=small] [--pretrain.max_frames=300000]
+        [--probe.max_frames=100000] [--seeds=[0]] [--embed=false] [--objectives='[{loss: hindsight_traj}]']
+    python -m embodied_aux.demo ...   # the same
 
-Options are spelt as ``fit`` spells them (jsonargparse). Each step calls what the study runs: the
-``make-data`` function, ``fit`` through the same LightningCLI, the study's end-to-end job
-(`embodied_aux.study.jobs.end_to_end`) and `compute_baselines` (``embodied-aux baselines``).
+Every option is a study option (``embodied-aux study --help``); ``--config`` replaces the demo's
+config.
 """
 from __future__ import annotations
 
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any, Sequence
 
-from embodied_aux.artifacts import PROBE_TASKS, ProbeResult, ProbeSummary
-from embodied_aux.errors import UserError
-from embodied_aux.study.results import RunRecord
+from embodied_aux.errors import OptionError
 
-TASKS = PROBE_TASKS
+__all__ = ["DEMO_CONFIG", "demo_main", "demo_rows"]
+
+#: The demo's study config, in the source checkout beside the package.
+DEMO_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "study" / "demo.yaml"
+
+TABLES = (("acc3", "3-step accuracy"),
+          ("acc3_nontrivial", "3-step accuracy on steps whose plan is not the training split's modal plan"))
 
 
 def _log(msg: str) -> None:
-    print(f"[demo] {msg}", file=sys.stderr, flush=True)
+    print(msg, file=sys.stderr, flush=True)
 
 
-def build_data(out: Path, preset: str, workers: int) -> Path:
-    from embodied_aux.sim.cli import make_data_main
-
-    data = out / "data"
-    _log(f"dataset: make-data --preset {preset} --out {data}")
-    make_data_main(["--preset", preset, "--out", str(data), "--workers", str(workers)])
-    return data
-
-
-def pretrain(out: Path, data: Path, loss: str, pretrain_frames: int, probe_frames: int, seeds: Sequence[int]) -> RunRecord:
-    """``embodied-aux fit`` (with freeze-and-probe), in process: the command each study run is."""
+def demo_rows(cfg: Any, metric: str) -> dict[str, Any]:
+    """The demo's table rows from the study folder: each objective (best over seeds, pretrained and
+    frozen), the statistical baselines and the end-to-end upper bound."""
+    from embodied_aux.artifacts import END_TO_END, BaselineResult, ProbeSummary
+    from embodied_aux.probe.table import baseline_rows, probe_row
+    from embodied_aux.study.plan import BASELINES_RUN, run_name
     from embodied_aux.study.results import read_run_json
-    from embodied_aux.training_cli import run_lightning_cli
 
-    run = out / f"run-{loss}"
-    summary_path = run / "run.json"
-    done = read_run_json(summary_path)
-    if done is not None and done.status == "finished":
-        _log(f"pretraining: {summary_path} is finished, skipping")
-    else:
-        _log(f"pretraining: fit --loss={loss} ({pretrain_frames:,} frames), then freeze and probe ({probe_frames:,} frames per task)")
-        run_lightning_cli([
-            "fit", f"--data.root={data}", f"--trainer.default_root_dir={run}", f"--loss={loss}",
-            f"--budget.max_frames={pretrain_frames}", "--trainer.max_epochs=-1",
-            "--trainer.val_check_interval=null", "--trainer.check_val_every_n_epoch=1",
-            f"--probe.tasks=[{','.join(TASKS)}]", f"--probe.seeds=[{','.join(map(str, seeds))}]",
-            f"--probe.max_frames={probe_frames}", "--trainer.logger.init_args.name=" + f"demo-{loss}",
-        ])
-    record = read_run_json(summary_path)
-    assert record is not None  # fit wrote it
-    return record
-
-
-def end_to_end(out: Path, data: Path, probe_frames: int, seeds: Sequence[int]) -> list[ProbeResult]:
-    """The study's end-to-end job (`embodied_aux.study.jobs.end_to_end`), once per seed."""
-    from embodied_aux.study.jobs import end_to_end as end_to_end_job
-
-    results: list[ProbeResult] = []
-    for seed in seeds:
-        _log(f"end-to-end upper bound: {', '.join(TASKS)}, seed {seed} ({probe_frames:,} frames)")
-        summary = end_to_end_job(str(data), TASKS, seed, probe_frames, out / "end_to_end" / f"probe-seed{seed}.json")
-        results.extend(summary.results)
-    return results
-
-
-def parser() -> Any:
-    from jsonargparse import ArgumentParser
-
-    p = ArgumentParser(prog="python -m embodied_aux.demo", description=__doc__.splitlines()[0], exit_on_error=False)
-    p.add_argument("--out", type=str, default="demo", help="output folder")
-    p.add_argument("--data.preset", type=str, default="small", help="make-data preset")
-    p.add_argument("--data.workers", type=int, default=2, help="make-data worker processes")
-    p.add_argument("--loss", type=str, default="imitation", help="pretraining objective")
-    p.add_argument("--budget.max_frames", type=int, default=300_000, help="pretraining frames")
-    p.add_argument("--probe.max_frames", type=int, default=100_000, help="frames per probe (and end-to-end run)")
-    p.add_argument("--probe.seeds", type=list[int], default=[0], help="probe seeds")
-    p.add_argument("--embed", type=bool, default=True, help="train and probe from the backbone's cached float16 features")
-    return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    try:
-        a = parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    except Exception as exc:  # jsonargparse's ArgumentError: a bad option
-        if type(exc).__name__ != "ArgumentError":
-            raise
-        print(f"demo: error: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return 2
-    args = SimpleNamespace(out=a.out, preset=a.data.preset, workers=a.data.workers, loss=a.loss,
-                           pretrain_frames=a.budget.max_frames, probe_frames=a.probe.max_frames, seeds=list(a.probe.seeds),
-                           embed=a.embed)
-    out = Path(args.out)
-    started = time.time()
-    try:
-        from embodied_aux.probe.baselines import compute_baselines
-        from embodied_aux.probe.table import baseline_rows, probe_row, write_results_table
-
-        from embodied_aux.backbones.cache import resolve_data_root
-
-        data = build_data(out, args.preset, args.workers)
-        train_data = resolve_data_root(data, "random_conv", {}, embed=args.embed)  # the features of the fit's backbone
-        run = pretrain(out, train_data, args.loss, args.pretrain_frames, args.probe_frames, args.seeds)
-        e2e = end_to_end(out, train_data, args.probe_frames, args.seeds)
-        _log("statistical baselines (counted on exploration train episodes, scored on test houses)")
-        baselines = compute_baselines(str(data), TASKS, split="test")
-    except UserError as exc:
-        print(f"demo: error: {exc}", file=sys.stderr)
-        return 2
-    paths = []
-    for metric, what in (("acc3", "3-step accuracy"),
-                         ("acc3_nontrivial", "3-step accuracy on steps whose plan is not the training split's modal plan")):
-        rows: dict[str, Any] = {}
-        if run.probe is not None:
-            rows[f"{args.loss} (pretrained, frozen)"] = probe_row(run.probe, metric)
-        rows.update(baseline_rows(baselines, metric))
+    runs = Path(cfg.out) / "runs"
+    rows: dict[str, Any] = {}
+    for obj in cfg.objectives:
+        label, results = obj.display_label(), []
+        for seed in cfg.seeds:
+            record = read_run_json(runs / run_name(label, seed) / "run.json")
+            if record is not None and record.probe is not None:
+                results += record.probe.results
+        if results:
+            rows[f"{label} (pretrained, frozen)"] = probe_row(ProbeSummary(results), metric)
+    baselines = runs / BASELINES_RUN / "baselines.json"
+    if baselines.is_file():
+        rows.update(baseline_rows(BaselineResult.from_json(baselines), metric))
+    e2e = [r for seed in cfg.seeds if (p := runs / run_name(END_TO_END, seed) / "probe.json").is_file()
+           for r in ProbeSummary.from_json(p).results]
+    if e2e:
         rows["end_to_end (upper bound)"] = probe_row(ProbeSummary(e2e), metric)
-        md_path, csv_path = write_results_table(rows, out / ("results" if metric == "acc3" else f"results-{metric}"), TASKS, metric)
+    return rows
+
+
+def _with_config(argv: Sequence[str]) -> list[str]:
+    args = list(argv)
+    if any(a == "--config" or a.startswith("--config=") for a in args) or any(a in ("-h", "--help") for a in args):
+        return args
+    if not DEMO_CONFIG.is_file():
+        raise OptionError(f"--config: the demo's config {DEMO_CONFIG} is missing (not a source checkout); "
+                          "pass --config=configs/study/demo.yaml from one")
+    return [f"--config={DEMO_CONFIG}", *args]
+
+
+def demo_main(argv: Sequence[str]) -> int:
+    """``embodied-aux demo [study options]``: run the demo study, then print its tables."""
+    from embodied_aux.probe.table import write_results_table
+    from embodied_aux.study.cli import parse_study_args, run_parsed_study
+    from embodied_aux.study.plan import run_name
+
+    cfg, extras = parse_study_args(_with_config(argv), prog="embodied-aux demo")
+    started = time.time()
+    code = run_parsed_study(cfg, extras, log=_log, command="embodied-aux demo")
+    if code != 0 or extras["dry_run"]:
+        return code
+    out = Path(cfg.out)
+    paths = []
+    for metric, what in TABLES:
+        md_path, csv_path = write_results_table(demo_rows(cfg, metric), out / f"table-{metric}", cfg.tasks, metric)
         paths += [md_path, csv_path]
         print()
-        print(f"{what} on held-out test houses ({args.preset} dataset, best of seeds {args.seeds}; "
+        print(f"{what} on held-out test houses ({cfg.data.preset} dataset, best of seeds {cfg.seeds}; "
               "95 % CI from a bootstrap over test episodes):")
         print(md_path.read_text())
     print(f"tables:      {'  '.join(map(str, paths))}")
-    print(f"checkpoint:  {run.best_checkpoint}")
-    wandb_runs = sorted((out / f"run-{args.loss}" / "wandb").glob("*run-*"))
-    if wandb_runs:
-        print(f"W&B run:     {wandb_runs[-1]}  (offline runs upload with: wandb sync {wandb_runs[-1]})")
+    print(f"report:      {out / 'report.md'}")
+    from embodied_aux.study.results import read_run_json
+
+    for obj in cfg.objectives:
+        for seed in cfg.seeds:
+            run = out / "runs" / run_name(obj.display_label(), seed)
+            record = read_run_json(run / "run.json")
+            if record is not None:
+                print(f"checkpoint:  {record.best_checkpoint}")
+            wandb_runs = sorted((run / "wandb").glob("*run-*"))
+            if wandb_runs:
+                print(f"W&B run:     {wandb_runs[-1]}  (offline runs upload with: wandb sync {wandb_runs[-1]})")
     print(f"total time:  {time.time() - started:.0f} s")
     return 0
 
 
+def main(argv: Sequence[str] | None = None) -> None:
+    """``python -m embodied_aux.demo``: ``embodied-aux demo`` (one-line errors, exit status)."""
+    from embodied_aux.cli import main as cli_main
+
+    cli_main(["demo", *(sys.argv[1:] if argv is None else argv)])
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    main()

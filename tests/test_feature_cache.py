@@ -177,33 +177,6 @@ def test_fit_on_cache_with_a_frame_config_then_probe_finds_the_same_features(tin
 
 
 @pytest.mark.parametrize("embed", [True, False])
-def test_demo_trains_and_probes_from_the_cache(tiny: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                               embed: bool) -> None:
-    import embodied_aux.demo as demo
-
-    seen: dict[str, Path] = {}
-    monkeypatch.setattr(demo, "build_data", lambda out, preset, workers: tiny)
-
-    from embodied_aux.artifacts import ProbeResult
-    from embodied_aux.study.results import RunRecord
-
-    def pretrain(out: Path, data: Path, *a: object) -> RunRecord:
-        seen["fit"] = Path(data)
-        return RunRecord(status="finished")
-
-    def end_to_end(out: Path, data: Path, *a: object) -> list[ProbeResult]:
-        seen["end_to_end"] = Path(data)
-        return [ProbeResult(task=t, seed=0, acc3=0.1, acc1=0.2, end_to_end=True) for t in demo.TASKS]
-
-    monkeypatch.setattr(demo, "pretrain", pretrain)
-    monkeypatch.setattr(demo, "end_to_end", end_to_end)
-    assert demo.main(["--out", str(tmp_path / "demo"), f"--embed={str(embed).lower()}"]) == 0
-    want = feature_cache_path(tiny, "random_conv", {}) if embed else tiny
-    assert seen == {"fit": want, "end_to_end": want}
-    assert is_finished_cache(want) == embed
-
-
-@pytest.mark.parametrize("embed", [True, False])
 def test_study_runs_read_the_cache_built_once(tiny: Path, tmp_path: Path, embed: bool) -> None:
     from embodied_aux.study.config import ObjectiveSpec, StudyConfig
     cfg = StudyConfig(name="cached", out=str(tmp_path / "study"), objectives=[ObjectiveSpec("imitation"), ObjectiveSpec("inv_dyn")],

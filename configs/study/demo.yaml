@@ -1,0 +1,38 @@
+# `make demo`: the main job as a study of one row, run by `embodied-aux demo` (= `embodied-aux study
+# --config configs/study/demo.yaml`, then the demo's two acc3 tables). imitation pretrained on the
+# `small` dataset's exploration trajectories (300K frames), frozen and probed on both tasks (100K
+# frames each), beside the statistical baselines and the end-to-end upper bound; one seed. About 18
+# minutes on 2 CPU cores. Every key can be overridden on the command line, e.g.
+#   embodied-aux demo --data.preset=tiny --pretrain.max_frames=3000 --probe.max_frames=2000 --out=/tmp/demo
+# The settings are fit's own defaults wherever the demo has no reason to differ, so the demo trains
+# what `embodied-aux fit --loss=imitation --data.root=demo/data` would.
+name: demo
+out: demo
+objectives:
+  - {loss: imitation}
+seeds: [0]
+tasks: [objectnav, leave_and_return]
+baselines: [move_ahead, modal|A, modal|T, end_to_end]
+backbone: random_conv   # fit's default frame backbone, with its default arguments
+backbone_args: {}
+embed: true             # train and probe from its float16 features, embedded once next to the data
+data:
+  root: null            # default OUT/data, generated from the preset when missing
+  preset: small
+  max_frames_per_batch: 2048
+  # The end-to-end probes read in the main process (0 workers) and fit with one loader worker
+  # (fit_overrides below). The train stream's epoch counter advances differently in the two cases,
+  # so the worker counts are part of what the demo's numbers are.
+  num_workers: 0
+pretrain: {max_frames: 300000, lr: 0.0003}
+probe: {max_frames: 100000, max_frames_per_batch: 512, lr: 0.001}
+wandb: {project: embodied-aux, group: null, mode: null}
+parallel: 1             # one run at a time, with every core
+trainer:
+  accelerator: auto
+  val_check_interval: null      # validate once per pass over the data
+  check_val_every_n_epoch: 1
+  log_every_n_steps: 10
+  enable_progress_bar: false    # each run's output goes to its log.txt
+fit_overrides:
+  data: {num_workers: 1}
