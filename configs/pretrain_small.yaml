@@ -1,4 +1,4 @@
-# Pretraining on the `small` embedded dataset (make-data --preset small), as `make demo` runs it.
+# Pretraining on the `small` embedded dataset (make-data --preset small); `make demo` runs configs/study/demo.yaml.
 # Any key can be overridden on the command line, e.g. --loss=hindsight_traj --budget.max_frames=1e6.
 seed_everything: 0
 loss: imitation
