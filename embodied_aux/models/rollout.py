@@ -78,49 +78,71 @@ class PackedRollout:
         return torch.empty_like(last).index_copy(0, self.order, last)
 
 
+def _forward_buffers(gates: Tensor, index: Tensor, h0: Tensor | None, w_hh: Tensor, b_hh: Tensor, sizes: list[int]) -> tuple[Tensor, Tensor, Tensor]:
+    """The forward pass: every state [total, H], and the buffers backward reads, ``g`` [total, 3H] and ``n`` [total, H]."""
+    hidden = w_hh.shape[1]
+    total = sum(sizes)
+    out = gates.new_empty(total, hidden)
+    g = gates.new_empty(total, 3 * hidden)  # sigmoid(r), sigmoid(z), W_hn h + b_hn
+    n = gates.new_empty(total, hidden)  # tanh(n)
+    table = torch.cat([gates[:, : 2 * hidden] + b_hh[: 2 * hidden], b_hh[2 * hidden :].expand(gates.shape[0], hidden)], dim=1)
+    gates_n = gates[:, 2 * hidden :].contiguous()
+    w_t = w_hh.t().contiguous()  # [H, 3H]: a row-major operand runs faster than the transposed view
+    h = h0
+    offset = 0
+    for s, m in enumerate(sizes):
+        sl = slice(offset, offset + m)
+        idx = index[s, :m]
+        g_s, n_s = g[sl], n[sl]
+        torch.index_select(table, 0, idx, out=g_s)
+        if h is not None:  # a zero state adds nothing: W_hh h + b_hh is b_hh exactly
+            g_s.addmm_(h[:m], w_t)
+        rz = g_s[:, : 2 * hidden].sigmoid_()
+        torch.index_select(gates_n, 0, idx, out=n_s)
+        n_s.addcmul_(rz[:, :hidden], g_s[:, 2 * hidden :]).tanh_()
+        if h is None:
+            torch.addcmul(n_s, rz[:, hidden:], n_s, value=-1.0, out=out[sl])  # h' = (1 - z) * n + z * 0
+        else:
+            torch.lerp(n_s, h[:m], rz[:, hidden:], out=out[sl])  # n + z * (h - n)
+        h = out[sl]
+        offset += m
+    return out, g, n
+
+
 class _FusedGRU(torch.autograd.Function):
-    """gates [R, 3H], index [S, M] (row of ``gates`` read by sorted sequence m at step s), h0 [M, H] or None."""
+    """gates [R, 3H], index [S, M] (row of ``gates`` read by sorted sequence m at step s), h0 [M, H] or None.
+
+    Memory is the cost to watch on CPU: a fresh buffer of tens of MB is paid for in page faults
+    when first written (on a loaded 2-core machine that cost as much as the arithmetic on it), so
+    forward writes into three buffers only, and backward allocates nothing of the rows' size: it
+    overwrites the forward's gate buffers with the gradients (a second backward through the same
+    graph, as ``retain_graph=True`` or ``gradcheck`` make, recomputes them first).
+
+    Forward (`_forward_buffers`), per step: gather ``[gi_r + b_hr, gi_z + b_hz, b_hn]`` for the step's rows into ``g``
+    and add ``h W_hh^T`` into it in place, giving r/z pre-activations and ``W_hn h + b_hn`` from
+    one matmul; then ``sigmoid``, ``n = tanh(gi_n + r * (W_hn h + b_hn))``, ``h' = lerp(n, h, z)``.
+    """
 
     @staticmethod
     def forward(ctx, gates: Tensor, index: Tensor, h0: Tensor | None, w_hh: Tensor, b_hh: Tensor, sizes: list[int]) -> Tensor:  # type: ignore[override]
-        hidden = w_hh.shape[1]
-        total = sum(sizes)
-        out = gates.new_empty(total, hidden)
-        rz = gates.new_empty(total, 2 * hidden)
-        n = gates.new_empty(total, hidden)
-        ghs: list[Tensor] = []  # W_hh h + b_hh of every step (its n part is needed backward)
-        w_t = w_hh.t()
-        h = h0
-        offset = 0
-        for s, m in enumerate(sizes):
-            sl = slice(offset, offset + m)
-            if h is None:  # a zero state: W_hh h + b_hh is b_hh exactly, no matmul
-                gh = b_hh.expand(m, 3 * hidden)
-            else:
-                gh = torch.addmm(b_hh, h[:m], w_t)
-            gi = gates.index_select(0, index[s, :m])
-            torch.add(gi[:, : 2 * hidden], gh[:, : 2 * hidden], out=rz[sl]).sigmoid_()
-            torch.addcmul(gi[:, 2 * hidden :], rz[sl, :hidden], gh[:, 2 * hidden :], out=n[sl]).tanh_()
-            if h is None:
-                torch.mul(n[sl], 1.0 - rz[sl, hidden:], out=out[sl])  # h' = (1 - z) * n + z * 0
-            else:
-                torch.lerp(n[sl], h[:m], rz[sl, hidden:], out=out[sl])  # n + z * (h - n)
-            ghs.append(gh)
-            h = out[sl]
-            offset += m
+        out, g, n = _forward_buffers(gates, index, h0, w_hh, b_hh, sizes)
         ctx.sizes = sizes
         ctx.num_rows = gates.shape[0]
         ctx.zero_h0 = h0 is None
-        ctx.ghs = ghs
-        ctx.save_for_backward(index, h0 if h0 is not None else out[:0], w_hh, out, rz, n)
+        ctx.buffers = (g, n)  # not saved tensors: backward overwrites them (see the class docstring)
+        ctx.save_for_backward(gates, index, h0 if h0 is not None else out[:0], w_hh, b_hh, out)
         return out
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_out: Tensor) -> tuple[Tensor | None, ...]:  # type: ignore[override]
-        index, h0, w_hh, out, rz, n = ctx.saved_tensors
-        ghs: list[Tensor] = ctx.ghs
+        gates, index, h0, w_hh, b_hh, out = ctx.saved_tensors
         sizes: list[int] = ctx.sizes
+        if ctx.buffers is None:  # a second backward through the same graph (retain_graph): recompute them
+            _, g, n = _forward_buffers(gates, index, None if ctx.zero_h0 else h0, w_hh, b_hh, sizes)
+        else:
+            g, n = ctx.buffers
+            ctx.buffers = None
         hidden = w_hh.shape[1]
         zero_h0 = ctx.zero_h0
         need_h0 = not zero_h0 and ctx.needs_input_grad[2]
@@ -128,50 +150,62 @@ class _FusedGRU(torch.autograd.Function):
         offsets = [0]
         for m in sizes:
             offsets.append(offsets[-1] + m)
-        # d(pre-activations) of every step, gathered so that the weight and gate gradients are one
-        # large matmul / scatter each instead of one per step
-        dgh_all = grad_out.new_empty(total, 3 * hidden)  # [dr, dz, dn * r]: gradient of W_hh h + b_hh
-        dn_all = grad_out.new_empty(total, hidden)  # dn: gradient of the input gates' n part
-        carry: Tensor | None = None  # dL/dh entering step s from the steps after it, [sizes[s + 1], H]
+        width = sizes[0] if sizes else 0
+        # per-step work space, reused by every step: the carried gradient (ping-pong) and two temporaries
+        dh_bufs = [grad_out.new_empty(width, hidden), grad_out.new_empty(width, hidden)]
+        tmp_a, tmp_c = grad_out.new_empty(width, hidden), grad_out.new_empty(width, hidden)
+        grad_w = torch.zeros_like(w_hh)
         grad_h0 = None
+        carry = None  # dL/dh_{s} from the steps after s: [sizes[s + 1], H], in a dh buffer
         for s in range(len(sizes) - 1, -1, -1):
             m, sl = sizes[s], slice(offsets[s], offsets[s + 1])
-            hp = out[offsets[s - 1] : offsets[s - 1] + m] if s > 0 else (None if zero_h0 else h0[:m])
-            r, z = rz[sl, :hidden], rz[sl, hidden:]
-            dh = grad_out[sl]
-            if carry is not None:
-                dh = dh + carry if carry.shape[0] == m else torch.cat([dh[: carry.shape[0]] + carry, dh[carry.shape[0] :]])
-            dgh = dgh_all[sl]
-            dn = dn_all[sl]
-            dh_z = dh * z
-            torch.ops.aten.tanh_backward.grad_input(dh - dh_z, n[sl], grad_input=dn)  # through n's tanh
-            torch.mul(dn, ghs[s][:, 2 * hidden :], out=dgh[:, :hidden])  # r
+            dh = dh_bufs[s % 2][:m]
+            if carry is None:
+                dh.copy_(grad_out[sl])
+            else:  # carry lives in the first rows of this very buffer
+                k = carry.shape[0]
+                dh[:k].add_(grad_out[offsets[s] : offsets[s] + k])
+                dh[k:].copy_(grad_out[offsets[s] + k : offsets[s + 1]])
+            g_s, n_s = g[sl], n[sl]
+            r, z, ghn = g_s[:, :hidden], g_s[:, hidden : 2 * hidden], g_s[:, 2 * hidden :]
+            hp = None if s == 0 and zero_h0 else (h0[:m] if s == 0 else out[offsets[s - 1] : offsets[s - 1] + m])
+            a, c = tmp_a[:m], tmp_c[:m]
+            torch.mul(dh, z, out=a)  # dh * z: the direct path to h_prev
+            # z: dh * (h_prev - n) * z (1 - z), written over z
             if hp is None:
-                torch.mul(dh, n[sl], out=dgh[:, hidden : 2 * hidden]).neg_()  # z: dh * (0 - n)
+                torch.mul(n_s, dh, out=c).neg_()
             else:
-                torch.mul(dh, hp - n[sl], out=dgh[:, hidden : 2 * hidden])
-            torch.ops.aten.sigmoid_backward.grad_input(dgh[:, : 2 * hidden], rz[sl], grad_input=dgh[:, : 2 * hidden])
-            torch.mul(dn, r, out=dgh[:, 2 * hidden :])
-            if s > 0 or need_h0:
-                carry = torch.addmm(dh_z, dgh, w_hh)
+                torch.sub(hp, n_s, out=c).mul_(dh)
+            _sigmoid_backward.grad_input(c, z, grad_input=z)
+            # n: d(pre-tanh n) = dh (1 - z) (1 - n^2), written over n (it is d(gi_n))
+            torch.sub(dh, a, out=c)
+            _tanh_backward.grad_input(c, n_s, grad_input=n_s)
+            torch.mul(n_s, ghn, out=c)  # dn * (W_hn h + b_hn), for r
+            torch.mul(n_s, r, out=ghn)  # d(W_hn h + b_hn) = dn * r, written over it
+            _sigmoid_backward.grad_input(c, r, grad_input=r)  # r: dn * ghn * r (1 - r), written over r
+            # g_s is now d(W_hh h + b_hh) of this step
+            if hp is not None:
+                grad_w.addmm_(g_s.t(), hp)
+            if s > 0:
+                carry = dh_bufs[(s - 1) % 2][:m]
+                torch.addmm(a, g_s, w_hh, out=carry)
+            elif need_h0:
+                grad_h0 = torch.addmm(a, g_s, w_hh)
         if need_h0:
-            grad_h0 = carry if carry is not None else grad_out.new_zeros(h0.shape)
+            if grad_h0 is None:
+                grad_h0 = grad_out.new_zeros(h0.shape)
             if grad_h0.shape[0] < h0.shape[0]:  # sequences of length 0 keep their state: zero gradient here
                 grad_h0 = torch.cat([grad_h0, grad_out.new_zeros(h0.shape[0] - grad_h0.shape[0], hidden)])
-        # states each step read: h0 (unless zero), then the first sizes[s] states of step s - 1
-        first = sizes[0] if (zero_h0 and sizes) else 0
-        prev = ([] if zero_h0 or not sizes else [h0[: sizes[0]]]) + [out[offsets[s - 1] : offsets[s - 1] + sizes[s]] for s in range(1, len(sizes))]
-        grad_w = dgh_all[first:].t() @ torch.cat(prev) if prev else torch.zeros_like(w_hh)
-        grad_b = dgh_all.sum(0)
+        grad_b = g.sum(0)
         rows = torch.cat([index[s, :m] for s, m in enumerate(sizes)]) if sizes else index.new_zeros(0)
         if ctx.num_rows <= _FEW_ROWS:  # a handful of distinct inputs (the actions): a one-hot matmul beats a serial scatter
             one_hot = torch.zeros(ctx.num_rows, total, dtype=grad_out.dtype, device=grad_out.device)
             one_hot[rows, torch.arange(total, device=rows.device)] = 1.0
-            grad_gates = torch.cat([one_hot @ dgh_all[:, : 2 * hidden], one_hot @ dn_all], dim=1)
+            grad_gates = torch.cat([one_hot @ g[:, : 2 * hidden], one_hot @ n], dim=1)
         else:
             grad_gates = grad_out.new_zeros(ctx.num_rows, 3 * hidden)
-            grad_gates[:, : 2 * hidden].index_add_(0, rows, dgh_all[:, : 2 * hidden])
-            grad_gates[:, 2 * hidden :].index_add_(0, rows, dn_all)
+            grad_gates[:, : 2 * hidden].index_add_(0, rows, g[:, : 2 * hidden])
+            grad_gates[:, 2 * hidden :].index_add_(0, rows, n)
         return grad_gates, None, grad_h0, grad_w, grad_b, None
 
 
