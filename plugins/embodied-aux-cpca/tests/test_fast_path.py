@@ -151,3 +151,39 @@ def test_objective_matches_reference(cls, reference, horizon: int) -> None:
         torch.testing.assert_close(fast[key].detach(), ref[key].detach(), msg=f"{cls.__name__}: {key} differs")
     for key, want in grads[1].items():
         torch.testing.assert_close(grads[0][key], want, msg=f"{cls.__name__}: gradient of {key} differs")
+
+
+# -- the blocked softmax cross-entropy ------------------------------------------------------------------
+@pytest.mark.parametrize("block", [1 << 20, 50, 7])  # one block, several, a block narrower than a row
+def test_blocked_cross_entropy_matches_f_cross_entropy(monkeypatch, block: int) -> None:
+    """Values, arg-max hits and gradients of both factors as ``F.cross_entropy(q @ k.T)``'s, in float64,
+    with an uneven upstream gradient, and again on a second backward through the same graph."""
+    from embodied_aux_cpca import softmax_ce
+
+    monkeypatch.setattr(softmax_ce, "_BLOCK", block)
+    gen = torch.Generator().manual_seed(0)
+    q = torch.randn(37, 5, generator=gen, dtype=torch.double, requires_grad=True)
+    k = torch.randn(11, 5, generator=gen, dtype=torch.double, requires_grad=True)
+    target = torch.randint(0, 11, (37,), generator=gen)
+    weight = torch.rand(37, generator=gen, dtype=torch.double) - 0.3
+    ce, hit = softmax_ce.blocked_cross_entropy(q, k, target)
+    logits = q @ k.T
+    ref = F.cross_entropy(logits, target, reduction="none")
+    torch.testing.assert_close(ce, ref)
+    assert torch.equal(hit, logits.argmax(1) == target) and not hit.requires_grad
+    want = torch.autograd.grad((ref * weight).sum(), (q, k))
+    for _ in range(2):
+        got = torch.autograd.grad((ce * weight).sum(), (q, k), retain_graph=True)
+        for g, w in zip(got, want):
+            torch.testing.assert_close(g, w)
+    assert torch.autograd.gradcheck(lambda a, b: softmax_ce.blocked_cross_entropy(a, b, target)[0], (q, k))
+
+
+def test_blocked_cross_entropy_without_rows() -> None:
+    from embodied_aux_cpca.softmax_ce import blocked_cross_entropy
+
+    q, k = torch.zeros(0, 4, requires_grad=True), torch.randn(6, 4, requires_grad=True)
+    ce, hit = blocked_cross_entropy(q, k, torch.zeros(0, dtype=torch.long))
+    assert ce.shape == hit.shape == (0,)
+    ce.sum().backward()
+    assert q.grad.shape == (0, 4) and torch.equal(k.grad, torch.zeros(6, 4))

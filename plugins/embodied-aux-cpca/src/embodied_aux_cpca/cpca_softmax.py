@@ -10,6 +10,7 @@ from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
 from embodied_aux.models import AgentOutput
 from embodied_aux_cpca.cpca import per_horizon_accuracy
 from embodied_aux_cpca.rollout import ActionRollout, future_targets
+from embodied_aux_cpca.softmax_ce import blocked_cross_entropy
 
 
 class CPCASoftmaxLoss(AuxLoss):
@@ -55,14 +56,19 @@ class CPCASoftmaxLoss(AuxLoss):
         ft = future_targets(out.mask, self.horizon)
         keys = self.visual_mlp(out.obs_flat.flatten(0, 1)[ft.positions])  # [N, D]
         pred = self.rollout(out.beliefs, batch.actions, ft)  # c at the M valid (query, j)
-        queries = self.belief_mlp(pred.context)  # [M, D]
-        logits = queries @ keys.T  # [M, N]
-        target = pred.pick(ft.target)
-        ce = F.cross_entropy(logits, target, reduction="none")
-        hit = (logits.argmax(-1) == target).float().detach()
+        # queries = W2 u + b2 with u = relu(W1 c + b1) only `hidden` (32) wide, so
+        # queries @ keys.T = [u, 1] @ [keys W2, keys b2].T: the [M, N] logits come from factors 33
+        # wide instead of D = 128, and are never stored (`blocked_cross_entropy`). Same arithmetic
+        # up to float rounding.
+        first, second = self.belief_mlp[0], self.belief_mlp[2]
+        u = torch.relu(F.linear(pred.context, first.weight, first.bias))  # [M, hidden]
+        u1 = torch.cat([u, u.new_ones(u.shape[0], 1)], dim=1)
+        k1 = torch.cat([keys @ second.weight, (keys @ second.bias)[:, None]], dim=1)  # [N, hidden + 1]
+        ce, hit = blocked_cross_entropy(u1, k1, pred.pick(ft.target))
+        hit = hit.float()
         ones = torch.ones_like(ce, dtype=torch.bool)
         # when no row is valid (all episodes of length 1) keep the graph: a zero loss with gradient
-        anchor = 0.0 * (queries.sum() + keys.sum())
+        anchor = 0.0 * (u.sum() + k1.sum())
         result = {"loss": masked_mean(ce, ones) + anchor, "acc": masked_mean(hit, ones)}
         result.update(per_horizon_accuracy(hit, pred.horizon, self.horizon))
         return result
