@@ -233,6 +233,10 @@ def gru_rollout(gates: Tensor, index: Tensor, lengths: Tensor, h0: Tensor | None
     longest = int(lengths.max()) if lengths.numel() else 0
     sizes = (lengths[None, :] > torch.arange(longest, device=lengths.device)[:, None]).sum(1).tolist()
     index_sorted = index[order].t()[:longest].contiguous()
-    h0_sorted = None if h0 is None else h0[order]
-    data = _FusedGRU.apply(gates, index_sorted, h0_sorted, w_hh, b_hh, sizes)
+    # the recurrence runs in float32 (or wider), as the agent's own GRU does: under autocast only
+    # whatever made ``gates`` is low precision
+    dtype = torch.promote_types(w_hh.dtype, torch.float32)
+    h0_sorted = None if h0 is None else h0[order].to(dtype)
+    with torch.autocast(device_type=gates.device.type, enabled=False):
+        data = _FusedGRU.apply(gates.to(dtype), index_sorted, h0_sorted, w_hh.to(dtype), b_hh.to(dtype), sizes)
     return PackedRollout(data=data, batch_sizes=sizes, order=order, lengths=lengths)

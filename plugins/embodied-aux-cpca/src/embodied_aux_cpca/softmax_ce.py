@@ -78,4 +78,8 @@ def blocked_cross_entropy(queries: Tensor, keys: Tensor, target: Tensor) -> tupl
     >>> torch.allclose(ce, torch.nn.functional.cross_entropy(q @ k.T, t, reduction="none"), atol=1e-6)
     True
     """
-    return _BlockedCrossEntropy.apply(queries, keys, target)
+    # in float32 (or wider) whatever the factors' precision: under autocast the reference's
+    # cross-entropy runs in float32 too
+    dtype = torch.promote_types(torch.promote_types(queries.dtype, keys.dtype), torch.float32)
+    with torch.autocast(device_type=queries.device.type, enabled=False):
+        return _BlockedCrossEntropy.apply(queries.to(dtype), keys.to(dtype), target)
