@@ -1,6 +1,7 @@
 """Speed of every installed pretraining objective: alone against AllenAct's, and as a training step against imitation's.
 
-Two tables, both measured in this one run (only same-run ratios mean anything on a shared machine):
+Two tables, both measured in this one run (only same-run ratios mean anything on a shared machine),
+and the ratios the issue sets targets for:
 
 1. *Objective alone*: the objective's forward + backward on fixed leaf tensors O [N, 1568] and
    B [N, 512] (N = ``--frames`` real steps in episodes of ~``--episode-len`` steps), beside
@@ -12,6 +13,12 @@ Two tables, both measured in this one run (only same-run ratios mean anything on
 2. *Training step*: one full ``PretrainModule`` step from precomputed features (C = ``--channels``):
    agent forward, objective, backward, AdamW step; the median relative to ``imitation``'s step on
    the same batch, and frames per second.
+
+3. *Targets* (issue #14 item 2), from the two tables: ``hindsight_traj``'s step <= 1.5x
+   imitation's; ``cpca`` and ``cpca_softmax`` at every horizon >= 2x faster than AllenAct's
+   counterpart, and ``cpca`` at horizon 16 <= 2x imitation's step; every other objective >= 2x
+   AllenAct's counterpart where one exists and <= 1.3x imitation's step. Each line says
+   whether it is met; a ratio whose inputs were not measured is skipped.
 
 Repeats are interleaved (every configuration once, then again), so load on the machine spreads
 over all of them alike. AllenAct is never a dependency: install it into a folder of its own
@@ -142,18 +149,17 @@ def import_allenact(shim: Path | None) -> tuple[Any, Any] | None:
     return allenact_losses, AuxiliaryModel
 
 
+def allenact_spec(cfg: Config) -> tuple[str, dict[str, int]] | None:
+    """AllenAct's loss class name and arguments for one of our objectives, or None when it has none."""
+    k = int(cfg.kwargs.get("horizon", 4))
+    return {"inv_dyn": ("InverseDynamicsLoss", {}), "temp_dist": ("TemporalDistanceLoss", {}),
+            "cpca": ("CPCALoss", {"planning_steps": k}), "cpca_softmax": ("CPCASoftMaxLoss", {"planning_steps": k})}.get(cfg.name)
+
+
 def allenact_counterpart(losses: Any, cfg: Config) -> Any | None:
     """AllenAct's loss for one of our objectives, or None when it has none."""
-    if cfg.name == "inv_dyn":
-        return losses.InverseDynamicsLoss()
-    if cfg.name == "temp_dist":
-        return losses.TemporalDistanceLoss()
-    k = cfg.kwargs.get("horizon", 4)
-    if cfg.name == "cpca":
-        return losses.CPCALoss(planning_steps=k)
-    if cfg.name == "cpca_softmax":
-        return losses.CPCASoftMaxLoss(planning_steps=k)
-    return None
+    spec = allenact_spec(cfg)
+    return None if spec is None else getattr(losses, spec[0])(**spec[1])
 
 
 def allenact_fn(losses: Any, aux_model_cls: Any, cfg: Config, frames: int, episode_len: int) -> Callable[[int], None] | None:
@@ -179,6 +185,74 @@ def allenact_fn(losses: Any, aux_model_cls: Any, cfg: Config, frames: int, episo
         value.backward()
 
     return run
+
+
+# -- the targets -----------------------------------------------------------------------------------------
+#: the step that every other step is measured against
+BASELINE = "imitation"
+#: objectives with targets of their own (every other objective: <= OTHER_STEP x imitation, >= 2x AllenAct)
+TRAJ_STEP, CPCA16_STEP, OTHER_STEP, VS_ALLENACT = 1.5, 2.0, 1.3, 2.0
+
+
+@dataclass
+class Target:
+    """One ratio the issue names: its value (None when not measured), the bound, and which way it points."""
+
+    what: str
+    value: float | None
+    bound: float
+    at_most: bool
+
+    @property
+    def met(self) -> bool | None:
+        if self.value is None:
+            return None
+        return self.value <= self.bound if self.at_most else self.value >= self.bound
+
+    def line(self) -> str:
+        sign = "<=" if self.at_most else ">="
+        value = "not measured" if self.value is None else f"{self.value:.2f}x"
+        verdict = {True: "met", False: "NOT MET", None: "skipped"}[self.met]
+        return f"{self.what:<52} {value:>13}  (target {sign} {self.bound:g}x)  {verdict}"
+
+
+def targets(configs: list[Config], alone: dict[str, float], allenact: dict[str, float], step: dict[str, float]) -> list[Target]:
+    """The ratios of issue #14 item 2 from the measured medians (seconds, keyed by ``Config.label``).
+
+    ``alone``/``allenact``: the objective alone, ours and AllenAct's counterpart; ``step``: the
+    training steps, ``BASELINE``'s included. A ratio whose inputs are missing is None.
+
+    >>> cfgs = [Config("cpca", {"horizon": 16}), Config("inv_dyn")]
+    >>> rows = targets(cfgs, {"cpca horizon=16": 1.0, "inv_dyn": 0.1}, {"cpca horizon=16": 2.5},
+    ...                {"imitation": 1.0, "cpca horizon=16": 2.2, "inv_dyn": 1.1})
+    >>> [(r.what, r.met) for r in rows]  # doctest: +NORMALIZE_WHITESPACE
+    [('cpca horizon=16: AllenAct / ours', True), ('cpca horizon=16: step / imitation', False),
+     ('inv_dyn: step / imitation', True), ('inv_dyn: AllenAct / ours', None)]
+    """
+    base = step.get(BASELINE)
+
+    def vs_base(label: str) -> float | None:
+        return step[label] / base if base and label in step else None
+
+    def vs_allenact(label: str) -> float | None:
+        return allenact[label] / alone[label] if label in allenact and label in alone else None
+
+    rows: list[Target] = []
+    for cfg in configs:
+        if cfg.name == BASELINE:
+            continue
+        label = cfg.label
+        if cfg.name == "hindsight_traj":
+            rows.append(Target(f"{label}: step / {BASELINE}", vs_base(label), TRAJ_STEP, at_most=True))
+        elif cfg.name in HORIZON_OBJECTIVES:
+            rows.append(Target(f"{label}: AllenAct / ours", vs_allenact(label), VS_ALLENACT, at_most=False))
+            if cfg.name == "cpca" and cfg.kwargs.get("horizon") == 16:
+                rows.append(Target(f"{label}: step / {BASELINE}", vs_base(label), CPCA16_STEP, at_most=True))
+        else:
+            rows.append(Target(f"{label}: step / {BASELINE}", vs_base(label), OTHER_STEP, at_most=True))
+            if allenact_spec(cfg) is not None:
+                rows.append(Target(f"{label}: AllenAct / ours", vs_allenact(label), VS_ALLENACT, at_most=False))
+    return rows
 
 
 # -- the training step -----------------------------------------------------------------------------------
@@ -261,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# torch={torch.__version__} threads={torch.get_num_threads()} frames={batch.num_frames} episodes={batch.batch_size} "
           f"(~{args.episode_len} steps) T={batch.max_len} O={OBS_DIM} B={HIDDEN} C={args.channels} repeats={args.repeats} (interleaved medians)")
 
+    alone: dict[str, float] = {}
+    theirs_alone: dict[str, float] = {}
     if not args.skip_alone:
         allenact = import_allenact(args.allenact_shim)
         fns: dict[str, Callable[[int], None]] = {}
@@ -271,28 +347,37 @@ def main(argv: list[str] | None = None) -> int:
                 if theirs is not None:
                     fns["allenact " + cfg.label] = theirs
         medians = interleaved_medians(fns, args.repeats)
+        alone = {cfg.label: medians[cfg.label] for cfg in configs}
+        theirs_alone = {cfg.label: medians["allenact " + cfg.label] for cfg in configs if "allenact " + cfg.label in medians}
         print("\n## objective alone: forward + backward on fixed O and B" + ("" if allenact else f"  ({SKIPPED})"))
         print(f"{'objective':<26} {'ours ms':>9} {'AllenAct ms':>12} {'AllenAct/ours':>14}")
         for cfg in configs:
-            ours = medians[cfg.label]
-            theirs = medians.get("allenact " + cfg.label)
+            ours = alone[cfg.label]
+            theirs = theirs_alone.get(cfg.label)
             cols = (f"{theirs * 1e3:>12.1f} {theirs / ours:>13.2f}x") if theirs is not None else f"{'-':>12} {'-':>14}"
             print(f"{cfg.label:<26} {ours * 1e3:>9.1f} {cols}")
         if allenact is None:
             print(SKIPPED)
 
+    step: dict[str, float] = {}
     if not args.skip_step:
-        base_cfg = Config("imitation", extra.get("imitation", {}))
-        step_configs = configs + ([base_cfg] if "imitation" in loaded and "imitation" not in names else [])
+        base_cfg = Config(BASELINE, extra.get(BASELINE, {}))
+        step_configs = configs + ([base_cfg] if BASELINE in loaded and BASELINE not in names else [])
         steps = {cfg.label: step_fn(cfg, batch, args.channels) for cfg in step_configs}
-        medians = interleaved_medians(steps, args.repeats)
-        base = medians.get(base_cfg.label)
+        step = interleaved_medians(steps, args.repeats)
+        base = step.get(base_cfg.label)
         print(f"\n## training step: PretrainModule from precomputed C={args.channels} features, forward + backward + AdamW")
         print(f"{'objective':<26} {'step ms':>9} {'x imitation':>12} {'frames/s':>10}")
         for cfg in step_configs:
-            m = medians[cfg.label]
+            m = step[cfg.label]
             rel = f"{m / base:.2f}" if base else "-"
             print(f"{cfg.label:<26} {m * 1e3:>9.1f} {rel:>12} {batch.num_frames / m:>10.0f}")
+
+    rows = targets(configs, alone, theirs_alone, step)
+    if rows:
+        print("\n## targets (issue #14 item 2): ratios of the medians above, this run only")
+        for row in rows:
+            print(row.line())
     return 0
 
 

@@ -1,0 +1,54 @@
+"""`benchmarks/bench_losses.py`'s targets: every ratio issue #14 item 2 names, judged the right way round."""
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_losses.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("bench_losses", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up while the script runs
+    try:
+        spec.loader.exec_module(module)
+        yield module
+    finally:
+        sys.modules.pop(spec.name, None)
+
+
+def test_targets_name_every_ratio_and_judge_it(bench) -> None:
+    Config = bench.Config
+    configs = [Config("imitation"), Config("hindsight_traj"), Config("cpca", {"horizon": 4}), Config("cpca", {"horizon": 16}),
+               Config("cpca_softmax", {"horizon": 16}), Config("inv_dyn"), Config("hindsight_obs")]
+    alone = {"cpca horizon=4": 1.0, "cpca horizon=16": 4.0, "cpca_softmax horizon=16": 5.0, "inv_dyn": 0.1}
+    allenact = {"cpca horizon=4": 1.9, "cpca horizon=16": 8.0, "cpca_softmax horizon=16": 9.0, "inv_dyn": 0.5}
+    step = {"imitation": 1.0, "hindsight_traj": 1.5, "cpca horizon=4": 1.8, "cpca horizon=16": 2.1,
+            "cpca_softmax horizon=16": 4.0, "inv_dyn": 1.31, "hindsight_obs": 1.3}
+    rows = {row.what: row for row in bench.targets(configs, alone, allenact, step)}
+    assert {what: row.met for what, row in rows.items()} == {
+        "hindsight_traj: step / imitation": True,  # 1.5 <= 1.5
+        "cpca horizon=4: AllenAct / ours": False,  # 1.9 < 2
+        "cpca horizon=16: AllenAct / ours": True,
+        "cpca horizon=16: step / imitation": False,  # 2.1 > 2
+        "cpca_softmax horizon=16: AllenAct / ours": False,  # 1.8 < 2
+        "inv_dyn: step / imitation": False,  # 1.31 > 1.3
+        "inv_dyn: AllenAct / ours": True,
+        "hindsight_obs: step / imitation": True,
+    }
+    assert rows["cpca horizon=16: AllenAct / ours"].value == pytest.approx(2.0)
+    assert "NOT MET" in rows["inv_dyn: step / imitation"].line()
+
+
+def test_unmeasured_ratios_are_skipped_not_judged(bench) -> None:
+    """Without AllenAct (or without the step table) a ratio is reported as not measured."""
+    rows = bench.targets([bench.Config("temp_dist")], {"temp_dist": 0.1}, {}, {})
+    assert [(row.what, row.value, row.met) for row in rows] == [
+        ("temp_dist: step / imitation", None, None), ("temp_dist: AllenAct / ours", None, None)]
+    assert all("skipped" in row.line() for row in rows)
