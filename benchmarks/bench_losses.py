@@ -32,7 +32,10 @@ stand-ins in ``fake_gym.py`` (``--allenact-shim``, default ``$EMBODIED_AUX_ALLEN
 ``../shared/bench/allenact/fake_gym.py``) are installed only while AllenAct is imported.
 
     python benchmarks/bench_losses.py [--frames 1024] [--episode-len 50] [--channels 128] [--repeats 5]
-        [--horizons 4,16] [--only cpca,hindsight_traj] [--skip-step] [--skip-alone] [--threads N]
+        [--horizons 4,16] [--only cpca,hindsight_traj] [--skip-step] [--skip-alone] [--threads N] [--clock wall|cpu]
+
+On a machine shared with other jobs, ``--threads 1 --clock cpu`` times this process's CPU seconds,
+which time spent waiting for a core does not inflate (memory-bandwidth contention still does).
 """
 from __future__ import annotations
 
@@ -273,15 +276,19 @@ def step_fn(cfg: Config, batch: TrajectoryBatch, channels: int) -> Callable[[int
     return run
 
 
-def interleaved_medians(fns: dict[str, Callable[[int], None]], repeats: int) -> dict[str, float]:
+#: what a timing reads: wall-clock seconds, or this process's CPU seconds (user + system, all threads)
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
+def interleaved_medians(fns: dict[str, Callable[[int], None]], repeats: int, clock: Callable[[], float] = time.perf_counter) -> dict[str, float]:
     """Median seconds of each function; one warm-up call each, then ``repeats`` rounds over all of them."""
     times: dict[str, list[float]] = {key: [] for key in fns}
     for i in range(repeats + 1):
         for key, fn in fns.items():
-            start = time.perf_counter()
+            start = clock()
             fn(i)
             if i:
-                times[key].append(time.perf_counter() - start)
+                times[key].append(clock() - start)
     return {key: statistics.median(v) for key, v in times.items()}
 
 
@@ -312,6 +319,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-alone", action="store_true", help="skip the objective-alone / AllenAct table")
     parser.add_argument("--skip-step", action="store_true", help="skip the training-step table")
     parser.add_argument("--threads", type=int, default=0, help="torch intra-op threads (default: torch's)")
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                        help="wall: elapsed time (an idle machine); cpu: this process's CPU time, which time spent "
+                             "descheduled does not inflate (a shared machine, with --threads 1)")
     parser.add_argument("--allenact-shim", type=Path, default=default_shim(), help="fake_gym.py standing in for gym")
     args = parser.parse_args(argv)
     sys.stdout.reconfigure(line_buffering=True)  # type: ignore[attr-defined]  # tables appear as they are measured
@@ -333,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
             configs.append(Config(name, extra.get(name, {})))
     batch = fixed_batch(args.frames, args.episode_len, args.channels)
     print(f"# torch={torch.__version__} threads={torch.get_num_threads()} frames={batch.num_frames} episodes={batch.batch_size} "
-          f"(~{args.episode_len} steps) T={batch.max_len} O={OBS_DIM} B={HIDDEN} C={args.channels} repeats={args.repeats} (interleaved medians)")
+          f"(~{args.episode_len} steps) T={batch.max_len} O={OBS_DIM} B={HIDDEN} C={args.channels} repeats={args.repeats} (interleaved medians, {args.clock} clock)")
 
     alone: dict[str, float] = {}
     theirs_alone: dict[str, float] = {}
@@ -346,7 +356,7 @@ def main(argv: list[str] | None = None) -> int:
                 theirs = allenact_fn(*allenact, cfg, args.frames, args.episode_len)
                 if theirs is not None:
                     fns["allenact " + cfg.label] = theirs
-        medians = interleaved_medians(fns, args.repeats)
+        medians = interleaved_medians(fns, args.repeats, CLOCKS[args.clock])
         alone = {cfg.label: medians[cfg.label] for cfg in configs}
         theirs_alone = {cfg.label: medians["allenact " + cfg.label] for cfg in configs if "allenact " + cfg.label in medians}
         print("\n## objective alone: forward + backward on fixed O and B" + ("" if allenact else f"  ({SKIPPED})"))
@@ -364,7 +374,7 @@ def main(argv: list[str] | None = None) -> int:
         base_cfg = Config(BASELINE, extra.get(BASELINE, {}))
         step_configs = configs + ([base_cfg] if BASELINE in loaded and BASELINE not in names else [])
         steps = {cfg.label: step_fn(cfg, batch, args.channels) for cfg in step_configs}
-        step = interleaved_medians(steps, args.repeats)
+        step = interleaved_medians(steps, args.repeats, CLOCKS[args.clock])
         base = step.get(base_cfg.label)
         print(f"\n## training step: PretrainModule from precomputed C={args.channels} features, forward + backward + AdamW")
         print(f"{'objective':<26} {'step ms':>9} {'x imitation':>12} {'frames/s':>10}")
