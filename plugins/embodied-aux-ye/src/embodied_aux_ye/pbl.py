@@ -7,8 +7,11 @@ from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
-from embodied_aux.models import Agent, AgentOutput, Compressor
+from embodied_aux.models import Agent, AgentOutput, Compressor, gru_rollout
 from embodied_aux_ye.windows import window_mask
+
+#: F.normalize's eps: a prediction shorter than this is divided by it instead of its norm
+_EPS = 1e-12
 
 
 class PBLLoss(AuxLoss):
@@ -110,16 +113,31 @@ class PBLLoss(AuxLoss):
         offsets = torch.arange(k, device=mask.device)
         act_t = qt[:, None] + offsets[None, :]  # a_t .. a_{t+k-1}
         tgt_t = act_t + 1  # O_{t+1} .. O_{t+k}
-        valid = tgt_t < lengths[qb][:, None]
-        # a_{t+j-1} is read only for valid j (t + j < length); later inputs are zeros, and the GRU is
-        # causal, so they never reach a valid output
+        valid = tgt_t < lengths[qb][:, None]  # a prefix of each row
+        # The rollout runs only the valid (t, j), one step per valid future (the GRU is causal, so the
+        # zero inputs past an episode's end never reached a valid output), with the input projection
+        # once per action (`embodied_aux.models.gru_rollout`, nn.GRU's arithmetic and parameters).
         acts = batch.actions[qb[:, None], act_t.clamp(max=t_max - 1)].clamp(min=0)
-        inputs = self.action_embed(acts) * valid[..., None].to(out.beliefs.dtype)
-        context, _ = self.rollout(inputs, out.beliefs[qb, qt][None].contiguous())  # [Q, k, H]
-        pred = F.normalize(self.forward_head(context), dim=-1)
-        z = self.target_embedding(out)
-        z_future = z[rank[qb[:, None] * t_max + torch.minimum(tgt_t, (lengths[qb] - 1)[:, None])]]  # [Q, k, obs_dim]
-        sq = (pred - z_future).pow(2).sum(-1)  # 2 - 2 cos
+        gru = self.rollout
+        gates = F.linear(self.action_embed.weight, gru.weight_ih_l0, gru.bias_ih_l0)  # [A, 3H]
+        packed = gru_rollout(gates, acts, valid.sum(1), out.beliefs[qb, qt], gru.weight_hh_l0, gru.bias_hh_l0)
+        row_q, row_j = packed.sequence_of_rows(), packed.step_of_rows()  # each valid (t, j), step-major
+        # ||normalize(v) - z||^2 with v = W2 u + b2 the head's output (u = relu(W1 c + b1), `hidden`
+        # wide) never materialises v ([P, 1568]): with A = [W2, b2] and u1 = [u, 1],
+        #   ||v||^2 = u1 (A^T A) u1^T,  v . z = u1 . (z A),  ||v / max(||v||, eps) - z||^2
+        #   = ||v||^2 / max(||v||, eps)^2 + ||z||^2 - 2 (v . z) / max(||v||, eps)
+        # (same arithmetic as F.normalize and the squared error, up to float rounding).
+        first, second = self.forward_head[0], self.forward_head[2]
+        u = torch.relu(F.linear(packed.data, first.weight, first.bias))
+        u1 = torch.cat([u, u.new_ones(u.shape[0], 1)], dim=1)  # [P, hidden + 1]
+        head = torch.cat([second.weight, second.bias[:, None]], dim=1)  # A: [obs_dim, hidden + 1]
+        z = self.target_embedding(out)  # [N, obs_dim], no gradient
+        target = rank[qb[row_q] * t_max + tgt_t[row_q, row_j]]  # row of z for each valid (t, j)
+        vv = ((u1 @ (head.t() @ head)) * u1).sum(1)
+        vz = (u1 * (z @ head)[target]).sum(1)
+        norm = vv.clamp(min=_EPS**2).sqrt()  # max(||v||, eps), as F.normalize
+        sq_rows = vv / norm.square() + z.square().sum(1)[target] - 2.0 * vz / norm  # 2 - 2 cos
+        sq = torch.zeros(valid.shape, dtype=sq_rows.dtype, device=sq_rows.device).index_put((row_q, row_j), sq_rows)
         forward_loss = masked_mean(sq, valid)
         cos = (1.0 - 0.5 * sq).detach()
         result = {"forward_loss": forward_loss.detach(), "cos": masked_mean(cos, valid)}
