@@ -107,3 +107,16 @@ def test_mistakes_are_one_line_naming_the_option(command: str, kind: str, tmp_pa
     named = unknown[-1].split("=")[0] if kind == "unknown option" else option
     assert lines[0].startswith(f"embodied-aux {command}: error: ") and named in lines[0], lines[0]
     assert not out.exists()
+
+
+def test_the_study_calls_make_data_in_its_own_spelling(tmp_path: Path) -> None:
+    from embodied_aux.sim.cli import make_data_parser
+    from embodied_aux.study.cli import make_data_argv
+    from embodied_aux.study.config import ObjectiveSpec, StudyConfig
+
+    cfg = StudyConfig(objectives=[ObjectiveSpec("imitation", pretrain_tasks=["random_walk"]), ObjectiveSpec("imitation")])
+    cfg.data.preset = "tiny"
+    argv = make_data_argv(cfg, tmp_path / "data")
+    a = make_data_parser().parse_args(argv[1:])
+    assert argv[0] == "make-data" and (a.preset, a.out, a.no_progress) == ("tiny", str(tmp_path / "data"), True)
+    assert a.tasks == ["explore", "objectnav", "leave_and_return", "random_walk"]  # the simulator's order

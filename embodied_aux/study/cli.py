@@ -21,7 +21,7 @@ from embodied_aux.data.schema import TASKS
 from embodied_aux.errors import UserError
 from embodied_aux.study.config import StudyConfig, validate_config
 
-__all__ = ["study_main", "report_main", "parse_study_args", "run_parsed_study", "run_study"]
+__all__ = ["study_main", "report_main", "make_data_argv", "parse_study_args", "run_parsed_study", "run_study"]
 
 
 def _one_line(exc: BaseException, prog: str = "embodied-aux study") -> str:
@@ -100,6 +100,14 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def make_data_argv(cfg: StudyConfig, root: Path) -> list[str]:
+    """The ``make-data`` command that builds the study's dataset: every task a row pretrains or is
+    probed on, in the simulator's order (so a study of the default tasks makes the default dataset)."""
+    wanted = {t for o in cfg.objectives for t in o.pretrain_tasks} | set(cfg.tasks) | {"explore"}
+    tasks = [t for t in TASKS if t in wanted]
+    return ["make-data", f"--preset={cfg.data.preset}", f"--out={root}", f"--tasks=[{','.join(tasks)}]", "--no_progress"]
+
+
 def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[str], None]) -> Path:
     """The dataset folder; generated with ``make-data --preset`` when missing and a preset is set."""
     root = Path(cfg.data.root) if cfg.data.root else out / "data"
@@ -107,11 +115,9 @@ def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[
         return root.resolve()
     if cfg.data.preset is None:
         raise UserError(f"data.root: {root} has no dataset.json; point --data.root at a dataset or set --data.preset")
-    wanted = {t for o in cfg.objectives for t in o.pretrain_tasks} | set(cfg.tasks) | {"explore"}
-    tasks = [t for t in TASKS if t in wanted]  # the simulator's order: the study of the default tasks makes the default dataset
     root.parent.mkdir(parents=True, exist_ok=True)
     log_path = out / "make-data.log"
-    argv = ["make-data", f"--preset={cfg.data.preset}", f"--out={root}", f"--tasks=[{','.join(tasks)}]", "--no_progress"]
+    argv = make_data_argv(cfg, root)
     log(f"data: generating the {cfg.data.preset!r} dataset into {root} ({' '.join(argv)}; log {log_path})")
     t0 = time.monotonic()
     with log_path.open("wb") as fh:
