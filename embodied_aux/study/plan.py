@@ -1,4 +1,5 @@
-"""Turn a `StudyConfig` into jobs: one ``fit`` run per (objective, seed), end-to-end probes, baselines.
+"""Turn a `StudyConfig` into jobs: one ``fit`` run per (objective, seed), end-to-end probes, baselines,
+and with ``probe.budgets`` the learning curves' probes at each budget (`with_budget_jobs`).
 
 Each job is an ``embodied-aux`` subcommand with its own directory under ``OUT/runs/``; the job knows
 how to tell from its directory whether it already finished, which is what makes a study resumable.
@@ -18,11 +19,11 @@ from embodied_aux.errors import UserError
 from embodied_aux.study.config import StudyConfig
 from embodied_aux.study.results import read_baselines_json, read_probe_json, read_run_json
 
-__all__ = ["BASELINES_RUN", "Job", "plan_jobs", "fit_config", "run_name", "runner_prefix", "jobs_prefix", "deep_merge", "config_hash",
-           "STAT_BASELINES"]
+__all__ = ["BASELINES_RUN", "Job", "plan_jobs", "with_budget_jobs", "budget_job_name", "fit_config", "run_name", "runner_prefix",
+           "jobs_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
 
 
-JobKind = Literal["fit", "end_to_end", "baselines"]
+JobKind = Literal["fit", "end_to_end", "baselines", "probe"]
 
 #: The baselines job's directory under ``OUT/runs/`` (it holds ``baselines.json``).
 BASELINES_RUN = "baselines"
@@ -39,11 +40,14 @@ class Job:
 
     Args:
         name: directory name under ``OUT/runs/`` (``LABEL-sSEED``); also the W&B run name.
-        kind: ``fit`` (pretrain + freeze-and-probe), ``end_to_end`` (probe from random init) or ``baselines``.
+        kind: ``fit`` (pretrain + freeze-and-probe), ``end_to_end`` (probe from random init), ``baselines``,
+            or ``probe`` (a finished fit run's checkpoint probed at another budget: learning curves).
         run_dir: the job's directory; its log is ``run_dir/log.txt``.
         command: the full command line.
         files: files to write into ``run_dir`` before starting (the run's YAML config).
         fingerprint: hash of what determines the result, to warn when a finished run is stale.
+        after: names of jobs that must have finished before this one starts (the runner holds it
+            until then, and does not start it when one of them failed).
     """
 
     name: str
@@ -52,6 +56,7 @@ class Job:
     command: list[str]
     files: dict[str, str] = field(default_factory=dict)
     fingerprint: str = ""
+    after: list[str] = field(default_factory=list)
 
     @property
     def log_path(self) -> Path:
@@ -63,7 +68,7 @@ class Job:
             if self.kind == "fit":
                 rec = read_run_json(self.run_dir / "run.json")
                 return rec is not None and rec.status == "finished"
-            if self.kind == "end_to_end":
+            if self.kind in ("end_to_end", "probe"):
                 return bool(read_probe_json(self.run_dir / "probe.json"))
             return bool(read_baselines_json(self.run_dir / "baselines.json"))
         except (OSError, UserError):
@@ -171,4 +176,74 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path) -> list[Job]:
             text = yaml.safe_dump(run, sort_keys=False)
             jobs.append(Job(name, "fit", run_dir, fit_cmd + ["fit", f"--config={run_dir / 'run.yaml'}"],
                             files={"run.yaml": text}, fingerprint=_fingerprint(run)))
-    return jobs
+    return with_budget_jobs(cfg, jobs, out)
+
+
+def budget_job_name(source: str, budget: int) -> str:
+    """``LABEL-sSEED-probeB``: the probes of the ``LABEL-sSEED`` representation at ``budget`` frames."""
+    return f"{source}-probe{budget}"
+
+
+def with_budget_jobs(cfg: StudyConfig, jobs: list[Job], out: Path) -> list[Job]:
+    """``jobs`` with the learning curves' probe jobs (``probe.budgets``) inserted after the job each
+    one probes; the jobs already there are returned as they were (a running study that gains
+    budgets only gains jobs).
+
+    For every budget other than ``probe.max_frames`` (whose point is the main probe, run inside the
+    ``fit`` run or the end-to-end job): a ``probe`` job per ``fit`` job, which freezes the checkpoint
+    that run's main probe used and probes every task at that budget with the main probe's settings
+    (read from the fit config, so ``fit_overrides`` apply) and runs only after the fit finished
+    (`Job.after`); and an ``end_to_end`` job per seed at that budget (the main one's command with
+    another ``--max_frames``).
+    """
+    budgets = [b for b in cfg.probe.curve_budgets() if b != cfg.probe.max_frames]
+    if not budgets:
+        return jobs
+    import yaml
+
+    runs = out / "runs"
+    fits = {f"{o.display_label()}-s{seed}": seed for seed in cfg.seeds for o in cfg.objectives}
+    e2e = {f"{END_TO_END}-s{seed}": seed for seed in cfg.seeds}
+    planned: list[Job] = []
+    for job in jobs:
+        planned.append(job)
+        if job.kind == "end_to_end" and job.name in e2e:
+            planned += [_end_to_end_budget_job(job, b) for b in budgets]
+        elif job.kind == "fit" and job.name in fits:
+            run = yaml.safe_load(job.files["run.yaml"])
+            planned += [_probe_job(cfg, job, fits[job.name], b, run, runs) for b in budgets]
+    return planned
+
+
+def _end_to_end_budget_job(main: Job, budget: int) -> Job:
+    """The end-to-end job ``main`` at ``budget`` frames: its command with only ``--max_frames`` and
+    ``--out`` changed, so the ceiling line is trained as the main end-to-end probe is."""
+    name = budget_job_name(main.name, budget)
+    run_dir = main.run_dir.parent / name
+    swap = {"--max_frames=": f"--max_frames={budget}", "--out=": f"--out={run_dir / 'probe.json'}"}
+    command = [next((v for k, v in swap.items() if arg.startswith(k)), arg) for arg in main.command]
+    for key in swap:
+        if sum(arg.startswith(key) for arg in main.command) != 1:
+            raise RuntimeError(f"{main.name}: expected one {key}... in its command, got {main.command}")
+    return Job(name, "end_to_end", run_dir, command, fingerprint=config_hash([main.fingerprint, {"max_frames": budget}]))
+
+
+def _probe_job(cfg: StudyConfig, fit: Job, seed: int, budget: int, run: dict[str, Any], runs: Path) -> Job:
+    """Frozen probes of ``fit``'s checkpoint on every task at ``budget`` frames, after ``fit``, with
+    the settings of its main probe (``run``: the fit config, ``fit_overrides`` merged in)."""
+    probe = dict(run.get("probe") or {})
+    name = budget_job_name(fit.name, budget)
+    run_dir = runs / name
+    settings = {"tasks": list(probe.get("tasks", cfg.tasks)), "seed": seed, "max_frames": budget,
+                "lr": float(probe.get("lr", cfg.probe.lr)),
+                "max_frames_per_batch": int(probe.get("max_frames_per_batch", cfg.probe.max_frames_per_batch)),
+                "k": int(probe.get("k", 3)), "eval_split": str(probe.get("eval_split", "test"))}
+    root = probe.get("data_root") or run["data"]["root"]
+    accelerator = str(cfg.trainer.get("accelerator", "cpu"))
+    argv = ["probe", f"--fit_run={fit.run_dir}", f"--data.root={root}", f"--tasks={json.dumps(settings['tasks'])}",
+            f"--seed={seed}", f"--max_frames={budget}", f"--lr={settings['lr']}",
+            f"--data.max_frames_per_batch={settings['max_frames_per_batch']}", f"--k={settings['k']}",
+            f"--eval_split={settings['eval_split']}", f"--data.num_workers={int(probe.get('num_workers', 0))}",
+            f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
+    return Job(name, "probe", run_dir, jobs_prefix(cfg) + argv, after=[fit.name],
+               fingerprint=config_hash([fit.fingerprint, settings]))

@@ -11,7 +11,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 from embodied_aux.artifacts import ACCURACIES, BaselineResult, ProbeSummary, read_json
 from embodied_aux.errors import UserError
@@ -174,6 +174,9 @@ class ResultRow:
     acc3_done_ci_low: float | None = None
     acc3_done_ci_high: float | None = None
     episodes: str = ""  # the per-episode scores file (paired comparisons), "" where none was saved
+    # probe training budget (frames per task and seed) of this result: probe.max_frames for the main
+    # probe, a probe.budgets entry for a learning-curve point; empty for the statistical baselines
+    probe_frames: int | None = None
 
 
 CSV_COLUMNS = [f.name for f in fields(ResultRow)]
@@ -189,11 +192,11 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def write_csv(rows: Iterable[ResultRow], path: Path) -> None:
-    """Write rows atomically (a reader never sees half a file)."""
+def write_csv(rows: Iterable[ResultRow], path: Path, columns: Sequence[str] = CSV_COLUMNS) -> None:
+    """Write rows atomically (a reader never sees half a file); ``columns``: which of `CSV_COLUMNS`."""
     tmp = path.with_suffix(".csv.tmp")
     with tmp.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS)
+        writer = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
         writer.writeheader()
         for row in rows:
             writer.writerow({k: _fmt(v) for k, v in asdict(row).items()})
@@ -202,7 +205,7 @@ def write_csv(rows: Iterable[ResultRow], path: Path) -> None:
 
 def read_csv(path: Path) -> list[ResultRow]:
     """Rows back from ``results.csv`` (empty cells become None)."""
-    ints = {"seed", "probe_seed", "frames"}
+    ints = {"seed", "probe_seed", "frames", "probe_frames"}
     floats = {"acc3", "acc1", "pretrain_action_acc", "pretrain_val_loss", "wall_time_s", *ACCURACY_CELLS}
     rows: list[ResultRow] = []
     with path.open(newline="") as fh:
