@@ -146,3 +146,50 @@ def test_freeze_and_probe_hands_the_live_module_when_no_checkpoint_is_on_disk(tm
     cb = SimpleNamespace(best_model_path=str(saved), last_model_path="")
     loaded = FreezeAndProbe.source(SimpleNamespace(checkpoint_callback=cb), module)  # type: ignore[arg-type]
     assert loaded.path == saved.resolve() and loaded.agent is not module.agent and loaded.spec == live.spec
+
+
+#: name sets that live in one module each (`artifacts` for the probe's; `data.schema` for the format's)
+_NAME_SETS = {
+    "probe tasks": ({"objectnav", "leave_and_return"}, {"artifacts.py", "data/schema.py"}),
+    "statistical baselines": ({"modal|A", "modal|T"}, {"artifacts.py"}),
+}
+
+
+def test_task_and_baseline_names_are_spelled_out_in_one_place() -> None:
+    """No tuple, list, set or ``Literal[...]`` outside their home module spells a name set again."""
+    import ast
+
+    import embodied_aux
+
+    root = Path(embodied_aux.__file__).parent
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        for node in ast.walk(ast.parse(path.read_text(), filename=rel)):
+            if isinstance(node, (ast.Tuple, ast.List, ast.Set)):
+                names = {e.value for e in node.elts if isinstance(e, ast.Constant) and isinstance(e.value, str)}
+                for what, (members, homes) in _NAME_SETS.items():
+                    if members <= names and rel not in homes:
+                        found.append(f"{rel}:{node.lineno}: {what} {sorted(names)}")
+    assert not found, "defined in embodied_aux.artifacts (or data.schema); import them:\n" + "\n".join(found)
+
+
+def test_parsers_and_modules_accept_exactly_the_defined_tasks() -> None:
+    from typing import get_args
+
+    from embodied_aux.artifacts import PROBE_TASKS, STAT_BASELINES
+    from embodied_aux.data.schema import TASKS
+    from embodied_aux.evaluate.cli import evaluate_parser
+    from embodied_aux.evaluate.episodes import EVAL_TASKS
+    from embodied_aux.probe.net import ProbeTask
+    from embodied_aux.study import jobs
+    from embodied_aux.study.chart import BASELINE_STYLES, TASK_TITLES
+
+    def choices(parser: object, dest: str) -> set[str]:
+        action = next(a for a in parser._actions if a.dest == dest)  # type: ignore[attr-defined]
+        return {v for t in (get_args(action._typehint) or (action._typehint,)) for v in (get_args(t) or (t,)) if isinstance(v, str)}
+
+    assert set(PROBE_TASKS) <= set(TASKS)
+    assert choices(evaluate_parser(), "task") == set(PROBE_TASKS) == choices(jobs.evaluate_parser(), "task")
+    assert EVAL_TASKS == PROBE_TASKS and get_args(ProbeTask) == PROBE_TASKS
+    assert tuple(TASK_TITLES) == PROBE_TASKS and tuple(BASELINE_STYLES) == STAT_BASELINES

@@ -13,6 +13,8 @@ __all__ = ["evaluate_main", "evaluate_parser"]
 
 
 def evaluate_parser() -> ArgumentParser:
+    from embodied_aux.artifacts import PROBE_TASKS
+    from embodied_aux.evaluate.policies import POLICIES, Mode
     from embodied_aux.evaluate.rollout import DEFAULT_BATCH_EPISODES
     from embodied_aux.evaluate.run import DEFAULT_MAX_STEPS
 
@@ -22,10 +24,10 @@ def evaluate_parser() -> ArgumentParser:
                        "collisions with 95%% CIs over episodes. Writes evaluate.json and evaluate.md.")
     p.add_argument("--ckpt_path", type=str | None, default=None, help="probe checkpoint (a probe run's checkpoints/last.ckpt)")
     p.add_argument("--data.root", type=str, required=True, help="dataset folder made by make-data (its dataset.json's settings)")
-    p.add_argument("--task", type=Literal["objectnav", "leave_and_return"] | None, default=None,
+    p.add_argument("--task", type=Literal[PROBE_TASKS] | None, default=None,  # type: ignore[valid-type]
                    help="default: the probe checkpoint's task")
-    p.add_argument("--policy", type=Literal["probe", "expert", "random", "move_ahead"], default="probe")
-    p.add_argument("--mode", type=Literal["first_action", "plan"], default="first_action",
+    p.add_argument("--policy", type=Literal[POLICIES], default="probe")  # type: ignore[valid-type]
+    p.add_argument("--mode", type=Mode, default="first_action",
                    help="first_action: execute the plan's first action each step; plan: the whole k-step plan, then re-plan")
     p.add_argument("--episodes", type=int | None, default=None, help="the first N episodes of the split (default: all)")
     p.add_argument("--split", type=str, default="test")

@@ -26,13 +26,14 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.data import schema
 from embodied_aux.data.shards import read_dataset_info
 from embodied_aux.errors import OptionError, UserError
 
 __all__ = ["EvalEpisode", "HouseWorld", "count_split_episodes", "dataset_settings", "eval_episode", "house_world", "split_episodes"]
 
-EVAL_TASKS = ("objectnav", "leave_and_return")
+EVAL_TASKS = PROBE_TASKS  # the closed loop runs the probe's tasks
 
 
 @dataclass

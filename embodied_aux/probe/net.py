@@ -27,7 +27,7 @@ from embodied_aux.models import PREV_ACTION_EMBED, Agent, AgentOutput, PrevActio
 from embodied_aux.probe.vocab import KStepVocab
 
 GOAL_DIM = 32
-ProbeTask = Literal["objectnav", "leave_and_return"]  # for type checkers: artifacts.PROBE_TASKS
+ProbeTask = Literal[PROBE_TASKS]  # type: ignore[valid-type]  # the names live in artifacts only
 
 __all__ = ["GOAL_DIM", "ObjectGoalEncoder", "ProbeNet", "ReturnGoalEncoder"]
 

@@ -28,7 +28,8 @@ from embodied_aux.sim.world import ROOM_TYPES, object_type_names
 __all__ = ["PRESETS", "Settings", "make_dataset", "regenerate_episode", "resolve_settings", "shard_jobs", "build_shard", "SIM_VERSION"]
 
 SIM_VERSION = 2  #: bump when the world, renderer or experts change what a seed produces (2: move_back costs 3)
-DEFAULT_TASKS: tuple[str, ...] = ("explore", "objectnav", "leave_and_return")
+#: What ``make-data`` generates unless told: every task of the format but the random-walk control.
+DEFAULT_TASKS: tuple[str, ...] = tuple(t for t in schema.TASKS if t != "random_walk")
 PROGRESS_FILE = ".make-data.json"
 
 

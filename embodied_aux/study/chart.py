@@ -10,12 +10,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from embodied_aux.artifacts import PROBE_TASKS, STAT_BASELINES
 from embodied_aux.study.collect import StudyResults
 
-__all__ = ["TASK_TITLES", "plot_figure2"]
+__all__ = ["BASELINE_STYLES", "TASK_TITLES", "plot_figure2"]
 
-TASK_TITLES = {"objectnav": "ObjectNav", "leave_and_return": "LeaveAndReturn"}
-_BASELINE_STYLES = {"move_ahead": ":", "modal|A": "-.", "modal|T": "--"}
+#: Titles of the probe tasks (`PROBE_TASKS`), in the paper's spelling.
+TASK_TITLES = dict(zip(PROBE_TASKS, ("ObjectNav", "LeaveAndReturn"), strict=True))
+#: Line style of each statistical baseline's level (`STAT_BASELINES`), here and in the learning curves.
+BASELINE_STYLES = dict(zip(STAT_BASELINES, (":", "-.", "--"), strict=True))
 
 
 def plot_figure2(res: StudyResults, path: Path) -> Path:
@@ -64,7 +67,7 @@ def plot_figure2(res: StudyResults, path: Path) -> Path:
         ax.errorbar(xs, means, yerr=[lo, hi], fmt="none", ecolor="black", elinewidth=0.9, capsize=2.5, zorder=3)
         ax.scatter(dots_x, dots_y, s=8, color="black", zorder=4, linewidths=0)
         for label, value in base_vals:
-            ax.axhline(value, color="0.25", linestyle=_BASELINE_STYLES.get(label, "--"), linewidth=1.0, zorder=1,
+            ax.axhline(value, color="0.25", linestyle=BASELINE_STYLES.get(label, "--"), linewidth=1.0, zorder=1,
                        label=f"{label} {value:.3f}")
         ax.set_ylim(floor, top)
         ax.set_xlim(-0.6, len(bars) - 0.4)

@@ -44,7 +44,6 @@ CURVE_METRICS = ("acc3", "acc3_nontrivial")
 #: columns of ``curves.csv`` (one line per row, task and budget)
 CURVE_COLUMNS = ["row", "kind", "task", "probe_frames", "seeds", *(f"{m}{s}" for m in CURVE_METRICS for s in ("", "_ci_low", "_ci_high"))]
 _METRIC_TITLES = {"acc3": "acc3", "acc3_nontrivial": "acc3_nontrivial (target ≠ modal plan)"}
-_BASELINE_STYLES = {"move_ahead": ":", "modal|A": "-.", "modal|T": "--"}
 
 Reach = tuple[str, float | None]  # ("at", F) | ("at_most", smallest budget) | ("not_reached", None)
 
@@ -335,10 +334,10 @@ def plot_learning_curves(res: StudyResults, curves: Curves, out: Path) -> list[P
     from matplotlib.figure import Figure
     from matplotlib.ticker import FixedLocator, NullLocator
 
-    from embodied_aux.study.chart import TASK_TITLES
+    from embodied_aux.study.chart import BASELINE_STYLES, TASK_TITLES
 
     palette = colormaps["tab20"] if len(curves.labels) > 10 else colormaps["tab10"]
-    colors = {lab: palette(i % palette.N) for i, lab in enumerate(lab for lab in curves.labels if lab != "end_to_end")}
+    colors = {lab: palette(i % palette.N) for i, lab in enumerate(lab for lab in curves.labels if lab != END_TO_END)}
     written = []
     n = len(res.seeds)
     for task in res.tasks:
@@ -351,7 +350,7 @@ def plot_learning_curves(res: StudyResults, curves: Curves, out: Path) -> list[P
                 if not pts:
                     continue
                 xs, ys = [p.frames for p in pts], [p.mean for p in pts]
-                e2e = lab == "end_to_end"
+                e2e = lab == END_TO_END
                 color = "black" if e2e else colors[lab]
                 ax.plot(xs, ys, marker="o", markersize=3.5, linewidth=2.0 if e2e else 1.3, linestyle="--" if e2e else "-",
                         color=color, label=lab, zorder=3)
@@ -362,7 +361,7 @@ def plot_learning_curves(res: StudyResults, curves: Curves, out: Path) -> list[P
                     span += [*lo, *hi]
                 span += ys  # type: ignore[arg-type]
             for b, value in curves.baselines.get((task, metric), {}).items():
-                ax.axhline(value, color="0.35", linestyle=_BASELINE_STYLES.get(b, "--"), linewidth=1.0, zorder=1, label=b)
+                ax.axhline(value, color="0.35", linestyle=BASELINE_STYLES.get(b, "--"), linewidth=1.0, zorder=1, label=b)
                 span.append(value)
             ax.set_xscale("log")
             ax.xaxis.set_major_locator(FixedLocator(curves.budgets))

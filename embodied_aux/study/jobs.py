@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any, Literal, Sequence
 
-from embodied_aux.artifacts import ProbeResult, ProbeSummary
+from embodied_aux.artifacts import PROBE_TASKS, ProbeResult, ProbeSummary
 from embodied_aux.errors import UserError
 from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES_PER_BATCH
 
@@ -181,16 +181,18 @@ def evaluate(data_root: str, out: str | Path, task: str, *, source: str | None =
 def evaluate_parser() -> Any:
     from jsonargparse import ArgumentParser
 
+    from embodied_aux.evaluate.policies import POLICIES, Mode
+
     p = ArgumentParser(prog="embodied_aux.study.jobs evaluate", exit_on_error=False,
                        description="Closed-loop evaluation of a finished run's probe, or of a reference policy.")
     p.add_argument("--data.root", type=str, required=True, help="the frame dataset (its dataset.json's simulator settings)")
-    p.add_argument("--task", type=Literal["objectnav", "leave_and_return"], required=True)
+    p.add_argument("--task", type=Literal[PROBE_TASKS], required=True)  # type: ignore[valid-type]
     p.add_argument("--source", type=str | None, default=None, help="run.json of a fit run or probe.json of an end-to-end job")
     p.add_argument("--probe_seed", type=int, default=0)
-    p.add_argument("--policy", type=Literal["probe", "expert", "random", "move_ahead"], default="probe")
+    p.add_argument("--policy", type=Literal[POLICIES], default="probe")  # type: ignore[valid-type]
     p.add_argument("--episodes", type=int | None, default=None)
     p.add_argument("--split", type=str, default="test")
-    p.add_argument("--mode", type=Literal["first_action", "plan"], default="first_action")
+    p.add_argument("--mode", type=Mode, default="first_action")
     p.add_argument("--max_steps", type=int, default=200)
     p.add_argument("--accelerator", type=str, default="cpu")
     p.add_argument("--wandb.project", type=str, default="embodied-aux")

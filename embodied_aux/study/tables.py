@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from typing import Any, Iterable
 
+from embodied_aux.data.schema import TASKS
 from embodied_aux.study.collect import StudyResults
 from embodied_aux.study.reference import REFERENCE_LABEL, TABLE1_OBJECTIVES
 
@@ -106,7 +107,7 @@ def _resolve(res: StudyResults, ref_name: str, pretrain: str) -> tuple[str | Non
     label = res.objective(loss, pretrain, k)
     if label:
         return label, ""
-    for other in ("explore", "objectnav", "leave_and_return", "random_walk"):
+    for other in TASKS:  # every pretraining set, in the schema's order
         label = res.objective(loss, other, k)
         if label:
             return label, f" (pretrained on {other})"
