@@ -438,19 +438,19 @@ class PretrainedAgent:
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str], map_location: Any = "cpu") -> PretrainedAgent:
-        """Rebuild backbone and agent from a pretraining checkpoint (``torch.load(weights_only=True)``).
+    def load(cls, path: str | os.PathLike[str], map_location: Any = "cpu", where: str = "") -> PretrainedAgent:
+        """Rebuild backbone and agent from a pretraining checkpoint (`read_checkpoint`).
 
         The sizes come from ``hyper_parameters["agent_spec"]``; a checkpoint from before it existed
-        is read by `_legacy_spec`.
+        is read by `_legacy_spec`. ``where`` prefixes every error (the CLIs pass ``--ckpt_path: ``).
         """
         path = Path(path)
-        ckpt = read_checkpoint(path, map_location=map_location)
+        ckpt = read_checkpoint(path, map_location=map_location, where=where, noun="pretraining checkpoint")
         hp = dict(ckpt.get("hyper_parameters", {}))
         if "loss_name" not in hp or "in_channels" not in hp:
-            raise UserError(f"{path}: not an embodied-aux pretraining checkpoint (no loss_name/in_channels in hyper_parameters)")
+            raise UserError(f"{where}{path}: not an embodied-aux pretraining checkpoint (no loss_name/in_channels in hyper_parameters)")
         state = ckpt["state_dict"]
-        spec = AgentSpec.from_dict(hp["agent_spec"], where=str(path)) if "agent_spec" in hp else _legacy_spec(hp, state)
+        spec = AgentSpec.from_dict(hp["agent_spec"], where=f"{where}{path}") if "agent_spec" in hp else _legacy_spec(hp, state)
         backbone = spec.build_backbone()
         bb_state = {k[len("backbone."):]: v for k, v in state.items() if k.startswith("backbone.")}
         if bb_state:
@@ -459,7 +459,7 @@ class PretrainedAgent:
         try:
             agent.load_state_dict({k[len("agent."):]: v for k, v in state.items() if k.startswith("agent.")})
         except RuntimeError as exc:
-            raise UserError(f"{path}: weights do not match its agent_spec ({str(exc).splitlines()[0]})") from None
+            raise UserError(f"{where}{path}: weights do not match its agent_spec ({str(exc).splitlines()[0]})") from None
         return cls(spec, agent, backbone, hp, path)
 
 

@@ -242,24 +242,18 @@ def check_trainer_limits(trainer: Any) -> None:
 
 
 def check_ckpt_path(ckpt_path: str | None, resume: bool) -> None:
-    """``--ckpt_path`` must be an embodied-aux checkpoint that loads without unpickling code."""
+    """``--ckpt_path`` must be an embodied-aux checkpoint that loads without unpickling code; it is
+    opened by the artifacts layer's one reader, so its errors read as the probe's do."""
     if ckpt_path is None or str(ckpt_path) in SPECIAL_CKPT_PATHS:
         return
-    import torch
+    from embodied_aux.artifacts import read_checkpoint
 
-    path = Path(ckpt_path)
-    if not path.is_file():
-        raise OptionError(f"--ckpt_path={ckpt_path}: no such file")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        from embodied_aux.pretrain import describe_load_error
-
-        raise OptionError(f"--ckpt_path={ckpt_path}: not a loadable checkpoint ({describe_load_error(exc)})") from None
+    where = "--ckpt_path: "
+    ckpt = read_checkpoint(ckpt_path, where=where, noun="pretraining checkpoint")
     if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "loss_name" not in dict(ckpt.get("hyper_parameters") or {}):
-        raise OptionError(f"--ckpt_path={ckpt_path}: not an embodied-aux pretraining checkpoint (no state_dict/loss_name)")
+        raise OptionError(f"{where}{ckpt_path}: not an embodied-aux pretraining checkpoint (no state_dict/loss_name)")
     if resume and not {"optimizer_states", "loops"} <= set(ckpt):
-        raise OptionError(f"--ckpt_path={ckpt_path}: holds weights only, not a training state to resume "
+        raise OptionError(f"{where}{ckpt_path}: holds weights only, not a training state to resume "
                           "(use a checkpoint from the run's checkpoints/ folder)")
 
 

@@ -267,6 +267,31 @@ def test_bad_ckpt_path(command: str, kind: str, features: Path, ckpt: Path, tmp_
     assert not run.exists()
 
 
+@pytest.mark.parametrize("kind", ["missing", "text file", "pickled payload", "not ours"])
+def test_fit_and_probe_read_a_bad_checkpoint_alike(kind: str, features: Path, tmp_path: Path,
+                                                   capfd: pytest.CaptureFixture[str]) -> None:
+    """Both open ``--ckpt_path`` with the artifacts layer's one reader: the same file, the same line."""
+    path = tmp_path / "x.ckpt"
+    if kind == "text file":
+        path.write_text("not a checkpoint")
+    elif kind == "pickled payload":
+        pickled_checkpoint(path)
+    elif kind == "not ours":
+        torch.save({"state_dict": {}, "hyper_parameters": {}}, path)
+    fit_code, fit_err = run_main(["fit", f"--data.root={features}", f"--trainer.default_root_dir={tmp_path / 'run'}", *FIT,
+                           f"--ckpt_path={path}"], capfd)
+    probe_code, probe_err = run_main(["probe", f"--data.root={features}", f"--ckpt_path={path}", "--max_frames=20",
+                             f"--out={tmp_path / 'out'}"], capfd)
+    fit_line = check_one_line(fit_code, fit_err, f"--ckpt_path: {path}: ").split("error: ", 1)[1]
+    probe_line = check_one_line(probe_code, probe_err, f"--ckpt_path: {path}: ").split("error: ", 1)[1]
+    reason = {"missing": "pretraining checkpoint not found", "text file": "not a loadable checkpoint (",
+              "pickled payload": "not a loadable checkpoint (it holds pickled Python objects",
+              "not ours": "not an embodied-aux pretraining checkpoint"}[kind]
+    assert reason in fit_line and reason in probe_line
+    if kind != "not ours":  # the reader's own lines; the checks after it name what each command needs
+        assert fit_line == probe_line
+
+
 PROBE_CASES: dict[str, tuple[list[str], str]] = {
     "--task=nonexistent": (["--task=nonexistent"], "--task"),
     "--k=x": (["--k=x"], "--k"),

@@ -53,7 +53,7 @@ def probe_main(argv: Sequence[str]) -> int:
     from embodied_aux.probe.run import run_probe
 
     a = _parse(probe_parser(), argv)
-    pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path)
+    pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path, where="--ckpt_path: ")
     res = run_probe(pretrained, a.data.root, a.task, a.seed, a.max_frames, a.lr, max_frames_per_batch=a.data.max_frames_per_batch,
                     end_to_end=a.end_to_end, out_dir=a.out, eval_split=a.eval_split, k=a.k, num_workers=a.data.num_workers,
                     backbone=a.backbone, backbone_args=a.backbone_args, hidden_size=a.hidden_size,
