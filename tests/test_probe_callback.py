@@ -69,3 +69,39 @@ def test_callback_writes_probe_json_and_logs_to_wandb_offline(tmp_path: Path, mo
     assert logged["probe/objectnav/acc3"] == pytest.approx(summary.best("objectnav"))
     assert logged["probe/objectnav/loss"] == pytest.approx(summary.best("objectnav", "loss"))  # lowest loss
     assert "probe/leave_and_return/seed1/acc1" in logged
+
+
+def test_without_a_checkpoint_on_disk_the_live_module_is_probed_and_nothing_is_saved_for_it(tmp_path: Path) -> None:
+    """No checkpointing: `FreezeAndProbe` hands `run_probe` the live agent (no pretraining checkpoint
+    written to reload), and its numbers are those of probing a saved copy of the same weights."""
+    from embodied_aux.artifacts import PretrainedAgent
+    from embodied_aux.data.datamodule import TrajectoryDataModule
+    from embodied_aux.losses.registry import get_entry
+    from embodied_aux.pretrain import PretrainModule
+    from embodied_aux.probe.callback import FreezeAndProbe
+    from embodied_aux.probe.run import run_probe
+
+    data = write_probe_dataset(tmp_path / "data")
+    torch.manual_seed(0)
+    model = PretrainModule(loss_name="imitation", backbone="precomputed", backbone_args={"channels": CHANNELS},
+                           hidden_size=HIDDEN, loss=get_entry("imitation").load()())
+    dm = TrajectoryDataModule(str(data), tasks="explore", max_frames_per_batch=64, num_workers=0, batches_per_epoch=2)
+    probe = FreezeAndProbe(tasks=["objectnav"], seeds=[0], max_frames=120, max_frames_per_batch=64, lr=1e-2)
+    run = tmp_path / "run"
+    trainer = pl.Trainer(max_epochs=1, logger=False, callbacks=[probe], enable_checkpointing=False, default_root_dir=str(run),
+                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0, accelerator="cpu")
+    trainer.fit(model, datamodule=dm)
+
+    summary = ProbeSummary.from_json(run / "probe.json")
+    assert summary == probe.summary and summary.checkpoint is None
+    (live,) = summary.of("objectnav")
+    assert live.ckpt_path is None and live.frozen_unchanged
+    pretraining_ckpts = [p for p in run.rglob("*.ckpt") if "probe" not in p.relative_to(run).parts]
+    assert pretraining_ckpts == []  # only the probe's own checkpoints/last.ckpt exist
+
+    saved = PretrainedAgent.from_module(model).save(tmp_path / "copy" / "model.ckpt")
+    reloaded = run_probe(PretrainedAgent.load(saved), str(data), "objectnav", 0, 120, 1e-2, max_frames_per_batch=64,
+                         out_dir=tmp_path / "copy" / "probe", accelerator="cpu", devices=1, progress_bar=False)
+    assert (live.acc3, live.acc1, live.loss, live.frames, live.steps) == (
+        reloaded.acc3, reloaded.acc1, reloaded.loss, reloaded.frames, reloaded.steps)
+    assert live.metrics == reloaded.metrics
