@@ -166,7 +166,7 @@ def main() -> None:
         if not (data / "dataset.json").exists():
             from embodied_aux.sim.cli import make_data_main
 
-            make_data_main(["--preset", "small", "--houses", str(args.houses), "--out", str(data), "--workers", "1", "--no_progress"])
+            make_data_main(["--preset", "small", "--houses", str(args.houses), "--out", str(data), "--workers", "1", "--progress=false"])
     from embodied_aux.backbones.cache import ensure_feature_cache, feature_cache_path, is_finished_cache
 
     bb_args = {"channels": args.channels, "seed": 0}

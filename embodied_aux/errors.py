@@ -50,7 +50,7 @@ def option_error_line(message: str, prog: str) -> str:
     ...                   "Expected a typing.Literal['a', 'b']. Got value: c - Expected a <class 'NoneType'>", "x study")
     "--evaluate.mode: 'c' is not accepted (expected one of: a, b)"
     """
-    prog = re.sub(r"^\S*(?:__main__\.py|embodied-aux|embodied_aux)\b", "embodied-aux", prog.strip()) or "embodied-aux"
+    prog = re.sub(r"^\S*(?:__main__\.py|embodied-aux|embodied_aux)(?=\s|$)", "embodied-aux", prog.strip()) or "embodied-aux"
     text = " ".join(line.strip() for line in str(message).strip().splitlines() if line.strip())
     m = re.match(r'Parser key "([^"]+)":\s*(.*)', text)
     if m is None:

@@ -9,10 +9,12 @@ top-level CLI prints it as one line naming the option and exits 2; ``--help`` ex
 
 >>> p = OptionParser(prog="embodied-aux example")
 >>> add_option(p, "--episodes_per_house", "--episodes-per-house", type=int, default=1)
->>> add_flag(p, "--no_progress", "--no-progress", help="no progress bar")
->>> a = p.parse_args(["--episodes-per-house", "3", "--no-progress"])
->>> (a.episodes_per_house, a.no_progress)
-(3, True)
+>>> add_progress(p)
+>>> a = p.parse_args(["--episodes-per-house", "3", "--progress=false"])
+>>> (a.episodes_per_house, a.progress)
+(3, False)
+>>> p.parse_args(["--no-progress"]).progress, p.parse_args([]).progress  # the older negated flag
+(False, True)
 >>> p.parse_args(["--episodes_per_house=x"])
 Traceback (most recent call last):
 ...
@@ -20,6 +22,7 @@ embodied_aux.errors.OptionError: --episodes_per_house: 'x' is not accepted (expe
 """
 from __future__ import annotations
 
+import argparse
 import re
 from typing import Any, Sequence
 
@@ -27,7 +30,7 @@ from jsonargparse import ArgumentParser
 
 from embodied_aux.errors import OneLineOptionErrors, OptionError
 
-__all__ = ["OptionParser", "add_flag", "add_option", "dataset_root", "as_name_list"]
+__all__ = ["OptionParser", "add_flag", "add_option", "add_progress", "dataset_root", "as_name_list"]
 
 
 class OptionParser(OneLineOptionErrors, ArgumentParser):
@@ -64,6 +67,30 @@ def add_flag(parser: ArgumentParser, name: str, *aliases: str, help: str) -> Non
     """A boolean option, default false, that may be given bare (``--no_progress``) or with a value
     (``--no_progress=false``), as argparse's ``store_true`` flags were."""
     add_option(parser, name, *aliases, type=bool, nargs="?", const=True, default=False, help=help)
+
+
+class _NoProgress(argparse.Action):
+    """``--no_progress`` / ``--no-progress`` [=BOOL]: the older spelling of ``--progress=false``."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs="?", const="true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+    def __call__(self, parser: Any, namespace: Any, values: Any, option_string: str | None = None) -> None:
+        value = str(values).strip().lower()
+        if value not in ("true", "false"):
+            raise OptionError(f"{option_string}: {values!r} is not accepted (expected true or false; "
+                              "the spelling now is --progress=false)")
+        setattr(namespace, self.dest, value == "false")
+
+
+def add_progress(parser: ArgumentParser, *aliases: str, help: str = "show a progress bar") -> None:  # noqa: A002
+    """``--progress`` (default true, ``--progress=false`` hides the bar): the one spelling of every
+    subcommand, as jsonargparse spells a bool (``fit``'s ``--trainer.enable_progress_bar=false``).
+    ``aliases`` are older names of it (``--progress_bar``); the older negated flag ``--no_progress``
+    (``--no-progress``) still works and means ``--progress=false``."""
+    add_option(parser, "--progress", *aliases, type=bool, nargs="?", const=True, default=True,
+               help=f"{help} (--progress=false: none)")
+    parser.add_argument("--no_progress", "--no-progress", dest="progress", action=_NoProgress)
 
 
 def dataset_root(option: str | None, positional: str | None, prog: str) -> str:

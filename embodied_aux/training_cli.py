@@ -40,7 +40,16 @@ def _loss_name_type() -> Any:
 
 
 class CLIParser(OneLineOptionErrors, LightningArgumentParser):
-    """LightningCLI's parser with one-line option errors (option, value, what it accepts)."""
+    """LightningCLI's parser with one-line option errors (option, value, what it accepts).
+
+    LightningCLI builds every parser (the main one and each subcommand's) from this class, so
+    abbreviations are off everywhere, as in `embodied_aux.options.OptionParser`: ``--loss_a`` is a
+    typo to report, not ``--loss_args`` guessed.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
 
 #: ``--ckpt_path`` values Lightning resolves itself (not file names).

@@ -32,15 +32,32 @@ def _preview(argv: list[str]) -> Any:
     return preview_parser().parse_args(argv)
 
 
+def _probe(argv: list[str]) -> Any:
+    from embodied_aux.probe.cli import probe_parser
+
+    return probe_parser().parse_args(argv)
+
+
+def _evaluate(argv: list[str]) -> Any:
+    from embodied_aux.evaluate.cli import evaluate_parser
+
+    return evaluate_parser().parse_args(argv)
+
+
 #: (parser, canonical argv, the same options in the old spelling)
 SPELLINGS: dict[str, tuple[Callable[[list[str]], Any], list[str], list[str]]] = {
     "make-data": (_make_data,
-                  ["--out=D", "--episodes_per_house=3", "--random_walk_length=9", "--houses_per_shard=2", "--no_progress"],
+                  ["--out=D", "--episodes_per_house=3", "--random_walk_length=9", "--houses_per_shard=2", "--progress=false"],
                   ["--out", "D", "--episodes-per-house", "3", "--random-walk-length", "9", "--houses-per-shard", "2", "--no-progress"]),
     "make-data --tasks": (_make_data, ["--out=D", "--tasks=[explore,objectnav]"], ["--out=D", "--tasks", "explore,objectnav"]),
-    "embed": (_embed, ["--data.root=D", "--out=O", "--batch_size=7", "--backbone_args.channels=16", "--no_progress", "--splits=[val]"],
+    "embed": (_embed, ["--data.root=D", "--out=O", "--batch_size=7", "--backbone_args.channels=16", "--progress=false", "--splits=[val]"],
               ["D", "--out", "O", "--batch-size", "7", "--backbone-args", '{"channels": 16}', "--no-progress", "--splits", "val"]),
     "preview": (_preview, ["--data.root=D", "--out=p.png"], ["D", "--out", "p.png"]),
+    "make-data --no_progress": (_make_data, ["--out=D", "--progress", "false"], ["--out=D", "--no_progress"]),
+    "embed --no_progress=false": (_embed, ["--data.root=D", "--out=O", "--progress"], ["--data.root=D", "--out=O", "--no_progress=false"]),
+    "probe --progress_bar": (_probe, ["--data.root=D", "--progress=false"], ["--data.root=D", "--progress_bar=false"]),
+    "probe --no-progress": (_probe, ["--data.root=D", "--progress=false"], ["--data.root=D", "--no-progress"]),
+    "evaluate --no_progress": (_evaluate, ["--data.root=D", "--progress=false"], ["--data.root=D", "--no_progress"]),
 }
 
 
@@ -59,7 +76,10 @@ def test_old_dashed_spelling_means_the_same(case: str) -> None:
     new_ns, old_ns = _plain(parse(canonical)), _plain(parse(old))
     assert new_ns == old_ns
     if case == "make-data":
-        assert new_ns["episodes_per_house"] == 3 and new_ns["no_progress"] is True
+        assert new_ns["episodes_per_house"] == 3 and new_ns["progress"] is False
+    if "progress" in case:
+        assert new_ns["progress"] is (case == "embed --no_progress=false")
+        assert "no_progress" not in new_ns and "progress_bar" not in new_ns  # one option, whatever its spelling
     if case == "embed":
         assert new_ns["batch_size"] == 7 and new_ns["backbone_args"] == {"channels": 16} and new_ns["splits"] == ["val"]
 
@@ -73,7 +93,7 @@ def test_help_exits_0_and_shows_the_canonical_spelling(command: str, capsys: pyt
     out = capsys.readouterr().out
     assert f"embodied-aux {command}" in out
     if command == "make-data":
-        assert "--episodes_per_house" in out and "--no_progress" in out
+        assert "--episodes_per_house" in out and "--progress" in out and "--no_progress" not in out
     if command == "embed":
         assert "--batch_size" in out and "--data.root" in out
 
@@ -88,6 +108,14 @@ MISTAKES: dict[str, tuple[list[str], list[str], str]] = {
               ["embed", "--data.root=OUT", "--out=OUT/f", "--batch-size=big"], "--batch_size"),
     "losses": (["losses", "--name"], ["losses", "--names=perhaps"], "--names"),
     "new-plugin": (["new-plugin", "my_loss", "--out=OUT", "--force"], ["new-plugin", "Bad-Name", "--out=OUT"], "plugin name 'Bad-Name'"),
+    "probe": (["probe", "--data.root=OUT", "--max_frame=3"], ["probe", "--data.root=OUT", "--max_frames=lots"], "--max_frames"),
+    "baselines": (["baselines", "--data.root=OUT", "--task=objectnav"], ["baselines", "--data.root=OUT", "--k=x"], "--k"),
+    "evaluate": (["evaluate", "--data.root=OUT", "--episode=3"], ["evaluate", "--data.root=OUT", "--episodes=many"], "--episodes"),
+    "study": (["study", "--out=OUT", "--seed=3"], ["study", "--out=OUT", "--seeds=many"], "--seeds"),
+    "report": (["report", "OUT", "--wandb=offline"], ["report", "OUT", "--wandb_mode=sometimes"], "--wandb_mode"),
+    # LightningCLI's parsers: no abbreviations either (--los is not --loss)
+    "fit": (["fit", "--trainer.default_root_dir=OUT", "--los=x"], ["fit", "--trainer.default_root_dir=OUT", "--trainer.max_steps=abc"],
+            "--trainer.max_steps"),
 }
 
 
@@ -106,7 +134,21 @@ def test_mistakes_are_one_line_naming_the_option(command: str, kind: str, tmp_pa
     assert exc.value.code == 2 and len(lines) == 1 and "Traceback" not in err, err
     named = unknown[-1].split("=")[0] if kind == "unknown option" else option
     assert lines[0].startswith(f"embodied-aux {command}: error: ") and named in lines[0], lines[0]
+    if kind == "unknown option":  # the same line from every parser, LightningCLI's included
+        flag = argv[-1]
+        assert lines[0] == f"embodied-aux {command}: error: unknown option(s) {flag} (see 'embodied-aux {command} --help')"
     assert not out.exists()
+
+
+@pytest.mark.parametrize("job", ["probe", "end-to-end", "evaluate"])
+def test_study_jobs_report_mistakes_as_the_subcommands_do(job: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from embodied_aux.study.jobs import main as jobs_main
+
+    code = jobs_main([job, f"--data.root={tmp_path}", f"--out={tmp_path / 'out'}", "--max_frame=3"])
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1, lines
+    assert lines[0].startswith(f"embodied_aux.study.jobs {job}: error: unknown option(s) --max_frame=3"), lines[0]
+    assert f"'embodied_aux.study.jobs {job} --help'" in lines[0]
 
 
 def test_the_study_calls_make_data_in_its_own_spelling(tmp_path: Path) -> None:
@@ -118,5 +160,5 @@ def test_the_study_calls_make_data_in_its_own_spelling(tmp_path: Path) -> None:
     cfg.data.preset = "tiny"
     argv = make_data_argv(cfg, tmp_path / "data")
     a = make_data_parser().parse_args(argv[1:])
-    assert argv[0] == "make-data" and (a.preset, a.out, a.no_progress) == ("tiny", str(tmp_path / "data"), True)
+    assert argv[0] == "make-data" and (a.preset, a.out, a.progress) == ("tiny", str(tmp_path / "data"), False)
     assert a.tasks == ["explore", "objectnav", "leave_and_return", "random_walk"]  # the simulator's order

@@ -25,7 +25,7 @@ from embodied_aux.data.index import index_shards, read_raw_samples
 from embodied_aux.data.shards import decode_sample, encode_episode, is_complete_shard, list_shards, write_shard
 from embodied_aux.data.validate import validate_dataset
 from embodied_aux.errors import DataError, OptionError, UserError
-from embodied_aux.options import OptionParser, add_flag, add_option, as_name_list, dataset_root
+from embodied_aux.options import OptionParser, add_option, add_progress, as_name_list, dataset_root
 
 STATE_FILE = ".embed-state.json"
 
@@ -46,7 +46,7 @@ def parser() -> OptionParser:
     add_option(p, "--device", type=str, default="auto", help="cpu, cuda, cuda:1, ... or auto (cuda when available)")
     add_option(p, "--splits", type=list[str] | str | None, default=None,
                help="splits to embed, [a,b] or comma-separated (default: every split with shards)")
-    add_flag(p, "--no_progress", "--no-progress", help="no progress bar")
+    add_progress(p, help="show a progress bar of the shards")
     return p
 
 
@@ -207,7 +207,7 @@ def main(argv: Sequence[str]) -> int:
     """``embodied-aux embed``: returns the exit code; mistakes raise `UserError` (one line)."""
     ns = parse_args(argv)
     summary = embed_dataset(ns.dataset, ns.out, ns.backbone, ns.backbone_args, ns.batch_size, ns.device, ns.splits,
-                            progress=not ns.no_progress)
+                            progress=ns.progress)
     rate = f", {summary['frames_per_s']:.0f} frames/s" if summary["frames_per_s"] else ""
     print(f"embed: {summary['written']} shard(s) written, {summary['skipped']} already complete{rate}; "
           f"features {summary['feature_shape']} float16 in {summary['out']}")

@@ -3,25 +3,23 @@ from __future__ import annotations
 
 import json
 import sys
-from typing import Any, Literal, Sequence
+from typing import Literal, Sequence
 
-from jsonargparse import ArgumentParser
-
-from embodied_aux.errors import OptionError
+from embodied_aux.options import OptionParser, add_progress
 
 __all__ = ["evaluate_main", "evaluate_parser"]
 
 
-def evaluate_parser() -> ArgumentParser:
+def evaluate_parser() -> OptionParser:
     from embodied_aux.artifacts import PROBE_TASKS
     from embodied_aux.evaluate.policies import POLICIES, Mode
     from embodied_aux.evaluate.rollout import DEFAULT_BATCH_EPISODES
     from embodied_aux.evaluate.run import DEFAULT_MAX_STEPS
 
-    p = ArgumentParser(prog="embodied-aux evaluate", exit_on_error=False, allow_abbrev=False,
-                       description="Closed-loop evaluation: run a probe's policy (frozen representation + its trained goal "
-                       "encoder, fusion and readout) in the embedded simulator on a split's episodes; success, SPL, steps, "
-                       "collisions with 95%% CIs over episodes. Writes evaluate.json and evaluate.md.")
+    p = OptionParser(prog="embodied-aux evaluate",
+                     description="Closed-loop evaluation: run a probe's policy (frozen representation + its trained goal "
+                     "encoder, fusion and readout) in the embedded simulator on a split's episodes; success, SPL, steps, "
+                     "collisions with 95%% CIs over episodes. Writes evaluate.json and evaluate.md.")
     p.add_argument("--ckpt_path", type=str | None, default=None, help="probe checkpoint (a probe run's checkpoints/last.ckpt)")
     p.add_argument("--data.root", type=str, required=True, help="dataset folder made by make-data (its dataset.json's settings)")
     p.add_argument("--task", type=Literal[PROBE_TASKS] | None, default=None,  # type: ignore[valid-type]
@@ -38,20 +36,8 @@ def evaluate_parser() -> ArgumentParser:
     p.add_argument("--out", type=str | None, default=None, help="output folder (default: PROBE_RUN/evaluate/SPLIT-MODE)")
     p.add_argument("--wandb_mode", type=Literal["online", "offline", "disabled"] | None, default=None,
                    help="default: WANDB_MODE, else online only with an account")
-    p.add_argument("--progress", type=bool, default=True)
+    add_progress(p, help="show a progress bar of the finished episodes")
     return p
-
-
-def _parse(parser: ArgumentParser, argv: Sequence[str]) -> Any:
-    try:
-        return parser.parse_args(list(argv))
-    except SystemExit as exc:  # --help
-        if exc.code in (0, None):
-            raise
-        raise OptionError("bad arguments (see --help)") from None
-    except Exception as exc:  # jsonargparse's ArgumentError: keep its first line, which names the option
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise OptionError(f"{msg} (see --help)") from None
 
 
 def evaluate_main(argv: Sequence[str]) -> int:
@@ -59,7 +45,7 @@ def evaluate_main(argv: Sequence[str]) -> int:
     from embodied_aux.evaluate.result import markdown_table
     from embodied_aux.evaluate.run import run_evaluate
 
-    a = _parse(evaluate_parser(), argv)
+    a = evaluate_parser().parse_args(list(argv))
     res = run_evaluate(a.data.root, a.ckpt_path, a.task, policy=a.policy, episodes=a.episodes, split=a.split, mode=a.mode,
                        max_steps=a.max_steps, seed=a.seed, out_dir=a.out, batch_episodes=a.batch_episodes, device=a.accelerator,
                        progress=a.progress, wandb_mode=a.wandb_mode)

@@ -9,7 +9,7 @@ from typing import Any, Literal, Sequence
 from jsonargparse import ArgumentParser
 
 from embodied_aux.artifacts import PROBE_TASKS
-from embodied_aux.options import OptionParser
+from embodied_aux.options import OptionParser, add_progress
 from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
 
 __all__ = ["baselines_main", "probe_main"]
@@ -43,7 +43,7 @@ def probe_parser() -> ArgumentParser:
     p.add_argument("--eval_split", type=str, default="test")
     p.add_argument("--accelerator", type=str, default="auto")
     p.add_argument("--out", type=str | None, default=None, help="probe run folder (default: beside the checkpoint)")
-    p.add_argument("--progress_bar", type=bool, default=True, help="show Lightning's progress bar while the probe trains")
+    add_progress(p, "--progress_bar", help="show Lightning's progress bar while the probe trains")
     return p
 
 
@@ -57,7 +57,7 @@ def probe_main(argv: Sequence[str]) -> int:
     res = run_probe(pretrained, a.data.root, a.task, a.seed, a.max_frames, a.lr, max_frames_per_batch=a.data.max_frames_per_batch,
                     end_to_end=a.end_to_end, out_dir=a.out, eval_split=a.eval_split, k=a.k, num_workers=a.data.num_workers,
                     backbone=a.backbone, backbone_args=a.backbone_args, hidden_size=a.hidden_size,
-                    prev_action_embed=a.prev_action_embed, accelerator=a.accelerator, progress_bar=a.progress_bar,
+                    prev_action_embed=a.prev_action_embed, accelerator=a.accelerator, progress_bar=a.progress,
                     embed=a.embed)
     print(json.dumps({k: getattr(res, k) for k in ("task", "seed", "end_to_end", "eval_split", "acc3", "acc1", "loss", "frames",
                                                    "steps", "wall_time_s", "out_dir", "checkpoint")}))

@@ -1,8 +1,9 @@
 """``embodied-aux make-data`` and ``embodied-aux preview``.
 
 Both parse with jsonargparse in the spelling of every subcommand (`embodied_aux.options`):
-``--episodes_per_house``, ``--data.root``; the older dashed spellings (``--episodes-per-house``,
-``--no-progress``) and ``preview``'s positional DATASET are still accepted. A bad option raises
+``--episodes_per_house``, ``--data.root``, ``--progress=false``; the older spellings
+(``--episodes-per-house``, ``--no_progress``/``--no-progress``) and ``preview``'s positional DATASET are
+still accepted. A bad option raises
 `OptionError`, which the top-level CLI prints as one line (exit status 2).
 """
 from __future__ import annotations
@@ -13,7 +14,7 @@ from typing import Literal, Sequence
 
 from embodied_aux.data import schema
 from embodied_aux.errors import UserError
-from embodied_aux.options import OptionParser, add_flag, add_option, as_name_list, dataset_root
+from embodied_aux.options import OptionParser, add_option, add_progress, as_name_list, dataset_root
 
 __all__ = ["make_data_main", "make_data_parser", "preview_main", "preview_parser"]
 
@@ -36,7 +37,7 @@ def make_data_parser() -> OptionParser:
                help="steps of a random_walk episode, done included")
     add_option(p, "--houses_per_shard", "--houses-per-shard", type=int | None, default=None,
                help="houses per shard (default: the preset's)")
-    add_flag(p, "--no_progress", "--no-progress", help="no progress bar")
+    add_progress(p, help="show a progress bar of the shards")
     return p
 
 
@@ -51,7 +52,7 @@ def make_data_main(argv: Sequence[str]) -> int:
     if args.workers < 0:
         raise UserError(f"--workers: must be 0 (auto) or more, got {args.workers}")
     workers = args.workers or min(4, os.cpu_count() or 1)
-    info = make_dataset(settings, args.out, workers=workers, progress=not args.no_progress)
+    info = make_dataset(settings, args.out, workers=workers, progress=args.progress)
     c = info["counts"]
     summary = ", ".join(f"{s}: {sum(v for k, v in c[s].items() if k != 'frames')} episodes / {c[s]['frames']} frames" for s in schema.SPLITS)
     print(f"wrote {args.out} ({summary})", file=sys.stderr)

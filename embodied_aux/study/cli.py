@@ -15,7 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Literal
 
 from embodied_aux.data.schema import TASKS
 from embodied_aux.errors import UserError
@@ -24,18 +24,12 @@ from embodied_aux.study.config import StudyConfig, validate_config
 __all__ = ["study_main", "report_main", "make_data_argv", "parse_study_args", "run_parsed_study", "run_study"]
 
 
-def _one_line(exc: BaseException, prog: str = "embodied-aux study") -> str:
-    """jsonargparse's multi-line error as one line naming the option, its value and what it accepts."""
-    from embodied_aux.errors import option_error_line
-
-    return option_error_line(str(exc), prog)
-
-
 def _study_parser(prog: str = "embodied-aux study") -> Any:
-    from jsonargparse import ActionConfigFile, ArgumentParser
+    from jsonargparse import ActionConfigFile
 
-    parser = ArgumentParser(prog=prog, exit_on_error=False, default_env=False, allow_abbrev=False,
-                            description="Pretrain and probe every objective x seed of a study config; resumable.")
+    from embodied_aux.options import OptionParser
+
+    parser = OptionParser(prog=prog, description="Pretrain and probe every objective x seed of a study config; resumable.")
     parser.add_argument("--config", action=ActionConfigFile, help="study YAML (configs/study/*.yaml)")
     parser.add_class_arguments(StudyConfig, None, as_group=False)
     parser.add_argument("--dry_run", type=bool, default=False, help="write study.yaml and run configs, run nothing")
@@ -46,12 +40,7 @@ def _study_parser(prog: str = "embodied-aux study") -> Any:
 def parse_study_args(argv: list[str], prog: str = "embodied-aux study") -> tuple[StudyConfig, dict[str, Any]]:
     """Parse ``embodied-aux study`` arguments into a `StudyConfig` (types checked) and the extra flags."""
     parser = _study_parser(prog)
-    try:
-        ns = parser.parse_args(argv)
-    except SystemExit as exc:  # --help
-        raise SystemExit(exc.code) from None
-    except Exception as exc:
-        raise UserError(_one_line(exc, prog)) from None
+    ns = parser.parse_args(argv)  # a mistake: one OptionError line, as every subcommand's
     extras = {"dry_run": bool(ns.pop("dry_run")), "no_report": bool(ns.pop("no_report"))}
     ns.pop("config", None)
     init = parser.instantiate(ns)
@@ -105,7 +94,7 @@ def make_data_argv(cfg: StudyConfig, root: Path) -> list[str]:
     probed on, in the simulator's order (so a study of the default tasks makes the default dataset)."""
     wanted = {t for o in cfg.objectives for t in o.pretrain_tasks} | set(cfg.tasks) | {"explore"}
     tasks = [t for t in TASKS if t in wanted]
-    return ["make-data", f"--preset={cfg.data.preset}", f"--out={root}", f"--tasks=[{','.join(tasks)}]", "--no_progress"]
+    return ["make-data", f"--preset={cfg.data.preset}", f"--out={root}", f"--tasks=[{','.join(tasks)}]", "--progress=false"]
 
 
 def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[str], None]) -> Path:
@@ -233,27 +222,20 @@ def run_parsed_study(cfg: StudyConfig, extras: dict[str, Any], log: Callable[[st
 
 def report_main(argv: list[str]) -> int:
     """``embodied-aux report DIR [--wandb_mode=offline|online|disabled]``: rebuild from finished runs."""
-    from jsonargparse import ArgumentParser
-
     import yaml
 
+    from embodied_aux.options import OptionParser
     from embodied_aux.study.report import build_report, log_to_wandb
 
-    parser = ArgumentParser(prog="embodied-aux report", exit_on_error=False, allow_abbrev=False,
-                            description="Rebuild results.csv, report.md and the chart of a study folder; log them to W&B.")
-    parser.add_argument("dir", type=str, help="the study's --out folder")
-    parser.add_argument("--wandb_mode", type=str | None, default=None, help="online, offline or disabled (default: the study's)")
-    try:
-        ns = parser.parse_args(argv)
-    except SystemExit as exc:
-        raise SystemExit(exc.code) from None
-    except Exception as exc:
-        raise UserError(_one_line(exc)) from None
+    parser = OptionParser(prog="embodied-aux report",
+                          description="Rebuild results.csv, report.md and the chart of a study folder; log them to W&B.")
+    parser.add_argument("dir", metavar="DIR", type=str, help="the study's --out folder")
+    parser.add_argument("--wandb_mode", type=Literal["online", "offline", "disabled"] | None, default=None,
+                        help="default: the study's")
+    ns = parser.parse_args(argv)
     out = Path(ns.dir)
     if not out.is_dir():
-        raise UserError(f"dir: {out} is not a folder")
-    if ns.wandb_mode not in (None, "online", "offline", "disabled"):
-        raise UserError(f"wandb_mode: expected online, offline or disabled, got {ns.wandb_mode!r}")
+        raise UserError(f"DIR: {out} is not a folder")
     res = build_report(out)
     print(f"report: {out / 'report.md'} ({len(res.rows)} rows, {len(res.incomplete)} runs without results)")
     spec = yaml.safe_load((out / "study.yaml").read_text()) or {}

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Literal, Sequence
 
 from embodied_aux.artifacts import PROBE_TASKS, ProbeResult, ProbeSummary
-from embodied_aux.errors import UserError
+from embodied_aux.errors import UserError, one_line
 from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES_PER_BATCH
 
 __all__ = ["end_to_end", "end_to_end_parser", "evaluate", "evaluate_parser", "fit_run_checkpoint", "main", "probe_checkpoint",
@@ -90,10 +90,10 @@ def probe_fit_run(fit_run: str | Path, data_root: str, tasks: Sequence[str], see
 
 
 def probe_parser() -> Any:
-    from jsonargparse import ArgumentParser
+    from embodied_aux.options import OptionParser
 
-    p = ArgumentParser(prog="embodied_aux.study.jobs probe", exit_on_error=False,
-                       description="Frozen probes of a finished fit run's checkpoint on each task at one budget.")
+    p = OptionParser(prog="embodied_aux.study.jobs probe",
+                     description="Frozen probes of a finished fit run's checkpoint on each task at one budget.")
     p.add_argument("--fit_run", type=str, required=True, help="the fit run's folder (its run.json names the checkpoint)")
     p.add_argument("--data.root", type=str, required=True)
     p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
@@ -110,10 +110,10 @@ def probe_parser() -> Any:
 
 
 def end_to_end_parser() -> Any:
-    from jsonargparse import ArgumentParser
+    from embodied_aux.options import OptionParser
 
-    p = ArgumentParser(prog="embodied_aux.study.jobs end-to-end", exit_on_error=False, allow_abbrev=False,
-                       description="End-to-end probes (all modules from random weights) on each task at one seed.")
+    p = OptionParser(prog="embodied_aux.study.jobs end-to-end",
+                     description="End-to-end probes (all modules from random weights) on each task at one seed.")
     p.add_argument("--data.root", type=str, required=True)
     p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
     p.add_argument("--data.num_workers", type=int, default=0)
@@ -179,12 +179,11 @@ def evaluate(data_root: str, out: str | Path, task: str, *, source: str | None =
 
 
 def evaluate_parser() -> Any:
-    from jsonargparse import ArgumentParser
-
     from embodied_aux.evaluate.policies import POLICIES, Mode
+    from embodied_aux.options import OptionParser
 
-    p = ArgumentParser(prog="embodied_aux.study.jobs evaluate", exit_on_error=False,
-                       description="Closed-loop evaluation of a finished run's probe, or of a reference policy.")
+    p = OptionParser(prog="embodied_aux.study.jobs evaluate",
+                     description="Closed-loop evaluation of a finished run's probe, or of a reference policy.")
     p.add_argument("--data.root", type=str, required=True, help="the frame dataset (its dataset.json's simulator settings)")
     p.add_argument("--task", type=Literal[PROBE_TASKS], required=True)  # type: ignore[valid-type]
     p.add_argument("--source", type=str | None, default=None, help="run.json of a fit run or probe.json of an end-to-end job")
@@ -208,6 +207,8 @@ _USAGE = ("usage: python -m embodied_aux.study.jobs end-to-end --data.root=DIR -
 
 
 def main(argv: list[str]) -> int:
+    """Run one job; a user mistake (a bad option included) is one line, ``PROG: error: ...``, exit 2,
+    as the ``embodied-aux`` subcommands report theirs."""
     if not argv or argv[0] not in ("end-to-end", "probe", "evaluate"):
         print(_USAGE, file=sys.stderr)
         return 2
@@ -229,12 +230,7 @@ def main(argv: list[str]) -> int:
                    max_frames_per_batch=a.data.max_frames_per_batch, num_workers=a.data.num_workers,
                    accelerator=a.accelerator, lr=a.lr)
     except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # jsonargparse's bad option
-        if type(exc).__name__ != "ArgumentError":
-            raise
-        print(f"error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        print(f"embodied_aux.study.jobs {argv[0]}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     return 0
 
