@@ -127,6 +127,9 @@ def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: 
             f"--trainer.default_root_dir={run}", f"--trainer.max_steps={steps + 3}", "--probe.enabled=false",
             "--trainer.limit_val_batches=0", "--trainer.enable_progress_bar=false", "--trainer.enable_model_summary=false",
             "--budget.max_frames=1000000000", "--trainer.callbacks+=__main__.StepTimer",
+            # one epoch holds every timed step, as on `small` (~110 batches an epoch): on a subset an
+            # epoch is a few batches, and each restart of the loader worker would be timed with them
+            f"--data.batches_per_epoch={steps + 3}",
             "--model.backbone=null" if backbone is None else f"--model.backbone={backbone}"]
     if backbone is not None:
         argv.append(f"--model.backbone_args={{channels: {channels}, seed: 0}}")
@@ -136,10 +139,11 @@ def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: 
 
 
 def probe_rate(ckpt: Path, root: Path, out: Path, frames: int, workers: int, embed: bool | None) -> float:
+    from embodied_aux.artifacts import PretrainedAgent
     from embodied_aux.probe.run import run_probe
 
     timer = StepTimer()
-    run_probe(ckpt, root, "objectnav", seed=0, max_frames=frames, out_dir=out, num_workers=workers, val_split=None,
+    run_probe(PretrainedAgent.load(ckpt), root, "objectnav", seed=0, max_frames=frames, out_dir=out, num_workers=workers, val_split=None,
               callbacks=[timer], accelerator="cpu", resume=False, embed=embed)
     return timer.rate
 

@@ -30,6 +30,10 @@ data:
   num_workers: 0               # two runs at once on two cores: no spare core for loader workers
 pretrain: {max_frames: 150000, lr: 0.0005}
 probe: {max_frames: 60000, max_frames_per_batch: 256, lr: 0.001}
+# Closed loop (docs/evaluate.md): every probe and end-to-end model rolled out as a policy on the
+# first 200 test episodes per task, beside the expert, random and move_ahead policies (added after
+# the runs had trained: the section only adds jobs).
+evaluate: {episodes: 200, mode: first_action, max_steps: 200}
 wandb: {project: embodied-aux, group: null, mode: null}
 parallel: 2
 trainer: {accelerator: cpu, devices: 1, enable_progress_bar: false, log_every_n_steps: 10}
