@@ -195,6 +195,17 @@ def main() -> None:
           f"({fit_cpu / step_cpu:.0%} in frames per CPU-second of the training process); "
           f"loader alone = {loader / fit_feat:.1f}x the fit in frames/s, {loader_cpu / fit_cpu:.1f}x in frames per CPU-second "
           f"({fit_cpu:,.0f} for the training process)")
+    if os.cpu_count() and os.cpu_count() <= 2 * max(1, args.workers):
+        # On a machine with no core to spare, the loader worker and the training threads share the
+        # cores, and the ratio above measures that contention as much as the loop. With one
+        # training thread the worker has a core of its own: the ratio is then the loop's overhead.
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        step1, _ = bench_step_rate(batch, "precomputed", {"channels": args.channels}, args.steps)
+        fit1, _, _ = fit_rate(feats, runs / "features-1thread", args.steps, None, args.channels)
+        torch.set_num_threads(threads)
+        print(f"with one training thread (a core left for the loader worker): bench step {step1:,.0f} frames/s, "
+              f"fit {fit1:,.0f} frames/s = {fit1 / step1:.0%} of the bench step")
     fit_frames, _, ckpt_frames = fit_rate(data, runs / "frames", args.steps, "random_conv", args.channels)
     print(f"fit (frames, random_conv on the fly): {fit_frames:,.0f} frames/s; features are {fit_feat / fit_frames:.2f}x")
     saved = 1 / fit_frames - 1 / fit_feat
