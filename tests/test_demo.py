@@ -126,10 +126,10 @@ def test_demo_prints_closed_loop_success_and_spl_beside_the_reference_policies(t
     assert list(rows) == ["imitation (pretrained, frozen)", "end_to_end (upper bound)", "expert", "random", "move_ahead"]
     assert [float(v) for v in rows["expert"][::3]] == [1.0, 1.0] and [float(v) for v in rows["move_ahead"][::3]] == [0.0, 0.0]
     evaluated = EvalResult.from_json(out / "runs" / "evaluate" / "imitation-s0-objectnav" / "evaluate.json")
-    assert float(rows["imitation (pretrained, frozen)"][0]) == pytest.approx(evaluated.metric("success"))
+    assert float(rows["imitation (pretrained, frozen)"][0]) == pytest.approx(evaluated.metric("success"), abs=5e-4)  # 3 decimals
     spl = {r[0]: r[1:] for r in list(csv.reader((out / "table-spl.csv").read_text().splitlines()))[1:]}
     assert float(spl["end_to_end (upper bound)"][3]) == pytest.approx(
-        EvalResult.from_json(out / "runs" / "evaluate" / "end_to_end-s0-leave_and_return" / "evaluate.json").metric("spl"))
+        EvalResult.from_json(out / "runs" / "evaluate" / "end_to_end-s0-leave_and_return" / "evaluate.json").metric("spl"), abs=5e-4)
     stamp = (out / "runs" / "evaluate" / "expert-objectnav" / "evaluate.json").stat().st_mtime_ns
     with pytest.raises(SystemExit) as exc:
         main(argv)  # resumed: nothing is evaluated again

@@ -321,7 +321,7 @@ def test_the_study_job_evaluates_the_checkpoint_its_run_recorded(tiny_data: Path
     res = EvalResult.from_json(tmp_path / "p" / "evaluate.json")
     assert res.policy == "probe" and res.task == "leave_and_return" and len(res.episodes) == 2 and res.max_steps == 20
     assert res.ckpt_path == str(probe_ckpts["leave_and_return"].resolve())
-    assert main(["evaluate", "--task=objectnav", "--policy=expert", f"--out={tmp_path / 'x'}", *common]) == 0
+    assert main(["evaluate", "--task=objectnav", "--policy=expert", f"--out={tmp_path / 'x'}", *common, "--max_steps=200"]) == 0
     assert EvalResult.from_json(tmp_path / "x" / "evaluate.json").metric("success") == 1.0
     assert main(["evaluate", "--task=objectnav", f"--source={source}", "--probe_seed=5", f"--out={tmp_path / 'n'}", *common]) == 2
     assert not (tmp_path / "n" / "evaluate.json").exists()

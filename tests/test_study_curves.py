@@ -422,7 +422,9 @@ def test_without_budgets_the_report_is_as_before(tmp_path: Path) -> None:
     build_report(out)
     md, header = (out / "report.md").read_text(), (out / "results.csv").read_text().splitlines()[0]
     assert "Learning curves" not in md and "probe_frames" not in md
-    assert header.split(",") == [c for c in CSV_COLUMNS if c != "probe_frames"]
+    from embodied_aux.study.results import CLOSED_LOOP_COLUMNS
+
+    assert header.split(",") == [c for c in CSV_COLUMNS if c != "probe_frames" and c not in CLOSED_LOOP_COLUMNS]
     assert not (out / "curves.csv").exists() and not list(out.glob("learning_curves_*"))
     spec = yaml.safe_load((out / "study.yaml").read_text())
     (out / "study.yaml").write_text(yaml.safe_dump({**spec, "probe": {"max_frames": 100_000, "budgets": []}}))
