@@ -1,0 +1,43 @@
+"""`benchmarks/bench_pipeline.py` runs against the package as it is: each of its timed parts, once, on
+`tiny` (a broken call into the package shows here, not the next time someone benchmarks)."""
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_pipeline.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("bench_pipeline", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    try:
+        spec.loader.exec_module(module)
+        yield module
+    finally:
+        sys.modules.pop(spec.name, None)
+
+
+# a run of a few batches, without validation: what the benchmark's short fits are
+@pytest.mark.filterwarnings("ignore:The number of training batches:UserWarning")
+@pytest.mark.filterwarnings("ignore:.*could not find the monitored key:UserWarning")
+def test_every_timed_part_runs_and_reports_a_rate(bench, tiny_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from embodied_aux.backbones.cache import ensure_feature_cache
+
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+    monkeypatch.setattr(sys.modules["__main__"], "StepTimer", bench.StepTimer, raising=False)  # fit's --trainer.callbacks
+    feats = ensure_feature_cache(tiny_data, "random_conv", {"channels": 8, "seed": 0}, progress=False, log=None)
+    rate, cpu_rate, batch = bench.loader_rate(feats, 256, 0, batches=2)
+    assert rate > 0 and cpu_rate > 0 and batch.num_frames > 0
+    step, step_cpu = bench.bench_step_rate(batch, "precomputed", {"channels": 8}, steps=1)
+    assert step > 0 and step_cpu > 0
+    fit, fit_cpu, ckpt = bench.fit_rate(feats, tmp_path / "fit", 2, None, 8)
+    assert fit > 0 and not math.isnan(fit_cpu) and ckpt.is_file()
+    assert bench.probe_rate(ckpt, tiny_data, tmp_path / "probe", 4000, 0, None) > 0
