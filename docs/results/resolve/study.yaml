@@ -97,5 +97,16 @@ slurm:
   additional_parameters: {}
   folder: null
 runner: null
+evaluate:
+  enabled: true
+  episodes: 200
+  split: test
+  mode: first_action
+  max_steps: 200
+  seeds: null
+  policies:
+  - expert
+  - random
+  - move_ahead
 resolved_data_root: /work/studies/resolve/data
 resolved_run_root: /work/studies/resolve/data/features/random_conv-9484f929502c86d7
