@@ -257,7 +257,7 @@ def test_probe_job_errors_name_fit_run(tmp_path: Path, capsys: pytest.CaptureFix
     run.joinpath("run.json").write_text(json.dumps({"status": "finished", "best_checkpoint": str(tmp_path / "gone.ckpt")}))
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all(line.startswith("error: --fit_run:") for line in err) and "gone.ckpt" in err[1]
+    assert len(err) == 2 and all(line.startswith("embodied_aux.study.jobs probe: error: --fit_run:") for line in err) and "gone.ckpt" in err[1]
 
 
 # ----------------------------------------------------------------------------------------------- collect, figure, summary
