@@ -29,7 +29,7 @@ data:
   max_frames_per_batch: 1024   # ~150 optimiser steps of pretraining within the frame budget
   num_workers: 0               # two runs at once on two cores: no spare core for loader workers
 pretrain: {max_frames: 150000, lr: 0.0005}
-probe: {max_frames: 60000, max_frames_per_batch: 256, lr: 0.001}
+probe: {max_frames: 60000, max_frames_per_batch: 256, lr: 0.001, budgets: [6000, 20000]}   # budgets: learning curves (added after the runs)
 # Closed loop (docs/evaluate.md): every probe and end-to-end model rolled out as a policy on the
 # first 200 test episodes per task, beside the expert, random and move_ahead policies (added after
 # the runs had trained: the section only adds jobs).
