@@ -1,8 +1,13 @@
-"""Shared fixtures: W&B pointed at tmp paths and disabled unless a test asks, a tiny dataset per session."""
+"""Shared fixtures: W&B pointed at tmp paths and disabled unless a test asks, a tiny dataset per
+session, the benchmark scripts as modules."""
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
 from pathlib import Path
+from types import ModuleType
+from typing import Callable, Iterator
 
 import pytest
 
@@ -29,3 +34,25 @@ def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("tiny") / "data"
     assert make_data_main(["--preset", "tiny", "--out", str(out), "--workers", "1"]) in (0, None)
     return out
+
+
+@pytest.fixture(scope="module")
+def load_benchmark() -> Iterator[Callable[[str], ModuleType]]:
+    """``load_benchmark("bench_losses")``: ``benchmarks/bench_losses.py`` imported as a module (it is
+    a script, not part of the package), registered in ``sys.modules`` while the test module runs
+    (dataclasses look their module up) and removed after."""
+    loaded: list[str] = []
+
+    def load(name: str) -> ModuleType:
+        path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        loaded.append(name)
+        spec.loader.exec_module(module)
+        return module
+
+    yield load
+    for name in loaded:
+        sys.modules.pop(name, None)
