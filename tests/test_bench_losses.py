@@ -1,7 +1,6 @@
 """`benchmarks/bench_losses.py`'s targets: every ratio issue #14 item 2 names, judged the right way round."""
 from __future__ import annotations
 
-
 import pytest
 
 
