@@ -91,6 +91,8 @@ def test_smoke_study_end_to_end(tiny_data: Path, tmp_path: Path, monkeypatch: py
     assert any(p.name.endswith(".table.json") for p in offline[0].rglob("*"))
     for run in ("imitation-s0", "simple_inv_dyn-s0", "cpca-k4-s0"):
         assert json.loads((out / "runs" / run / "run.json").read_text())["status"] == "finished"
+    for run in ("imitation-s0", "end_to_end-s0"):  # each job's log is a file: no progress bar in it
+        assert "it/s]" not in (out / "runs" / run / "log.txt").read_text(), run
 
 
 def test_killed_study_resumes_without_redoing_finished_runs(tiny_data: Path, tmp_path: Path) -> None:

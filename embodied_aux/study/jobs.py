@@ -39,7 +39,8 @@ def end_to_end(data_root: str, tasks: Sequence[str], seed: int, max_frames: int,
     for task in tasks:
         res = run_probe(None, data_root, task, seed=seed, max_frames=max_frames, end_to_end=True,
                         out_dir=base / f"{task}-seed{seed}", backbone=backbone, backbone_args=backbone_args,
-                        max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, accelerator=accelerator, lr=lr)
+                        max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, accelerator=accelerator, lr=lr,
+                        progress_bar=False)  # a job's log is a file: a line per probe, no bar
         print(f"end_to_end {task} seed {seed}: acc3 {res.acc3} acc1 {res.acc1}", flush=True)
         results.append(res)
     summary = ProbeSummary(results, data_root=str(data_root), max_frames=max_frames, lr=lr, seeds=[seed],
