@@ -69,7 +69,9 @@ probe:
   max_frames: 60000
   max_frames_per_batch: 256
   lr: 0.001
-  budgets: null
+  budgets:
+  - 6000
+  - 20000
 wandb:
   project: embodied-aux
   group: null
