@@ -120,7 +120,8 @@ def bench_step_rate(batch: object, backbone: str, backbone_args: dict, steps: in
     return n / statistics.median(times), n / statistics.median(cpu)
 
 
-def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: int) -> tuple[float, float, Path]:
+def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: int,
+             extra: tuple[str, ...] = ()) -> tuple[float, float, Path]:
     from embodied_aux.training_cli import run_lightning_cli
 
     argv = ["fit", f"--config={REPO / 'configs' / 'pretrain_small.yaml'}", f"--data.root={root}",
@@ -133,7 +134,7 @@ def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: 
             "--model.backbone=null" if backbone is None else f"--model.backbone={backbone}"]
     if backbone is not None:
         argv.append(f"--model.backbone_args={{channels: {channels}, seed: 0}}")
-    cli = run_lightning_cli(argv)
+    cli = run_lightning_cli([*argv, *extra])
     timer = next(c for c in cli.trainer.callbacks if type(c).__name__ == "StepTimer")
     return timer.rate, timer.cpu_rate, Path(cli.trainer.checkpoint_callback.last_model_path)
 

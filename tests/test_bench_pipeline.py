@@ -27,6 +27,9 @@ def test_every_timed_part_runs_and_reports_a_rate(bench, tiny_data: Path, tmp_pa
     assert rate > 0 and cpu_rate > 0 and batch.num_frames > 0
     step, step_cpu = bench.bench_step_rate(batch, "precomputed", {"channels": 8}, steps=1)
     assert step > 0 and step_cpu > 0
-    fit, fit_cpu, ckpt = bench.fit_rate(feats, tmp_path / "fit", 2, None, 8)
+    # no W&B logger in this process: with it (disabled), the W&B tests that run later in the same
+    # session wrote no offline run directory (seen with wandb 0.31; a plain wandb.init in disabled
+    # then offline mode does not reproduce it, so the cause is in the logger's state, not found yet)
+    fit, fit_cpu, ckpt = bench.fit_rate(feats, tmp_path / "fit", 2, None, 8, extra=("--trainer.logger=false",))
     assert fit > 0 and not math.isnan(fit_cpu) and ckpt.is_file()
     assert bench.probe_rate(ckpt, tiny_data, tmp_path / "probe", 4000, 0, None) > 0

@@ -90,12 +90,8 @@ def probe_fit_run(fit_run: str | Path, data_root: str, tasks: Sequence[str], see
     return summary
 
 
-def probe_parser() -> Any:
-    from embodied_aux.options import OptionParser
-
-    p = OptionParser(prog="embodied_aux.study.jobs probe",
-                     description="Frozen probes of a finished fit run's checkpoint on each task at one budget.")
-    p.add_argument("--fit_run", type=str, required=True, help="the fit run's folder (its run.json names the checkpoint)")
+def _add_probe_job_options(p: Any) -> Any:
+    """The options both probing jobs take, in one spelling: data, tasks, seed, budget, lr, accelerator, out."""
     p.add_argument("--data.root", type=str, required=True)
     p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
     p.add_argument("--data.num_workers", type=int, default=0)
@@ -103,10 +99,20 @@ def probe_parser() -> Any:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max_frames", type=int, required=True)
     p.add_argument("--lr", type=float, default=DEFAULT_LR)
-    p.add_argument("--k", type=int, default=3)
-    p.add_argument("--eval_split", type=str, default="test")
     p.add_argument("--accelerator", type=str, default="auto")
     p.add_argument("--out", type=str, required=True, help="the ProbeSummary JSON to write")
+    return p
+
+
+def probe_parser() -> Any:
+    from embodied_aux.options import OptionParser
+
+    p = OptionParser(prog="embodied_aux.study.jobs probe",
+                     description="Frozen probes of a finished fit run's checkpoint on each task at one budget.")
+    p.add_argument("--fit_run", type=str, required=True, help="the fit run's folder (its run.json names the checkpoint)")
+    _add_probe_job_options(p)
+    p.add_argument("--k", type=int, default=3)
+    p.add_argument("--eval_split", type=str, default="test")
     return p
 
 
@@ -115,17 +121,9 @@ def end_to_end_parser() -> Any:
 
     p = OptionParser(prog="embodied_aux.study.jobs end-to-end",
                      description="End-to-end probes (all modules from random weights) on each task at one seed.")
-    p.add_argument("--data.root", type=str, required=True)
-    p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
-    p.add_argument("--data.num_workers", type=int, default=0)
-    p.add_argument("--tasks", type=list[str], required=True)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max_frames", type=int, required=True)
-    p.add_argument("--lr", type=float, default=DEFAULT_LR)
+    _add_probe_job_options(p)
     p.add_argument("--backbone", type=str | None, default=None)
     p.add_argument("--backbone_args", type=dict[str, Any] | None, default=None)
-    p.add_argument("--accelerator", type=str, default="auto")
-    p.add_argument("--out", type=str, required=True, help="the ProbeSummary JSON to write")
     return p
 
 
