@@ -74,10 +74,10 @@ def demo_rows(cfg: Any, metric: str) -> dict[str, Any]:
     return rows
 
 
-def closed_loop_rows(cfg: Any, metric: str) -> dict[str, Any]:
-    """The demo's closed-loop rows (``success`` or ``spl``) from the study's evaluations: each
-    objective and the end-to-end model (their evaluated seeds combined on the same episodes), then
-    the reference policies; ``{}`` when the study has no active ``evaluate`` section."""
+def closed_loop_rows(cfg: Any) -> dict[str, dict[str, Any]]:
+    """The demo's closed-loop rows per metric (``success``, ``spl``) from the study's evaluations,
+    read once: each objective and the end-to-end model (their evaluated seeds combined on the same
+    episodes), then the reference policies; ``{}`` when the study has no active ``evaluate`` section."""
     from embodied_aux.artifacts import END_TO_END
     from embodied_aux.stats import Interval
     from embodied_aux.study.collect import collect
@@ -87,15 +87,17 @@ def closed_loop_rows(cfg: Any, metric: str) -> dict[str, Any]:
     loop = collect_evaluations(res, Path(cfg.out))
     if not loop.active:
         return {}
-    rows: dict[str, Any] = {}
-    for label, name in [(o.display_label(), f"{o.display_label()} (pretrained, frozen)") for o in cfg.objectives] + [
-            (END_TO_END, "end_to_end (upper bound)")]:
-        rows[name] = {t: closed_loop_interval(res, label, t, metric) for t in cfg.tasks}
-    for policy in loop.spec.policies if loop.spec else []:
-        evs = {t: loop.references.get((policy, t)) for t in cfg.tasks}
-        rows[policy] = {t: None if ev is None else Interval(ev.summary[metric].mean, ev.summary[metric].low, ev.summary[metric].high)
-                        for t, ev in evs.items()}
-    return rows
+    probed = [(o.display_label(), f"{o.display_label()} (pretrained, frozen)") for o in cfg.objectives]
+    probed.append((END_TO_END, "end_to_end (upper bound)"))
+    tables: dict[str, dict[str, Any]] = {}
+    for metric, _ in CLOSED_LOOP_TABLES:
+        rows: dict[str, Any] = {name: {t: closed_loop_interval(res, label, t, metric) for t in cfg.tasks} for label, name in probed}
+        for policy in loop.spec.policies if loop.spec else []:
+            evs = {t: loop.references.get((policy, t)) for t in cfg.tasks}
+            rows[policy] = {t: None if ev is None else Interval(ev.summary[metric].mean, ev.summary[metric].low, ev.summary[metric].high)
+                            for t, ev in evs.items()}
+        tables[metric] = rows
+    return tables
 
 
 def _with_config(argv: Sequence[str]) -> list[str]:
@@ -128,10 +130,9 @@ def demo_main(argv: Sequence[str]) -> int:
         print(f"{what} on held-out test houses ({cfg.data.preset} dataset, best of seeds {cfg.seeds}; "
               "95 % CI from a bootstrap over test episodes):")
         print(md_path.read_text())
-    for metric, what in CLOSED_LOOP_TABLES:
-        rows = closed_loop_rows(cfg, metric)
-        if not rows:
-            break
+    closed = closed_loop_rows(cfg)
+    for metric, what in CLOSED_LOOP_TABLES if closed else ():
+        rows = closed[metric]
         md_path, csv_path = write_results_table(rows, out / f"table-{metric}", cfg.tasks, metric)
         paths += [md_path, csv_path]
         episodes = cfg.evaluate.episodes

@@ -59,6 +59,7 @@ __all__ = [
     "AuxLossContract",
     "DEFAULT_LENGTHS",
     "FrozenBackbone",
+    "assert_trains_under_bf16_autocast",
     "build_loss",
     "check_loss",
     "contract_checks",
@@ -183,6 +184,20 @@ def single_thread() -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+def assert_trains_under_bf16_autocast(loss: AuxLoss, agent: Agent, batch: TrajectoryBatch, *, atol: float = 5e-2) -> None:
+    """``--trainer.precision=bf16-mixed`` on CPU: one step of ``loss`` (built on ``agent``) under
+    bfloat16 autocast runs, its loss is within ``atol`` of the float32 step's, and every gradient it
+    produces is finite (an objective's float32 islands, e.g. a recurrence, must accept bf16 inputs)."""
+    with single_thread():
+        full, _ = run_loss(loss, agent, batch)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            mixed, _ = run_loss(loss, agent, batch)
+        mixed["loss"].backward()
+    torch.testing.assert_close(mixed["loss"].detach().float(), full["loss"].detach().float(), atol=atol, rtol=0)
+    grads = [p.grad for p in [*loss.parameters(), *agent.parameters()] if p.grad is not None]
+    assert grads and all(bool(torch.isfinite(g).all()) for g in grads), "no gradient, or a non-finite one"
 
 
 def _is_plain_annotation(annotation: Any) -> bool:

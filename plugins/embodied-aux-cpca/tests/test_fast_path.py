@@ -193,17 +193,12 @@ def test_blocked_cross_entropy_without_rows() -> None:
 def test_objective_trains_under_bf16_autocast(cls) -> None:
     """``--trainer.precision=bf16-mixed``: the rollout and the cross-entropy run in float32 inside
     autocast (they used to fail on mixed dtypes); the loss is near float32's and every gradient finite."""
-    from embodied_aux.losses.testing import make_batch, run_loss
+    from embodied_aux.losses.testing import assert_trains_under_bf16_autocast, make_batch, run_loss
 
     agent = make_agent()
     loss = build_loss(cls(horizon=3), agent)
     batch = make_batch((9, 4, 1, 6))
-    with single_thread():
-        full, _ = run_loss(loss, agent, batch)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            mixed, _ = run_loss(loss, agent, batch)
-        mixed["loss"].backward()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        mixed, _ = run_loss(loss, agent, batch)
     assert mixed["loss"].dtype == torch.float32
-    torch.testing.assert_close(mixed["loss"].detach(), full["loss"].detach(), atol=5e-2, rtol=0)
-    grads = [p.grad for p in [*loss.parameters(), *agent.parameters()] if p.grad is not None]
-    assert grads and all(bool(torch.isfinite(g).all()) for g in grads)
+    assert_trains_under_bf16_autocast(loss, agent, batch)

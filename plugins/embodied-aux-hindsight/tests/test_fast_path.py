@@ -99,17 +99,9 @@ def test_goal_matches_reference(loss, reference) -> None:
 def test_traj_trains_under_bf16_autocast() -> None:
     """``--trainer.precision=bf16-mixed``: the window encoder's recurrence runs in float32 inside
     autocast (it used to fail on mixed dtypes); the loss is near float32's and every gradient finite."""
-    from embodied_aux.losses.testing import make_batch, run_loss
+    from embodied_aux.losses.testing import assert_trains_under_bf16_autocast, make_batch
 
     loss = HindsightTrajLoss(max_length=4)
     agent = make_agent(loss.goal_dim)
     build_loss(loss, agent)
-    batch = make_batch((9, 4, 1, 6))
-    with single_thread():
-        full, _ = run_loss(loss, agent, batch)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            mixed, _ = run_loss(loss, agent, batch)
-        mixed["loss"].backward()
-    torch.testing.assert_close(mixed["loss"].detach().float(), full["loss"].detach(), atol=5e-2, rtol=0)
-    grads = [p.grad for p in [*loss.parameters(), *agent.parameters()] if p.grad is not None]
-    assert grads and all(bool(torch.isfinite(g).all()) for g in grads)
+    assert_trains_under_bf16_autocast(loss, agent, make_batch((9, 4, 1, 6)))

@@ -12,6 +12,8 @@ float rounding (the plugin's tests compare values and gradients).
 """
 from __future__ import annotations
 
+from typing import Iterator
+
 import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
@@ -20,19 +22,26 @@ from torch.autograd.function import once_differentiable
 _BLOCK = 1 << 20
 
 
+def _logit_blocks(queries: Tensor, keys: Tensor) -> Iterator[tuple[int, int, Tensor]]:
+    """``(start, stop, queries[start:stop] @ keys.T)`` for consecutive row blocks of about `_BLOCK`
+    elements, each written into the same reused buffer (valid until the next block is made)."""
+    m, n = queries.shape[0], keys.shape[0]
+    rows = max(1, _BLOCK // max(n, 1))
+    buf = queries.new_empty(min(rows, m), n)
+    keys_t = keys.t()
+    for start in range(0, m, rows):
+        stop = min(start + rows, m)
+        yield start, stop, torch.mm(queries[start:stop], keys_t, out=buf[: stop - start])
+
+
 class _BlockedCrossEntropy(torch.autograd.Function):
     @staticmethod
     def forward(ctx, queries: Tensor, keys: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:  # type: ignore[override]
-        m, n = queries.shape[0], keys.shape[0]
-        rows = max(1, _BLOCK // max(n, 1))
+        m = queries.shape[0]
         lse = queries.new_empty(m)
         picked = queries.new_empty(m)
         hit = torch.empty(m, dtype=torch.bool, device=queries.device)
-        buf = queries.new_empty(min(rows, m), n)
-        keys_t = keys.t()
-        for start in range(0, m, rows):
-            stop = min(start + rows, m)
-            block = torch.mm(queries[start:stop], keys_t, out=buf[: stop - start])
+        for start, stop, block in _logit_blocks(queries, keys):
             tgt = target[start:stop]
             torch.logsumexp(block, 1, out=lse[start:stop])
             picked[start:stop] = block.gather(1, tgt[:, None]).squeeze(1)
@@ -45,15 +54,9 @@ class _BlockedCrossEntropy(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, grad_ce: Tensor, _grad_hit: Tensor | None) -> tuple[Tensor | None, ...]:  # type: ignore[override]
         queries, keys, target, lse = ctx.saved_tensors
-        m, n = queries.shape[0], keys.shape[0]
-        rows = max(1, _BLOCK // max(n, 1))
         grad_q = torch.empty_like(queries)
         grad_k = torch.zeros_like(keys)
-        buf = queries.new_empty(min(rows, m), n)
-        keys_t = keys.t()
-        for start in range(0, m, rows):
-            stop = min(start + rows, m)
-            block = torch.mm(queries[start:stop], keys_t, out=buf[: stop - start])
+        for start, stop, block in _logit_blocks(queries, keys):
             g = grad_ce[start:stop]
             # d ce / d logits = g * (softmax - onehot(target))
             block.sub_(lse[start:stop, None]).exp_().mul_(g[:, None])
