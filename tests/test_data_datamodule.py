@@ -78,6 +78,43 @@ def test_task_filtering(data: Path) -> None:
     assert refs and {r.task for r in refs} == {"objectnav"}
 
 
+def test_train_stream_reads_only_the_chosen_tasks_members(data: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Shards hold every task: the other tasks' members are seeked past, never read."""
+    import tarfile
+
+    dm = dm_for(data, tasks="objectnav", batches_per_epoch=4)
+    wanted = {r.key for r in dm.episode_index("train", "objectnav")}
+    others = {r.key for r in dm.episode_index("train", "explore")}
+    assert wanted and others
+    read: list[str] = []
+    real_extract = tarfile.TarFile.extractfile
+
+    def recording(self: tarfile.TarFile, member: tarfile.TarInfo | str):  # type: ignore[no-untyped-def]
+        read.append(member.name if isinstance(member, tarfile.TarInfo) else member)
+        return real_extract(self, member)
+
+    monkeypatch.setattr(tarfile.TarFile, "extractfile", recording)
+    keys = {k.rsplit("/", 1)[1] for b in dm.train_dataloader() for k in b.keys}
+    assert keys and keys <= wanted
+    read_keys = {name.split(".", 1)[0] for name in read}
+    assert read_keys <= wanted and not read_keys & others
+
+
+def test_train_stream_names_a_shard_that_lost_episodes_after_setup(tmp_path: Path) -> None:
+    from embodied_aux.data.index import read_raw_samples
+    from embodied_aux.data.shards import write_shard
+    from embodied_aux.errors import DataError
+
+    root = write_dataset(tmp_path / "d", shards={"train": 1, "val": 1}, episodes_per_shard=4)
+    dm = dm_for(root, batches_per_epoch=2)
+    loader = dm.train_dataloader()
+    shard = dm.shards("train")[0]
+    samples = list(read_raw_samples(shard))
+    write_shard(shard, [{k: v for k, v in s.items() if k != "__url__"} for s in samples[1:]])
+    with pytest.raises(DataError, match=rf"{shard}: 1 indexed episode\(s\) missing"):
+        list(loader)
+
+
 def test_seeded_and_epochs_differ(data: Path) -> None:
     a, b, c = (dm_for(data, batches_per_epoch=6, seed=s) for s in (1, 1, 2))
     la, lb, lc = a.train_dataloader(), b.train_dataloader(), c.train_dataloader()

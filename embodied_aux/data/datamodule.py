@@ -7,9 +7,10 @@ How loading works (details and the DDP trade-offs are in ``docs/data.md``):
    chosen tasks and drives the two plans below.
 2. **Train** is an endless, seeded stream per (rank, worker). Each pass over the data shuffles the
    train shards with a seed shared by all ranks and deals them out, so each shard is read by one
-   (rank, worker) slot per pass (with fewer shards than slots, slots share shards). WebDataset
-   reads the tar files; samples are filtered to the chosen tasks, then decoded and validated by
-   `decode_sample`. Episodes collect in a buffer of ``shuffle_buffer``; a full buffer is sorted by
+   (rank, worker) slot per pass (with fewer shards than slots, slots share shards). Only the
+   chosen tasks' members are read (the index names them; the others are seeked past, not read:
+   shards hold every task, so an ObjectNav probe reads about a quarter of the bytes), then
+   decoded and validated by `decode_sample`. Episodes collect in a buffer of ``shuffle_buffer``; a full buffer is sorted by
    length, packed into batches under ``max_frames_per_batch`` real frames, and the batches are
    yielded in random order. The loader cuts the stream at ``batches_per_epoch``, which makes
    **every rank run the same number of batches**, whatever the shard count.
@@ -22,7 +23,6 @@ The seed, the epoch number, the rank and the worker id determine everything, so 
 from __future__ import annotations
 
 import itertools
-import json
 import logging
 import math
 import os
@@ -33,9 +33,7 @@ import lightning.pytorch as pl
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
-from webdataset.tariterators import group_by_keys, tar_file_expander
 
-from embodied_aux.data import schema
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.index import EpisodeRef, distribute, index_shards, pack, plan_batches, read_raw_samples, shards_with
 from embodied_aux.data.shards import decode_sample, list_shards
@@ -51,20 +49,6 @@ def rank_info() -> tuple[int, int]:
     if torch.distributed.is_available() and torch.distributed.is_initialized():
         return torch.distributed.get_rank(), torch.distributed.get_world_size()
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
-
-
-def _raw_task(sample: dict[str, Any]) -> str | None:
-    try:
-        return str(json.loads(sample[schema.META_KEY])["task"])
-    except Exception:
-        return None  # let decode_sample report the broken sample with shard and key
-
-
-def _open_shards(urls: Iterable[dict[str, str]]) -> Iterator[dict[str, Any]]:
-    """WebDataset's url_opener, but each file is closed when its shard is done or the stream is dropped."""
-    for item in urls:
-        with open(item["url"], "rb") as stream:
-            yield {"url": item["url"], "stream": stream}
 
 
 def bucket_batches(episodes: Iterable[dict[str, Any]], max_frames: int, buffer_size: int,
@@ -107,17 +91,24 @@ def bucket_batches(episodes: Iterable[dict[str, Any]], max_frames: int, buffer_s
 class TrainStream(IterableDataset):
     """Endless train stream of `TrajectoryBatch` for one rank; each loader worker takes a slot.
 
+    ``members`` maps each shard to the keys of its chosen episodes (from the index): only those
+    are read, in the shard's order, the rest of the shard is seeked past. Reading whole shards
+    and filtering (WebDataset's stream, as before) read every task's features to keep one task's:
+    on the resolve study's features the ObjectNav train stream ran 4,172 frames/s in-process
+    against 13,206 reading only its members (explore: 13,424 against 23,918), same episodes, same
+    order.
+
     ``epoch`` is set by the loader before each epoch (it travels to freshly started workers);
     a local counter also advances it inside persistent workers, so epochs differ either way.
     """
 
-    def __init__(self, shards: Sequence[str], tasks: Sequence[str], max_frames: int, buffer_size: int, seed: int,
+    def __init__(self, members: dict[str, frozenset[str]], max_frames: int, buffer_size: int, seed: int,
                  rank: int, world_size: int) -> None:
         super().__init__()
-        if not shards:
+        if not members:
             raise ValueError("TrainStream needs at least one shard")
-        self.shards = list(shards)
-        self.tasks = frozenset(tasks)
+        self.members = {str(shard): frozenset(keys) for shard, keys in members.items()}
+        self.shards = list(self.members)
         self.max_frames = max_frames
         self.buffer_size = buffer_size
         self.seed = seed
@@ -131,7 +122,7 @@ class TrainStream(IterableDataset):
         wid, nw = (info.id, info.num_workers) if info is not None else (0, 1)
         return self.rank * nw + wid, self.world_size * nw
 
-    def shard_urls(self, epoch: int) -> Iterator[dict[str, str]]:
+    def shard_urls(self, epoch: int) -> Iterator[str]:
         """This slot's shards, pass after pass (a fresh shared shuffle per pass), forever."""
         slot, slots = self._slot()
         n = len(self.shards)
@@ -139,17 +130,25 @@ class TrainStream(IterableDataset):
             perm = np.random.default_rng([self.seed, epoch, p]).permutation(n)
             mine = perm[slot::slots] if n >= slots else perm[slot % n: slot % n + 1]
             for i in mine:
-                yield {"url": self.shards[int(i)]}
+                yield self.shards[int(i)]
+
+    def episodes(self, epoch: int) -> Iterator[dict[str, Any]]:
+        """Decoded chosen episodes of this slot's shards, in shard order, forever."""
+        for shard in self.shard_urls(epoch):
+            keys = self.members[shard]
+            found = 0
+            for raw in read_raw_samples(shard, set(keys)):
+                found += 1
+                yield decode_sample(raw)
+            if found != len(keys):
+                raise DataError(f"{shard}: {len(keys) - found} indexed episode(s) missing (did the shard change after setup()?)")
 
     def __iter__(self) -> Iterator[TrajectoryBatch]:
         epoch = self.epoch + self._local_iters
         self._local_iters += 1
         slot, slots = self._slot()
         rng = np.random.default_rng([self.seed, epoch, slot, slots, 1])
-        samples = group_by_keys(tar_file_expander(_open_shards(self.shard_urls(epoch))))
-        samples = (s for s in samples if _raw_task(s) in self.tasks | {None})
-        episodes = (e for e in map(decode_sample, samples) if e["meta"].get("task") in self.tasks)
-        for batch in bucket_batches(episodes, self.max_frames, self.buffer_size, rng):
+        for batch in bucket_batches(self.episodes(epoch), self.max_frames, self.buffer_size, rng):
             yield TrajectoryBatch.collate(batch)
 
 
@@ -420,10 +419,13 @@ class TrajectoryDataModule(pl.LightningDataModule):
     def train_dataloader(self) -> EpochLoader:
         rank, world = self._rank()
         refs = self._selected(self.train_split, self.tasks)
-        shards = shards_with(refs)  # only shards holding chosen tasks: no worker can starve
+        members: dict[str, set[str]] = {}
+        for r in refs:  # only shards holding chosen tasks: no worker can starve
+            members.setdefault(r.shard, set()).add(r.key)
         length = self.batches_per_epoch or self.estimated_train_batches(world)
-        stream = TrainStream(shards, self.tasks, self.max_frames_per_batch, self.shuffle_buffer, self.seed, rank, world)
-        workers = self._workers(len(shards) // world, "train")
+        stream = TrainStream({shard: frozenset(members[shard]) for shard in shards_with(refs)}, self.max_frames_per_batch,
+                             self.shuffle_buffer, self.seed, rank, world)
+        workers = self._workers(len(members) // world, "train")
 
         def next_epoch() -> int:
             self._train_epochs += 1
