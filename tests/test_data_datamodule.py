@@ -100,19 +100,35 @@ def test_train_stream_reads_only_the_chosen_tasks_members(data: Path, monkeypatc
     assert read_keys <= wanted and not read_keys & others
 
 
-def test_train_stream_names_a_shard_that_lost_episodes_after_setup(tmp_path: Path) -> None:
+def test_loaders_refuse_a_shard_changed_after_indexing(tmp_path: Path) -> None:
+    """Episodes are read at their indexed offsets: a rewritten shard is a one-line DataError, not garbage."""
     from embodied_aux.data.index import read_raw_samples
     from embodied_aux.data.shards import write_shard
     from embodied_aux.errors import DataError
 
     root = write_dataset(tmp_path / "d", shards={"train": 1, "val": 1}, episodes_per_shard=4)
     dm = dm_for(root, batches_per_epoch=2)
-    loader = dm.train_dataloader()
-    shard = dm.shards("train")[0]
-    samples = list(read_raw_samples(shard))
-    write_shard(shard, [{k: v for k, v in s.items() if k != "__url__"} for s in samples[1:]])
-    with pytest.raises(DataError, match=rf"{shard}: 1 indexed episode\(s\) missing"):
-        list(loader)
+    train, val = dm.train_dataloader(), dm.val_dataloader()
+    for split, loader in (("train", train), ("val", val)):
+        shard = dm.shards(split)[0]
+        samples = list(read_raw_samples(shard))
+        write_shard(shard, [{k: v for k, v in s.items() if k != "__url__"} for s in samples[1:]])
+        with pytest.raises(DataError, match=rf"^{shard}: changed after its episodes were indexed"):
+            list(loader)
+
+
+def test_indexed_reads_match_the_tar_reader(data: Path) -> None:
+    from embodied_aux.data.index import read_episodes, read_raw_samples
+
+    dm = dm_for(data)
+    refs = dm.episode_index("train")
+    shard = refs[0].shard
+    mine = [r for r in refs if r.shard == shard][::-1]  # any order: each member is read at its offset
+    by_key = {s["__key__"]: s for s in read_raw_samples(shard)}
+    got = list(read_episodes(mine))
+    assert [g["__key__"] for g in got] == [r.key for r in mine]
+    for g in got:
+        assert g == by_key[g["__key__"]]
 
 
 def test_seeded_and_epochs_differ(data: Path) -> None:

@@ -35,7 +35,7 @@ import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.data.index import EpisodeRef, distribute, index_shards, pack, plan_batches, read_raw_samples, shards_with
+from embodied_aux.data.index import EpisodeRef, distribute, index_shards, pack, plan_batches, read_episodes, shards_with
 from embodied_aux.data.shards import decode_sample, list_shards
 from embodied_aux.errors import DataError, UserError
 
@@ -91,24 +91,24 @@ def bucket_batches(episodes: Iterable[dict[str, Any]], max_frames: int, buffer_s
 class TrainStream(IterableDataset):
     """Endless train stream of `TrajectoryBatch` for one rank; each loader worker takes a slot.
 
-    ``members`` maps each shard to the keys of its chosen episodes (from the index): only those
-    are read, in the shard's order, the rest of the shard is seeked past. Reading whole shards
-    and filtering (WebDataset's stream, as before) read every task's features to keep one task's:
-    on the resolve study's features the ObjectNav train stream ran 4,172 frames/s in-process
-    against 13,206 reading only its members (explore: 13,424 against 23,918), same episodes, same
+    ``episodes`` maps each shard to its chosen episodes (index refs, in tar order): only those are
+    read, at their indexed offsets (`read_episodes`). Reading whole shards and filtering
+    (WebDataset's stream, as before) read every task's features to keep one task's: on the
+    resolve study's features the ObjectNav train stream ran 4,172 frames/s in-process, 13,206
+    reading only its members through tarfile, and explore 13,424 and 23,918; same episodes, same
     order.
 
     ``epoch`` is set by the loader before each epoch (it travels to freshly started workers);
     a local counter also advances it inside persistent workers, so epochs differ either way.
     """
 
-    def __init__(self, members: dict[str, frozenset[str]], max_frames: int, buffer_size: int, seed: int,
+    def __init__(self, episodes: dict[str, Sequence[EpisodeRef]], max_frames: int, buffer_size: int, seed: int,
                  rank: int, world_size: int) -> None:
         super().__init__()
-        if not members:
+        if not episodes:
             raise ValueError("TrainStream needs at least one shard")
-        self.members = {str(shard): frozenset(keys) for shard, keys in members.items()}
-        self.shards = list(self.members)
+        self.refs = {str(shard): list(refs) for shard, refs in episodes.items()}
+        self.shards = list(self.refs)
         self.max_frames = max_frames
         self.buffer_size = buffer_size
         self.seed = seed
@@ -135,13 +135,7 @@ class TrainStream(IterableDataset):
     def episodes(self, epoch: int) -> Iterator[dict[str, Any]]:
         """Decoded chosen episodes of this slot's shards, in shard order, forever."""
         for shard in self.shard_urls(epoch):
-            keys = self.members[shard]
-            found = 0
-            for raw in read_raw_samples(shard, set(keys)):
-                found += 1
-                yield decode_sample(raw)
-            if found != len(keys):
-                raise DataError(f"{shard}: {len(keys) - found} indexed episode(s) missing (did the shard change after setup()?)")
+            yield from map(decode_sample, read_episodes(self.refs[shard]))
 
     def __iter__(self) -> Iterator[TrajectoryBatch]:
         epoch = self.epoch + self._local_iters
@@ -155,8 +149,8 @@ class TrainStream(IterableDataset):
 class PlannedStream(IterableDataset):
     """A fixed list of batches (one rank's share of a `plan_batches` plan), read shard by shard.
 
-    Loader workers take every ``num_workers``-th batch; each reads only the shards and members its
-    batches need.
+    Loader workers take every ``num_workers``-th batch; each reads only the members its batches
+    need, at their indexed offsets.
     """
 
     def __init__(self, batches: Sequence[Sequence[EpisodeRef]]) -> None:
@@ -169,37 +163,9 @@ class PlannedStream(IterableDataset):
     def __iter__(self) -> Iterator[TrajectoryBatch]:
         info = get_worker_info()
         wid, nw = (info.id, info.num_workers) if info is not None else (0, 1)
-        mine = self.batches[wid::nw]
-        uses: dict[tuple[str, str], int] = {}
-        for b in mine:
-            for r in b:
-                uses[(r.shard, r.key)] = uses.get((r.shard, r.key), 0) + 1
-        by_shard: dict[str, set[str]] = {}
-        for shard, key in uses:
-            by_shard.setdefault(shard, set()).add(key)
-
-        def loaded() -> Iterator[tuple[tuple[str, str], dict[str, Any]]]:
-            for shard in sorted(by_shard, key=lambda s: Path(s).name):
-                for raw in read_raw_samples(shard, by_shard[shard]):
-                    yield (shard, raw["__key__"]), decode_sample(raw)
-
-        source = loaded()
-        cache: dict[tuple[str, str], dict[str, Any]] = {}
-        for b in mine:
-            episodes = []
-            for r in b:
-                ident = (r.shard, r.key)
-                while ident not in cache:
-                    try:
-                        got, ep = next(source)
-                    except StopIteration:
-                        raise DataError(f"{r.shard} sample {r.key!r}: missing (did the shard change after setup()?)") from None
-                    cache[got] = ep
-                episodes.append(cache[ident])
-                uses[ident] -= 1
-                if uses[ident] == 0:
-                    del cache[ident]
-            yield TrajectoryBatch.collate(episodes)
+        for batch in self.batches[wid::nw]:
+            # each episode read at its indexed offsets: nothing is held between batches
+            yield TrajectoryBatch.collate([decode_sample(raw) for r in batch for raw in read_episodes([r])])
 
 
 class EpochLoader:
@@ -419,13 +385,13 @@ class TrajectoryDataModule(pl.LightningDataModule):
     def train_dataloader(self) -> EpochLoader:
         rank, world = self._rank()
         refs = self._selected(self.train_split, self.tasks)
-        members: dict[str, set[str]] = {}
+        by_shard: dict[str, list[EpisodeRef]] = {}
         for r in refs:  # only shards holding chosen tasks: no worker can starve
-            members.setdefault(r.shard, set()).add(r.key)
+            by_shard.setdefault(r.shard, []).append(r)
         length = self.batches_per_epoch or self.estimated_train_batches(world)
-        stream = TrainStream({shard: frozenset(members[shard]) for shard in shards_with(refs)}, self.max_frames_per_batch,
+        stream = TrainStream({shard: by_shard[shard] for shard in shards_with(refs)}, self.max_frames_per_batch,
                              self.shuffle_buffer, self.seed, rank, world)
-        workers = self._workers(len(members) // world, "train")
+        workers = self._workers(len(by_shard) // world, "train")
 
         def next_epoch() -> int:
             self._train_epochs += 1

@@ -1,8 +1,10 @@
 """Episode index and batch plans: which episode goes into which batch, decided before loading.
 
-The index lists every episode of a split (shard, key, length, task) by reading only the tar
-headers and the two small members ``actions.npy`` and ``meta.json`` of each sample (tar members
-are seeked past, frames are never read). From it:
+The index lists every episode of a split (shard, key, length, task, and where each of its tar
+members lies) by reading only the tar headers and the two small members ``actions.npy`` and
+``meta.json`` of each sample (tar members are seeked past, frames are never read). The loaders
+then read an episode's members straight from those offsets (`read_episodes`): no tar header is
+parsed twice, and other episodes' bytes are never read. From the index:
 
 * `pack` forms batches of whole episodes under a cap on real frames (an episode longer than the
   cap gets a batch to itself);
@@ -40,6 +42,10 @@ class EpisodeRef:
     length: int
     task: str
     order: int  # position in the split's deterministic order (sorted shards, then tar order)
+    #: (extension, offset of the data in the shard, size) of each member; empty when not indexed
+    members: tuple[tuple[str, int, int], ...] = ()
+    #: (size, mtime_ns) of the shard when it was indexed, to refuse reading a changed shard
+    stamp: tuple[int, int] = (0, 0)
 
 
 def split_member_name(name: str) -> tuple[str, str] | None:
@@ -53,14 +59,15 @@ def split_member_name(name: str) -> tuple[str, str] | None:
 
 
 def read_raw_samples(shard: str | os.PathLike[str], keys: set[str] | None = None,
-                     exts: Iterable[str] | None = None) -> Iterator[dict[str, Any]]:
+                     exts: Iterable[str] | None = None, locate: bool = False) -> Iterator[dict[str, Any]]:
     """Raw samples (``__key__``, ``__url__``, extension -> bytes) of one shard, as WebDataset yields them.
 
     The one reader of shard members outside the WebDataset training stream: the episode index,
     the validation loader, the probe's episode lists and the baselines all read through it.
     With ``keys``, only those samples are read; with ``exts``, only those members of each sample
     (the others, such as frames, are seeked past), which is how the index and the baselines read
-    just ``actions.npy`` and ``meta.json``.
+    just ``actions.npy`` and ``meta.json``. With ``locate``, each sample also lists every member's
+    (extension, data offset, size) under ``__members__``, read or not.
     """
     url = str(shard)
     wanted = None if exts is None else set(exts)
@@ -81,6 +88,10 @@ def read_raw_samples(shard: str | os.PathLike[str], keys: set[str] | None = None
                     current = None
                 if current is None:
                     current = {"__key__": key, "__url__": url}
+                    if locate:
+                        current["__members__"] = []
+                if locate:
+                    current["__members__"].append((ext, member.offset_data, member.size))
                 if wanted is None or ext in wanted:
                     f = tar.extractfile(member)
                     current[ext] = f.read() if f is not None else b""
@@ -90,7 +101,38 @@ def read_raw_samples(shard: str | os.PathLike[str], keys: set[str] | None = None
         yield current
 
 
-def _episode_ref(sample: dict[str, Any], order: int) -> EpisodeRef:
+def _stamp(stat: os.stat_result) -> tuple[int, int]:
+    return int(stat.st_size), int(stat.st_mtime_ns)
+
+
+def read_episodes(refs: Sequence[EpisodeRef]) -> Iterator[dict[str, Any]]:
+    """Raw samples of ``refs`` (all in one shard), in the order given, read at their indexed offsets.
+
+    Only these episodes' bytes are read, with one seek and one read per member and no tar header
+    parsed. A shard that changed since it was indexed is a `DataError` naming it.
+    """
+    if not refs:
+        return
+    url = refs[0].shard
+    try:
+        with open(url, "rb") as f:
+            if refs[0].stamp != _stamp(os.fstat(f.fileno())):
+                raise DataError(f"{url}: changed after its episodes were indexed (rebuild the data module)")
+            for r in refs:
+                if r.shard != url or not r.members:
+                    raise ValueError(f"read_episodes needs indexed refs of one shard, got {r.shard}/{r.key}")
+                sample: dict[str, Any] = {"__key__": r.key, "__url__": url}
+                for ext, offset, size in r.members:
+                    f.seek(offset)
+                    sample[ext] = f.read(size)
+                    if len(sample[ext]) != size:
+                        raise DataError(f"{url} sample {r.key!r}: {ext} is cut short (the shard changed after indexing?)")
+                yield sample
+    except OSError as exc:
+        raise DataError(f"{url}: not a readable shard ({exc})") from None
+
+
+def _episode_ref(sample: dict[str, Any], order: int, stamp: tuple[int, int] = (0, 0)) -> EpisodeRef:
     where = f"{sample['__url__']} sample {sample['__key__']!r}"
     if schema.ACTIONS_KEY not in sample or schema.META_KEY not in sample:
         raise DataError(f"{where}: missing {schema.ACTIONS_KEY if schema.ACTIONS_KEY not in sample else schema.META_KEY}")
@@ -105,15 +147,20 @@ def _episode_ref(sample: dict[str, Any], order: int) -> EpisodeRef:
         task = str(meta["task"])
     except Exception as exc:
         raise DataError(f"{where}: {schema.META_KEY} has no readable 'task' ({type(exc).__name__}: {exc})") from None
-    return EpisodeRef(shard=str(sample["__url__"]), key=str(sample["__key__"]), length=int(len(actions)), task=task, order=order)
+    return EpisodeRef(shard=str(sample["__url__"]), key=str(sample["__key__"]), length=int(len(actions)), task=task, order=order,
+                      members=tuple(sample.get("__members__", ())), stamp=stamp)
 
 
 def index_shards(shards: Sequence[str | os.PathLike[str]]) -> list[EpisodeRef]:
     """Every episode of ``shards`` in order, reading only ``actions.npy`` and ``meta.json``."""
     refs: list[EpisodeRef] = []
     for shard in shards:
-        for sample in read_raw_samples(shard, exts=(schema.ACTIONS_KEY, schema.META_KEY)):
-            refs.append(_episode_ref(sample, len(refs)))
+        try:
+            stamp = _stamp(os.stat(shard))
+        except OSError as exc:
+            raise DataError(f"{shard}: not a readable shard ({exc})") from None
+        for sample in read_raw_samples(shard, exts=(schema.ACTIONS_KEY, schema.META_KEY), locate=True):
+            refs.append(_episode_ref(sample, len(refs), stamp))
     return refs
 
 
