@@ -9,8 +9,8 @@ one loader worker, W&B offline, logging every 10 steps), and prints:
 4. real ``fit`` through the CLI (Lightning loop, loader, logging) from the features, and from the
    frames (the backbone on the fly) for comparison: frames/s between the end of a warm-up step and
    the end of the last step, so loader waits and logging count;
-5. the probe's training loop (``run_probe``) on the frames with today's settings and on the cached
-   features with the new default.
+5. the probe's training loop (``run_probe``, in-process loading as the study runs it) on both
+   tasks, from the frames and from the checkpoint's cached features (the default).
 
 The data is a subset of ``small`` (``make-data --preset small --houses 10``, made once in --workdir)
 unless --data points at a frame dataset. Nothing under --workdir is deleted unless --clean.
@@ -139,12 +139,12 @@ def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: 
     return timer.rate, timer.cpu_rate, Path(cli.trainer.checkpoint_callback.last_model_path)
 
 
-def probe_rate(ckpt: Path, root: Path, out: Path, frames: int, workers: int, embed: bool | None) -> float:
+def probe_rate(ckpt: Path, root: Path, out: Path, frames: int, workers: int, embed: bool | None, task: str = "objectnav") -> float:
     from embodied_aux.artifacts import PretrainedAgent
     from embodied_aux.probe.run import run_probe
 
     timer = StepTimer()
-    run_probe(PretrainedAgent.load(ckpt), root, "objectnav", seed=0, max_frames=frames, out_dir=out, num_workers=workers, val_split=None,
+    run_probe(PretrainedAgent.load(ckpt), root, task, seed=0, max_frames=frames, out_dir=out, num_workers=workers, val_split=None,
               callbacks=[timer], accelerator="cpu", resume=False, embed=embed)
     return timer.rate
 
@@ -214,10 +214,11 @@ def main() -> None:
         print(f"embedding once pays for itself after {embed_s / saved:,.0f} training frames "
               f"({embed_s / saved / n_frames:.1f} passes over every frame of every split)")
 
-    p_frames = probe_rate(ckpt_frames, data, runs / "probe-frames", args.probe_frames, 0, False)
-    print(f"probe train (objectnav, frames, num_workers=0 as before): {p_frames:,.0f} frames/s")
-    p_feat = probe_rate(ckpt_feat, data, runs / "probe-features", args.probe_frames, 0, None)
-    print(f"probe train (objectnav, the checkpoint's cached features, num_workers=0): {p_feat:,.0f} frames/s = {p_feat / p_frames:.2f}x")
+    for task in ("objectnav", "leave_and_return"):
+        p_frames = probe_rate(ckpt_frames, data, runs / f"probe-{task}-frames", args.probe_frames, 0, False, task)
+        print(f"probe train ({task}, frames, num_workers=0): {p_frames:,.0f} frames/s")
+        p_feat = probe_rate(ckpt_feat, data, runs / f"probe-{task}-features", args.probe_frames, 0, None, task)
+        print(f"probe train ({task}, the checkpoint's cached features, num_workers=0): {p_feat:,.0f} frames/s = {p_feat / p_frames:.2f}x")
     if args.clean:
         shutil.rmtree(args.workdir, ignore_errors=True)
 

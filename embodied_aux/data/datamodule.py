@@ -8,11 +8,10 @@ How loading works (details and the DDP trade-offs are in ``docs/data.md``):
 2. **Train** is an endless, seeded stream per (rank, worker). Each pass over the data shuffles the
    train shards with a seed shared by all ranks and deals them out, so each shard is read by one
    (rank, worker) slot per pass (with fewer shards than slots, slots share shards). Only the
-   chosen tasks' members are read (the index names them; the others are seeked past, not read:
-   shards hold every task, so an ObjectNav probe reads about a quarter of the bytes), then
-   decoded and validated by `decode_sample`. Episodes collect in a buffer of ``shuffle_buffer``; a full buffer is sorted by
-   length, packed into batches under ``max_frames_per_batch`` real frames, and the batches are
-   yielded in random order. The loader cuts the stream at ``batches_per_epoch``, which makes
+   chosen tasks' episodes are read, at the offsets the index recorded (shards hold every task;
+   the others are never read), then decoded and validated by `decode_sample`. Episodes collect
+   in a buffer of ``shuffle_buffer``; a full buffer is sorted by length, packed into batches
+   under ``max_frames_per_batch`` real frames, and the batches are yielded in random order. The loader cuts the stream at ``batches_per_epoch``, which makes
    **every rank run the same number of batches**, whatever the shard count.
 3. **Val/test** follow a fixed plan: the split's episodes in order, sorted by length within
    windows, packed, then dealt to ranks with equal counts per rank (`distribute`). Each episode
@@ -92,11 +91,10 @@ class TrainStream(IterableDataset):
     """Endless train stream of `TrajectoryBatch` for one rank; each loader worker takes a slot.
 
     ``episodes`` maps each shard to its chosen episodes (index refs, in tar order): only those are
-    read, at their indexed offsets (`read_episodes`). Reading whole shards and filtering
-    (WebDataset's stream, as before) read every task's features to keep one task's: on the
-    resolve study's features the ObjectNav train stream ran 4,172 frames/s in-process, 13,206
-    reading only its members through tarfile, and explore 13,424 and 23,918; same episodes, same
-    order.
+    read, at their indexed offsets (`read_episodes`). WebDataset's stream of whole shards, then a
+    filter (as before), read every task's features to keep one task's: in-process on the resolve
+    study's C=128 features the ObjectNav stream ran 4,172 frames/s that way and 34,000-42,000 now
+    (explore 13,424 and 36,000-38,000), same episodes, same order.
 
     ``epoch`` is set by the loader before each epoch (it travels to freshly started workers);
     a local counter also advances it inside persistent workers, so epochs differ either way.
