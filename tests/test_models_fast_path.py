@@ -130,3 +130,79 @@ def test_collate_writes_features_channels_last_with_the_same_values() -> None:
     assert batch.features.flatten(0, 1).is_contiguous(memory_format=torch.channels_last)
     torch.testing.assert_close(batch.features[0], torch.from_numpy(eps[0]["features"]).float())
     assert torch.all(batch.features[1, 1:] == 0)
+
+
+def _padded_channels_last(lengths: list[int], channels: int, pad_value: float) -> tuple[torch.Tensor, torch.Tensor]:
+    t = max(lengths)
+    v = torch.randn(len(lengths), t, 7, 7, channels, dtype=torch.double)
+    mask = torch.arange(t)[None, :] < torch.tensor(lengths)[:, None]
+    v[~mask] = pad_value
+    return v.permute(0, 1, 4, 2, 3), mask  # [B, T, C, 7, 7] view, channels-last memory as collate writes it
+
+
+@pytest.mark.parametrize("lengths", [[7, 4, 1, 6], [3], [2, 5]])
+def test_wide_compressor_reads_padded_features_in_place_with_the_same_values_and_gradients(lengths: list[int]) -> None:
+    """At C >= SLAB_MIN_CHANNELS the first conv reads each episode's real steps in place; float64,
+    padding full of NaN (it must never be read): the same O and weight/bias gradients as gathering
+    the real steps and convolving them."""
+    from embodied_aux.models.agent import _gather
+    from embodied_aux.models.compressor import SLAB_MIN_CHANNELS
+
+    torch.manual_seed(0)
+    v, mask = _padded_channels_last(lengths, SLAB_MIN_CHANNELS, float("nan"))
+    comp = Compressor(SLAB_MIN_CHANNELS).double()
+    assert comp.reads_in_place(v)
+    weight = torch.randn(sum(lengths), 32, 7, 7, dtype=torch.double)
+    outs, grads = [], []
+    for run in (lambda: comp(_gather(v, mask)), lambda: comp.forward_padded(v, lengths)):
+        comp.zero_grad()
+        out = run()
+        (out * weight).sum().backward()
+        outs.append(out)
+        grads.append([p.grad.clone() for p in comp.parameters()])
+    assert torch.isfinite(outs[1]).all()
+    torch.testing.assert_close(outs[1], outs[0])
+    for fast, ref in zip(grads[1], grads[0]):
+        torch.testing.assert_close(fast, ref)
+
+
+def test_agent_reads_wide_features_in_place_only_where_it_applies(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The agent takes the in-place path for wide channels-last CPU features and gives what the
+    gathering path gives (values, every gradient); narrow, NCHW or gradient-carrying V are gathered."""
+    from embodied_aux.models import compressor as compressor_module
+
+    torch.manual_seed(1)
+    c = compressor_module.SLAB_MIN_CHANNELS
+    lengths = [5, 2, 4]
+    v, _ = _padded_channels_last(lengths, c, 0.0)
+    agent = Agent(c, hidden_size=8).double()
+    assert agent.compressor.reads_in_place(v)
+    assert not agent.compressor.reads_in_place(v.contiguous())  # NCHW memory
+    assert not agent.compressor.reads_in_place(v.detach().requires_grad_())
+    assert not Compressor(c // 2).double().reads_in_place(_padded_channels_last(lengths, c // 2, 0.0)[0])
+    lens = torch.tensor(lengths)
+    acts = torch.zeros(3, 5, dtype=torch.long)
+    called = []
+    real = compressor_module.Compressor.forward_padded
+    monkeypatch.setattr(compressor_module.Compressor, "forward_padded", lambda self, *a: called.append(1) or real(self, *a))
+    results = []
+    for threshold in (c, c + 1):  # in place, then (threshold above C) gathered
+        monkeypatch.setattr(compressor_module, "SLAB_MIN_CHANNELS", threshold)
+        agent.zero_grad()
+        out = agent(v, lens, actions=acts)
+        out.beliefs.square().sum().backward()
+        results.append((out.beliefs.detach(), [p.grad.clone() for p in agent.parameters() if p.grad is not None]))
+    assert called == [1]
+    torch.testing.assert_close(results[0][0], results[1][0])
+    assert len(results[0][1]) == len(results[1][1])
+    for fast, ref in zip(results[0][1], results[1][1]):
+        torch.testing.assert_close(fast, ref)
+
+
+def test_frozen_wide_compressor_in_place_needs_no_gradients() -> None:
+    from embodied_aux.models.compressor import SLAB_MIN_CHANNELS
+
+    v, _ = _padded_channels_last([3, 1], SLAB_MIN_CHANNELS, 0.0)
+    comp = Compressor(SLAB_MIN_CHANNELS).double().requires_grad_(False)
+    out = comp.forward_padded(v, [3, 1])
+    assert out.shape == (4, 32, 7, 7) and not out.requires_grad

@@ -108,8 +108,15 @@ class Agent(nn.Module):
         V's real steps are gathered in one channels-last copy and compressed in one call. Running
         the compressor per episode on views of the padded tensor avoids that copy and was faster
         with one thread, but with two threads oneDNN spent seconds on the ~34 differently shaped
-        small convolutions (docs/performance.md), so one call it is.
+        small convolutions (docs/performance.md), so one call it is. Wide features (C >= 512, such
+        as CLIP's 2048 channels) are the exception: there the copy costs more than the convolution,
+        and the first convolution reads each episode's slab in place as one matmul
+        (`Compressor.forward_padded`).
         """
+        if self.compressor.reads_in_place(features):
+            lengths = mask.sum(1)
+            if bool((mask == (torch.arange(mask.shape[1], device=mask.device)[None, :] < lengths[:, None])).all()):
+                return self.compressor.forward_padded(features, lengths.tolist())
         return self.compressor(_gather(features, mask))
 
     def fuse(self, obs: Tensor, goal: Tensor, mask: Tensor) -> Tensor:
