@@ -162,3 +162,23 @@ def test_the_study_calls_make_data_in_its_own_spelling(tmp_path: Path) -> None:
     a = make_data_parser().parse_args(argv[1:])
     assert argv[0] == "make-data" and (a.preset, a.out, a.progress) == ("tiny", str(tmp_path / "data"), False)
     assert a.tasks == ["explore", "objectnav", "leave_and_return", "random_walk"]  # the simulator's order
+
+
+@pytest.mark.parametrize("preset, expected", [(None, "1"), ("0", "0")])
+def test_the_command_asks_for_huge_pages_unless_the_user_chose(preset: str | None, expected: str,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """`embodied-aux` turns on PyTorch's huge-page allocation (speed only) before any command runs;
+    a user's THP_MEM_ALLOC_ENABLE=0 stays. Study jobs and loader workers inherit the variable."""
+    import os
+
+    from embodied_aux.cli import main
+    from embodied_aux.cpu_memory import THP_ENV
+
+    if preset is None:
+        monkeypatch.delenv(THP_ENV, raising=False)
+    else:
+        monkeypatch.setenv(THP_ENV, preset)
+    with pytest.raises(SystemExit) as exc:
+        main(["losses"])
+    assert exc.value.code == 0
+    assert os.environ[THP_ENV] == expected

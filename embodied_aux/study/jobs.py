@@ -235,4 +235,7 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
+    from embodied_aux.cpu_memory import enable_huge_pages
+
+    enable_huge_pages()  # as the embodied-aux command does; a SLURM job may not inherit it
     raise SystemExit(main(sys.argv[1:]))
