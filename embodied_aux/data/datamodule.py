@@ -11,8 +11,9 @@ How loading works (details and the DDP trade-offs are in ``docs/data.md``):
    chosen tasks' episodes are read, at the offsets the index recorded (shards hold every task;
    the others are never read), then decoded and validated by `decode_sample`. Episodes collect
    in a buffer of ``shuffle_buffer``; a full buffer is sorted by length, packed into batches
-   under ``max_frames_per_batch`` real frames, and the batches are yielded in random order. The loader cuts the stream at ``batches_per_epoch``, which makes
-   **every rank run the same number of batches**, whatever the shard count.
+   under ``max_frames_per_batch`` real frames, and the batches are yielded in random order. The
+   loader cuts the stream at ``batches_per_epoch``, which makes **every rank run the same number
+   of batches**, whatever the shard count.
 3. **Val/test** follow a fixed plan: the split's episodes in order, sorted by length within
    windows, packed, then dealt to ranks with equal counts per rank (`distribute`). Each episode
    is validated exactly once per epoch, and an odd number of shards cannot hang DDP.
@@ -145,7 +146,7 @@ class TrainStream(IterableDataset):
 
 
 class PlannedStream(IterableDataset):
-    """A fixed list of batches (one rank's share of a `plan_batches` plan), read shard by shard.
+    """A fixed list of batches (one rank's share of a `plan_batches` plan), read episode by episode.
 
     Loader workers take every ``num_workers``-th batch; each reads only the members its batches
     need, at their indexed offsets.

@@ -62,9 +62,9 @@ def read_raw_samples(shard: str | os.PathLike[str], keys: set[str] | None = None
                      exts: Iterable[str] | None = None, locate: bool = False) -> Iterator[dict[str, Any]]:
     """Raw samples (``__key__``, ``__url__``, extension -> bytes) of one shard, as WebDataset yields them.
 
-    The one reader of shard members outside the WebDataset training stream: the episode index,
-    the validation loader, the probe's episode lists and the baselines all read through it.
-    With ``keys``, only those samples are read; with ``exts``, only those members of each sample
+    The reader that walks a shard's tar headers: the episode index, the probe's episode lists,
+    the baselines and the embedding pass read through it (the loaders read indexed episodes at
+    their offsets with `read_episodes` instead). With ``keys``, only those samples are read; with ``exts``, only those members of each sample
     (the others, such as frames, are seeked past), which is how the index and the baselines read
     just ``actions.npy`` and ``meta.json``. With ``locate``, each sample also lists every member's
     (extension, data offset, size) under ``__members__``, read or not.
