@@ -163,8 +163,10 @@ class PlannedStream(IterableDataset):
         info = get_worker_info()
         wid, nw = (info.id, info.num_workers) if info is not None else (0, 1)
         for batch in self.batches[wid::nw]:
-            # each episode read at its indexed offsets: nothing is held between batches
-            yield TrajectoryBatch.collate([decode_sample(raw) for r in batch for raw in read_episodes([r])])
+            # each episode read at its indexed offsets, one open per run of episodes from the same
+            # shard, in the batch's order: nothing is held between batches
+            runs = (list(refs) for _, refs in itertools.groupby(batch, key=lambda r: r.shard))
+            yield TrajectoryBatch.collate([decode_sample(raw) for refs in runs for raw in read_episodes(refs)])
 
 
 class EpochLoader:
