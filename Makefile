@@ -33,6 +33,7 @@ bench: install
 	$(PY) benchmarks/bench_train.py
 	$(PY) benchmarks/bench_losses.py
 	$(PY) benchmarks/bench_pipeline.py
+	$(PY) benchmarks/bench_memory.py
 	$(PY) benchmarks/bench_evaluate.py
 
 clean:

@@ -51,7 +51,7 @@ from typing import Any, Callable
 
 import torch
 
-from embodied_aux.cpu_memory import enable_huge_pages
+from embodied_aux.cpu_memory import configure_cpu_memory
 from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
 from embodied_aux.data.schema import DONE
 from embodied_aux.losses import AgentDims
@@ -325,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
                              "descheduled does not inflate (a shared machine, with --threads 1)")
     parser.add_argument("--allenact-shim", type=Path, default=default_shim(), help="fake_gym.py standing in for gym")
     args = parser.parse_args(argv)
-    huge = enable_huge_pages()  # as the embodied-aux command does (THP_MEM_ALLOC_ENABLE=0 to compare)
+    memory = configure_cpu_memory()  # as the embodied-aux command does (embodied_aux.cpu_memory)
     sys.stdout.reconfigure(line_buffering=True)  # type: ignore[attr-defined]  # tables appear as they are measured
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -344,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             configs.append(Config(name, extra.get(name, {})))
     batch = fixed_batch(args.frames, args.episode_len, args.channels)
-    print(f"# torch={torch.__version__} threads={torch.get_num_threads()} huge_pages={'on' if huge else 'off'} frames={batch.num_frames} episodes={batch.batch_size} "
+    print(f"# torch={torch.__version__} threads={torch.get_num_threads()} {memory} frames={batch.num_frames} episodes={batch.batch_size} "
           f"(~{args.episode_len} steps) T={batch.max_len} O={OBS_DIM} B={HIDDEN} C={args.channels} repeats={args.repeats} (interleaved medians, {args.clock} clock)")
 
     alone: dict[str, float] = {}

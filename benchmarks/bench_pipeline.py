@@ -32,7 +32,7 @@ from pathlib import Path
 import torch
 from lightning.pytorch.callbacks import Callback
 
-from embodied_aux.cpu_memory import enable_huge_pages
+from embodied_aux.cpu_memory import configure_cpu_memory
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -163,7 +163,7 @@ def main() -> None:
     ap.add_argument("--probe-frames", type=int, default=30_000)
     ap.add_argument("--clean", action="store_true", help="delete --workdir at the end")
     args = ap.parse_args()
-    huge = enable_huge_pages()  # as the embodied-aux command does (THP_MEM_ALLOC_ENABLE=0 to compare)
+    memory = configure_cpu_memory()  # as the embodied-aux command does (embodied_aux.cpu_memory)
     os.environ.setdefault("WANDB_MODE", "offline")
     os.environ.setdefault("WANDB_SILENT", "true")
 
@@ -183,7 +183,7 @@ def main() -> None:
     feats = ensure_feature_cache(data, "random_conv", bb_args, progress=False, log=None)
     embed_s = time.perf_counter() - t
     n_frames = frames_in(data)
-    print(f"threads={torch.get_num_threads()} huge_pages={'on' if huge else 'off'} cpus={os.cpu_count()} data={data} ({n_frames:,} frames, all splits)")
+    print(f"threads={torch.get_num_threads()} {memory} cpus={os.cpu_count()} data={data} ({n_frames:,} frames, all splits)")
     print(f"cache: frames {du(data) / n_frames / 1e3:.2f} KB/frame on disk, features {du(feats) / n_frames / 1e3:.2f} KB/frame "
           f"(C={args.channels}, float16); " + (f"embedded at {n_frames / embed_s:,.0f} frames/s ({embed_s:.0f} s)" if built else "reused"))
 

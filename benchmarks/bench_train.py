@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from embodied_aux.cpu_memory import enable_huge_pages
+from embodied_aux.cpu_memory import configure_cpu_memory
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.pretrain import PretrainModule
 
@@ -131,12 +131,12 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's, one per core)")
     ap.add_argument("--profile", action="store_true", help="print torch.profiler's top ops of the project's step")
     args = ap.parse_args()
-    huge = enable_huge_pages()  # as the embodied-aux command does (THP_MEM_ALLOC_ENABLE=0 to compare)
+    memory = configure_cpu_memory()  # as the embodied-aux command does (embodied_aux.cpu_memory)
     if args.threads:
         torch.set_num_threads(args.threads)
 
     peak = matmul_flops_per_s()
-    print(f"threads={torch.get_num_threads()} huge_pages={'on' if huge else 'off'} loss={args.loss} frames={args.frames} episode_len~{args.episode_len}; "
+    print(f"threads={torch.get_num_threads()} {memory} loss={args.loss} frames={args.frames} episode_len~{args.episode_len}; "
           f"matmul 1024^2: {peak / 1e9:.0f} GFLOP/s")
     print(f"{'input':<9} {'C':>5} {'B':>3} {'T':>4} {'plain f/s':>10} {'project f/s':>12} {'ratio':>6} {'%matmul':>8}")
     for inputs in args.inputs:

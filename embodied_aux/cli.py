@@ -11,7 +11,7 @@ import importlib
 import sys
 from typing import Sequence
 
-from embodied_aux.cpu_memory import enable_huge_pages
+from embodied_aux.cpu_memory import configure_cpu_memory
 from embodied_aux.errors import UserError, one_line
 
 #: name -> (module, function, one-line help)
@@ -48,7 +48,7 @@ def run_extra_command(name: str, argv: Sequence[str]) -> int:
 
 def main(args: Sequence[str] | None = None) -> None:
     """Entry point of the ``embodied-aux`` console script."""
-    enable_huge_pages()  # ~20 % faster CPU steps, same numbers (embodied_aux.cpu_memory)
+    configure_cpu_memory()  # faster CPU steps, same numbers (embodied_aux.cpu_memory)
     argv = list(sys.argv[1:] if args is None else args)
     if not argv or argv[0] in {"-h", "--help"}:
         print(_usage())

@@ -235,7 +235,7 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    from embodied_aux.cpu_memory import enable_huge_pages
+    from embodied_aux.cpu_memory import configure_cpu_memory
 
-    enable_huge_pages()  # as the embodied-aux command does; a SLURM job may not inherit it
+    configure_cpu_memory()  # as the embodied-aux command does; a SLURM job may not inherit it
     raise SystemExit(main(sys.argv[1:]))
