@@ -246,3 +246,27 @@ def test_rank_comes_from_the_trainer_when_attached(data: Path, monkeypatch: pyte
     dm.trainer = FakeTrainer()  # type: ignore[assignment]
     assert dm._rank() == (1, 2)
     assert os.environ.get("RANK") is None
+
+
+@pytest.mark.parametrize("visual", ["features", "frames"])
+def test_a_batch_collated_in_a_worker_equals_the_in_process_one_padding_included(visual: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """In a DataLoader worker the batch lives in fresh shared memory, which reads as zeros, so its
+    padding is not written at all (its pages are never touched); the values are the same."""
+    import embodied_aux.data.batch as batch_module
+
+    rng = np.random.default_rng(0)
+    episodes = []
+    for i, n in enumerate((5, 2, 9)):
+        pixels = (rng.standard_normal((n, 16, 7, 7)) + 1).astype(np.float16) if visual == "features" else \
+            rng.integers(1, 256, (n, 8, 8, 3), dtype=np.uint8)
+        episodes.append({"actions": np.full(n, 1, np.int8), visual: pixels, "meta": {"task": "explore"}, "key": f"e{i}"})
+    torch.empty(1 << 22).fill_(float("nan"))  # leave freed memory that is not zero for the next allocation
+    here = TrajectoryBatch.collate(episodes)
+    monkeypatch.setattr(batch_module, "get_worker_info", lambda: object())
+    worker = TrajectoryBatch.collate(episodes)
+    a, b = getattr(here, visual), getattr(worker, visual)
+    assert b.is_shared() and not a.is_shared()
+    assert a.stride() == b.stride()  # features channels-last in both
+    assert torch.equal(a, b) and torch.equal(here.actions, worker.actions) and torch.equal(here.mask, worker.mask)
+    assert not b[~worker.mask].any()  # the padding reads as zeros
+    assert torch.equal(b[1, :2], torch.from_numpy(episodes[1][visual]).to(b.dtype))

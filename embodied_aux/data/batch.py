@@ -13,14 +13,20 @@ from torch.utils.data import get_worker_info
 PAD_ACTION = -1  # value of ``actions`` at padded steps (never a valid action index)
 
 
-def _empty(shape: tuple[int, ...], dtype: torch.dtype) -> Tensor:
-    """An uninitialised tensor; in a DataLoader worker, in shared memory from the start, as
-    ``default_collate`` does, so handing the batch to the training process copies nothing."""
+def _empty(shape: tuple[int, ...], dtype: torch.dtype) -> tuple[Tensor, bool]:
+    """A tensor to fill, and whether it already reads as zeros.
+
+    In a DataLoader worker it is in shared memory from the start, as ``default_collate`` does, so
+    handing the batch to the training process copies nothing; a fresh shared-memory file reads as
+    zeros, and its pages are only made when first touched, so padding left alone costs nothing in
+    the worker (no page faults, no writes) nor in the training process, which reads real steps
+    only. Elsewhere it is uninitialised memory (False): the caller zeroes the padding.
+    """
     if get_worker_info() is None:
-        return torch.empty(shape, dtype=dtype)
+        return torch.empty(shape, dtype=dtype), False
     numel = int(np.prod(shape, dtype=np.int64))
     proto = torch.empty(0, dtype=dtype)
-    return proto.new(proto._typed_storage()._new_shared(numel)).view(shape)
+    return proto.new(proto._typed_storage()._new_shared(numel)).view(shape), True
 
 
 @dataclass
@@ -104,16 +110,18 @@ class TrajectoryBatch:
             if name == "features" and len(shape) == 5:
                 # channels-last in memory ([B, T, 7, 7, C] viewed as [B, T, C, 7, 7]): the compressor's
                 # 1x1 convolutions run ~2x faster on it, and the conversion costs nothing here
-                out = _empty((b, t, shape[3], shape[4], shape[2]), dtype).permute(0, 1, 4, 2, 3)
+                out, zeroed = _empty((b, t, shape[3], shape[4], shape[2]), dtype)
+                out = out.permute(0, 1, 4, 2, 3)
             else:
-                out = _empty(shape, dtype)
+                out, zeroed = _empty(shape, dtype)
             with warnings.catch_warnings():
                 # decoded features are read-only views of the shard's bytes; they are only read here
                 warnings.filterwarnings("ignore", message="The given NumPy array is not writable", category=UserWarning)
                 for i, a in enumerate(arrays):
                     n = int(lengths[i])
                     out[i, :n].copy_(torch.from_numpy(np.ascontiguousarray(a)))  # converts (and permutes) in one pass
-                    out[i, n:].zero_()  # only the padding is cleared, not the whole batch first
+                    if not zeroed:
+                        out[i, n:].zero_()  # only the padding is cleared, not the whole batch first
             return out
 
         metas = [e.get("meta", {}) for e in episodes]
