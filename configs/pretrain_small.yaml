@@ -12,7 +12,7 @@ data:
   root: demo/data
   tasks: [explore]
   max_frames_per_batch: 2048
-  num_workers: 1
+  num_workers: null    # auto: in-process on two cores or fewer (faster there), else one worker
 budget:
   max_frames: 400000
 trainer:

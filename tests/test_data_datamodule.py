@@ -1,6 +1,7 @@
 """TrajectoryDataModule: frame caps, small padding, task filtering, seeds, workers, equal batches per rank."""
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 from pathlib import Path
@@ -270,3 +271,30 @@ def test_a_batch_collated_in_a_worker_equals_the_in_process_one_padding_included
     assert torch.equal(a, b) and torch.equal(here.actions, worker.actions) and torch.equal(here.mask, worker.mask)
     assert not b[~worker.mask].any()  # the padding reads as zeros
     assert torch.equal(b[1, :2], torch.from_numpy(episodes[1][visual]).to(b.dtype))
+
+
+def test_each_epoch_is_the_same_data_in_process_and_in_one_worker(data: Path) -> None:
+    """Epoch e draws from (seed, e) wherever the stream runs: in-process loading used to add a
+    local counter to the loader's epoch (epochs 0, 2, 4, ...), so 0 and 1 workers parted after
+    the first epoch."""
+    in_process, worker = dm_for(data, batches_per_epoch=4, num_workers=0), dm_for(data, batches_per_epoch=4, num_workers=1)
+    la, lb = in_process.train_dataloader(), worker.train_dataloader()
+    epochs_a = [signature(list(la)) for _ in range(3)]
+    epochs_b = [signature(list(lb)) for _ in range(3)]
+    assert epochs_a == epochs_b
+    assert len({tuple(e) for e in epochs_a}) == 3  # and every epoch is new data
+
+
+def test_a_stream_iterated_directly_still_draws_new_data_each_pass(data: Path) -> None:
+    """Nobody sets ``epoch`` on a persistent worker's copy: its local counter moves it on."""
+    stream = dm_for(data, batches_per_epoch=4).train_dataloader().dataset
+    first, second = (signature(list(itertools.islice(iter(stream), 3))) for _ in range(2))
+    assert first != second
+
+
+@pytest.mark.parametrize("cores, expected", [(1, 0), (2, 0), (3, 1), (16, 1)])
+def test_no_worker_count_means_in_process_on_two_cores_or_fewer(cores: int, expected: int, data: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(cores)), raising=False)
+    assert dm_for(data, num_workers=None).num_workers == expected
+    assert dm_for(data, num_workers=3).num_workers == 3  # a count given is kept

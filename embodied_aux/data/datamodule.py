@@ -98,7 +98,9 @@ class TrainStream(IterableDataset):
     (explore 13,424 and 36,000-38,000), same episodes, same order.
 
     ``epoch`` is set by the loader before each epoch (it travels to freshly started workers);
-    a local counter also advances it inside persistent workers, so epochs differ either way.
+    a local counter advances it when nobody does (persistent workers, whose copy never sees the
+    loader's setting, or a stream iterated directly), so epochs differ either way, and an epoch
+    is the same data in-process and in one worker.
     """
 
     def __init__(self, episodes: dict[str, Sequence[EpisodeRef]], max_frames: int, buffer_size: int, seed: int,
@@ -114,6 +116,7 @@ class TrainStream(IterableDataset):
         self.rank = rank
         self.world_size = world_size
         self.epoch = 0
+        self._counted_from = 0  # the ``epoch`` the local counter counts from
         self._local_iters = 0
 
     def _slot(self) -> tuple[int, int]:
@@ -137,6 +140,8 @@ class TrainStream(IterableDataset):
             yield from map(decode_sample, read_episodes(self.refs[shard]))
 
     def __iter__(self) -> Iterator[TrajectoryBatch]:
+        if self.epoch != self._counted_from:  # the loader set this epoch: count from it (in-process,
+            self._counted_from, self._local_iters = self.epoch, 0  # the counter used to add to it: 0, 2, 4)
         epoch = self.epoch + self._local_iters
         self._local_iters += 1
         slot, slots = self._slot()
@@ -208,6 +213,21 @@ def _as_tasks(tasks: list[str] | str) -> list[str]:
     return out
 
 
+def auto_workers() -> int:
+    """Loader workers when the user names none: one, unless this process has two cores or fewer.
+
+    On two cores a worker competes with the two training threads, and a descheduled thread stalls
+    the other at every parallel op: `bench_pipeline`'s fit ran at 74-83 % of the bench step with a
+    worker and 83-93 % loading in-process (docs/performance.md); with more cores the worker's
+    loading overlaps the step for free.
+    """
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return 0 if cores <= 2 else 1
+
+
 class TrajectoryDataModule(pl.LightningDataModule):
     """Trajectory shards -> batches (`TrajectoryBatch`) of whole episodes for pretraining and probing.
 
@@ -220,8 +240,10 @@ class TrajectoryDataModule(pl.LightningDataModule):
         test_split: split for testing.
         max_frames_per_batch: cap on real (unpadded) frames in a batch; whole episodes are packed
             under it, and an episode longer than the cap gets a batch to itself.
-        num_workers: loader worker processes per rank (0: load in the training process). Clamped
-            to the shards available per rank, so fewer shards than workers is not an error.
+        num_workers: loader worker processes per rank (0: load in the training process; None:
+            `auto_workers`, in-process on two cores or fewer, else one). Clamped to the shards
+            available per rank, so fewer shards than workers is not an error. An epoch is the same
+            data in-process and in one worker.
         shuffle_buffer: episodes held per worker for shuffling and length-sorting; larger means
             less padding and better mixing, at the cost of memory.
         batches_per_epoch: train batches per epoch *per rank*; None estimates one pass over the
@@ -240,7 +262,7 @@ class TrajectoryDataModule(pl.LightningDataModule):
         val_split: str | None = "val",
         test_split: str = "test",
         max_frames_per_batch: int = 2048,
-        num_workers: int = 1,
+        num_workers: int | None = None,
         shuffle_buffer: int = 64,
         batches_per_epoch: int | None = None,
         seed: int = 0,
@@ -248,6 +270,8 @@ class TrajectoryDataModule(pl.LightningDataModule):
         super().__init__()
         if max_frames_per_batch < 1:
             raise UserError(f"--data.max_frames_per_batch must be >= 1, got {max_frames_per_batch}")
+        if num_workers is None:
+            num_workers = auto_workers()
         if num_workers < 0:
             raise UserError(f"--data.num_workers must be >= 0, got {num_workers}")
         if shuffle_buffer < 1:
