@@ -1,7 +1,7 @@
 """Pipeline throughput from precomputed features: real ``fit`` vs the bench step, the loader alone, the probe.
 
 One run, same data, same settings (``configs/pretrain_small.yaml``: imitation, 2,048-frame batches,
-one loader worker, W&B offline, logging every 10 steps), and prints:
+the config's loader workers (auto: in-process on two cores), W&B offline, logging every 10 steps), and prints:
 
 1. the feature cache: embedding rate and bytes per frame on disk (frames vs float16 features);
 2. the loader alone (``TrajectoryDataModule.train_dataloader``, the fit's workers): frames/s;
@@ -33,6 +33,7 @@ import torch
 from lightning.pytorch.callbacks import Callback
 
 from embodied_aux.cpu_memory import configure_cpu_memory
+from embodied_aux.data.datamodule import auto_workers
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -159,7 +160,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=30, help="timed steps of each fit")
     ap.add_argument("--channels", type=int, default=128)
     ap.add_argument("--frames", type=int, default=2048, help="frames per batch (the config's)")
-    ap.add_argument("--workers", type=int, default=1, help="loader workers (the config's)")
+    ap.add_argument("--workers", type=int, default=None, help="loader workers (default: the config's, auto_workers)")
     ap.add_argument("--probe-frames", type=int, default=30_000)
     ap.add_argument("--clean", action="store_true", help="delete --workdir at the end")
     args = ap.parse_args()
@@ -187,26 +188,30 @@ def main() -> None:
     print(f"cache: frames {du(data) / n_frames / 1e3:.2f} KB/frame on disk, features {du(feats) / n_frames / 1e3:.2f} KB/frame "
           f"(C={args.channels}, float16); " + (f"embedded at {n_frames / embed_s:,.0f} frames/s ({embed_s:.0f} s)" if built else "reused"))
 
-    loader, loader_cpu, batch = loader_rate(feats, args.frames, args.workers, batches=max(10, args.steps // 2))
-    print(f"loader alone (features, {args.workers} worker): {loader:,.0f} frames/s; {loader_cpu:,.0f} frames per CPU-second")
+    workers = auto_workers() if args.workers is None else args.workers
+    loader, loader_cpu, batch = loader_rate(feats, args.frames, workers, batches=max(10, args.steps // 2))
+    print(f"loader alone (features, {workers} worker(s)): {loader:,.0f} frames/s; {loader_cpu:,.0f} frames per CPU-second")
     step_feat, step_cpu = bench_step_rate(batch, "precomputed", {"channels": args.channels}, args.steps)
     print(f"bench step (features, imitation, {batch.num_frames} frames, T={batch.max_len}): {step_feat:,.0f} frames/s; "  # type: ignore[attr-defined]
           f"{step_cpu:,.0f} frames per CPU-second")
     runs = args.workdir / "runs"
     shutil.rmtree(runs, ignore_errors=True)
-    fit_feat, fit_cpu, ckpt_feat = fit_rate(feats, runs / "features", args.steps, None, args.channels)
-    print(f"fit (features, --model.backbone=null): {fit_feat:,.0f} frames/s = {fit_feat / step_feat:.0%} of the bench step "
+    fit_feat, fit_cpu, ckpt_feat = fit_rate(feats, runs / "features", args.steps, None, args.channels, (f"--data.num_workers={workers}",))
+    print(f"fit (features, --model.backbone=null, {workers} loader worker(s)): {fit_feat:,.0f} frames/s = {fit_feat / step_feat:.0%} of the bench step "
           f"({fit_cpu / step_cpu:.0%} in frames per CPU-second of the training process); "
           f"loader alone = {loader / fit_feat:.1f}x the fit in frames/s, {loader_cpu / fit_cpu:.1f}x in frames per CPU-second "
           f"({fit_cpu:,.0f} for the training process)")
-    if os.cpu_count() and os.cpu_count() <= 2 * max(1, args.workers):
+    if workers == 0:  # the other choice, for comparison
+        fit_w1, _, _ = fit_rate(feats, runs / "features-1worker", args.steps, None, args.channels, ("--data.num_workers=1",))
+        print(f"fit with one loader worker instead: {fit_w1:,.0f} frames/s = {fit_w1 / step_feat:.0%} of the bench step")
+    elif os.cpu_count() and os.cpu_count() <= 2 * workers:
         # On a machine with no core to spare, the loader worker and the training threads share the
         # cores, and the ratio above measures that contention as much as the loop. With one
         # training thread the worker has a core of its own: the ratio is then the loop's overhead.
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         step1, _ = bench_step_rate(batch, "precomputed", {"channels": args.channels}, args.steps)
-        fit1, _, _ = fit_rate(feats, runs / "features-1thread", args.steps, None, args.channels)
+        fit1, _, _ = fit_rate(feats, runs / "features-1thread", args.steps, None, args.channels, (f"--data.num_workers={workers}",))
         torch.set_num_threads(threads)
         print(f"with one training thread (a core left for the loader worker): bench step {step1:,.0f} frames/s, "
               f"fit {fit1:,.0f} frames/s = {fit1 / step1:.0%} of the bench step")

@@ -20,9 +20,8 @@ data:
   root: null            # default OUT/data, generated from the preset when missing
   preset: small
   max_frames_per_batch: 2048
-  # The end-to-end probes read in the main process (0 workers) and fit with one loader worker
-  # (fit_overrides below). The train stream's epoch counter advances differently in the two cases,
-  # so the worker counts are part of what the demo's numbers are.
+  # The probes read in the main process (0 workers) and fit with one loader worker (fit_overrides
+  # below); an epoch is the same data either way, so the counts change speed, not numbers.
   num_workers: 0
 pretrain: {max_frames: 300000, lr: 0.0003}
 probe: {max_frames: 100000, max_frames_per_batch: 512, lr: 0.001}
