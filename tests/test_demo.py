@@ -55,6 +55,9 @@ def test_the_demo_config_trains_what_the_demo_trained(tmp_path: Path, tiny_data:
     assert (old["model"].pop("backbone"), old["model"].pop("backbone_args")) == (None, None)
     assert (new["model"].pop("backbone"), new["model"].pop("backbone_args")) == ("random_conv", {})
     assert (old["data"].pop("tasks"), new["data"].pop("tasks")) == ("explore", ["explore"])  # fit's default, as a list
+    # fit's default is auto now, the demo names one worker: the same data either way
+    # (test_data_datamodule's test_each_epoch_is_the_same_data_in_process_and_in_one_worker)
+    assert (old["data"].pop("num_workers"), new["data"].pop("num_workers")) == (None, 1)
     assert new == old
 
 
