@@ -33,6 +33,7 @@ import torch
 from lightning.pytorch.callbacks import Callback
 
 from embodied_aux.cpu_memory import configure_cpu_memory
+from embodied_aux.cpus import usable_cpus
 from embodied_aux.data.datamodule import auto_workers
 
 REPO = Path(__file__).resolve().parents[1]
@@ -204,7 +205,7 @@ def main() -> None:
     if workers == 0:  # the other choice, for comparison
         fit_w1, _, _ = fit_rate(feats, runs / "features-1worker", args.steps, None, args.channels, ("--data.num_workers=1",))
         print(f"fit with one loader worker instead: {fit_w1:,.0f} frames/s = {fit_w1 / step_feat:.0%} of the bench step")
-    elif os.cpu_count() and os.cpu_count() <= 2 * workers:
+    elif usable_cpus() <= 2 * workers:
         # On a machine with no core to spare, the loader worker and the training threads share the
         # cores, and the ratio above measures that contention as much as the loop. With one
         # training thread the worker has a core of its own: the ratio is then the loop's overhead.

@@ -164,13 +164,6 @@ def test_the_study_calls_make_data_in_its_own_spelling(tmp_path: Path) -> None:
     assert a.tasks == ["explore", "objectnav", "leave_and_return", "random_walk"]  # the simulator's order
 
 
-def _glibc() -> bool:
-    import platform
-    import sys
-
-    return sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc"
-
-
 @pytest.mark.parametrize("preset, expected", [(None, "1"), ("0", "0")])
 def test_the_command_asks_for_huge_pages_unless_the_user_chose(preset: str | None, expected: str,
                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
@@ -179,6 +172,7 @@ def test_the_command_asks_for_huge_pages_unless_the_user_chose(preset: str | Non
     import os
 
     from embodied_aux.cli import main
+    from embodied_aux import cpu_memory
     from embodied_aux.cpu_memory import MMAP_ENV, THP_ENV, TRIM_ENV
 
     for name in (TRIM_ENV, MMAP_ENV, "GLIBC_TUNABLES"):  # restored afterwards
@@ -191,5 +185,5 @@ def test_the_command_asks_for_huge_pages_unless_the_user_chose(preset: str | Non
         main(["losses"])
     assert exc.value.code == 0
     assert os.environ[THP_ENV] == expected
-    if _glibc():  # and glibc keeps its freed heap, exported for the same children
+    if cpu_memory._glibc() is not None:  # and glibc keeps its freed heap, exported for the same children
         assert os.environ[TRIM_ENV] and os.environ[MMAP_ENV]

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
+from embodied_aux.cpus import usable_cpus
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.index import EpisodeRef, distribute, index_shards, pack, plan_batches, read_episodes, shards_with
 from embodied_aux.data.shards import decode_sample, list_shards
@@ -221,11 +222,7 @@ def auto_workers() -> int:
     worker and 83-93 % loading in-process (docs/performance.md); with more cores the worker's
     loading overlaps the step for free.
     """
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    return 0 if cores <= 2 else 1
+    return 0 if usable_cpus() <= 2 else 1
 
 
 class TrajectoryDataModule(pl.LightningDataModule):

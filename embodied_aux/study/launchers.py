@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, ClassVar
 
+from embodied_aux.cpus import usable_cpus
 from embodied_aux.errors import UserError
 
 if TYPE_CHECKING:
@@ -197,7 +198,7 @@ def run_command(command: list[str], run_dir: str, env: dict[str, str], watch_pid
     run = Path(run_dir)
     full = dict(os.environ)
     full.update(env)
-    threads = str(_cpu_count())
+    threads = str(usable_cpus())
     for var in THREAD_VARS:
         if var not in env:
             full[var] = threads
@@ -481,11 +482,6 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _cpu_count() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from embodied_aux.cpus import usable_cpus as cpu_count
 from embodied_aux.study.launchers import Handle, Launcher, LocalLauncher, reap_orphan
 from embodied_aux.study.plan import Job
 
@@ -34,13 +35,6 @@ class RunSummary:
     skipped: list[str] = field(default_factory=list)
     failed: list[tuple[str, int, Path]] = field(default_factory=list)  # name, exit code, log
     stale: list[str] = field(default_factory=list)
-
-
-def cpu_count() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def child_env(parallel: int, wandb_mode: str | None, base: dict[str, str] | None = None) -> dict[str, str]:
