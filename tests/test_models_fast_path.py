@@ -92,6 +92,37 @@ def test_compressor_channels_last_equals_plain_convolutions() -> None:
     torch.testing.assert_close(comp(x.half()), comp.net(x.half().float()))  # fp16 features are converted
 
 
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_compressor_matmul_path_matches_the_convolutions_in_values_and_every_gradient(channels_last: bool) -> None:
+    """The CPU path (two matmuls over the cells, ReLU gradients in place) against ``net``'s plain
+    convolutions, float64: O, the gradient of V and of all four parameters; O comes out contiguous."""
+    torch.manual_seed(0)
+    comp = Compressor(12, hidden_channels=10, out_channels=6).double()
+    x = torch.randn(5, 12, 7, 7, dtype=torch.double)
+    x = x.to(memory_format=torch.channels_last) if channels_last else x
+    weight = torch.randn(5, 6, 7, 7, dtype=torch.double)
+    outs, grads = [], []
+    for run in (comp.net, comp):
+        comp.zero_grad()
+        v = x.clone().requires_grad_()
+        out = run(v)
+        (out * weight).sum().backward()
+        outs.append(out)
+        grads.append(_grads(comp, v))
+    assert outs[1].is_contiguous() and (outs[1] == 0).any() and (outs[1] > 0).any()  # both sides of the ReLU hit
+    torch.testing.assert_close(outs[1], outs[0], rtol=0, atol=1e-12)
+    for fast, ref in zip(grads[1], grads[0]):
+        torch.testing.assert_close(fast, ref, rtol=0, atol=1e-12)
+
+
+def test_compressor_runs_the_convolutions_under_autocast() -> None:
+    """bf16 autocast keeps ``net`` (oneDNN's low-precision convolutions), not the float matmul path."""
+    comp = Compressor(16)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = comp(torch.randn(3, 16, 7, 7))
+    assert out.dtype == torch.bfloat16
+
+
 def _reference_agent_forward(agent: Agent, features: torch.Tensor, lengths: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """The straightforward agent: compressor and nn.GRU over the padded batch, outputs masked."""
     b, t = features.shape[:2]
@@ -144,7 +175,7 @@ def _padded_channels_last(lengths: list[int], channels: int, pad_value: float) -
 def test_wide_compressor_reads_padded_features_in_place_with_the_same_values_and_gradients(lengths: list[int]) -> None:
     """At C >= SLAB_MIN_CHANNELS the first conv reads each episode's real steps in place; float64,
     padding full of NaN (it must never be read): the same O and weight/bias gradients as gathering
-    the real steps and convolving them."""
+    the real steps and running the plain convolutions on them."""
     from embodied_aux.models.agent import _gather
     from embodied_aux.models.compressor import SLAB_MIN_CHANNELS
 
@@ -154,7 +185,7 @@ def test_wide_compressor_reads_padded_features_in_place_with_the_same_values_and
     assert comp.reads_in_place(v)
     weight = torch.randn(sum(lengths), 32, 7, 7, dtype=torch.double)
     outs, grads = [], []
-    for run in (lambda: comp(_gather(v, mask)), lambda: comp.forward_padded(v, lengths)):
+    for run in (lambda: comp.net(_gather(v, mask)), lambda: comp.forward_padded(v, lengths)):  # plain convolutions first
         comp.zero_grad()
         out = run()
         (out * weight).sum().backward()
