@@ -7,7 +7,11 @@ step, precomputed features) in wall time, user and system CPU time and minor pag
 processes' peak resident memory:
 
 - ``huge``: huge pages only (PyTorch's THP_MEM_ALLOC_ENABLE=1; the setting before the heap one);
-- ``huge+heap``: huge pages and glibc keeping its freed heap (`configure_cpu_memory`, the default);
+- ``huge+heap<32M``: huge pages, and glibc keeping 1 GiB of freed heap but serving blocks of 32 MB
+  and more with mmap, as before `keep_freed_heap` turned mmap off (``MALLOC_TRIM_THRESHOLD_``,
+  ``MALLOC_MMAP_THRESHOLD_`` in the child's environment);
+- ``huge+heap``: huge pages and glibc serving everything from its kept heap (`configure_cpu_memory`,
+  the default);
 - ``neither``: 4 KB pages, glibc's defaults (with ``--all``).
 
 Page faults and system time are the steady figures on a noisy machine: what the kernel spends
@@ -26,6 +30,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from embodied_aux.cpu_memory import MMAP_ENV, THP_ENV, TRIM_ENV, TRIM_THRESHOLD, USER_MALLOC_ENVS
+
 CHILD = r"""
 import json, resource, sys, time
 sys.path.insert(0, {bench_dir!r})
@@ -33,7 +39,7 @@ from embodied_aux import cpu_memory
 mode = {mode!r}
 if mode == "huge+heap":
     cpu_memory.configure_cpu_memory()
-elif mode == "huge":
+elif mode in ("huge", "huge+heap<32M"):
     cpu_memory.enable_huge_pages()
 import torch
 import bench_train
@@ -53,13 +59,14 @@ for _ in range({steps}):
 print(json.dumps({{"frames": batch.num_frames, "rows": rows, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
 """
 
-MODES = ("huge", "huge+heap")
+MODES = ("huge", "huge+heap<32M", "huge+heap")
 LOSS_ARGS = {"cpca": {"horizon": 4}}
 
 
 def run_child(mode: str, loss: str, channels: int, frames: int, steps: int) -> dict:
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("THP_MEM_ALLOC_ENABLE", "MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_")}
+    env = {k: v for k, v in os.environ.items() if k not in (THP_ENV, *USER_MALLOC_ENVS)}
+    if mode == "huge+heap<32M":  # glibc reads these at the child's start
+        env.update({TRIM_ENV: str(TRIM_THRESHOLD), MMAP_ENV: str(32 << 20)})
     if mode == "neither":
         env["THP_MEM_ALLOC_ENABLE"] = "0"
     code = CHILD.format(bench_dir=str(Path(__file__).resolve().parent), mode=mode, loss=loss, loss_args=LOSS_ARGS.get(loss, {}),
@@ -81,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     modes = (("neither",) if args.all else ()) + MODES
     print(f"C={args.channels} frames={args.frames}, {args.rounds} processes x {args.steps} steps per configuration, alternating")
-    print(f"{'objective':<16} {'memory':<10} {'frames/s':>9} {'wall ms':>8} {'user ms':>8} {'sys ms':>7} {'faults':>7} {'peak MB':>8}")
+    print(f"{'objective':<16} {'memory':<14} {'frames/s':>9} {'wall ms':>8} {'user ms':>8} {'sys ms':>7} {'faults':>7} {'peak MB':>8}")
     for loss in args.losses:
         rows: dict[str, list[list[float]]] = {m: [] for m in modes}
         peak: dict[str, float] = {m: 0.0 for m in modes}
@@ -94,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
                 frames = out["frames"]
         for mode in modes:
             wall, user, sys_, faults = (statistics.median(r[i] for r in rows[mode]) for i in range(4))
-            print(f"{loss:<16} {mode:<10} {frames / wall:>9,.0f} {wall * 1e3:>8.0f} {user * 1e3:>8.0f} {sys_ * 1e3:>7.0f} {faults:>7.0f} {peak[mode]:>8,.0f}")
+            print(f"{loss:<16} {mode:<14} {frames / wall:>9,.0f} {wall * 1e3:>8.0f} {user * 1e3:>8.0f} {sys_ * 1e3:>7.0f} {faults:>7.0f} {peak[mode]:>8,.0f}")
     return 0
 
 

@@ -10,17 +10,21 @@ make that slow on Linux, and each has a switch (docs/performance.md, "Memory"):
   when ``THP_MEM_ALLOC_ENABLE=1`` (its own switch, read at the first allocation that needs it, so
   it works after ``import torch``); Linux must allow them (``madvise`` or ``always`` in
   ``/sys/kernel/mm/transparent_hugepage/enabled``, the usual default).
-- **Keeping freed memory.** Under that threshold glibc keeps freed memory for reuse, but it hands
-  the top of its heap back to the system once more than its trim threshold is free, and a huge-page
-  allocation of 2-32 MB then costs fresh 2 MB pages every step: a fresh 24 MB tensor filled in
-  7.1 ms with huge pages against 1.0 ms when the heap keeps it (0.1 ms against 1.5 ms at 4 MB).
-  ``keep_freed_heap`` raises the trim threshold to 1 GiB and fixes the mmap threshold at its
-  32 MB maximum through ``mallopt``, so every step's tensors below 32 MB reuse the last step's
-  memory and only the bigger ones take fresh (huge) pages.
+- **Keeping freed memory.** glibc hands the top of its heap back to the system once more than its
+  trim threshold is free, and serves allocations from its mmap threshold up (32 MB at most) with
+  fresh pages that it unmaps when they are freed, so with huge pages on a step's big tensors cost
+  fresh 2 MB pages every step: a fresh 24 MB tensor filled in 7.1 ms against 1.0 ms when the heap
+  keeps it, and at C=128 and 2,048 frames the compressor's [100K, 128] activation (51 MB) came out
+  of its matmul in 83-101 ms against 27-31 ms into reused memory. ``keep_freed_heap`` raises the
+  trim threshold to 1 GiB and turns glibc's mmap off (``M_MMAP_MAX`` 0) through ``mallopt``, so
+  every step's tensors reuse the last step's memory. glibc still maps memory when its heap cannot
+  grow, and for blocks beyond a thread's own 64 MB heap in threads other than the main one. The
+  price is memory kept rather than returned: peak RSS of a training step +3-12 % (plateauing
+  within ~30 steps of mixed batch shapes, docs/performance.md).
 
 Both respect a user's choice: ``THP_MEM_ALLOC_ENABLE``, and glibc's ``MALLOC_TRIM_THRESHOLD_``,
-``MALLOC_MMAP_THRESHOLD_`` or a ``glibc.malloc`` tunable in ``GLIBC_TUNABLES``, set beforehand,
-win. Both export their setting in the environment, so study jobs and loader workers get it too.
+``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_MMAP_MAX_`` or a ``glibc.malloc`` tunable in ``GLIBC_TUNABLES``,
+set beforehand, win. Both export their setting in the environment, so study jobs and loader workers get it too.
 Elsewhere (macOS, musl, Windows) they are no-ops.
 """
 from __future__ import annotations
@@ -34,11 +38,14 @@ from dataclasses import dataclass
 THP_ENV = "THP_MEM_ALLOC_ENABLE"
 TRIM_ENV = "MALLOC_TRIM_THRESHOLD_"
 MMAP_ENV = "MALLOC_MMAP_THRESHOLD_"
+MMAP_MAX_ENV = "MALLOC_MMAP_MAX_"
 #: free memory glibc keeps at the top of its heap before handing it back (its default: 128 KB)
 TRIM_THRESHOLD = 1 << 30
-#: allocations from here up are served by mmap; glibc allows at most 32 MB on 64-bit systems
-MMAP_THRESHOLD = 32 << 20
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # <malloc.h>
+#: how many blocks glibc may serve with mmap at once (its default: 65,536); 0 serves all from the heap
+MMAP_MAX = 0
+#: a user's own glibc malloc settings: any of these set beforehand and ours are left out
+USER_MALLOC_ENVS = (TRIM_ENV, MMAP_ENV, MMAP_MAX_ENV)
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4  # <malloc.h>
 
 __all__ = ["MemorySettings", "THP_ENV", "configure_cpu_memory", "enable_huge_pages", "keep_freed_heap"]
 
@@ -67,22 +74,22 @@ def enable_huge_pages() -> bool:
 
 
 def keep_freed_heap() -> bool:
-    """Have glibc keep up to 1 GiB of freed heap and serve everything under 32 MB from it.
+    """Have glibc keep up to 1 GiB of freed heap and serve every allocation from its heap.
 
     Returns whether these are the settings in effect: True when applied here, or when this
     process started with them exported by a parent; False on another C library or when the user
     set glibc's own malloc options (left as they are).
     """
-    ours = {TRIM_ENV: str(TRIM_THRESHOLD), MMAP_ENV: str(MMAP_THRESHOLD)}
-    preset = {name: os.environ.get(name) for name in ours}
+    ours = {TRIM_ENV: str(TRIM_THRESHOLD), MMAP_MAX_ENV: str(MMAP_MAX)}
+    preset = {name: os.environ.get(name) for name in USER_MALLOC_ENVS}
     if "glibc.malloc." in os.environ.get("GLIBC_TUNABLES", ""):
         return False
     if any(value is not None for value in preset.values()):
-        return preset == ours  # exported by a parent: glibc read them when this process started
+        return {k: v for k, v in preset.items() if v is not None} == ours  # exported by a parent: read at its start
     libc = _glibc()
     if libc is None:
         return False
-    if libc.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) != 1 or libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) != 1:
+    if libc.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) != 1 or libc.mallopt(_M_MMAP_MAX, MMAP_MAX) != 1:
         return False
     os.environ.update(ours)  # child processes read them at start
     return True

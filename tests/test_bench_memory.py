@@ -13,7 +13,7 @@ def bench(load_benchmark):
 def test_each_configuration_runs_in_its_own_process_and_reports_a_step(bench, capsys: pytest.CaptureFixture[str]) -> None:
     assert bench.main(["--losses", "imitation", "--frames", "128", "--steps", "1", "--rounds", "1", "--channels", "8"]) == 0
     rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith("imitation")]
-    assert [r[1] for r in rows] == ["huge", "huge+heap"]
+    assert [r[1] for r in rows] == ["huge", "huge+heap<32M", "huge+heap"]
     for row in rows:
         frames_per_s, wall_ms, user_ms, sys_ms, faults, peak_mb = (float(x.replace(",", "")) for x in row[2:])
         assert frames_per_s > 0 and wall_ms > 0 and user_ms >= 0 and sys_ms >= 0 and faults >= 0 and peak_mb > 50

@@ -173,9 +173,9 @@ def test_the_command_asks_for_huge_pages_unless_the_user_chose(preset: str | Non
 
     from embodied_aux.cli import main
     from embodied_aux import cpu_memory
-    from embodied_aux.cpu_memory import MMAP_ENV, THP_ENV, TRIM_ENV
+    from embodied_aux.cpu_memory import MMAP_MAX_ENV, THP_ENV, TRIM_ENV, USER_MALLOC_ENVS
 
-    for name in (TRIM_ENV, MMAP_ENV, "GLIBC_TUNABLES"):  # restored afterwards
+    for name in (*USER_MALLOC_ENVS, "GLIBC_TUNABLES"):  # restored afterwards
         monkeypatch.delenv(name, raising=False)
     if preset is None:
         monkeypatch.delenv(THP_ENV, raising=False)
@@ -186,4 +186,4 @@ def test_the_command_asks_for_huge_pages_unless_the_user_chose(preset: str | Non
     assert exc.value.code == 0
     assert os.environ[THP_ENV] == expected
     if cpu_memory._glibc() is not None:  # and glibc keeps its freed heap, exported for the same children
-        assert os.environ[TRIM_ENV] and os.environ[MMAP_ENV]
+        assert os.environ[TRIM_ENV] and os.environ[MMAP_MAX_ENV] == "0"
