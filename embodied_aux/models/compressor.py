@@ -5,6 +5,7 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
+from torch.autograd.function import once_differentiable
 
 #: From this many backbone channels up, the real steps of a padded channels-last V are read in
 #: place by the first convolution (`Compressor.forward_padded`) instead of being gathered into a
@@ -121,6 +122,7 @@ class _CompressCells(torch.autograd.Function):
         return out.view(n, cells, -1).transpose(1, 2).contiguous().view(n, -1, h, w)
 
     @staticmethod
+    @once_differentiable
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:  # type: ignore[override]
         v, w1, w2, hidden, out = ctx.saved_tensors
         n, h, w = ctx.shape
