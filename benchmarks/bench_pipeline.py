@@ -149,7 +149,7 @@ def probe_rate(ckpt: Path, root: Path, out: Path, frames: int, workers: int, emb
 
     timer = StepTimer()
     run_probe(PretrainedAgent.load(ckpt), root, task, seed=0, max_frames=frames, out_dir=out, num_workers=workers, val_split=None,
-              callbacks=[timer], accelerator="cpu", resume=False, embed=embed)
+              callbacks=[timer], accelerator="cpu", resume=False, embed=embed, progress_bar=False)
     return timer.rate
 
 
