@@ -85,7 +85,7 @@ class Compressor(nn.Module):
         tensor's own memory). Same arithmetic as gathering and convolving, up to float rounding
         (tests/test_models_fast_path.py).
         """
-        b, t, c, h, w = features.shape
+        h, w = features.shape[-2:]
         return _CompressCells.apply(features.permute(0, 1, 3, 4, 2), list(lengths), (sum(lengths), h, w), *self._weights())
 
 
