@@ -19,8 +19,8 @@ make that slow on Linux, and each has a switch (docs/performance.md, "Memory"):
   trim threshold to 1 GiB and turns glibc's mmap off (``M_MMAP_MAX`` 0) through ``mallopt``, so
   every step's tensors reuse the last step's memory. glibc still maps memory when its heap cannot
   grow, and for blocks beyond a thread's own 64 MB heap in threads other than the main one. The
-  price is memory kept rather than returned: peak RSS of a training step +3-12 % (plateauing
-  within ~30 steps of mixed batch shapes, docs/performance.md).
+  price is memory kept rather than returned: peak RSS of a training step +3-16 % (plateauing
+  within ~60 steps of mixed batch shapes, docs/performance.md).
 
 Both respect a user's choice: ``THP_MEM_ALLOC_ENABLE``, and glibc's ``MALLOC_TRIM_THRESHOLD_``,
 ``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_MMAP_MAX_`` or a ``glibc.malloc`` tunable in ``GLIBC_TUNABLES``,
