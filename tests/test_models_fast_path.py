@@ -237,3 +237,25 @@ def test_frozen_wide_compressor_in_place_needs_no_gradients() -> None:
     comp = Compressor(SLAB_MIN_CHANNELS).double().requires_grad_(False)
     out = comp.forward_padded(v, [3, 1])
     assert out.shape == (4, 32, 7, 7) and not out.requires_grad
+
+
+@pytest.mark.parametrize("width", [6, 16, 21, 1574])
+def test_input_projection_pads_without_changing_values_or_gradients(width: int) -> None:
+    """The zero columns `input_projection` adds (to a multiple of 16) change nothing: float64
+    values and the gradients of rows, weight and bias equal F.linear's, in their own shapes."""
+    from embodied_aux.models.state_encoder import input_projection
+
+    torch.manual_seed(0)
+    rows = torch.randn(9, width, dtype=torch.double, requires_grad=True)
+    weight = torch.randn(12, width, dtype=torch.double, requires_grad=True)
+    bias = torch.randn(12, dtype=torch.double, requires_grad=True)
+    upstream = torch.randn(9, 12, dtype=torch.double)
+    results = []
+    for fn in (torch.nn.functional.linear, input_projection):
+        out = fn(rows, weight, bias)
+        (out * upstream).sum().backward()
+        results.append([out.detach()] + [t.grad.clone() for t in (rows, weight, bias)])
+        rows.grad = weight.grad = bias.grad = None
+    for got, want in zip(results[1], results[0]):
+        assert got.shape == want.shape
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-12)

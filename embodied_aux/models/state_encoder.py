@@ -11,6 +11,29 @@ from embodied_aux.models.gru import PackedLayout, gru_packed
 
 Mode = Literal["auto", "fused", "packed", "padded"]
 
+#: the fused path pads the GRU's input width to a multiple of this many elements (64 bytes in float32)
+ALIGN_INPUT = 16
+
+
+def input_projection(rows: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+    """``rows @ weight.T + bias`` with the inner width zero-padded to a multiple of `ALIGN_INPUT`.
+
+    Why: with the previous-action embedding the GRU reads 1568 + 6 = 1574 columns, and MKL's
+    backward matmuls write [N, 1574] and [1536, 1574] results with unaligned rows: on two AVX2
+    cores they ran at ~133 GFLOP/s against ~170 for 1576 or 1584 columns (~35 ms of a 2,048-frame
+    step; docs/performance.md). Zero columns add exact zeros, so values and gradients are the
+    unpadded product's (bit for bit in the measurement); the padding copies cost ~3 ms.
+
+    >>> import torch
+    >>> x, w, b = torch.randn(3, 5), torch.randn(4, 5), torch.randn(4)
+    >>> torch.allclose(input_projection(x, w, b), x @ w.T + b)
+    True
+    """
+    pad = -rows.shape[-1] % ALIGN_INPUT
+    if pad:
+        rows, weight = nn.functional.pad(rows, (0, pad)), nn.functional.pad(weight, (0, pad))
+    return nn.functional.linear(rows, weight, bias)
+
 
 class StateEncoder(nn.Module):
     """One-layer GRU (512 hidden by default) run over right-padded episodes.
@@ -18,9 +41,9 @@ class StateEncoder(nn.Module):
     Padded steps never influence real steps, and outputs at padded steps are zero. Three
     equivalent ways to run it, all on ``nn.GRU``'s parameters (so checkpoints do not depend on it):
 
-    - ``"fused"``: the input projection once over the real steps only, then the recurrence over
-      length-sorted packed steps with a hand-written backward (`embodied_aux.models.gru`); the
-      fastest on CPU (``benchmarks/bench_train.py``; docs/performance.md);
+    - ``"fused"``: the input projection once over the real steps only (`input_projection`), then
+      the recurrence over length-sorted packed steps with a hand-written backward
+      (`embodied_aux.models.gru`); the fastest on CPU (``benchmarks/bench_train.py``; docs/performance.md);
     - ``"packed"``: PyTorch's ``PackedSequence`` GRU, cuDNN's fast path on GPU;
     - ``"padded"``: ``nn.GRU`` over the padded tensor with outputs masked afterwards (with right
       padding the padded steps come after every real step, so real outputs are identical).
@@ -87,7 +110,7 @@ class StateEncoder(nn.Module):
             return self.forward(padded, lengths, h0)[mask]
         layout = PackedLayout(lengths).to(rows.device)
         gru = self.gru
-        gi = nn.functional.linear(rows, gru.weight_ih_l0, gru.bias_ih_l0).index_select(0, layout.unpack_index)
+        gi = input_projection(rows, gru.weight_ih_l0, gru.bias_ih_l0).index_select(0, layout.unpack_index)
         h = rows.new_zeros(lengths.numel(), self.hidden_size) if h0 is None else h0.index_select(0, layout.order)
         # the recurrence runs in float32 (or wider): under autocast only the input projection is low precision
         dtype = torch.promote_types(gru.weight_hh_l0.dtype, torch.float32)
