@@ -1,5 +1,5 @@
-"""Shared fixtures: W&B pointed at tmp paths and disabled unless a test asks, a tiny dataset per
-session, the benchmark scripts as modules."""
+"""Shared fixtures: W&B pointed at tmp paths and disabled unless a test asks, the memory settings'
+environment restored after every test, a tiny dataset per session, the benchmark scripts as modules."""
 from __future__ import annotations
 
 import importlib.util
@@ -24,6 +24,26 @@ def _isolated_wandb(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytes
     monkeypatch.setenv("WANDB_SILENT", "true")
     monkeypatch.delenv("WANDB_API_KEY", raising=False)
     return root
+
+
+@pytest.fixture(autouse=True)
+def _restored_memory_env() -> Iterator[None]:
+    """Put back the variables `embodied_aux.cpu_memory` exports (huge pages, glibc's heap settings).
+
+    An in-process ``main()`` (or ``configure_cpu_memory()``) exports them for its children, and
+    ``monkeypatch.delenv(name, raising=False)`` records nothing for a variable that was absent,
+    so without this they leaked into every later test's subprocesses.
+    """
+    from embodied_aux.cpu_memory import THP_ENV, USER_MALLOC_ENVS
+
+    names = (THP_ENV, *USER_MALLOC_ENVS)
+    saved = {name: os.environ.get(name) for name in names}
+    yield
+    for name, value in saved.items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
 
 
 @pytest.fixture(scope="session")
