@@ -259,3 +259,30 @@ def test_input_projection_pads_without_changing_values_or_gradients(width: int) 
     for got, want in zip(results[1], results[0]):
         assert got.shape == want.shape
         torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+
+
+def _graph_ops(tensor: torch.Tensor) -> set[str]:
+    seen, stack = set(), [tensor.grad_fn]
+    while stack:
+        fn = stack.pop()
+        if fn is not None and type(fn).__name__ not in seen:
+            seen.add(type(fn).__name__)
+            stack.extend(next_fn for next_fn, _ in fn.next_functions)
+    return seen
+
+
+def test_input_projection_pads_only_where_backward_gains() -> None:
+    """Padding pays in backward only: with the weight's gradient wanted, or the rows' from
+    PAD_MIN_ROWS rows on; never for a frozen weight on a small batch, nor without autograd."""
+    from embodied_aux.models.state_encoder import PAD_MIN_ROWS, input_projection
+
+    weight, bias = torch.randn(8, 21, requires_grad=True), torch.randn(8)
+    few, many = torch.randn(4, 21, requires_grad=True), torch.randn(PAD_MIN_ROWS, 21, requires_grad=True)
+    assert any("Pad" in op for op in _graph_ops(input_projection(few, weight, bias)))
+    frozen = weight.detach()
+    assert not any("Pad" in op for op in _graph_ops(input_projection(few, frozen, bias)))
+    assert any("Pad" in op for op in _graph_ops(input_projection(many, frozen, bias)))
+    with torch.no_grad():
+        assert input_projection(many, weight, bias).grad_fn is None
+    aligned = torch.randn(4, 32, requires_grad=True)
+    assert not any("Pad" in op for op in _graph_ops(input_projection(aligned, torch.randn(8, 32, requires_grad=True), bias)))

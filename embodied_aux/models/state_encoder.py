@@ -13,16 +13,21 @@ Mode = Literal["auto", "fused", "packed", "padded"]
 
 #: the fused path pads the GRU's input width to a multiple of this many elements (64 bytes in float32)
 ALIGN_INPUT = 16
+#: with a frozen weight (a probe's GRU), padding pays from this many rows on (only d_rows gains)
+PAD_MIN_ROWS = 1024
 
 
 def input_projection(rows: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
-    """``rows @ weight.T + bias`` with the inner width zero-padded to a multiple of `ALIGN_INPUT`.
+    """``rows @ weight.T + bias``, the inner width zero-padded to a multiple of `ALIGN_INPUT` where it pays.
 
     Why: with the previous-action embedding the GRU reads 1568 + 6 = 1574 columns, and MKL's
     backward matmuls write [N, 1574] and [1536, 1574] results with unaligned rows: on two AVX2
     cores they ran at ~133 GFLOP/s against ~170 for 1576 or 1584 columns (~35 ms of a 2,048-frame
     step; docs/performance.md). Zero columns add exact zeros, so values and gradients are the
-    unpadded product's (bit for bit in the measurement); the padding copies cost ~3 ms.
+    unpadded product's (bit for bit in the measurement). Only backward gains and the padding
+    copies (~3 ms for the weight) are paid every call, so it pads only when the weight's
+    gradient is wanted, or the rows' with at least `PAD_MIN_ROWS` of them (a frozen probe GRU
+    on 512-frame batches ran 2 % slower padded); never without autograd.
 
     >>> import torch
     >>> x, w, b = torch.randn(3, 5), torch.randn(4, 5), torch.randn(4)
@@ -30,7 +35,7 @@ def input_projection(rows: Tensor, weight: Tensor, bias: Tensor | None) -> Tenso
     True
     """
     pad = -rows.shape[-1] % ALIGN_INPUT
-    if pad:
+    if pad and torch.is_grad_enabled() and (weight.requires_grad or (rows.requires_grad and rows.shape[0] >= PAD_MIN_ROWS)):
         rows, weight = nn.functional.pad(rows, (0, pad)), nn.functional.pad(weight, (0, pad))
     return nn.functional.linear(rows, weight, bias)
 
