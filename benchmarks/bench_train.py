@@ -5,7 +5,8 @@ padded batch, a 6-d previous-action embedding concatenated to O, ``nn.GRU(1574, 
 padded batch, a linear head, masked cross-entropy, AdamW. The project's step is `PretrainModule`
 with ``imitation`` (the same arithmetic; `embodied_aux.models.gru` says how it differs).
 Both see the same batch of whole episodes (~64 steps, 2,048 real frames) and are timed
-alternately, so the ratio is fair on a noisy machine. Four settings: precomputed features and
+alternately, so the ratio is fair on a noisy machine: "ratio" is the medians' ratio, and the
+last column the median and range of the per-round ratios (how much the machine moved within the run). Four settings: precomputed features and
 raw 64x64 frames (through the frozen ``random_conv`` backbone, no gradient), at C=128 and at
 C=2048 (CLIP RN50's channels).
 
@@ -108,7 +109,8 @@ def plain_step(module: PretrainModule, plain: PlainStep, batch: TrajectoryBatch)
     return step
 
 
-def time_alternately(steps: dict[str, Callable[[], None]], repeats: int) -> dict[str, float]:
+def time_alternately(steps: dict[str, Callable[[], None]], repeats: int) -> dict[str, list[float]]:
+    """Seconds of every repeat of each step; round i runs every step once, in turn."""
     for step in steps.values():
         step()  # warm-up
     times: dict[str, list[float]] = {name: [] for name in steps}
@@ -117,7 +119,18 @@ def time_alternately(steps: dict[str, Callable[[], None]], repeats: int) -> dict
             t = time.perf_counter()
             step()
             times[name].append(time.perf_counter() - t)
-    return {name: statistics.median(ts) for name, ts in times.items()}
+    return times
+
+
+def pair_ratios(slow: list[float], fast: list[float]) -> tuple[float, float, float]:
+    """Median, min and max of ``slow[i] / fast[i]`` over the rounds: each round's two steps ran
+    back to back, so their ratio shows how far the machine's drift within the run moved it.
+
+    >>> pair_ratios([2.0, 3.0, 2.2], [1.0, 2.0, 1.0])
+    (2.0, 1.5, 2.2)
+    """
+    ratios = sorted(a / b for a, b in zip(slow, fast))
+    return statistics.median(ratios), ratios[0], ratios[-1]
 
 
 def main() -> None:
@@ -138,7 +151,8 @@ def main() -> None:
     peak = matmul_flops_per_s()
     print(f"threads={torch.get_num_threads()} {memory} loss={args.loss} frames={args.frames} episode_len~{args.episode_len}; "
           f"matmul 1024^2: {peak / 1e9:.0f} GFLOP/s")
-    print(f"{'input':<9} {'C':>5} {'B':>3} {'T':>4} {'plain f/s':>10} {'project f/s':>12} {'ratio':>6} {'%matmul':>8}")
+    print(f"{'input':<9} {'C':>5} {'B':>3} {'T':>4} {'plain f/s':>10} {'project f/s':>12} {'ratio':>6} {'%matmul':>8} "
+          f"{'ratio per round (median, range)':>32}")
     for inputs in args.inputs:
         for c in args.channels:
             torch.manual_seed(0)
@@ -146,11 +160,13 @@ def main() -> None:
             backbone = ("precomputed", {"channels": c}) if inputs == "features" else ("random_conv", {"channels": c})
             module = PretrainModule(loss_name=args.loss, backbone=backbone[0], backbone_args=backbone[1]).train()
             plain = PlainStep(c).train()
-            med = time_alternately({"plain": plain_step(module, plain, batch), "project": project_step(module, batch)}, args.repeats)
+            times = time_alternately({"plain": plain_step(module, plain, batch), "project": project_step(module, batch)}, args.repeats)
+            med = {name: statistics.median(ts) for name, ts in times.items()}
+            mid, low, high = pair_ratios(times["plain"], times["project"])
             n = batch.num_frames
             achieved = step_flops(c, n) / med["project"]
             print(f"{inputs:<9} {c:>5} {batch.batch_size:>3} {batch.max_len:>4} {n / med['plain']:>10,.0f} {n / med['project']:>12,.0f} "
-                  f"{med['plain'] / med['project']:>5.2f}x {achieved / peak:>8.1%}")
+                  f"{med['plain'] / med['project']:>5.2f}x {achieved / peak:>8.1%} {mid:>16.2f}x ({low:.2f}-{high:.2f}x)")
             if args.profile:
                 from torch.profiler import ProfilerActivity, profile
 
