@@ -55,9 +55,8 @@ def test_the_demo_config_trains_what_the_demo_trained(tmp_path: Path, tiny_data:
     assert (old["model"].pop("backbone"), old["model"].pop("backbone_args")) == (None, None)
     assert (new["model"].pop("backbone"), new["model"].pop("backbone_args")) == ("random_conv", {})
     assert (old["data"].pop("tasks"), new["data"].pop("tasks")) == ("explore", ["explore"])  # fit's default, as a list
-    # fit's default is auto now, the demo names one worker: the same data either way
-    # (test_data_datamodule's test_each_epoch_is_the_same_data_in_process_and_in_one_worker)
-    assert (old["data"].pop("num_workers"), new["data"].pop("num_workers")) == (None, 1)
+    # the demo leaves the loader workers to fit's own choice (auto), as the old demo did
+    assert new["data"]["num_workers"] is None
     assert new == old
 
 
@@ -70,7 +69,9 @@ def test_the_demo_end_to_end_job_is_the_one_the_demo_ran(tmp_path: Path, tiny_da
     a = end_to_end_parser().parse_args(job.command[job.command.index("end-to-end") + 1:])
     # main's demo called study.jobs.end_to_end(data, TASKS, seed, probe_frames, out) with its defaults
     assert (a.data.root, a.tasks, a.seed, a.max_frames) == (str(tiny_data), ["objectnav", "leave_and_return"], 0, 100_000)
-    assert (a.data.max_frames_per_batch, a.data.num_workers, a.lr, a.accelerator) == (DEFAULT_MAX_FRAMES_PER_BATCH, 0, DEFAULT_LR, "auto")
+    # workers: None, the job chooses as fit does (in-process on two cores or fewer, where main's demo ran with 0);
+    # an epoch is the same data either way (test_data_datamodule's test_each_epoch_is_the_same_data_in_process_and_in_one_worker)
+    assert (a.data.max_frames_per_batch, a.data.num_workers, a.lr, a.accelerator) == (DEFAULT_MAX_FRAMES_PER_BATCH, None, DEFAULT_LR, "auto")
 
 
 @pytest.mark.parametrize("embed", [True, False])
@@ -88,7 +89,7 @@ def test_demo_runs_the_study_and_prints_its_tables(embed: bool, tiny_data: Path,
     want = feature_cache_path(tiny, "random_conv", {"channels": 8}) if embed else tiny.resolve()
     assert is_finished_cache(want) == embed
     run = yaml.safe_load((out / "runs" / "imitation-s0" / "run.yaml").read_text())
-    assert Path(run["data"]["root"]) == want and run["data"]["num_workers"] == 1  # fit's one loader worker
+    assert Path(run["data"]["root"]) == want and run["data"]["num_workers"] is None  # fit's own choice of workers
     started = [line for line in (out / "study.log").read_text().splitlines() if " start " in line]
     assert len(started) == 3 and all(f"--data.root={want}" in line for line in started if "fit" not in line)
     # the tables: every row, from the runs' own files, beside the study's report (not over it)

@@ -78,6 +78,32 @@ def test_cli_overrides() -> None:
     assert cfg.pretrain.max_frames == 1000 and isinstance(cfg.objectives[0], ObjectiveSpec)
 
 
+@pytest.mark.parametrize("workers, flag", [(None, None), (0, "--data.num_workers=0"), (2, "--data.num_workers=2")])
+def test_loader_workers_reach_every_run_and_default_to_fits_choice(workers: int | None, flag: str | None, tmp_path: Path) -> None:
+    """data.num_workers goes to every fit run and end-to-end job; unset (the default) the fit's
+    config says null and the job gets no flag, so both choose as `fit` does (auto_workers)."""
+    from embodied_aux.study.plan import plan_jobs
+
+    args = ["--config", str(REPO / "configs/study/smoke.yaml"), "--data.root=/d", f"--out={tmp_path}"]
+    cfg, _ = parse_study_args(args + ([] if workers is None else [f"--data.num_workers={workers}"]))
+    if workers is None:
+        cfg.data.num_workers = None  # smoke.yaml names 0; the dataclass default is what is tested here
+    jobs = plan_jobs(cfg, tmp_path, Path("/d"))
+    e2e = next(j for j in jobs if j.kind == "end_to_end")
+    flags = [a for a in e2e.command if a.startswith("--data.num_workers")]
+    assert flags == ([] if flag is None else [flag])
+    import yaml
+
+    fit = next(j for j in jobs if j.kind == "fit")
+    assert yaml.safe_load(fit.files["run.yaml"])["data"]["num_workers"] == workers
+
+
+def test_data_num_workers_defaults_to_auto() -> None:
+    from embodied_aux.study.config import DataSpec
+
+    assert DataSpec().num_workers is None
+
+
 @pytest.mark.parametrize(
     ("text", "needle"),
     [
@@ -92,6 +118,7 @@ def test_cli_overrides() -> None:
         ("objectives: [{loss: imitation}, {loss: imitation}]", "objectives[1].label"),
         ("objectives: [{loss: no_such_loss}]", "objectives[0].loss"),
         ("objectives: [{loss: imitation}]\nseeds: [1, 1]", "seeds"),
+        ("objectives: [{loss: imitation}]\ndata: {num_workers: -1}", "data.num_workers"),
     ],
 )
 def test_config_errors_name_the_key(tmp_path: Path, text: str, needle: str) -> None:

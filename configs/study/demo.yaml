@@ -20,9 +20,9 @@ data:
   root: null            # default OUT/data, generated from the preset when missing
   preset: small
   max_frames_per_batch: 2048
-  # The probes read in the main process (0 workers) and fit with one loader worker (fit_overrides
-  # below); an epoch is the same data either way, so the counts change speed, not numbers.
-  num_workers: 0
+  # Loader workers as fit chooses them: in the training process on two cores or fewer (faster
+  # there), one worker otherwise; an epoch is the same data either way, so it changes speed, not numbers.
+  num_workers: null
 pretrain: {max_frames: 300000, lr: 0.0003}
 probe: {max_frames: 100000, max_frames_per_batch: 512, lr: 0.001}
 # Closed loop (docs/evaluate.md): the probes and the end-to-end model rolled out as policies on the
@@ -37,5 +37,3 @@ trainer:
   check_val_every_n_epoch: 1
   log_every_n_steps: 10
   enable_progress_bar: false    # each run's output goes to its log.txt
-fit_overrides:
-  data: {num_workers: 1}

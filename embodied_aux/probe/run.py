@@ -118,7 +118,7 @@ def run_probe(
     val_split: str | None = "val",
     k: int = 3,
     weight_decay: float = 0.0,
-    num_workers: int = 0,
+    num_workers: int | None = 0,
     backbone: str | None = None,
     backbone_args: dict[str, Any] | None = None,
     hidden_size: int | None = None,

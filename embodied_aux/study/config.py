@@ -79,13 +79,15 @@ class DataSpec:
         preset: ``make-data`` preset to generate into ``root`` when it has no ``dataset.json``;
             None means the dataset must already exist.
         max_frames_per_batch: frames per training batch (episodes are packed up to this many).
-        num_workers: DataLoader workers per run.
+        num_workers: DataLoader workers per run; None (the default) chooses as ``fit`` does: loading
+            in the training process on two cores or fewer (faster there), one worker otherwise.
+            Results do not depend on it (runs are fingerprinted without it).
     """
 
     root: str | None = None
     preset: Literal["tiny", "small", "large"] | None = None
     max_frames_per_batch: int = 2048
-    num_workers: int = 1
+    num_workers: int | None = None
 
 
 @dataclass
@@ -328,7 +330,7 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
     _validate_budgets(cfg.probe.budgets)
     _validate_slurm(cfg)
     _validate_evaluate(cfg)
-    if cfg.data.num_workers < 0:
+    if cfg.data.num_workers is not None and cfg.data.num_workers < 0:
         raise UserError(f"data.num_workers: must be >= 0, got {cfg.data.num_workers}")
     seen: dict[str, int] = {}
     for i, obj in enumerate(cfg.objectives):

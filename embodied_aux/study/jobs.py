@@ -28,7 +28,7 @@ __all__ = ["end_to_end", "end_to_end_parser", "evaluate", "evaluate_parser", "fi
 
 def end_to_end(data_root: str, tasks: Sequence[str], seed: int, max_frames: int, out: str | Path | None = None,
                backbone: str | None = None, backbone_args: dict[str, Any] | None = None,
-               max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH, num_workers: int = 0, accelerator: str = "auto",
+               max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH, num_workers: int | None = None, accelerator: str = "auto",
                lr: float = DEFAULT_LR, probe_dir: str | Path | None = None) -> ProbeSummary:
     """End-to-end probe on every task at one seed, each in ``probe_dir/TASK-seedS`` (default: beside
     ``out``); the `ProbeSummary` is written to ``out`` when given."""
@@ -68,7 +68,7 @@ def fit_run_checkpoint(fit_run: str | Path) -> Path:
 
 def probe_fit_run(fit_run: str | Path, data_root: str, tasks: Sequence[str], seed: int, max_frames: int, out: str | Path,
                   lr: float = DEFAULT_LR, max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH, k: int = 3,
-                  eval_split: str = "test", num_workers: int = 0, accelerator: str = "auto") -> ProbeSummary:
+                  eval_split: str = "test", num_workers: int | None = 0, accelerator: str = "auto") -> ProbeSummary:
     """Frozen probes of a finished fit run's checkpoint on each task at ``max_frames`` frames, each in
     ``OUT_DIR/TASK-seedS`` (beside ``out``); writes the `ProbeSummary` to ``out``."""
     from embodied_aux.artifacts import PretrainedAgent
@@ -94,7 +94,7 @@ def _add_probe_job_options(p: Any) -> Any:
     """The options both probing jobs take, in one spelling: data, tasks, seed, budget, lr, accelerator, out."""
     p.add_argument("--data.root", type=str, required=True)
     p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
-    p.add_argument("--data.num_workers", type=int, default=0)
+    p.add_argument("--data.num_workers", type=int, default=None, help="loader workers (default: in-process on two cores or fewer, else one)")
     p.add_argument("--tasks", type=list[str], required=True)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max_frames", type=int, required=True)

@@ -136,6 +136,11 @@ def fit_config(cfg: StudyConfig, index: int, seed: int, run_dir: Path, data_root
     return deep_merge(run, cfg.fit_overrides)
 
 
+def _workers_arg(cfg: StudyConfig) -> list[str]:
+    """The jobs' ``--data.num_workers`` when the study names a count (none: the job chooses as ``fit`` does)."""
+    return [] if cfg.data.num_workers is None else [f"--data.num_workers={cfg.data.num_workers}"]
+
+
 def _fingerprint(run: dict[str, Any]) -> str:
     """Hash of a run config without the parts that do not change its result (paths, logger)."""
     trimmed = copy.deepcopy(run)
@@ -172,7 +177,7 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path, frames_root: Path | 
                     f"--max_frames={cfg.probe.max_frames}", f"--backbone={cfg.backbone}",
                     f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--data.max_frames_per_batch={cfg.probe.max_frames_per_batch}",
                     f"--lr={cfg.probe.lr}",
-                    f"--data.num_workers={cfg.data.num_workers}", f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
+                    *_workers_arg(cfg), f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
             jobs.append(Job(name, "end_to_end", run_dir, job_cmd + argv,
                             fingerprint=config_hash([cfg.tasks, seed, cfg.probe.max_frames, cfg.probe.max_frames_per_batch, cfg.probe.lr,
                                                      cfg.backbone, cfg.backbone_args,
