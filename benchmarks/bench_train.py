@@ -5,10 +5,10 @@ padded batch, a 6-d previous-action embedding concatenated to O, ``nn.GRU(1574, 
 padded batch, a linear head, masked cross-entropy, AdamW. The project's step is `PretrainModule`
 with ``imitation`` (the same arithmetic; `embodied_aux.models.gru` says how it differs).
 Both see the same batch of whole episodes (~64 steps, 2,048 real frames) and are timed
-alternately, so the ratio is fair on a noisy machine: "ratio" is the medians' ratio, and the
-last column the median and range of the per-round ratios (how much the machine moved within the run). Four settings: precomputed features and
-raw 64x64 frames (through the frozen ``random_conv`` backbone, no gradient), at C=128 and at
-C=2048 (CLIP RN50's channels).
+alternately, so the ratio is fair on a noisy machine: "ratio" is the medians' ratio, the last
+column the median and range of the per-round ratios (how much the machine moved within the run).
+Four settings: precomputed features and raw 64x64 frames (through the frozen ``random_conv``
+backbone, no gradient), at C=128 and at C=2048 (CLIP RN50's channels).
 
     python benchmarks/bench_train.py [--frames 2048] [--episode-len 64] [--repeats 5] [--channels 128 2048]
         [--inputs features frames] [--threads N] [--profile]
