@@ -21,7 +21,9 @@ and the ratios the issue sets targets for:
    whether it is met; a ratio whose inputs were not measured is skipped.
 
 Repeats are interleaved (every configuration once, then again), so load on the machine spreads
-over all of them alike. AllenAct is never a dependency: install it into a folder of its own
+over all of them alike; beside each AllenAct ratio of medians, the median and range of the
+per-round ratios (ours and AllenAct's ran back to back in each round) show how far the machine
+moved it within the run. AllenAct is never a dependency: install it into a folder of its own
 without its pins and put it on the path (``../shared/bench/allenact/README.md``)::
 
     .venv/bin/python -m pip install --no-deps --target /tmp/allenact-pkgs allenact==0.5.4
@@ -281,8 +283,8 @@ def step_fn(cfg: Config, batch: TrajectoryBatch, channels: int) -> Callable[[int
 CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
 
 
-def interleaved_medians(fns: dict[str, Callable[[int], None]], repeats: int, clock: Callable[[], float] = time.perf_counter) -> dict[str, float]:
-    """Median seconds of each function; one warm-up call each, then ``repeats`` rounds over all of them."""
+def interleaved_times(fns: dict[str, Callable[[int], None]], repeats: int, clock: Callable[[], float] = time.perf_counter) -> dict[str, list[float]]:
+    """Seconds of each function in every round; one warm-up call each, then ``repeats`` rounds over all of them."""
     times: dict[str, list[float]] = {key: [] for key in fns}
     for i in range(repeats + 1):
         for key, fn in fns.items():
@@ -290,7 +292,18 @@ def interleaved_medians(fns: dict[str, Callable[[int], None]], repeats: int, clo
             fn(i)
             if i:
                 times[key].append(clock() - start)
-    return {key: statistics.median(v) for key, v in times.items()}
+    return times
+
+
+def round_ratios(slow: list[float], fast: list[float]) -> str:
+    """``slow[i] / fast[i]`` over the rounds as "median (min-max)": the two ran back to back in each
+    round, so the spread is how far the machine moved the ratio within this run.
+
+    >>> round_ratios([2.0, 3.0, 2.2], [1.0, 2.0, 1.0])
+    '2.00x (1.50-2.20x)'
+    """
+    ratios = sorted(a / b for a, b in zip(slow, fast))
+    return f"{statistics.median(ratios):.2f}x ({ratios[0]:.2f}-{ratios[-1]:.2f}x)"
 
 
 def parse_loss_args(items: list[str]) -> dict[str, dict]:
@@ -358,15 +371,17 @@ def main(argv: list[str] | None = None) -> int:
                 theirs = allenact_fn(*allenact, cfg, args.frames, args.episode_len)
                 if theirs is not None:
                     fns["allenact " + cfg.label] = theirs
-        medians = interleaved_medians(fns, args.repeats, CLOCKS[args.clock])
+        times = interleaved_times(fns, args.repeats, CLOCKS[args.clock])
+        medians = {key: statistics.median(v) for key, v in times.items()}
         alone = {cfg.label: medians[cfg.label] for cfg in configs}
         theirs_alone = {cfg.label: medians["allenact " + cfg.label] for cfg in configs if "allenact " + cfg.label in medians}
         print("\n## objective alone: forward + backward on fixed O and B" + ("" if allenact else f"  ({SKIPPED})"))
-        print(f"{'objective':<26} {'ours ms':>9} {'AllenAct ms':>12} {'AllenAct/ours':>14}")
+        print(f"{'objective':<26} {'ours ms':>9} {'AllenAct ms':>12} {'AllenAct/ours':>14}  per round (median, range)")
         for cfg in configs:
             ours = alone[cfg.label]
             theirs = theirs_alone.get(cfg.label)
-            cols = (f"{theirs * 1e3:>12.1f} {theirs / ours:>13.2f}x") if theirs is not None else f"{'-':>12} {'-':>14}"
+            cols = (f"{theirs * 1e3:>12.1f} {theirs / ours:>13.2f}x  {round_ratios(times['allenact ' + cfg.label], times[cfg.label])}"
+                    if theirs is not None else f"{'-':>12} {'-':>14}")
             print(f"{cfg.label:<26} {ours * 1e3:>9.1f} {cols}")
         if allenact is None:
             print(SKIPPED)
@@ -376,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         base_cfg = Config(BASELINE, extra.get(BASELINE, {}))
         step_configs = configs + ([base_cfg] if BASELINE in loaded and BASELINE not in names else [])
         steps = {cfg.label: step_fn(cfg, batch, args.channels) for cfg in step_configs}
-        step = interleaved_medians(steps, args.repeats, CLOCKS[args.clock])
+        step = {key: statistics.median(v) for key, v in interleaved_times(steps, args.repeats, CLOCKS[args.clock]).items()}
         base = step.get(base_cfg.label)
         print(f"\n## training step: PretrainModule from precomputed C={args.channels} features, forward + backward + AdamW")
         print(f"{'objective':<26} {'step ms':>9} {'x imitation':>12} {'frames/s':>10}")
