@@ -20,6 +20,12 @@ and the ratios the issue sets targets for:
    AllenAct's counterpart where one exists and <= 1.3x imitation's step. Each line says
    whether it is met; a ratio whose inputs were not measured is skipped.
 
+Every call's matmul FLOPs are counted too (one untimed call after the rounds) against the best
+matmul rate of the run (``embodied_aux.benchmarking``, sampled every round): "%peak" is how near that rate a
+call runs, "GFLOP x imitation" the step ratio two equally efficient steps would have, and each
+target line says how near the peak our call would have to run to meet it. Over 100 % means no
+implementation of the same arithmetic meets it on this machine: the figure to read before tuning.
+
 Repeats are interleaved (every configuration once, then again), so load on the machine spreads
 over all of them alike; beside each AllenAct ratio of medians, the median and range of the
 per-round ratios (ours and AllenAct's ran back to back in each round) show how far the machine
@@ -53,6 +59,7 @@ from typing import Any, Callable
 
 import torch
 
+from embodied_aux.benchmarking import MatmulPeak, format_ratios, interleaved_times, matmul_flops
 from embodied_aux.cpu_memory import configure_cpu_memory
 from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
 from embodied_aux.data.schema import DONE
@@ -202,12 +209,20 @@ TRAJ_STEP, CPCA16_STEP, OTHER_STEP, VS_ALLENACT = 1.5, 2.0, 1.3, 2.0
 
 @dataclass
 class Target:
-    """One ratio the issue names: its value (None when not measured), the bound, and which way it points."""
+    """One ratio the issue names: its value (None when not measured), the bound, which way it points,
+    and how close to the matmul peak our side would have to run to meet it.
+
+    ``needed``: our side's matmul floor (``embodied_aux.benchmarking``) over the time the bound
+    allows it; above 1 no implementation of the same arithmetic meets the target on this machine.
+    ``running``: the floor over our side's measured time, the fraction of the peak it runs at now.
+    """
 
     what: str
     value: float | None
     bound: float
     at_most: bool
+    needed: float | None = None
+    running: float | None = None
 
     @property
     def met(self) -> bool | None:
@@ -219,29 +234,49 @@ class Target:
         sign = "<=" if self.at_most else ">="
         value = "not measured" if self.value is None else f"{self.value:.2f}x"
         verdict = {True: "met", False: "NOT MET", None: "skipped"}[self.met]
-        return f"{self.what:<52} {value:>13}  (target {sign} {self.bound:g}x)  {verdict}"
+        reach = ""
+        if self.needed is not None:
+            now = "" if self.running is None else f", runs at {self.running:.0%}"
+            reach = f"  needs {self.needed:.0%} of the matmul peak{now}" + ("  OUT OF REACH" if self.needed > 1 else "")
+        bound = f"(target {sign} {self.bound:g}x)"
+        return f"{self.what:<40} {value:>13}  {bound:<17} {verdict:<7}{reach}"
 
 
-def targets(configs: list[Config], alone: dict[str, float], allenact: dict[str, float], step: dict[str, float]) -> list[Target]:
+def targets(configs: list[Config], alone: dict[str, float], allenact: dict[str, float], step: dict[str, float],
+            alone_floor: dict[str, float] | None = None, step_floor: dict[str, float] | None = None) -> list[Target]:
     """The ratios of issue #14 item 2 from the measured medians (seconds, keyed by ``Config.label``).
 
     ``alone``/``allenact``: the objective alone, ours and AllenAct's counterpart; ``step``: the
     training steps, ``BASELINE``'s included. A ratio whose inputs are missing is None.
+    ``alone_floor``/``step_floor``: our side's matmul floors (seconds at the matmul peak), from
+    which each target's ``needed`` fraction of the peak follows: a step bound allows ``bound x``
+    imitation's measured step, an AllenAct bound ``1 / bound`` of AllenAct's measured time.
 
     >>> cfgs = [Config("cpca", {"horizon": 16}), Config("inv_dyn")]
     >>> rows = targets(cfgs, {"cpca horizon=16": 1.0, "inv_dyn": 0.1}, {"cpca horizon=16": 2.5},
-    ...                {"imitation": 1.0, "cpca horizon=16": 2.2, "inv_dyn": 1.1})
+    ...                {"imitation": 1.0, "cpca horizon=16": 2.2, "inv_dyn": 1.1}, step_floor={"cpca horizon=16": 2.4})
     >>> [(r.what, r.met) for r in rows]  # doctest: +NORMALIZE_WHITESPACE
     [('cpca horizon=16: AllenAct / ours', True), ('cpca horizon=16: step / imitation', False),
      ('inv_dyn: step / imitation', True), ('inv_dyn: AllenAct / ours', None)]
+    >>> rows[1].needed, rows[1].line().endswith("OUT OF REACH")  # 2.4 s at the peak, 2 x 1.0 s allowed
+    (1.2, True)
     """
     base = step.get(BASELINE)
+    alone_floor, step_floor = alone_floor or {}, step_floor or {}
 
-    def vs_base(label: str) -> float | None:
-        return step[label] / base if base and label in step else None
+    def step_target(label: str, bound: float) -> Target:
+        value = step[label] / base if base and label in step else None
+        floor = step_floor.get(label)
+        needed = floor / (bound * base) if floor is not None and base else None
+        running = floor / step[label] if floor is not None and label in step else None
+        return Target(f"{label}: step / {BASELINE}", value, bound, at_most=True, needed=needed, running=running)
 
-    def vs_allenact(label: str) -> float | None:
-        return allenact[label] / alone[label] if label in allenact and label in alone else None
+    def allenact_target(label: str) -> Target:
+        value = allenact[label] / alone[label] if label in allenact and label in alone else None
+        floor = alone_floor.get(label)
+        needed = floor / (allenact[label] / VS_ALLENACT) if floor is not None and label in allenact else None
+        running = floor / alone[label] if floor is not None and label in alone else None
+        return Target(f"{label}: AllenAct / ours", value, VS_ALLENACT, at_most=False, needed=needed, running=running)
 
     rows: list[Target] = []
     for cfg in configs:
@@ -249,15 +284,15 @@ def targets(configs: list[Config], alone: dict[str, float], allenact: dict[str, 
             continue
         label = cfg.label
         if cfg.name == "hindsight_traj":
-            rows.append(Target(f"{label}: step / {BASELINE}", vs_base(label), TRAJ_STEP, at_most=True))
+            rows.append(step_target(label, TRAJ_STEP))
         elif cfg.name in HORIZON_OBJECTIVES:
-            rows.append(Target(f"{label}: AllenAct / ours", vs_allenact(label), VS_ALLENACT, at_most=False))
+            rows.append(allenact_target(label))
             if cfg.name == "cpca" and cfg.kwargs.get("horizon") == 16:
-                rows.append(Target(f"{label}: step / {BASELINE}", vs_base(label), CPCA16_STEP, at_most=True))
+                rows.append(step_target(label, CPCA16_STEP))
         else:
-            rows.append(Target(f"{label}: step / {BASELINE}", vs_base(label), OTHER_STEP, at_most=True))
+            rows.append(step_target(label, OTHER_STEP))
             if allenact_spec(cfg) is not None:
-                rows.append(Target(f"{label}: AllenAct / ours", vs_allenact(label), VS_ALLENACT, at_most=False))
+                rows.append(allenact_target(label))
     return rows
 
 
@@ -281,29 +316,6 @@ def step_fn(cfg: Config, batch: TrajectoryBatch, channels: int) -> Callable[[int
 
 #: what a timing reads: wall-clock seconds, or this process's CPU seconds (user + system, all threads)
 CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
-
-
-def interleaved_times(fns: dict[str, Callable[[int], None]], repeats: int, clock: Callable[[], float] = time.perf_counter) -> dict[str, list[float]]:
-    """Seconds of each function in every round; one warm-up call each, then ``repeats`` rounds over all of them."""
-    times: dict[str, list[float]] = {key: [] for key in fns}
-    for i in range(repeats + 1):
-        for key, fn in fns.items():
-            start = clock()
-            fn(i)
-            if i:
-                times[key].append(clock() - start)
-    return times
-
-
-def round_ratios(slow: list[float], fast: list[float]) -> str:
-    """``slow[i] / fast[i]`` over the rounds as "median (min-max)": the two ran back to back in each
-    round, so the spread is how far the machine moved the ratio within this run.
-
-    >>> round_ratios([2.0, 3.0, 2.2], [1.0, 2.0, 1.0])
-    '2.00x (1.50-2.20x)'
-    """
-    ratios = sorted(a / b for a, b in zip(slow, fast))
-    return f"{statistics.median(ratios):.2f}x ({ratios[0]:.2f}-{ratios[-1]:.2f}x)"
 
 
 def parse_loss_args(items: list[str]) -> dict[str, dict]:
@@ -357,11 +369,17 @@ def main(argv: list[str] | None = None) -> int:
         else:
             configs.append(Config(name, extra.get(name, {})))
     batch = fixed_batch(args.frames, args.episode_len, args.channels)
+    peak = MatmulPeak()  # sampled once now and once in every round of both tables; floors use the best
+    peak()
     print(f"# torch={torch.__version__} threads={torch.get_num_threads()} {memory} frames={batch.num_frames} episodes={batch.batch_size} "
           f"(~{args.episode_len} steps) T={batch.max_len} O={OBS_DIM} B={HIDDEN} C={args.channels} repeats={args.repeats} (interleaved medians, {args.clock} clock)")
+    print("# GFLOP: the matmuls a call runs, forward and backward; %peak: how near the best float32 matmul rate of this run "
+          "(sampled every round) the whole call runs (embodied_aux.benchmarking)")
 
     alone: dict[str, float] = {}
     theirs_alone: dict[str, float] = {}
+    alone_flops: dict[str, int] = {}
+    step_flops: dict[str, int] = {}
     if not args.skip_alone:
         allenact = import_allenact(args.allenact_shim)
         fns: dict[str, Callable[[int], None]] = {}
@@ -371,18 +389,23 @@ def main(argv: list[str] | None = None) -> int:
                 theirs = allenact_fn(*allenact, cfg, args.frames, args.episode_len)
                 if theirs is not None:
                     fns["allenact " + cfg.label] = theirs
-        times = interleaved_times(fns, args.repeats, CLOCKS[args.clock])
+        times = interleaved_times({**fns, "matmul peak": peak}, args.repeats, CLOCKS[args.clock])
         medians = {key: statistics.median(v) for key, v in times.items()}
         alone = {cfg.label: medians[cfg.label] for cfg in configs}
         theirs_alone = {cfg.label: medians["allenact " + cfg.label] for cfg in configs if "allenact " + cfg.label in medians}
-        print("\n## objective alone: forward + backward on fixed O and B" + ("" if allenact else f"  ({SKIPPED})"))
-        print(f"{'objective':<26} {'ours ms':>9} {'AllenAct ms':>12} {'AllenAct/ours':>14}  per round (median, range)")
+        flops = {key: matmul_flops(lambda fn=fn: fn(0)) for key, fn in fns.items()}  # untimed, after the rounds
+        alone_flops = {cfg.label: flops[cfg.label] for cfg in configs}
+        rate = peak.best
+        print("\n## objective alone: forward + backward on fixed O and B" + ("" if allenact else f"  ({SKIPPED})")
+              + f"; matmul peak so far {rate / 1e9:.0f} GFLOP/s")
+        print(f"{'objective':<26} {'ours ms':>9} {'GFLOP':>6} {'%peak':>6} {'AllenAct ms':>12} {'GFLOP':>6} {'%peak':>6} "
+              f"{'AllenAct/ours':>14}  per round (median, range)")
         for cfg in configs:
-            ours = alone[cfg.label]
+            ours, key = alone[cfg.label], "allenact " + cfg.label
             theirs = theirs_alone.get(cfg.label)
-            cols = (f"{theirs * 1e3:>12.1f} {theirs / ours:>13.2f}x  {round_ratios(times['allenact ' + cfg.label], times[cfg.label])}"
-                    if theirs is not None else f"{'-':>12} {'-':>14}")
-            print(f"{cfg.label:<26} {ours * 1e3:>9.1f} {cols}")
+            cols = (f"{theirs * 1e3:>12.1f} {flops[key] / 1e9:>6.1f} {flops[key] / rate / theirs:>6.0%} {theirs / ours:>13.2f}x  "
+                    f"{format_ratios(times[key], times[cfg.label])}" if theirs is not None else f"{'-':>12} {'-':>6} {'-':>6} {'-':>14}")
+            print(f"{cfg.label:<26} {ours * 1e3:>9.1f} {flops[cfg.label] / 1e9:>6.1f} {flops[cfg.label] / rate / ours:>6.0%} {cols}")
         if allenact is None:
             print(SKIPPED)
 
@@ -391,18 +414,26 @@ def main(argv: list[str] | None = None) -> int:
         base_cfg = Config(BASELINE, extra.get(BASELINE, {}))
         step_configs = configs + ([base_cfg] if BASELINE in loaded and BASELINE not in names else [])
         steps = {cfg.label: step_fn(cfg, batch, args.channels) for cfg in step_configs}
-        step = {key: statistics.median(v) for key, v in interleaved_times(steps, args.repeats, CLOCKS[args.clock]).items()}
+        step_times = interleaved_times({**steps, "matmul peak": peak}, args.repeats, CLOCKS[args.clock])
+        step = {key: statistics.median(step_times[key]) for key in steps}
+        step_flops = {key: matmul_flops(lambda fn=fn: fn(0)) for key, fn in steps.items()}  # untimed, after the rounds
+        rate = peak.best
         base = step.get(base_cfg.label)
-        print(f"\n## training step: PretrainModule from precomputed C={args.channels} features, forward + backward + AdamW")
-        print(f"{'objective':<26} {'step ms':>9} {'x imitation':>12} {'frames/s':>10}")
+        print(f"\n## training step: PretrainModule from precomputed C={args.channels} features, forward + backward + AdamW; "
+              f"matmul peak so far {rate / 1e9:.0f} GFLOP/s")
+        print(f"{'objective':<26} {'step ms':>9} {'x imitation':>12} {'frames/s':>10} {'GFLOP':>6} {'%peak':>6} {'GFLOP x imitation':>18}")
         for cfg in step_configs:
-            m = step[cfg.label]
+            m, flops = step[cfg.label], step_flops[cfg.label]
             rel = f"{m / base:.2f}" if base else "-"
-            print(f"{cfg.label:<26} {m * 1e3:>9.1f} {rel:>12} {batch.num_frames / m:>10.0f}")
+            flop_rel = f"{flops / step_flops[base_cfg.label]:.2f}" if base else "-"  # the step ratio at equal efficiency
+            print(f"{cfg.label:<26} {m * 1e3:>9.1f} {rel:>12} {batch.num_frames / m:>10.0f} {flops / 1e9:>6.1f} {flops / rate / m:>6.0%} {flop_rel:>18}")
 
-    rows = targets(configs, alone, theirs_alone, step)
+    rows = targets(configs, alone, theirs_alone, step, {k: v / peak.best for k, v in alone_flops.items()},
+                   {k: v / peak.best for k, v in step_flops.items()})
     if rows:
-        print("\n## targets (issue #14 item 2): ratios of the medians above, this run only")
+        print(f"\n## targets (issue #14 item 2): ratios of the medians above, this run only; 'needs': how near the matmul peak "
+              f"({peak.best / 1e9:.0f} GFLOP/s, the best of the run) our whole call would have to run to meet the target "
+              "(over 100 %: no implementation of this arithmetic can)")
         for row in rows:
             print(row.line())
     return 0

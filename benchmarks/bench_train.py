@@ -5,10 +5,15 @@ padded batch, a 6-d previous-action embedding concatenated to O, ``nn.GRU(1574, 
 padded batch, a linear head, masked cross-entropy, AdamW. The project's step is `PretrainModule`
 with ``imitation`` (the same arithmetic; `embodied_aux.models.gru` says how it differs).
 Both see the same batch of whole episodes (~64 steps, 2,048 real frames) and are timed
-alternately, so the ratio is fair on a noisy machine: "ratio" is the medians' ratio, the last
-column the median and range of the per-round ratios (how much the machine moved within the run).
+alternately, so the ratio is fair on a noisy machine: "ratio" is the medians' ratio, beside it
+the median and range of the per-round ratios (how much the machine moved within the run).
 Four settings: precomputed features and raw 64x64 frames (through the frozen ``random_conv``
 backbone, no gradient), at C=128 and at C=2048 (CLIP RN50's channels).
+
+"GFLOP" counts the matmuls and convolutions of one project step (forward and backward), "%peak"
+is how near the best matmul rate of this process the whole step runs, and the last column, for
+issue #14's targets (1.5x at C=128, 1.2x at C=2048, from features), how near that rate the step
+would have to run to meet it (``embodied_aux.benchmarking``).
 
     python benchmarks/bench_train.py [--frames 2048] [--episode-len 64] [--repeats 5] [--channels 128 2048]
         [--inputs features frames] [--threads N] [--profile]
@@ -17,13 +22,13 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 from typing import Callable
 
 import numpy as np
 import torch
 from torch import nn
 
+from embodied_aux.benchmarking import MatmulPeak, interleaved_times, matmul_flops, round_ratios
 from embodied_aux.cpu_memory import configure_cpu_memory
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.pretrain import PretrainModule
@@ -66,22 +71,8 @@ class PlainStep(nn.Module):
         return (loss * mask.flatten()).sum() / mask.sum()
 
 
-def step_flops(in_channels: int, frames: int, hidden: int = 512, obs_dim: int = 1568 + 6) -> float:
-    """Multiply-adds x 2 x 3 (forward + backward) of compressor and GRU on the real frames."""
-    comp = 49 * (in_channels * 128 + 128 * 32)
-    gru = 3 * (obs_dim * hidden + hidden * hidden)
-    return 2.0 * 3.0 * frames * (comp + gru)
-
-
-def matmul_flops_per_s(size: int = 1024, repeats: int = 10) -> float:
-    a, b = torch.randn(size, size), torch.randn(size, size)
-    a @ b
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - t)
-    return 2.0 * size**3 / statistics.median(times)
+#: issue #14's targets for project / plain, from features, by C (1.2x at the very least at C=128)
+TARGETS = {128: 1.5, 2048: 1.2}
 
 
 def project_step(module: PretrainModule, batch: TrajectoryBatch) -> Callable[[], None]:
@@ -109,30 +100,6 @@ def plain_step(module: PretrainModule, plain: PlainStep, batch: TrajectoryBatch)
     return step
 
 
-def time_alternately(steps: dict[str, Callable[[], None]], repeats: int) -> dict[str, list[float]]:
-    """Seconds of every repeat of each step; round i runs every step once, in turn."""
-    for step in steps.values():
-        step()  # warm-up
-    times: dict[str, list[float]] = {name: [] for name in steps}
-    for _ in range(repeats):
-        for name, step in steps.items():
-            t = time.perf_counter()
-            step()
-            times[name].append(time.perf_counter() - t)
-    return times
-
-
-def pair_ratios(slow: list[float], fast: list[float]) -> tuple[float, float, float]:
-    """Median, min and max of ``slow[i] / fast[i]`` over the rounds: each round's two steps ran
-    back to back, so their ratio shows how far the machine's drift within the run moved it.
-
-    >>> pair_ratios([2.0, 3.0, 2.2], [1.0, 2.0, 1.0])
-    (2.0, 1.5, 2.2)
-    """
-    ratios = sorted(a / b for a, b in zip(slow, fast))
-    return statistics.median(ratios), ratios[0], ratios[-1]
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--loss", default="imitation")
@@ -148,11 +115,10 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    peak = matmul_flops_per_s()
-    print(f"threads={torch.get_num_threads()} {memory} loss={args.loss} frames={args.frames} episode_len~{args.episode_len}; "
-          f"matmul 1024^2: {peak / 1e9:.0f} GFLOP/s")
-    print(f"{'input':<9} {'C':>5} {'B':>3} {'T':>4} {'plain f/s':>10} {'project f/s':>12} {'ratio':>6} {'%matmul':>8} "
-          f"{'ratio per round (median, range)':>32}")
+    peak = MatmulPeak()  # sampled in every round; each row's figures use the best so far
+    print(f"threads={torch.get_num_threads()} {memory} loss={args.loss} frames={args.frames} episode_len~{args.episode_len}")
+    print(f"{'input':<9} {'C':>5} {'B':>3} {'T':>4} {'plain f/s':>10} {'project f/s':>12} {'ratio':>6} "
+          f"{'ratio per round (median, range)':>32} {'GFLOP':>6} {'peak GFLOP/s':>12} {'%peak':>6}  target: how near the peak it needs")
     for inputs in args.inputs:
         for c in args.channels:
             torch.manual_seed(0)
@@ -160,13 +126,19 @@ def main() -> None:
             backbone = ("precomputed", {"channels": c}) if inputs == "features" else ("random_conv", {"channels": c})
             module = PretrainModule(loss_name=args.loss, backbone=backbone[0], backbone_args=backbone[1]).train()
             plain = PlainStep(c).train()
-            times = time_alternately({"plain": plain_step(module, plain, batch), "project": project_step(module, batch)}, args.repeats)
-            med = {name: statistics.median(ts) for name, ts in times.items()}
-            mid, low, high = pair_ratios(times["plain"], times["project"])
+            steps = {"plain": plain_step(module, plain, batch), "project": project_step(module, batch)}
+            times = interleaved_times({**{name: (lambda i, step=step: step()) for name, step in steps.items()}, "peak": peak}, args.repeats)
+            med = {name: statistics.median(times[name]) for name in steps}
+            mid, low, high = round_ratios(times["plain"], times["project"])
+            flops = matmul_flops(steps["project"])  # one untimed call
+            floor = flops / peak.best  # the project step's matmuls at the peak
+            bound = TARGETS.get(c) if inputs == "features" else None
+            # to be `bound` x the plain step the project step may take plain / bound: how near the peak is that?
+            target = f"{bound:g}x: {floor / (med['plain'] / bound):.0%}" if bound else "-"
             n = batch.num_frames
-            achieved = step_flops(c, n) / med["project"]
             print(f"{inputs:<9} {c:>5} {batch.batch_size:>3} {batch.max_len:>4} {n / med['plain']:>10,.0f} {n / med['project']:>12,.0f} "
-                  f"{med['plain'] / med['project']:>5.2f}x {achieved / peak:>8.1%} {mid:>16.2f}x ({low:.2f}-{high:.2f}x)")
+                  f"{med['plain'] / med['project']:>5.2f}x {mid:>16.2f}x ({low:.2f}-{high:.2f}x) {flops / 1e9:>6.1f} {peak.best / 1e9:>12.0f} "
+                  f"{floor / med['project']:>6.0%}  {target}")
             if args.profile:
                 from torch.profiler import ProfilerActivity, profile
 

@@ -38,3 +38,23 @@ def test_unmeasured_ratios_are_skipped_not_judged(bench) -> None:
     assert [(row.what, row.value, row.met) for row in rows] == [
         ("temp_dist: step / imitation", None, None), ("temp_dist: AllenAct / ours", None, None)]
     assert all("skipped" in row.line() for row in rows)
+
+
+def test_needed_share_of_the_matmul_peak_follows_from_floor_and_bound(bench) -> None:
+    """A step target allows bound x imitation's step; an AllenAct target 1 / bound of AllenAct's time."""
+    Config = bench.Config
+    configs = [Config("hindsight_traj"), Config("cpca", {"horizon": 4}), Config("inv_dyn")]
+    rows = {row.what: row for row in bench.targets(
+        configs, alone={"cpca horizon=4": 0.2, "inv_dyn": 0.01}, allenact={"cpca horizon=4": 0.3, "inv_dyn": 0.04},
+        step={"imitation": 0.25, "hindsight_traj": 0.75, "inv_dyn": 0.26},
+        alone_floor={"cpca horizon=4": 0.12, "inv_dyn": 0.002}, step_floor={"hindsight_traj": 0.5, "inv_dyn": 0.15})}
+    traj = rows["hindsight_traj: step / imitation"]
+    assert traj.needed == pytest.approx(0.5 / (1.5 * 0.25)) and traj.running == pytest.approx(0.5 / 0.75)
+    assert "OUT OF REACH" in traj.line()
+    cpca = rows["cpca horizon=4: AllenAct / ours"]
+    assert cpca.needed == pytest.approx(0.12 / (0.3 / 2)) and cpca.running == pytest.approx(0.6)
+    assert not cpca.met and "needs 80% of the matmul peak, runs at 60%" in cpca.line() and "OUT OF REACH" not in cpca.line()
+    assert rows["inv_dyn: AllenAct / ours"].needed == pytest.approx(0.002 / 0.02)
+    assert rows["inv_dyn: step / imitation"].needed == pytest.approx(0.15 / (1.3 * 0.25))
+    # without floors a target says nothing about the peak
+    assert "matmul peak" not in bench.targets([Config("inv_dyn")], {}, {}, {"imitation": 1.0, "inv_dyn": 1.0})[0].line()
