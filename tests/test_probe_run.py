@@ -3,6 +3,7 @@ resume from the probe's own checkpoint, the LeaveAndReturn goal sees only first-
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -116,20 +117,24 @@ def test_probe_trains_and_leaves_frozen_weights_identical(task: str, probe_data:
 
 @pytest.mark.parametrize("end_to_end", [False, True])
 def test_saved_checkpoint_holds_the_final_weights_and_reproduces_acc3(end_to_end: bool, probe_data: Path, pretrain_ckpt: Path,
-                                                                      tmp_path: Path) -> None:
+                                                                      tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     """last.ckpt is the final step's weights (not the last multiple of save_every_n_steps), so
-    evaluating it gives result.json's acc3 exactly."""
+    evaluating it gives result.json's acc3 exactly; it is the whole training state, saved without
+    Lightning's "weights_only was not set" line."""
     from embodied_aux.data.datamodule import TrajectoryDataModule
     from embodied_aux.probe.module import load_probe_module
     from embodied_aux.probe.run import run_probe
 
+    caplog.set_level(logging.INFO, logger="lightning.pytorch")
     res = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", seed=0, max_frames=300, max_frames_per_batch=32,
                     end_to_end=end_to_end,
                     out_dir=tmp_path / "p", lr=1e-2, save_every_n_steps=5)
     assert res.steps > 5 and res.steps % 5 != 0, res.steps  # the stop step is not a periodic save: the case that was broken
     last = Path(res.checkpoint)
     assert last == tmp_path / "p" / "checkpoints" / "last.ckpt"
-    assert torch.load(last, weights_only=True)["global_step"] == res.steps
+    saved = torch.load(last, weights_only=True)
+    assert saved["global_step"] == res.steps and saved["optimizer_states"] and "loops" in saved
+    assert "weights_only` was not set" not in caplog.text
     module = load_probe_module(last)
     trainer = pl.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False)
     dm = TrajectoryDataModule(str(probe_data), tasks=["objectnav"], val_split=None, test_split="test", max_frames_per_batch=32, seed=0)

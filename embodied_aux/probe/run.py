@@ -228,8 +228,10 @@ def run_probe(
         with lightning_advisories_silenced():
             trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
         fit_steps = int(trainer.global_step)
-        # The final weights, whatever step training stopped at: these produce the metrics below.
-        trainer.save_checkpoint(last)
+        # The final weights, whatever step training stopped at: these produce the metrics below. The
+        # whole training state (optimizer, loops), so a probe run resumes from it; named, because
+        # Lightning >= 2.6 logs a line when it is left to default.
+        trainer.save_checkpoint(last, weights_only=False)
 
         metrics: dict[str, dict[str, float]] = {}
         if val_split is not None:
