@@ -16,7 +16,10 @@ issue #14's targets (1.5x at C=128, 1.2x at C=2048, from features), how near tha
 would have to run to meet it (``embodied_aux.benchmarking``).
 
     python benchmarks/bench_train.py [--frames 2048] [--episode-len 64] [--repeats 5] [--channels 128 2048]
-        [--inputs features frames] [--threads N] [--profile]
+        [--inputs features frames] [--threads N] [--device cpu|cuda] [--profile]
+
+"h/100M" is the hours the project's step would take for 100M frames (issue #14's GPU target: under
+one, from features, with ``--device cuda``).
 """
 from __future__ import annotations
 
@@ -100,7 +103,11 @@ def plain_step(module: PretrainModule, plain: PlainStep, batch: TrajectoryBatch)
     return step
 
 
-def main() -> None:
+#: issue #14's GPU target: 100M pretraining frames from precomputed features in under an hour
+GPU_FRAMES = 100_000_000
+
+
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--loss", default="imitation")
     ap.add_argument("--frames", type=int, default=2048)
@@ -109,25 +116,41 @@ def main() -> None:
     ap.add_argument("--channels", type=int, nargs="+", default=[128, 2048])
     ap.add_argument("--inputs", nargs="+", default=["features", "frames"], choices=["features", "frames"])
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's, one per core)")
+    ap.add_argument("--device", default="cpu", help="cpu, or cuda on a GPU machine (the agent's GRU then runs cuDNN's packed path)")
     ap.add_argument("--profile", action="store_true", help="print torch.profiler's top ops of the project's step")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    try:
+        device = torch.device(args.device)
+    except RuntimeError as exc:
+        ap.error(f"--device: {exc}")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        ap.error(f"--device {args.device}: this torch sees no CUDA device (torch.cuda.is_available() is False)")
     memory = configure_cpu_memory()  # as the embodied-aux command does (embodied_aux.cpu_memory)
     if args.threads:
         torch.set_num_threads(args.threads)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
 
-    peak = MatmulPeak()  # sampled in every round; each row's figures use the best so far
-    print(f"threads={torch.get_num_threads()} {memory} loss={args.loss} frames={args.frames} episode_len~{args.episode_len}")
+    def timed(step: Callable[[], None]) -> Callable[[int], None]:
+        def run(i: int) -> None:
+            step()
+            sync()  # a CUDA step is done when the device says so
+
+        return run
+
+    peak = MatmulPeak(device=device)  # sampled in every round; each row's figures use the best so far
+    print(f"device={device} threads={torch.get_num_threads()} {memory} loss={args.loss} frames={args.frames} episode_len~{args.episode_len}")
     print(f"{'input':<9} {'C':>5} {'B':>3} {'T':>4} {'plain f/s':>10} {'project f/s':>12} {'ratio':>6} "
-          f"{'ratio per round (median, range)':>32} {'GFLOP':>6} {'peak GFLOP/s':>12} {'%peak':>6}  target: how near the peak it needs")
+          f"{'ratio per round (median, range)':>32} {'GFLOP':>6} {'peak GFLOP/s':>12} {'%peak':>6} {'h/100M':>7}  "
+          "target: how near the peak it needs")
     for inputs in args.inputs:
         for c in args.channels:
             torch.manual_seed(0)
-            batch = make_batch(args.frames, args.episode_len, channels=c if inputs == "features" else None)
+            batch = make_batch(args.frames, args.episode_len, channels=c if inputs == "features" else None).to(device)
             backbone = ("precomputed", {"channels": c}) if inputs == "features" else ("random_conv", {"channels": c})
-            module = PretrainModule(loss_name=args.loss, backbone=backbone[0], backbone_args=backbone[1]).train()
-            plain = PlainStep(c).train()
+            module = PretrainModule(loss_name=args.loss, backbone=backbone[0], backbone_args=backbone[1]).train().to(device)
+            plain = PlainStep(c).train().to(device)
             steps = {"plain": plain_step(module, plain, batch), "project": project_step(module, batch)}
-            times = interleaved_times({**{name: (lambda i, step=step: step()) for name, step in steps.items()}, "peak": peak}, args.repeats)
+            times = interleaved_times({**{name: timed(step) for name, step in steps.items()}, "peak": peak}, args.repeats)
             med = {name: statistics.median(times[name]) for name in steps}
             mid, low, high = round_ratios(times["plain"], times["project"])
             flops = matmul_flops(steps["project"])  # one untimed call
@@ -138,16 +161,19 @@ def main() -> None:
             n = batch.num_frames
             print(f"{inputs:<9} {c:>5} {batch.batch_size:>3} {batch.max_len:>4} {n / med['plain']:>10,.0f} {n / med['project']:>12,.0f} "
                   f"{med['plain'] / med['project']:>5.2f}x {mid:>16.2f}x ({low:.2f}-{high:.2f}x) {flops / 1e9:>6.1f} {peak.best / 1e9:>12.0f} "
-                  f"{floor / med['project']:>6.0%}  {target}")
+                  f"{floor / med['project']:>6.0%} {GPU_FRAMES / (n / med['project']) / 3600:>7.1f}  {target}")
             if args.profile:
                 from torch.profiler import ProfilerActivity, profile
 
                 step = project_step(module, batch)
-                with profile(activities=[ProfilerActivity.CPU]) as prof:
+                activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.type == "cuda" else [])
+                with profile(activities=activities) as prof:
                     for _ in range(3):
                         step()
+                    sync()
                 print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

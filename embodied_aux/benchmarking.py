@@ -97,20 +97,26 @@ def matmul_flops(fn: Callable[[], Any]) -> int:
     return int(counter.get_total_flops())
 
 
-def matmul_peak(shapes: tuple[tuple[int, int, int], ...] = ((1024, 1024, 1024), (2048, 1584, 1536)), repeats: int = 7) -> float:
+def matmul_peak(shapes: tuple[tuple[int, int, int], ...] = ((1024, 1024, 1024), (2048, 1584, 1536)), repeats: int = 7,
+                device: torch.device | str = "cpu") -> float:
     """The fastest float32 matmul rate (FLOP/s) this process reaches: the best of ``repeats`` calls of each [m, k] x [k, n].
 
     The best, not the median: a floor computed from it is a bound no run can beat. The second
     shape is the agent GRU's input projection on a 2,048-frame batch, the step's largest matmul.
+    On CUDA each call is timed between two synchronizations.
     """
+    device = torch.device(device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     best = 0.0
     for m, k, n in shapes:
-        a, b = torch.randn(m, k), torch.randn(k, n)
-        out = torch.empty(m, n)
+        a, b = torch.randn(m, k, device=device), torch.randn(k, n, device=device)
+        out = torch.empty(m, n, device=device)
         torch.mm(a, b, out=out)
         for _ in range(repeats):
+            sync()
             start = time.perf_counter()
             torch.mm(a, b, out=out)
+            sync()
             best = max(best, 2.0 * m * k * n / (time.perf_counter() - start))
     return best
 
@@ -127,9 +133,10 @@ class MatmulPeak:
     True
     """
 
-    def __init__(self, shapes: tuple[tuple[int, int, int], ...] = ((1024, 1024, 1024), (2048, 1584, 1536)), repeats: int = 3) -> None:
-        self.shapes, self.repeats = shapes, repeats
+    def __init__(self, shapes: tuple[tuple[int, int, int], ...] = ((1024, 1024, 1024), (2048, 1584, 1536)), repeats: int = 3,
+                 device: torch.device | str = "cpu") -> None:
+        self.shapes, self.repeats, self.device = shapes, repeats, device
         self.best = 0.0
 
     def __call__(self, i: int = 0) -> None:
-        self.best = max(self.best, matmul_peak(self.shapes, self.repeats))
+        self.best = max(self.best, matmul_peak(self.shapes, self.repeats, self.device))
