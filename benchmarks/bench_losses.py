@@ -351,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--allenact-shim", type=Path, default=default_shim(), help="fake_gym.py standing in for gym")
     args = parser.parse_args(argv)
     memory = configure_cpu_memory()  # as the embodied-aux command does (embodied_aux.cpu_memory)
-    sys.stdout.reconfigure(line_buffering=True)  # type: ignore[attr-defined]  # tables appear as they are measured
+    sys.stdout.reconfigure(line_buffering=True)  # type: ignore[attr-defined]
     if args.threads:
         torch.set_num_threads(args.threads)
     loaded, errors = load_all()
@@ -376,10 +376,13 @@ def main(argv: list[str] | None = None) -> int:
     print("# GFLOP: the matmuls a call runs, forward and backward; %peak: how near the best float32 matmul rate of this run "
           "(sampled every round) the whole call runs (embodied_aux.benchmarking)")
 
+    # Measure both tables first and print them after: every %peak and every target line then uses
+    # the same peak, the best of the whole run (the most conservative floor).
     alone: dict[str, float] = {}
     theirs_alone: dict[str, float] = {}
+    alone_times: dict[str, list[float]] = {}
     alone_flops: dict[str, int] = {}
-    step_flops: dict[str, int] = {}
+    allenact = None
     if not args.skip_alone:
         allenact = import_allenact(args.allenact_shim)
         fns: dict[str, Callable[[int], None]] = {}
@@ -389,38 +392,42 @@ def main(argv: list[str] | None = None) -> int:
                 theirs = allenact_fn(*allenact, cfg, args.frames, args.episode_len)
                 if theirs is not None:
                     fns["allenact " + cfg.label] = theirs
-        times = interleaved_times({**fns, "matmul peak": peak}, args.repeats, CLOCKS[args.clock])
-        medians = {key: statistics.median(v) for key, v in times.items()}
+        print(f"# timing {len(fns)} objectives alone, {args.repeats} rounds ...", file=sys.stderr)
+        alone_times = interleaved_times({**fns, "matmul peak": peak}, args.repeats, CLOCKS[args.clock])
+        medians = {key: statistics.median(alone_times[key]) for key in fns}
         alone = {cfg.label: medians[cfg.label] for cfg in configs}
         theirs_alone = {cfg.label: medians["allenact " + cfg.label] for cfg in configs if "allenact " + cfg.label in medians}
-        flops = {key: matmul_flops(lambda fn=fn: fn(0)) for key, fn in fns.items()}  # untimed, after the rounds
-        alone_flops = {cfg.label: flops[cfg.label] for cfg in configs}
-        rate = peak.best
-        print("\n## objective alone: forward + backward on fixed O and B" + ("" if allenact else f"  ({SKIPPED})")
-              + f"; matmul peak so far {rate / 1e9:.0f} GFLOP/s")
+        alone_flops = {key: matmul_flops(lambda fn=fn: fn(0)) for key, fn in fns.items()}  # untimed, after the rounds
+
+    step: dict[str, float] = {}
+    step_flops: dict[str, int] = {}
+    base_cfg = Config(BASELINE, extra.get(BASELINE, {}))
+    step_configs = configs + ([base_cfg] if BASELINE in loaded and BASELINE not in names else [])
+    if not args.skip_step:
+        steps = {cfg.label: step_fn(cfg, batch, args.channels) for cfg in step_configs}
+        print(f"# timing {len(steps)} training steps, {args.repeats} rounds ...", file=sys.stderr)
+        step_times = interleaved_times({**steps, "matmul peak": peak}, args.repeats, CLOCKS[args.clock])
+        step = {key: statistics.median(step_times[key]) for key in steps}
+        step_flops = {key: matmul_flops(lambda fn=fn: fn(0)) for key, fn in steps.items()}  # untimed, after the rounds
+
+    rate = peak.best
+    print(f"# matmul peak: {rate / 1e9:.0f} GFLOP/s, the best sample of the run (every %peak and target line below uses it)")
+    if not args.skip_alone:
+        print("\n## objective alone: forward + backward on fixed O and B" + ("" if allenact else f"  ({SKIPPED})"))
         print(f"{'objective':<26} {'ours ms':>9} {'GFLOP':>6} {'%peak':>6} {'AllenAct ms':>12} {'GFLOP':>6} {'%peak':>6} "
               f"{'AllenAct/ours':>14}  per round (median, range)")
         for cfg in configs:
             ours, key = alone[cfg.label], "allenact " + cfg.label
             theirs = theirs_alone.get(cfg.label)
-            cols = (f"{theirs * 1e3:>12.1f} {flops[key] / 1e9:>6.1f} {flops[key] / rate / theirs:>6.0%} {theirs / ours:>13.2f}x  "
-                    f"{format_ratios(times[key], times[cfg.label])}" if theirs is not None else f"{'-':>12} {'-':>6} {'-':>6} {'-':>14}")
-            print(f"{cfg.label:<26} {ours * 1e3:>9.1f} {flops[cfg.label] / 1e9:>6.1f} {flops[cfg.label] / rate / ours:>6.0%} {cols}")
+            cols = (f"{theirs * 1e3:>12.1f} {alone_flops[key] / 1e9:>6.1f} {alone_flops[key] / rate / theirs:>6.0%} {theirs / ours:>13.2f}x  "
+                    f"{format_ratios(alone_times[key], alone_times[cfg.label])}" if theirs is not None
+                    else f"{'-':>12} {'-':>6} {'-':>6} {'-':>14}")
+            print(f"{cfg.label:<26} {ours * 1e3:>9.1f} {alone_flops[cfg.label] / 1e9:>6.1f} {alone_flops[cfg.label] / rate / ours:>6.0%} {cols}")
         if allenact is None:
             print(SKIPPED)
-
-    step: dict[str, float] = {}
     if not args.skip_step:
-        base_cfg = Config(BASELINE, extra.get(BASELINE, {}))
-        step_configs = configs + ([base_cfg] if BASELINE in loaded and BASELINE not in names else [])
-        steps = {cfg.label: step_fn(cfg, batch, args.channels) for cfg in step_configs}
-        step_times = interleaved_times({**steps, "matmul peak": peak}, args.repeats, CLOCKS[args.clock])
-        step = {key: statistics.median(step_times[key]) for key in steps}
-        step_flops = {key: matmul_flops(lambda fn=fn: fn(0)) for key, fn in steps.items()}  # untimed, after the rounds
-        rate = peak.best
         base = step.get(base_cfg.label)
-        print(f"\n## training step: PretrainModule from precomputed C={args.channels} features, forward + backward + AdamW; "
-              f"matmul peak so far {rate / 1e9:.0f} GFLOP/s")
+        print(f"\n## training step: PretrainModule from precomputed C={args.channels} features, forward + backward + AdamW")
         print(f"{'objective':<26} {'step ms':>9} {'x imitation':>12} {'frames/s':>10} {'GFLOP':>6} {'%peak':>6} {'GFLOP x imitation':>18}")
         for cfg in step_configs:
             m, flops = step[cfg.label], step_flops[cfg.label]
@@ -428,12 +435,11 @@ def main(argv: list[str] | None = None) -> int:
             flop_rel = f"{flops / step_flops[base_cfg.label]:.2f}" if base else "-"  # the step ratio at equal efficiency
             print(f"{cfg.label:<26} {m * 1e3:>9.1f} {rel:>12} {batch.num_frames / m:>10.0f} {flops / 1e9:>6.1f} {flops / rate / m:>6.0%} {flop_rel:>18}")
 
-    rows = targets(configs, alone, theirs_alone, step, {k: v / peak.best for k, v in alone_flops.items()},
-                   {k: v / peak.best for k, v in step_flops.items()})
+    rows = targets(configs, alone, theirs_alone, step, {k: v / rate for k, v in alone_flops.items()},
+                   {k: v / rate for k, v in step_flops.items()})
     if rows:
-        print(f"\n## targets (issue #14 item 2): ratios of the medians above, this run only; 'needs': how near the matmul peak "
-              f"({peak.best / 1e9:.0f} GFLOP/s, the best of the run) our whole call would have to run to meet the target "
-              "(over 100 %: no implementation of this arithmetic can)")
+        print("\n## targets (issue #14 item 2): ratios of the medians above, this run only; 'needs': how near the matmul peak "
+              "our whole call would have to run to meet the target (over 100 %: no implementation of this arithmetic can)")
         for row in rows:
             print(row.line())
     return 0
