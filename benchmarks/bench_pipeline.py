@@ -5,7 +5,8 @@ the config's loader workers (auto: in-process on two cores), W&B offline, loggin
 
 1. the feature cache: embedding rate and bytes per frame on disk (frames vs float16 features);
 2. the loader alone (``TrajectoryDataModule.train_dataloader``, the fit's workers): frames/s;
-3. the bench step: `PretrainModule` forward + backward + AdamW on one fixed batch of that loader;
+3. the bench step: `PretrainModule` forward + backward + AdamW over the fit's own first batches
+   (the loader's epoch 0, held in memory), timed right before and right after the fit;
 4. real ``fit`` through the CLI (Lightning loop, loader, logging) from the features, and from the
    frames (the backbone on the fly) for comparison: frames/s between the end of a warm-up step and
    the end of the last step, so loader waits and logging count;
@@ -50,6 +51,7 @@ class StepTimer(Callback):
         self.frames = 0
         self.steps = 0
         self._seen = 0
+        self.keys: list[list[str]] = []  # the episodes of every timed batch, to check what was timed
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:  # type: ignore[no-untyped-def]
         self._seen += 1
@@ -59,6 +61,7 @@ class StepTimer(Callback):
         elif self._seen > self.warmup:
             self.frames += int(batch.num_frames)
             self.steps += 1
+            self.keys.append(list(batch.keys))
             self.t1, self.cpu1 = now, time.process_time()
 
     @property
@@ -86,46 +89,61 @@ def frames_in(root: Path) -> int:
     return sum(int(c.get("frames", 0)) for c in info["counts"].values())
 
 
-def loader_rate(root: Path, frames_per_batch: int, workers: int, batches: int) -> tuple[float, float, object]:
+def loader_rate(root: Path, frames_per_batch: int, workers: int, batches: int) -> tuple[float, float, list]:
+    """The loader alone (the fit's data module: same tasks, batch size, seed and epoch length) and
+    the batches of its first epoch: the very batches ``fit`` trains on first, in its order.
+
+    Two passes over that epoch, each from a fresh data module: the first reads the shards into the
+    page cache (and keeps the batches), the second is timed, so the loader is measured on the data
+    the fit then reads, warm as the fit finds it (a later epoch would read other, colder episodes).
+    """
     from embodied_aux.data.datamodule import TrajectoryDataModule
 
-    dm = TrajectoryDataModule(str(root), tasks="explore", max_frames_per_batch=frames_per_batch, num_workers=workers,
-                              batches_per_epoch=batches)
-    dm.setup("fit")
-    loader = dm.train_dataloader()
-    rates, first = [], None
-    for _ in range(2):  # the first pass also warms the page cache
+    kept: list = []
+    for timed in (False, True):
+        dm = TrajectoryDataModule(str(root), tasks="explore", max_frames_per_batch=frames_per_batch, num_workers=workers,
+                                  batches_per_epoch=batches)
+        dm.setup("fit")
         n, t, cpu = 0, time.perf_counter(), cpu_seconds()
-        for b in loader:
-            first = first or b
+        for b in dm.train_dataloader():
             n += b.num_frames
-        rates.append((n / (time.perf_counter() - t), n / (cpu_seconds() - cpu)))
-    return rates[-1][0], rates[-1][1], first
+            if not timed:
+                kept.append(b)
+        rate, cpu_rate = n / (time.perf_counter() - t), n / (cpu_seconds() - cpu)
+    return rate, cpu_rate, kept
 
 
-def bench_step_rate(batch: object, backbone: str, backbone_args: dict, steps: int) -> tuple[float, float]:
+def bench_step_rate(batches: list, backbone: str, backbone_args: dict, warmup: int = 3) -> tuple[float, float]:
+    """The bench step over ``batches`` in order, held in memory: ``warmup`` untimed steps, then all
+    real frames of the rest over their time (wall and this process's CPU), as `StepTimer` counts a fit.
+
+    On the fit's own batches, so "fit / bench step" compares the same work: batches differ by up
+    to a third in frames/s (episode count, padding), and one batch would set the bar by its shape.
+    """
     from embodied_aux.pretrain import PretrainModule
 
+    if len(batches) <= warmup:
+        raise ValueError(f"bench_step_rate: {len(batches)} batches, need more than warmup={warmup}")
     torch.manual_seed(0)
     module = PretrainModule(loss_name="imitation", backbone=backbone, backbone_args=backbone_args, lr=5e-4).train()
     opt = module.configure_optimizers()
     gen = torch.Generator().manual_seed(0)
-    times, cpu = [], []
-    for i in range(steps + 2):
-        t, c = time.perf_counter(), time.process_time()
+    n, t, c = 0, 0.0, 0.0
+    for i, batch in enumerate(batches):
+        t0, c0 = time.perf_counter(), time.process_time()
         _, result = module(batch, gen)
         result["loss"].backward()
         opt.step()
         opt.zero_grad(set_to_none=True)
-        if i >= 2:
-            times.append(time.perf_counter() - t)
-            cpu.append(time.process_time() - c)
-    n = batch.num_frames  # type: ignore[attr-defined]
-    return n / statistics.median(times), n / statistics.median(cpu)
+        if i >= warmup:
+            t += time.perf_counter() - t0
+            c += time.process_time() - c0
+            n += batch.num_frames
+    return n / t, n / c
 
 
 def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: int,
-             extra: tuple[str, ...] = ()) -> tuple[float, float, Path]:
+             extra: tuple[str, ...] = ()) -> tuple[float, float, Path, list[list[str]]]:
     from embodied_aux.training_cli import run_lightning_cli
 
     argv = ["fit", f"--config={REPO / 'configs' / 'pretrain_small.yaml'}", f"--data.root={root}",
@@ -140,7 +158,7 @@ def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: 
         argv.append(f"--model.backbone_args={{channels: {channels}, seed: 0}}")
     cli = run_lightning_cli([*argv, *extra])
     timer = next(c for c in cli.trainer.callbacks if type(c).__name__ == "StepTimer")
-    return timer.rate, timer.cpu_rate, Path(cli.trainer.checkpoint_callback.last_model_path)
+    return timer.rate, timer.cpu_rate, Path(cli.trainer.checkpoint_callback.last_model_path), timer.keys
 
 
 def probe_rate(ckpt: Path, root: Path, out: Path, frames: int, workers: int, embed: bool | None, task: str = "objectnav") -> float:
@@ -190,20 +208,25 @@ def main() -> None:
           f"(C={args.channels}, float16); " + (f"embedded at {n_frames / embed_s:,.0f} frames/s ({embed_s:.0f} s)" if built else "reused"))
 
     workers = auto_workers() if args.workers is None else args.workers
-    loader, loader_cpu, batch = loader_rate(feats, args.frames, workers, batches=max(10, args.steps // 2))
+    loader, loader_cpu, batches = loader_rate(feats, args.frames, workers, batches=args.steps + 3)
     print(f"loader alone (features, {workers} worker(s)): {loader:,.0f} frames/s; {loader_cpu:,.0f} frames per CPU-second")
-    step_feat, step_cpu = bench_step_rate(batch, "precomputed", {"channels": args.channels}, args.steps)
-    print(f"bench step (features, imitation, {batch.num_frames} frames, T={batch.max_len}): {step_feat:,.0f} frames/s; "  # type: ignore[attr-defined]
-          f"{step_cpu:,.0f} frames per CPU-second")
     runs = args.workdir / "runs"
     shutil.rmtree(runs, ignore_errors=True)
-    fit_feat, fit_cpu, ckpt_feat = fit_rate(feats, runs / "features", args.steps, None, args.channels, (f"--data.num_workers={workers}",))
+    # the bench step on the fit's own batches, right before and right after the fit: the machine's
+    # speed drifts by a third within minutes, so the fit is compared with the mean of the two
+    before, before_cpu = bench_step_rate(batches, "precomputed", {"channels": args.channels})
+    fit_feat, fit_cpu, ckpt_feat, fit_keys = fit_rate(feats, runs / "features", args.steps, None, args.channels, (f"--data.num_workers={workers}",))
+    after, after_cpu = bench_step_rate(batches, "precomputed", {"channels": args.channels})
+    step_feat, step_cpu = (before + after) / 2, (before_cpu + after_cpu) / 2
+    same = "the fit's" if fit_keys == [list(b.keys) for b in batches[3:]] else "NOT the fit's (its data module differs)"
+    print(f"bench step (features, imitation, {len(batches) - 3} batches held in memory, {same} timed ones): {step_feat:,.0f} frames/s "
+          f"(before the fit {before:,.0f}, after it {after:,.0f}); {step_cpu:,.0f} frames per CPU-second")
     print(f"fit (features, --model.backbone=null, {workers} loader worker(s)): {fit_feat:,.0f} frames/s = {fit_feat / step_feat:.0%} of the bench step "
-          f"({fit_cpu / step_cpu:.0%} in frames per CPU-second of the training process); "
-          f"loader alone = {loader / fit_feat:.1f}x the fit in frames/s, {loader_cpu / fit_cpu:.1f}x in frames per CPU-second "
+          f"({fit_feat / max(before, after):.0%} of the faster of the two; {fit_cpu / step_cpu:.0%} in frames per CPU-second of the training "
+          f"process); loader alone = {loader / fit_feat:.1f}x the fit in frames/s, {loader_cpu / fit_cpu:.1f}x in frames per CPU-second "
           f"({fit_cpu:,.0f} for the training process)")
     if workers == 0:  # the other choice, for comparison
-        fit_w1, _, _ = fit_rate(feats, runs / "features-1worker", args.steps, None, args.channels, ("--data.num_workers=1",))
+        fit_w1, *_ = fit_rate(feats, runs / "features-1worker", args.steps, None, args.channels, ("--data.num_workers=1",))
         print(f"fit with one loader worker instead: {fit_w1:,.0f} frames/s = {fit_w1 / step_feat:.0%} of the bench step")
     elif usable_cpus() <= 2 * workers:
         # On a machine with no core to spare, the loader worker and the training threads share the
@@ -211,12 +234,12 @@ def main() -> None:
         # training thread the worker has a core of its own: the ratio is then the loop's overhead.
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
-        step1, _ = bench_step_rate(batch, "precomputed", {"channels": args.channels}, args.steps)
-        fit1, _, _ = fit_rate(feats, runs / "features-1thread", args.steps, None, args.channels, (f"--data.num_workers={workers}",))
+        step1, _ = bench_step_rate(batches, "precomputed", {"channels": args.channels})
+        fit1, *_ = fit_rate(feats, runs / "features-1thread", args.steps, None, args.channels, (f"--data.num_workers={workers}",))
         torch.set_num_threads(threads)
         print(f"with one training thread (a core left for the loader worker): bench step {step1:,.0f} frames/s, "
               f"fit {fit1:,.0f} frames/s = {fit1 / step1:.0%} of the bench step")
-    fit_frames, _, ckpt_frames = fit_rate(data, runs / "frames", args.steps, "random_conv", args.channels)
+    fit_frames, _, ckpt_frames, _ = fit_rate(data, runs / "frames", args.steps, "random_conv", args.channels)
     print(f"fit (frames, random_conv on the fly): {fit_frames:,.0f} frames/s; features are {fit_feat / fit_frames:.2f}x")
     saved = 1 / fit_frames - 1 / fit_feat
     if built and saved > 0:
