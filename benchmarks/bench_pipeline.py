@@ -38,12 +38,14 @@ from embodied_aux.cpus import usable_cpus
 from embodied_aux.data.datamodule import auto_workers
 
 REPO = Path(__file__).resolve().parents[1]
+#: untimed steps at the start of every timed loop (fit, bench step, probe): the allocator and caches warm up
+WARMUP = 3
 
 
 class StepTimer(Callback):
     """Wall time and real frames from the end of step ``warmup`` to the end of the last step."""
 
-    def __init__(self, warmup: int = 3) -> None:
+    def __init__(self, warmup: int = WARMUP) -> None:
         self.warmup = warmup
         self.t0: float | None = None
         self.t1: float | None = None
@@ -113,7 +115,7 @@ def loader_rate(root: Path, frames_per_batch: int, workers: int, batches: int) -
     return rate, cpu_rate, kept
 
 
-def bench_step_rate(batches: list, backbone: str, backbone_args: dict, warmup: int = 3) -> tuple[float, float]:
+def bench_step_rate(batches: list, backbone: str, backbone_args: dict, warmup: int = WARMUP) -> tuple[float, float]:
     """The bench step over ``batches`` in order, held in memory: ``warmup`` untimed steps, then all
     real frames of the rest over their time (wall and this process's CPU), as `StepTimer` counts a fit.
 
@@ -147,12 +149,12 @@ def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: 
     from embodied_aux.training_cli import run_lightning_cli
 
     argv = ["fit", f"--config={REPO / 'configs' / 'pretrain_small.yaml'}", f"--data.root={root}",
-            f"--trainer.default_root_dir={run}", f"--trainer.max_steps={steps + 3}", "--probe.enabled=false",
+            f"--trainer.default_root_dir={run}", f"--trainer.max_steps={steps + WARMUP}", "--probe.enabled=false",
             "--trainer.limit_val_batches=0", "--trainer.enable_progress_bar=false", "--trainer.enable_model_summary=false",
             "--budget.max_frames=1000000000", "--trainer.callbacks+=__main__.StepTimer",
             # one epoch holds every timed step, as on `small` (~110 batches an epoch): on a subset an
             # epoch is a few batches, and each restart of the loader worker would be timed with them
-            f"--data.batches_per_epoch={steps + 3}",
+            f"--data.batches_per_epoch={steps + WARMUP}",
             "--model.backbone=null" if backbone is None else f"--model.backbone={backbone}"]
     if backbone is not None:
         argv.append(f"--model.backbone_args={{channels: {channels}, seed: 0}}")
@@ -208,7 +210,7 @@ def main() -> None:
           f"(C={args.channels}, float16); " + (f"embedded at {n_frames / embed_s:,.0f} frames/s ({embed_s:.0f} s)" if built else "reused"))
 
     workers = auto_workers() if args.workers is None else args.workers
-    loader, loader_cpu, batches = loader_rate(feats, args.frames, workers, batches=args.steps + 3)
+    loader, loader_cpu, batches = loader_rate(feats, args.frames, workers, batches=args.steps + WARMUP)
     print(f"loader alone (features, {workers} worker(s)): {loader:,.0f} frames/s; {loader_cpu:,.0f} frames per CPU-second")
     runs = args.workdir / "runs"
     shutil.rmtree(runs, ignore_errors=True)
@@ -218,8 +220,8 @@ def main() -> None:
     fit_feat, fit_cpu, ckpt_feat, fit_keys = fit_rate(feats, runs / "features", args.steps, None, args.channels, (f"--data.num_workers={workers}",))
     after, after_cpu = bench_step_rate(batches, "precomputed", {"channels": args.channels})
     step_feat, step_cpu = (before + after) / 2, (before_cpu + after_cpu) / 2
-    same = "the fit's" if fit_keys == [list(b.keys) for b in batches[3:]] else "NOT the fit's (its data module differs)"
-    print(f"bench step (features, imitation, {len(batches) - 3} batches held in memory, {same} timed ones): {step_feat:,.0f} frames/s "
+    same = "the fit's" if fit_keys == [list(b.keys) for b in batches[WARMUP:]] else "NOT the fit's (its data module differs)"
+    print(f"bench step (features, imitation, {len(batches) - WARMUP} batches held in memory, {same} timed ones): {step_feat:,.0f} frames/s "
           f"(before the fit {before:,.0f}, after it {after:,.0f}); {step_cpu:,.0f} frames per CPU-second")
     print(f"fit (features, --model.backbone=null, {workers} loader worker(s)): {fit_feat:,.0f} frames/s = {fit_feat / step_feat:.0%} of the bench step "
           f"({fit_feat / max(before, after):.0%} of the faster of the two; {fit_cpu / step_cpu:.0%} in frames per CPU-second of the training "

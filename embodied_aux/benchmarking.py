@@ -28,6 +28,9 @@ __all__ = ["MatmulPeak", "interleaved_times", "round_ratios", "format_ratios", "
 
 _aten = torch.ops.aten
 
+#: what `matmul_peak` times: a 1024^3 and the agent GRU's input projection on a 2,048-frame batch
+PEAK_SHAPES: tuple[tuple[int, int, int], ...] = ((1024, 1024, 1024), (2048, 1584, 1536))
+
 
 def interleaved_times(fns: dict[str, Callable[[int], Any]], repeats: int, clock: Callable[[], float] = time.perf_counter) -> dict[str, list[float]]:
     """Seconds of each function in each of ``repeats`` rounds; round 0 (one call each) is a warm-up.
@@ -97,7 +100,7 @@ def matmul_flops(fn: Callable[[], Any]) -> int:
     return int(counter.get_total_flops())
 
 
-def matmul_peak(shapes: tuple[tuple[int, int, int], ...] = ((1024, 1024, 1024), (2048, 1584, 1536)), repeats: int = 7,
+def matmul_peak(shapes: tuple[tuple[int, int, int], ...] = PEAK_SHAPES, repeats: int = 7,
                 device: torch.device | str = "cpu") -> float:
     """The fastest float32 matmul rate (FLOP/s) this process reaches: the best of ``repeats`` calls of each [m, k] x [k, n].
 
@@ -133,7 +136,7 @@ class MatmulPeak:
     True
     """
 
-    def __init__(self, shapes: tuple[tuple[int, int, int], ...] = ((1024, 1024, 1024), (2048, 1584, 1536)), repeats: int = 3,
+    def __init__(self, shapes: tuple[tuple[int, int, int], ...] = PEAK_SHAPES, repeats: int = 3,
                  device: torch.device | str = "cpu") -> None:
         self.shapes, self.repeats, self.device = shapes, repeats, device
         self.best = 0.0
