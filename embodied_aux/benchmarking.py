@@ -83,19 +83,35 @@ def _inplace_baddbmm(self_shape: Any, a_shape: Any, b_shape: Any, *args: Any, ou
     return 2 * a_shape[0] * a_shape[1] * a_shape[2] * b_shape[2]
 
 
+def _onednn_linear(x_shape: Any, w_shape: Any, *args: Any, out_shape: Any = None, **kwargs: Any) -> int:
+    """``torch.ops.mkldnn._linear_pointwise``: x [..., in] times a reordered weight [out, in]."""
+    rows = 1
+    for d in x_shape[:-1]:
+        rows *= d
+    return 2 * rows * x_shape[-1] * w_shape[0]
+
+
+def _custom_flop_formulas() -> dict[Any, Callable[..., int]]:
+    formulas: dict[Any, Callable[..., int]] = {_aten.addmm_: _inplace_addmm, _aten.baddbmm_: _inplace_baddbmm}
+    if hasattr(torch.ops.mkldnn, "_linear_pointwise"):  # the recurrences' few-row matmuls (models/small_rows.py)
+        formulas[torch.ops.mkldnn._linear_pointwise] = _onednn_linear
+    return formulas
+
+
 def matmul_flops(fn: Callable[[], Any]) -> int:
     """FLOPs (2 per multiply-add) of every matmul and convolution one call of ``fn`` runs, backward included.
 
     PyTorch's ``FlopCounterMode`` sees every op at the dispatcher, also inside custom autograd
     functions (the GRU rollouts' hand-written backward); its table covers ``mm``, ``addmm`` (also
-    with ``out=``), ``bmm``, ``baddbmm`` and convolutions, and the in-place ``addmm_`` /
-    ``baddbmm_`` the rollouts accumulate with are added here.
+    with ``out=``), ``bmm``, ``baddbmm`` and convolutions; the in-place ``addmm_`` /
+    ``baddbmm_`` the rollouts accumulate with, and oneDNN's linear the recurrences' few-row
+    matmuls run (`embodied_aux.models.small_rows`), are added here.
 
     >>> layer, x = torch.nn.Linear(3, 4), torch.randn(5, 3, requires_grad=True)
     >>> matmul_flops(lambda: layer(x).sum().backward())  # forward, d_x and d_W: 3 x 2 x 5 x 3 x 4
     360
     """
-    with FlopCounterMode(display=False, custom_mapping={_aten.addmm_: _inplace_addmm, _aten.baddbmm_: _inplace_baddbmm}) as counter:
+    with FlopCounterMode(display=False, custom_mapping=_custom_flop_formulas()) as counter:
         fn()
     return int(counter.get_total_flops())
 

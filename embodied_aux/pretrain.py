@@ -36,6 +36,21 @@ def plugin_version(loss_name: str) -> str:
     return entry.version if entry else ""
 
 
+def adamw(params: list[nn.Parameter], lr: float, weight_decay: float) -> torch.optim.AdamW:
+    """AdamW with PyTorch's fused kernel where the parameters' device has one (CPU from torch 2.4, CUDA).
+
+    Why: on CPU ``torch.optim.AdamW`` defaults to its per-tensor loop, ~20 ms a step for the
+    agent's ~4M parameters (a LeaveAndReturn probe trains ~3M: its goal GRU) against ~3 ms fused,
+    one pass over each tensor (docs/performance.md, *The optimizer step*). Same update; the fused
+    kernel rounds differently in the last bits. Elsewhere, or on a torch without the kernel for
+    that device, the default implementation.
+    """
+    try:
+        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
+    except (RuntimeError, ValueError, TypeError):  # no fused kernel for this device or dtype here
+        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
+
+
 DEFAULT_BACKBONE = "random_conv"  # for simulator frames; feature datasets get ``precomputed`` (`resolve_backbone`)
 DEFAULT_HIDDEN_SIZE = 512  # the GRU belief size of the reference study
 
@@ -43,7 +58,7 @@ DEFAULT_HIDDEN_SIZE = 512  # the GRU belief size of the reference study
 class FrozenBackboneModule(pl.LightningModule):
     """What pretraining and the probe share: a frozen ``self.backbone`` that stays in eval mode,
     its features on real frames only, and AdamW over the trainable parameters
-    (``hparams.lr``, ``hparams.weight_decay``)."""
+    (``hparams.lr``, ``hparams.weight_decay``; `adamw`)."""
 
     backbone: nn.Module
 
@@ -54,8 +69,7 @@ class FrozenBackboneModule(pl.LightningModule):
         return batch_features(self.backbone, batch)
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
-        params = [p for p in self.parameters() if p.requires_grad]
-        return torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+        return adamw([p for p in self.parameters() if p.requires_grad], lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
 
     def train(self, mode: bool = True) -> FrozenBackboneModule:
         super().train(mode)

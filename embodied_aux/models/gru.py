@@ -7,7 +7,9 @@ on autograd's per-step bookkeeping (~10 recorded ops per step, each replayed in 
    the caller (`StateEncoder`), so padding costs nothing;
 2. episodes are sorted by length and laid out time-major, so the sequences alive at step t are a
    prefix of the batch (PyTorch's ``PackedSequence`` layout): step t is one ``[b_t, H] x [H, 3H]``
-   matmul and five fused elementwise ops written into preallocated buffers;
+   matmul and five fused elementwise ops written into preallocated buffers; the step's matmul
+   runs through oneDNN with ``W_hh`` reordered once per pass (`SmallRowsWeight`: 1.3-2x faster
+   than ``addmm`` for the 4-34 rows a step has);
 3. backward is back-propagation through time written out: per step one matmul for the carried
    gradient and a handful of elementwise ops; the weight gradient is one ``[3H, N] x [N, H]``
    matmul over all steps at the end, instead of one small matmul per step.
@@ -22,6 +24,8 @@ from typing import Any
 
 import torch
 from torch import Tensor
+
+from embodied_aux.models.small_rows import SmallRowsWeight
 
 
 class PackedLayout:
@@ -81,14 +85,14 @@ class _GRURecurrence(torch.autograd.Function):
         out = gi.new_empty(n_rows, hidden)
         gates = gi.new_empty(n_rows, three_h)  # sigmoid(r), sigmoid(z), tanh(n)
         gh = gi.new_empty(n_rows, three_h)  # W_hh h + b_hh (its n part is needed in backward)
-        w_t = w_hh.t()
+        w_mm = SmallRowsWeight(w_hh, batch_sizes[0])  # h W_hh^T for the few rows of each step
         h = h0
         off = 0
         for bs in batch_sizes:
             rows = slice(off, off + bs)
             h_prev = h[:bs]
             gh_t, g_t, gi_t = gh[rows], gates[rows], gi[rows]
-            torch.addmm(b_hh, h_prev, w_t, out=gh_t)
+            w_mm(h_prev, b_hh, out=gh_t)
             rz = g_t[:, : 2 * hidden]
             torch.add(gi_t[:, : 2 * hidden], gh_t[:, : 2 * hidden], out=rz)
             rz.sigmoid_()
@@ -115,6 +119,7 @@ class _GRURecurrence(torch.autograd.Function):
         offsets = [0]
         for bs in batch_sizes[:-1]:
             offsets.append(offsets[-1] + bs)
+        w_mm = SmallRowsWeight(w_hh.t(), batch_sizes[0])  # d(gh) W_hh, the carried gradient of each step
         for t in range(len(batch_sizes) - 1, -1, -1):
             bs, off = batch_sizes[t], offsets[t]
             rows = slice(off, off + bs)
@@ -137,7 +142,7 @@ class _GRURecurrence(torch.autograd.Function):
             torch.mul(dn, ghn, out=dr)
             dr.mul_(r - r * r)
             torch.mul(dn, r, out=dgh_t[:, 2 * hidden:])
-            dh[:bs] = torch.addmm(dht * z, dgh_t, w_hh)
+            dh[:bs] = w_mm(dgh_t, dht * z)
         d_gi = torch.cat([d_gh[:, : 2 * hidden], d_gin], dim=1) if ctx.needs_input_grad[0] else None
         d_w = d_b = None
         if ctx.needs_input_grad[1]:
