@@ -31,6 +31,7 @@ test-fast: install
 bench: install
 	$(PY) benchmarks/bench_sim.py
 	$(PY) benchmarks/bench_train.py
+	$(PY) benchmarks/bench_recurrence.py
 	$(PY) benchmarks/bench_losses.py
 	$(PY) benchmarks/bench_pipeline.py
 	$(PY) benchmarks/bench_memory.py
