@@ -24,6 +24,7 @@ import torch
 
 import embodied_aux.models.small_rows as small_rows
 from embodied_aux.benchmarking import format_ratios, interleaved_times
+from embodied_aux.cpu_memory import configure_cpu_memory
 from embodied_aux.models.gru import PackedLayout, gru_packed
 from embodied_aux.models.small_rows import SmallRowsWeight
 
@@ -121,9 +122,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.repeats < 1 or args.hidden < 1:
         ap.error("--repeats and --hidden must be >= 1")
+    memory = configure_cpu_memory()  # as the embodied-aux command does (embodied_aux.cpu_memory)
     if args.threads:
         torch.set_num_threads(args.threads)
-    print(f"threads={torch.get_num_threads()} oneDNN={torch.backends.mkldnn.is_available()} SMALL_ROWS={small_rows.SMALL_ROWS} "
+    print(f"threads={torch.get_num_threads()} {memory} oneDNN={torch.backends.mkldnn.is_available()} SMALL_ROWS={small_rows.SMALL_ROWS} "
           f"torch={torch.__version__}; medians of {args.repeats} rounds, ratio = median of per-round ratios (min-max)")
     few_row_matmuls(args.hidden, args.repeats)
     recurrences(args.hidden, args.repeats)

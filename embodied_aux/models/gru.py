@@ -11,8 +11,9 @@ on autograd's per-step bookkeeping (~10 recorded ops per step, each replayed in 
    runs through oneDNN with ``W_hh`` reordered once per pass (`SmallRowsWeight`: 1.3-2x faster
    than ``addmm`` for the 4-34 rows a step has);
 3. backward is back-propagation through time written out: per step one matmul for the carried
-   gradient and a handful of elementwise ops; the weight gradient is one ``[3H, N] x [N, H]``
-   matmul over all steps at the end, instead of one small matmul per step.
+   gradient and ten elementwise ops (aten's fused tanh/sigmoid backward kernels); the weight
+   gradient is one ``[3H, N] x [N, H]`` matmul over all steps at the end, instead of one small
+   matmul per step.
 
 The arithmetic is PyTorch's GRU (gate order r, z, n; ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``;
 ``h' = (1 - z) * n + z * h``), so it uses ``nn.GRU``'s parameters unchanged and checkpoints are
@@ -26,6 +27,10 @@ import torch
 from torch import Tensor
 
 from embodied_aux.models.small_rows import SmallRowsWeight
+
+# aten's fused backward kernels (one pass each: grad * (1 - y^2), grad * y * (1 - y)), as the rollouts use
+_tanh_backward = torch.ops.aten.tanh_backward
+_sigmoid_backward = torch.ops.aten.sigmoid_backward
 
 
 class PackedLayout:
@@ -130,19 +135,20 @@ class _GRURecurrence(torch.autograd.Function):
             dht = grad_out[rows] + dh[:bs]
             dgh_t = d_gh[rows]
             dn = d_gin[rows]
-            # dn_pre = dht * (1 - z) * (1 - n^2)
-            torch.addcmul(dht, dht, z, value=-1.0, out=dn)
-            dn.sub_(dn * n * n)
+            direct = dht * z  # the path to h_prev through z * h_prev
+            # dn_pre = dht * (1 - z) * (1 - n^2): aten's tanh backward on dht - dht * z
+            torch.sub(dht, direct, out=dn)
+            _tanh_backward.grad_input(dn, n, grad_input=dn)
             # dz_pre = dht * (h_prev - n) * z * (1 - z)
             dz = dgh_t[:, hidden: 2 * hidden]
-            torch.mul(dht, h_prev - n, out=dz)
-            dz.mul_(z - z * z)
+            torch.sub(h_prev, n, out=dz).mul_(dht)
+            _sigmoid_backward.grad_input(dz, z, grad_input=dz)
             # dr_pre = dn_pre * ghn * r * (1 - r)
             dr = dgh_t[:, :hidden]
             torch.mul(dn, ghn, out=dr)
-            dr.mul_(r - r * r)
+            _sigmoid_backward.grad_input(dr, r, grad_input=dr)
             torch.mul(dn, r, out=dgh_t[:, 2 * hidden:])
-            dh[:bs] = w_mm(dgh_t, dht * z)
+            w_mm(dgh_t, direct, out=dh[:bs])
         d_gi = torch.cat([d_gh[:, : 2 * hidden], d_gin], dim=1) if ctx.needs_input_grad[0] else None
         d_w = d_b = None
         if ctx.needs_input_grad[1]:
