@@ -39,11 +39,11 @@ def plugin_version(loss_name: str) -> str:
 def adamw(params: list[nn.Parameter], lr: float, weight_decay: float) -> torch.optim.AdamW:
     """AdamW with PyTorch's fused kernel where the parameters' device has one (CPU from torch 2.4, CUDA).
 
-    Why: on CPU ``torch.optim.AdamW`` defaults to its per-tensor loop, ~20 ms a step for the
+    Why: on CPU ``torch.optim.AdamW`` defaults to its per-tensor loop, 9-20 ms a step for the
     agent's ~4M parameters (a LeaveAndReturn probe trains ~3M: its goal GRU) against ~3 ms fused,
-    one pass over each tensor (docs/performance.md, *The optimizer step*). Same update; the fused
-    kernel rounds differently in the last bits. Elsewhere, or on a torch without the kernel for
-    that device, the default implementation.
+    one pass over each tensor (``benchmarks/bench_recurrence.py``; docs/performance.md, *Few-row
+    matmuls*). Same update; the fused kernel rounds differently in the last bits. Elsewhere, or on
+    a torch without the kernel for that device, the default implementation.
     """
     try:
         return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
