@@ -16,9 +16,11 @@ Three same-run comparisons, each in interleaved rounds (`embodied_aux.benchmarki
 from __future__ import annotations
 
 import argparse
+import contextlib
 import random
+import statistics
 import sys
-from typing import Callable
+from typing import Callable, Iterator
 
 import torch
 
@@ -38,7 +40,17 @@ BATCHES = {
 
 
 def _median_ms(times: list[float]) -> float:
-    return sorted(times)[len(times) // 2] * 1e3
+    return statistics.median(times) * 1e3
+
+
+@contextlib.contextmanager
+def _small_rows(rows: int) -> Iterator[None]:
+    """`small_rows.SMALL_ROWS` set to ``rows`` for the block (0: the recurrence's addmm path)."""
+    keep, small_rows.SMALL_ROWS = small_rows.SMALL_ROWS, rows
+    try:
+        yield
+    finally:
+        small_rows.SMALL_ROWS = keep
 
 
 def _compare(name: str, fns: dict[str, Callable[[int], object]], repeats: int, per: float = 1.0, unit: str = "ms") -> None:
@@ -55,19 +67,18 @@ def few_row_matmuls(hidden: int, repeats: int) -> None:
     for rows in ROWS:
         x = torch.randn(rows, hidden)
         mm = SmallRowsWeight(w, rows)
-        if not mm.reordered and rows <= small_rows.SMALL_ROWS:
+        if not mm.reordered:
             print("   oneDNN's reordered linear is not available in this torch: nothing to compare")
             return
-        reordered = torch.ops.mkldnn._linear_pointwise if mm.reordered else None
-        packed = mm.packed
 
         def plain(_: int, x: torch.Tensor = x) -> None:
             for _ in range(50):
                 torch.addmm(b, x, w.t())
 
-        def ours(_: int, x: torch.Tensor = x) -> None:  # the reordered call itself, whatever the cut-off
-            for _ in range(50):
-                reordered(x, packed, b, "none", [], "") if reordered else torch.addmm(b, x, w.t())
+        def ours(_: int, x: torch.Tensor = x, mm: SmallRowsWeight = mm) -> None:
+            with _small_rows(max(ROWS)):  # the reordered call itself at every height, past the cut-off too
+                for _ in range(50):
+                    mm(x, b)
 
         _compare(f"   {rows} rows", {"addmm": plain, "reordered": ours}, repeats, per=1e3 / 50, unit="us")
 
@@ -84,11 +95,8 @@ def recurrences(hidden: int, repeats: int) -> None:
 
         def run(rows: int) -> Callable[[int], None]:
             def step(_: int) -> None:
-                keep, small_rows.SMALL_ROWS = small_rows.SMALL_ROWS, rows
-                try:
+                with _small_rows(rows):
                     gru_packed(gi, w, b, h0, layout.batch_sizes).sum().backward()
-                finally:
-                    small_rows.SMALL_ROWS = keep
             return step
 
         _compare(f"   {name}", {"addmm": run(0), "reordered": run(small_rows.SMALL_ROWS)}, repeats)

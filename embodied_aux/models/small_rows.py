@@ -7,10 +7,10 @@ at 4 rows a [4, 512] x [512, 1536] product ran at ~30 GFLOP/s and 14 GB/s of wei
 the matmul peak and a fifth of the rate at which this machine merely reads the weight. oneDNN's
 linear with the weight reordered *once* into its blocked layout
 (``torch.ops.mkldnn._reorder_linear_weight``, the call Inductor uses for frozen CPU linears) runs
-the same products 1.9x (4 rows), 1.8x (8), 1.3x (16 and 34) and 1.1x (64) faster on the project's
-2-core machine, and 0.9x at 256 (``benchmarks/bench_recurrence.py``; docs/performance.md, *Few-row
-matmuls*); in the whole recurrence, where ~20 small elementwise ops a step cost as much again,
-that is 1.07-1.11x. So each recurrence reorders its weight once per forward (and once per backward,
+the same products 1.9x (4 rows), 1.7-1.8x (8), 1.3-1.4x (16 and 34) and 1.1-1.3x (64) faster on
+the project's 2-core machine, and 0.9-1.0x at 256 (``benchmarks/bench_recurrence.py``;
+docs/performance.md, *Few-row matmuls*); in the whole recurrence, where the small elementwise ops
+of a step cost about as much again, that is 1.07-1.16x. So each recurrence reorders its weight once per forward (and once per backward,
 the transposed product) and sends the steps of at most `SMALL_ROWS` rows through it; bigger
 steps keep ``addmm``.
 
