@@ -8,6 +8,7 @@ from torch import nn
 from torch.utils._python_dispatch import TorchDispatchMode
 
 import embodied_aux.models.small_rows as small_rows
+import embodied_aux.models.gru as gru_module
 from embodied_aux.models.gru import PackedLayout, gru_packed
 from embodied_aux.models.small_rows import SmallRowsWeight
 from embodied_aux.pretrain import PretrainModule, adamw
@@ -86,8 +87,11 @@ def test_gru_recurrence_on_the_reordered_weight_matches_addmm_in_values_and_grad
     w, b, h0 = torch.randn(3 * hidden, hidden) * 0.3, torch.randn(3 * hidden) * 0.1, torch.randn(5, hidden) * 0.5
     weights = torch.randn(layout.num_steps, hidden)
     results, kernels = [], []
+    # the cut-off where the recurrence reads it: the globals of the SmallRowsWeight gru.py imported
+    # (a run naming small_rows.py itself imports that file a second time as its own module)
+    recurrence_globals = gru_module.SmallRowsWeight.__call__.__globals__
     for rows in (0, 48):
-        monkeypatch.setattr(small_rows, "SMALL_ROWS", rows)
+        monkeypatch.setitem(recurrence_globals, "SMALL_ROWS", rows)
         leaves = [t.clone().requires_grad_(True) for t in (gi, w, b, h0)]
         with _OpNames() as ops:
             out = gru_packed(*leaves, layout.batch_sizes)
