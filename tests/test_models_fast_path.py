@@ -286,3 +286,76 @@ def test_input_projection_pads_only_where_backward_gains() -> None:
         assert input_projection(many, weight, bias).grad_fn is None
     aligned = torch.randn(4, 32, requires_grad=True)
     assert not any("Pad" in op for op in _graph_ops(input_projection(aligned, torch.randn(8, 32, requires_grad=True), bias)))
+
+
+def _block_inputs(frozen: int, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two column blocks, [7, 1568] and [7, 6], the first or the second (``frozen``) without gradient."""
+    gen = torch.Generator().manual_seed(0)
+    blocks = [torch.randn(7, 1568, generator=gen, dtype=dtype), torch.randn(7, 6, generator=gen, dtype=dtype)]
+    blocks[1 - frozen].requires_grad_()
+    return blocks[0], blocks[1]
+
+
+@pytest.mark.parametrize("frozen", [0, 1])
+def test_input_projection_of_blocks_equals_the_concatenations(frozen: int) -> None:
+    """Column blocks with one frozen: the output and the weight's and bias's gradients are the
+    concatenation's bit for bit (the same ops), the trained block's gradient its columns of the
+    concatenation's (up to float32 rounding), the frozen block gets none."""
+    from embodied_aux.models.state_encoder import input_projection
+
+    torch.manual_seed(1)
+    weight = torch.randn(48, 1574, requires_grad=True)
+    bias = torch.randn(48, requires_grad=True)
+    upstream = torch.randn(7, 48)
+    obs, prev = _block_inputs(frozen)
+    out = input_projection((obs, prev), weight, bias)
+    (out * upstream).sum().backward()
+    got = [out.detach(), weight.grad.clone(), bias.grad.clone()]
+    trained = prev if frozen == 0 else obs
+    got_block = trained.grad.clone()
+    weight.grad = bias.grad = None
+    joined = torch.cat([obs.detach(), prev.detach()], dim=1).requires_grad_()
+    want = input_projection(joined, weight, bias)
+    (want * upstream).sum().backward()
+    for g, w in zip(got, [want.detach(), weight.grad, bias.grad]):
+        assert g.shape == w.shape and torch.equal(g, w)
+    columns = joined.grad[:, 1568:] if frozen == 0 else joined.grad[:, :1568]
+    torch.testing.assert_close(got_block, columns)
+    assert (obs if frozen == 0 else prev).grad is None
+
+
+def test_input_projection_of_blocks_skips_the_frozen_blocks_matmul() -> None:
+    """The frozen observation's input gradient, a [7, 48] x [48, 1568+] matmul, is not computed:
+    backward runs exactly the weight's gradient and the 6-column block's."""
+    from embodied_aux.benchmarking import matmul_flops
+    from embodied_aux.models.state_encoder import input_projection
+
+    weight, bias = torch.randn(48, 1574, requires_grad=True), torch.randn(48, requires_grad=True)
+    obs, prev = _block_inputs(frozen=0)
+    blocks = matmul_flops(lambda: input_projection((obs, prev), weight, bias).sum().backward())
+    joined = torch.cat([obs, prev], dim=1)  # requires grad through prev
+    whole = matmul_flops(lambda: input_projection(joined, weight, bias).sum().backward())
+    forward_and_weight = 2 * (2 * 7 * 48 * 1584)  # both padded to 1584 columns: the weight's gradient is wanted
+    assert blocks == forward_and_weight + 2 * 7 * 48 * 6
+    assert whole == forward_and_weight + 2 * 7 * 48 * 1584
+
+
+@pytest.mark.parametrize("mode", ["fused", "padded"])
+def test_state_encoder_reads_column_blocks_as_their_concatenation(mode: str) -> None:
+    """StateEncoder.forward / final on column blocks (frozen observation, trained embedding) give
+    the concatenation's beliefs and gradients, on the fused path and the nn.GRU one alike."""
+    torch.manual_seed(0)
+    enc = StateEncoder(input_size=14, hidden_size=8, mode=mode).double()  # type: ignore[arg-type]
+    obs = torch.randn(3, 5, 10, dtype=torch.double)
+    prev = torch.randn(3, 5, 4, dtype=torch.double, requires_grad=True)
+    lengths = torch.tensor([5, 2, 4])
+    got = enc.final((obs, prev), lengths)
+    got.sum().backward()
+    got_grads = [prev.grad.clone()] + [p.grad.clone() for p in enc.parameters()]
+    prev.grad = None
+    enc.zero_grad()
+    want = enc.final(torch.cat([obs, prev], dim=-1), lengths)
+    want.sum().backward()
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+    for g, w in zip(got_grads, [prev.grad] + [p.grad for p in enc.parameters()]):
+        torch.testing.assert_close(g, w, rtol=0, atol=1e-12)

@@ -145,12 +145,13 @@ class Agent(nn.Module):
             goal, info = goal_fn(obs, mask)
             fused_rows = self._fuse_rows(obs_rows, goal[mask])
             fused = _scatter(fused_rows, mask)
-        gru_rows = fused_rows.flatten(1)
+        gru_rows: Tensor | tuple[Tensor, Tensor] = fused_rows.flatten(1)
         if self.action_embedding is not None:
             if actions is None:
                 raise ValueError(f"this agent embeds the previous action (prev_action_embed={self.prev_action_embed}); pass actions")
             prev = self.action_embedding(actions, mask)[mask]
-            gru_rows = torch.cat([gru_rows, prev.to(gru_rows.dtype)], dim=-1)
+            # as column blocks: a frozen embedding beside a trained fusion (a probe) gets no gradient
+            gru_rows = (gru_rows, prev.to(gru_rows.dtype))
         beliefs = _scatter(self.state_encoder.forward_rows(gru_rows, lengths), mask)
         return AgentOutput(features=features, obs=obs, fused_obs=fused, beliefs=beliefs, lengths=lengths, mask=mask, goal=goal, goal_info=info)
 

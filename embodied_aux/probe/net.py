@@ -79,13 +79,15 @@ class ReturnGoalEncoder(nn.Module):
         first = torch.minimum(return_start.clamp(min=1), lengths.to(return_start.device)).to(torch.long)
         t1 = int(first.max())
         # return-phase frames and actions are cut off here, before the GRU
-        inputs = obs[:, :t1].flatten(2)
+        inputs: Tensor | tuple[Tensor, Tensor] = obs[:, :t1].flatten(2)
         if self.action_embedding is not None:
             if actions is None:
                 raise ValueError("this goal encoder embeds the previous action; pass actions")
             phase1 = torch.arange(t1, device=first.device)[None, :] < first[:, None]
             prev = self.action_embedding(actions[:, :t1].to(first.device), phase1)
-            inputs = torch.cat([inputs, prev.to(device=inputs.device, dtype=inputs.dtype)], dim=-1)
+            # as column blocks: under a frozen compressor only the embedding's 6 columns get a
+            # gradient, not all 1574 of the GRU's input (StateEncoder / input_projection)
+            inputs = (inputs, prev.to(device=inputs.device, dtype=inputs.dtype))
         return self.proj(self.encoder.final(inputs, first))
 
 
