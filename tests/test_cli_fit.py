@@ -93,7 +93,9 @@ def test_wandb_offline_is_the_default_and_writes_a_run(tmp_path: Path, tiny_data
     run = tmp_path / "run"
     # log every step: the tiny dataset has fewer batches than the default interval (Lightning warns)
     main(["fit", f"--data.root={tiny_data}", f"--trainer.default_root_dir={run}", "--trainer.log_every_n_steps=1", *FAST])
-    assert "offline" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "offline" in err
+    assert "anonymous" not in err  # Lightning's unset anonymous=None no longer reaches wandb.init (it warned)
     runs = list((run / "wandb").glob("offline-run-*"))
     assert runs, list(run.rglob("*"))[:20]
     assert os.environ["WANDB_MODE"] == "offline"
@@ -164,3 +166,16 @@ def test_fit_trains_under_bf16_mixed_precision_on_cpu(tmp_path: Path, tiny_data:
     assert all(torch.isfinite(torch.tensor(v)) for k, v in summary["pretrain_metrics"].items() if "loss" in k)
     state = torch.load(summary["best_checkpoint"], weights_only=True)["state_dict"]
     assert all(v.dtype == torch.float32 for k, v in state.items() if k.startswith("agent.") and v.is_floating_point())
+
+
+def test_drop_unset_wandb_anonymous_keeps_an_explicit_setting(tmp_path: Path) -> None:
+    from lightning.pytorch.loggers import WandbLogger
+
+    from embodied_aux.training_cli import drop_unset_wandb_anonymous
+
+    unset, explicit = WandbLogger(save_dir=str(tmp_path), offline=True), WandbLogger(save_dir=str(tmp_path), offline=True, anonymous=True)
+    assert unset._wandb_init["anonymous"] is None  # what Lightning hands wandb.init by default
+    drop_unset_wandb_anonymous(unset)
+    drop_unset_wandb_anonymous(explicit)
+    assert "anonymous" not in unset._wandb_init and explicit._wandb_init["anonymous"] == "allow"
+    drop_unset_wandb_anonymous(object())  # any other logger: nothing to do
