@@ -47,8 +47,9 @@ def input_projection(rows: Inputs, weight: Tensor, bias: Tensor | None) -> Tenso
     its columns (~7 ms of a LeaveAndReturn probe step); here each block that needs one gets its
     own, ``grad @ weight[:, block]``. The forward, the weight's and the bias's gradients are
     computed exactly as for the concatenation, and a block's gradient over whole 16-column tiles,
-    which with MKL gave its columns of the concatenation's bit for bit (measured: 7-490 rows), so
-    a probe trains as it did before.
+    which with MKL gave its columns of the concatenation's bit for bit (measured at 7-1,100 rows,
+    except the 1,568-column block against a frozen unpadded weight at 7 rows), so a probe trains
+    as it did before.
 
     >>> import torch
     >>> x, w, b = torch.randn(3, 5), torch.randn(4, 5), torch.randn(4)
