@@ -326,7 +326,7 @@ def test_input_projection_of_blocks_equals_the_concatenations(frozen: int) -> No
 
 def test_input_projection_of_blocks_skips_the_frozen_blocks_matmul() -> None:
     """The frozen observation's input gradient, a [7, 48] x [48, 1568+] matmul, is not computed:
-    backward runs exactly the weight's gradient and the 6-column block's."""
+    backward runs exactly the weight's gradient and the 6-column block's (over one 16-column tile)."""
     from embodied_aux.benchmarking import matmul_flops
     from embodied_aux.models.state_encoder import input_projection
 
@@ -336,7 +336,7 @@ def test_input_projection_of_blocks_skips_the_frozen_blocks_matmul() -> None:
     joined = torch.cat([obs, prev], dim=1)  # requires grad through prev
     whole = matmul_flops(lambda: input_projection(joined, weight, bias).sum().backward())
     forward_and_weight = 2 * (2 * 7 * 48 * 1584)  # both padded to 1584 columns: the weight's gradient is wanted
-    assert blocks == forward_and_weight + 2 * 7 * 48 * 6
+    assert blocks == forward_and_weight + 2 * 7 * 48 * 16
     assert whole == forward_and_weight + 2 * 7 * 48 * 1584
 
 
