@@ -283,10 +283,22 @@ def check_ckpt_path(ckpt_path: str | None, resume: bool) -> None:
 
 def finish_wandb() -> None:
     """Close the W&B run a command opened (Lightning leaves it open for notebooks), so its files are
-    flushed and a later run in the same process gets a run of its own."""
+    flushed and a later run in the same process gets a run of its own; then end wandb's session.
+
+    Why the session too: wandb reads ``WANDB_MODE`` and the other ``WANDB_*`` settings once per
+    session, so a second command in the same process (a notebook, a test) kept the first one's
+    mode: a fit with W&B disabled followed by an offline one wrote no run ("Changes to your
+    `wandb` environment variables will be ignored"). ``wandb.teardown`` ends it; the next
+    ``wandb.init`` starts a fresh one.
+    """
     wandb = sys.modules.get("wandb")
-    if wandb is not None and getattr(wandb, "run", None) is not None:
+    if wandb is None:
+        return
+    if getattr(wandb, "run", None) is not None:
         wandb.finish()
+    teardown = getattr(wandb, "teardown", None)
+    if teardown is not None:
+        teardown()
 
 
 def write_run_summary(cli: LightningCLI, wall_time_s: float) -> None:

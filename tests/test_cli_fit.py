@@ -179,3 +179,16 @@ def test_drop_unset_wandb_anonymous_keeps_an_explicit_setting(tmp_path: Path) ->
     drop_unset_wandb_anonymous(explicit)
     assert "anonymous" not in unset._wandb_init and explicit._wandb_init["anonymous"] == "allow"
     drop_unset_wandb_anonymous(object())  # any other logger: nothing to do
+
+
+def test_a_second_fit_in_the_process_follows_its_own_wandb_mode(tmp_path: Path, tiny_data: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """wandb reads WANDB_MODE once per session: a fit with W&B disabled, then an offline one in the
+    same process, wrote no run until the first fit ended wandb's session (`finish_wandb`)."""
+    runs = {}
+    for mode in ("disabled", "offline"):
+        monkeypatch.setenv("WANDB_MODE", mode)
+        runs[mode] = tmp_path / mode
+        main(["fit", f"--data.root={tiny_data}", f"--trainer.default_root_dir={runs[mode]}", "--trainer.log_every_n_steps=1", *FAST])
+    assert not list(runs["disabled"].glob("wandb/offline-run-*"))
+    assert list(runs["offline"].glob("wandb/offline-run-*")), list(runs["offline"].rglob("*"))[:20]
