@@ -59,10 +59,10 @@ SPECIAL_CKPT_PATHS = ("last", "best", "hpc", "registry")
 def drop_unset_wandb_anonymous(logger: Any) -> None:
     """Keep Lightning's ``WandbLogger`` from handing ``wandb.init`` an ``anonymous=None`` it never set.
 
-    Why: Lightning always passes the key (None unless ``anonymous=True``), and wandb (0.32
-    here) warns "The anonymous setting has no effect and will be removed" whenever it is passed at all,
-    so every run's log opened with that line. The logger builds its run lazily from this dict, so
-    dropping the unset key before the first use is enough; an explicit ``anonymous=True`` stays.
+    Why: Lightning always passes the key (None unless ``anonymous=True``), and wandb (0.32 here)
+    warns "The anonymous setting has no effect and will be removed" whenever it is passed at all,
+    so every run's log opened with that line. The logger builds its run lazily from this dict,
+    so dropping the unset key before the first use is enough; an explicit ``anonymous=True`` stays.
     """
     init = getattr(logger, "_wandb_init", None)
     if isinstance(init, dict) and "anonymous" in init and init["anonymous"] is None:

@@ -185,14 +185,13 @@ class StateEncoder(nn.Module):
         ``rows`` are the real steps in batch-major order (``inputs[mask]`` of a padded batch with
         these ``lengths``), and so are the outputs. Nothing is ever computed for padding.
         """
-        if not isinstance(rows, Tensor) and self._mode(rows[0].device) != "fused":
-            rows = torch.cat(tuple(rows), dim=-1)
-        if isinstance(rows, Tensor) and self._mode(rows.device) != "fused":
-            mask = torch.arange(int(lengths.max()), device=rows.device)[None, :] < lengths.to(rows.device)[:, None]
-            padded = rows.new_zeros((*mask.shape, rows.shape[-1]))
-            padded[mask] = rows
-            return self.forward(padded, lengths, h0)[mask]
         first = rows if isinstance(rows, Tensor) else rows[0]
+        if self._mode(first.device) != "fused":
+            joined = rows if isinstance(rows, Tensor) else torch.cat(tuple(rows), dim=-1)
+            mask = torch.arange(int(lengths.max()), device=first.device)[None, :] < lengths.to(first.device)[:, None]
+            padded = joined.new_zeros((*mask.shape, joined.shape[-1]))
+            padded[mask] = joined
+            return self.forward(padded, lengths, h0)[mask]
         layout = PackedLayout(lengths).to(first.device)
         gru = self.gru
         gi = input_projection(rows, gru.weight_ih_l0, gru.bias_ih_l0).index_select(0, layout.unpack_index)
