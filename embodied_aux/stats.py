@@ -1,12 +1,15 @@
-"""Interval estimates of accuracies: a bootstrap over test *episodes* (rliable, Agarwal et al. 2021).
+"""Interval estimates of accuracies: a bootstrap over what varies (rliable, Agarwal et al. 2021;
+Saravanan et al. 2020 for the hierarchical bootstrap).
 
 Steps of one episode are not independent (one house, one goal, one expert), so the unit resampled
-is the episode, never the step. An accuracy over a test split is a ratio of sums,
+is never the step. An accuracy over a test split is a ratio of sums,
 ``sum(correct) / sum(scored)`` over episodes, and every statistic here is computed that way on each
-resample of episodes (a mean of per-episode accuracies would weight a 5-step episode like a 60-step
-one, which the point estimate does not).
+resample (a mean of per-episode accuracies would weight a 5-step episode like a 60-step one, which
+the point estimate does not).
 
-Definitions this module fixes:
+Definitions this module fixes. 1-4 resample test *episodes* as if independent, with the seeds held
+fixed: they describe one run's test-set error (the CIs in ``result.json`` and ``results.csv``).
+7-8 are what the study report compares and decides on.
 
 1. **One model, one seed**: `accuracy_ci` resamples the E episodes with replacement and takes the
    ratio of sums; the 95 % interval is the percentile interval of `N_RESAMPLES` resamples.
@@ -14,12 +17,11 @@ Definitions this module fixes:
    (they were scored on the same test episodes), so the episode-to-episode variation they share
    cancels; the statistic is ``acc(a) - acc(b)``. A difference is *resolved* when its interval
    excludes 0 (`Interval.resolved`).
-3. **Seeds**: the seeds of one model are probed on the same test episodes, so a resample draws the
-   episodes once for all seeds and combines the seeds' accuracies on it: ``"mean"`` (the default
-   for comparisons: the expected accuracy of a probe) or ``"max"`` (the reference study's
-   "best of the seeds", used where a table reports that value). The interval therefore covers
-   test-set sampling with the seeds held fixed; seed-to-seed variation enters through the combined
-   statistic, not as a second resampling level.
+3. **Seeds held fixed**: the seeds of one model are probed on the same test episodes, so a resample
+   draws the episodes once for all seeds and combines the seeds' accuracies on it: ``"mean"`` (the
+   expected accuracy of a probe) or ``"max"`` (the reference study's "best of the seeds", used
+   where a table reports that value). Such an interval covers test-set sampling only; seed-to-seed
+   variation enters through the combined statistic, not as a resampling level.
 4. **Per-episode values** (closed-loop success, SPL, steps: `mean_ci`): the mean over episodes,
    each episode one value; seeds as in 3 (the same episodes drawn for every seed).
 5. **Rank correlation across rows** (`rank_correlation_ci`: does acc3 rank representations as
@@ -29,6 +31,24 @@ Definitions this module fixes:
    resamples in which a column is constant have no ranking and are left out of its percentiles.
 6. The percentile method (not BCa): it stays defined when every resample gives the same value (two
    identical models: the difference is 0 in every resample and its interval is [0, 0]).
+7. **Two levels: seeds, then houses** (`hierarchical_accuracy_ci`, `hierarchical_difference_ci`).
+   Test episodes come ~10 per house, and episodes of one house share its layout, so they are not
+   independent; seeds of one row differ by more than an episode-level half-width. A resample
+   draws the row's S seeds with replacement and H houses with replacement, each drawn house
+   bringing all its episodes (`house_of` reads the house off an episode key), and takes the mean
+   over the drawn seeds of each seed's ratio-of-sums accuracy on the drawn houses. In a paired
+   difference the houses drawn are shared by both rows (they were scored on the same episodes),
+   the seeds are drawn independently per row (two objectives' seeds are not paired). A row that
+   pools several rows (a group mean) draws each row's seeds within that row (``strata``). With
+   one seed the seed level is degenerate: the interval covers houses and episodes, and cannot
+   show seed-to-seed variation. A baseline has no seeds: houses only. With S seeds the seed level
+   sees (S - 1) / S of the seed variance, so few seeds still understate it somewhat.
+8. **Bootstrap p-values and the family-wise error** (`Difference.p_value`, `holm`): the
+   p-value-equivalent of a difference against a threshold t is the smallest alpha at which its
+   two-sided percentile interval excludes t, ``2 * min(P(d <= t), P(d >= t))`` over the
+   resamples (capped at 1; 0 means no resample fell on the other side, i.e. p < 1 / N). A study's
+   comparisons are one family: `holm` adjusts their p-values (Holm-Bonferroni step-down), and a
+   comparison is resolved only when its adjusted p is below 1 - `CONFIDENCE`.
 
 Everything is seeded (`SEED`), so a report is reproducible to the digit.
 
@@ -38,12 +58,15 @@ Everything is seeded (`SEED`), so a report is reproducible to the digit.
 """
 from __future__ import annotations
 
+import re
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
 from scipy import stats as _scipy_stats
+
+from embodied_aux.errors import UserError
 
 CONFIDENCE = 0.95  #: confidence level of every interval
 N_RESAMPLES = 2000  #: bootstrap resamples (measured: endpoints of a +-0.025 CI at E = 200 vary by ~0.003 over 20 resampler seeds)
@@ -51,7 +74,8 @@ SEED = 0  #: seed of the resampler: the same data always give the same interval
 
 Combine = Literal["mean", "max"]
 
-__all__ = ["CONFIDENCE", "N_RESAMPLES", "SEED", "Interval", "accuracy_ci", "difference_ci", "mean_ci", "rank_correlation_ci"]
+__all__ = ["CONFIDENCE", "N_RESAMPLES", "SEED", "Difference", "Interval", "accuracy_ci", "difference_ci",
+           "hierarchical_accuracy_ci", "hierarchical_difference_ci", "holm", "house_of", "mean_ci", "rank_correlation_ci"]
 
 
 @dataclass(frozen=True)
@@ -81,6 +105,29 @@ class Interval:
     def __format__(self, spec: str) -> str:
         spec = spec or ".3f"
         return f"{self.value:{spec}} [{self.low:{spec}}, {self.high:{spec}}]"
+
+
+@dataclass(frozen=True)
+class Difference(Interval):
+    """A difference with its interval and its bootstrap distribution (definition 8), for p-values.
+
+    ``draws`` (the statistic on every resample) is left out of equality and repr: two differences
+    are equal when their value and interval are.
+    """
+
+    draws: np.ndarray = field(repr=False, compare=False)
+
+    def p_value(self, threshold: float = 0.0) -> float:
+        """Smallest alpha at which the two-sided percentile interval excludes ``threshold``:
+        ``2 * min(P(d <= t), P(d >= t))`` over the resamples, capped at 1 (definition 8).
+
+        >>> d = Difference(0.1, 0.05, 0.15, np.array([0.0, 0.1, 0.1, 0.2]))
+        >>> d.p_value(), d.p_value(0.2), d.p_value(-0.1)
+        (0.5, 0.5, 0.0)
+        """
+        below = float(np.mean(self.draws <= threshold))
+        above = float(np.mean(self.draws >= threshold))
+        return min(1.0, 2.0 * min(below, above))
 
 
 def _as_counts(correct: Any, scored: Any, what: str) -> tuple[np.ndarray, np.ndarray]:
@@ -268,3 +315,179 @@ def rank_correlation_ci(x: Any, y: Any, *, confidence: float = CONFIDENCE, n_res
     bounds = _bootstrap([a, b], lambda xs, axis: _spearman(xs[0], xs[1], axis), confidence, n_resamples, seed,
                         drop_undefined=True)
     return Interval(value, *bounds) if bounds is not None else Interval(value, float("nan"), float("nan"))
+
+
+_HOUSE = re.compile(r"^(h\d+)-")
+
+
+def house_of(key: str) -> str:
+    """The house of a test episode from its key, ``<shard>/hNNNNNN-eNNNN-<task>`` (the simulator's
+    sample keys, `embodied_aux.sim.dataset`): the unit the two-level bootstrap resamples.
+
+    >>> house_of("test-000001.tar/h000286-e0003-leave_and_return")
+    'h000286'
+    >>> house_of("test-000000.tar/ep_00001")
+    Traceback (most recent call last):
+    ...
+    embodied_aux.errors.UserError: episode key 'test-000000.tar/ep_00001' names no house (expected '<shard>/hNNNNNN-eNNNN-<task>')
+    """
+    name = str(key).replace("\\", "/").rsplit("/", 1)[-1]
+    m = _HOUSE.match(name)
+    if m is None:
+        raise UserError(f"episode key {key!r} names no house (expected '<shard>/hNNNNNN-eNNNN-<task>')")
+    return m.group(1)
+
+
+def _house_index(houses: Any, n_episodes: int, what: str) -> tuple[np.ndarray, int]:
+    """int [E] index of each episode's house in 0..H-1, and H."""
+    h = np.asarray(houses)
+    if h.shape != (n_episodes,):
+        raise ValueError(f"{what}: houses must name the house of each of the {n_episodes} episodes, got shape {h.shape}")
+    _, index = np.unique(h, return_inverse=True)
+    index = index.reshape(-1)
+    return index, int(index.max()) + 1
+
+
+def _strata(strata: Any, n_seeds: int, what: str) -> np.ndarray:
+    """int [S] stratum of each seed (the row it belongs to in a pooled side); all one without."""
+    if strata is None:
+        return np.zeros(n_seeds, dtype=np.int64)
+    g = np.asarray(strata)
+    if g.shape != (n_seeds,):
+        raise ValueError(f"{what}: strata must give the row of each of the {n_seeds} seeds, got shape {g.shape}")
+    return np.unique(g, return_inverse=True)[1].reshape(-1)
+
+
+def _house_draws(rng: np.random.Generator, n_houses: int, n_resamples: int) -> np.ndarray:
+    """float [B, H]: how often each house is drawn when H houses are drawn with replacement."""
+    draws = rng.integers(0, n_houses, size=(n_resamples, n_houses))
+    flat = (draws + n_houses * np.arange(n_resamples)[:, None]).ravel()
+    return np.bincount(flat, minlength=n_resamples * n_houses).reshape(n_resamples, n_houses).astype(np.float64)
+
+
+def _seed_weights(rng: np.random.Generator, strata: np.ndarray, n_resamples: int) -> np.ndarray:
+    """float [B, S]: weight of each seed in the mean over the drawn seeds, each stratum's seeds
+    drawn with replacement within it (so each stratum keeps its number of seeds)."""
+    n_seeds = strata.size
+    counts = np.zeros((n_resamples, n_seeds))
+    for g in range(int(strata.max()) + 1):
+        members = np.flatnonzero(strata == g)
+        picks = members[rng.integers(0, members.size, size=(n_resamples, members.size))]
+        flat = (picks + n_seeds * np.arange(n_resamples)[:, None]).ravel()
+        counts += np.bincount(flat, minlength=n_resamples * n_seeds).reshape(n_resamples, n_seeds)
+    return counts / n_seeds
+
+
+def _per_house(x: np.ndarray, index: np.ndarray, n_houses: int) -> np.ndarray:
+    """[S, E] per-episode counts summed per house: [S, H]."""
+    out = np.zeros((x.shape[0], n_houses))
+    np.add.at(out, (slice(None), index), x)
+    return out
+
+
+def _two_level(c: np.ndarray, s: np.ndarray, index: np.ndarray, n_houses: int, houses_w: np.ndarray,
+               seeds_w: np.ndarray) -> np.ndarray:
+    """[B] the mean over drawn seeds of each seed's ratio-of-sums accuracy on the drawn houses."""
+    correct = houses_w @ _per_house(c, index, n_houses).T  # [B, S]
+    scored = houses_w @ _per_house(s, index, n_houses).T
+    with np.errstate(invalid="ignore", divide="ignore"):
+        acc = correct / scored  # NaN: a resample whose drawn houses hold no scored step of a seed
+    acc = np.where(seeds_w > 0, acc, 0.0)  # a seed not drawn does not count, even where undefined
+    return (acc * seeds_w).sum(axis=1)
+
+
+def _percentiles(draws: np.ndarray, confidence: float) -> tuple[float, float] | None:
+    if not np.isfinite(draws).all():
+        return None
+    alpha = (1 - confidence) / 2
+    low, high = np.percentile(draws, [100 * alpha, 100 * (1 - alpha)])
+    return float(low), float(high)
+
+
+def _point(c: np.ndarray, s: np.ndarray) -> float:
+    return float(np.mean(c.sum(axis=1) / s.sum(axis=1)))
+
+
+def hierarchical_accuracy_ci(correct: Any, scored: Any, houses: Sequence[Any], *, strata: Sequence[Any] | None = None,
+                             confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES,
+                             seed: int = SEED) -> Interval | None:
+    """Mean over seeds of the accuracy ``sum(correct) / sum(scored)``, with its two-level bootstrap
+    CI: seeds, then houses with all their episodes (definition 7).
+
+    Args:
+        correct, scored: per-episode counts, ``[E]`` for one seed or ``[S, E]`` for S seeds scored on
+            the same E episodes (same order).
+        houses: the house of each episode (``[E]``, any labels; `house_of` reads them off keys).
+        strata: the row of each seed when the S seeds pool several rows (each row's seeds are drawn
+            within it); None: one row.
+        confidence, n_resamples, seed: the bootstrap's.
+
+    Returns:
+        the `Interval`, or None when no step is scored, or some resample's houses hold none.
+
+    >>> ci = hierarchical_accuracy_ci([[3, 5, 0, 4], [4, 5, 1, 4]], [[4, 5, 2, 8]] * 2, ["h1", "h1", "h2", "h3"])
+    >>> round(ci.value, 4), ci.low <= ci.value <= ci.high
+    (0.6842, True)
+    """
+    c, s = _as_counts(correct, scored, "accuracy")
+    index, n_houses = _house_index(houses, c.shape[1], "accuracy")
+    groups = _strata(strata, c.shape[0], "accuracy")
+    if (s.sum(axis=1) == 0).any():
+        return None
+    rng = np.random.default_rng(seed)
+    houses_w = _house_draws(rng, n_houses, n_resamples)
+    draws = _two_level(c, s, index, n_houses, houses_w, _seed_weights(rng, groups, n_resamples))
+    bounds = _percentiles(draws, confidence)
+    return None if bounds is None else Interval(_point(c, s), *bounds)
+
+
+def hierarchical_difference_ci(a_correct: Any, a_scored: Any, b_correct: Any, b_scored: Any, houses: Sequence[Any], *,
+                               a_strata: Sequence[Any] | None = None, b_strata: Sequence[Any] | None = None,
+                               confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES,
+                               seed: int = SEED) -> Difference | None:
+    """Two-level bootstrap CI of ``acc(a) - acc(b)`` on the same episodes (definition 7): the houses
+    drawn are shared by both sides, each side's seeds are drawn independently (within its
+    ``*_strata``); each side is the mean over its drawn seeds.
+
+    Returns:
+        the `Difference` (interval and resamples, for `Difference.p_value`), or None as in
+        `hierarchical_accuracy_ci`.
+
+    >>> h = ["h1", "h1", "h2", "h2"]
+    >>> d = hierarchical_difference_ci([3, 3, 3, 3], [3, 3, 3, 3], [2, 2, 2, 3], [3, 3, 3, 3], h)
+    >>> round(d.value, 4), d.resolved, d.p_value()
+    (0.25, True, 0.0)
+    """
+    ac, as_ = _as_counts(a_correct, a_scored, "difference: a")
+    bc, bs = _as_counts(b_correct, b_scored, "difference: b")
+    if ac.shape[1] != bc.shape[1]:
+        raise ValueError(f"difference: a and b must be scored on the same episodes, got {ac.shape[1]} and {bc.shape[1]}")
+    index, n_houses = _house_index(houses, ac.shape[1], "difference")
+    ga, gb = _strata(a_strata, ac.shape[0], "difference: a"), _strata(b_strata, bc.shape[0], "difference: b")
+    if (as_.sum(axis=1) == 0).any() or (bs.sum(axis=1) == 0).any():
+        return None
+    rng = np.random.default_rng(seed)
+    houses_w = _house_draws(rng, n_houses, n_resamples)
+    draws = (_two_level(ac, as_, index, n_houses, houses_w, _seed_weights(rng, ga, n_resamples))
+             - _two_level(bc, bs, index, n_houses, houses_w, _seed_weights(rng, gb, n_resamples)))
+    bounds = _percentiles(draws, confidence)
+    return None if bounds is None else Difference(_point(ac, as_) - _point(bc, bs), *bounds, draws)
+
+
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm-Bonferroni adjusted p-values, in the order given (definition 8): the i-th smallest of
+    m is multiplied by m - i + 1, made non-decreasing, capped at 1. A comparison survives at level
+    alpha when its adjusted p is below alpha; the family-wise error rate is then at most alpha.
+
+    >>> holm([0.01, 0.04, 0.03, 0.5])
+    [0.04, 0.09, 0.09, 0.5]
+    """
+    p = np.asarray(p_values, dtype=np.float64)
+    if p.ndim != 1 or ((p < 0) | (p > 1) | np.isnan(p)).any():
+        raise ValueError(f"holm: p-values must be a list of numbers in [0, 1], got {list(p_values)}")
+    m = p.size
+    order = np.argsort(p, kind="stable")
+    adjusted = np.minimum(1.0, np.maximum.accumulate((m - np.arange(m)) * p[order]))
+    out = np.empty(m)
+    out[order] = adjusted
+    return [float(x) for x in out]
