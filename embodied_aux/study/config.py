@@ -21,6 +21,7 @@ __all__ = [
     "PRETRAIN_TASKS",
     "PROBE_TASKS",
     "DataSpec",
+    "EQUIVALENCE_MARGIN",
     "EvaluateSpec",
     "REFERENCE_POLICIES",
     "ObjectiveSpec",
@@ -36,6 +37,9 @@ __all__ = [
 PRETRAIN_TASKS = TASKS
 #: Rows the study can add beside the objectives (statistical lower bounds and the end-to-end upper bound).
 BASELINES = (*STAT_BASELINES, END_TO_END)
+
+#: Default of `StudyConfig.equivalence_margin`: an acc3 difference smaller than this is practically zero.
+EQUIVALENCE_MARGIN = 0.005
 
 _LABEL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.@=+-]*$")
 
@@ -264,6 +268,12 @@ class StudyConfig:
         evaluate: closed-loop evaluation of every probe (success, SPL); None (the default): none.
         runner: command prefix that runs ``embodied-aux`` subcommands; default this Python's
             ``-m embodied_aux`` (tests point it at a fake).
+        equivalence_margin: the smallest acc3 difference the study treats as practically zero; the
+            non-inferiority margin of "each simple variant is equal or better than its original"
+            (agrees when variant − original is resolved above −margin, disagrees when resolved
+            below it). Why 0.005: the reference study counts simple_temp_dist at 0.002 below
+            temp_dist (ObjectNav, Table 2) as "equal", and its other variants gain +0.022 to +0.095;
+            a margin that covers the first and stays far below the second makes a tie a tie.
     """
 
     name: str = "study"
@@ -287,6 +297,7 @@ class StudyConfig:
     slurm: SlurmSpec = field(default_factory=SlurmSpec)
     runner: list[str] | None = None
     evaluate: EvaluateSpec | None = None
+    equivalence_margin: float = EQUIVALENCE_MARGIN
 
     @property
     def group(self) -> str:
@@ -323,6 +334,8 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
             raise UserError(f"baselines: unknown baseline {b!r}; expected one of {', '.join(BASELINES)}")
     if cfg.parallel < 1:
         raise UserError(f"parallel: must be >= 1, got {cfg.parallel}")
+    if not 0.0 <= cfg.equivalence_margin < 1.0:
+        raise UserError(f"equivalence_margin: must be an acc3 difference in [0, 1), got {cfg.equivalence_margin}")
     for key, value in (("pretrain.max_frames", cfg.pretrain.max_frames), ("probe.max_frames", cfg.probe.max_frames),
                        ("data.max_frames_per_batch", cfg.data.max_frames_per_batch)):
         if value <= 0:
