@@ -61,7 +61,7 @@ def test_smoke_study_end_to_end(tiny_data: Path, tmp_path: Path, monkeypatch: py
         assert r["acc3_nontrivial"] != "" and (out / r["episodes"]).is_file(), r
     findings = (out / "report.md").read_text().split("## The reference study's findings")[1].split("\n## ")[0]
     verdicts = [ln.split("|")[2].strip() for ln in findings.splitlines() if ln.startswith("| ")][1:]  # the finding has no "|"
-    assert verdicts and set(verdicts) <= {"agrees", "disagrees", "unresolved", "not measured"}, findings
+    assert verdicts and set(verdicts) <= {"agrees", "disagrees", "unresolved", "uninformative", "not measured"}, findings
     for r in by_kind["objective"]:
         assert r["seed"] == "0" and int(r["frames"]) >= 3000 and float(r["wall_time_s"]) > 0
         if r["loss"] in ("imitation", "simple_inv_dyn"):  # objectives with a single-step action metric

@@ -119,6 +119,7 @@ def test_data_num_workers_defaults_to_auto() -> None:
         ("objectives: [{loss: no_such_loss}]", "objectives[0].loss"),
         ("objectives: [{loss: imitation}]\nseeds: [1, 1]", "seeds"),
         ("objectives: [{loss: imitation}]\ndata: {num_workers: -1}", "data.num_workers"),
+        ("objectives: [{loss: imitation}]\nequivalence_margin: -0.01", "equivalence_margin"),
     ],
 )
 def test_config_errors_name_the_key(tmp_path: Path, text: str, needle: str) -> None:
@@ -174,8 +175,9 @@ def test_child_env_splits_threads() -> None:
 
 
 def _episode_scores(path: Path, acc: float, salt: str) -> dict:
-    """Per-episode scores of a synthetic result: 300 test episodes shared by every row (same lengths
-    and difficulty), each step right with probability ``acc`` shifted by its episode's difficulty."""
+    """Per-episode scores of a synthetic result: 300 test episodes, 10 in each of 30 houses, shared by
+    every row (same lengths and difficulty), each step right with probability ``acc`` shifted by its
+    episode's difficulty. Keys as the simulator writes them (``<shard>/hNNNNNN-eNNNN-<task>``)."""
     import hashlib
 
     import numpy as np
@@ -188,7 +190,7 @@ def _episode_scores(path: Path, acc: float, salt: str) -> dict:
     hard = shared.normal(0.0, 0.1, size=300)
     rng = np.random.default_rng(int(hashlib.sha256(salt.encode()).hexdigest()[:8], 16))
     correct = rng.binomial(scored, np.clip(acc + hard, 0.0, 1.0))
-    keys = [f"test-000000.tar/ep{i:04d}" for i in range(300)]
+    keys = [f"test-000000.tar/h{i // 10:06d}-e{i % 10:04d}-objectnav" for i in range(300)]
     scores = EpisodeScores(keys, {n: correct for n in ACCURACIES}, {n: scored for n in ACCURACIES}, modal_unit=0)
     scores.save(path)
     values, cis = scores.summary()  # as run_probe / compute_baselines record them
@@ -273,8 +275,11 @@ def test_report_from_synthetic_runs(tmp_path: Path) -> None:
     line = next(x for x in md.splitlines() if x.startswith("| imitation | objective |"))
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert cells[:6] == ["imitation", "objective", "imitation", "explore", "0.500", "0.450"] and cells[-1] == "0.700"
-    low, high = map(float, cells[6].strip("[]").split(","))  # the mean's 95 % CI over the 300 test episodes
-    assert 0.42 < low < high < 0.48 and high - low < 0.05 and cells[9] == "2"
+    # the mean's two-level CI (seeds, then houses): seeds 0.50 and 0.40 differ by far more than one run's
+    # test-set error, and the interval shows it (over episodes alone, seeds fixed, it lay inside 0.42..0.48)
+    low, high = map(float, cells[6].strip("[]").split(","))
+    assert 0.36 < low < 0.42 and 0.48 < high < 0.54 and cells[9] == "2"
+    assert float(imit0[0]["acc3_ci_high"]) - float(imit0[0]["acc3_ci_low"]) < (high - low) / 2  # results.csv: one run's episodes
     # every row of results.csv with per-episode scores carries CIs around its accuracies
     for r in rows:
         assert r["episodes"] and float(r["acc3_ci_low"]) < float(r["acc3_ci_high"]) and r["acc3_nontrivial_ci_low"]
@@ -452,6 +457,134 @@ def test_controls_compare_against_the_best_baseline_per_task_and_metric(tmp_path
     assert verdict == "agrees" and value == pytest.approx(0.605 - 0.2, abs=0.03)
     md = (build_report(out), (out / "report.md").read_text())[1]
     assert "## Controls: does the study resolve anything?" in md and "| end_to_end − modal\\|T | objectnav | acc3 | agrees:" in md
+
+
+def _rewrite_nontrivial(path: Path, correct: object) -> None:
+    """Replace one saved run's ``acc3_nontrivial`` correct counts (acc3 left as it was)."""
+    import numpy as np
+
+    from embodied_aux.probe.scores import EpisodeScores
+
+    scores = EpisodeScores.load(path)
+    scores.correct["acc3_nontrivial"] = np.asarray(correct(scores), dtype=np.int64)  # type: ignore[operator]
+    scores.save(path)
+
+
+def test_rows_on_the_floor_make_their_comparisons_uninformative(tmp_path: Path) -> None:
+    """inv_dyn and simple_inv_dyn get nothing right where a baseline cannot copy (acc3_nontrivial 0 on
+    ObjectNav): both on the floor, so "simple_inv_dyn ≥ inv_dyn" there reads uninformative although
+    their acc3 differ by +0.16, and the report flags them "no" beside the best baseline's interval."""
+    from embodied_aux.study.findings import comparisons, floor_rows, left_floor
+
+    out = tmp_path / "s"
+    _write_synthetic_study(out)
+    for run in ("inv_dyn-s0", "simple_inv_dyn-s0", "simple_inv_dyn-s1"):
+        seed = run[-1]
+        _rewrite_nontrivial(out / "runs" / run / "probe" / f"objectnav-seed{seed}" / "episodes.npz", lambda s: 0 * s.scored["acc3"])
+    res = collect(out)
+    assert left_floor(res, "inv_dyn", "objectnav") is False and left_floor(res, "simple_inv_dyn", "objectnav") is False
+    assert left_floor(res, "imitation", "objectnav") is True and left_floor(res, "inv_dyn", "leave_and_return") is True
+    assert left_floor(res, "modal|T", "objectnav") is False  # the best baseline is the floor itself
+    fam = comparisons(res, load_reference(None))
+    pair = next(c for c in fam if c.name == "simple_inv_dyn − inv_dyn" and c.task == "objectnav")
+    assert pair.diff is not None and pair.diff.low > 0.1 and pair.p_holm is not None and pair.p_holm < 0.05
+    assert pair.verdict == "uninformative" and pair.used_by == ["finding 4"]
+    # one row off the floor is enough to inform: imitation against an on-floor row is decided as usual
+    imit = next(c for c in fam if c.name == "imitation − simple_inv_dyn" and c.task == "objectnav")
+    assert imit.verdict != "uninformative" and not imit.on_floor
+    flags = {(lab, t): ok for lab, t, ok, _, _, _ in floor_rows(res)}
+    assert flags[("inv_dyn", "objectnav")] is False and flags[("end_to_end", "objectnav")] is True
+    build_report(out)
+    md = (out / "report.md").read_text()
+    floor = md.split("## Off the floor")[1].split("\n## ")[0]
+    assert "| inv_dyn | objectnav | no | 0.000 [0.000, 0.000] | modal\\|T | 0.1" in floor
+    assert "| imitation | objectnav | yes |" in floor
+    found = md.split("## The reference study's findings")[1].split("\n## ")[0]
+    simple = next(ln for ln in found.splitlines() if ln.startswith("| Each simple variant"))
+    assert "| uninformative |" in simple and "equivalence margin 0.005" in simple
+
+
+def test_comparisons_are_one_holm_family_counted_once(tmp_path: Path) -> None:
+    """The findings and the controls share one family: a comparison both use is made once; every
+    adjusted p is at least its raw p; a verdict resolves only when its Holm p is below 0.05."""
+    from embodied_aux.study.findings import Comparisons, comparisons, controls, findings
+
+    out = tmp_path / "s"
+    _write_synthetic_study(out)
+    res = collect(out)
+    fam = comparisons(res, load_reference(None))
+    names = [(c.name, c.task, c.metric, c.expect) for c in fam]
+    assert len(names) == len(set(names)) == len(fam)
+    # per task: finding 1's 3 rows against modal|T, findings 3 and 5 one each, the controls' e2e − modal|T on acc3
+    # and both on acc3_nontrivial (their imitation − modal|T on acc3 is finding 1's); finding 4's one pair
+    # (objectnav); finding 2 has no group of non-action objectives here
+    assert len(fam) == 2 * (3 + 1 + 1 + 3) + 1
+    shared = next(c for c in fam if c.name == "imitation − modal|T" and c.task == "objectnav" and c.metric == "acc3")
+    assert shared.used_by == ["finding 1", "controls"]
+    assert [c.number for c in fam] == list(range(1, len(fam) + 1))
+    for c in fam.tested:
+        assert c.p is not None and c.p_holm is not None and c.p <= c.p_holm <= 1.0
+        if c.verdict in ("agrees", "disagrees"):
+            assert c.p_holm < 0.05
+    # a verdict resolved on its own CI but not under Holm is unresolved
+    some = fam.tested[0]
+    assert some.verdict == "agrees"
+    some.p_holm = 0.2
+    assert some.verdict == "unresolved"
+    # findings and controls given the family reuse it; without it they build the same one
+    assert findings(res, load_reference(None)) == findings(res, load_reference(None), comparisons(res, load_reference(None)))
+    assert controls(res) == controls(res, comparisons(res))
+    late = Comparisons(res)
+    late.adjust()
+    with pytest.raises(RuntimeError, match="after the family was adjusted"):
+        late.compare("imitation", "inv_dyn", "objectnav")
+    md = (build_report(out), (out / "report.md").read_text())[1]
+    section = md.split("## Comparisons: p-values and the family-wise error")[1].split("\n## ")[0]
+    assert f"make **{len(fam)} comparisons** ({len(fam.tested)} with per-episode scores, tested)" in section
+    assert section.count("\n| ") == len(fam) + 1  # a header and a line per comparison
+    assert "| p | p (Holm) | verdict | decides |" in section
+    # inv_dyn has one seed (its s1 run failed): the report says its interval cannot show seed variation
+    assert "One seed only: inv_dyn." in md
+
+
+def test_equivalence_margin_is_a_study_option_read_back_with_its_default(tmp_path: Path) -> None:
+    import dataclasses
+
+    from embodied_aux.study.config import EQUIVALENCE_MARGIN
+    from embodied_aux.study.findings import comparisons
+
+    assert StudyConfig().equivalence_margin == EQUIVALENCE_MARGIN == 0.005
+    assert dataclasses.asdict(StudyConfig(equivalence_margin=0.01))["equivalence_margin"] == 0.01  # study.yaml records it
+    cfg, _ = parse_study_args(["--config", str(REPO / "configs/study/smoke.yaml"), "--equivalence_margin=0.02"])
+    assert cfg.equivalence_margin == 0.02
+    out = tmp_path / "s"
+    _write_synthetic_study(out)  # a study.yaml from before the option: the default
+    assert collect(out).equivalence_margin == 0.005
+    spec = yaml.safe_load((out / "study.yaml").read_text())
+    (out / "study.yaml").write_text(yaml.safe_dump({**spec, "equivalence_margin": 0.2}))
+    res = collect(out)
+    assert res.equivalence_margin == 0.2
+    pair = next(c for c in comparisons(res, load_reference(None)) if c.expect == "non_negative")
+    assert pair.margin == 0.2 and pair.threshold == -0.2
+    build_report(out)
+    md = (out / "report.md").read_text()
+    assert "equivalence margin 0.2 (study option `equivalence_margin`)" in md and "| -0.2 |" in md
+
+
+def test_episode_keys_without_a_house_are_a_user_error(tmp_path: Path) -> None:
+    """The two-level bootstrap needs each episode's house; a scores file whose keys name none says so."""
+    from embodied_aux.probe.scores import EpisodeScores
+
+    out = tmp_path / "s"
+    _write_synthetic_study(out)
+    for path in (out / "runs").rglob("*.npz"):
+        scores = EpisodeScores.load(path)
+        EpisodeScores([f"test-000000.tar/ep{i:04d}" for i in range(len(scores))], scores.correct, scores.scored,
+                      scores.modal_unit).save(path)
+    res = collect(out)
+    with pytest.raises(UserError, match="names no house") as err:
+        res.interval("imitation", "objectnav")
+    assert "\n" not in str(err.value)
 
 
 def test_an_interrupted_fit_job_resumes_from_its_training_checkpoint(tmp_path: Path) -> None:

@@ -13,7 +13,7 @@ from typing import Any
 
 from embodied_aux.artifacts import END_TO_END, PROBE_TASKS, STAT_BASELINES
 from embodied_aux.errors import UserError
-from embodied_aux.study.config import ObjectiveSpec
+from embodied_aux.study.config import EQUIVALENCE_MARGIN, ObjectiveSpec
 from embodied_aux.study.results import ResultRow, read_baselines_json, read_probe_json, read_run_json
 
 __all__ = ["Aggregate", "StudyResults", "collect"]
@@ -62,7 +62,11 @@ class StudyResults:
     main_frames: int | None = None
     budgets: list[int] = field(default_factory=list)
     curve_rows: list[ResultRow] = field(default_factory=list)
+    #: the smallest acc3 difference the study treats as practically zero (``equivalence_margin`` of
+    #: `~embodied_aux.study.config.StudyConfig`; its default for a study.yaml from before it existed)
+    equivalence_margin: float = EQUIVALENCE_MARGIN
     _scores: dict[str, Any] = field(default_factory=dict, repr=False)
+    _intervals: dict[tuple[str, str, str], Any] = field(default_factory=dict, repr=False)
     _curves: Any = field(default=None, repr=False)  # `embodied_aux.study.curves.learning_curves`, once computed
 
     def labels(self, kind: str | None = None) -> list[str]:
@@ -127,31 +131,39 @@ class StudyResults:
             out.append(self._scores[str(path)])
         return [s.aligned(out[0].keys, where=where) for s in out]
 
-    def interval(self, label: str, task: str, metric: str = "acc3", combine: str = "mean") -> Any:
-        """CI over test episodes of a row's ``metric`` on a task, its seeds combined by ``combine``
-        (`embodied_aux.stats`, definition 3); None without per-episode scores."""
-        from embodied_aux.stats import accuracy_ci
+    def interval(self, label: str, task: str, metric: str = "acc3") -> Any:
+        """Mean over seeds of a row's ``metric`` on a task with its two-level CI: seeds, then houses
+        with their episodes (`embodied_aux.stats`, definition 7; a baseline has no seed level).
+        None without per-episode scores. Computed once per row, task and metric."""
+        from embodied_aux.stats import hierarchical_accuracy_ci, house_of
 
-        scores = self.episode_scores(label, task)
-        if not scores:
-            return None
-        return accuracy_ci([s.correct[metric] for s in scores], [s.scored[metric] for s in scores], combine=combine)  # type: ignore[arg-type]
+        key = (label, task, metric)
+        if key not in self._intervals:
+            scores = self.episode_scores(label, task)
+            self._intervals[key] = None if not scores else hierarchical_accuracy_ci(
+                [s.correct[metric] for s in scores], [s.scored[metric] for s in scores], [house_of(k) for k in scores[0].keys])
+        return self._intervals[key]
 
     def difference(self, a: str | list[str], b: str | list[str], task: str, metric: str = "acc3") -> Any:
-        """Paired CI of ``acc(a) - acc(b)`` on the same test episodes; a side that is a list of rows
-        is their pooled mean over rows and seeds. None where a side has no per-episode scores."""
-        from embodied_aux.stats import difference_ci
+        """Two-level CI of ``acc(a) - acc(b)`` on the same test episodes (`embodied_aux.stats`,
+        definition 7: houses shared, seeds drawn per row), a `~embodied_aux.stats.Difference`; a side
+        that is a list of rows is their pooled mean over rows and seeds, each row's seeds drawn
+        within it. None where a side has no per-episode scores or the sides were scored on
+        different episodes."""
+        from embodied_aux.stats import hierarchical_difference_ci, house_of
 
-        sides = []
+        sides, strata = [], []
         for side in (a, b):
             labels = [side] if isinstance(side, str) else list(side)
-            pooled = []
-            for label in labels:
+            pooled, rows = [], []
+            for i, label in enumerate(labels):
                 scores = self.episode_scores(label, task)
                 if not scores:
                     return None
                 pooled += scores
+                rows += [i] * len(scores)
             sides.append(pooled)
+            strata.append(rows)
         if not sides[0] or not sides[1]:
             return None
         keys = sides[0][0].keys
@@ -159,8 +171,9 @@ class StudyResults:
             sa, sb = ([s.aligned(keys, where=f"{task}") for s in side] for side in sides)
         except UserError:
             return None
-        return difference_ci([s.correct[metric] for s in sa], [s.scored[metric] for s in sa],
-                             [s.correct[metric] for s in sb], [s.scored[metric] for s in sb])
+        return hierarchical_difference_ci([s.correct[metric] for s in sa], [s.scored[metric] for s in sa],
+                                          [s.correct[metric] for s in sb], [s.scored[metric] for s in sb],
+                                          [house_of(k) for k in keys], a_strata=strata[0], b_strata=strata[1])
 
     def action_acc(self, label: str) -> Aggregate | None:
         """Pretraining single-step action accuracy over the row's seeds (one value per run)."""
@@ -209,7 +222,9 @@ def collect(out: Path) -> StudyResults:
     tasks = list(data.get("tasks") or PROBE_TASKS)
     seeds = [int(s) for s in data.get("seeds") or [0]]
     baselines = list(data.get("baselines") or [])
-    res = StudyResults(name=str(data.get("name", out.name)), tasks=tasks, seeds=seeds, objectives=objectives, root=out)
+    margin = data.get("equivalence_margin")
+    res = StudyResults(name=str(data.get("name", out.name)), tasks=tasks, seeds=seeds, objectives=objectives, root=out,
+                       equivalence_margin=EQUIVALENCE_MARGIN if margin is None else float(margin))
     runs = out / "runs"
 
     def note(run_dir: Path) -> None:

@@ -1,45 +1,185 @@
 """The reference study's qualitative findings checked against a study's numbers, with uncertainty.
 
-Every finding is decided by a *difference* of 3-step accuracy on the same test episodes (a paired
-bootstrap over episodes, seeds averaged: `embodied_aux.stats` definitions 2 and 3), and its verdict
-is ``agrees`` / ``disagrees`` when the 95 % CI of that difference excludes 0 on the side the
-finding predicts / the other side, and ``unresolved`` when it contains 0. Findings checked on both
-tasks agree only when both agree and disagree when either disagrees. The deciding difference and its
-CI are the evidence. Rows without per-episode scores (results from before they were saved) leave a
-finding ``unresolved`` and say so.
+Every finding and control is decided by *comparisons*: differences of 3-step accuracy (controls:
+also ``acc3_nontrivial``) between two rows on the same test episodes, each with its two-level
+bootstrap CI (`embodied_aux.stats`, definition 7: seeds drawn per row, then houses with all their
+episodes, shared by both rows; seeds averaged). How a comparison reads:
+
+1. **Family-wise error**: the findings and the controls together make one family of comparisons
+   (`comparisons`: each counted once, however many findings use it). Each has a bootstrap
+   p-value-equivalent against its threshold (`embodied_aux.stats.Difference.p_value`: the smallest
+   alpha at which its two-sided percentile interval excludes the threshold), and Holm's step-down
+   (`embodied_aux.stats.holm`) adjusts them so that the chance of resolving any comparison
+   wrongly stays at most 5 %. A comparison is resolved only when its Holm-adjusted p is below 0.05.
+2. **Verdict** (`verdict_of`): ``agrees`` / ``disagrees`` when the comparison is resolved and its
+   CI lies on the side of the threshold the finding predicts / the other side, ``unresolved``
+   otherwise. The threshold is 0, except for "equal or better" (finding 4): ``-margin``, the study's
+   ``equivalence_margin`` (`embodied_aux.study.config.StudyConfig`), so a variant resolved within
+   the margin of its original agrees and one resolved below ``-margin`` disagrees.
+3. **Uninformative**: a row is *on the floor* for a task when its ``acc3_nontrivial`` CI is not
+   above the best statistical baseline's (`left_floor`; a baseline is on the floor by this rule).
+   A comparison of two rows on the floor reads ``uninformative``, never agrees or disagrees: two
+   rows that both failed to learn anything beyond the statistics are not equal, they are untested.
+   Uninformative comparisons stay in the family (they were made), so they still count for Holm.
+
+A finding checked on several comparisons disagrees when one disagrees, agrees when all agree, is
+unresolved when one is unresolved, and uninformative otherwise (the rest agree or are
+uninformative). Rows without per-episode scores (results from before they were saved) leave a
+comparison ``unresolved`` and say so.
 """
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Iterator
 
 from embodied_aux.artifacts import END_TO_END, STAT_BASELINES
-from embodied_aux.stats import Interval
+from embodied_aux.stats import CONFIDENCE, Difference, Interval, holm
 from embodied_aux.study.collect import StudyResults
-from embodied_aux.study.reference import TABLE1_OBJECTIVES
+from embodied_aux.study.config import EQUIVALENCE_MARGIN
+from embodied_aux.study.reference import REFERENCE, TABLE1_OBJECTIVES
 from embodied_aux.study.tables import table2_rows
 
-__all__ = ["CONTROL_METRICS", "best_baseline", "controls", "findings", "verdict_of"]
+__all__ = ["ALPHA", "CONTROL_METRICS", "FLOOR_METRIC", "Comparison", "Comparisons", "best_baseline", "comparisons",
+           "controls", "findings", "floor_rows", "left_floor", "verdict_of"]
 
-#: "equal or better" (finding 4) holds when the difference's CI lies above -EQUIVALENCE
-EQUIVALENCE = 0.005
+#: family-wise error rate the comparisons are held to (Holm), the complement of the CIs' level
+ALPHA = round(1 - CONFIDENCE, 10)
+#: the accuracy a row must beat the best baseline on to be off the floor: steps a baseline cannot copy
+FLOOR_METRIC = "acc3_nontrivial"
 
 
-def verdict_of(diff: Interval | None, expect: str = "positive") -> str:
+def verdict_of(diff: Interval | None, expect: str = "positive", *, margin: float = EQUIVALENCE_MARGIN,
+               p_holm: float | None = None) -> str:
     """``agrees`` / ``disagrees`` / ``unresolved`` for a difference predicted to be ``positive``
-    (or ``non_negative``: > -`EQUIVALENCE`).
+    (threshold 0) or ``non_negative`` (threshold ``-margin``), resolved only when its Holm-adjusted
+    p (``p_holm``; None: not adjusted) is below `ALPHA` (module docstring, 2).
 
     >>> verdict_of(Interval(0.02, 0.01, 0.03)), verdict_of(Interval(-0.02, -0.03, -0.01)), verdict_of(Interval(0.0, -0.01, 0.01))
     ('agrees', 'disagrees', 'unresolved')
-    >>> verdict_of(Interval(0.0, -0.004, 0.004), "non_negative"), verdict_of(None)
-    ('agrees', 'unresolved')
+    >>> verdict_of(Interval(0.0, -0.004, 0.004), "non_negative"), verdict_of(Interval(-0.01, -0.02, -0.006), "non_negative")
+    ('agrees', 'disagrees')
+    >>> verdict_of(Interval(0.02, 0.01, 0.03), p_holm=0.2), verdict_of(None)
+    ('unresolved', 'unresolved')
     """
-    if diff is None:
+    if diff is None or (p_holm is not None and p_holm >= ALPHA):
         return "unresolved"
-    if diff.high < 0:
+    threshold = -margin if expect == "non_negative" else 0.0
+    if diff.low > threshold:
+        return "agrees"
+    if diff.high < threshold:
         return "disagrees"
-    if expect == "non_negative":
-        return "agrees" if diff.low > -EQUIVALENCE else "unresolved"
-    return "agrees" if diff.low > 0 else "unresolved"
+    return "unresolved"
+
+
+@dataclass
+class Comparison:
+    """One difference ``a − b`` that findings or controls decide on, and how it reads."""
+
+    number: int  #: its place in the family (1-based), as the report numbers it
+    a: str
+    b: str
+    task: str
+    metric: str
+    expect: str  #: ``positive`` or ``non_negative`` (`verdict_of`)
+    margin: float  #: the equivalence margin of a ``non_negative`` comparison (0 otherwise)
+    diff: Difference | None
+    on_floor: bool  #: both sides on the floor for ``task``: uninformative
+    used_by: list[str] = field(default_factory=list)
+    p_holm: float | None = None  #: Holm-adjusted p (None until `Comparisons.adjust`, or without scores)
+
+    @property
+    def name(self) -> str:
+        return f"{self.a} − {self.b}"
+
+    @property
+    def threshold(self) -> float:
+        return -self.margin if self.expect == "non_negative" else 0.0
+
+    @property
+    def p(self) -> float | None:
+        """Unadjusted bootstrap p against `threshold` (None without per-episode scores)."""
+        return None if self.diff is None else self.diff.p_value(self.threshold)
+
+    @property
+    def verdict(self) -> str:
+        if self.on_floor:
+            return "uninformative"
+        return verdict_of(self.diff, self.expect, margin=self.margin, p_holm=self.p_holm)
+
+    def evidence(self) -> str:
+        """``value [low, high] (#n)``, or why there is none."""
+        if self.diff is None:
+            return f"no per-episode scores (#{self.number})"
+        d = self.diff
+        return f"{d.value:+.3f} [{d.low:+.3f}, {d.high:+.3f}] (#{self.number})"
+
+
+def _side(side: str | list[str]) -> tuple[str, ...]:
+    return (side,) if isinstance(side, str) else tuple(side)
+
+
+def _side_name(side: str | list[str]) -> str:
+    labels = _side(side)
+    return labels[0] if len(labels) == 1 else f"mean of {len(labels)} ({', '.join(labels)})"
+
+
+class Comparisons:
+    """The family of comparisons of one study (module docstring, 1): each made once by `compare`,
+    then Holm-adjusted together by `adjust`."""
+
+    def __init__(self, res: StudyResults) -> None:
+        self.res = res
+        self._by_key: dict[tuple[Any, ...], Comparison] = {}
+        self.adjusted = False
+
+    def compare(self, a: str | list[str], b: str | list[str], task: str, metric: str = "acc3", expect: str = "positive",
+                used_by: str = "") -> Comparison:
+        """The comparison ``a − b`` on ``task`` and ``metric`` (a list side is the rows' pooled mean),
+        made on first use; ``used_by`` names what it decides."""
+        key = (_side(a), _side(b), task, metric, expect)
+        cmp = self._by_key.get(key)
+        if cmp is None:
+            if self.adjusted:
+                raise RuntimeError(f"comparison {_side_name(a)} − {_side_name(b)} on {task} made after the family was adjusted")
+            margin = self.res.equivalence_margin if expect == "non_negative" else 0.0
+            floor = self._on_floor(a, task) and self._on_floor(b, task)
+            cmp = Comparison(len(self._by_key) + 1, _side_name(a), _side_name(b), task, metric, expect, margin,
+                             self.res.difference(a, b, task, metric), floor)
+            self._by_key[key] = cmp
+        if used_by and used_by not in cmp.used_by:
+            cmp.used_by.append(used_by)
+        return cmp
+
+    def _on_floor(self, side: str | list[str], task: str) -> bool:
+        """Every row of the side is on the floor (not merely without an interval)."""
+        return all(left_floor(self.res, label, task) is False for label in _side(side))
+
+    def adjust(self) -> None:
+        """Holm's step-down over every comparison with a p (those without per-episode scores are
+        not tested and cannot be resolved)."""
+        tested = self.tested
+        for cmp, p in zip(tested, holm([c.p for c in tested])):  # type: ignore[misc]
+            cmp.p_holm = p
+        self.adjusted = True
+
+    @property
+    def tested(self) -> list[Comparison]:
+        return [c for c in self._by_key.values() if c.p is not None]
+
+    def __iter__(self) -> Iterator[Comparison]:
+        return iter(self._by_key.values())
+
+    def __len__(self) -> int:
+        return len(self._by_key)
+
+
+def comparisons(res: StudyResults, ref: dict[str, Any] | None = None) -> Comparisons:
+    """Every comparison `findings` and `controls` decide on, Holm-adjusted as one family."""
+    fam = Comparisons(res)
+    _findings(res, ref or REFERENCE, fam)  # first pass: make the comparisons (the text is discarded)
+    _controls(res, fam)
+    fam.adjust()
+    return fam
 
 
 def _combine(verdicts: list[str]) -> str:
@@ -47,18 +187,29 @@ def _combine(verdicts: list[str]) -> str:
         return "not measured"
     if "disagrees" in verdicts:
         return "disagrees"
-    return "agrees" if all(v == "agrees" for v in verdicts) else "unresolved"
+    if all(v == "agrees" for v in verdicts):
+        return "agrees"
+    return "unresolved" if "unresolved" in verdicts else "uninformative"
 
 
 def _d(diff: Interval | None) -> str:
     return "no per-episode scores" if diff is None else f"{diff.value:+.3f} [{diff.low:+.3f}, {diff.high:+.3f}]"
 
 
-def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str]]:
+def _counts(verdicts: list[str]) -> str:
+    return ", ".join(f"{verdicts.count(v)} {v}" for v in ("agrees", "disagrees", "unresolved", "uninformative") if v in verdicts)
+
+
+def findings(res: StudyResults, ref: dict[str, Any], family: Comparisons | None = None) -> list[tuple[str, str, str]]:
     """The reference study's qualitative findings checked against ours: (finding, verdict, evidence).
 
-    Each deciding difference is a seed-averaged paired bootstrap CI over test episodes (module docstring).
+    Each deciding difference is a two-level bootstrap CI, resolved under Holm across ``family``
+    (default: `comparisons` of ``res`` and ``ref``); evidence names each comparison's number in it.
     """
+    return _findings(res, ref, family if family is not None else comparisons(res, ref))
+
+
+def _findings(res: StudyResults, ref: dict[str, Any], fam: Comparisons) -> list[tuple[str, str, str]]:
     out: list[tuple[str, str, str]] = []
     objectives = [o.display_label() for o in res.objectives if o.display_label() in res.labels("objective")]
     stat = [b for b in STAT_BASELINES if b in res.labels("baseline")]
@@ -67,8 +218,7 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
         agg = res.acc3(label, task) if label else None
         return agg.mean if agg else None
 
-    # 1. Pretrained representations beat the statistical baselines: deciding is the weakest row
-    #    against the best baseline.
+    # 1. Pretrained representations beat the statistical baselines: every row against the best baseline.
     if objectives and stat:
         parts, verdicts = [], []
         for t in res.tasks:
@@ -76,12 +226,13 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
             rows = [lab for lab in objectives if mean(lab, t) is not None]
             if not rows:
                 continue
-            diffs = {lab: res.difference(lab, floor, t) for lab in rows}
-            row_verdicts = [verdict_of(d) for d in diffs.values()]
-            weakest = min(rows, key=lambda lab: (diffs[lab].value if diffs[lab] else (mean(lab, t) or 0.0) - (mean(floor, t) or 0.0)))
+            cmps = {lab: fam.compare(lab, floor, t, used_by="finding 1") for lab in rows}
+            row_verdicts = [c.verdict for c in cmps.values()]
+            gap = {lab: c.diff.value if c.diff else (mean(lab, t) or 0.0) - (mean(floor, t) or 0.0) for lab, c in cmps.items()}
+            weakest = min(rows, key=gap.__getitem__)
             verdicts.append(_combine(row_verdicts))
-            parts.append(f"{t}: {row_verdicts.count('agrees')}/{len(rows)} rows resolved above {floor} "
-                         f"({row_verdicts.count('disagrees')} below); weakest {weakest} − {floor} {_d(diffs[weakest])}")
+            parts.append(f"{t}: rows against {floor}: {_counts(row_verdicts)}; weakest {weakest} − {floor} "
+                         f"{cmps[weakest].evidence()}")
         out.append(("All pretrained representations beat the statistical baselines.", _combine(verdicts), "; ".join(parts)))
     else:
         out.append(("All pretrained representations beat the statistical baselines.", "not measured", "no objective or baseline rows"))
@@ -95,9 +246,9 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
         a = [lab for lab in act if mean(lab, t) is not None]
         b = [lab for lab in other if mean(lab, t) is not None]
         if a and b:
-            d = res.difference(a, b, t)
-            verdicts.append(verdict_of(d))
-            parts.append(f"{t}: mean of {len(a)} action objectives − mean of {len(b)} others {_d(d)}")
+            c = fam.compare(a, b, t, used_by="finding 2")
+            verdicts.append(c.verdict)
+            parts.append(f"{t}: mean of {len(a)} action objectives − mean of {len(b)} others {c.evidence()}")
     out.append(("Objectives with single-step action prediction beat the other auxiliary losses downstream.",
                 _combine(verdicts), "; ".join(parts) or "needs both groups"))
 
@@ -109,9 +260,9 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
             others = [lab for lab in objectives if lab != imit and mean(lab, t) is not None]
             if others and mean(imit, t) is not None:
                 top = max(others, key=lambda lab: mean(lab, t) or 0.0)
-                d = res.difference(imit, top, t)
-                verdicts.append(verdict_of(d))
-                parts.append(f"{t}: imitation − best other ({top}) {_d(d)}")
+                c = fam.compare(imit, top, t, used_by="finding 3")
+                verdicts.append(c.verdict)
+                parts.append(f"{t}: imitation − best other ({top}) {c.evidence()}")
         ia = res.action_acc(imit)
         for loss in TABLE1_OBJECTIVES[1:]:
             lab = res.objective(loss)
@@ -121,15 +272,16 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
     out.append(("Imitation of exploration gives the best transfer to both tasks (though simple_inv_dyn and the hindsight "
                 "objectives reach higher pretraining action accuracy).", _combine(verdicts), "; ".join(parts) or "imitation not run"))
 
-    # 4. Each simple variant is equal or better than its original (variant − original > -EQUIVALENCE).
+    # 4. Each simple variant is equal or better than its original (variant − original > -margin).
     pairs = [p for p in table2_rows(res, ref) if p["ours_delta"] is not None]
     verdicts, parts = [], []
     for p in pairs:
-        d = res.difference(p["variant_row"], p["original_row"], p["task"])
-        verdicts.append(verdict_of(d, "non_negative"))
-        parts.append(f"{p['task']} {p['variant_row']} − {p['original_row']} {_d(d)}")
-    summary = (f"{verdicts.count('agrees')}/{len(pairs)} pairs resolved >= original (CI above −{EQUIVALENCE}), "
-               f"{verdicts.count('disagrees')} resolved below; " + "; ".join(parts)) if pairs else "see Table 2"
+        c = fam.compare(p["variant_row"], p["original_row"], p["task"], expect="non_negative", used_by="finding 4")
+        verdicts.append(c.verdict)
+        parts.append(f"{p['task']} {p['variant_row']} − {p['original_row']} {c.evidence()}")
+    summary = (f"equivalence margin {res.equivalence_margin} (study option `equivalence_margin`): a pair agrees when "
+               f"its CI lies above −{res.equivalence_margin}, disagrees when below; {len(pairs)} pairs: {_counts(verdicts)}; "
+               + "; ".join(parts)) if pairs else "see Table 2"
     out.append(("Each simple variant is equal or better than its original downstream.", _combine(verdicts), summary))
 
     # 5. End-to-end is the upper bound: end_to_end against the best objective.
@@ -139,9 +291,9 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
             rows = [lab for lab in objectives if mean(lab, t) is not None]
             if mean(END_TO_END, t) is not None and rows:
                 top = max(rows, key=lambda lab: mean(lab, t) or 0.0)
-                d = res.difference(END_TO_END, top, t)
-                verdicts.append(verdict_of(d))
-                parts.append(f"{t}: end_to_end − best objective ({top}) {_d(d)}")
+                c = fam.compare(END_TO_END, top, t, used_by="finding 5")
+                verdicts.append(c.verdict)
+                parts.append(f"{t}: end_to_end − best objective ({top}) {c.evidence()}")
         out.append(("The end-to-end model trained from random weights is the upper bound.", _combine(verdicts), "; ".join(parts)))
     else:
         out.append(("The end-to-end model trained from random weights is the upper bound.", "not measured", "no end_to_end rows"))
@@ -151,10 +303,10 @@ def findings(res: StudyResults, ref: dict[str, Any]) -> list[tuple[str, str, str
     if rw and imit:
         parts, verdicts = [], []
         for t in res.tasks:
-            d = res.difference(imit, rw, t)
-            verdicts.append(verdict_of(d))
-            parts.append(f"{t}: imitation@explore − imitation@random_walk {_d(d)}")
-            if stat:
+            c = fam.compare(imit, rw, t, used_by="open control")
+            verdicts.append(c.verdict)
+            parts.append(f"{t}: imitation@explore − imitation@random_walk {c.evidence()}")
+            if stat:  # evidence only (it decides nothing, so it is not in the family)
                 floor = max(stat, key=lambda b: mean(b, t) or 0.0)
                 parts.append(f"{t}: imitation@random_walk − {floor} {_d(res.difference(rw, floor, t))}")
         out.append(("(Open in the reference study) imitation on random trajectories should learn little.", _combine(verdicts),
@@ -182,13 +334,45 @@ def best_baseline(res: StudyResults, task: str, metric: str) -> str | None:
     return max(stat, key=value) if stat else None
 
 
-def controls(res: StudyResults) -> list[tuple[str, str, str, str]]:
+def left_floor(res: StudyResults, label: str, task: str) -> bool | None:
+    """Whether a row has left the floor on ``task``: its `FLOOR_METRIC` CI lies entirely above the
+    best statistical baseline's (low end above the baseline's high end). None when there is no
+    baseline or either has no per-episode scores (the floor is unknown)."""
+    best = best_baseline(res, task, FLOOR_METRIC)
+    if best is None or res.acc3(label, task) is None:
+        return None
+    row, base = res.interval(label, task, FLOOR_METRIC), res.interval(best, task, FLOOR_METRIC)
+    if row is None or base is None:
+        return None
+    return bool(row.low > base.high)
+
+
+def floor_rows(res: StudyResults) -> list[tuple[str, str, bool | None, Interval | None, str | None, Interval | None]]:
+    """Per row and task: (row, task, left the floor, its `FLOOR_METRIC` CI, best baseline, that
+    baseline's CI), for the report's table (`left_floor`)."""
+    out = []
+    for task in res.tasks:
+        best = best_baseline(res, task, FLOOR_METRIC)
+        base = res.interval(best, task, FLOOR_METRIC) if best else None
+        for label in res.labels():
+            if res.acc3(label, task) is None:
+                continue
+            out.append((label, task, left_floor(res, label, task), res.interval(label, task, FLOOR_METRIC), best, base))
+    return out
+
+
+def controls(res: StudyResults, family: Comparisons | None = None) -> list[tuple[str, str, str, str]]:
     """The comparisons a study must resolve before its findings mean anything (issue #16 item 6):
     ``end_to_end`` and ``imitation`` (explore) each against the best statistical baseline, and
     ``imitation`` on exploration against ``imitation`` on random walks; per task and metric in
-    `CONTROL_METRICS`. Returns (comparison, task, metric, verdict: difference [CI]) rows; a positive
-    difference is the expected side (`verdict_of`). Rows a study did not run are left out.
+    `CONTROL_METRICS`. Returns (comparison, task, metric, verdict: difference [CI] (#n)) rows; a
+    positive difference is the expected side (`verdict_of`), resolved under Holm across ``family``
+    (default: `comparisons` of ``res`` with the shipped reference). Rows a study did not run are left out.
     """
+    return _controls(res, family if family is not None else comparisons(res))
+
+
+def _controls(res: StudyResults, fam: Comparisons) -> list[tuple[str, str, str, str]]:
     present = set(res.labels())
     imit, rw = res.objective("imitation"), res.objective("imitation", "random_walk")
     out: list[tuple[str, str, str, str]] = []
@@ -199,6 +383,6 @@ def controls(res: StudyResults) -> list[tuple[str, str, str, str]]:
             for a, b in pairs:
                 if a not in present or b not in present:
                     continue
-                d = res.difference(a, b, task, metric)
-                out.append((f"{a} − {b}", task, metric, f"{verdict_of(d)}: {_d(d)}"))
+                c = fam.compare(a, b, task, metric, used_by="controls")  # type: ignore[arg-type]
+                out.append((f"{a} − {b}", task, metric, f"{c.verdict}: {c.evidence()}"))
     return out

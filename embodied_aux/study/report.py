@@ -10,11 +10,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from embodied_aux.stats import Interval
 from embodied_aux.study.chart import plot_figure2
 from embodied_aux.study.collect import Aggregate, StudyResults, collect
 from embodied_aux.study.curves import curves_section, learning_curves, plot_learning_curves, write_curves_csv
 from embodied_aux.study.evaluations import closed_loop_section, collect_evaluations
-from embodied_aux.study.findings import controls, findings
+from embodied_aux.study.findings import ALPHA, FLOOR_METRIC, Comparisons, comparisons, controls, findings, floor_rows
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
 from embodied_aux.study.results import write_csv
 from embodied_aux.study.tables import md_summary, md_table, table1, table2
@@ -41,7 +42,9 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         plot_learning_curves(res, curves, out)
     n = len(res.seeds)
     done = len({r.run_dir for r in res.rows})
-    ctl = controls(res)
+    fam = comparisons(res, ref)
+    ctl = controls(res, fam)
+    found = findings(res, ref, fam)
     lines = [
         f"# Study `{res.name}`",
         "",
@@ -54,12 +57,14 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         "## Figure 2: downstream 3-step accuracy",
         "",
         f"One panel per task, its y-axis spanning the data. Bar: mean of {n} seed{'s' if n != 1 else ''}; whisker: its 95 % "
-        "bootstrap CI over test episodes (episodes resampled jointly for all seeds; min..max over seeds for rows without "
-        "per-episode scores); dots: each seed. Lines: the statistical baselines. Grey background: the end-to-end upper bound. "
-        "The table gives best of seeds (as the reference study reports), mean with its CI, and `acc3_nontrivial` (acc3 on "
-        "steps whose target is not the training split's modal plan) with its CI; `results.csv` holds every accuracy, "
-        "its CI and the breakdown by plan class per run, task and seed.",
+        "two-level bootstrap CI (the row's seeds drawn with replacement, then the test houses, each with all its episodes; "
+        "min..max over seeds for rows without per-episode scores); dots: each seed. Lines: the statistical baselines. Grey "
+        "background: the end-to-end upper bound. The table gives best of seeds (as the reference study reports), mean with "
+        "its CI, and `acc3_nontrivial` (acc3 on steps whose target is not the training split's modal plan) with its CI; "
+        "`results.csv` holds every accuracy, its CI over that run's test episodes alone and the breakdown by plan class "
+        "per run, task and seed.",
         "",
+        *_seed_note(res),
         f"![Figure 2]({chart_name})" if res.rows else "_No finished runs yet._",
         "",
         md_summary(res) if res.rows else "",
@@ -75,25 +80,29 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         "",
         table2(res, ref),
         "",
+        *_floor_section(res),
         "## Controls: does the study resolve anything?",
         "",
         "Before its findings mean anything, a study must separate its controls: the end-to-end ceiling and imitation "
         "(explore) each from the best statistical baseline, and imitation on exploration from imitation on random walks. "
-        "Paired bootstrap over test episodes as below, on acc3 and on `acc3_nontrivial`; `unresolved` means the budgets "
-        "or test sets are too small to tell.",
+        "Two-level paired bootstrap as below, on acc3 and on `acc3_nontrivial`, resolved under Holm with the findings' "
+        "comparisons (`#n` is the comparison's number in the table of comparisons); `unresolved` means the budgets or test "
+        "sets are too small to tell, `uninformative` that both rows are on the floor.",
         "",
         md_table(["comparison", "task", "metric", "verdict: difference [95 % CI]"], [list(r) for r in ctl])
         if ctl else "_No control rows finished yet._",
         "",
         "## The reference study's findings, checked mechanically",
         "",
-        "Each verdict is decided by a difference of 3-step accuracy on the same test episodes (paired bootstrap over "
-        "episodes, 95 %, seeds averaged): `agrees` / `disagrees` when its CI excludes 0 on the side the finding "
-        "predicts / the other side, `unresolved` when it contains 0. The evidence gives each deciding difference "
-        "`value [low, high]`.",
+        "Each verdict is decided by differences of 3-step accuracy on the same test episodes (95 % two-level bootstrap: "
+        "each row's seeds drawn independently, the test houses with all their episodes drawn once for both rows; seeds "
+        "averaged): `agrees` / `disagrees` when the difference survives Holm's correction (below) and its CI lies on the "
+        "side the finding predicts / the other side, `unresolved` otherwise, `uninformative` when both rows are on the "
+        "floor. The evidence gives each deciding difference `value [low, high] (#n)`.",
         "",
-        md_table(["finding (reference study)", "ours", "evidence"], [[a, b, c] for a, b, c in findings(res, ref)]),
+        md_table(["finding (reference study)", "ours", "evidence"], [[a, b, c] for a, b, c in found]),
         "",
+        *_comparisons_section(res, fam),
     ]
     lines += closed_loop_section(res)
     if res.incomplete:
@@ -105,3 +114,65 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
     tmp.write_text(text)
     tmp.replace(out / "report.md")
     return res
+
+
+def _seed_note(res: StudyResults) -> list[str]:
+    """Says which trained rows have one seed on some task: their intervals cannot show seed variation."""
+    single = [label for label in res.labels() if res.kind_of(label) != "baseline"
+              and any((agg := res.acc3(label, t)) is not None and len(agg.values) == 1 for t in res.tasks)]
+    if not single:
+        return []
+    return [f"One seed only: {', '.join(single)}. With one seed the seed level of the bootstrap is degenerate: those "
+            "intervals cover houses and episodes, and cannot show how much another seed would differ.", ""]
+
+
+def _iv(iv: Interval | None) -> str:
+    return "—" if iv is None else f"{iv.value:.3f} [{iv.low:.3f}, {iv.high:.3f}]"
+
+
+def _floor_section(res: StudyResults) -> list[str]:
+    """The per-row, per-task "left the floor" table (`embodied_aux.study.findings.left_floor`)."""
+    rows = floor_rows(res)
+    if not rows:
+        return []
+    best = {task: f"{b} {_iv(iv)}" for _, task, _, _, b, iv in rows if b}
+    left = {True: "yes", False: "no", None: "—"}
+    return ["## Off the floor: did a row learn what a baseline cannot copy?", "",
+            f"A row has left the floor on a task when its `{FLOOR_METRIC}` 95 % CI lies entirely above the best statistical "
+            "baseline's (" + "; ".join(f"{t}: {v}" for t, v in best.items()) + "). A comparison of two rows on the floor "
+            "reads `uninformative`: they are untested, not equal.", "",
+            md_table(["row", "task", "left the floor", f"{FLOOR_METRIC} [95 % CI]", "best baseline", f"its {FLOOR_METRIC} [95 % CI]"],
+                     [[lab, t, left[ok], _iv(iv), b or "—", _iv(biv)] for lab, t, ok, iv, b, biv in rows]), ""]
+
+
+def _p(p: float | None, n_resamples: int) -> str:
+    if p is None:
+        return "—"
+    return f"< {1 / n_resamples:.4f}" if p == 0 else f"{p:.4f}"
+
+
+def _comparisons_section(res: StudyResults, fam: Comparisons) -> list[str]:
+    """The family: every comparison with its p, Holm-adjusted p and verdict."""
+    from embodied_aux.stats import N_RESAMPLES
+
+    cmps = list(fam)
+    if not cmps:
+        return []
+    margin = res.equivalence_margin
+    lines = ["## Comparisons: p-values and the family-wise error", "",
+             f"The findings and controls make **{len(cmps)} comparisons** ({len(fam.tested)} with per-episode scores, "
+             f"tested). Each p is the bootstrap p-value-equivalent against its threshold (the smallest alpha at which the "
+             f"two-sided percentile interval excludes it: 2 min(P(d ≤ t), P(d ≥ t)) over {N_RESAMPLES} resamples); Holm's "
+             f"step-down over the tested ones keeps the family-wise error rate at {ALPHA:g}, and a comparison is resolved "
+             f"only when its Holm-adjusted p is below {ALPHA:g}. Threshold 0, except finding 4's \"equal or better\": "
+             f"−{margin}, the study's equivalence margin (`equivalence_margin`, the smallest acc3 difference treated as "
+             "practically zero).", "",
+             md_table(["#", "comparison", "task", "metric", "difference [95 % CI]", "threshold", "p", "p (Holm)", "verdict",
+                       "decides"],
+                      [[str(c.number), c.name, c.task, c.metric, _d(c), "0" if c.threshold == 0 else f"{c.threshold:g}",
+                        _p(c.p, N_RESAMPLES), _p(c.p_holm, N_RESAMPLES), c.verdict, ", ".join(c.used_by)] for c in cmps]), ""]
+    return lines
+
+
+def _d(c: Any) -> str:
+    return "no per-episode scores" if c.diff is None else f"{c.diff.value:+.3f} [{c.diff.low:+.3f}, {c.diff.high:+.3f}]"

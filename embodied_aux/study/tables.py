@@ -28,8 +28,9 @@ def md_table(header: list[str], rows: Iterable[list[str]]) -> str:
 
 def summary_table(res: StudyResults) -> tuple[list[str], list[list[Any]]]:
     """Figure 2 as numbers, per row and task: best and mean over seeds of 3-step accuracy, the mean's
-    95 % CI over test episodes (seeds resampled jointly), acc3_nontrivial's mean and CI, the number
-    of seeds (also logged to W&B). CI columns end in ``ci_low``/``ci_high``; None where unmeasured."""
+    95 % two-level CI (seeds, then houses with their episodes: `StudyResults.interval`),
+    acc3_nontrivial's mean and CI, the number of seeds (also logged to W&B). CI columns end in
+    ``ci_low``/``ci_high``; None where unmeasured."""
     header = ["row", "kind", "loss", "pretrain"]
     for t in res.tasks:
         header += [f"{t} acc3 best", f"{t} acc3 mean", f"{t} acc3 ci_low", f"{t} acc3 ci_high",
@@ -132,11 +133,11 @@ def table2_rows(res: StudyResults, ref: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def _agree(ours: float | None, theirs: float) -> str:
+def _agree(ours: float | None, theirs: float, tie: float) -> str:
     if ours is None:
         return "not measured"
-    # The reference's claim is "variant >= original"; compare signs with a small tie band.
-    tie = 0.005
+    # The reference's claim is "variant >= original"; compare signs with the study's equivalence
+    # margin as the tie band (a difference smaller than it is practically zero).
     if theirs >= -tie:
         return "agrees" if ours >= -tie else "disagrees"
     return "agrees" if ours < tie else "disagrees"
@@ -149,5 +150,6 @@ def table2(res: StudyResults, ref: dict[str, Any]) -> str:
     for r in table2_rows(res, ref):
         rows.append([r["pretrain"], r["task"], r["original_label"], _f(r["ours_original"]), r["variant_label"],
                      _f(r["ours_variant"]), _f(r["ours_delta"]) if r["ours_delta"] is None else f"{r['ours_delta']:+.3f}",
-                     _f(r["original_acc3"]), _f(r["variant_acc3"]), f"{r['ref_delta']:+.3f}", _agree(r["ours_delta"], r["ref_delta"])])
+                     _f(r["original_acc3"]), _f(r["variant_acc3"]), f"{r['ref_delta']:+.3f}",
+                     _agree(r["ours_delta"], r["ref_delta"], res.equivalence_margin)])
     return md_table(header, rows)
