@@ -135,6 +135,31 @@ class EmbodiedAuxCLI(LightningCLI):
         self._run_root = root
         self._files_before = set(root.rglob("*")) if root.exists() else set()
 
+    def _parse_ckpt_path(self) -> None:
+        """``--ckpt_path=FILE`` resumes with the options given, as ``--ckpt_path=last`` does.
+
+        LightningCLI would parse the checkpoint's hyperparameters back in as ``--model.*`` options;
+        ours also record what the module derived (``agent_spec``, a feature dataset's nested
+        ``backbone_args``), which no option accepts, so a resume by file name failed. Instead the
+        checkpoint is checked against the options that decide its weights and objective
+        (`check_resume_matches`): a mismatch is a one-line error naming the option, not a
+        ``load_state_dict`` traceback or a run that silently trains another objective.
+        """
+        subcommand = self.config.get("subcommand")
+        config = self.config[subcommand] if subcommand else self.config
+        ckpt_path = config.get("ckpt_path")
+        if ckpt_path and str(ckpt_path) not in SPECIAL_CKPT_PATHS and Path(ckpt_path).is_file():
+            check_resume_matches(ckpt_path, config)
+
+    def _run_subcommand(self, subcommand: str) -> None:
+        """Run it; a resume (``--ckpt_path``) writes into its own run's checkpoint folder, so
+        Lightning's caution that the folder is not empty says nothing there."""
+        config = self.config[subcommand] if subcommand in self.config else self.config
+        with warnings.catch_warnings():
+            if config.get("ckpt_path"):
+                warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty", category=UserWarning)
+            super()._run_subcommand(subcommand)
+
     def before_instantiate_classes(self) -> None:
         config = self.config[self.subcommand] if self.subcommand else self.config
         trainer = config["trainer"]
@@ -279,6 +304,42 @@ def check_ckpt_path(ckpt_path: str | None, resume: bool) -> None:
     if resume and not {"optimizer_states", "loops"} <= set(ckpt):
         raise OptionError(f"{where}{ckpt_path}: holds weights only, not a training state to resume "
                           "(use a checkpoint from the run's checkpoints/ folder)")
+
+
+#: Hyperparameters a checkpoint must share with the options it is resumed or evaluated with, and
+#: the option that sets each (lr, weight decay and seed may change on a resume).
+RESUME_MUST_MATCH = {"loss_name": "--loss", "loss_args": "--loss_args", "backbone": "--model.backbone",
+                     "backbone_args": "--model.backbone_args", "in_channels": "--model.in_channels",
+                     "hidden_size": "--model.hidden_size", "prev_action_embed": "--model.prev_action_embed"}
+
+
+def check_resume_matches(ckpt_path: str, config: Any) -> None:
+    """The checkpoint's recorded hyperparameters against ``config``'s model options (see
+    `RESUME_MUST_MATCH`); the first difference is an `OptionError` naming its option."""
+    import torch
+
+    hp = dict((torch.load(ckpt_path, map_location="cpu", weights_only=True) or {}).get("hyper_parameters") or {})
+    model = config["model"]
+    for key, option in RESUME_MUST_MATCH.items():
+        if key not in hp:
+            continue
+        ours = model.get(key)
+        theirs = hp[key]
+        if key in ("loss_args", "backbone_args"):
+            ours, theirs = _plain(ours or {}), _plain(theirs or {})
+        if ours is None and key in ("backbone", "in_channels"):
+            continue  # resolved from the data; nothing chosen
+        if ours != theirs:
+            raise OptionError(f"--ckpt_path: {ckpt_path} was trained with {option}={json.dumps(theirs, default=str)}, "
+                              f"but this command has {json.dumps(ours, default=str)}; resume with the run's own config "
+                              "(--config=RUN/config.yaml) or start a new run folder")
+
+
+def _plain(value: Any) -> Any:
+    """A jsonargparse Namespace or dict as plain, comparable data."""
+    if hasattr(value, "as_dict"):
+        value = value.as_dict()
+    return json.loads(json.dumps(value, sort_keys=True, default=str))
 
 
 def finish_wandb() -> None:

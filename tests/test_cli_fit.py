@@ -192,3 +192,35 @@ def test_a_second_fit_in_the_process_follows_its_own_wandb_mode(tmp_path: Path, 
         main(["fit", f"--data.root={tiny_data}", f"--trainer.default_root_dir={runs[mode]}", "--trainer.log_every_n_steps=1", *FAST])
     assert not list(runs["disabled"].glob("wandb/offline-run-*"))
     assert list(runs["offline"].glob("wandb/offline-run-*")), list(runs["offline"].rglob("*"))[:20]
+
+
+@pytest.mark.parametrize("storage", ["features", "frames"])
+def test_resume_from_a_checkpoint_file_continues_the_run(storage: str, tmp_path: Path, tiny_data: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """``--ckpt_path=RUN/checkpoints/last.ckpt`` resumes as ``--ckpt_path=last`` does, also on a
+    feature dataset, whose checkpoint records nested backbone arguments that no option accepts."""
+    from embodied_aux.backbones.embed import embed_dataset
+
+    data = tiny_data
+    if storage == "features":
+        data = tmp_path / "features"
+        embed_dataset(tiny_data, data, "random_conv", {"channels": 16}, device="cpu", progress=False)
+    fast = [a for a in FAST if not a.startswith(("--budget.", "--model.backbone_args"))]
+    if storage == "frames":
+        fast.append("--model.backbone_args.channels=16")
+    run = tmp_path / "run"
+    base = ["fit", f"--data.root={data}", f"--trainer.default_root_dir={run}", "--trainer.logger=false", *fast]
+    main([*base, "--trainer.max_epochs=1"])
+    last = run / "checkpoints" / "last.ckpt"
+    first = torch.load(last, weights_only=True)
+    assert first["epoch"] == 0 and first["global_step"] > 0
+    main([*base, "--trainer.max_epochs=2", f"--ckpt_path={last}"])
+    summary = json.loads((run / "run.json").read_text())
+    assert summary["status"] == "finished" and summary["steps"] == 2 * first["global_step"]  # one more epoch, not two from scratch
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:  # another objective than the checkpoint's: one line naming the option
+        main([*base, "--trainer.max_epochs=3", "--loss=inv_dyn", f"--ckpt_path={last}"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--ckpt_path:" in err and 'trained with --loss="imitation"' in err and '"inv_dyn"' in err
