@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -148,14 +147,13 @@ def _embed_shards(src: Path, dst: Path, info: dict[str, Any], spec: Any, model: 
         if not shards:
             raise UserError(f"{src}: no shards for split {split!r}")
         jobs += shards
-    from tqdm import tqdm
+    from embodied_aux.progress import progress_bar
 
     written = skipped = frames = 0
     seconds = 0.0
     feature_shape: list[int] | None = None
     total = sum(int(info.get("counts", {}).get(s, {}).get("frames", 0)) for s in all_splits) or None
-    bar = tqdm(total=total, unit="frame", unit_scale=True, desc=f"embed {spec.name}", disable=not progress or None,
-               file=sys.stderr, dynamic_ncols=True)
+    bar = progress_bar(total=total, unit="frame", unit_scale=True, desc=f"embed {spec.name}", enabled=progress)
     for shard in jobs:
         target = dst / shard.name
         if target.is_file() and is_complete_shard(target):

@@ -229,9 +229,10 @@ def make_dataset(settings: Settings, out: str | os.PathLike[str], workers: int =
     todo = [(s, i, h) for s, i, h in jobs if not (out / schema.shard_name(s, i)).is_file() or not is_complete_shard(out / schema.shard_name(s, i))]
     args = [(settings.to_json(), str(out), s, i, h) for s, i, h in todo]
     if args:
-        from tqdm import tqdm
+        from embodied_aux.procs import die_with_parent
+        from embodied_aux.progress import progress_bar
 
-        bar = tqdm(total=len(jobs), initial=len(jobs) - len(args), unit="shard", desc="make-data", disable=not progress)
+        bar = progress_bar(total=len(jobs), initial=len(jobs) - len(args), unit="shard", desc="make-data", enabled=progress)
         try:
             if workers <= 1 or len(args) == 1:
                 for a in args:
@@ -239,7 +240,7 @@ def make_dataset(settings: Settings, out: str | os.PathLike[str], workers: int =
                     bar.update(1)
             else:
                 ctx = mp.get_context("spawn")
-                with ctx.Pool(min(workers, len(args))) as pool:
+                with ctx.Pool(min(workers, len(args)), initializer=die_with_parent) as pool:  # none outlives make-data
                     for _ in pool.imap_unordered(build_shard, args):
                         bar.update(1)
         finally:

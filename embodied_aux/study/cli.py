@@ -9,19 +9,22 @@
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Literal
+from typing import Any, Callable, Iterator, Literal
 
 from embodied_aux.data.schema import TASKS
 from embodied_aux.errors import UserError
+from embodied_aux.procs import alive
 from embodied_aux.study.config import StudyConfig, validate_config
 
-__all__ = ["study_main", "report_main", "make_data_argv", "parse_study_args", "run_parsed_study", "run_study"]
+__all__ = ["study_main", "report_main", "make_data_argv", "parse_study_args", "run_parsed_study", "run_study",
+           "with_absolute_paths"]
 
 
 def _study_parser(prog: str = "embodied-aux study") -> Any:
@@ -67,7 +70,7 @@ class _StudyLock:
                 pid = int(self.path.read_text().strip() or 0)
             except (OSError, ValueError):
                 pid = 0
-            if pid and pid != os.getpid() and _alive(pid):
+            if pid and pid != os.getpid() and alive(pid):
                 raise UserError(f"{self.path.parent}: another study is running here (pid {pid}); wait for it or stop it")
         self.path.write_text(str(os.getpid()))
         return self
@@ -79,14 +82,26 @@ class _StudyLock:
             pass
 
 
-def _alive(pid: int) -> bool:
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM raises `KeyboardInterrupt` while the study runs (main thread only), so that every stage
+    (data generation, embedding, the jobs) stops its children and the study exits 130 with its
+    resume line, as on Ctrl-C. The runner installs its own handler around the jobs."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    old = signal.signal(signal.SIGTERM, interrupt)
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def make_data_argv(cfg: StudyConfig, root: Path) -> list[str]:
@@ -94,7 +109,7 @@ def make_data_argv(cfg: StudyConfig, root: Path) -> list[str]:
     probed on, in the simulator's order (so a study of the default tasks makes the default dataset)."""
     wanted = {t for o in cfg.objectives for t in o.pretrain_tasks} | set(cfg.tasks) | {"explore"}
     tasks = [t for t in TASKS if t in wanted]
-    return ["make-data", f"--preset={cfg.data.preset}", f"--out={root}", f"--tasks=[{','.join(tasks)}]", "--progress=false"]
+    return ["make-data", f"--preset={cfg.data.preset}", f"--out={root}", f"--tasks=[{','.join(tasks)}]"]
 
 
 def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[str], None]) -> Path:
@@ -109,13 +124,59 @@ def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[
     argv = make_data_argv(cfg, root)
     log(f"data: generating the {cfg.data.preset!r} dataset into {root} ({' '.join(argv)}; log {log_path})")
     t0 = time.monotonic()
-    with log_path.open("wb") as fh:
-        code = subprocess.call(prefix + argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    code = _run_logged(prefix + argv, log_path, log, echo="make-data")
     if code != 0 or not (root / "dataset.json").exists():
         tail = log_path.read_text(errors="replace").strip().splitlines()[-1:] if log_path.exists() else []
         raise UserError(f"data.preset: make-data failed (exit {code}); see {log_path}" + (f": {tail[0][:200]}" if tail else ""))
     log(f"data: done in {time.monotonic() - t0:.0f}s")
     return root.resolve()
+
+
+def _run_logged(command: list[str], log_path: Path, log: Callable[[str], None], echo: str, every_s: float = 10.0) -> int:
+    """Run ``command`` with its output in ``log_path``, passing its progress lines (those starting
+    with ``echo``) to ``log`` at most every ``every_s`` seconds, and the last one at the end.
+
+    The child has its own process group and dies with the study (even a SIGKILLed one); an
+    interrupt of the study (SIGINT, or SIGTERM turned into one) stops the group before it goes on.
+    """
+    import threading
+
+    from embodied_aux.procs import die_with_parent
+
+    last: list[str] = []
+
+    def pump(stream: Any, fh: Any) -> None:
+        shown = 0.0
+        for raw in iter(stream.readline, b""):
+            fh.write(raw)
+            fh.flush()
+            text = raw.decode(errors="replace").strip()
+            if text.startswith(echo):
+                last[:] = [text]
+                if time.monotonic() - shown >= every_s:
+                    shown = time.monotonic()
+                    log(text)
+                    last.clear()
+
+    with log_path.open("wb") as fh:
+        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, preexec_fn=die_with_parent if sys.platform.startswith("linux") else None)
+        reader = threading.Thread(target=pump, args=(proc.stdout, fh), daemon=True)
+        reader.start()
+        try:
+            code = proc.wait()
+        except BaseException:  # interrupted: take make-data and its workers down first
+            from embodied_aux.study.launchers import stop_processes
+
+            stop_processes([proc])
+            raise
+        finally:
+            reader.join(timeout=5)
+            if proc.stdout is not None:
+                proc.stdout.close()
+    if last:
+        log(last[0])
+    return code
 
 
 def _feature_root(cfg: StudyConfig, data_root: Path, dry_run: bool, log: Callable[[str], None]) -> Path:
@@ -146,8 +207,31 @@ def _study_dump(cfg: StudyConfig, data_root: Path | None, run_root: Path | None 
     return d
 
 
+def with_absolute_paths(cfg: StudyConfig, cwd: Path | None = None) -> StudyConfig:
+    """``cfg`` with its own folders (``out``, ``data.root``, ``slurm.folder``) made absolute against ``cwd``.
+
+    Why: the study resolves them once, when it starts, so every path it hands a job (run folders,
+    configs, result files, the dataset) names the same file whatever the job's working directory.
+    Every other relative path of the config (a weights file in ``backbone_args``, a ``runner``
+    script) keeps its meaning because the jobs run from the directory the study was started in
+    (`embodied_aux.study.launchers.make_launcher`).
+    """
+    base = Path.cwd() if cwd is None else cwd
+
+    def absolute(path: str | None) -> str | None:
+        return None if path is None else str(Path(os.path.abspath(base / Path(path).expanduser())))
+
+    return dataclasses.replace(cfg, out=str(absolute(cfg.out)),
+                               data=dataclasses.replace(cfg.data, root=absolute(cfg.data.root)),
+                               slurm=dataclasses.replace(cfg.slurm, folder=absolute(cfg.slurm.folder)))
+
+
 def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log: Callable[[str], None] | None = None) -> int:
-    """Run (or resume) a study and write its report; 0 when every run finished, 1 when some failed."""
+    """Run (or resume) a study and write its report; 0 when every run finished, 1 when some failed.
+
+    Relative folders of ``cfg`` are read against the current directory, once (`with_absolute_paths`);
+    the jobs run from that directory too.
+    """
     import yaml
 
     from embodied_aux.study.launchers import make_launcher
@@ -155,6 +239,7 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
     from embodied_aux.study.report import build_report, log_to_wandb, resolve_wandb_mode
     from embodied_aux.study.runner import child_env, run_jobs
 
+    cfg = with_absolute_paths(cfg)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     logfile = out / "study.log"
@@ -168,7 +253,7 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
     prefix = runner_prefix(cfg)
     mode = resolve_wandb_mode(cfg.wandb.mode)
     launcher = None if dry_run else make_launcher(cfg, out, child_env(cfg.parallel, mode))  # no sbatch: fail first
-    with _StudyLock(out):
+    with _StudyLock(out), _sigterm_interrupts():
         _log(f"begin (pid {os.getpid()}): {len(cfg.objectives)} objectives x {len(cfg.seeds)} seeds, baselines "
              f"{', '.join(cfg.baselines) or 'none'}, launcher {cfg.launcher}"
              f"{'' if cfg.launcher == 'slurm' else f', parallel {cfg.parallel}'}, out {out}")

@@ -30,13 +30,14 @@ from typing import TYPE_CHECKING, Any, Callable, ClassVar
 
 from embodied_aux.cpus import usable_cpus
 from embodied_aux.errors import UserError
+from embodied_aux.procs import alive, die_with_parent
 
 if TYPE_CHECKING:
     from embodied_aux.study.config import SlurmSpec, StudyConfig
     from embodied_aux.study.plan import Job
 
 __all__ = ["Outcome", "Handle", "Launcher", "LocalLauncher", "SubmititLauncher", "make_launcher",
-           "executor_parameters", "reap_orphan", "run_command", "THREAD_VARS"]
+           "executor_parameters", "reap_orphan", "run_command", "stop_processes", "THREAD_VARS"]
 
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 #: Variables a submitted job takes from the study (everything else comes from the node it runs on).
@@ -98,26 +99,18 @@ class Launcher(ABC):
 # ------------------------------------------------------------------------------------------------ local
 
 
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
-    """Ask Linux to SIGTERM this child if its parent dies (even by SIGKILL)."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
-    except Exception:
-        pass
-
-
-def _popen(command: list[str], log: Path, env: dict[str, str], cwd: Path, mode: str = "wb") -> subprocess.Popen[bytes]:
-    """The job's command in its own process group (stopping it stops its DataLoader workers too)."""
+def _popen(command: list[str], log: Path, env: dict[str, str], cwd: Path | None, mode: str = "wb") -> subprocess.Popen[bytes]:
+    """The job's command in its own process group (stopping it stops its DataLoader workers too),
+    run from ``cwd`` (None: this process's directory)."""
     with log.open(mode) as fh:
         return subprocess.Popen(
             command, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, cwd=cwd,
-            start_new_session=True, preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+            start_new_session=True, preexec_fn=die_with_parent if sys.platform.startswith("linux") else None,
         )
 
 
-def _stop_procs(procs: list[subprocess.Popen[bytes]], grace_s: float = _STOP_GRACE_S) -> None:
+def stop_processes(procs: list[subprocess.Popen[bytes]], grace_s: float = _STOP_GRACE_S) -> None:
+    """SIGTERM each process's group, then SIGKILL what is left after ``grace_s`` seconds; reaps them."""
     for p in procs:
         if p.poll() is None:
             try:
@@ -161,30 +154,36 @@ class _ProcHandle(Handle):
 
 
 class LocalLauncher(Launcher):
-    """Subprocesses of the study, at most ``parallel`` at a time; they die with the study (Linux)."""
+    """Subprocesses of the study, at most ``parallel`` at a time; they die with the study (Linux).
+
+    They run from ``cwd`` (None: the study's own directory), so a relative path in a job's command
+    means what it means to the study.
+    """
 
     name = "local"
 
-    def __init__(self, env: dict[str, str]) -> None:
-        self.env = env
+    def __init__(self, env: dict[str, str], cwd: Path | None = None) -> None:
+        self.env, self.cwd = env, cwd
 
     def start(self, jobs: list[Job]) -> list[Handle]:
-        return [_ProcHandle(job, _popen(job.command, job.log_path, self.env, job.run_dir)) for job in jobs]
+        return [_ProcHandle(job, _popen(job.command, job.log_path, self.env, self.cwd)) for job in jobs]
 
     def stop(self, handles: list[Handle]) -> None:
-        _stop_procs([h.proc for h in handles if isinstance(h, _ProcHandle)])
+        stop_processes([h.proc for h in handles if isinstance(h, _ProcHandle)])
 
 
 # --------------------------------------------------------------------------------------------- submitit
 
 
-def run_command(command: list[str], run_dir: str, env: dict[str, str], watch_pid: int | None = None) -> dict[str, Any]:
+def run_command(command: list[str], run_dir: str, env: dict[str, str], watch_pid: int | None = None,
+                cwd: str | None = None) -> dict[str, Any]:
     """What a submitted job runs (on the node): the job's command, output to ``run_dir/log.txt``.
 
     Rank 0 writes ``log.txt`` and ``worker.json`` (host and pid, so a later study can stop a command
     this one left running); other ranks of a multi-task job write ``log.rankN.txt``. Without thread
     counts in ``env`` the command gets one thread per core it may use. ``watch_pid``: stop the
     command when that process (the study, on the same machine) is gone, as a local run would.
+    ``cwd``: the directory the command runs from (the study's; None: ``run_dir``).
     Returns the exit status and CPU seconds; the study reads them from submitit's result file.
     """
     import resource
@@ -204,7 +203,7 @@ def run_command(command: list[str], run_dir: str, env: dict[str, str], watch_pid
             full[var] = threads
     log = run / ("log.txt" if rank == 0 else f"log.rank{rank}.txt")
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    proc = _popen(command, log, full, run, mode="ab")  # append: a requeued job keeps the first attempt's output
+    proc = _popen(command, log, full, Path(cwd) if cwd else run, mode="ab")  # append: a requeued job keeps the first attempt's output
     if rank == 0:
         _write_json(run / "worker.json", {"host": socket.gethostname(), "pid": os.getpid(), "child_pid": proc.pid})
     if watch_pid is not None:
@@ -213,7 +212,7 @@ def run_command(command: list[str], run_dir: str, env: dict[str, str], watch_pid
         code = proc.wait()
     finally:  # interrupted (cancelled job): take the command and its workers down with us
         if proc.poll() is None:
-            _stop_procs([proc])
+            stop_processes([proc])
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return {"returncode": int(code), "cpu_s": cpu, "host": socket.gethostname(), "rank": rank}
@@ -221,8 +220,8 @@ def run_command(command: list[str], run_dir: str, env: dict[str, str], watch_pid
 
 def _watch(pid: int, proc: subprocess.Popen[bytes]) -> None:
     while proc.poll() is None:
-        if not _alive(pid):
-            _stop_procs([proc])
+        if not alive(pid):
+            stop_processes([proc])
             return
         time.sleep(1.0)
 
@@ -313,9 +312,10 @@ class SubmititLauncher(Launcher):
     """
 
     def __init__(self, cluster: str, spec: SlurmSpec, trainer: dict[str, Any], folder: Path, name: str,
-                 env: dict[str, str], parallel: int = 1) -> None:
+                 env: dict[str, str], parallel: int = 1, cwd: Path | None = None) -> None:
         self.cluster, self.spec, self.trainer, self.folder = cluster, spec, trainer, folder
         self.job_name, self.env, self.parallel = name, env, parallel
+        self.cwd = str(cwd) if cwd is not None else None
         self.name = "slurm" if cluster == "slurm" else "submitit_local"  # type: ignore[misc]
         self._executors: dict[str, Any] = {}
 
@@ -346,7 +346,7 @@ class SubmititLauncher(Launcher):
             ex = self.executor(kind)
             try:
                 with ex.batch():
-                    sjobs = [ex.submit(run_command, list(j.command), str(j.run_dir), dict(self.env), watch) for j in group]
+                    sjobs = [ex.submit(run_command, list(j.command), str(j.run_dir), dict(self.env), watch, self.cwd) for j in group]
             except Exception as exc:
                 self.stop(list(handles.values()))  # what this batch submitted before: nobody would watch it
                 line = next((ln.strip() for ln in str(exc).splitlines() if ln.strip() and "Traceback" not in ln), "")
@@ -380,10 +380,12 @@ def _done(sjob: Any) -> bool:
         return True
 
 
-def make_launcher(cfg: StudyConfig, out: Path, env: dict[str, str]) -> Launcher:
-    """The launcher ``cfg.launcher`` names. ``env`` is the local runs' environment (`child_env`)."""
+def make_launcher(cfg: StudyConfig, out: Path, env: dict[str, str], cwd: Path | None = None) -> Launcher:
+    """The launcher ``cfg.launcher`` names. ``env`` is the local runs' environment (`child_env`);
+    ``cwd`` the directory every job runs from (default: this process's, the study's)."""
+    cwd = Path.cwd() if cwd is None else cwd
     if cfg.launcher == "local":
-        return LocalLauncher(env)
+        return LocalLauncher(env, cwd)
     passed = {k: env[k] for k in _PASSED_VARS if k in env}
     if cfg.launcher == "slurm":
         missing = [exe for exe in ("sbatch", "srun") if shutil.which(exe) is None]
@@ -395,7 +397,7 @@ def make_launcher(cfg: StudyConfig, out: Path, env: dict[str, str]) -> Launcher:
     else:
         cluster = "local"
     folder = Path(cfg.slurm.folder) if cfg.slurm.folder else out / "submitit"
-    return SubmititLauncher(cluster, cfg.slurm, dict(cfg.trainer), folder, f"ea-{cfg.name}", passed, cfg.parallel)
+    return SubmititLauncher(cluster, cfg.slurm, dict(cfg.trainer), folder, f"ea-{cfg.name}", passed, cfg.parallel, cwd)
 
 
 # ------------------------------------------------------------------------------ what a killed study left
@@ -464,24 +466,6 @@ def _cmdline_mentions(pid: int, text: str) -> bool:
     if stat.rsplit(")", 1)[-1].split()[0] == "Z":  # a zombie has finished
         return False
     return text.encode() in raw
-
-
-def _alive(pid: int) -> bool:
-    """Whether ``pid`` runs (a zombie, a killed study its parent has not reaped yet, does not)."""
-    if Path("/proc").is_dir():
-        try:
-            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[-1].split()[0] != "Z"
-        except OSError:
-            return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:

@@ -20,7 +20,7 @@ from embodied_aux.errors import UserError
 from embodied_aux.study.config import StudyConfig
 from embodied_aux.study.results import read_baselines_json, read_probe_json, read_run_json
 
-__all__ = ["BASELINES_RUN", "Job", "plan_jobs", "with_budget_jobs", "budget_job_name", "fit_config", "run_name", "runner_prefix",
+__all__ = ["BASELINES_RUN", "RESULT_FILES", "Job", "plan_jobs", "with_budget_jobs", "budget_job_name", "fit_config", "run_name", "runner_prefix",
            "jobs_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
 
 
@@ -28,6 +28,9 @@ JobKind = Literal["fit", "end_to_end", "baselines", "probe", "evaluate"]
 
 #: The baselines job's directory under ``OUT/runs/`` (it holds ``baselines.json``).
 BASELINES_RUN = "baselines"
+#: The result file of each kind of job, in its directory.
+RESULT_FILES: dict[str, str] = {"fit": "run.json", "end_to_end": "probe.json", "probe": "probe.json",
+                                "evaluate": "evaluate.json", "baselines": "baselines.json"}
 
 
 def run_name(label: str, seed: int) -> str:
@@ -64,19 +67,24 @@ class Job:
     def log_path(self) -> Path:
         return self.run_dir / "log.txt"
 
+    @property
+    def result_path(self) -> Path:
+        """The file whose presence says the job finished (what `is_finished` reads)."""
+        return self.run_dir / RESULT_FILES[self.kind]
+
     def is_finished(self) -> bool:
         """True when the job's own output says it finished (the source of truth for resuming)."""
         try:
             if self.kind == "fit":
-                rec = read_run_json(self.run_dir / "run.json")
+                rec = read_run_json(self.result_path)
                 return rec is not None and rec.status == "finished"
             if self.kind in ("end_to_end", "probe"):
-                return bool(read_probe_json(self.run_dir / "probe.json"))
+                return bool(read_probe_json(self.result_path))
             if self.kind == "evaluate":
                 from embodied_aux.study.evaluations import read_eval_json
 
-                return read_eval_json(self.run_dir / "evaluate.json") is not None
-            return bool(read_baselines_json(self.run_dir / "baselines.json"))
+                return read_eval_json(self.result_path) is not None
+            return bool(read_baselines_json(self.result_path))
         except (OSError, UserError):
             return False
 

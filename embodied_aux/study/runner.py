@@ -108,9 +108,15 @@ def run_jobs(
     if launcher is None:
         launcher = LocalLauncher(child_env(parallel, wandb_mode))
     running: dict[Handle, float] = {}
+    started_at: dict[str, float] = {}
+    roots = [Path.cwd() if getattr(launcher, "cwd", None) is None else Path(str(getattr(launcher, "cwd")))]
+
+    # SIGTERM only sets a flag that the loop reads: raised from the handler, it could land inside
+    # code that swallows exceptions (a finaliser, logging's lock release) and be lost.
+    term: list[str] = []
 
     def on_signal(signum: int, frame: object) -> None:
-        raise _Interrupted(signal.Signals(signum).name)
+        term.append(signal.Signals(signum).name)
 
     old_term = signal.getsignal(signal.SIGTERM)
     in_main = _is_main_thread()
@@ -118,6 +124,8 @@ def run_jobs(
         signal.signal(signal.SIGTERM, on_signal)
     try:
         while pending or running:
+            if term:
+                raise _Interrupted(term[0])
             room = launcher.capacity(parallel) - len(running)
             pending = _drop_blocked(pending, summary, log)
             if pending and room > 0:
@@ -132,6 +140,8 @@ def run_jobs(
                     _rotate_log(job)
                     for name, text in job.files.items():
                         (job.run_dir / name).write_text(text)
+                for job in batch:
+                    started_at[job.name] = time.time()
                 for handle in launcher.start(batch):  # a refused submission raises UserError: nothing ran
                     running[handle] = time.monotonic()
                     fields_ = handle.status()
@@ -140,6 +150,8 @@ def run_jobs(
                     if "job_id" in fields_:
                         log(f"{handle.job.name}: {fields_['launcher']} job {fields_['job_id']}")
             time.sleep(_POLL_S)
+            if term:
+                raise _Interrupted(term[0])
             for handle in list(running):
                 outcome = handle.poll()
                 if outcome is None:
@@ -151,7 +163,7 @@ def run_jobs(
                     summary.finished.append(job.name)
                     log(f"finished {job.name} in {wall:.0f}s ({cpu:.0f} CPU-s)")
                 else:
-                    why = outcome.why or (f"exit {code}" if code != 0 else "exit 0 but no result file")
+                    why = outcome.why or (f"exit {code}" if code != 0 else _missing_result(job, started_at[job.name], roots))
                     shown = job.log_path if outcome.log is None or _has_text(job.log_path) else outcome.log
                     if outcome.why and outcome.log is not None and shown != outcome.log:
                         why += f"; scheduler log {outcome.log}"
@@ -179,6 +191,40 @@ def _resumable(job: Job, log: Callable[[str], None]) -> Job:
         return job
     log(f"{job.name}: resuming from {last}")
     return dataclasses.replace(job, command=[*job.command, f"--ckpt_path={last}"])
+
+
+def _missing_result(job: Job, since: float, roots: list[Path], limit: int = 3) -> str:
+    """Why a job that exited 0 failed: where its result file was expected, and the files of that
+    name it wrote elsewhere (under its own folder or the directory it ran from), so that a job
+    writing to the wrong place explains itself."""
+    expected = job.result_path
+    found = _written_since(expected.name, [job.run_dir, *roots], since, exclude=expected)
+    where = f"exit 0 but no result file {expected}"
+    if not found:
+        return where + " (and no file of that name written elsewhere)"
+    more = f" and {len(found) - limit} more" if len(found) > limit else ""
+    return where + f"; it wrote {', '.join(map(str, found[:limit]))}{more} instead"
+
+
+def _written_since(name: str, roots: list[Path], since: float, exclude: Path, max_entries: int = 50_000) -> list[Path]:
+    """Files called ``name`` under ``roots`` modified at or after ``since`` (a bounded walk: the
+    directory a study ran from may be large)."""
+    found: list[Path] = []
+    seen = 0
+    for root in dict.fromkeys(r.resolve() for r in roots if r.is_dir()):
+        for dirpath, dirnames, filenames in os.walk(root):
+            dirnames[:] = [d for d in dirnames if not d.startswith(".") and d not in ("wandb", "checkpoints", "__pycache__")]
+            seen += len(filenames) + len(dirnames)
+            if name in filenames:
+                path = Path(dirpath) / name
+                try:
+                    if path.stat().st_mtime >= since - 1 and path.resolve() != exclude.resolve() and path not in found:
+                        found.append(path)
+                except OSError:
+                    pass
+            if seen > max_entries:
+                return found
+    return found
 
 
 def _check_after(jobs: list[Job]) -> None:

@@ -10,6 +10,7 @@ their files the same way. Set ``runner`` in a study config to
 - ``FAKE_FAIL``: comma-separated run names (``LABEL-sSEED``, ``LABEL-sSEED-probeB``) that exit with status 3.
 - ``FAKE_SLEEP``: seconds each command sleeps before writing (to interrupt a study midway).
 - ``FAKE_COUNT_FILE``: a file each command appends its name to (to count what ran).
+- ``FAKE_REAL_MAKE_DATA``: set, ``make-data`` is the real command (frames that can be embedded).
 
 ``python -m embodied_aux.study.testing evaluate ...`` takes the options of the study's closed-loop
 job (`embodied_aux.study.jobs.evaluate_parser`) and writes an ``evaluate.json`` whose episodes
@@ -115,6 +116,7 @@ def _evaluate(argv: list[str]) -> int:
 
 def main(argv: list[str]) -> int:
     if argv and argv[0] == "evaluate":  # the study's closed-loop job (`_evaluate`)
+        time.sleep(float(os.environ.get("FAKE_SLEEP", "0")))
         return _evaluate(argv[1:])
     import yaml
 
@@ -122,6 +124,10 @@ def main(argv: list[str]) -> int:
     if command not in ("fit", "end-to-end", "probe", "baselines", "make-data"):
         print(f"fake embodied-aux: unknown command {command!r}", file=sys.stderr)
         return 2
+    if command == "make-data" and os.environ.get("FAKE_REAL_MAKE_DATA"):
+        from embodied_aux.cli import main as real_main
+
+        real_main(argv)  # exits with make-data's status
     opts = _opts(command, argv[1:])
     time.sleep(float(os.environ.get("FAKE_SLEEP", "0")))
     fail = set(filter(None, os.environ.get("FAKE_FAIL", "").split(",")))
