@@ -181,7 +181,7 @@ def _embed_shards(src: Path, dst: Path, info: dict[str, Any], spec: Any, model: 
         frames += count[0]
         seconds += time.perf_counter() - t0
         if seconds > 0:
-            bar.set_postfix(frames_per_s=f"{frames / seconds:.0f}")
+            bar.set_postfix(frames_per_s=f"{frames / seconds:.0f}", refresh=False)  # the next update shows it
     bar.close()
     if feature_shape is None:
         feature_shape = [int(spec.out_channels or 0), schema.FEATURE_GRID, schema.FEATURE_GRID]
