@@ -234,6 +234,7 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
     """
     import yaml
 
+    from embodied_aux.study.cost import COST_HEADER, record_stage, study_cost
     from embodied_aux.study.launchers import make_launcher
     from embodied_aux.study.plan import plan_jobs, runner_prefix
     from embodied_aux.study.report import build_report, log_to_wandb, resolve_wandb_mode
@@ -257,8 +258,13 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
         _log(f"begin (pid {os.getpid()}): {len(cfg.objectives)} objectives x {len(cfg.seeds)} seeds, baselines "
              f"{', '.join(cfg.baselines) or 'none'}, launcher {cfg.launcher}"
              f"{'' if cfg.launcher == 'slurm' else f', parallel {cfg.parallel}'}, out {out}")
-        data_root = (Path(cfg.data.root) if cfg.data.root else out / "data") if dry_run else _ensure_data(cfg, out, prefix, _log)
-        run_root = _feature_root(cfg, data_root, dry_run, _log)
+        if dry_run:
+            data_root = Path(cfg.data.root) if cfg.data.root else out / "data"
+        else:
+            with record_stage(out, "data"):
+                data_root = _ensure_data(cfg, out, prefix, _log)
+        with record_stage(out, "embed") if not dry_run else contextlib.nullcontext():
+            run_root = _feature_root(cfg, data_root, dry_run, _log)
         (out / "study.yaml").write_text(yaml.safe_dump(_study_dump(cfg, data_root, run_root), sort_keys=False))
         jobs = plan_jobs(cfg, out, run_root, frames_root=data_root)
         if dry_run:
@@ -275,6 +281,11 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
              f"{len(summary.failed)} failed, in {time.monotonic() - t0:.0f}s")
         for name, code, path in summary.failed:
             _log(f"failed: {name} (exit {code}), log {path}")
+        cost = study_cost(out)
+        for row in cost.table():
+            _log("cost: " + "  ".join(f"{h}={v}" for h, v in zip(COST_HEADER, row)))
+        if cost.fixed_share is not None:
+            _log(f"cost: fixed costs {cost.fixed_cpu_s:,.0f} CPU-s, {cost.fixed_share:.0%} of the study's CPU time")
         if report:
             res = build_report(out)
             _log(f"report: {out / 'report.md'}, {out / 'results.csv'} ({len(res.rows)} rows)")

@@ -105,6 +105,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         *_comparisons_section(res, fam),
     ]
     lines += closed_loop_section(res)
+    lines += _cost_section(out)
     if res.incomplete:
         lines += ["## Runs without results", "",
                   md_table(["run", "status", "log"], [[a, b, f"`{Path(c).relative_to(out) if Path(c).is_relative_to(out) else c}`"]
@@ -114,6 +115,26 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
     tmp.write_text(text)
     tmp.replace(out / "report.md")
     return res
+
+
+def _cost_section(out: Path) -> list[str]:
+    """What the study cost so far (`embodied_aux.study.cost`), also written as ``cost.json``."""
+    import json
+
+    from embodied_aux.study.cost import COST_HEADER, study_cost
+
+    cost = study_cost(out)
+    if not cost.kinds:
+        return []
+    (out / "cost.json").write_text(json.dumps(cost.to_dict(), indent=2))
+    share = cost.fixed_share
+    return ["## Cost", "",
+            "Per kind of job and stage: frames trained, CPU-seconds (the job's command and its children), wall time, "
+            "frames per CPU-second, and the share of the training jobs' wall time outside their training loops "
+            "(start-up, indexing, validation and test passes). Also in [`cost.json`](cost.json).", "",
+            md_table(COST_HEADER, cost.table()), "",
+            *([f"Fixed costs (data, embedding, baselines, evaluations and the training jobs' overhead): "
+               f"{cost.fixed_cpu_s:,.0f} CPU-s, {share:.0%} of the study's CPU time.", ""] if share is not None else [])]
 
 
 def _seed_note(res: StudyResults) -> list[str]:
