@@ -9,6 +9,7 @@ console (`embodied_aux.study.cli`) while the log keeps them all.
 """
 from __future__ import annotations
 
+import re
 import sys
 from typing import Any, TextIO
 
@@ -18,6 +19,9 @@ __all__ = ["LINE_INTERVAL_S", "progress_bar"]
 LINE_INTERVAL_S = 10.0
 
 
+_ESCAPES = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+
+
 class _Lines:
     """A file for tqdm that turns each redraw into one line (no carriage returns, no bar glyphs)."""
 
@@ -25,7 +29,7 @@ class _Lines:
         self.stream, self.last = stream, ""
 
     def write(self, text: str) -> int:
-        line = text.replace("\r", "").strip()
+        line = _ESCAPES.sub("", text.replace("\r", "")).strip()  # cursor moves of a bar below another one
         if line and line != self.last:  # tqdm's close redraws the last state once more
             self.stream.write(line + "\n")
             self.last = line
@@ -49,4 +53,5 @@ def progress_bar(*, enabled: bool = True, file: TextIO | None = None, interval_s
         return tqdm(file=stream, dynamic_ncols=True, **kwargs)
     every = LINE_INTERVAL_S if interval_s is None else interval_s
     # no bar: "make-data: 12/40 shards 30% [01:20<03:05, 0.15 shards/s]"; maxinterval: a line even when updates are rare
+    kwargs.setdefault("position", 0)  # lines, not a screen: never placed below another bar
     return tqdm(file=_Lines(stream), mininterval=every, maxinterval=max(every, 1.0), ascii=True, ncols=0, **kwargs)

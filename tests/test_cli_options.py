@@ -160,7 +160,7 @@ def test_the_study_calls_make_data_in_its_own_spelling(tmp_path: Path) -> None:
     cfg.data.preset = "tiny"
     argv = make_data_argv(cfg, tmp_path / "data")
     a = make_data_parser().parse_args(argv[1:])
-    assert argv[0] == "make-data" and (a.preset, a.out, a.progress) == ("tiny", str(tmp_path / "data"), False)
+    assert argv[0] == "make-data" and (a.preset, a.out, a.progress) == ("tiny", str(tmp_path / "data"), True)  # its lines go to the console
     assert a.tasks == ["explore", "objectnav", "leave_and_return", "random_walk"]  # the simulator's order
 
 

@@ -36,3 +36,13 @@ def test_on_a_terminal_it_is_a_redrawn_bar_and_disabled_it_is_silent() -> None:
     bar.update(2)
     bar.close()
     assert quiet.getvalue() == ""
+
+
+def test_a_line_beside_another_open_bar_carries_no_cursor_moves() -> None:
+    other = progress_bar(total=3, desc="outer", file=io.StringIO(), interval_s=0.0)
+    out = io.StringIO()
+    bar = progress_bar(total=2, desc="inner", file=out, interval_s=0.0)
+    bar.update(2)
+    bar.close()
+    other.close()
+    assert "\x1b" not in out.getvalue() and out.getvalue().splitlines()[-1].startswith("inner: 100% 2/2")
