@@ -1,7 +1,7 @@
 # `make demo`: the main job as a study of one row, run by `embodied-aux demo` (= `embodied-aux study
 # --config configs/study/demo.yaml`, then the demo's acc3 and closed-loop tables). imitation pretrained on the
 # `small` dataset's exploration trajectories (300K frames), frozen and probed on both tasks (100K
-# frames each), beside the statistical baselines and the end-to-end upper bound; one seed. About 18
+# frames each), beside the statistical baselines and the end-to-end upper bound; one seed. About 20
 # minutes on 2 CPU cores. Every key can be overridden on the command line, e.g.
 #   embodied-aux demo --data.preset=tiny --pretrain.max_frames=3000 --probe.max_frames=2000 --out=/tmp/demo
 # The settings are fit's own defaults wherever the demo has no reason to differ, so the demo trains
