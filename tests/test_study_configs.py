@@ -32,3 +32,39 @@ def test_the_reference_config_has_every_row_of_the_reference_study() -> None:
     assert reference <= labels and {"gid-k4", "adp-k6", "pbl-k8", "imitation@random_walk"} <= labels
     assert len(cfg.seeds) >= 3 and set(cfg.baselines) == {"move_ahead", "modal|A", "modal|T", "end_to_end"}
     assert cfg.evaluate is not None and cfg.evaluate.episodes > 0
+
+
+def test_end_to_end_lr_sets_only_the_end_to_end_jobs_rate(tmp_path: Path) -> None:
+    import yaml
+
+    base = ["--config", str(REPO / "configs/study/smoke.yaml"), f"--out={tmp_path}", "--probe.lr=0.003"]
+    same, _ = parse_study_args(base)
+    other, _ = parse_study_args([*base, "--probe.end_to_end_lr=0.001"])
+    jobs = {c: {j.name: j for j in plan_jobs(cfg, tmp_path, tmp_path / "data")} for c, cfg in (("same", same), ("other", other))}
+    assert "--lr=0.003" in jobs["same"]["end_to_end-s0"].command and "--lr=0.001" in jobs["other"]["end_to_end-s0"].command
+    assert yaml.safe_load(jobs["other"]["imitation-s0"].files["run.yaml"])["probe"]["lr"] == 0.003  # the frozen probes keep lr
+    assert jobs["other"]["imitation-s0"].fingerprint == jobs["same"]["imitation-s0"].fingerprint
+    assert jobs["other"]["end_to_end-s0"].fingerprint != jobs["same"]["end_to_end-s0"].fingerprint
+    unset, _ = parse_study_args(["--config", str(REPO / "configs/study/smoke.yaml"), f"--out={tmp_path}"])
+    explicit, _ = parse_study_args(["--config", str(REPO / "configs/study/smoke.yaml"), f"--out={tmp_path}",
+                                    f"--probe.end_to_end_lr={unset.probe.lr}"])
+    fp = [{j.name: j.fingerprint for j in plan_jobs(c, tmp_path, tmp_path / "data")} for c in (unset, explicit)]
+    assert fp[0] == fp[1]  # unset is lr: a finished study's end-to-end jobs stay finished
+
+
+def test_a_lock_left_by_a_zombie_does_not_refuse_the_next_study(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    import time
+
+    from embodied_aux.study.cli import _StudyLock
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and Path(f"/proc/{child.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+        time.sleep(0.05)  # exited, not reaped: a zombie
+    assert Path(f"/proc/{child.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    (tmp_path / ".study.lock").write_text(str(child.pid))
+    with _StudyLock(tmp_path):
+        assert (tmp_path / ".study.lock").read_text() == str(__import__("os").getpid())
+    child.wait()

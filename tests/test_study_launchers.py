@@ -4,7 +4,6 @@ same ``results.csv`` as the ``local`` launcher on the real smoke pipeline (slow)
 """
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
@@ -23,14 +22,9 @@ from embodied_aux.study.config import ObjectiveSpec, StudyConfig, validate_confi
 from embodied_aux.study.launchers import SubmititLauncher, executor_parameters, make_launcher, reap_orphan
 from embodied_aux.study.plan import plan_jobs
 
-REPO = Path(__file__).resolve().parents[1]
-SMOKE = REPO / "configs" / "study" / "smoke.yaml"
-FAKE = [sys.executable, "-m", "embodied_aux.study.testing"]
-
-
-def _rows(path: Path) -> list[dict[str, str]]:
-    with path.open(newline="") as fh:
-        return list(csv.DictReader(fh))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _study import FAKE, SMOKE  # noqa: E402
+from _study import read_rows as _rows  # noqa: E402
 
 
 def _fake_slurm(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:

@@ -9,7 +9,6 @@ of the first study left running.
 """
 from __future__ import annotations
 
-import csv
 import json
 import os
 import shutil
@@ -25,14 +24,9 @@ import yaml
 
 from embodied_aux.cli import main
 
-REPO = Path(__file__).resolve().parents[1]
-SMOKE = REPO / "configs" / "study" / "smoke.yaml"
-FAKE = [sys.executable, "-m", "embodied_aux.study.testing"]
-
-
-def _rows(path: Path) -> list[dict[str, str]]:
-    with path.open(newline="") as fh:
-        return list(csv.DictReader(fh))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _study import FAKE, SMOKE  # noqa: E402
+from _study import read_rows as _rows  # noqa: E402
 
 
 def _fake_runner_script(where: Path) -> Path:

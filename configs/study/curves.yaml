@@ -3,6 +3,9 @@
 # the same data, backbone and probe settings as the reference study. Does a 3x step past 300K gain
 # less than 0.01 acc3 (docs/reproduce.md, "Sizing the reference study")? About an hour on 2 cores.
 #
+# Probe learning rates chosen on the val split (docs/records/probe-sweep.json): 3e-3 for the frozen
+# probes, 1e-3 for end_to_end.
+#
 #   embodied-aux study --config configs/study/curves.yaml
 name: curves
 out: studies/curves
@@ -20,7 +23,7 @@ data:
   max_frames_per_batch: 2048
   num_workers: null
 pretrain: {max_frames: 300000, lr: 0.0003}
-probe: {max_frames: 1000000, max_frames_per_batch: 512, lr: 0.001, budgets: [30000, 100000, 300000]}
+probe: {max_frames: 1000000, max_frames_per_batch: 512, lr: 0.003, end_to_end_lr: 0.001, budgets: [30000, 100000, 300000]}
 evaluate: {episodes: 0}
 wandb: {project: embodied-aux, group: null, mode: null}
 parallel: 1

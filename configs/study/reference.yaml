@@ -10,6 +10,9 @@
 # imitation and end_to_end are measured further, to 1M frames, in configs/study/curves.yaml
 # rather than for every row here (small curve points cost mostly their test evaluation).
 #
+# Probe learning rates chosen on the val split (docs/records/probe-sweep.json): 3e-3 for the frozen
+# probes, 1e-3 for end_to_end.
+#
 #   embodied-aux study --config configs/study/reference.yaml
 name: reference
 out: studies/reference
@@ -43,7 +46,7 @@ data:
   max_frames_per_batch: 2048
   num_workers: null
 pretrain: {max_frames: 300000, lr: 0.0003}
-probe: {max_frames: 300000, max_frames_per_batch: 512, lr: 0.001}
+probe: {max_frames: 300000, max_frames_per_batch: 512, lr: 0.003, end_to_end_lr: 0.001}
 # Closed loop of seed 0's probes on the first 200 test episodes per task (the other seeds' would
 # triple its cost for a figure the report quotes per row).
 evaluate: {episodes: 200, mode: first_action, max_steps: 200, seeds: [0]}

@@ -116,6 +116,9 @@ class ProbeSpec:
         max_frames_per_batch: frames per probe batch; with small budgets, smaller batches give the
             probe enough optimiser steps to leave the majority-action solution.
         lr: AdamW learning rate of the probe.
+        end_to_end_lr: AdamW learning rate of the end-to-end baseline, whose compressor and GRU
+            train with the probe and may want another rate (chosen on the val split, like ``lr``:
+            benchmarks/sweep_probe.py); None: ``lr``.
         budgets: probe budgets (frames per task and seed) of the learning curves, the low-data
             regime: every pretrained checkpoint and ``end_to_end`` is also probed at each of them,
             with the main probe's lr, batch and seed, one probe training run per budget
@@ -127,7 +130,12 @@ class ProbeSpec:
     max_frames: int = 100_000
     max_frames_per_batch: int = 512
     lr: float = 1e-3
+    end_to_end_lr: float | None = None
     budgets: list[int] | None = None
+
+    def end_to_end_rate(self) -> float:
+        """The end-to-end baseline's learning rate (``end_to_end_lr``, else ``lr``)."""
+        return self.lr if self.end_to_end_lr is None else self.end_to_end_lr
 
     def curve_budgets(self) -> list[int]:
         """The points of a learning curve, sorted: every budget plus the main probe's; empty without budgets."""

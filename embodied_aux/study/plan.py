@@ -184,10 +184,10 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path, frames_root: Path | 
             argv = ["end-to-end", f"--data.root={data_root}", tasks_arg, f"--seed={seed}",
                     f"--max_frames={cfg.probe.max_frames}", f"--backbone={cfg.backbone}",
                     f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--data.max_frames_per_batch={cfg.probe.max_frames_per_batch}",
-                    f"--lr={cfg.probe.lr}",
+                    f"--lr={cfg.probe.end_to_end_rate()}",
                     *_workers_arg(cfg), f"--accelerator={accelerator}", f"--out={run_dir / 'probe.json'}"]
             jobs.append(Job(name, "end_to_end", run_dir, job_cmd + argv,
-                            fingerprint=config_hash([cfg.tasks, seed, cfg.probe.max_frames, cfg.probe.max_frames_per_batch, cfg.probe.lr,
+                            fingerprint=config_hash([cfg.tasks, seed, cfg.probe.max_frames, cfg.probe.max_frames_per_batch, cfg.probe.end_to_end_rate(),
                                                      cfg.backbone, cfg.backbone_args,
                                                      cfg.data.max_frames_per_batch])))
         for i, obj in enumerate(cfg.objectives):
