@@ -32,6 +32,7 @@ def test_the_reference_config_has_every_row_of_the_reference_study() -> None:
     assert reference <= labels and {"gid-k4", "adp-k6", "pbl-k8", "imitation@random_walk"} <= labels
     assert len(cfg.seeds) >= 3 and set(cfg.baselines) == {"move_ahead", "modal|A", "modal|T", "end_to_end"}
     assert cfg.evaluate is not None and cfg.evaluate.episodes > 0
+    assert cfg.probe.budgets and cfg.probe.budget_seeds == [0]  # every row's learning curve, seed 0's
 
 
 def test_end_to_end_lr_sets_only_the_end_to_end_jobs_rate(tmp_path: Path) -> None:

@@ -133,6 +133,31 @@ def test_budgets_add_jobs_and_leave_the_others_as_they_were(tmp_path: Path) -> N
     assert again["end_to_end-s0-probe10000"].fingerprint == by_name["end_to_end-s0-probe10000"].fingerprint
 
 
+def test_budget_seeds_give_curves_to_some_seeds_and_change_no_other_job(tmp_path: Path) -> None:
+    """probe.budget_seeds [1]: budget jobs for seed 1 only (fits and end_to_end); every other job as before."""
+    out, data = tmp_path / "out", tmp_path / "data"
+    cfg = _cfg(tmp_path)
+    cfg.probe.budgets = [10_000, 30_000]
+    every = plan_jobs(cfg, out, data)
+    cfg.probe.budget_seeds = [1]
+    some = plan_jobs(cfg, out, data)
+    sources = [f"{lab}-s1" for lab in (*cfg.labels(), "end_to_end")]
+    added = sorted(j.name for j in some if "-probe" in j.name)
+    assert added == sorted(budget_job_name(src, b) for src in sources for b in (10_000, 30_000))
+    kept = {j.name: (j.command, j.fingerprint) for j in every}
+    assert all(kept[j.name] == (j.command, j.fingerprint) for j in some)
+    assert len(some) == len(every) - len(cfg.labels() + ["end_to_end"]) * 2
+
+
+@pytest.mark.parametrize("seeds", [[2], []])
+def test_budget_seeds_must_be_study_seeds(tmp_path: Path, seeds: list[int]) -> None:
+    cfg = _cfg(tmp_path)
+    cfg.probe.budgets = [10_000]
+    cfg.probe.budget_seeds = seeds
+    with pytest.raises(UserError, match=r"^probe.budget_seeds: expected some of the study's seeds \[0, 1\]"):
+        validate_config(cfg)
+
+
 def test_no_end_to_end_budget_jobs_without_end_to_end(tmp_path: Path) -> None:
     cfg = _cfg(tmp_path, baselines=["modal|T"], seeds=[0])
     cfg.probe.budgets = [1000]
@@ -344,8 +369,10 @@ def test_curves_collected_from_result_files(tmp_path: Path) -> None:
             f.unlink()
     res = collect(out)
     assert ("inv_dyn-s1-probe10000", "not started", str(out / "runs" / "inv_dyn-s1-probe10000" / "log.txt")) in res.incomplete
-    first = learning_curves(res).curve("inv_dyn", "objectnav", "acc3")[0]  # type: ignore[union-attr]
-    assert first.frames == 10_000 and first.seeds == 1
+    # every point of the curve combines the seeds it has at every budget: one seed, also at 100K and 1M
+    pts = learning_curves(res).curve("inv_dyn", "objectnav", "acc3")  # type: ignore[union-attr]
+    assert [(p.frames, p.seeds) for p in pts] == [(10_000, 1), (100_000, 1), (1_000_000, 1)]
+    assert all(p.seeds == 2 for p in learning_curves(res).curve("imitation", "objectnav", "acc3"))  # type: ignore[union-attr]
 
 
 def test_sample_efficiency_on_a_hand_made_curve(tmp_path: Path) -> None:

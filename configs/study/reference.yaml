@@ -7,8 +7,9 @@
 # Budgets (docs/reproduce.md, "Sizing the reference study"): 300K pretraining and 300K probe frames
 # per task, the largest that fits in about 10 hours of 2 cores for every row and seed (an estimated
 # ~60,000 CPU-s); the demo's curves have not flattened by 300K, so the learning curves of
-# imitation and end_to_end are measured further, to 1M frames, in configs/study/curves.yaml
-# rather than for every row here (small curve points cost mostly their test evaluation).
+# imitation and end_to_end are measured further, to 1M frames, in configs/study/curves.yaml.
+# Here every row gets a learning curve of seed 0 (30K, 100K and the main 300K probe frames: about
+# 8,000 CPU-s more; three seeds would triple that).
 #
 # Probe learning rates chosen on the val split (docs/records/probe-sweep.json): 3e-3 for the frozen
 # probes, 1e-3 for end_to_end.
@@ -46,7 +47,7 @@ data:
   max_frames_per_batch: 2048
   num_workers: null
 pretrain: {max_frames: 300000, lr: 0.0003}
-probe: {max_frames: 300000, max_frames_per_batch: 512, lr: 0.003, end_to_end_lr: 0.001}
+probe: {max_frames: 300000, max_frames_per_batch: 512, lr: 0.003, end_to_end_lr: 0.001, budgets: [30000, 100000], budget_seeds: [0]}
 # Closed loop of seed 0's probes on the first 200 test episodes per task (the other seeds' would
 # triple its cost for a figure the report quotes per row).
 evaluate: {episodes: 200, mode: first_action, max_steps: 200, seeds: [0]}

@@ -125,6 +125,10 @@ class ProbeSpec:
             (`embodied_aux.study.curves`). The main probe (``max_frames``) is always a point of the
             curve and is reused where a budget equals it. Any order, each budget once; None (or
             empty): no learning curves, and the study is as without this option.
+        budget_seeds: the study seeds whose representations are probed at ``budgets`` (None: all);
+            every point of a curve, the main probe's included, then combines these seeds only, so
+            a curve's points differ in budget and nothing else. A curve of one seed costs a third
+            of one of three, which is what lets a whole study carry curves for every row.
     """
 
     max_frames: int = 100_000
@@ -132,6 +136,7 @@ class ProbeSpec:
     lr: float = 1e-3
     end_to_end_lr: float | None = None
     budgets: list[int] | None = None
+    budget_seeds: list[int] | None = None
 
     def end_to_end_rate(self) -> float:
         """The end-to-end baseline's learning rate (``end_to_end_lr``, else ``lr``)."""
@@ -349,6 +354,10 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
         if value <= 0:
             raise UserError(f"{key}: must be positive, got {value}")
     _validate_budgets(cfg.probe.budgets)
+    if cfg.probe.budget_seeds is not None:
+        extra = [s for s in cfg.probe.budget_seeds if s not in cfg.seeds]
+        if extra or not cfg.probe.budget_seeds:
+            raise UserError(f"probe.budget_seeds: expected some of the study's seeds {cfg.seeds}, got {cfg.probe.budget_seeds}")
     _validate_slurm(cfg)
     _validate_evaluate(cfg)
     if cfg.data.num_workers is not None and cfg.data.num_workers < 0:

@@ -5,8 +5,10 @@ budget (`embodied_aux.study.plan.with_budget_jobs`: one probe training run per b
 frozen checkpoint as the main probe; the main probe at ``probe.max_frames`` is the point at that
 budget). A **curve point** of a row on a task is the mean over its seeds of the accuracy on the test
 episodes of the probes trained with that many frames, with the 95 % CI of the main table
-(`embodied_aux.stats`, definitions 1 and 3: bootstrap over test episodes, the seeds resampled
-jointly and averaged).
+(`embodied_aux.stats`, definition 7: a two-level bootstrap over the seeds, then the test houses with
+all their episodes). Every point of a curve combines the same seeds: those present at all of its
+budgets (``probe.budget_seeds`` when set), so the main probe's point of a three-seed study whose
+curves have one seed is that seed's.
 
 The **sample-efficiency summary** reads three numbers off each curve, per task and metric, all
 against the best statistical baseline ``b`` (the one with the highest accuracy on that task and
@@ -20,8 +22,9 @@ metric; the baselines need no training):
   (``end_to_end`` at its largest budget; without it, the highest point of any row); no target when
   ``c <= b``.
 - *resolved from*: the smallest budget at which the row is above ``b`` with a paired CI
-  (`embodied_aux.stats`, definition 2: the difference row − baseline on the same test episodes,
-  seeds averaged) whose lower end is above 0; ``not resolved`` when no budget is.
+  (`embodied_aux.stats`, definition 7: the difference row − baseline on the same test episodes,
+  the houses drawn shared, the row's seeds drawn) whose lower end is above 0; ``not resolved`` when
+  no budget is.
 """
 from __future__ import annotations
 
@@ -33,7 +36,7 @@ from typing import Any
 
 from embodied_aux.artifacts import END_TO_END
 from embodied_aux.errors import UserError
-from embodied_aux.stats import Interval, accuracy_ci, difference_ci
+from embodied_aux.stats import Interval, hierarchical_accuracy_ci, hierarchical_difference_ci, house_of
 from embodied_aux.study.collect import StudyResults
 
 __all__ = ["CURVE_COLUMNS", "CURVE_METRICS", "Curves", "CurvePoint", "curve_filename", "curves_section", "frames_to_reach",
@@ -91,15 +94,24 @@ def _value(row: Any, metric: str) -> float | None:
     return row.acc3 if metric == "acc3" else getattr(row, metric)
 
 
+def _curve_rows(res: StudyResults, label: str, task: str, frames: int) -> list[Any]:
+    """``label``'s results on ``task`` at ``frames``, of the seeds its curve has at every budget."""
+    by_budget = [{r.seed for r in res.rows_at(label, task, b)} for b in res.budgets]
+    present = [seeds for seeds in by_budget if seeds]
+    common = set.intersection(*present) if present else set()
+    return [r for r in res.rows_at(label, task, frames) if r.seed in common]
+
+
 def _points(res: StudyResults, label: str, task: str, metric: str) -> list[CurvePoint]:
     out = []
     for frames in res.budgets:
-        rows = res.rows_at(label, task, frames)
+        rows = _curve_rows(res, label, task, frames)
         vals = [v for r in rows if (v := _value(r, metric)) is not None]
         if not vals:
             continue
         scores = res.scores_of(rows, f"{label} on {task} at {frames} probe frames")
-        ci = accuracy_ci([s.correct[metric] for s in scores], [s.scored[metric] for s in scores]) if scores else None
+        ci = hierarchical_accuracy_ci([s.correct[metric] for s in scores], [s.scored[metric] for s in scores],
+                                      [house_of(k) for k in scores[0].keys]) if scores else None
         out.append(CurvePoint(label, rows[0].kind, task, frames, metric, len(vals), sum(vals) / len(vals), ci))
     return out
 
@@ -137,7 +149,7 @@ def _resolved(res: StudyResults, label: str, task: str, metric: str, baseline: s
         return None
     compared = False
     for frames in res.budgets:
-        scores = res.scores_of(res.rows_at(label, task, frames), f"{label} on {task} at {frames} probe frames")
+        scores = res.scores_of(_curve_rows(res, label, task, frames), f"{label} on {task} at {frames} probe frames")
         if not scores:
             continue
         try:
@@ -145,8 +157,8 @@ def _resolved(res: StudyResults, label: str, task: str, metric: str, baseline: s
         except UserError:
             continue
         compared = True
-        diff = difference_ci([s.correct[metric] for s in scores], [s.scored[metric] for s in scores],
-                             b.correct[metric], b.scored[metric])
+        diff = hierarchical_difference_ci([s.correct[metric] for s in scores], [s.scored[metric] for s in scores],
+                                          b.correct[metric], b.scored[metric], [house_of(k) for k in scores[0].keys])
         if diff is not None and diff.low > 0:
             return frames, diff
     return (None, None) if compared else None
@@ -250,8 +262,9 @@ def curves_section(res: StudyResults, curves: Curves | None) -> list[str]:
         f"Every pretrained checkpoint and the end-to-end model probed at each budget of `probe.budgets` "
         f"({', '.join(_frames(b) for b in curves.budgets)} frames per task and seed): one probe training run per budget, "
         f"from the checkpoint the main probe froze, with its learning rate, batch size and seed; the point at {main} is "
-        "the main probe (Figure 2). A point is the mean over seeds of the accuracy on the test episodes, its band (and the "
-        "bracket in the tables) the 95 % bootstrap CI over test episodes with the seeds resampled jointly, as in Figure 2. "
+        "the main probe (Figure 2). A point is the mean over the seeds the row has at every budget (`probe.budget_seeds` "
+        "when set) of the accuracy on the test episodes, its band (and the bracket in the tables) the 95 % two-level "
+        "bootstrap CI over those seeds and the test houses with all their episodes. "
         "Horizontal lines: the statistical baselines, which need no training. `curves.csv` holds every point; "
         "`results.csv` the probe runs behind them (column `probe_frames`).",
         "",

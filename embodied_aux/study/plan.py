@@ -218,7 +218,7 @@ def with_budget_jobs(cfg: StudyConfig, jobs: list[Job], out: Path) -> list[Job]:
     that run's main probe used and probes every task at that budget with the main probe's settings
     (read from the fit config, so ``fit_overrides`` apply) and runs only after the fit finished
     (`Job.after`); and an ``end_to_end`` job per seed at that budget (the main one's command with
-    another ``--max_frames``).
+    another ``--max_frames``). Only the seeds of ``probe.budget_seeds`` get them.
     """
     budgets = [b for b in cfg.probe.curve_budgets() if b != cfg.probe.max_frames]
     if not budgets:
@@ -226,8 +226,9 @@ def with_budget_jobs(cfg: StudyConfig, jobs: list[Job], out: Path) -> list[Job]:
     import yaml
 
     runs = out / "runs"
-    fits = {f"{o.display_label()}-s{seed}": seed for seed in cfg.seeds for o in cfg.objectives}
-    e2e = {f"{END_TO_END}-s{seed}": seed for seed in cfg.seeds}
+    seeds = cfg.seeds if cfg.probe.budget_seeds is None else [s for s in cfg.seeds if s in cfg.probe.budget_seeds]
+    fits = {run_name(o.display_label(), seed): seed for seed in seeds for o in cfg.objectives}
+    e2e = {run_name(END_TO_END, seed): seed for seed in seeds}
     planned: list[Job] = []
     for job in jobs:
         planned.append(job)
