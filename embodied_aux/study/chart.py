@@ -3,7 +3,7 @@
 Readable at the accuracies a study produces (rows within a few points of each other): each task's
 panel has its own y-axis spanning its data (bars start at the panel's floor, not at 0), the
 statistical baselines are horizontal reference lines instead of bars, bars are the mean over
-probe seeds with whiskers for its 95 % bootstrap CI over test episodes (`StudyResults.interval`;
+probe seeds with whiskers for its 95 % two-level bootstrap CI over seeds and test houses (`StudyResults.interval`;
 min..max over seeds where a row has no per-episode scores), and dots are the seeds.
 """
 from __future__ import annotations
@@ -79,7 +79,7 @@ def plot_figure2(res: StudyResults, path: Path) -> Path:
             ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="baselines", title_fontsize=7)
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle(f"{res.name}: downstream 3-step accuracy, mean of {n} seed{'s' if n != 1 else ''}\n"
-                 "whisker: 95 % CI over test episodes; dots: seeds; lines: statistical baselines", fontsize=9)
+                 "whisker: 95 % CI over seeds and test houses; dots: seeds; lines: statistical baselines", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, format="png")

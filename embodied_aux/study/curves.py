@@ -396,7 +396,7 @@ def plot_learning_curves(res: StudyResults, curves: Curves, out: Path) -> list[P
         handles, names = axes[0].get_legend_handles_labels()
         fig.legend(handles, names, fontsize=7, loc="center left", bbox_to_anchor=(0.80, 0.5), frameon=False)
         fig.suptitle(f"{res.name}: {TASK_TITLES.get(task, task)}, learning curves over probe budgets, mean of {n} "
-                     f"seed{'s' if n != 1 else ''}; band: 95 % CI over test episodes; horizontal lines: baselines", fontsize=9)
+                     f"seed{'s' if n != 1 else ''}; band: 95 % CI over seeds and test houses; horizontal lines: baselines", fontsize=9)
         fig.tight_layout(rect=(0, 0, 0.80, 0.94))
         path = out / curve_filename(task)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -231,13 +231,14 @@ def collect_evaluations(res: StudyResults, out: Path) -> ClosedLoop:
 
 def closed_loop_interval(res: StudyResults, label: str, task: str, metric: str = "success") -> Interval | None:
     """A probed row's closed-loop ``metric`` on ``task``, its evaluated seeds combined by their mean
-    on the same episodes, with the 95 % CI over episodes (`embodied_aux.stats.mean_ci`, definitions
-    3 and 4); None when none of its seeds was evaluated. Seeds evaluated on different episodes (the
+    on the same episodes, with its 95 % two-level CI over those seeds and the episodes' houses
+    (`embodied_aux.stats.hierarchical_accuracy_ci`, definition 7: a per-episode value is an
+    accuracy with one scored unit); None when none of its seeds was evaluated. Seeds evaluated on different episodes (the
     section changed in between, and only some were rerun) cannot be paired: the mean of their means,
     without an interval (NaN ends)."""
     import numpy as np
 
-    from embodied_aux.stats import mean_ci
+    from embodied_aux.stats import hierarchical_accuracy_ci
 
     loop = res.closed_loop
     evs = [e for e in (loop.of(label, task) if loop is not None else []) if e.episodes]
@@ -249,13 +250,15 @@ def closed_loop_interval(res: StudyResults, label: str, task: str, metric: str =
     if any([o.key for o in e.episodes] != keys for e in evs[1:]):
         value = float(np.mean([e.summary[metric].mean for e in evs]))
         return StatInterval(value, float("nan"), float("nan"))
-    return mean_ci(np.array([[float(getattr(o, metric)) for o in e.episodes] for e in evs]))
+    values = np.array([[float(getattr(o, metric)) for o in e.episodes] for e in evs])
+    return hierarchical_accuracy_ci(values, np.ones_like(values), [o.house for o in evs[0].episodes])
 
 
 def _evaluated_acc3(res: StudyResults, label: str, task: str) -> tuple[float | None, Interval | None]:
     """acc3 of a row over the seeds that were evaluated closed loop (so both columns describe the
-    same probes): their mean, and its CI over test episodes when they saved per-episode scores."""
-    from embodied_aux.stats import accuracy_ci
+    same probes): their mean, and its two-level CI over those seeds and the test houses when they
+    saved per-episode scores."""
+    from embodied_aux.stats import hierarchical_accuracy_ci, house_of
 
     rows = [r for r in res.rows if r.label == label and r.task == task and r.acc3 is not None]
     picked = [i for i, r in enumerate(rows) if r.success is not None]
@@ -266,7 +269,8 @@ def _evaluated_acc3(res: StudyResults, label: str, task: str) -> tuple[float | N
     if not scores:
         return mean, None
     chosen = [scores[i] for i in picked]
-    return mean, accuracy_ci([s.correct["acc3"] for s in chosen], [s.scored["acc3"] for s in chosen])
+    return mean, hierarchical_accuracy_ci([s.correct["acc3"] for s in chosen], [s.scored["acc3"] for s in chosen],
+                                          [house_of(k) for k in chosen[0].keys])
 
 
 def rank_correlations(res: StudyResults, metric: str = "success") -> dict[str, tuple[Interval | None, int]]:
@@ -301,7 +305,7 @@ def _cell(iv: Any) -> str:
 
 def closed_loop_table(res: StudyResults) -> str:
     """Per probed row and task: acc3, closed-loop success and SPL (each mean over the evaluated seeds
-    [95 % CI over episodes]) and the seeds evaluated; then the reference policies on the same episodes."""
+    [95 % CI over seeds and houses]) and the seeds evaluated; then the reference policies on the same episodes."""
     from embodied_aux.stats import Interval as StatInterval
     from embodied_aux.study.tables import md_table
 
@@ -350,8 +354,8 @@ def closed_loop_section(res: StudyResults) -> list[str]:
         "",
         f"Each probe rolled out as a policy in the simulator (`embodied-aux evaluate`, docs/evaluate.md) on {n} "
         f"episodes of the {spec.split} split per task (`{spec.mode}` mode, cut off after {spec.max_steps} actions), from "
-        "its final weights. success / SPL: mean over the row's evaluated seeds [95 % CI over episodes, seeds combined on "
-        "the same episodes]; acc3: the offline 3-step accuracy of the same probes [95 % CI over test episodes]. The "
+        "its final weights. success / SPL: mean over the row's evaluated seeds [95 % CI over those seeds and the "
+        "episodes' houses]; acc3: the offline 3-step accuracy of the same probes [95 % CI likewise]. The "
         "reference policies run on the same episodes (their acc3 is the statistical baseline of that name, where there "
         "is one). `results.csv` holds each run's success and SPL with their CIs.",
         "",

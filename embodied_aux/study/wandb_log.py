@@ -33,7 +33,7 @@ def log_to_wandb(out: Path, res: StudyResults, project: str, group: str, mode: s
         payload["study/results"] = wandb.Table(columns=columns, data=[[getattr(r, c) for c in columns] for r in res.rows + res.curve_rows])
         chart = out / chart_name
         if chart.exists():
-            payload["study/figure2"] = wandb.Image(str(chart), caption="3-step accuracy, mean of seeds, 95 % CI over test episodes; lines: baselines")
+            payload["study/figure2"] = wandb.Image(str(chart), caption="3-step accuracy, mean of seeds, 95 % CI over seeds and test houses; lines: baselines")
         from embodied_aux.study.curves import learning_curves, wandb_curves
 
         payload.update(wandb_curves(out, res, learning_curves(res)))  # learning curves, with probe.budgets
