@@ -1,9 +1,9 @@
-"""Choose pretraining's learning rate by what it does downstream, on the **val** split: for each
-learning rate, one ``embodied-aux fit`` of an objective whose probes (``--probe.eval_split=val``)
-report val acc3 per task; written as a record.
+"""Choose pretraining's learning rate and budget by what they do downstream, on the **val** split:
+for each learning rate and pretraining budget, one ``embodied-aux fit`` of an objective whose
+probes (``--probe.eval_split=val``) report val acc3 per task; written as a record.
 
     python benchmarks/sweep_pretrain.py --data_root=FEATURES --loss=imitation --lrs 0.0001 0.0003 0.001 \\
-        --max_frames=300000 --probe_frames=100000 --out=docs/records/pretrain-sweep.json
+        --max_frames 300000 --probe_frames=100000 --out=docs/records/pretrain-sweep.json
 
 Each point runs alone (one after another, so each has the cores to itself). The test split is
 never looked at. The record holds each point's val acc3 and acc3_nontrivial per task, the
@@ -24,9 +24,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from record_study import _commit, _machine  # noqa: E402
 
 
-def _fit(args: argparse.Namespace, lr: float, run_dir: Path) -> dict[str, Any]:
+def _fit(args: argparse.Namespace, lr: float, frames: int, run_dir: Path) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "embodied_aux", "fit", f"--loss={args.loss}", f"--data.root={args.data_root}",
-           f"--data.tasks=[{args.pretrain_task}]", f"--model.lr={lr}", f"--budget.max_frames={args.max_frames}",
+           f"--data.tasks=[{args.pretrain_task}]", f"--model.lr={lr}", f"--budget.max_frames={frames}",
            f"--seed_everything={args.seed}", f"--probe.tasks=[{', '.join(args.tasks)}]", f"--probe.seeds=[{args.seed}]",
            f"--probe.max_frames={args.probe_frames}", f"--probe.lr={args.probe_lr}",
            f"--probe.max_frames_per_batch={args.probe_batch}", "--probe.eval_split=val",
@@ -37,7 +37,7 @@ def _fit(args: argparse.Namespace, lr: float, run_dir: Path) -> dict[str, Any]:
         raise SystemExit(f"sweep: {' '.join(cmd)} failed (exit {done.returncode}): {done.stderr.strip().splitlines()[-1:]}")
     run = json.loads((run_dir / "run.json").read_text())
     probes = {r["task"]: r for r in (run.get("probe") or {}).get("results", [])}
-    return {"lr": lr, "frames": run.get("frames"), "val_loss": (run.get("pretrain_metrics") or {}).get("val/loss"),
+    return {"lr": lr, "max_frames": frames, "frames": run.get("frames"), "val_loss": (run.get("pretrain_metrics") or {}).get("val/loss"),
             "wall_s": round(time.monotonic() - t0, 1), "pretrain_s": run.get("wall_time_s"),
             "val_acc3": {t: probes[t].get("acc3") for t in args.tasks if t in probes},
             "val_acc3_nontrivial": {t: probes[t].get("acc3_nontrivial") for t in args.tasks if t in probes}}
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pretrain_task", default="explore")
     p.add_argument("--tasks", nargs="+", default=["objectnav", "leave_and_return"])
     p.add_argument("--lrs", nargs="+", type=float, default=[1e-4, 3e-4, 1e-3])
-    p.add_argument("--max_frames", type=int, default=300_000, help="pretraining frames per point")
+    p.add_argument("--max_frames", nargs="+", type=int, default=[300_000], help="pretraining budgets (frames)")
     p.add_argument("--probe_frames", type=int, default=100_000, help="probe frames per task")
     p.add_argument("--probe_lr", type=float, default=3e-3)
     p.add_argument("--probe_batch", type=int, default=512)
@@ -61,16 +61,17 @@ def main(argv: list[str] | None = None) -> int:
     points: list[dict[str, Any]] = []
     record: dict[str, Any] = {"schema": "embodied_aux_record", "schema_version": 1, "commit": _commit(Path(__file__).parent),
                               "machine": _machine(), "command": " ".join(["python", *sys.argv]), "points": points}
-    for lr in args.lrs:
-        point = _fit(args, lr, args.work / f"{args.loss}-lr{lr:g}")
-        points.append(point)
-        print(json.dumps(point), flush=True)
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(record, indent=1) + "\n")
-    full = {pt["lr"]: sum(pt["val_acc3"].values()) / len(pt["val_acc3"]) for pt in points if len(pt["val_acc3"]) == len(args.tasks)}
+    for frames in args.max_frames:
+        for lr in args.lrs:
+            point = _fit(args, lr, frames, args.work / f"{args.loss}-lr{lr:g}-f{frames}")
+            points.append(point)
+            print(json.dumps(point), flush=True)
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(record, indent=1) + "\n")
+    full = {(pt["lr"], pt["max_frames"]): sum(pt["val_acc3"].values()) / len(pt["val_acc3"]) for pt in points if len(pt["val_acc3"]) == len(args.tasks)}
     if full:
-        lr, value = max(full.items(), key=lambda kv: kv[1])
-        record["best"] = {"lr": lr, "mean_val_acc3": value}
+        (lr, frames), value = max(full.items(), key=lambda kv: kv[1])
+        record["best"] = {"lr": lr, "max_frames": frames, "mean_val_acc3": value}
     args.out.write_text(json.dumps(record, indent=1) + "\n")
     print(f"best on val: {json.dumps(record.get('best'))}; record: {args.out}")
     return 0
