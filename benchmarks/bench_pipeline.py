@@ -122,26 +122,15 @@ def bench_step_rate(batches: list, backbone: str, backbone_args: dict, warmup: i
     On the fit's own batches, so "fit / bench step" compares the same work: batches differ by up
     to a third in frames/s (episode count, padding), and one batch would set the bar by its shape.
     """
+    from embodied_aux.benchmarking import pretrain_step, time_steps
     from embodied_aux.pretrain import PretrainModule
 
     if len(batches) <= warmup:
         raise ValueError(f"bench_step_rate: {len(batches)} batches, need more than warmup={warmup}")
     torch.manual_seed(0)
     module = PretrainModule(loss_name="imitation", backbone=backbone, backbone_args=backbone_args, lr=5e-4).train()
-    opt = module.configure_optimizers()
-    gen = torch.Generator().manual_seed(0)
-    n, t, c = 0, 0.0, 0.0
-    for i, batch in enumerate(batches):
-        t0, c0 = time.perf_counter(), time.process_time()
-        _, result = module(batch, gen)
-        result["loss"].backward()
-        opt.step()
-        opt.zero_grad(set_to_none=True)
-        if i >= warmup:
-            t += time.perf_counter() - t0
-            c += time.process_time() - c0
-            n += batch.num_frames
-    return n / t, n / c
+    timing = time_steps(pretrain_step(module), batches, warmup=warmup)
+    return timing.frames_per_s, timing.frames_per_cpu_s
 
 
 def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: int,

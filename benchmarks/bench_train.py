@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from embodied_aux.benchmarking import MatmulPeak, interleaved_times, matmul_flops, round_ratios
+from embodied_aux.benchmarking import MatmulPeak, interleaved_times, matmul_flops, pretrain_step, round_ratios
 from embodied_aux.cpu_memory import configure_cpu_memory
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.pretrain import PretrainModule
@@ -79,16 +79,9 @@ TARGETS = {128: 1.5, 2048: 1.2}
 
 
 def project_step(module: PretrainModule, batch: TrajectoryBatch) -> Callable[[], None]:
-    opt = module.configure_optimizers()
-    gen = torch.Generator().manual_seed(0)
-
-    def step() -> None:
-        _, result = module(batch, gen)
-        result["loss"].backward()
-        opt.step()
-        opt.zero_grad(set_to_none=True)
-
-    return step
+    """`embodied_aux.benchmarking.pretrain_step` (the bench step the study's utilization divides by) on ``batch``."""
+    step = pretrain_step(module)
+    return lambda: step(batch)
 
 
 def plain_step(module: PretrainModule, plain: PlainStep, batch: TrajectoryBatch) -> Callable[[], None]:

@@ -14,17 +14,24 @@ cannot run faster than that (elementwise work and memory traffic only add to it)
 target that needs more than 100 % of the peak over the whole call is out of reach on the machine;
 below 100 %, the percentage says how close to the peak the whole call would have to run.
 ``docs/performance.md`` quotes these figures.
+
+The training steps themselves (`pretrain_step`, `probe_step`: forward, backward and AdamW as the
+Lightning loop runs them, without its logging) and `time_steps`, which times one over a stream of
+batches in wall and CPU time, are shared by ``benchmarks/`` and by the study's bench stage
+(`embodied_aux.study.bench`), so "the bench step" is one piece of code wherever it is quoted.
 """
 from __future__ import annotations
 
 import statistics
 import time
-from typing import Any, Callable
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-__all__ = ["MatmulPeak", "interleaved_times", "round_ratios", "format_ratios", "matmul_flops", "matmul_peak"]
+__all__ = ["MatmulPeak", "StepTiming", "interleaved_times", "round_ratios", "format_ratios", "matmul_flops", "matmul_peak",
+           "pretrain_step", "probe_step", "time_steps"]
 
 _aten = torch.ops.aten
 
@@ -159,3 +166,92 @@ class MatmulPeak:
 
     def __call__(self, i: int = 0) -> None:
         self.best = max(self.best, matmul_peak(self.shapes, self.repeats, self.device))
+
+
+@dataclass
+class StepTiming:
+    """Real frames, steps, wall and CPU seconds (this process, all its threads) of timed steps."""
+
+    frames: int = 0
+    steps: int = 0
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.frames / self.wall_s if self.wall_s > 0 else float("nan")
+
+    @property
+    def frames_per_cpu_s(self) -> float:
+        return self.frames / self.cpu_s if self.cpu_s > 0 else float("nan")
+
+
+def time_steps(step: Callable[[Any], Any], batches: Iterable[Any], warmup: int = 3, min_steps: int = 1,
+               min_frames: int = 0, max_steps: int | None = None) -> StepTiming:
+    """Run ``step`` on each batch in turn; time all but the first ``warmup`` calls.
+
+    Only the calls are timed (fetching the next batch is not), in wall time and in this process's
+    CPU time (``time.process_time``: every thread, the figure a job's ``wait4`` CPU-seconds compare
+    with). Stops once ``min_steps`` timed steps have trained ``min_frames`` real frames together,
+    after ``max_steps`` timed steps, or when the batches run out.
+
+    >>> class B: num_frames = 10
+    >>> t = time_steps(lambda b: sum(range(1000)), [B()] * 5, warmup=1)
+    >>> (t.steps, t.frames)
+    (4, 40)
+    """
+    timing = StepTiming()
+    for i, batch in enumerate(batches):
+        t0, c0 = time.perf_counter(), time.process_time()
+        step(batch)
+        if i < warmup:
+            continue
+        timing.wall_s += time.perf_counter() - t0
+        timing.cpu_s += time.process_time() - c0
+        timing.frames += int(batch.num_frames)
+        timing.steps += 1
+        if (timing.steps >= min_steps and timing.frames >= min_frames) or (max_steps is not None and timing.steps >= max_steps):
+            break
+    return timing
+
+
+def pretrain_step(module: Any, seed: int = 0) -> Callable[[Any], None]:
+    """One `PretrainModule` training step on a batch: forward with a seeded generator, backward,
+    AdamW, the objective's post-step update (``AuxLoss.after_optimizer_step``), grads cleared."""
+    opt = module.configure_optimizers()
+    gen = torch.Generator().manual_seed(seed)
+
+    def step(batch: Any) -> None:
+        _, result = module(batch, gen)
+        result["loss"].backward()
+        opt.step()
+        module.loss.after_optimizer_step(module.agent)
+        opt.zero_grad(set_to_none=True)
+
+    return step
+
+
+def probe_step(module: Any) -> Callable[[Any], None]:
+    """One `ProbeModule` training step on a batch: the k-step targets, forward, cross-entropy over the
+    scored steps, backward, AdamW. A frozen probe's pretrained modules are frozen first, as its
+    Trainer's `FreezePretrained` does; metrics and logging (the loop's, not the step's) are left out."""
+    import torch.nn.functional as F
+
+    from embodied_aux.probe.module import batch_targets
+    from embodied_aux.probe.vocab import IGNORE
+
+    if not module.hparams.get("end_to_end", False):
+        module.net.freeze()
+    module.train()
+    opt = module.configure_optimizers()
+
+    def step(batch: Any) -> None:
+        targets = batch_targets(batch, module.net)
+        valid = targets != IGNORE
+        logits = module(batch)[valid]
+        if logits.shape[0]:
+            F.cross_entropy(logits, targets[valid]).backward()
+            opt.step()
+        opt.zero_grad(set_to_none=True)
+
+    return step
