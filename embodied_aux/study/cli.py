@@ -132,9 +132,11 @@ def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[
     return root.resolve()
 
 
-def _run_logged(command: list[str], log_path: Path, log: Callable[[str], None], echo: str, every_s: float = 10.0) -> int:
+def _run_logged(command: list[str], log_path: Path, log: Callable[[str], None], echo: str, every_s: float = 10.0,
+                env: dict[str, str] | None = None) -> int:
     """Run ``command`` with its output in ``log_path``, passing its progress lines (those starting
     with ``echo``) to ``log`` at most every ``every_s`` seconds, and the last one at the end.
+    ``env``: the child's environment (None: this process's).
 
     The child has its own process group and dies with the study (even a SIGKILLed one); an
     interrupt of the study (SIGINT, or SIGTERM turned into one) stops the group before it goes on.
@@ -159,7 +161,7 @@ def _run_logged(command: list[str], log_path: Path, log: Callable[[str], None], 
                     last.clear()
 
     with log_path.open("wb") as fh:
-        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                 start_new_session=True, preexec_fn=die_with_parent if sys.platform.startswith("linux") else None)
         reader = threading.Thread(target=pump, args=(proc.stdout, fh), daemon=True)
         reader.start()
@@ -234,6 +236,7 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
     """
     import yaml
 
+    from embodied_aux.study.bench import ensure_bench
     from embodied_aux.study.cost import COST_HEADER, record_stage, study_cost
     from embodied_aux.study.launchers import make_launcher
     from embodied_aux.study.plan import plan_jobs, runner_prefix
@@ -274,6 +277,9 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
                     (job.run_dir / name).write_text(text)
                 _log(f"plan {job.name} ({'finished' if job.is_finished() else 'to run'}): {' '.join(job.command)}")
             return 0
+        if cfg.launcher != "slurm":  # the bench's figures are this machine's; SLURM jobs run on other nodes
+            with record_stage(out, "bench"):
+                ensure_bench(cfg, out, run_root, jobs, child_env(cfg.parallel, mode), _log)
         t0 = time.monotonic()
         summary = run_jobs(jobs, parallel=cfg.parallel, wandb_mode=mode, rerun_failed=cfg.rerun_failed, log=_log,
                            launcher=launcher)
@@ -284,8 +290,8 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
         cost = study_cost(out)
         for row in cost.table():
             _log("cost: " + "  ".join(f"{h}={v}" for h, v in zip(COST_HEADER, row)))
-        if cost.fixed_share is not None:
-            _log(f"cost: fixed costs {cost.fixed_cpu_s:,.0f} CPU-s, {cost.fixed_share:.0%} of the study's CPU time")
+        for line in cost.summary_lines():
+            _log("cost: " + line)
         if report:
             res = build_report(out)
             _log(f"report: {out / 'report.md'}, {out / 'results.csv'} ({len(res.rows)} rows)")

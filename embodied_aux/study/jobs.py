@@ -9,7 +9,8 @@ evaluate --source=RUN/run.json --task=objectnav --probe_seed=0 --data.root=DIR -
 ``embodied-aux evaluate`` on the probe a finished run recorded (its final weights, found in the
 run's ``run.json`` or ``probe.json``, so the study plans it before the checkpoint exists), or with
 ``--policy`` on a reference policy, and writes an `EvalResult`; the statistical baselines are
-``embodied-aux baselines`` (a `BaselineResult`). Options are spelt as every other subcommand spells them (``--data.root``). The
+``embodied-aux baselines`` (a `BaselineResult`); ``bench`` is the study's bench stage (the bare
+training step's frames per CPU-second on the study's settings, `embodied_aux.study.bench`). Options are spelt as every other subcommand spells them (``--data.root``). The
 JSON file is written atomically at the end, which is what tells the study the job finished.
 """
 from __future__ import annotations
@@ -31,13 +32,14 @@ def end_to_end(data_root: str, tasks: Sequence[str], seed: int, max_frames: int,
                max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH, num_workers: int | None = None, accelerator: str = "auto",
                lr: float = DEFAULT_LR, probe_dir: str | Path | None = None) -> ProbeSummary:
     """End-to-end probe on every task at one seed, each in ``probe_dir/TASK-seedS`` (default: beside
-    ``out``); the `ProbeSummary` is written to ``out`` when given."""
+    ``out``); the `ProbeSummary` is written to ``out`` when given. Evaluated on the test split only,
+    as the study's other probes (no val pass: `embodied_aux.study.plan.fit_config`)."""
     from embodied_aux.probe.run import run_probe
 
     base = Path(probe_dir) if probe_dir is not None else Path(out).parent if out is not None else Path("end_to_end")
     results = []
     for task in tasks:
-        res = run_probe(None, data_root, task, seed=seed, max_frames=max_frames, end_to_end=True,
+        res = run_probe(None, data_root, task, seed=seed, max_frames=max_frames, end_to_end=True, val_split=None,
                         out_dir=base / f"{task}-seed{seed}", backbone=backbone, backbone_args=backbone_args,
                         max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, accelerator=accelerator, lr=lr,
                         progress_bar=False)  # a job's log is a file: a line per probe, no bar
@@ -79,7 +81,7 @@ def probe_fit_run(fit_run: str | Path, data_root: str, tasks: Sequence[str], see
     base = Path(out).parent
     results = []
     for task in tasks:
-        res = run_probe(pretrained, data_root, task, seed=seed, max_frames=max_frames, lr=lr,
+        res = run_probe(pretrained, data_root, task, seed=seed, max_frames=max_frames, lr=lr, val_split=None,
                         max_frames_per_batch=max_frames_per_batch, k=k, eval_split=eval_split, num_workers=num_workers,
                         accelerator=accelerator, out_dir=base / f"{task}-seed{seed}", progress_bar=False)
         print(f"probe {Path(fit_run).name} {task} seed {seed} at {max_frames} frames: acc3 {res.acc3} acc1 {res.acc1}", flush=True)
@@ -202,16 +204,21 @@ def evaluate_parser() -> Any:
 
 _USAGE = ("usage: python -m embodied_aux.study.jobs end-to-end --data.root=DIR --tasks=[...] --max_frames=N --out=FILE\n"
           "       python -m embodied_aux.study.jobs probe --fit_run=DIR --data.root=DIR --tasks=[...] --max_frames=N --out=FILE\n"
-          "       python -m embodied_aux.study.jobs evaluate --data.root=DIR --task=TASK (--source=RUN.json | --policy=P) --out=DIR")
+          "       python -m embodied_aux.study.jobs evaluate --data.root=DIR --task=TASK (--source=RUN.json | --policy=P) --out=DIR\n"
+          "       python -m embodied_aux.study.jobs bench --data.root=DIR --settings=[...] --out=FILE")
 
 
 def main(argv: list[str]) -> int:
     """Run one job; a user mistake (a bad option included) is one line, ``PROG: error: ...``, exit 2,
     as the ``embodied-aux`` subcommands report theirs."""
-    if not argv or argv[0] not in ("end-to-end", "probe", "evaluate"):
+    if not argv or argv[0] not in ("end-to-end", "probe", "evaluate", "bench"):
         print(_USAGE, file=sys.stderr)
         return 2
     try:
+        if argv[0] == "bench":  # the study's bench stage (`embodied_aux.study.bench`)
+            from embodied_aux.study.bench import main as bench_main
+
+            return bench_main(argv[1:])
         if argv[0] == "probe":
             a = probe_parser().parse_args(argv[1:])
             probe_fit_run(a.fit_run, a.data.root, a.tasks, a.seed, a.max_frames, a.out, lr=a.lr,

@@ -127,14 +127,17 @@ def _cost_section(out: Path) -> list[str]:
     if not cost.kinds:
         return []
     (out / "cost.json").write_text(json.dumps(cost.to_dict(), indent=2))
-    share = cost.fixed_share
     return ["## Cost", "",
             "Per kind of job and stage: frames trained, CPU-seconds (the job's command and its children), wall time, "
-            "frames per CPU-second, and the share of the training jobs' wall time outside their training loops "
-            "(start-up, indexing, validation and test passes). Also in [`cost.json`](cost.json).", "",
+            "frames per CPU-second; the bench step's frames per CPU-second on the same settings (the bare training step of "
+            "the same objective, trajectories, batch size, probe task and features on as many threads, timed by the study's "
+            "bench stage into [`bench.json`](bench.json)); **utilization**, the CPU-seconds that step would take for the "
+            "frames trained over the CPU-seconds spent (for `all`: over every CPU-second of the study, stages included); "
+            "and the share of the training jobs' wall time outside their training loops (start-up, indexing, validation "
+            "and test passes). Fixed costs are the data, embedding and bench stages, baselines, evaluations and the "
+            "training jobs' overhead. Also in [`cost.json`](cost.json).", "",
             md_table(COST_HEADER, cost.table()), "",
-            *([f"Fixed costs (data, embedding, baselines, evaluations and the training jobs' overhead): "
-               f"{cost.fixed_cpu_s:,.0f} CPU-s, {share:.0%} of the study's CPU time.", ""] if share is not None else [])]
+            *[f"- {line[0].upper()}{line[1:]}." for line in cost.summary_lines()], ""]
 
 
 def _seed_note(res: StudyResults) -> list[str]:

@@ -3,8 +3,8 @@
 ``python -m embodied_aux.study.testing fit --config RUN.yaml`` writes a plausible ``run.json`` (numbers
 derived from the objective, its arguments and the seed) in the run's ``default_root_dir``; ``end-to-end``,
 ``probe`` (a learning-curve point: the fit run's main probe shifted by 0.05 per decade of budget; it
-fails unless that fit run has finished, as the real job does), ``baselines`` and ``make-data`` write
-their files the same way. Set ``runner`` in a study config to
+fails unless that fit run has finished, as the real job does), ``baselines``, ``make-data`` and the
+bench stage's ``bench`` (a rate per setting) write their files the same way. Set ``runner`` in a study config to
 ``[python, -m, embodied_aux.study.testing]`` to use it. Environment knobs:
 
 - ``FAKE_FAIL``: comma-separated run names (``LABEL-sSEED``, ``LABEL-sSEED-probeB``) that exit with status 3.
@@ -114,7 +114,23 @@ def _evaluate(argv: list[str]) -> int:
     return 0
 
 
+def _bench(argv: list[str]) -> int:
+    """The study's bench stage, faked: a rate per setting derived from its key (no training)."""
+    from embodied_aux.study.bench import BenchRate, StepSetting, StudyBench, bench_parser
+
+    opts = bench_parser().parse_args(argv)
+    bench = StudyBench(int(os.environ.get("OMP_NUM_THREADS") or 1), data_root=opts.data.root, backbone="fake")
+    for d in opts.settings:
+        s = StepSetting.from_dict(d)
+        cpu = 0.5 + _score("bench", s.key)
+        bench.rates[s.key] = BenchRate(s, 1000, 3, cpu, cpu / 2)
+    bench.to_json(Path(opts.out))
+    return 0
+
+
 def main(argv: list[str]) -> int:
+    if argv and argv[0] == "bench":  # the study's bench stage (`_bench`)
+        return _bench(argv[1:])
     if argv and argv[0] == "evaluate":  # the study's closed-loop job (`_evaluate`)
         time.sleep(float(os.environ.get("FAKE_SLEEP", "0")))
         return _evaluate(argv[1:])
