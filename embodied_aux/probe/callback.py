@@ -53,7 +53,9 @@ class FreezeAndProbe(pl.Callback):
         lr: AdamW learning rate of the probe's new modules.
         max_frames_per_batch: cap on real frames per batch of whole episodes.
         data_root: downstream dataset (default: the fit datamodule's ``root``).
-        eval_split: split reported as ``acc3``/``acc1`` (held-out houses); ``val`` is also evaluated.
+        eval_split: split reported as ``acc3``/``acc1`` (held-out houses).
+        val_split: also evaluated after training (``probe/{task}/val_acc3``); None skips that pass
+            (the study does: nothing it reports reads it, and it costs as much as the test pass).
         k: plan horizon of the readout.
         num_workers: loader workers of the probe.
         enabled: switch the probe off without removing the callback.
@@ -69,6 +71,7 @@ class FreezeAndProbe(pl.Callback):
         max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH,
         data_root: str | None = None,
         eval_split: str = "test",
+        val_split: str | None = "val",
         k: int = 3,
         num_workers: int = 0,
         enabled: bool = True,
@@ -89,6 +92,7 @@ class FreezeAndProbe(pl.Callback):
         self.max_frames_per_batch = int(max_frames_per_batch)
         self.data_root = data_root
         self.eval_split = eval_split
+        self.val_split = val_split
         self.k = int(k)
         self.num_workers = int(num_workers)
         self.enabled = bool(enabled)
@@ -171,7 +175,7 @@ class FreezeAndProbe(pl.Callback):
                 if prev is None or prev[0] != source:
                     log.info("probe: %s seed %d on %s", task, seed, source)
                     res = run_probe(pretrained, data_root, task, seed, self.max_frames, self.lr,
-                                    max_frames_per_batch=self.max_frames_per_batch, eval_split=self.eval_split, k=self.k,
+                                    max_frames_per_batch=self.max_frames_per_batch, eval_split=self.eval_split, val_split=self.val_split, k=self.k,
                                     num_workers=self.num_workers, accelerator=accelerator, devices=devices,
                                     out_dir=where / "probe" / f"{task}-seed{seed}",
                                     progress_bar=trainer.progress_bar_callback is not None)

@@ -15,8 +15,9 @@ A probe run lives in its own folder ``out_dir``:
   comparisons with other probes and the baselines on the same episodes.
 
 Training stops on a frame budget (`FrameBudget`), counted in real frames like the study's ~50M.
-Evaluation runs once at the end on the ``val`` split and on ``eval_split`` (``test``): held-out
-houses. The reported ``acc3``/``acc1`` are those of ``eval_split``.
+Evaluation runs once at the end on ``eval_split`` (``test``) and, unless ``val_split`` is None (the
+study's jobs), on the ``val`` split: held-out houses. The reported ``acc3``/``acc1`` are those of
+``eval_split``; the val pass changes none of them.
 """
 from __future__ import annotations
 
@@ -192,8 +193,9 @@ def run_probe(
     config_path, result_path, last = out / "probe-config.json", out / "result.json", out / "checkpoints" / "last.ckpt"
     if config_path.is_file() and resume:
         previous = json.loads(config_path.read_text())
-        if previous != config:
-            changed = sorted(key for key in config if previous.get(key) != config[key])
+        # val_split only adds an evaluation after training: a run started with another resumes
+        changed = sorted(key for key in {*config, *previous} - {"val_split"} if previous.get(key) != config.get(key))
+        if changed:
             raise UserError(f"{out}: holds a probe run with different settings ({', '.join(changed)}); choose another --out")
         if result_path.is_file():
             return ProbeResult.from_json(result_path)

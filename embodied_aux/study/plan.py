@@ -137,8 +137,10 @@ def fit_config(cfg: StudyConfig, index: int, seed: int, run_dir: Path, data_root
                  "max_frames_per_batch": cfg.data.max_frames_per_batch, "num_workers": cfg.data.num_workers},
         "budget": {"max_frames": cfg.pretrain.max_frames},
         # One probe seed per run, equal to the run's seed: "best of three seeds" is then the best run.
+        # No val pass after each probe: the study reports the test split only (its settings are
+        # chosen on val by benchmarks/sweep_probe.py), and that pass cost as much as the test's.
         "probe": {"tasks": list(cfg.tasks), "seeds": [seed], "max_frames": cfg.probe.max_frames,
-                  "max_frames_per_batch": cfg.probe.max_frames_per_batch, "lr": cfg.probe.lr},
+                  "max_frames_per_batch": cfg.probe.max_frames_per_batch, "lr": cfg.probe.lr, "val_split": None},
         "trainer": trainer,
     }
     return deep_merge(run, cfg.fit_overrides)
@@ -158,6 +160,8 @@ def _fingerprint(run: dict[str, Any]) -> str:
     if isinstance(trimmed.get("data"), dict):
         trimmed["data"].pop("root", None)
         trimmed["data"].pop("num_workers", None)
+    if isinstance(trimmed.get("probe"), dict):
+        trimmed["probe"].pop("val_split", None)  # an extra evaluation, not a different result
     return config_hash(trimmed)
 
 
