@@ -204,3 +204,22 @@ def test_probe_resumes_from_its_own_checkpoint(probe_data: Path, pretrain_ckpt: 
 
     with pytest.raises(UserError, match="max_frames"):
         run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "cut", **{**kw, "max_frames": 500})
+
+
+def test_skipping_the_val_pass_changes_no_test_figure(probe_data: Path, pretrain_ckpt: Path, tmp_path: Path) -> None:
+    """The study's probes skip the val pass (``val_split=None``): training and the test evaluation are
+    the same to the last bit, and a probe folder resumes whichever the earlier run did."""
+    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.scores import EpisodeScores
+
+    runs = {split: run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "leave_and_return", seed=0, max_frames=200,
+                             max_frames_per_batch=64, out_dir=tmp_path / str(split), val_split=split)
+            for split in ("val", None)}
+    with_val, without = runs["val"], runs[None]
+    assert set(with_val.metrics) == {"val", "test"} and set(without.metrics) == {"test"}
+    assert without.metrics["test"] == with_val.metrics["test"] and (without.steps, without.frames) == (with_val.steps, with_val.frames)
+    a, b = EpisodeScores.load(with_val.episodes), EpisodeScores.load(without.episodes)
+    assert a.keys == b.keys and all(np.array_equal(a.correct[m], b.correct[m]) and np.array_equal(a.scored[m], b.scored[m]) for m in a.scored)
+    again = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "leave_and_return", seed=0, max_frames=200,
+                      max_frames_per_batch=64, out_dir=tmp_path / "None", val_split="val")
+    assert again.acc3 == without.acc3 and set(again.metrics) == {"test"}  # the finished run, not a new one
