@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from embodied_aux.study.bench import BENCH_FILE, BenchRate, StepSetting, StudyBench, measure, probe_setting
+from embodied_aux.study.bench import BENCH_FILE, BenchRate, StepSetting, StudyBench, measure, pretrain_setting, probe_setting
 from embodied_aux.study.cost import COST_HEADER, STAGES_FILE, record_stage, study_cost
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -153,7 +153,7 @@ def test_a_bench_of_another_thread_count_or_schema_is_not_read(tmp_path: Path) -
 
 
 def test_fake_study_benches_every_setting_its_jobs_train_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The plan's settings and the finished jobs' parts meet: every training kind gets a utilization."""
+    """The plan's settings and the finished jobs' parts meet: every part of every training job finds its bench figure."""
     from embodied_aux.study.cli import run_study
     from embodied_aux.study.config import ObjectiveSpec, StudyConfig
 
@@ -170,7 +170,9 @@ def test_fake_study_benches_every_setting_its_jobs_train_once(tmp_path: Path, mo
     assert kinds == ["end_to_end"] * 2 + ["pretrain"] * 2 + ["probe"] * 2  # probes at 1,000 frames share the main ones'
     cost = study_cost(out)
     assert {k.kind for k in cost.kinds} >= {"bench", "fit", "end_to_end", "probe"} and not cost.missing
-    assert all(k.utilization is not None for k in cost.kinds if k.kind in ("fit", "end_to_end", "probe"))
+    trained = [k for k in cost.kinds if k.kind in ("fit", "end_to_end", "probe")]
+    assert all(k.unbenched == 0 for k in trained)  # every part of every job found its bench figure
+    assert cost.kind("fit").utilization is not None  # (the fake's probes report 0 frames: no utilization to have)
     assert any("cost: kind=fit" in m and "utilization=" in m for m in logs)
     logs.clear()
     assert run_study(cfg, log=logs.append) == 0  # resumed: nothing new to bench
@@ -223,3 +225,10 @@ def test_study_probes_skip_the_val_pass_without_making_finished_fits_stale(tmp_p
     older = json.loads(json.dumps(run))
     del older["probe"]["val_split"]
     assert _fingerprint(run) == _fingerprint(older)
+
+
+def test_a_setting_reads_back_to_the_same_key_whether_its_arguments_come_as_json_or_decoded() -> None:
+    s = pretrain_setting({"loss": "cpca", "loss_args": {"horizon": 4}, "data": {"tasks": ["objectnav"]}})
+    d = s.to_dict()
+    assert StepSetting.from_dict(d).key == s.key
+    assert StepSetting.from_dict(d | {"loss_args": {"horizon": 4}}).key == s.key  # as jsonargparse hands it over

@@ -94,7 +94,12 @@ class StepSetting:
         if kind not in ("pretrain", "probe", "end_to_end"):
             raise ValueError(f"step setting: unknown kind {kind!r} (expected pretrain, probe or end_to_end)")
         return cls(kind, tuple(str(t) for t in d.get("tasks") or ()), int(d["max_frames_per_batch"]), str(d.get("loss", "")),
-                   str(d.get("loss_args", "{}")), str(d.get("model", "{}")))
+                   _recanon(d.get("loss_args")), _recanon(d.get("model")))
+
+
+def _recanon(value: Any) -> str:
+    """Canonical JSON of a dict given as itself or as JSON text (an option parser may have decoded it)."""
+    return _canon(json.loads(value) if isinstance(value, str) else value)
 
 
 def pretrain_setting(run: dict[str, Any]) -> StepSetting:
