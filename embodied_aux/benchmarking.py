@@ -186,19 +186,21 @@ class StepTiming:
         return self.frames / self.cpu_s if self.cpu_s > 0 else float("nan")
 
 
-def time_steps(step: Callable[[Any], Any], batches: Iterable[Any], warmup: int = 3, min_steps: int = 1,
-               min_frames: int = 0, max_steps: int | None = None) -> StepTiming:
+def time_steps(step: Callable[[Any], Any], batches: Iterable[Any], warmup: int = 3, min_steps: int | None = None,
+               min_frames: int | None = None, max_steps: int | None = None) -> StepTiming:
     """Run ``step`` on each batch in turn; time all but the first ``warmup`` calls.
 
     Only the calls are timed (fetching the next batch is not), in wall time and in this process's
     CPU time (``time.process_time``: every thread, the figure a job's ``wait4`` CPU-seconds compare
-    with). Stops once ``min_steps`` timed steps have trained ``min_frames`` real frames together,
-    after ``max_steps`` timed steps, or when the batches run out.
+    with). Stops once the timed steps reach ``min_steps`` and ``min_frames`` real frames (those of
+    the two that are given), after ``max_steps`` timed steps, or when the batches run out.
 
     >>> class B: num_frames = 10
     >>> t = time_steps(lambda b: sum(range(1000)), [B()] * 5, warmup=1)
     >>> (t.steps, t.frames)
     (4, 40)
+    >>> time_steps(lambda b: None, [B()] * 9, warmup=1, min_steps=2, min_frames=25).steps
+    3
     """
     timing = StepTiming()
     for i, batch in enumerate(batches):
@@ -210,7 +212,9 @@ def time_steps(step: Callable[[Any], Any], batches: Iterable[Any], warmup: int =
         timing.cpu_s += time.process_time() - c0
         timing.frames += int(batch.num_frames)
         timing.steps += 1
-        if (timing.steps >= min_steps and timing.frames >= min_frames) or (max_steps is not None and timing.steps >= max_steps):
+        enough = (min_steps is not None or min_frames is not None) and timing.steps >= (min_steps or 0) \
+            and timing.frames >= (min_frames or 0)
+        if enough or (max_steps is not None and timing.steps >= max_steps):
             break
     return timing
 
