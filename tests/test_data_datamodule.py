@@ -142,6 +142,21 @@ def test_seeded_and_epochs_differ(data: Path) -> None:
     assert a.state_dict() == {"train_epochs": 2}
 
 
+@pytest.mark.parametrize("num_workers", [0, 2])
+def test_a_run_resumed_mid_epoch_replays_the_rest_of_that_epoch(data: Path, num_workers: int) -> None:
+    """What a resumed probe or fit sees after ``load_state_dict`` of a mid-epoch checkpoint: the
+    batches the uninterrupted run trains on next, then the same next epoch (docs/probe.md)."""
+    full = dm_for(data, batches_per_epoch=6, seed=3, num_workers=num_workers)
+    loader = full.train_dataloader()
+    epochs = [signature(list(loader)) for _ in range(2)]
+    resumed = dm_for(data, batches_per_epoch=6, seed=3, num_workers=num_workers)
+    resumed.load_state_dict({"train_epochs": 1, "epoch_batches": 4})  # saved after 4 batches of epoch 0
+    loader = resumed.train_dataloader()
+    assert signature(list(loader)) == epochs[0][4:]
+    assert signature(list(loader)) == epochs[1]
+    assert resumed.state_dict() == {"train_epochs": 2}
+
+
 def test_val_is_every_episode_once_in_fixed_order(data: Path) -> None:
     dm = dm_for(data)
     keys = [k for b in dm.val_dataloader() for k in b.keys]

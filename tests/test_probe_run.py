@@ -176,8 +176,8 @@ class FirstStep(pl.Callback):
         self.first = int(trainer.global_step)
 
 
-# The interrupted probe resumes mid-epoch on purpose; Lightning's caution about it is what docs/probe.md
-# describes (the data stream restarts with the next epoch's shuffle).
+# The interrupted probe resumes mid-epoch on purpose; Lightning cautions about it because it cannot
+# tell that our datamodule resumes the epoch's data where it stopped (docs/probe.md).
 @pytest.mark.filterwarnings("ignore:You're resuming from a checkpoint that ended before the epoch ended")
 def test_probe_resumes_from_its_own_checkpoint(probe_data: Path, pretrain_ckpt: Path, tmp_path: Path) -> None:
     from embodied_aux.probe.run import run_probe
@@ -195,9 +195,11 @@ def test_probe_resumes_from_its_own_checkpoint(probe_data: Path, pretrain_ckpt: 
     assert first.first == 3  # continued from the saved step, not from 0
     assert resumed.resumed_from and resumed.frames >= 400
     assert resumed.frozen_unchanged is True
-    # it finishes its budget like the uninterrupted run. The weights are not bitwise equal: a
-    # mid-epoch resume restarts the data stream with the next epoch's shuffle (see docs/probe.md).
-    assert resumed.steps > 3 and full.frames >= 400
+    # a mid-epoch resume replays the rest of the same epoch (the datamodule records how many of its
+    # batches were trained on), so it ends where the uninterrupted run ends: same steps, same frames,
+    # same accuracy (the issue measured 214 against 213 steps when it restarted with the next epoch)
+    assert (resumed.steps, resumed.frames) == (full.steps, full.frames)
+    assert resumed.acc3 == pytest.approx(full.acc3, abs=1e-6) and resumed.acc1 == pytest.approx(full.acc1, abs=1e-6)
     # a finished probe is not run again, and different settings in the same folder are refused
     assert run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "cut", **kw) == resumed
     from embodied_aux.errors import UserError

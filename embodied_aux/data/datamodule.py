@@ -180,9 +180,12 @@ class EpochLoader:
 
     Like WebDataset's ``loader.with_epoch(n)`` (it counts batches per rank, not per worker), plus
     an epoch counter handed to the dataset before each epoch so every epoch draws new data.
+    ``epoch_source`` returns the epoch, or ``(epoch, skip)``: the epoch and how many of its first
+    batches were already trained on (a run resumed mid-epoch replays the same epoch from there).
     """
 
-    def __init__(self, dataset: IterableDataset, length: int, num_workers: int, epoch_source: Callable[[], int] | None = None) -> None:
+    def __init__(self, dataset: IterableDataset, length: int, num_workers: int,
+                 epoch_source: Callable[[], int | tuple[int, int]] | None = None) -> None:
         self.dataset = dataset
         self.length = int(length)
         self.num_workers = num_workers
@@ -194,11 +197,14 @@ class EpochLoader:
         return self.length
 
     def __iter__(self) -> Iterator[TrajectoryBatch]:
+        skip = 0
         if self.epoch_source is not None and hasattr(self.dataset, "epoch"):
-            self.dataset.epoch = self.epoch_source()
+            got = self.epoch_source()
+            epoch, skip = got if isinstance(got, tuple) else (got, 0)
+            self.dataset.epoch = epoch
         it = iter(self.loader)
         try:
-            yield from itertools.islice(it, self.length)
+            yield from itertools.islice(it, min(skip, self.length), self.length)
         finally:
             shutdown = getattr(it, "_shutdown_workers", None)
             if shutdown is not None:
@@ -289,6 +295,7 @@ class TrajectoryDataModule(pl.LightningDataModule):
         self._info: dict[str, Any] | None = None
         self._index: dict[str, list[EpisodeRef]] = {}
         self._train_epochs = 0
+        self._resume_batches = 0  # batches of the current epoch a resumed run already trained on
 
     # -- dataset facts -----------------------------------------------------------------------
     @property
@@ -415,9 +422,12 @@ class TrajectoryDataModule(pl.LightningDataModule):
                              self.shuffle_buffer, self.seed, rank, world)
         workers = self._workers(len(by_shard) // world, "train")
 
-        def next_epoch() -> int:
+        def next_epoch() -> tuple[int, int]:
+            if self._resume_batches and self._train_epochs > 0:  # resumed mid-epoch: the same epoch, from there
+                skip, self._resume_batches = self._resume_batches, 0
+                return self._train_epochs - 1, skip
             self._train_epochs += 1
-            return self._train_epochs - 1
+            return self._train_epochs - 1, 0
 
         return EpochLoader(stream, length, workers, next_epoch)
 
@@ -440,8 +450,26 @@ class TrajectoryDataModule(pl.LightningDataModule):
         return super().transfer_batch_to_device(batch, device, dataloader_idx)
 
     def state_dict(self) -> dict[str, Any]:
-        """The train epoch counter, so a resumed run draws new data rather than replaying epoch 0."""
-        return {"train_epochs": self._train_epochs}
+        """The train epoch counter and, saved mid-epoch, how many of the epoch's batches were trained
+        on: a resumed run replays the rest of the same epoch (skipping those), so it sees the batches
+        an uninterrupted run sees and stops on its frame budget at the same step with the same frames.
+
+        Why not the loader's own position: Lightning's fetcher reads one batch ahead, so the loader
+        has always yielded one more batch than was trained on; Lightning's batch progress
+        (``ready``: the batches handed to the training step this epoch) is the count that resumes.
+        """
+        state: dict[str, Any] = {"train_epochs": self._train_epochs}
+        trainer = self.trainer
+        try:
+            ready = int(trainer.fit_loop.epoch_loop.batch_progress.current.ready)  # type: ignore[union-attr]
+            total = trainer.num_training_batches  # type: ignore[union-attr]
+        except (AttributeError, TypeError, ValueError):
+            return state
+        fitting = getattr(trainer.state, "fn", None) == "fit" and not trainer.should_stop  # type: ignore[union-attr]
+        if fitting and 0 < ready < total:  # (a run that is stopping needs no continuation)
+            state["epoch_batches"] = ready
+        return state
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self._train_epochs = int(state_dict.get("train_epochs", 0))
+        self._resume_batches = int(state_dict.get("epoch_batches", 0))
