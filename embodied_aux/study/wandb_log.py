@@ -6,7 +6,7 @@ from typing import Any
 
 from embodied_aux.study.collect import StudyResults
 from embodied_aux.study.tables import summary_table
-from embodied_aux.wandb_mode import resolve_wandb_mode
+from embodied_aux.wandb_mode import choose_wandb_mode, init_run, resolve_wandb_mode
 
 __all__ = ["log_to_wandb", "resolve_wandb_mode"]  # resolve_wandb_mode: re-exported from embodied_aux.wandb_mode
 
@@ -20,12 +20,12 @@ def log_to_wandb(out: Path, res: StudyResults, project: str, group: str, mode: s
     """
     import wandb
 
-    mode = resolve_wandb_mode(mode)
+    mode = choose_wandb_mode(mode, out)
     if mode == "disabled":
         return None
     (out / "wandb").mkdir(parents=True, exist_ok=True)
-    run = wandb.init(project=project, group=group, name=f"{group}-report", job_type="report", dir=str(out),
-                     mode=mode, config={"study": res.name, "seeds": res.seeds, "tasks": res.tasks}, reinit="create_new")
+    run = init_run(dict(project=project, group=group, name=f"{group}-report", job_type="report", dir=str(out),
+                        config={"study": res.name, "seeds": res.seeds, "tasks": res.tasks}, reinit="create_new"), mode, out)
     try:
         header, rows = summary_table(res)
         payload: dict[str, Any] = {"study/summary": wandb.Table(columns=header, data=rows)}
