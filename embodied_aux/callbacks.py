@@ -29,6 +29,32 @@ def lightning_advisories_silenced() -> Iterator[None]:
         yield
 
 
+def stop_if_not_finite(module: pl.LightningModule, loss: Any, what: str) -> None:
+    """Raise `NonFiniteLossError` when the training ``loss`` is NaN or infinite on any rank.
+
+    Why: a diverged run used to train on, write NaN weights into every checkpoint and report
+    ``finished``, and a study probed it as a result. Called before ``backward``, so the step that
+    diverged changes no weight. Under DDP the ranks agree first (one rank raising alone would leave
+    the others waiting in a collective).
+    """
+    import torch
+
+    from embodied_aux.errors import NonFiniteLossError
+
+    bad = not bool(torch.isfinite(loss.detach()).all())
+    trainer = module._trainer
+    if trainer is not None and trainer.world_size > 1:
+        bad = bool(trainer.strategy.reduce_boolean_decision(bad, all=False))
+    if not bad:
+        return
+    step = module.global_step
+    epoch = module.current_epoch
+    value = "nan" if bool(torch.isnan(loss.detach()).any()) else "inf" if loss.numel() == 1 else "not finite"
+    raise NonFiniteLossError(f"{what}: the training loss is {value} at step {step} (epoch {epoch}); training stopped "
+                             "(lower the learning rate or check the objective and its data; the checkpoints so far "
+                             "are from finite steps)")
+
+
 class FrameBudget(pl.Callback):
     """Stop training once a budget of real (unpadded) frames has been consumed across all ranks.
 

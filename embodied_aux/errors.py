@@ -20,6 +20,14 @@ class OptionError(UserError, ValueError):
     """An option has a bad value; the message names the option and quotes the value."""
 
 
+class NonFiniteLossError(UserError):
+    """Training met a NaN or infinite loss and stopped (`embodied_aux.callbacks.stop_if_not_finite`).
+
+    Reported in one line naming the step; ``fit`` records the run as ``failed`` and keeps its
+    folder (its earlier checkpoints are finite: the step that diverged never updated a weight).
+    """
+
+
 def one_line(exc: BaseException) -> str:
     """The one line the CLI prints for a user error raised anywhere, loader workers included.
 

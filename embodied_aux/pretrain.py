@@ -15,6 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from embodied_aux.artifacts import AgentSpec, PretrainedAgent, describe_load_error  # noqa: F401 (re-exported)
+from embodied_aux.callbacks import stop_if_not_finite
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.errors import OptionError, UserError
 from embodied_aux.losses.base import AgentDims, AuxLoss, run_objective
@@ -150,6 +151,7 @@ class PretrainModule(FrozenBackboneModule):
             self.log(f"{stage}/{key}", value.detach() if key != "loss" or not train else value, batch_size=batch.batch_size,
                      on_step=train, on_epoch=True, prog_bar=key == "loss", sync_dist=not train)
         if train:
+            stop_if_not_finite(self, result["loss"], f"loss {self.hparams.loss_name!r}")
             self.log("train/frames", float(batch.num_frames), on_step=True, on_epoch=False, reduce_fx="sum", batch_size=1)
         return result["loss"]
 

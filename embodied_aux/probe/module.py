@@ -19,6 +19,7 @@ from torchmetrics import MeanMetric
 from torchmetrics.classification import MulticlassAccuracy
 
 from embodied_aux.artifacts import PROBE_TASKS, AgentSpec, PretrainedAgent, read_checkpoint
+from embodied_aux.callbacks import stop_if_not_finite
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.data.schema import NUM_ACTIONS
 from embodied_aux.errors import UserError
@@ -153,6 +154,7 @@ class ProbeModule(FrozenBackboneModule):
                 self.log(f"{stage}/{self.task}/{name}", m[name], on_step=False, on_epoch=True, batch_size=n,
                          prog_bar=name == "acc3" and stage != "train", metric_attribute=f"metrics.m_{stage}.{name}")
             if on_step:
+                stop_if_not_finite(self, loss, f"probe {self.task}")
                 self.log(f"train/{self.task}/loss_step", loss.detach(), on_step=True, on_epoch=False, batch_size=n)
                 self.log("train/frames", float(batch.num_frames), on_step=True, on_epoch=False, reduce_fx="sum", batch_size=1)
         return loss

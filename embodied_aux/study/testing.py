@@ -8,6 +8,8 @@ their files the same way. Set ``runner`` in a study config to
 ``[python, -m, embodied_aux.study.testing]`` to use it. Environment knobs:
 
 - ``FAKE_FAIL``: comma-separated run names (``LABEL-sSEED``, ``LABEL-sSEED-probeB``) that exit with status 3.
+- ``FAKE_DIVERGE``: comma-separated fit runs whose loss "became NaN": they write ``run.json`` with status
+  ``failed`` and exit 2, as the real ``fit`` does (`embodied_aux.callbacks.stop_if_not_finite`).
 - ``FAKE_SLEEP``: seconds each command sleeps before writing (to interrupt a study midway).
 - ``FAKE_COUNT_FILE``: a file each command appends its name to (to count what ran).
 - ``FAKE_REAL_MAKE_DATA``: set, ``make-data`` is the real command (frames that can be embedded).
@@ -141,6 +143,12 @@ def main(argv: list[str]) -> int:
             print("Traceback: fake failure", file=sys.stderr)
             return 3
         seed, loss, args = cfg["seed_everything"], cfg["loss"], cfg.get("loss_args", {})
+        if name in set(filter(None, os.environ.get("FAKE_DIVERGE", "").split(","))):
+            error = f"loss {loss!r}: the training loss is nan at step 3 (epoch 0); training stopped"
+            (run_dir / "run.json").write_text(json.dumps({"status": "failed", "loss_name": loss, "loss_args": args, "seed": seed,
+                                                          "pretrain_metrics": {"val/loss": None}, "steps": 3, "error": error}))
+            print(f"embodied-aux fit: error: {error}", file=sys.stderr)
+            return 2
         key = (loss, args, cfg["data"]["tasks"])
         metrics: dict[str, float] = {"val/loss": 1.0 + _score("loss", seed, *key)}
         if loss in {"imitation", "inv_dyn", "simple_inv_dyn", "hindsight_obs", "hindsight_traj"}:
