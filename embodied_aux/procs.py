@@ -26,12 +26,17 @@ def die_with_parent() -> None:  # pragma: no cover - runs in a child (between fo
 
 
 def alive(pid: int) -> bool:
-    """Whether ``pid`` runs. A zombie (exited, not yet reaped by its parent) does not: it holds no
-    lock and writes nothing."""
+    """Whether ``pid`` runs: the one such check of the package (locks, orphaned jobs, temporary files).
+
+    A zombie (exited, not yet reaped by its parent) or a dead task does not: it holds no lock and
+    writes nothing. A non-positive pid is no process (``os.kill(0, 0)`` would ask about our group).
+    """
+    if pid <= 0:
+        return False
     if Path("/proc").is_dir():
         try:
-            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[-1].split()[0] != "Z"
-        except OSError:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[-1].split()[0] not in ("Z", "X")
+        except (OSError, IndexError):
             return False
     try:
         os.kill(pid, 0)

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, ClassVar
 
+from embodied_aux.atomic import atomic_write_json
 from embodied_aux.cpus import usable_cpus
 from embodied_aux.errors import UserError
 from embodied_aux.procs import alive, die_with_parent
@@ -458,17 +459,15 @@ def _kill_group(pid: int, run_dir: str, log: Callable[[str], None] | None, name:
 
 
 def _cmdline_mentions(pid: int, text: str) -> bool:
+    """Whether ``pid`` runs (`alive`: a zombie has finished) a command line that mentions ``text``."""
+    if not alive(pid):
+        return False
     try:
         raw = Path(f"/proc/{pid}/cmdline").read_bytes()
-        stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
-        return False
-    if stat.rsplit(")", 1)[-1].split()[0] == "Z":  # a zombie has finished
         return False
     return text.encode() in raw
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data))
-    tmp.replace(path)
+    atomic_write_json(path, data, indent=None, sort_keys=False)
