@@ -33,6 +33,7 @@ from typing import Any, Callable, Iterator, Mapping
 
 from embodied_aux.backbones import FRAME_BACKBONES, feature_source, normalize_backbone_args
 from embodied_aux.data import schema
+from embodied_aux.atomic import sweep_temporaries
 from embodied_aux.data.shards import read_dataset_info
 from embodied_aux.errors import UserError
 
@@ -91,11 +92,14 @@ def feature_cache_path(data_root: str | os.PathLike[str], backbone: str = "rando
 def is_finished_cache(path: str | os.PathLike[str]) -> bool:
     """True when ``path`` is a complete cache: its ``dataset.json`` records the key its name ends with."""
     path = Path(path)
-    try:
-        info = json.loads((path / schema.DATASET_JSON).read_text())
-    except (OSError, ValueError):
+    if not (path / schema.DATASET_JSON).is_file():
         return False
-    return isinstance(info, dict) and info.get("cache", {}).get("key") == path.name.rsplit("-", 1)[-1]
+    try:
+        info = read_dataset_info(path)
+    except UserError:
+        return False  # not ours to trust: rebuilt
+    cache = info.get("cache")
+    return isinstance(cache, dict) and cache.get("key") == path.name.rsplit("-", 1)[-1]
 
 
 @contextlib.contextmanager
@@ -162,8 +166,7 @@ def ensure_feature_cache(data_root: str | os.PathLike[str], backbone: str = "ran
         embed_dataset(root, partial, backbone, args, batch_size=batch_size, device=device, progress=progress,
                       extra_info={"cache": {"key": key, "version": FEATURE_CACHE_VERSION,
                                             "dataset_fingerprint": dataset_fingerprint(root)}})
-        for stale in partial.glob(".*.tmp-*"):  # a killed earlier attempt's half-written shard
-            stale.unlink()
+        sweep_temporaries(partial)  # a killed earlier attempt's half-written shard
         os.replace(partial, path)
     return path
 

@@ -10,7 +10,6 @@ dataset is never mistaken for a finished one.
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -18,10 +17,11 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 import torch
 
+from embodied_aux.atomic import atomic_write_json, sweep_temporaries
 from embodied_aux.backbones import FrozenBackbone, resolve_backbone
 from embodied_aux.data import schema
 from embodied_aux.data.index import index_shards, read_raw_samples
-from embodied_aux.data.shards import decode_sample, encode_episode, is_complete_shard, list_shards, write_shard
+from embodied_aux.data.shards import decode_sample, encode_episode, is_complete_shard, list_shards, read_dataset_info, write_shard
 from embodied_aux.data.validate import validate_dataset
 from embodied_aux.errors import DataError, OptionError, UserError
 from embodied_aux.options import OptionParser, add_option, add_progress, as_name_list, dataset_root
@@ -82,9 +82,7 @@ def embed_frames(backbone: FrozenBackbone, frames: np.ndarray, batch_size: int) 
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    atomic_write_json(path, data, newline=True)
 
 
 def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_conv", backbone_args: dict[str, Any] | None = None,
@@ -109,11 +107,17 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
     if dst.exists():
         state_path, info_path = dst / STATE_FILE, dst / schema.DATASET_JSON
         if state_path.is_file():
-            previous = json.loads(state_path.read_text())
+            try:
+                previous = json.loads(state_path.read_text())
+            except (OSError, ValueError):
+                previous = None
+            if not isinstance(previous, dict):
+                raise UserError(f"{state_path}: unreadable (not a JSON object); remove {dst} or choose another --out")
         elif info_path.is_file():
-            done = json.loads(info_path.read_text())
-            previous = {"name": done.get("backbone", {}).get("name"), "args": done.get("backbone", {}).get("args"),
-                        "source": done.get("source", {}).get("root")}
+            done = read_dataset_info(dst)
+            backbone_rec = done.get("backbone") if isinstance(done.get("backbone"), dict) else {}
+            source_rec = done.get("source") if isinstance(done.get("source"), dict) else {}
+            previous = {"name": backbone_rec.get("name"), "args": backbone_rec.get("args"), "source": source_rec.get("root")}
         elif any(dst.iterdir()):
             raise UserError(f"--out={dst}: exists, is not empty and is not a feature dataset being made; choose another folder")
         else:
@@ -123,6 +127,7 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
                             f"{previous.get('source')}; choose another folder to embed with {spec.name} {model.args}")
     created = not dst.exists()
     dst.mkdir(parents=True, exist_ok=True)
+    sweep_temporaries(dst)  # half-written shards of a killed earlier run (never a final name)
     _write_json(dst / STATE_FILE, wanted)
     try:
         return _embed_shards(src, dst, info, spec, model, dev, batch_size, splits, progress, extra_info)

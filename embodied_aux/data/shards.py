@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import sys
 import tarfile
 from pathlib import Path
 from typing import Any, Iterable, Iterator
@@ -49,22 +50,17 @@ def encode_episode(key: str, actions: np.ndarray, meta: dict[str, Any], frames: 
 
 def write_shard(path: str | os.PathLike[str], samples: Iterable[dict[str, Any]]) -> int:
     """Write encoded samples to ``path`` atomically (temporary name, then rename). Returns the count."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    from embodied_aux.atomic import atomic_path
+
     count = 0
-    try:
-        with open(tmp, "wb") as stream:
-            writer = wds.TarWriter(stream, encoder=False, mtime=0.0, user="", group="", mode=0o444)
-            try:
-                for sample in samples:
-                    writer.write(sample)
-                    count += 1
-            finally:  # also when a sample fails: closed before its file, not by the garbage collector
-                writer.close()
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_path(path, what="shard", mkdir=False) as tmp, open(tmp, "wb") as stream:
+        writer = wds.TarWriter(stream, encoder=False, mtime=0.0, user="", group="", mode=0o444)
+        try:
+            for sample in samples:
+                writer.write(sample)
+                count += 1
+        finally:  # also when a sample fails: closed before its file, not by the garbage collector
+            writer.close()
     return count
 
 
@@ -176,8 +172,33 @@ def iter_shard(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
             yield decode_sample(sample)
 
 
+#: The keys of ``dataset.json`` this version reads (`embodied_aux.data.validate` checks their
+#: values). Others, from a newer writer or a user's notes, are named in one warning and ignored.
+DATASET_KEYS = frozenset({
+    "format_version", "action_names", "object_types", "room_types", "tasks", "storage", "frame_shape", "feature_shape",
+    "counts", "shards", "generator", "backbone", "source", "cache",
+})
+_WARNED: set[tuple[str, tuple[str, ...]]] = set()
+
+
+def warn_unknown_keys(where: str | os.PathLike[str], keys: Iterable[str], known: Iterable[str], what: str = "key") -> None:
+    """One warning line (once per process and file) naming the keys of ``where`` this version does
+    not read: forward compatible (a newer writer's additions are ignored), yet never silent."""
+    unknown = tuple(sorted(set(keys) - set(known)))
+    if not unknown or (str(where), unknown) in _WARNED:
+        return
+    _WARNED.add((str(where), unknown))
+    print(f"warning: {where}: ignoring unknown {what}{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} "
+          "(written by a newer embodied-aux?)", file=sys.stderr, flush=True)
+
+
 def read_dataset_info(root: str | os.PathLike[str]) -> dict[str, Any]:
-    """Load and check ``ROOT/dataset.json``; a missing or malformed file is a one-line `UserError`."""
+    """Load and check ``ROOT/dataset.json``: the one reader of it, for every command.
+
+    Strict about what every reader needs (a JSON object, ``format_version``, ``action_names``;
+    `embodied_aux.data.validate` checks the rest against the shards), tolerant of keys it does not
+    know (`warn_unknown_keys`). A missing or malformed file is a one-line `UserError` naming it.
+    """
     path = Path(root) / schema.DATASET_JSON
     if not path.is_file():
         raise UserError(f"{path}: not found (is {root} a dataset made by 'embodied-aux make-data' or 'embed'?)")
@@ -185,6 +206,12 @@ def read_dataset_info(root: str | os.PathLike[str]) -> dict[str, Any]:
         info = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise UserError(f"{path}: not valid JSON ({exc})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: unreadable ({getattr(exc, 'strerror', None) or exc})") from None
+    if not isinstance(info, dict):
+        raise UserError(f"{path}: expected a JSON object {{\"format_version\": ..., \"shards\": ...}}, got a "
+                        f"{type(info).__name__}; remake the dataset with 'embodied-aux make-data' or 'embed'")
+    warn_unknown_keys(path, info, DATASET_KEYS)
     version = info.get("format_version")
     if version != schema.FORMAT_VERSION:
         raise UserError(f"{path}: format_version {version!r} is not supported (expected {schema.FORMAT_VERSION})")

@@ -20,6 +20,7 @@ The shortest path of SPL is the expert's: the planner's least cost (`ACTION_COST
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from typing import Any, Iterator
@@ -28,7 +29,7 @@ import numpy as np
 
 from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.data import schema
-from embodied_aux.data.shards import read_dataset_info
+from embodied_aux.data.shards import read_dataset_info, warn_unknown_keys
 from embodied_aux.errors import OptionError, UserError
 
 __all__ = ["EvalEpisode", "HouseWorld", "count_split_episodes", "dataset_settings", "eval_episode", "house_world", "split_episodes"]
@@ -100,13 +101,21 @@ def dataset_settings(data_root: str | os.PathLike[str]) -> Any:
 
     info = read_dataset_info(data_root)
     gen = info.get("generator")
+    where = f"{data_root}/{schema.DATASET_JSON}"
     if not isinstance(gen, dict) or "house_ranges" not in gen:
-        raise UserError(f"{data_root}/{schema.DATASET_JSON}: records no simulator settings ('generator'); closed-loop "
+        raise UserError(f"{where}: records no simulator settings ('generator'); closed-loop "
                         f"evaluation needs a dataset made by 'embodied-aux make-data'")
+    # as tolerant as fit: keys a newer generator added are named once and ignored; missing ones are errors
+    names = {f.name for f in dataclasses.fields(Settings)}
+    warn_unknown_keys(f"{where} 'generator'", gen, names, what="setting")
+    missing = sorted(f.name for f in dataclasses.fields(Settings) if f.name not in gen
+                     and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
+    if missing:
+        raise UserError(f"{where}: 'generator' lacks {', '.join(missing)}; remake the dataset with 'embodied-aux make-data'")
     try:
-        return Settings(**gen)
-    except TypeError as exc:
-        raise UserError(f"{data_root}/{schema.DATASET_JSON}: unreadable 'generator' settings ({exc})") from None
+        return Settings(**{k: v for k, v in gen.items() if k in names})
+    except (TypeError, ValueError) as exc:
+        raise UserError(f"{where}: unreadable 'generator' settings ({exc})") from None
 
 
 def house_world(house: Any, nav: Any = None, resolution: int = 64) -> HouseWorld:

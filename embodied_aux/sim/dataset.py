@@ -20,8 +20,9 @@ from typing import Any
 import numpy as np
 
 from embodied_aux import __version__
+from embodied_aux.atomic import atomic_write_json, sweep_temporaries
 from embodied_aux.data import schema
-from embodied_aux.data.shards import encode_episode, is_complete_shard, write_shard
+from embodied_aux.data.shards import encode_episode, is_complete_shard, read_dataset_info, write_shard
 from embodied_aux.errors import UserError
 from embodied_aux.sim.world import ROOM_TYPES, object_type_names
 
@@ -199,11 +200,15 @@ def _check_out_dir(out: Path, settings: Settings) -> None:
     for name in (schema.DATASET_JSON, PROGRESS_FILE):
         p = out / name
         if p.is_file():
-            try:
-                have = json.loads(p.read_text())
-            except json.JSONDecodeError:
-                raise UserError(f"{p}: not valid JSON; remove it or choose another --out") from None
-            have = have.get("generator", have) if name == schema.DATASET_JSON else have
+            if name == schema.DATASET_JSON:
+                have = read_dataset_info(out).get("generator")  # the one reader: a list or bad JSON is one line
+            else:
+                try:
+                    have = json.loads(p.read_text())
+                except json.JSONDecodeError:
+                    raise UserError(f"{p}: not valid JSON; remove it or choose another --out") from None
+            if not isinstance(have, dict):
+                raise UserError(f"{p}: records no generator settings (a JSON object); remove it or choose another --out")
             if have != want:
                 diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
                 raise UserError(f"{out} holds a dataset made with other settings (differs in {', '.join(diff)}); "
@@ -218,13 +223,10 @@ def make_dataset(settings: Settings, out: str | os.PathLike[str], workers: int =
     """Generate (or finish) the dataset in ``out``; returns the dataset.json contents."""
     out = Path(out)
     _check_out_dir(out, settings)
-    for stale in out.glob(".*.tmp-*"):  # left by an interrupted writer; never a final name
-        stale.unlink()
+    sweep_temporaries(out)  # left by an interrupted writer; never a final name
     progress_path = out / PROGRESS_FILE
     if not progress_path.exists() and not (out / schema.DATASET_JSON).exists():
-        tmp = out / f"{PROGRESS_FILE}.tmp"
-        tmp.write_text(json.dumps(settings.to_json(), indent=1, sort_keys=True))
-        os.replace(tmp, progress_path)
+        atomic_write_json(progress_path, settings.to_json())
     jobs = shard_jobs(settings)
     todo = [(s, i, h) for s, i, h in jobs if not (out / schema.shard_name(s, i)).is_file() or not is_complete_shard(out / schema.shard_name(s, i))]
     args = [(settings.to_json(), str(out), s, i, h) for s, i, h in todo]
@@ -266,9 +268,7 @@ def make_dataset(settings: Settings, out: str | os.PathLike[str], workers: int =
         "shards": shards,
         "generator": settings.to_json(),
     }
-    tmp = out / f".{schema.DATASET_JSON}.tmp"
-    tmp.write_text(json.dumps(info, indent=1, sort_keys=True))
-    os.replace(tmp, out / schema.DATASET_JSON)
+    atomic_write_json(out / schema.DATASET_JSON, info)
     if progress_path.exists():
         progress_path.unlink()
     return info
