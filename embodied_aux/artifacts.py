@@ -50,12 +50,9 @@ T = TypeVar("T", bound="_Artifact")
 
 def write_json(path: str | os.PathLike[str], data: Mapping[str, Any]) -> Path:
     """Write ``data`` as JSON atomically (a reader never sees half a file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
-    os.replace(tmp, path)
-    return path
+    from embodied_aux.atomic import atomic_write_json
+
+    return atomic_write_json(path, data)
 
 
 def read_json(path: str | os.PathLike[str]) -> Any:
@@ -432,9 +429,10 @@ class PretrainedAgent:
         state = {f"agent.{k}": v.detach().cpu() for k, v in self.agent.state_dict().items()}
         state.update({f"backbone.{k}": v.detach().cpu() for k, v in self.backbone.state_dict().items()})
         hp = {**self.hparams, **spec_hparams(self.spec)}
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        torch.save({"state_dict": state, "hyper_parameters": hp}, tmp)
-        os.replace(tmp, path)
+        from embodied_aux.atomic import atomic_path
+
+        with atomic_path(path, what="checkpoint") as tmp, open(tmp, "wb") as fh:
+            torch.save({"state_dict": state, "hyper_parameters": hp}, fh)
         return path
 
     @classmethod

@@ -39,6 +39,24 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+def environment_fault_line(exc: BaseException) -> str | None:
+    """The one line for a fault of the machine rather than of the code, or None (a bug: traceback).
+
+    A full disk met by a writer other than ours (`embodied_aux.atomic` already names the file) and
+    a W&B run that could not start (a bad API key, a server that does not answer within the init
+    timeout; `embodied_aux.wandb_mode` handles the missing account and the unreachable server).
+    """
+    from embodied_aux.atomic import disk_full_line, is_disk_full
+
+    if is_disk_full(exc):
+        return disk_full_line(getattr(exc, "filename", None))
+    if type(exc).__module__.startswith("wandb"):
+        text = " ".join(str(exc).split())[:300]
+        return (f"W&B: the run could not start ({type(exc).__name__}: {text}); check 'wandb login' and the network "
+                "(WANDB_BASE_URL), or log offline with WANDB_MODE=offline")
+    return None
+
+
 def run_extra_command(name: str, argv: Sequence[str]) -> int:
     module_name, func_name, _ = EXTRA_COMMANDS[name]
     func = getattr(importlib.import_module(module_name), func_name)
@@ -65,6 +83,12 @@ def main(args: Sequence[str] | None = None) -> None:
     except UserError as exc:  # the one place a user error becomes one line (loader workers' included)
         print(f"embodied-aux {command}: error: {one_line(exc)}", file=sys.stderr)
         raise SystemExit(2) from None
+    except Exception as exc:
+        line = environment_fault_line(exc)  # a full disk a library hit, W&B refusing to start: one line too
+        if line is None:
+            raise
+        print(f"embodied-aux {command}: error: {line}", file=sys.stderr)
+        raise SystemExit(1) from None
     except KeyboardInterrupt:
         print(f"embodied-aux {command}: interrupted", file=sys.stderr)
         raise SystemExit(130) from None

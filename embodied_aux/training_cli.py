@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import sys
 import time
 import warnings
@@ -22,11 +23,12 @@ from typing import Any, Literal, Sequence
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
+from embodied_aux.atomic import atomic_write_json
 from embodied_aux.callbacks import FrameBudget, lightning_advisories_silenced
 from embodied_aux.data.datamodule import TrajectoryDataModule
-from embodied_aux.errors import OneLineOptionErrors, OptionError, UserError
+from embodied_aux.errors import NonFiniteLossError, OneLineOptionErrors, OptionError, UserError
 from embodied_aux.pretrain import PretrainModule
-from embodied_aux.wandb_mode import wandb_account_configured
+from embodied_aux.wandb_mode import choose_wandb_mode, init_timeout_s, resolve_wandb_mode, wandb_account_configured
 
 WANDB_LOGGER = "lightning.pytorch.loggers.WandbLogger"
 
@@ -85,6 +87,8 @@ class EmbodiedAuxCLI(LightningCLI):
         self._files_before: set[Path] = set()
         try:
             super().__init__(*args, **kwargs)
+        except NonFiniteLossError:
+            raise  # the run is kept: run.json says failed, and why
         except UserError:
             self._discard_partial_run()
             raise
@@ -128,7 +132,10 @@ class EmbodiedAuxCLI(LightningCLI):
         if subcommand == "fit":
             check_trainer_limits(config["trainer"])
         # before LightningCLI reads hyperparameters from it (a raw torch.load traceback otherwise)
-        check_ckpt_path(config.get("ckpt_path"), resume=subcommand == "fit")
+        ckpt_path = config.get("ckpt_path")
+        if str(ckpt_path) == "last":  # Lightning's pick, checked like a named file
+            ckpt_path = last_checkpoint(checkpoint_dir(config))
+        check_ckpt_path(ckpt_path, resume=subcommand == "fit")
         if subcommand in ("validate", "test") and not config.get("ckpt_path"):
             raise OptionError(f"{subcommand} needs --ckpt_path: a checkpoint to evaluate (without one it scores random weights)")
         root = Path(config["trainer"].get("default_root_dir") or os.getcwd())
@@ -158,7 +165,16 @@ class EmbodiedAuxCLI(LightningCLI):
         with warnings.catch_warnings():
             if config.get("ckpt_path"):
                 warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty", category=UserWarning)
-            super()._run_subcommand(subcommand)
+            try:
+                super()._run_subcommand(subcommand)
+            except NonFiniteLossError as exc:
+                if subcommand != "fit":
+                    raise
+                # a diverged run is a failed one, never "finished"
+                write_run_summary(self, time.time() - getattr(self, "_started", time.time()), error=str(exc))
+                finish_wandb()
+                run_json = Path(self.trainer.default_root_dir) / "run.json"
+                raise NonFiniteLossError(f"{exc}; the run is recorded as failed in {run_json}") from None
 
     def before_instantiate_classes(self) -> None:
         config = self.config[self.subcommand] if self.subcommand else self.config
@@ -176,10 +192,16 @@ class EmbodiedAuxCLI(LightningCLI):
                 if init.get("save_dir") in (None, "", "."):  # WandbLogger's default is the cwd
                     init["save_dir"] = str(root)
                 Path(init["save_dir"]).mkdir(parents=True, exist_ok=True)
-                if not init.get("offline") and os.environ.get("WANDB_MODE") is None and not wandb_account_configured():
+                if init.get("offline"):
+                    continue
+                if os.environ.get("WANDB_MODE") is None and not wandb_account_configured():
                     os.environ["WANDB_MODE"] = "offline"
                     print(f"W&B: no account configured, logging offline under {init['save_dir']}/wandb; "
                           f"upload later with 'wandb sync {init['save_dir']}/wandb/offline-run-*'", file=sys.stderr)
+                elif choose_wandb_mode(None, init["save_dir"]) != resolve_wandb_mode(None):  # online cannot work here
+                    os.environ["WANDB_MODE"] = "offline"
+                # a server that takes the connection but never answers: bounded, then one line (cli.py)
+                os.environ.setdefault("WANDB_INIT_TIMEOUT", str(init_timeout_s()))
         self._started = time.time()
 
     def _set_seed(self) -> None:
@@ -211,10 +233,13 @@ class EmbodiedAuxCLI(LightningCLI):
     def instantiate_trainer(self, **kwargs: Any) -> Any:
         from lightning.fabric.utilities.exceptions import MisconfigurationException
 
+        from embodied_aux.checkpoint_io import use_atomic_checkpoints
+
         try:
-            return super().instantiate_trainer(**kwargs)
+            trainer = super().instantiate_trainer(**kwargs)
         except (MisconfigurationException, ValueError, ImportError) as exc:  # e.g. an accelerator not installed
             raise OptionError(f"--trainer: {' '.join(str(exc).split())}") from None
+        return use_atomic_checkpoints(trainer)  # never a truncated last.ckpt (embodied_aux.checkpoint_io)
 
     def _discard_partial_run(self) -> None:
         """Remove the files this command created under the run folder (never a checkpoint)."""
@@ -290,6 +315,22 @@ def check_trainer_limits(trainer: Any) -> None:
             raise OptionError(f"--trainer.{key}={value}: expected a positive number, or -1 for no limit")
 
 
+def checkpoint_dir(config: Any) -> Path:
+    """Where ``fit`` writes its checkpoints: ``--checkpoint.dirpath``, else ``RUN/checkpoints``."""
+    dirpath = config["checkpoint"].get("dirpath")
+    root = Path(config["trainer"].get("default_root_dir") or os.getcwd())
+    return Path(dirpath) if dirpath else root / "checkpoints"
+
+
+def last_checkpoint(folder: Path) -> str | None:
+    """The file ``--ckpt_path=last`` resumes: as Lightning picks it (``last*.ckpt``, the newest),
+    or None when there is none (Lightning then starts afresh, with a warning)."""
+    if not folder.is_dir():
+        return None
+    found = [p for p in folder.iterdir() if p.suffix == ".ckpt" and re.match(r"^last(-\d+)?$", p.stem) and p.is_file()]
+    return str(max(found, key=lambda p: p.stat().st_mtime)) if found else None
+
+
 def check_ckpt_path(ckpt_path: str | None, resume: bool) -> None:
     """``--ckpt_path`` must be an embodied-aux checkpoint that loads without unpickling code; it is
     opened by the artifacts layer's one reader, so its errors read as the probe's do."""
@@ -362,18 +403,24 @@ def finish_wandb() -> None:
         teardown()
 
 
-def write_run_summary(cli: LightningCLI, wall_time_s: float) -> None:
-    """Write ``run.json`` in the run directory (rank zero), atomically."""
+def write_run_summary(cli: LightningCLI, wall_time_s: float, error: str | None = None) -> None:
+    """Write ``run.json`` in the run directory (rank zero), atomically.
+
+    ``error``: why training stopped early (a non-finite loss); the status is then ``failed``, the
+    message is kept under ``error``, and the "fit: finished" line is not printed (the error is the
+    command's one line). Non-finite metrics are written as null (JSON has no NaN).
+    """
     trainer = cli.trainer
     if not trainer.is_global_zero:
         return
     ckpt = trainer.checkpoint_callback
-    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith(("val/", "train/")) and v.numel() == 1}
+    metrics = {k: _finite_or_none(float(v)) for k, v in trainer.callback_metrics.items()
+               if k.startswith(("val/", "train/")) and v.numel() == 1}
     budget = next((c for c in trainer.callbacks if isinstance(c, FrameBudget)), None)
     probe = next((c for c in trainer.callbacks if type(c).__name__ == "FreezeAndProbe"), None)
     model = cli.model
     summary = {
-        "status": "interrupted" if trainer.interrupted else "finished",
+        "status": "failed" if error else "interrupted" if trainer.interrupted else "finished",
         "loss_name": model.hparams.get("loss_name"),
         "loss_args": model.hparams.get("loss_args") or {},
         "loss_version": model.hparams.get("loss_version", ""),
@@ -387,13 +434,20 @@ def write_run_summary(cli: LightningCLI, wall_time_s: float) -> None:
         "wall_time_s": round(wall_time_s, 2),
         "probe": probe.summary.to_dict() if probe is not None and probe.summary is not None else None,  # = probe.json
     }
+    if error:
+        summary["error"] = error
     out = Path(trainer.default_root_dir) / "run.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(summary, indent=2, default=str))
-    os.replace(tmp, out)
+    atomic_write_json(out, summary, indent=2, sort_keys=False, default=str)
+    if error:
+        return
     where = summary["best_checkpoint"] or "(no checkpoint)"
     print(f"embodied-aux fit: {summary['status']}; checkpoint: {where}; summary: {out}", file=sys.stderr)
+
+
+def _finite_or_none(value: float) -> float | None:
+    import math
+
+    return value if math.isfinite(value) else None
 
 
 def run_lightning_cli(argv: Sequence[str]) -> EmbodiedAuxCLI:

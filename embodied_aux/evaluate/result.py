@@ -149,12 +149,9 @@ class EvalResult:
 
     def to_json(self, path: str | os.PathLike[str]) -> Path:
         """Write atomically (a temporary name, then rename): never a half-written file."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=1, sort_keys=True))
-        os.replace(tmp, path)
-        return path
+        from embodied_aux.atomic import atomic_write_json
+
+        return atomic_write_json(path, self.to_dict())
 
     @classmethod
     def from_json(cls, path: str | os.PathLike[str]) -> "EvalResult":

@@ -5,12 +5,13 @@ import os
 from pathlib import Path
 from typing import Any
 
+from embodied_aux.atomic import atomic_write_text
 from embodied_aux.errors import OptionError, UserError
 from embodied_aux.evaluate.episodes import count_split_episodes, dataset_settings, split_episodes
 from embodied_aux.evaluate.policies import POLICIES, ExpertPolicy, MoveAheadPolicy, Policy, ProbePolicy, RandomPolicy
 from embodied_aux.evaluate.result import METRICS, EvalResult, markdown_table
 from embodied_aux.evaluate.rollout import DEFAULT_BATCH_EPISODES, rollout
-from embodied_aux.wandb_mode import resolve_wandb_mode
+from embodied_aux.wandb_mode import choose_wandb_mode, init_run, resolve_wandb_mode
 
 __all__ = ["DEFAULT_MAX_STEPS", "default_out_dir", "run_evaluate"]
 
@@ -95,6 +96,8 @@ def run_evaluate(
     settings = dataset_settings(data_root)
     ckpt = None if ckpt_path is None else str(Path(ckpt_path).resolve())
     agent, task = build_policy(policy, ckpt, task, mode, seed, device)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, policy, split, mode)
+    wandb_mode = choose_wandb_mode(wandb_mode, out)  # before the rollout: online that cannot work is offline now
     houses = split_episodes(settings, split, task, episodes)
     total = count_split_episodes(settings, split) if episodes is None else min(episodes, count_split_episodes(settings, split))
     torch.manual_seed(seed)
@@ -102,9 +105,8 @@ def run_evaluate(
     result = EvalResult.from_outcomes(outcomes, seed=seed, task=task, split=split, policy=policy, mode=mode, max_steps=max_steps,
                                       ckpt_path=ckpt, data_root=str(Path(data_root).resolve()), frames=info["frames"],
                                       wall_time_s=info["wall_time_s"])
-    out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, policy, split, mode)
     result.to_json(out / "evaluate.json")
-    (out / "evaluate.md").write_text(markdown_table([result]))
+    atomic_write_text(out / "evaluate.md", markdown_table([result]))
     log_to_wandb(result, out, wandb_mode, wandb_project, group=wandb_group, name=wandb_name)
     return result
 
@@ -119,8 +121,8 @@ def log_to_wandb(result: EvalResult, out: Path, mode: str | None, project: str, 
 
     name = name or f"evaluate-{result.task}-{result.policy}" + (f"-{result.mode}" if result.policy == "probe" else "")
     config = {k: v for k, v in result.to_dict().items() if k not in ("summary", "episodes")}
-    run = wandb.init(project=project, group=group, name=name, job_type="evaluate", dir=str(out), mode=mode, config=config,
-                     reinit="create_new")
+    run = init_run(dict(project=project, group=group, name=name, job_type="evaluate", dir=str(out), config=config,
+                        reinit="create_new"), mode, out)
     try:
         prefix = f"evaluate/{result.task}"
         payload: dict[str, Any] = {}

@@ -33,7 +33,9 @@ import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
 from embodied_aux.artifacts import AgentSpec, PretrainedAgent, ProbeResult
+from embodied_aux.atomic import atomic_write_json
 from embodied_aux.callbacks import FrameBudget, lightning_advisories_silenced
+from embodied_aux.checkpoint_io import use_atomic_checkpoints
 from embodied_aux.data.validate import validate_dataset
 from embodied_aux.errors import UserError
 from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
@@ -191,7 +193,12 @@ def run_probe(
         config["embed"] = embed
     config_path, result_path, last = out / "probe-config.json", out / "result.json", out / "checkpoints" / "last.ckpt"
     if config_path.is_file() and resume:
-        previous = json.loads(config_path.read_text())
+        try:
+            previous = json.loads(config_path.read_text())
+        except ValueError:
+            previous = None
+        if not isinstance(previous, dict):
+            raise UserError(f"{config_path}: unreadable probe settings (not a JSON object); remove {out} or choose another --out")
         if previous != config:
             changed = sorted(key for key in config if previous.get(key) != config[key])
             raise UserError(f"{out}: holds a probe run with different settings ({', '.join(changed)}); choose another --out")
@@ -208,7 +215,7 @@ def run_probe(
                          lr=lr, weight_decay=weight_decay, seed=seed)
     existed = {p for p in out.rglob("*")} if out.exists() else None
     out.mkdir(parents=True, exist_ok=True)
-    config_path.write_text(json.dumps(config, indent=1, sort_keys=True))
+    atomic_write_json(config_path, config)
     what = "end-to-end" if end_to_end else f"frozen {ckpt}"
     print(f"probe: task {task}, seed {seed}, budget {max_frames:,} frames, {what} -> {out}", file=sys.stderr, flush=True)
     try:
@@ -216,12 +223,12 @@ def run_probe(
         budget = FrameBudget(max_frames)
         checkpoint = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
                                      every_n_train_steps=save_every_n_steps, auto_insert_metric_name=False)
-        trainer = pl.Trainer(
+        trainer = use_atomic_checkpoints(pl.Trainer(
             accelerator=accelerator, devices=devices, max_epochs=-1, max_steps=-1, logger=logger,
             callbacks=[budget, FreezePretrained(), checkpoint, *callbacks], default_root_dir=str(out),
             enable_progress_bar=progress_bar, enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0,
             log_every_n_steps=10,
-        )
+        ))
         train_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
                                         max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
         resume_from = str(last) if resume and last.is_file() else None

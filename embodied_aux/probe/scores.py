@@ -141,9 +141,10 @@ class EpisodeScores:
         for name in ACCURACIES:
             arrays[f"{name}.correct"] = self.correct[name].astype(np.int32)
             arrays[f"{name}.scored"] = self.scored[name].astype(np.int32)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, path)
+        from embodied_aux.atomic import atomic_path
+
+        with atomic_path(path, suffix=".npz", what="per-episode scores") as tmp:
+            np.savez_compressed(tmp, **arrays)
         return path
 
     @classmethod

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 from embodied_aux.artifacts import PROBE_TASKS, STAT_BASELINES, BaselineResult, ProbeSummary
+from embodied_aux.atomic import atomic_write_text
 from embodied_aux.stats import Interval
 
 Cell = "float | Interval | None"
@@ -116,6 +117,6 @@ def write_results_table(rows: Rows, out: str | os.PathLike[str], tasks: Sequence
     base.parent.mkdir(parents=True, exist_ok=True)
     md, csv_text = results_table(rows, tasks, metric)
     md_path, csv_path = base.with_suffix(".md"), base.with_suffix(".csv")
-    md_path.write_text(md + "\n")
-    csv_path.write_text(csv_text)
+    atomic_write_text(md_path, md + "\n")
+    atomic_write_text(csv_path, csv_text)
     return md_path, csv_path

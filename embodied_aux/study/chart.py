@@ -81,6 +81,8 @@ def plot_figure2(res: StudyResults, path: Path) -> Path:
     fig.suptitle(f"{res.name}: downstream 3-step accuracy, mean of {n} seed{'s' if n != 1 else ''}\n"
                  "whisker: 95 % CI over test episodes; dots: seeds; lines: statistical baselines", fontsize=9)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, format="png")
+    from embodied_aux.atomic import atomic_path
+
+    with atomic_path(path, what="chart") as tmp:
+        fig.savefig(tmp, format="png")
     return path

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterator, Literal
 
+from embodied_aux.atomic import atomic_write_text
 from embodied_aux.data.schema import TASKS
 from embodied_aux.errors import UserError
 from embodied_aux.procs import alive
@@ -72,7 +73,7 @@ class _StudyLock:
                 pid = 0
             if pid and pid != os.getpid() and alive(pid):
                 raise UserError(f"{self.path.parent}: another study is running here (pid {pid}); wait for it or stop it")
-        self.path.write_text(str(os.getpid()))
+        atomic_write_text(self.path, str(os.getpid()), what="study lock")
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -265,13 +266,13 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
                 data_root = _ensure_data(cfg, out, prefix, _log)
         with record_stage(out, "embed") if not dry_run else contextlib.nullcontext():
             run_root = _feature_root(cfg, data_root, dry_run, _log)
-        (out / "study.yaml").write_text(yaml.safe_dump(_study_dump(cfg, data_root, run_root), sort_keys=False))
+        atomic_write_text(out / "study.yaml", yaml.safe_dump(_study_dump(cfg, data_root, run_root), sort_keys=False))
         jobs = plan_jobs(cfg, out, run_root, frames_root=data_root)
         if dry_run:
             for job in jobs:
                 job.run_dir.mkdir(parents=True, exist_ok=True)
                 for name, text in job.files.items():
-                    (job.run_dir / name).write_text(text)
+                    atomic_write_text(job.run_dir / name, text)
                 _log(f"plan {job.name} ({'finished' if job.is_finished() else 'to run'}): {' '.join(job.command)}")
             return 0
         t0 = time.monotonic()

@@ -205,9 +205,10 @@ def _objectives_from(data: dict[str, Any]) -> list[ObjectiveSpec]:
 
 def _job_status(run_dir: Path) -> str:
     try:
-        return str(json.loads((run_dir / "job.json").read_text()).get("status", "not started"))
+        data = json.loads((run_dir / "job.json").read_text())
     except (OSError, ValueError):
         return "not started"
+    return str(data.get("status", "not started")) if isinstance(data, dict) else "not started"
 
 
 def collect(out: Path) -> StudyResults:

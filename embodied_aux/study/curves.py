@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from embodied_aux.artifacts import END_TO_END
+from embodied_aux.atomic import atomic_path
 from embodied_aux.errors import UserError
 from embodied_aux.stats import Interval, accuracy_ci, difference_ci
 from embodied_aux.study.collect import StudyResults
@@ -317,13 +318,11 @@ def curve_table(curves: Curves) -> list[list[Any]]:
 
 def write_curves_csv(curves: Curves, path: Path) -> Path:
     """``curves.csv``: one line per row, task and probe budget (atomically)."""
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as fh:
+    with atomic_path(path, what="learning curves") as tmp, tmp.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(CURVE_COLUMNS)
         for line in curve_table(curves):
             w.writerow(["" if v is None else f"{v:.6g}" if isinstance(v, float) else v for v in line])
-    tmp.replace(path)
     return path
 
 
@@ -386,8 +385,8 @@ def plot_learning_curves(res: StudyResults, curves: Curves, out: Path) -> list[P
                      f"seed{'s' if n != 1 else ''}; band: 95 % CI over test episodes; horizontal lines: baselines", fontsize=9)
         fig.tight_layout(rect=(0, 0, 0.80, 0.94))
         path = out / curve_filename(task)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, format="png")
+        with atomic_path(path, what="learning-curve chart") as tmp:
+            fig.savefig(tmp, format="png")
         written.append(path)
     return written
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from embodied_aux.atomic import atomic_write_text
 from embodied_aux.stats import Interval
 from embodied_aux.study.chart import plot_figure2
 from embodied_aux.study.collect import Aggregate, StudyResults, collect
@@ -111,9 +112,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
                   md_table(["run", "status", "log"], [[a, b, f"`{Path(c).relative_to(out) if Path(c).is_relative_to(out) else c}`"]
                                                        for a, b, c in res.incomplete]), ""]
     text = "\n".join(lines).rstrip() + "\n"
-    tmp = out / "report.md.tmp"
-    tmp.write_text(text)
-    tmp.replace(out / "report.md")
+    atomic_write_text(out / "report.md", text)
     return res
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from embodied_aux.artifacts import ACCURACIES, BaselineResult, ProbeSummary, read_json
+from embodied_aux.atomic import atomic_path
 from embodied_aux.errors import UserError
 
 __all__ = ["ACCURACY_CELLS", "OTHER_ACCURACIES", "RunRecord", "ResultRow", "TaskScore", "accuracy_cells", "read_run_json", "read_probe_json", "read_baselines_json",
@@ -204,13 +205,11 @@ def _fmt(value: Any) -> str:
 
 def write_csv(rows: Iterable[ResultRow], path: Path, columns: Sequence[str] = CSV_COLUMNS) -> None:
     """Write rows atomically (a reader never sees half a file); ``columns``: which of `CSV_COLUMNS`."""
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as fh:
+    with atomic_path(path, what="results table") as tmp, tmp.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
         writer.writeheader()
         for row in rows:
             writer.writerow({k: _fmt(v) for k, v in asdict(row).items()})
-    tmp.replace(path)
 
 
 def read_csv(path: Path) -> list[ResultRow]:

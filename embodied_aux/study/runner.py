@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from embodied_aux.atomic import atomic_write_json, atomic_write_text
 from embodied_aux.cpus import usable_cpus as cpu_count
 from embodied_aux.study.launchers import Handle, Launcher, LocalLauncher, reap_orphan
 from embodied_aux.study.plan import Job
@@ -55,10 +56,8 @@ class _Interrupted(Exception):
 
 
 def _write_status(job: Job, **fields_: object) -> None:
-    path = job.run_dir / "job.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"name": job.name, "kind": job.kind, "fingerprint": job.fingerprint, **fields_}, indent=2))
-    tmp.replace(path)
+    atomic_write_json(job.run_dir / "job.json", {"name": job.name, "kind": job.kind, "fingerprint": job.fingerprint, **fields_},
+                      indent=2, sort_keys=False)
 
 
 def _read_status(job: Job) -> dict[str, object]:
@@ -139,7 +138,7 @@ def run_jobs(
                     job.run_dir.mkdir(parents=True, exist_ok=True)
                     _rotate_log(job)
                     for name, text in job.files.items():
-                        (job.run_dir / name).write_text(text)
+                        atomic_write_text(job.run_dir / name, text)
                 for job in batch:
                     started_at[job.name] = time.time()
                 for handle in launcher.start(batch):  # a refused submission raises UserError: nothing ran
