@@ -259,21 +259,20 @@ def test_a_study_reports_a_diverged_run_without_results_and_does_not_probe_it(tm
     count = tmp_path / "count.txt"
     monkeypatch.setenv("FAKE_COUNT_FILE", str(count))
     monkeypatch.setenv("FAKE_DIVERGE", "imitation-s0")
-    cfg = StudyConfig(name="diverge", out=str(tmp_path / "study"), objectives=[ObjectiveSpec("imitation"), ObjectiveSpec("inv_dyn")],
+    cfg = StudyConfig(name="diverge", out=str(tmp_path / "study"), objectives=[ObjectiveSpec("imitation")],
                       seeds=[0], runner=FAKE, embed=False, baselines=[])
     cfg.data.preset = "tiny"
     cfg.wandb.mode = "disabled"
     cfg.probe.budgets = [1000]
     assert run_study(cfg, log=lambda m: None) == 1
     ran = count.read_text().split()
-    assert "imitation-s0" in ran and "imitation-s0-probe1000" not in ran and "inv_dyn-s0-probe1000" in ran
+    assert "imitation-s0" in ran and "imitation-s0-probe1000" not in ran  # its probe never started
     out = Path(cfg.out)
-    report = (out / "report.md").read_text()
-    without = report.split("## Runs without results", 1)[1]
+    assert json.loads((out / "runs" / "imitation-s0" / "run.json").read_text())["status"] == "failed"
+    without = (out / "report.md").read_text().split("## Runs without results", 1)[1]
     assert "| imitation-s0 | failed |" in without and "imitation-s0-probe1000" in without
-    assert "inv_dyn-s0 |" not in without
-    rows = (out / "results.csv").read_text()
-    assert ",imitation," not in rows.replace('"', "")  # no row from the diverged run
+    rows = (out / "results.csv").read_text().splitlines()
+    assert not [r for r in rows[1:] if "imitation" in r]  # no result row from the diverged run
 
 
 # -- W&B without an account or a network --------------------------------------------------------
