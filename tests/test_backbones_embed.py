@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -65,7 +66,9 @@ def test_resume_skips_complete_shards(frames_data: Path, tmp_path: Path) -> None
     (out / "dataset.json").unlink()
     (out / STATE_FILE).write_text(json.dumps({"name": "random_conv", "args": {"channels": 8, "seed": 0},
                                               "source": str(frames_data.resolve())}))
-    (out / ".train-000001.tar.tmp-999").write_bytes(b"partial")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # a writer that is gone: its temporary is swept
+    (out / f".train-000001.tar.tmp-{dead.pid}").write_bytes(b"partial")
     before = (out / "train-000000.tar").stat().st_mtime_ns
     again = embed_dataset(frames_data, out, "random_conv", {"channels": 8}, device="cpu", progress=False)
     assert (again["written"], again["skipped"]) == (1, 2)

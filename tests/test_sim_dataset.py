@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -108,6 +110,13 @@ def test_termination_criteria_hold_on_every_episode(tiny_data: Path) -> None:
             assert sorted(m["room_order"]) == list(range(len(house.rooms)))
 
 
+def _dead_pid() -> int:
+    """The pid of a process that has exited and been reaped (a killed writer's)."""
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    return child.pid
+
+
 def _build(out: Path, *extra: str) -> int | None:
     return make_data_main(["--preset", "tiny", "--out", str(out), "--houses", "3", "--episodes_per_house", "1",
                            "--no_progress", *extra])
@@ -138,7 +147,7 @@ def test_interrupted_generation_resumes(tmp_path: Path) -> None:
     # simulate a run killed mid-way: one shard never finished (only its temporary file exists),
     # dataset.json not yet written, the progress record still there
     (out / "val-000000.tar").unlink()
-    (out / ".val-000000.tar.tmp-99999").write_bytes(b"half a tar")
+    (out / f".val-000000.tar.tmp-{_dead_pid()}").write_bytes(b"half a tar")  # its writer is gone
     (out / "dataset.json").unlink()
     (out / ".make-data.json").write_text(json.dumps(json.loads(before["dataset.json"])["generator"], indent=1, sort_keys=True))
     _build(out, "--workers", "1")

@@ -465,8 +465,9 @@ class TrajectoryDataModule(pl.LightningDataModule):
             total = trainer.num_training_batches  # type: ignore[union-attr]
         except (AttributeError, TypeError, ValueError):
             return state
-        fitting = getattr(trainer.state, "fn", None) == "fit" and not trainer.should_stop  # type: ignore[union-attr]
-        if fitting and 0 < ready < total:  # (a run that is stopping needs no continuation)
+        state_ = trainer.state  # type: ignore[union-attr]
+        fitting = state_.fn == "fit" and state_.status == "running" and not trainer.should_stop  # type: ignore[union-attr]
+        if fitting and 0 < ready < total:  # (a run that finished or is stopping needs no continuation)
             state["epoch_batches"] = ready
         return state
 
