@@ -28,6 +28,10 @@ whose features come from a frozen random convolution, so each check takes well u
 * ``test_short_episodes_finite``: a batch of length-1 and length-2 episodes gives a finite loss.
 * ``test_goal_shape``: a goal-supplying objective returns a finite goal of shape [B, T, goal_dim].
 
+An objective with an ``anchor_fraction`` argument (a rollout from a sample of each episode's steps,
+`embodied_aux.losses.sample_anchors`) also calls :func:`assert_anchor_sampling_unbiased` in its
+tests: over many generator seeds the sampled loss and gradients average to the full ones.
+
 The module imports only torch and embodied-aux (no pytest), so the helpers
 (:func:`make_batch`, :func:`make_agent`, :func:`run_loss`, :class:`FrozenBackbone`) can be used in
 scripts and notebooks as well.
@@ -43,7 +47,7 @@ import contextlib
 import inspect
 import io
 import typing
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar, Iterator, Literal, Sequence
 
 import torch
@@ -57,6 +61,8 @@ from embodied_aux.models.agent import Agent, AgentOutput
 
 __all__ = [
     "AuxLossContract",
+    "AnchorCheck",
+    "assert_anchor_sampling_unbiased",
     "DEFAULT_LENGTHS",
     "FrozenBackbone",
     "assert_trains_under_bf16_autocast",
@@ -384,6 +390,134 @@ class AuxLossContract:
         expected = (batch.batch_size, batch.max_len, loss.goal_dim)
         assert tuple(out.goal.shape) == expected, f"goal has shape {tuple(out.goal.shape)}, expected {expected}"
         assert torch.isfinite(out.goal).all(), "goal is not finite"
+
+
+@dataclass(frozen=True)
+class AnchorCheck:
+    """What :func:`assert_anchor_sampling_unbiased` measured (paired differences sampled - full over seeds).
+
+    Attributes:
+        full_loss: the full loss, averaged over the seeds.
+        mean_diff / diff_se: mean of the paired loss differences and its standard error.
+        gradient_z: per module group, ||mean gradient difference||^2 / (trace of its covariance / seeds):
+            about 1 for an unbiased estimator, growing with the number of seeds for a biased one.
+        gradient_rel: per group, ||mean gradient difference|| / ||mean full gradient||.
+    """
+
+    full_loss: float
+    mean_diff: float
+    diff_se: float
+    gradient_z: dict[str, float]
+    gradient_rel: dict[str, float]
+
+
+def _flat_grads(loss: Tensor, groups: dict[str, list[nn.Parameter]]) -> dict[str, Tensor]:
+    params = [p for ps in groups.values() for p in ps]
+    grads = torch.autograd.grad(loss, params, allow_unused=True)
+    out: dict[str, Tensor] = {}
+    i = 0
+    for name, ps in groups.items():
+        out[name] = torch.cat([(torch.zeros_like(p) if g is None else g).flatten().double() for p, g in zip(ps, grads[i : i + len(ps)])])
+        i += len(ps)
+    return out
+
+
+def paired_bias_z(diffs: Tensor) -> float:
+    """||mean(diffs)||^2 / (trace(cov(diffs)) / S) for S paired differences [S, D].
+
+    If the differences have mean 0 its expectation is about 1, whatever D; a bias b adds about
+    S ||b||^2 / trace(cov), so with enough seeds a biased estimator cannot hide. Differences that
+    never vary give 0 when their mean is 0 and infinity otherwise.
+
+    >>> import torch
+    >>> noise = torch.randn(400, 50, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    >>> paired_bias_z(noise) < 2, paired_bias_z(noise + 0.5) > 50
+    (True, True)
+    """
+    s = diffs.shape[0]
+    mean = diffs.mean(0)
+    trace = float(diffs.var(0, unbiased=True).sum())
+    sq = float(mean.square().sum())
+    if trace == 0.0:
+        return 0.0 if sq == 0.0 else float("inf")
+    return sq / (trace / s)
+
+
+def assert_anchor_sampling_unbiased(loss_cls: type[AuxLoss], loss_kwargs: dict[str, Any] | None = None, *, fraction: float = 0.3,
+                                    seeds: int = 60, lengths: Sequence[int] = (12, 1, 5, 9, 17), exact_value: bool = False,
+                                    z_max: float = 6.0, channels: int = 8, hidden_size: int = 32) -> AnchorCheck:
+    """Check an objective's ``anchor_fraction`` against its full computation, in expectation.
+
+    The full objective and the sampled one (``anchor_fraction=fraction``, same weights) run on
+    the same batch with the same generator seed, for ``seeds`` seeds; then
+
+    * ``anchor_fraction=1.0`` gives exactly the default objective's loss and gradients;
+    * the sampled loss differs from the full one for some seed (the option does something), and
+      the mean paired difference is within 4 standard errors of 0 (``exact_value``: the sampled
+      loss equals the full one at every seed, for estimators that sample only the gradient);
+    * per module group (the agent's compressor, its GRU, its goal fusion when the objective
+      supplies a goal, and the objective's own parameters) the mean paired gradient difference
+      is consistent with 0: `paired_bias_z` below ``z_max``.
+
+    Returns the measured statistics (`AnchorCheck`).
+    """
+    kwargs = dict(loss_kwargs or {})
+    with single_thread():
+        probe = loss_cls(**kwargs)
+        agent = make_agent(probe.goal_dim, channels=channels, hidden_size=hidden_size)
+        batch = make_batch(lengths)
+        batch = replace(batch, features=FrozenBackbone(channels)(batch.frames))
+        full = build_loss(loss_cls(**kwargs), agent, seed=1)
+        sampled = build_loss(loss_cls(**kwargs, anchor_fraction=fraction), agent, seed=1)
+        one = build_loss(loss_cls(**kwargs, anchor_fraction=1.0), agent, seed=1)
+        sampled.load_state_dict(full.state_dict())
+        one.load_state_dict(full.state_dict())
+        groups = {"compressor": list(agent.compressor.parameters()), "state_encoder": list(agent.state_encoder.parameters())}
+        if probe.goal_dim:
+            groups["goal_fusion"] = list(agent.goal_fusion.parameters())
+
+        def step(loss: AuxLoss, seed: int) -> tuple[float, dict[str, Tensor]]:
+            result, _ = run_loss(loss, agent, batch, seed=seed)
+            own = {"objective": [p for p in loss.parameters() if p.requires_grad]}
+            return float(result["loss"].detach()), _flat_grads(result["loss"], {**groups, **own})
+
+        for seed in range(3):
+            a, ga = step(full, seed)
+            b, gb = step(one, seed)
+            assert a == b, f"{loss_cls.__name__}: anchor_fraction=1.0 changes the loss at seed {seed}: {a!r} != {b!r}"
+            for name in ga:
+                assert torch.equal(ga[name], gb[name]), f"{loss_cls.__name__}: anchor_fraction=1.0 changes the gradient of {name}"
+        losses, diffs, grad_diffs, full_grads = [], [], {}, {}
+        for seed in range(seeds):
+            a, ga = step(full, seed)
+            b, gb = step(sampled, seed)
+            losses.append(a)
+            diffs.append(b - a)
+            for name in ga:
+                grad_diffs.setdefault(name, []).append(gb[name] - ga[name])
+                full_grads.setdefault(name, []).append(ga[name])
+    d = torch.tensor(diffs, dtype=torch.float64)
+    mean_diff, se = float(d.mean()), float(d.std(unbiased=True)) / seeds**0.5
+    z = {}
+    for group, v in grad_diffs.items():
+        stacked, scale = torch.stack(v), float(torch.stack(full_grads[group]).abs().max())
+        # a gradient the sampling leaves exact differs by float rounding only: nothing to test there
+        z[group] = 0.0 if float(stacked.abs().max()) <= 1e-6 * max(scale, 1e-30) else paired_bias_z(stacked)
+    rel = {name: float(torch.stack(v).mean(0).norm() / torch.stack(full_grads[name]).mean(0).norm().clamp(min=1e-30))
+           for name, v in grad_diffs.items()}
+    check = AnchorCheck(full_loss=sum(losses) / len(losses), mean_diff=mean_diff, diff_se=se, gradient_z=z, gradient_rel=rel)
+    name = loss_cls.__name__
+    if exact_value:
+        worst = float(d.abs().max())
+        assert worst <= 1e-5 * max(1.0, abs(check.full_loss)), f"{name}: the sampled loss differs from the full one by up to {worst:.3g}"
+    else:
+        assert se > 0, f"{name}: anchor_fraction={fraction} never changed the loss: nothing is sampled"
+        assert abs(mean_diff) <= 4 * se, (f"{name}: the sampled loss is biased: mean paired difference {mean_diff:.4g} "
+                                          f"(standard error {se:.3g}) over {seeds} seeds, full loss {check.full_loss:.4g}")
+    for group, value in z.items():
+        assert value < z_max, (f"{name}: the sampled gradient of {group} is biased: z = {value:.2f} (about 1 when unbiased; "
+                               f"relative difference of the means {rel[group]:.3g}) over {seeds} seeds")
+    return check
 
 
 def contract_checks() -> list[str]:
