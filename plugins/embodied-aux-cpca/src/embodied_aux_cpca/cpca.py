@@ -6,9 +6,9 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, anchor_mean, check_anchor_fraction, masked_mean
 from embodied_aux.models import AgentOutput
-from embodied_aux_cpca.rollout import ActionRollout, future_targets
+from embodied_aux_cpca.rollout import ActionRollout, future_targets, sample_queries
 
 
 def sample_negatives(target: Tensor, num_candidates: int, generator: torch.Generator) -> Tensor:
@@ -45,6 +45,10 @@ class CPCALoss(AuxLoss):
         horizon: k, how many steps ahead the rollout predicts (the study uses 4 and 8).
         action_embed_dim: size of the action embedding (4, as in Ye et al.).
         hidden: hidden width of the scoring MLP (32, as in Ye et al.).
+        anchor_fraction: share of each episode's query steps the rollout starts from, in (0, 1];
+            below 1 the kept queries' terms are weighted by 1 / their inclusion probability, so
+            the loss is an unbiased estimate of the full one at about that share of the rollout's
+            cost (`embodied_aux.losses.sample_anchors`). The metrics are the kept rows'.
 
     >>> from embodied_aux.losses.testing import make_agent, make_batch, build_loss, run_loss
     >>> agent = make_agent()
@@ -53,7 +57,7 @@ class CPCALoss(AuxLoss):
     ['acc', 'acc_h1', 'acc_h2', 'loss', 'negative_loss', 'positive_loss']
     """
 
-    def __init__(self, *, horizon: int = 4, action_embed_dim: int = 4, hidden: int = 32) -> None:
+    def __init__(self, *, horizon: int = 4, action_embed_dim: int = 4, hidden: int = 32, anchor_fraction: float = 1.0) -> None:
         super().__init__()
         for name, value in (("horizon", horizon), ("action_embed_dim", action_embed_dim), ("hidden", hidden)):
             if value < 1:
@@ -61,6 +65,7 @@ class CPCALoss(AuxLoss):
         self.horizon = horizon
         self.action_embed_dim = action_embed_dim
         self.hidden = hidden
+        self.anchor_fraction = check_anchor_fraction(anchor_fraction)
 
     def build(self, dims: AgentDims) -> None:
         super().build(dims)
@@ -70,8 +75,15 @@ class CPCALoss(AuxLoss):
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         ft = future_targets(out.mask, self.horizon)
         candidates = out.obs_flat.flatten(0, 1)[ft.positions]  # [N, 1568]
-        pred = self.rollout(out.beliefs, batch.actions, ft)  # c at the P valid (query, j)
+        # negatives for every query, before any anchor is drawn: whatever the anchor fraction, a
+        # query meets the same negative, so the sampled loss averages to the full one exactly
         negatives = sample_negatives(ft.target, candidates.shape[0], generator)
+        weight = pairs = None
+        if self.anchor_fraction < 1.0:
+            pairs = ft.valid.sum()  # the full objective's number of terms: the estimate's denominator
+            ft, weight, keep = sample_queries(ft, out.mask, self.anchor_fraction, generator)
+            negatives = negatives[keep]
+        pred = self.rollout(out.beliefs, batch.actions, ft)  # c at the P valid (query, j)
         # The classifier's first layer is linear in [c, O]: W [c, O] = W_c c + W_O O. Project each
         # candidate frame once ([N, hidden]) and each c once ([P, hidden]) and add, instead of
         # concatenating a [P, 512 + 1568] input twice (same arithmetic up to float rounding).
@@ -82,8 +94,13 @@ class CPCALoss(AuxLoss):
         pos = head(torch.relu(ctx + cand[pred.pick(ft.target)])).squeeze(-1)
         neg = head(torch.relu(ctx + cand[pred.pick(negatives)])).squeeze(-1)
         every = torch.ones_like(pos, dtype=torch.bool)
-        pos_loss = masked_mean(F.binary_cross_entropy_with_logits(pos, torch.ones_like(pos), reduction="none"), every)
-        neg_loss = masked_mean(F.binary_cross_entropy_with_logits(neg, torch.zeros_like(neg), reduction="none"), every)
+        pos_bce = F.binary_cross_entropy_with_logits(pos, torch.ones_like(pos), reduction="none")
+        neg_bce = F.binary_cross_entropy_with_logits(neg, torch.zeros_like(neg), reduction="none")
+        if weight is None:
+            pos_loss, neg_loss = masked_mean(pos_bce, every), masked_mean(neg_bce, every)
+        else:
+            row_weight = weight[pred.query]
+            pos_loss, neg_loss = anchor_mean(pos_bce, row_weight, pairs), anchor_mean(neg_bce, row_weight, pairs)
         win = (pos > neg).float().detach()
         result = {"loss": pos_loss + neg_loss, "positive_loss": pos_loss.detach(), "negative_loss": neg_loss.detach(), "acc": masked_mean(win, every)}
         result.update(per_horizon_accuracy(win, pred.horizon, self.horizon))

@@ -6,10 +6,10 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, anchor_mean, check_anchor_fraction, masked_mean
 from embodied_aux.models import AgentOutput
 from embodied_aux_cpca.cpca import per_horizon_accuracy
-from embodied_aux_cpca.rollout import ActionRollout, future_targets
+from embodied_aux_cpca.rollout import ActionRollout, future_targets, sample_queries
 from embodied_aux_cpca.softmax_ce import blocked_cross_entropy
 
 
@@ -28,6 +28,10 @@ class CPCASoftmaxLoss(AuxLoss):
         action_embed_dim: size of the action embedding (4, as in Ye et al.).
         hidden: hidden width of both projection MLPs (32, as in AllenAct).
         embed_dim: size of the projected space the dot products are taken in (128).
+        anchor_fraction: share of each episode's query steps the rollout starts from, in (0, 1];
+            below 1 the kept queries' terms are weighted by 1 / their inclusion probability (an
+            unbiased estimate of the full loss; every real step stays a candidate key), as in
+            ``cpca``. The metrics are the kept rows'.
 
     >>> from embodied_aux.losses.testing import make_agent, make_batch, build_loss, run_loss
     >>> agent = make_agent()
@@ -36,7 +40,8 @@ class CPCASoftmaxLoss(AuxLoss):
     ['acc', 'acc_h1', 'acc_h2', 'loss']
     """
 
-    def __init__(self, *, horizon: int = 4, action_embed_dim: int = 4, hidden: int = 32, embed_dim: int = 128) -> None:
+    def __init__(self, *, horizon: int = 4, action_embed_dim: int = 4, hidden: int = 32, embed_dim: int = 128,
+                 anchor_fraction: float = 1.0) -> None:
         super().__init__()
         for name, value in (("horizon", horizon), ("action_embed_dim", action_embed_dim), ("hidden", hidden), ("embed_dim", embed_dim)):
             if value < 1:
@@ -45,6 +50,7 @@ class CPCASoftmaxLoss(AuxLoss):
         self.action_embed_dim = action_embed_dim
         self.hidden = hidden
         self.embed_dim = embed_dim
+        self.anchor_fraction = check_anchor_fraction(anchor_fraction)
 
     def build(self, dims: AgentDims) -> None:
         super().build(dims)
@@ -54,7 +60,11 @@ class CPCASoftmaxLoss(AuxLoss):
 
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         ft = future_targets(out.mask, self.horizon)
-        keys = self.visual_mlp(out.obs_flat.flatten(0, 1)[ft.positions])  # [N, D]
+        weight = pairs = None
+        if self.anchor_fraction < 1.0:
+            pairs = ft.valid.sum()  # the full objective's number of terms: the estimate's denominator
+            ft, weight, _ = sample_queries(ft, out.mask, self.anchor_fraction, generator)
+        keys = self.visual_mlp(out.obs_flat.flatten(0, 1)[ft.positions])  # [N, D]: every real step, kept or not
         pred = self.rollout(out.beliefs, batch.actions, ft)  # c at the M valid (query, j)
         # queries = W2 u + b2 with u = relu(W1 c + b1) only `hidden` (32) wide, so
         # queries @ keys.T = [u, 1] @ [keys W2, keys b2].T: the [M, N] logits come from factors 33
@@ -68,7 +78,8 @@ class CPCASoftmaxLoss(AuxLoss):
         hit = hit.float()
         ones = torch.ones_like(ce, dtype=torch.bool)
         # when no row is valid (all episodes of length 1) keep the graph: a zero loss with gradient
-        anchor = 0.0 * (u.sum() + k1.sum())
-        result = {"loss": masked_mean(ce, ones) + anchor, "acc": masked_mean(hit, ones)}
+        keep_graph = 0.0 * (u.sum() + k1.sum())
+        loss = masked_mean(ce, ones) if weight is None else anchor_mean(ce, weight[pred.query], pairs)
+        result = {"loss": loss + keep_graph, "acc": masked_mean(hit, ones)}
         result.update(per_horizon_accuracy(hit, pred.horizon, self.horizon))
         return result

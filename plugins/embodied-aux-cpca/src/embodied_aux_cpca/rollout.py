@@ -7,6 +7,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from embodied_aux.losses import sample_anchors
 from embodied_aux.models import PackedRollout, gru_rollout
 
 
@@ -25,6 +26,10 @@ class FutureTargets:
     query: Tensor
     target: Tensor
     valid: Tensor
+
+    def subset(self, keep: Tensor) -> FutureTargets:
+        """The same candidates with only the queries where ``keep`` (bool [Q]) is true."""
+        return FutureTargets(positions=self.positions, query=self.query[keep], target=self.target[keep], valid=self.valid[keep])
 
 
 def future_targets(mask: Tensor, horizon: int) -> FutureTargets:
@@ -51,6 +56,24 @@ def future_targets(mask: Tensor, horizon: int) -> FutureTargets:
     tgt_t = torch.minimum(tgt_t, (lengths[qb] - 1)[:, None])
     target = rank[qb[:, None] * t + tgt_t]
     return FutureTargets(positions=positions, query=query, target=target, valid=valid)
+
+
+def sample_queries(ft: FutureTargets, mask: Tensor, fraction: float, generator: torch.Generator) -> tuple[FutureTargets, Tensor, Tensor]:
+    """Keep a random ``fraction`` of each episode's queries (`embodied_aux.losses.sample_anchors`).
+
+    Returns the kept queries' targets, each kept query's anchor weight (1 / its inclusion
+    probability, float64 [Q']) and which of ``ft``'s queries were kept (bool [Q]).
+
+    >>> import torch
+    >>> mask = torch.tensor([[True] * 5, [True] * 3 + [False] * 2])
+    >>> sub, weight, keep = sample_queries(future_targets(mask, 2), mask, 0.5, torch.Generator().manual_seed(0))
+    >>> sub.query.numel(), weight.tolist()
+    (3, [2.0, 2.0, 2.0])
+    """
+    candidates = torch.zeros(mask.numel(), dtype=torch.bool, device=mask.device).index_fill_(0, ft.query, True).view_as(mask)
+    anchors = sample_anchors(candidates, fraction, generator)
+    keep = anchors.keep.flatten()[ft.query]
+    return ft.subset(keep), anchors.weight.flatten()[ft.query][keep], keep
 
 
 @dataclass

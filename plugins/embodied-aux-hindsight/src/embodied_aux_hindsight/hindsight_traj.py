@@ -8,7 +8,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, check_anchor_fraction, masked_mean, sample_anchors
 from embodied_aux.models import AgentOutput, StateEncoder
 from embodied_aux.models import gru_rollout
 from embodied_aux_hindsight.sampling import GOAL_DIM, sample_window_lengths
@@ -29,6 +29,12 @@ class HindsightTrajLoss(AuxLoss):
 
     Args:
         max_length: the cap on the window length n (20 in the study).
+        anchor_fraction: share of each episode's windows whose encoder is back-propagated, in
+            (0, 1]. Every step still gets its exact goal (the agent's input, hence the loss, are
+            unchanged); the other windows run forward only, without a graph, and the kept ones'
+            gradient is weighted by 1 / their inclusion probability, so the gradient is an
+            unbiased estimate of the full one (`embodied_aux.losses.sample_anchors`). It saves the
+            window GRU's backward (about two thirds of its matmuls) on the windows left out.
 
     >>> from embodied_aux.losses.testing import make_agent, make_batch, build_loss, run_loss
     >>> loss = HindsightTrajLoss(max_length=4)
@@ -41,11 +47,12 @@ class HindsightTrajLoss(AuxLoss):
     goal_dim = GOAL_DIM
     action_metric = "action_acc"
 
-    def __init__(self, *, max_length: int = 20) -> None:
+    def __init__(self, *, max_length: int = 20, anchor_fraction: float = 1.0) -> None:
         super().__init__()
         if max_length < 1:
             raise ValueError(f"max_length must be >= 1, got {max_length!r}")
         self.max_length = max_length
+        self.anchor_fraction = check_anchor_fraction(anchor_fraction)
 
     def build(self, dims: AgentDims) -> None:
         super().build(dims)
@@ -67,9 +74,35 @@ class HindsightTrajLoss(AuxLoss):
         span = int(frames.max()) if real.numel() else 0
         rows = torch.arange(real.numel(), device=flat.device)
         index = (rows[:, None] + torch.arange(span, device=flat.device)[None, :]).clamp(max=max(real.numel() - 1, 0))
-        final = gru_rollout(gates, index, frames, None, gru.weight_hh_l0, gru.bias_hh_l0).final()  # [N, H]
+        if self.anchor_fraction < 1.0:
+            final = self._sampled_windows(gates, index, frames, mask, real, generator)
+        else:
+            final = gru_rollout(gates, index, frames, None, gru.weight_hh_l0, gru.bias_hh_l0).final()  # [N, H]
         goal = flat.new_zeros(b * t, self.goal_dim).index_copy(0, real, self.goal_proj(final)).view(b, t, self.goal_dim)
         return goal, {"window": n}
+
+    def _sampled_windows(self, gates: Tensor, index: Tensor, frames: Tensor, mask: Tensor, real: Tensor,
+                         generator: torch.Generator) -> Tensor:
+        """Every window's final state [N, H], exact in value; gradient only through a sample of each
+        episode's windows, weighted by 1 / their inclusion probability (`anchor_fraction`).
+
+        value = s, gradient = w ds at a kept window (s.detach() + w (s - s.detach())), nothing at
+        the others: the expected gradient of every parameter is the full one, and the windows left
+        out cost only their forward pass (no graph, no backward).
+        """
+        gru = self.window_encoder.gru
+        anchors = sample_anchors(mask, self.anchor_fraction, generator)  # every real step has a window
+        keep = anchors.keep.flatten()[real]
+        kept, rest = keep.nonzero().squeeze(1), (~keep).nonzero().squeeze(1)
+        sampled = gru_rollout(gates, index[kept], frames[kept], None, gru.weight_hh_l0, gru.bias_hh_l0).final()
+        weight = anchors.weight.flatten()[real][kept].to(sampled.dtype)[:, None]
+        sampled = sampled.detach() + weight * (sampled - sampled.detach())
+        final = sampled.new_zeros(real.numel(), sampled.shape[1]).index_copy(0, kept, sampled)
+        if rest.numel():
+            with torch.no_grad():
+                others = gru_rollout(gates.detach(), index[rest], frames[rest], None, gru.weight_hh_l0, gru.bias_hh_l0).final()
+            final = final.index_copy(0, rest, others.to(final.dtype))
+        return final
 
     def forward(self, out: AgentOutput, batch: TrajectoryBatch, generator: torch.Generator) -> dict[str, Tensor]:
         b, t = out.mask.shape

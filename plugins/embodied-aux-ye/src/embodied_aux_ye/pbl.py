@@ -6,7 +6,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, anchor_mean, check_anchor_fraction, masked_mean, sample_anchors
 from embodied_aux.models import Agent, AgentOutput, Compressor, gru_rollout
 from embodied_aux_ye.windows import window_mask
 
@@ -44,6 +44,11 @@ class PBLLoss(AuxLoss):
         ema_decay: tau in target <- tau * target + (1 - tau) * online; 0 makes the target the
             online compressor after each step (Ye et al.'s detached online target).
         reverse_weight: weight of the reverse (observation -> belief) term; 0 drops it.
+        anchor_fraction: share of each episode's query steps the forward rollout starts from, in
+            (0, 1]; below 1 the kept queries' terms are weighted by 1 / their inclusion
+            probability, so the forward term is an unbiased estimate of the full one at about that
+            share of the rollout's cost (`embodied_aux.losses.sample_anchors`). The reverse term
+            always covers every real step. The metrics are the kept rows'.
 
     >>> from embodied_aux.losses.testing import make_agent, make_batch, build_loss, run_loss
     >>> agent = make_agent()
@@ -57,7 +62,7 @@ class PBLLoss(AuxLoss):
     """
 
     def __init__(self, *, horizon: int = 8, hidden: int = 32, action_embed_dim: int = 4, ema_decay: float = 0.99,
-                 reverse_weight: float = 1.0) -> None:
+                 reverse_weight: float = 1.0, anchor_fraction: float = 1.0) -> None:
         super().__init__()
         for name, value in (("horizon", horizon), ("hidden", hidden), ("action_embed_dim", action_embed_dim)):
             if value < 1:
@@ -71,6 +76,7 @@ class PBLLoss(AuxLoss):
         self.action_embed_dim = action_embed_dim
         self.ema_decay = ema_decay
         self.reverse_weight = reverse_weight
+        self.anchor_fraction = check_anchor_fraction(anchor_fraction)
 
     def build(self, dims: AgentDims) -> None:
         super().build(dims)
@@ -109,8 +115,15 @@ class PBLLoss(AuxLoss):
         t_max = mask.shape[1]
         lengths = mask.sum(1)
         rank = torch.cumsum(mask.flatten().long(), 0) - 1  # row of each real step in the target embedding
-        qb, qt = window_mask(mask, 1).nonzero(as_tuple=True)  # queries: real steps with a next step
+        queries = window_mask(mask, 1)  # real steps with a next step
         offsets = torch.arange(k, device=mask.device)
+        weight = pairs = None
+        if self.anchor_fraction < 1.0:
+            # the full objective's number of terms (the estimate's denominator): min(k, L - 1 - t) per query
+            pairs = (lengths[:, None] - 1 - torch.arange(t_max, device=mask.device)[None, :]).clamp(min=0, max=k)[queries].sum()
+            anchors = sample_anchors(queries, self.anchor_fraction, generator)
+            queries, weight = anchors.keep, anchors.weight
+        qb, qt = queries.nonzero(as_tuple=True)
         act_t = qt[:, None] + offsets[None, :]  # a_t .. a_{t+k-1}
         tgt_t = act_t + 1  # O_{t+1} .. O_{t+k}
         valid = tgt_t < lengths[qb][:, None]  # a prefix of each row
@@ -138,7 +151,7 @@ class PBLLoss(AuxLoss):
         norm = vv.clamp(min=_EPS**2).sqrt()  # max(||v||, eps), as F.normalize
         sq_rows = vv / norm.square() + z.square().sum(1)[target] - 2.0 * vz / norm  # 2 - 2 cos
         sq = torch.zeros(valid.shape, dtype=sq_rows.dtype, device=sq_rows.device).index_put((row_q, row_j), sq_rows)
-        forward_loss = masked_mean(sq, valid)
+        forward_loss = masked_mean(sq, valid) if weight is None else anchor_mean(sq_rows, weight[qb, qt][row_q], pairs)
         cos = (1.0 - 0.5 * sq).detach()
         result = {"forward_loss": forward_loss.detach(), "cos": masked_mean(cos, valid)}
         loss = forward_loss
