@@ -14,7 +14,13 @@ and the ratios the issue sets targets for:
    agent forward, objective, backward, AdamW step; the median relative to ``imitation``'s step on
    the same batch, and frames per second.
 
-3. *Targets* (issue #14 item 2), from the two tables: ``hindsight_traj``'s step <= 1.5x
+3. *Anchor sampling* (``--anchor-fractions 0.5,0.25``): every objective with an
+   ``anchor_fraction`` argument also runs its training step at each fraction, in the same rounds;
+   the table gives full / sampled per round (median and range), the FLOP ratio, and how many times
+   the full objective's frames the sampled one trains in the same CPU time (the ratio of medians):
+   the figure a study uses to compare the two at equal CPU time.
+
+4. *Targets* (issue #14 item 2), from the two tables: ``hindsight_traj``'s step <= 1.5x
    imitation's; ``cpca`` and ``cpca_softmax`` at every horizon >= 2x faster than AllenAct's
    counterpart, and ``cpca`` at horizon 16 <= 2x imitation's step; every other objective >= 2x
    AllenAct's counterpart where one exists and <= 1.3x imitation's step. Each line says
@@ -41,6 +47,7 @@ stand-ins in ``fake_gym.py`` (``--allenact-shim``, default ``$EMBODIED_AUX_ALLEN
 
     python benchmarks/bench_losses.py [--frames 1024] [--episode-len 50] [--channels 128] [--repeats 5]
         [--horizons 4,16] [--only cpca,hindsight_traj] [--skip-step] [--skip-alone] [--threads N] [--clock wall|cpu]
+        [--anchor-fractions 0.5,0.25]
 
 On a machine shared with other jobs, ``--threads 1 --clock cpu`` times this process's CPU seconds,
 which time spent waiting for a core does not inflate (memory-bandwidth contention still does).
@@ -49,6 +56,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import inspect
 import os
 import statistics
 import sys
@@ -59,7 +67,7 @@ from typing import Any, Callable
 
 import torch
 
-from embodied_aux.benchmarking import MatmulPeak, format_ratios, interleaved_times, matmul_flops
+from embodied_aux.benchmarking import MatmulPeak, format_ratios, interleaved_times, matmul_flops, round_ratios
 from embodied_aux.cpu_memory import configure_cpu_memory
 from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
 from embodied_aux.data.schema import DONE
@@ -296,6 +304,78 @@ def targets(configs: list[Config], alone: dict[str, float], allenact: dict[str, 
     return rows
 
 
+# -- anchor sampling -------------------------------------------------------------------------------------
+def takes_anchor_fraction(cls: type) -> bool:
+    """Whether an objective's constructor has the ``anchor_fraction`` option (`embodied_aux.losses.sample_anchors`)."""
+    return "anchor_fraction" in inspect.signature(cls).parameters
+
+
+def with_anchor_fractions(configs: list[Config], fractions: list[float], loaded: dict[str, type]) -> list[tuple[Config, list[Config]]]:
+    """Each config whose objective samples anchors, with one copy per fraction (< 1) beside it.
+
+    >>> class Rollout:
+    ...     def __init__(self, *, horizon: int = 4, anchor_fraction: float = 1.0): ...
+    >>> pairs = with_anchor_fractions([Config("cpca", {"horizon": 8}), Config("imitation")], [0.5, 1.0], {"cpca": Rollout, "imitation": object})
+    >>> [(full.label, [c.label for c in sampled]) for full, sampled in pairs]
+    [('cpca horizon=8', ['cpca horizon=8 anchor_fraction=0.5'])]
+    """
+    out = []
+    for cfg in configs:
+        if cfg.name in loaded and takes_anchor_fraction(loaded[cfg.name]) and cfg.kwargs.get("anchor_fraction", 1.0) == 1.0:
+            sampled = [Config(cfg.name, {**cfg.kwargs, "anchor_fraction": f}) for f in fractions if f < 1.0]
+            if sampled:
+                out.append((cfg, sampled))
+    return out
+
+
+@dataclass
+class AnchorRow:
+    """One sampled objective against its full self, from the same run's training steps.
+
+    ``ratio``/``low``/``high``: full / sampled step time per round (median, min, max);
+    ``medians``: the ratio of the medians, i.e. how many times the full objective's frames the
+    sampled one trains in the same CPU time; ``flops``: the full / sampled matmul FLOP ratio.
+    """
+
+    full: str
+    sampled: str
+    fraction: float
+    ratio: float
+    low: float
+    high: float
+    medians: float
+    flops: float | None
+
+    def line(self) -> str:
+        flops = "-" if self.flops is None else f"{self.flops:.2f}x"
+        return (f"{self.full:<26} {self.fraction:>8g} {self.ratio:>7.2f}x ({self.low:.2f}-{self.high:.2f}x) "
+                f"{self.medians:>16.2f}x {flops:>13}")
+
+
+def anchor_rows(pairs: list[tuple[Config, list[Config]]], times: dict[str, list[float]],
+                flops: dict[str, int] | None = None) -> list[AnchorRow]:
+    """Full / sampled step ratios for every pair measured in this run (``times``: seconds per round).
+
+    >>> full, half = Config("pbl"), Config("pbl", {"anchor_fraction": 0.5})
+    >>> row = anchor_rows([(full, [half])], {"pbl": [2.0, 3.0, 2.0], half.label: [1.0, 2.0, 1.0]}, {"pbl": 30, half.label: 20})[0]
+    >>> row.ratio, (row.low, row.high), row.medians, row.flops
+    (2.0, (1.5, 2.0), 2.0, 1.5)
+    """
+    rows = []
+    flops = flops or {}
+    for full, sampled in pairs:
+        if full.label not in times:
+            continue
+        for cfg in sampled:
+            if cfg.label not in times:
+                continue
+            mid, low, high = round_ratios(times[full.label], times[cfg.label])
+            medians = statistics.median(times[full.label]) / statistics.median(times[cfg.label])
+            flop = flops[full.label] / flops[cfg.label] if full.label in flops and flops.get(cfg.label) else None
+            rows.append(AnchorRow(full.label, cfg.label, float(cfg.kwargs["anchor_fraction"]), mid, low, high, medians, flop))
+    return rows
+
+
 # -- the training step -----------------------------------------------------------------------------------
 def step_fn(cfg: Config, batch: TrajectoryBatch, channels: int) -> Callable[[int], None]:
     """One PretrainModule step from precomputed features: forward, objective, backward, AdamW."""
@@ -349,7 +429,16 @@ def main(argv: list[str] | None = None) -> int:
                         help="wall: elapsed time (an idle machine); cpu: this process's CPU time, which time spent "
                              "descheduled does not inflate (a shared machine, with --threads 1)")
     parser.add_argument("--allenact-shim", type=Path, default=default_shim(), help="fake_gym.py standing in for gym")
+    parser.add_argument("--anchor-fractions", default="",
+                        help="comma-separated anchor_fraction values (< 1): objectives with that option also run their "
+                             "training step sampled, and a table gives full / sampled from the same rounds")
     args = parser.parse_args(argv)
+    try:
+        fractions = [float(f) for f in args.anchor_fractions.split(",") if f.strip()]
+    except ValueError:
+        parser.error(f"--anchor-fractions: expected numbers in (0, 1], e.g. 0.5,0.25, got {args.anchor_fractions!r}")
+    if any(not 0.0 < f <= 1.0 for f in fractions):
+        parser.error(f"--anchor-fractions: every fraction must be in (0, 1], got {args.anchor_fractions!r}")
     memory = configure_cpu_memory()  # as the embodied-aux command does (embodied_aux.cpu_memory)
     sys.stdout.reconfigure(line_buffering=True)  # type: ignore[attr-defined]
     if args.threads:
@@ -402,7 +491,10 @@ def main(argv: list[str] | None = None) -> int:
     step: dict[str, float] = {}
     step_flops: dict[str, int] = {}
     base_cfg = Config(BASELINE, extra.get(BASELINE, {}))
+    anchor_pairs = with_anchor_fractions(configs, fractions, loaded)
     step_configs = configs + ([base_cfg] if BASELINE in loaded and BASELINE not in names else [])
+    step_configs += [cfg for _, sampled in anchor_pairs for cfg in sampled]
+    step_times: dict[str, list[float]] = {}
     if not args.skip_step:
         steps = {cfg.label: step_fn(cfg, batch, args.channels) for cfg in step_configs}
         print(f"# timing {len(steps)} training steps, {args.repeats} rounds ...", file=sys.stderr)
@@ -435,6 +527,13 @@ def main(argv: list[str] | None = None) -> int:
             flop_rel = f"{flops / step_flops[base_cfg.label]:.2f}" if base else "-"  # the step ratio at equal efficiency
             print(f"{cfg.label:<26} {m * 1e3:>9.1f} {rel:>12} {batch.num_frames / m:>10.0f} {flops / 1e9:>6.1f} {flops / rate / m:>6.0%} {flop_rel:>18}")
 
+    if anchor_pairs and not args.skip_step:
+        print(f"\n## anchor sampling: training step, full / sampled (same rounds; {args.clock} clock)")
+        print("# frames at equal CPU: how many times the full objective's pretraining frames the sampled one trains in the "
+              "same CPU time (ratio of the medians)")
+        print(f"{'objective':<26} {'fraction':>8} {'full/sampled per round':>26} {'frames at equal CPU':>18} {'GFLOP ratio':>13}")
+        for row in anchor_rows(anchor_pairs, step_times, step_flops):
+            print(row.line())
     rows = targets(configs, alone, theirs_alone, step, {k: v / rate for k, v in alone_flops.items()},
                    {k: v / rate for k, v in step_flops.items()})
     if rows:

@@ -58,3 +58,39 @@ def test_needed_share_of_the_matmul_peak_follows_from_floor_and_bound(bench) -> 
     assert rows["inv_dyn: step / imitation"].needed == pytest.approx(0.15 / (1.3 * 0.25))
     # without floors a target says nothing about the peak
     assert "matmul peak" not in bench.targets([Config("inv_dyn")], {}, {}, {"imitation": 1.0, "inv_dyn": 1.0})[0].line()
+
+
+def test_anchor_fractions_apply_to_every_objective_with_the_option(bench) -> None:
+    """The sampled copies come from the constructor's signature: the four rollout objectives, nothing else."""
+    from embodied_aux.losses.registry import load_all
+
+    loaded, _ = load_all()
+    Config = bench.Config
+    configs = [Config(n) for n in ("imitation", "inv_dyn", "hindsight_traj", "pbl")] + [Config("cpca", {"horizon": 8}),
+                                                                                         Config("cpca_softmax", {"horizon": 8})]
+    pairs = bench.with_anchor_fractions(configs, [0.5, 0.25, 1.0], loaded)
+    assert [full.label for full, _ in pairs] == ["hindsight_traj", "pbl", "cpca horizon=8", "cpca_softmax horizon=8"]
+    assert all([c.kwargs["anchor_fraction"] for c in sampled] == [0.5, 0.25] for _, sampled in pairs)
+    assert pairs[2][1][0].label == "cpca horizon=8 anchor_fraction=0.5"
+    for _, sampled in pairs:  # each sampled copy builds (the option is real, not a label)
+        assert loaded[sampled[0].name](**sampled[0].kwargs).anchor_fraction == 0.5
+
+
+def test_anchor_rows_are_same_run_ratios_full_over_sampled(bench) -> None:
+    Config = bench.Config
+    full, half, quarter = Config("pbl"), Config("pbl", {"anchor_fraction": 0.5}), Config("pbl", {"anchor_fraction": 0.25})
+    times = {"pbl": [3.0, 3.3, 2.9], half.label: [2.0, 2.0, 2.0], quarter.label: [1.5, 1.1, 1.45]}
+    rows = bench.anchor_rows([(full, [half, quarter])], times, {"pbl": 60, half.label: 40})
+    assert [(r.fraction, r.ratio, r.low, r.high) for r in rows] == [
+        (0.5, pytest.approx(1.5), pytest.approx(1.45), pytest.approx(1.65)), (0.25, pytest.approx(2.0), pytest.approx(2.0), pytest.approx(3.0))]
+    assert rows[0].medians == pytest.approx(1.5) and rows[1].medians == pytest.approx(3.0 / 1.45)
+    assert rows[0].flops == pytest.approx(1.5) and rows[1].flops is None  # not counted: not made up
+    assert "1.50x" in rows[0].line() and rows[1].line().rstrip().endswith("-")
+    assert bench.anchor_rows([(full, [half])], {"pbl": [1.0]}) == []  # not measured: no row
+
+
+@pytest.mark.parametrize("bad", ["0", "0.5,1.5", "half"])
+def test_bad_anchor_fractions_are_refused_by_name(bench, bad: str, capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        bench.main(["--anchor-fractions", bad, "--skip-step", "--skip-alone"])
+    assert info.value.code == 2 and "--anchor-fractions" in capsys.readouterr().err
