@@ -520,12 +520,12 @@ def main(argv: list[str] | None = None) -> int:
     if not args.skip_step:
         base = step.get(base_cfg.label)
         print(f"\n## training step: PretrainModule from precomputed C={args.channels} features, forward + backward + AdamW")
-        print(f"{'objective':<26} {'step ms':>9} {'x imitation':>12} {'frames/s':>10} {'GFLOP':>6} {'%peak':>6} {'GFLOP x imitation':>18}")
+        print(f"{'objective':<38} {'step ms':>9} {'x imitation':>12} {'frames/s':>10} {'GFLOP':>6} {'%peak':>6} {'GFLOP x imitation':>18}")
         for cfg in step_configs:
             m, flops = step[cfg.label], step_flops[cfg.label]
             rel = f"{m / base:.2f}" if base else "-"
             flop_rel = f"{flops / step_flops[base_cfg.label]:.2f}" if base else "-"  # the step ratio at equal efficiency
-            print(f"{cfg.label:<26} {m * 1e3:>9.1f} {rel:>12} {batch.num_frames / m:>10.0f} {flops / 1e9:>6.1f} {flops / rate / m:>6.0%} {flop_rel:>18}")
+            print(f"{cfg.label:<38} {m * 1e3:>9.1f} {rel:>12} {batch.num_frames / m:>10.0f} {flops / 1e9:>6.1f} {flops / rate / m:>6.0%} {flop_rel:>18}")
 
     if anchor_pairs and not args.skip_step:
         print(f"\n## anchor sampling: training step, full / sampled (same rounds; {args.clock} clock)")

@@ -68,3 +68,37 @@ def test_a_lock_left_by_a_zombie_does_not_refuse_the_next_study(tmp_path: Path) 
     with _StudyLock(tmp_path):
         assert (tmp_path / ".study.lock").read_text() == str(__import__("os").getpid())
     child.wait()
+
+
+def test_the_anchors_config_pairs_each_rollout_objective_with_its_sampled_self_at_equal_cpu(tmp_path: Path) -> None:
+    """Every sampled row has its full row (same loss, horizon and trajectories), a fraction < 1 and
+    proportionally more pretraining frames; the full rows keep the study's budget."""
+    import yaml
+
+    cfg, _ = parse_study_args(["--config", str(REPO / "configs/study/anchors.yaml"), f"--out={tmp_path}"])
+    validate_config(cfg, _known_losses())
+    jobs = {j.name: j for j in plan_jobs(cfg, tmp_path, tmp_path / "data")}
+    labels = cfg.labels()
+    assert labels == ["hindsight_traj", "hindsight_traj-a0.25", "cpca-k8@objectnav", "cpca-k8-a0.25@objectnav", "pbl-k8", "pbl-k8-a0.25"]
+    assert len(cfg.seeds) >= 3 and cfg.backbone == "random_conv" and cfg.data.preset == "small"
+    for full, sampled in zip(cfg.objectives[0::2], cfg.objectives[1::2]):
+        assert full.loss == sampled.loss and full.pretrain_tasks == sampled.pretrain_tasks
+        assert {k: v for k, v in sampled.loss_args.items() if k != "anchor_fraction"} == full.loss_args
+        assert 0 < sampled.loss_args["anchor_fraction"] < 1 and full.pretrain_frames is None
+        assert sampled.pretrain_frames is not None and sampled.pretrain_frames > cfg.pretrain.max_frames
+        for seed in cfg.seeds:
+            run = {label: yaml.safe_load(jobs[f"{label}-s{seed}"].files["run.yaml"]) for label in (full.display_label(), sampled.display_label())}
+            budgets = [run[o.display_label()]["budget"]["max_frames"] for o in (full, sampled)]
+            assert budgets == [cfg.pretrain.max_frames, sampled.pretrain_frames]
+            assert run[sampled.display_label()]["loss_args"]["anchor_fraction"] == sampled.loss_args["anchor_fraction"]
+            probes = [run[o.display_label()]["probe"] for o in (full, sampled)]
+            assert probes[0] == probes[1]  # the same probes: the difference is the representation's
+
+
+def test_a_row_budget_must_be_positive(tmp_path: Path) -> None:
+    from embodied_aux.errors import UserError
+
+    cfg, _ = parse_study_args(["--config", str(REPO / "configs/study/anchors.yaml"), f"--out={tmp_path}"])
+    cfg.objectives[1].pretrain_frames = 0
+    with pytest.raises(UserError, match=r"objectives\[1\]\.pretrain_frames: must be a positive"):
+        validate_config(cfg, _known_losses())

@@ -199,7 +199,8 @@ def _objectives_from(data: dict[str, Any]) -> list[ObjectiveSpec]:
     out = []
     for o in data.get("objectives") or []:
         out.append(ObjectiveSpec(loss=o["loss"], loss_args=dict(o.get("loss_args") or {}),
-                                 pretrain_tasks=list(o.get("pretrain_tasks") or ["explore"]), label=o.get("label") or ""))
+                                 pretrain_tasks=list(o.get("pretrain_tasks") or ["explore"]), label=o.get("label") or "",
+                                 pretrain_frames=o.get("pretrain_frames")))
     return out
 
 

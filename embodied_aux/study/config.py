@@ -54,13 +54,17 @@ class ObjectiveSpec:
         pretrain_tasks: trajectory sets to pretrain on; ``explore`` in the reference study, except its
             Table 2 CPC|A rows (``objectnav``); ``random_walk`` is the control it leaves open.
         label: the row's name in tables, charts, run directories and W&B; derived when empty
-            (``cpca-k4``, ``imitation@random_walk``).
+            (``cpca-k4``, ``imitation@random_walk``, ``pbl-k8-a0.25`` for ``anchor_fraction: 0.25``).
+        pretrain_frames: this row's pretraining budget in frames; None (the default) is
+            ``pretrain.max_frames``. For comparisons at equal compute: a cheaper variant of an
+            objective (e.g. a sampled ``anchor_fraction``) gets proportionally more frames.
     """
 
     loss: str
     loss_args: dict[str, Any] = field(default_factory=dict)
     pretrain_tasks: list[str] = field(default_factory=lambda: ["explore"])
     label: str = ""
+    pretrain_frames: int | None = None
 
     def display_label(self) -> str:
         """The explicit label, or one built from the loss name, its horizon and its pretraining set."""
@@ -69,6 +73,8 @@ class ObjectiveSpec:
         name = self.loss
         if "horizon" in self.loss_args:
             name += f"-k{self.loss_args['horizon']}"
+        if self.loss_args.get("anchor_fraction", 1.0) != 1.0:
+            name += f"-a{self.loss_args['anchor_fraction']:g}"
         if list(self.pretrain_tasks) != ["explore"]:
             name += "@" + "+".join(self.pretrain_tasks)
         return name
@@ -361,6 +367,8 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
             raise UserError(f"{key}.loss: unknown objective {obj.loss!r}; installed: {known}")
         if not obj.pretrain_tasks:
             raise UserError(f"{key}.pretrain_tasks: at least one trajectory set is needed")
+        if obj.pretrain_frames is not None and (isinstance(obj.pretrain_frames, bool) or obj.pretrain_frames <= 0):
+            raise UserError(f"{key}.pretrain_frames: must be a positive number of frames (or null: pretrain.max_frames), got {obj.pretrain_frames}")
         for task in obj.pretrain_tasks:
             if task not in PRETRAIN_TASKS:
                 raise UserError(f"{key}.pretrain_tasks: unknown trajectory set {task!r}; expected one of {', '.join(PRETRAIN_TASKS)}")

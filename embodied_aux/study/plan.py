@@ -135,7 +135,7 @@ def fit_config(cfg: StudyConfig, index: int, seed: int, run_dir: Path, data_root
         "model": {"backbone": cfg.backbone, "backbone_args": dict(cfg.backbone_args), "lr": cfg.pretrain.lr},
         "data": {"root": str(data_root), "tasks": list(obj.pretrain_tasks),
                  "max_frames_per_batch": cfg.data.max_frames_per_batch, "num_workers": cfg.data.num_workers},
-        "budget": {"max_frames": cfg.pretrain.max_frames},
+        "budget": {"max_frames": obj.pretrain_frames if obj.pretrain_frames is not None else cfg.pretrain.max_frames},
         # One probe seed per run, equal to the run's seed: "best of three seeds" is then the best run.
         "probe": {"tasks": list(cfg.tasks), "seeds": [seed], "max_frames": cfg.probe.max_frames,
                   "max_frames_per_batch": cfg.probe.max_frames_per_batch, "lr": cfg.probe.lr},
