@@ -45,7 +45,7 @@ data:
   preset: small
   max_frames_per_batch: 2048
   num_workers: null
-pretrain: {max_frames: 300000, lr: 0.0003}
+pretrain: {max_frames: 300000, lr: 0.001}   # as reference.yaml
 probe: {max_frames: 300000, max_frames_per_batch: 512, lr: 0.003, end_to_end_lr: 0.001}
 equivalence_margin: 0.005
 wandb: {project: embodied-aux, group: null, mode: null}

@@ -12,7 +12,13 @@
 # 8,000 CPU-s more; three seeds would triple that).
 #
 # Probe learning rates chosen on the val split (docs/records/probe-sweep.json): 3e-3 for the frozen
-# probes, 1e-3 for end_to_end.
+# probes, 1e-3 for end_to_end. Pretraining's learning rate and budget chosen on val by imitation's
+# probes (docs/records/pretrain-sweep.json): 1e-3 (3e-4 and 3e-3 are within 0.01, 1e-4 below);
+# 300K -> 1M pretraining frames gains under 0.01 val acc3 on both tasks, 100K -> 300K 0.016-0.052.
+#
+# The three rows with anchor_fraction 0.25 are the rollout objectives trained from a quarter of
+# their anchors at the full rows' CPU time: the study is where the evidence for one or the other
+# comes from, and the findings use the full rows (the reference study's objectives).
 #
 #   embodied-aux study --config configs/study/reference.yaml
 name: reference
@@ -35,6 +41,11 @@ objectives:
   - {loss: adp, loss_args: {horizon: 6}}
   - {loss: pbl, loss_args: {horizon: 8}}
   - {loss: imitation, pretrain_tasks: [random_walk]}
+  # Anchor sampling at equal CPU time (configs/study/anchors.yaml says how the frame budgets match
+  # the full rows' CPU-seconds): each paired with its full row above, by seed and test house.
+  - {loss: hindsight_traj, loss_args: {anchor_fraction: 0.25}, pretrain_frames: 402000}
+  - {loss: cpca, loss_args: {horizon: 8, anchor_fraction: 0.25}, pretrain_tasks: [objectnav], pretrain_frames: 438000}
+  - {loss: pbl, loss_args: {horizon: 8, anchor_fraction: 0.25}, pretrain_frames: 498000}
 seeds: [0, 1, 2]
 tasks: [objectnav, leave_and_return]
 baselines: [move_ahead, modal|A, modal|T, end_to_end]
@@ -46,7 +57,7 @@ data:
   preset: small
   max_frames_per_batch: 2048
   num_workers: null
-pretrain: {max_frames: 300000, lr: 0.0003}
+pretrain: {max_frames: 300000, lr: 0.001}
 probe: {max_frames: 300000, max_frames_per_batch: 512, lr: 0.003, end_to_end_lr: 0.001, budgets: [30000, 100000], budget_seeds: [0]}
 # Closed loop of seed 0's probes on the first 200 test episodes per task (the other seeds' would
 # triple its cost for a figure the report quotes per row).
