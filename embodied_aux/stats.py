@@ -49,6 +49,11 @@ fixed: they describe one run's test-set error (the CIs in ``result.json`` and ``
    resamples (capped at 1; 0 means no resample fell on the other side, i.e. p < 1 / N). A study's
    comparisons are one family: `holm` adjusts their p-values (Holm-Bonferroni step-down), and a
    comparison is resolved only when its adjusted p is below 1 - `CONFIDENCE`.
+9. **Figures of per-episode sums** (`hierarchical_statistic_ci`, `hierarchical_statistic_difference_ci`:
+   the decoding probes' R², balanced accuracy, IoU and mean errors, `embodied_aux.decode`): as 7, with
+   each episode contributing a vector of sums instead of (correct, scored), and the figure computed
+   from a seed's summed vector on every resample. R² is ``1 - sum(squared error) / sum(squared
+   deviation from the train mean)``, so it too is a ratio of sums, not a mean of per-episode R².
 
 Everything is seeded (`SEED`), so a report is reproducible to the digit.
 
@@ -75,7 +80,8 @@ SEED = 0  #: seed of the resampler: the same data always give the same interval
 Combine = Literal["mean", "max"]
 
 __all__ = ["CONFIDENCE", "N_RESAMPLES", "SEED", "Difference", "Interval", "accuracy_ci", "difference_ci",
-           "hierarchical_accuracy_ci", "hierarchical_difference_ci", "holm", "house_of", "mean_ci", "rank_correlation_ci"]
+           "hierarchical_accuracy_ci", "hierarchical_difference_ci", "hierarchical_statistic_ci",
+           "hierarchical_statistic_difference_ci", "holm", "house_of", "mean_ci", "rank_correlation_ci"]
 
 
 @dataclass(frozen=True)
@@ -491,3 +497,103 @@ def holm(p_values: Sequence[float]) -> list[float]:
     out = np.empty(m)
     out[order] = adjusted
     return [float(x) for x in out]
+
+
+# ---------------------------------------------------------------------------------------------- statistics of sums
+
+#: ``statistic(sums [..., K]) -> [...]``: a figure computed from per-episode sums (definition 9)
+SumStatistic = Callable[[np.ndarray], np.ndarray]
+
+
+def _as_sums(stats: Any, what: str) -> np.ndarray:
+    """float [S, E, K] per-episode sums; ``[E, K]`` is one seed."""
+    x = np.asarray(stats, dtype=np.float64)
+    if x.ndim == 2:
+        x = x[None]
+    if x.ndim != 3 or x.shape[1] == 0:
+        raise ValueError(f"{what}: stats must be [episodes, K] or [seeds, episodes, K] with episodes, got shape {x.shape}")
+    return x
+
+
+def _resampled_statistic(x: np.ndarray, index: np.ndarray, n_houses: int, houses_w: np.ndarray, seeds_w: np.ndarray,
+                         statistic: SumStatistic) -> np.ndarray:
+    """[B]: the mean over drawn seeds of each seed's statistic of its sums over the drawn houses."""
+    per_house = np.zeros((x.shape[0], n_houses, x.shape[2]))
+    np.add.at(per_house, (slice(None), index), x)
+    sums = np.einsum("bh,shk->bsk", houses_w, per_house)  # [B, S, K]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        values = np.asarray(statistic(sums), dtype=np.float64)  # [B, S]
+    values = np.where(seeds_w > 0, values, 0.0)
+    return (values * seeds_w).sum(axis=1)
+
+
+def _statistic_point(x: np.ndarray, statistic: SumStatistic) -> float:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return float(np.mean(np.asarray(statistic(x.sum(axis=1)), dtype=np.float64)))
+
+
+def hierarchical_statistic_ci(stats: Any, houses: Sequence[Any], statistic: SumStatistic, *, strata: Sequence[Any] | None = None,
+                              confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES, seed: int = SEED) -> Interval | None:
+    """A figure computed from per-episode sums (R², balanced accuracy, IoU, a mean error), mean over
+    seeds, with the two-level bootstrap CI of definition 7: seeds, then houses with all their episodes.
+
+    Definition 9 generalises definition 7's ratio of sums: each episode contributes a vector of K
+    sums (squared errors and squared deviations, correct and counted steps per class, cells in the
+    intersection and the union, ...), a resample adds them up over its drawn houses per seed, and
+    ``statistic`` turns the sums of a seed into its figure. ``statistic=lambda s: s[..., 0] / s[..., 1]``
+    is `hierarchical_accuracy_ci` (the same resamples, to the digit).
+
+    Args:
+        stats: ``[E, K]`` for one seed or ``[S, E, K]`` for S seeds on the same E episodes (same order).
+        houses: the house of each episode.
+        statistic: sums ``[..., K]`` -> figure ``[...]``; NaN where undefined.
+        strata, confidence, n_resamples, seed: as in `hierarchical_accuracy_ci`.
+
+    Returns:
+        the `Interval`, or None when the figure is undefined on the data or on some resample.
+
+    >>> ratio = lambda s: s[..., 0] / s[..., 1]
+    >>> c, n, h = [[3, 5, 0, 4], [4, 5, 1, 4]], [[4, 5, 2, 8]] * 2, ["h1", "h1", "h2", "h3"]
+    >>> hierarchical_statistic_ci(np.stack([c, n], axis=-1), h, ratio) == hierarchical_accuracy_ci(c, n, h)
+    True
+    """
+    x = _as_sums(stats, "statistic")
+    index, n_houses = _house_index(houses, x.shape[1], "statistic")
+    groups = _strata(strata, x.shape[0], "statistic")
+    point = _statistic_point(x, statistic)
+    if not np.isfinite(point):
+        return None
+    rng = np.random.default_rng(seed)
+    houses_w = _house_draws(rng, n_houses, n_resamples)
+    draws = _resampled_statistic(x, index, n_houses, houses_w, _seed_weights(rng, groups, n_resamples), statistic)
+    bounds = _percentiles(draws, confidence)
+    return None if bounds is None else Interval(point, *bounds)
+
+
+def hierarchical_statistic_difference_ci(a: Any, b: Any, houses: Sequence[Any], statistic: SumStatistic, *,
+                                         a_strata: Sequence[Any] | None = None, b_strata: Sequence[Any] | None = None,
+                                         confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES,
+                                         seed: int = SEED) -> Difference | None:
+    """Paired two-level CI of ``statistic(a) - statistic(b)`` on the same episodes (definitions 7 and
+    9): the houses drawn are shared, each side's seeds are drawn independently.
+
+    >>> ratio = lambda s: s[..., 0] / s[..., 1]
+    >>> h = ["h1", "h1", "h2", "h2"]
+    >>> d = hierarchical_statistic_difference_ci([[3, 3]] * 4, [[2, 3], [2, 3], [2, 3], [3, 3]], h, ratio)
+    >>> round(d.value, 4), d.resolved
+    (0.25, True)
+    """
+    xa, xb = _as_sums(a, "difference: a"), _as_sums(b, "difference: b")
+    if xa.shape[1] != xb.shape[1]:
+        raise ValueError(f"difference: a and b must be scored on the same episodes, got {xa.shape[1]} and {xb.shape[1]}")
+    index, n_houses = _house_index(houses, xa.shape[1], "difference")
+    ga, gb = _strata(a_strata, xa.shape[0], "difference: a"), _strata(b_strata, xb.shape[0], "difference: b")
+    point = _statistic_point(xa, statistic) - _statistic_point(xb, statistic)
+    if not np.isfinite(point):
+        return None
+    rng = np.random.default_rng(seed)
+    houses_w = _house_draws(rng, n_houses, n_resamples)
+    draws = (_resampled_statistic(xa, index, n_houses, houses_w, _seed_weights(rng, ga, n_resamples), statistic)
+             - _resampled_statistic(xb, index, n_houses, houses_w, _seed_weights(rng, gb, n_resamples), statistic))
+    bounds = _percentiles(draws, confidence)
+    return None if bounds is None else Difference(point, *bounds, draws)
