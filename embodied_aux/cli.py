@@ -23,6 +23,7 @@ EXTRA_COMMANDS: dict[str, tuple[str, str, str]] = {
     "new-plugin": ("embodied_aux.losses.scaffold", "main", "scaffold a third-party loss plugin package"),
     "probe": ("embodied_aux.probe.cli", "probe_main", "freeze a checkpoint and train the k-step action probe on a task"),
     "evaluate": ("embodied_aux.evaluate.cli", "evaluate_main", "run a probed policy in the embedded world: success, SPL (closed loop)"),
+    "decode": ("embodied_aux.decode.cli", "decode_main", "decoding probes: what the frozen belief encodes (position, rooms, goal, map)"),
     "baselines": ("embodied_aux.probe.cli", "baselines_main", "score the statistical baselines (move_ahead, modal|A, modal|T)"),
     "study": ("embodied_aux.study.cli", "study_main", "run a sweep of objectives and seeds and write the report"),
     "report": ("embodied_aux.study.cli", "report_main", "rebuild a study's tables and chart from finished runs"),

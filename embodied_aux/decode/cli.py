@@ -1,0 +1,82 @@
+"""``embodied-aux decode``: what the frozen belief encodes (jsonargparse options, one-line errors)."""
+from __future__ import annotations
+
+import sys
+from typing import Any, Literal, Sequence
+
+from embodied_aux.options import OptionParser
+
+__all__ = ["decode_main", "decode_parser"]
+
+
+def decode_parser() -> OptionParser:
+    from embodied_aux.artifacts import PROBE_TASKS
+    from embodied_aux.decode.settings import CONTROLS, DECODERS, DecodeSettings
+
+    d = DecodeSettings()
+    p = OptionParser(prog="embodied-aux decode",
+                     description="Decoding probes: run the frozen agent (compressor + GRU, no goal) over the probe tasks' "
+                     "episodes once, fit linear and MLP decoders of position, heading, rooms, the goal and the visited map "
+                     "on train, choose their regularisation on val, score on test, beside the untrained, memoryless, constant "
+                     "and shuffled controls (docs/decode.md). Prints the table and writes decode.json, decode.md, sums.npz.")
+    p.add_argument("--ckpt_path", type=str | None, default=None, help="pretraining checkpoint (frozen compressor + GRU)")
+    p.add_argument("--untrained", type=bool, default=False,
+                   help="decode the architecture with random weights itself (no --ckpt_path; sizes from --backbone ...)")
+    p.add_argument("--data.root", type=str, required=True, help="dataset folder made by make-data (or its features)")
+    p.add_argument("--data.max_frames_per_batch", type=int, default=d.max_frames_per_batch)
+    p.add_argument("--out", type=str, required=True, help="the run's folder (decode.json, decode.md, sums.npz, beliefs.npz)")
+    p.add_argument("--tasks", type=list[Literal[PROBE_TASKS]], default=list(d.tasks))  # type: ignore[valid-type]
+    p.add_argument("--seed", type=int, default=d.seed, help="untrained control's weights, shuffled control task, MLP")
+    p.add_argument("--train_episodes", type=int | None, default=d.train_episodes, help="episodes per task (null: all)")
+    p.add_argument("--val_episodes", type=int | None, default=d.val_episodes)
+    p.add_argument("--test_episodes", type=int | None, default=d.test_episodes)
+    p.add_argument("--targets", type=list[str] | None, default=None, help="only these targets (default: all; docs/decode.md)")
+    p.add_argument("--controls", type=list[Literal[CONTROLS]], default=list(d.controls))  # type: ignore[valid-type]
+    p.add_argument("--decoders", type=list[Literal[DECODERS]], default=list(d.decoders))  # type: ignore[valid-type]
+    p.add_argument("--embed", type=bool | None, default=None,
+                   help="frame datasets: true reads the cached features of the checkpoint's backbone, false the frames; "
+                        "default: what the checkpoint was trained on")
+    p.add_argument("--backbone", type=str | None, default=None, help="--untrained: backbone name")
+    p.add_argument("--backbone_args", type=dict[str, Any] | None, default=None)
+    p.add_argument("--hidden_size", type=int | None, default=None, help="--untrained: GRU size (512)")
+    p.add_argument("--prev_action_embed", type=int | None, default=None, help="--untrained: previous-action embedding (6)")
+    p.add_argument("--accelerator", type=Literal["cpu", "cuda"], default="cpu", help="the agent's forward pass")
+    p.add_argument("--wandb_mode", type=Literal["online", "offline", "disabled"] | None, default=None,
+                   help="default: WANDB_MODE, else online only with an account")
+    p.add_argument("--wandb.project", type=str, default="embodied-aux")
+    p.add_argument("--wandb.group", type=str | None, default=None)
+    p.add_argument("--wandb.name", type=str | None, default=None)
+    return p
+
+
+def settings_of(a: Any) -> Any:
+    from embodied_aux.decode.settings import DecodeSettings
+
+    return DecodeSettings(tasks=tuple(a.tasks), seed=a.seed, train_episodes=a.train_episodes, val_episodes=a.val_episodes,
+                          test_episodes=a.test_episodes, targets=None if a.targets is None else tuple(a.targets), controls=tuple(dict.fromkeys(a.controls)),
+                          decoders=tuple(dict.fromkeys(a.decoders)), max_frames_per_batch=a.data.max_frames_per_batch,
+                          device=a.accelerator).check()
+
+
+def decode_main(argv: Sequence[str]) -> int:
+    """``embodied-aux decode --ckpt_path=CKPT --data.root=DIR --out=DIR``: prints the table and the folder it wrote."""
+    from embodied_aux.errors import OptionError
+
+    a = decode_parser().parse_args(list(argv))
+    if (a.ckpt_path is None) == (not a.untrained):
+        raise OptionError("--ckpt_path: give a pretraining checkpoint, or --untrained=true to decode the untrained "
+                          "architecture (not both)")
+    settings = settings_of(a)
+    from embodied_aux.artifacts import PretrainedAgent
+    from embodied_aux.decode.result import markdown_table
+    from embodied_aux.decode.run import run_decode
+
+    pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path, where="--ckpt_path: ")
+    res = run_decode(pretrained, a.data.root, a.out, settings, backbone=a.backbone, backbone_args=a.backbone_args,
+                     hidden_size=a.hidden_size, prev_action_embed=a.prev_action_embed, embed=a.embed, wandb_mode=a.wandb_mode,
+                     wandb_project=a.wandb.project, wandb_group=a.wandb.group, wandb_name=a.wandb.name)
+    print(markdown_table(res))
+    tests = ", ".join(f"{task}: {n['test']} test episodes" for task, n in res.episodes.items())
+    print(f"\nvalue [95 % CI over test houses] ({tests}); differences paired on the same episodes")
+    print(f"wrote {res.out_dir} in {res.wall_time_s:.1f}s")
+    return 0

@@ -1,0 +1,436 @@
+"""`run_decode`: from a pretraining checkpoint (or the untrained architecture) to ``decode.json``.
+
+A decoding run lives in its own folder ``out``:
+
+- ``decode-config.json``: the settings (a rerun with other settings is refused, not mixed);
+- ``beliefs.npz``: every representation's rows and every target of the chosen episodes
+  (`embodied_aux.decode.beliefs`), the cache a rerun reads instead of running the agent again;
+- ``sums.npz``: the test episodes' per-episode sums of every figure (`EpisodeSums`);
+- ``decode.json`` (`DecodeResult`) and ``decode.md`` (the table), written last; a rerun of a
+  finished run returns it.
+
+Every file is written to a temporary name and renamed, so a reader never sees half of one.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from embodied_aux.artifacts import AgentSpec, PretrainedAgent, write_json
+from embodied_aux.data import schema
+from embodied_aux.decode.beliefs import EpisodeSet, agent_rows, iter_batches, select_episodes, split_refs
+from embodied_aux.decode.result import DecodeResult, EpisodeSums, markdown_table, sums_key
+from embodied_aux.decode.scores import PRIMARY, STATISTICS, episode_sums, metrics_of, predict_classes
+from embodied_aux.decode.settings import CONTROLS, DECODERS, SPLITS, DecodeSettings
+from embodied_aux.decode.targets import TARGETS, Target, episode_targets, house_geometry, targets_for
+from embodied_aux.errors import OptionError, UserError
+
+__all__ = ["CONTROLS", "DECODERS", "DecodeSettings", "run_decode"]
+
+def _log(msg: str) -> None:
+    print(f"decode: {msg}", file=sys.stderr, flush=True)
+
+
+def _random_agent(spec: AgentSpec, seed: int) -> Any:
+    """The same architecture with random weights: what pretraining starts from, seeded."""
+    import torch
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return spec.build_agent().eval()
+
+
+def untrained_spec(data_root: str | os.PathLike[str], backbone: str | None, backbone_args: dict[str, Any] | None,
+                   hidden_size: int | None, prev_action_embed: int | None, embed: bool | None) -> tuple[AgentSpec, Path]:
+    """The architecture of the untrained control without a checkpoint (the end-to-end probe's, from
+    the backbone's channels and the pretraining defaults), and the folder it reads."""
+    from embodied_aux.backbones import resolve_backbone
+    from embodied_aux.backbones.cache import resolve_data_root
+    from embodied_aux.data.validate import validate_dataset
+    from embodied_aux.probe.run import probe_spec
+
+    root = resolve_data_root(data_root, backbone, backbone_args, embed)
+    bb = resolve_backbone(validate_dataset(root), backbone, backbone_args, option="--backbone")
+    return probe_spec(bb.name, bb.args, hidden_size, prev_action_embed), root
+
+
+def _checkpoint_root(pretrained: PretrainedAgent, data_root: str | os.PathLike[str], embed: bool | None) -> Path:
+    """What the probe of this checkpoint reads (`embodied_aux.probe.run`): its backbone's features or the frames."""
+    from embodied_aux.backbones import resolve_backbone
+    from embodied_aux.backbones.cache import resolve_data_root
+    from embodied_aux.data.validate import validate_dataset
+
+    name, args = pretrained.spec.backbone, dict(pretrained.spec.backbone_args)
+    root = resolve_data_root(data_root, name, args, embed)
+    resolve_backbone(validate_dataset(root), name, args, option=f"{pretrained.path or 'the pretrained agent'}: backbone")
+    return root
+
+
+# ------------------------------------------------------------------------------------------------ beliefs
+
+
+@dataclass
+class _Split:
+    """One split of one task: its episodes, representations and targets (concatenated over steps)."""
+
+    episodes: EpisodeSet
+    values: dict[str, np.ndarray] = field(default_factory=dict)
+    valid: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def _collect(root: Path, task: str, split: str, limit: int | None, agents: dict[str, Any], backbone: Any, settings: DecodeSettings,
+             targets: Sequence[Target], geometry: Callable[[dict[str, Any]], Any]) -> _Split:
+    refs = select_episodes(split_refs(root, split, task), limit)
+    keys: list[str] = []
+    lengths: list[int] = []
+    rows: dict[str, list[np.ndarray]] = {"belief": [], "memoryless": [], **({"untrained": []} if "untrained" in agents else {})}
+    values: dict[str, list[np.ndarray]] = {t.name: [] for t in targets}
+    valid: dict[str, list[np.ndarray]] = {t.name: [] for t in targets}
+    for batch in iter_batches(refs, settings.max_frames_per_batch):
+        beliefs, obs = agent_rows(agents["belief"], backbone, batch, settings.device)
+        rows["belief"].append(beliefs)
+        rows["memoryless"].append(obs)
+        if "untrained" in agents:
+            rows["untrained"].append(agent_rows(agents["untrained"], backbone, batch, settings.device)[0])
+        for key, meta, n in zip(batch.keys, batch.meta, batch.lengths.tolist()):
+            keys.append(key)
+            lengths.append(n)
+            ep = episode_targets(meta, n, geometry(meta), targets, where=key)
+            for t in targets:
+                values[t.name].append(ep.values[t.name])
+                valid[t.name].append(ep.valid[t.name])
+    reps = {name: np.concatenate(parts).astype(np.float32) for name, parts in rows.items() if parts}
+    out = _Split(EpisodeSet(keys, np.asarray(lengths, dtype=np.int64), [], reps))
+    for t in targets:
+        out.values[t.name] = np.concatenate(values[t.name])
+        out.valid[t.name] = np.concatenate(valid[t.name])
+    return out
+
+
+def _save_cache(path: Path, config: dict[str, Any], data: dict[str, dict[str, _Split]]) -> None:
+    arrays: dict[str, np.ndarray] = {"config": np.asarray(json.dumps(config, sort_keys=True))}
+    for task, splits in data.items():
+        for split, s in splits.items():
+            p = f"{task}.{split}"
+            arrays[f"{p}.keys"] = np.asarray(s.episodes.keys, dtype=np.str_)
+            arrays[f"{p}.lengths"] = s.episodes.lengths
+            for name, x in s.episodes.reps.items():
+                arrays[f"{p}.rep.{name}"] = x
+            for name in s.values:
+                arrays[f"{p}.y.{name}"] = s.values[name]
+                arrays[f"{p}.v.{name}"] = s.valid[name]
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def _load_cache(path: Path, config: dict[str, Any]) -> dict[str, dict[str, _Split]] | None:
+    """The cached beliefs and targets when they were made with ``config`` (else None: recompute)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if json.loads(str(z["config"])) != json.loads(json.dumps(config, sort_keys=True)):
+                return None
+            files = set(z.files)
+            out: dict[str, dict[str, _Split]] = {}
+            for name in files:
+                if not name.endswith(".keys"):
+                    continue
+                task, split = name.split(".")[:2]
+                p = f"{task}.{split}"
+                reps = {f.split(".", 3)[3]: z[f] for f in files if f.startswith(f"{p}.rep.")}
+                s = _Split(EpisodeSet([str(k) for k in z[name]], z[f"{p}.lengths"], [], reps))
+                for f in files:
+                    if f.startswith(f"{p}.y."):
+                        t = f.split(".", 3)[3]
+                        s.values[t], s.valid[t] = z[f], z[f"{p}.v.{t}"]
+                out.setdefault(task, {})[split] = s
+            return out
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+# ------------------------------------------------------------------------------------------------ decoding
+
+
+def _shuffled(split: _Split, targets: Sequence[Target], rng: np.random.Generator) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The control task (Hewitt & Liang 2019): each episode gets another episode's targets, step by
+    step (a permutation without fixed points); steps past the other episode's end are not scored."""
+    lengths = split.episodes.lengths
+    n = len(lengths)
+    order = rng.permutation(n)
+    other = np.empty(n, dtype=np.int64)
+    other[order] = np.roll(order, -1) if n > 1 else order
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    values, valid = {}, {}
+    for t in targets:
+        y, v = split.values[t.name], split.valid[t.name]
+        ys, vs = np.zeros_like(y), np.zeros_like(v)
+        for e in range(n):
+            o = other[e]
+            m = int(min(lengths[e], lengths[o]))
+            ys[starts[e]:starts[e] + m] = y[starts[o]:starts[o] + m]
+            vs[starts[e]:starts[e] + m] = v[starts[o]:starts[o] + m]
+        values[t.name], valid[t.name] = ys, vs
+    return values, valid
+
+
+def _decode_rep(name: str, x: dict[str, np.ndarray], ys: dict[str, dict[str, np.ndarray]], vs: dict[str, dict[str, np.ndarray]],
+                targets: Sequence[Target], splits: dict[str, _Split], settings: DecodeSettings, task: str,
+                sums: dict[str, np.ndarray], penalties: dict[str, float]) -> None:
+    """Fit every decoder of ``settings`` for every target on one representation ``x[split]``; the
+    test episodes' sums go into ``sums``, the chosen penalties into ``penalties``."""
+    from embodied_aux.decode.decoders import RidgeSolver, Standardizer, fit_logistic, fit_mlp
+
+    scale = Standardizer(x["train"])
+    xs = {s: scale(x[s]).astype(np.float64) for s in SPLITS}
+    test = splits["test"].episodes
+    episode, n_test = test.episode_index(), len(test.lengths)
+
+    def record(decoder: str, t: Target, pred: np.ndarray) -> None:
+        mean = ys["train"][t.name][vs["train"][t.name].astype(bool)].mean(axis=0) if t.kind == "regression" else None
+        for metric, arr in episode_sums(t, pred, ys["test"][t.name], vs["test"][t.name], episode, n_test, mean).items():
+            sums[sums_key(task, name, decoder, t.name, metric)] = arr
+
+    if "linear" in settings.decoders:
+        ridge = RidgeSolver(xs["train"])
+        for t in targets:
+            if t.kind == "regression":
+                fit = ridge.fit(ys["train"][t.name], vs["train"][t.name], xs["val"], ys["val"][t.name], vs["val"][t.name].astype(bool))
+                pred = fit.predict(xs["test"])
+            else:
+                fit = fit_logistic(t, xs["train"], ys["train"][t.name], vs["train"][t.name], xs["val"], ys["val"][t.name],
+                                   vs["val"][t.name])
+                pred = predict_classes(t, fit.predict(xs["test"]))
+            penalties[sums_key(task, name, "linear", t.name, "penalty")] = fit.penalty
+            record("linear", t, pred)
+    if "mlp" in settings.decoders:
+        predict = fit_mlp(targets, xs["train"], ys["train"], vs["train"], xs["val"], ys["val"], vs["val"], seed=settings.seed)
+        preds = predict(xs["test"])
+        for t in targets:
+            record("mlp", t, preds[t.name])
+
+
+def _constant(targets: Sequence[Target], splits: dict[str, _Split], task: str, sums: dict[str, np.ndarray]) -> None:
+    from embodied_aux.decode.decoders import constant_predictions
+
+    test = splits["test"].episodes
+    episode, n_test = test.episode_index(), len(test.lengths)
+    for t in targets:
+        y, v = splits["train"].values[t.name], splits["train"].valid[t.name]
+        pred = constant_predictions(t, y, v, test.steps)
+        mean = y[v.astype(bool)].mean(axis=0) if t.kind == "regression" else None
+        for metric, arr in episode_sums(t, pred, splits["test"].values[t.name], splits["test"].valid[t.name], episode, n_test,
+                                        mean).items():
+            sums[sums_key(task, "constant", "constant", t.name, metric)] = arr
+
+
+def _summarise(task: str, targets: Sequence[Target], keys: list[str], sums: dict[str, np.ndarray], reps: Sequence[str],
+               decoders: Sequence[str], penalties: dict[str, float]) -> list[dict[str, Any]]:
+    """Every figure of a task with its interval over test houses, and the paired differences."""
+    from embodied_aux.stats import hierarchical_statistic_ci, hierarchical_statistic_difference_ci, house_of
+
+    houses = [house_of(k) for k in keys]
+    out: list[dict[str, Any]] = []
+
+    def trio(d: Any) -> list[float] | None:
+        return None if d is None else [d.value, d.low, d.high]
+
+    for t in targets:
+        for metric in metrics_of(t):
+            stat = STATISTICS[metric]
+            for rep in reps:
+                for dec in (["constant"] if rep == "constant" else decoders):
+                    arr = sums.get(sums_key(task, rep, dec, t.name, metric))
+                    if arr is None:
+                        continue
+                    iv = hierarchical_statistic_ci(arr, houses, stat)
+                    with np.errstate(invalid="ignore", divide="ignore"):
+                        value = float(stat(arr.sum(axis=0)))
+                    entry: dict[str, Any] = {
+                        "task": task, "target": t.name, "kind": t.kind, "metric": metric, "unit": t.unit if metric == "error" else "",
+                        "representation": rep, "decoder": dec, "value": value if np.isfinite(value) else None,
+                        "ci": None if iv is None else [iv.low, iv.high],
+                        "penalty": penalties.get(sums_key(task, rep, dec, t.name, "penalty")),
+                    }
+                    if rep == "belief":
+                        for key, other in (("vs_untrained", "untrained"), ("selectivity", "shuffled")):
+                            b = sums.get(sums_key(task, other, dec, t.name, metric))
+                            entry[key] = None if b is None else trio(hierarchical_statistic_difference_ci(arr, b, houses, stat))
+                    out.append(entry)
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ the run
+
+
+def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[str], out_dir: str | os.PathLike[str],
+               settings: DecodeSettings = DecodeSettings(), *, backbone: str | None = None, backbone_args: dict[str, Any] | None = None,
+               hidden_size: int | None = None, prev_action_embed: int | None = None, embed: bool | None = None,
+               wandb_mode: str | None = None, wandb_project: str = "embodied-aux", wandb_group: str | None = None,
+               wandb_name: str | None = None, log: Callable[[str], None] = _log) -> DecodeResult:
+    """Decode what the frozen agent's beliefs encode (docs/decode.md); writes ``out_dir`` (module docstring).
+
+    Args:
+        pretrained: the pretrained agent (compressor + GRU as pretrained, no goal); None decodes the
+            untrained architecture itself (the study's control row), built from ``backbone``,
+            ``backbone_args``, ``hidden_size`` and ``prev_action_embed`` as an end-to-end probe's.
+        data_root: a dataset made by ``make-data`` (or its features), with the tasks' episodes in
+            train, val and test.
+        out_dir: the run's folder.
+        settings: `DecodeSettings`.
+        embed: which storage to read, as ``embodied-aux probe --embed``.
+        wandb_mode, wandb_project, wandb_group, wandb_name: the W&B run the table is logged to.
+    """
+    import torch
+
+    from embodied_aux.data.validate import validate_dataset
+
+    settings.check()
+    start = time.perf_counter()
+    out = Path(out_dir)
+    if pretrained is not None:
+        spec, root = pretrained.spec, _checkpoint_root(pretrained, data_root, embed)
+        agents = {"belief": pretrained.agent.eval()}
+        bb = pretrained.backbone
+    else:
+        spec, root = untrained_spec(data_root, backbone, backbone_args, hidden_size, prev_action_embed, embed)
+        agents = {"belief": _random_agent(spec, settings.seed)}
+        bb = spec.build_backbone()
+    untrained_row = pretrained is None
+    if "untrained" in settings.controls and not untrained_row:
+        agents["untrained"] = _random_agent(spec, settings.seed)
+    bb.eval()
+    for m in (*agents.values(), bb):
+        m.to(settings.device)
+    info = validate_dataset(root)
+    for split in SPLITS:
+        for task in settings.tasks:
+            if not info.get("counts", {}).get(split, {}).get(task):
+                raise OptionError(f"--tasks: {data_root} has no {task} episodes in split {split!r}")
+    gen = info.get("generator") if isinstance(info.get("generator"), dict) else None
+    config = {"ckpt_path": None if pretrained is None or pretrained.path is None else str(Path(pretrained.path).resolve()),
+              "untrained": untrained_row, "spec": spec.to_dict(), "data_root": str(Path(root).resolve()), **settings.to_dict()}
+    config_path, result_path = out / "decode-config.json", out / "decode.json"
+    if config_path.is_file():
+        previous = json.loads(config_path.read_text())
+        if previous != json.loads(json.dumps(config)):
+            changed = sorted(k for k in config if previous.get(k) != json.loads(json.dumps(config)).get(k))
+            raise UserError(f"--out: {out} holds a decoding run with other settings ({', '.join(changed)}); choose another --out")
+        if result_path.is_file():
+            return DecodeResult.from_json(result_path)
+    write_json(config_path, config)
+    what = "the untrained architecture" if untrained_row else f"{config['ckpt_path']}"
+    log(f"{what} on {', '.join(settings.tasks)} -> {out}")
+
+    geometries: dict[int, Any] = {}
+
+    def geometry(meta: dict[str, Any]) -> Any:
+        if gen is None:
+            return None
+        h = int(meta["house"])
+        if h not in geometries:
+            geometries[h] = house_geometry(int(gen["seed"]), h, meta.get("house_room_types"))
+        return geometries[h]
+
+    left_out = [] if gen is not None else [
+        {"target": t.name, "why": f"{schema.DATASET_JSON} records no generator settings to rebuild the house"}
+        for t in TARGETS.values() if t.needs_house]
+    chosen = {task: [t for t in targets_for(task, gen is not None) if settings.targets is None or t.name in settings.targets]
+              for task in settings.tasks}
+    limits = {"train": settings.train_episodes, "val": settings.val_episodes, "test": settings.test_episodes}
+    cache_path = out / "beliefs.npz"
+    t0 = time.perf_counter()
+    data = _load_cache(cache_path, config) if cache_path.is_file() else None
+    if data is None:
+        data = {task: {split: _collect(root, task, split, limits[split], agents, bb, settings, chosen[task], geometry)
+                       for split in SPLITS} for task in settings.tasks}
+        _save_cache(cache_path, config, data)
+    t_beliefs = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    sums: dict[str, np.ndarray] = {}
+    penalties: dict[str, float] = {}
+    keys: dict[str, list[str]] = {}
+    scores: list[dict[str, Any]] = []
+    reps = ["belief", *(c for c in ("memoryless", "untrained") if c in settings.controls and c in data[settings.tasks[0]]["train"].episodes.reps)]
+    for task in settings.tasks:
+        splits, targets = data[task], chosen[task]
+        ys = {s: splits[s].values for s in SPLITS}
+        vs = {s: splits[s].valid for s in SPLITS}
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(settings.seed)
+            for rep in reps:
+                _decode_rep(rep, {s: splits[s].episodes.reps[rep] for s in SPLITS}, ys, vs, targets, splits, settings, task, sums, penalties)
+            if "shuffled" in settings.controls:
+                rng = np.random.default_rng([settings.seed, 0x5F1E])
+                shuffled = {s: _shuffled(splits[s], targets, rng) for s in SPLITS}
+                _decode_rep("shuffled", {s: splits[s].episodes.reps["belief"] for s in SPLITS},
+                            {s: shuffled[s][0] for s in SPLITS}, {s: shuffled[s][1] for s in SPLITS}, targets, splits, settings, task,
+                            sums, penalties)
+        if "constant" in settings.controls:
+            _constant(targets, splits, task, sums)
+        keys[task] = list(splits["test"].episodes.keys)
+        all_reps = [*reps, *(["shuffled"] if "shuffled" in settings.controls else []),
+                    *(["constant"] if "constant" in settings.controls else [])]
+        scores += _summarise(task, targets, keys[task], sums, all_reps, list(settings.decoders), penalties)
+    t_fit = time.perf_counter() - t0
+
+    sums_path = EpisodeSums(keys, sums).save(out / "sums.npz")
+    result = DecodeResult(
+        tasks=list(settings.tasks), seed=settings.seed, ckpt_path=config["ckpt_path"], untrained=untrained_row,
+        data_root=config["data_root"],
+        representations=[*reps, *(["shuffled"] if "shuffled" in settings.controls else []),
+                         *(["constant"] if "constant" in settings.controls else [])],
+        decoders=list(settings.decoders),
+        episodes={task: {s: len(data[task][s].episodes.keys) for s in SPLITS} for task in settings.tasks},
+        steps={task: {s: data[task][s].episodes.steps for s in SPLITS} for task in settings.tasks},
+        scores=scores, left_out=left_out, sums=sums_path.name, out_dir=str(out), settings=config,
+        timings={"beliefs": round(t_beliefs, 3), "fit": round(t_fit, 3), "total": round(time.perf_counter() - start, 3)},
+        wall_time_s=round(time.perf_counter() - start, 3),
+    )
+    table = markdown_table(result)
+    tmp = out / "decode.md.tmp"
+    tmp.write_text(table + "\n")
+    os.replace(tmp, out / "decode.md")
+    result.to_json(result_path)
+    log_to_wandb(result, out, table, wandb_mode, wandb_project, wandb_group, wandb_name)
+    return result
+
+
+def log_to_wandb(result: DecodeResult, out: Path, table: str, mode: str | None, project: str, group: str | None = None,
+                 name: str | None = None) -> str | None:
+    """One short ``decode`` W&B run: the table (every figure with its interval) and the primary figures as summary."""
+    from embodied_aux.wandb_mode import resolve_wandb_mode
+
+    mode = resolve_wandb_mode(mode)
+    if mode == "disabled":
+        return None
+    import wandb
+
+    cols = ["task", "target", "metric", "unit", "representation", "decoder", "value", "low", "high", "penalty",
+            "vs_untrained", "vs_untrained_low", "vs_untrained_high", "selectivity", "selectivity_low", "selectivity_high"]
+    data = []
+    for s in result.scores:
+        ci = s.get("ci") or [None, None]
+        vu = s.get("vs_untrained") or [None, None, None]
+        se = s.get("selectivity") or [None, None, None]
+        data.append([s["task"], s["target"], s["metric"], s.get("unit", ""), s["representation"], s["decoder"], s["value"], *ci,
+                     s.get("penalty"), *vu, *se])
+    run = wandb.init(project=project, group=group, name=name or f"decode-{Path(out).name}", job_type="decode", dir=str(out), mode=mode,
+                     config={k: v for k, v in result.to_dict().items() if k not in ("scores",)}, reinit="create_new")
+    try:
+        payload: dict[str, Any] = {"decode/table": wandb.Table(columns=cols, data=data)}
+        for s in result.scores:
+            if s["representation"] == "belief" and s["decoder"] == "linear" and s["metric"] == PRIMARY[s["kind"]] and s["value"] is not None:
+                payload[f"decode/{s['task']}/{s['target']}/{s['metric']}"] = s["value"]
+        run.log(payload)
+        return str(run.dir)
+    finally:
+        run.finish()
