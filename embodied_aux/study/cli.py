@@ -202,8 +202,9 @@ def _study_dump(cfg: StudyConfig, data_root: Path | None, run_root: Path | None 
     d["resolved_data_root"] = str(data_root) if data_root else None
     d["resolved_run_root"] = str(run_root or data_root) if data_root else None
     d["objectives"] = [{**o, "label": cfg.objectives[i].display_label()} for i, o in enumerate(d["objectives"])]
-    if d.get("evaluate") is None:  # a study without closed-loop evaluation records what it did before the section existed
-        d.pop("evaluate", None)
+    for section in ("evaluate", "decode"):  # a study without the section records what it did before the section existed
+        if d.get(section) is None:
+            d.pop(section, None)
     return d
 
 

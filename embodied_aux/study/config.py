@@ -21,6 +21,7 @@ __all__ = [
     "PRETRAIN_TASKS",
     "PROBE_TASKS",
     "DataSpec",
+    "DecodeSpec",
     "EQUIVALENCE_MARGIN",
     "EvaluateSpec",
     "REFERENCE_POLICIES",
@@ -242,6 +243,39 @@ class EvaluateSpec:
         return self.enabled and self.episodes != 0
 
 
+@dataclass
+class DecodeSpec:
+    """Decoding probes (``embodied-aux decode``, docs/decode.md) of every pretrained checkpoint.
+
+    With this section the study adds one ``decode`` job per (objective, seed) ``fit`` run, after it
+    finished, that decodes position, heading, rooms, the goal and the visited map from its frozen
+    belief (beside its memoryless, constant and shuffled controls), and one job per seed that
+    decodes the untrained architecture (random weights: control (a), a row of its own, that every
+    row's paired differences are taken against). The report gains the table "what each belief
+    encodes", its figure and the rank correlation of each target's decodability with acc3. Without
+    the section (or with ``enabled: false``) the study plans exactly what it planned before, so
+    adding it to a finished study runs only the decoding jobs.
+
+    Args:
+        enabled: false turns the decoding off and keeps the section.
+        seeds: the study seeds whose checkpoints are decoded (None: all of them).
+        tasks: the probe tasks whose episodes are decoded (None: the study's ``tasks``).
+        train_episodes, val_episodes, test_episodes: episodes per task and split (None: all), as
+            `embodied_aux.decode.run.DecodeSettings` (its defaults keep a job cheap).
+        decoders: ``linear`` (primary) and/or ``mlp``.
+        untrained: also decode the untrained architecture once per seed (the rows' control).
+    """
+
+    enabled: bool = True
+    seeds: list[int] | None = None
+    tasks: list[str] | None = None
+    train_episodes: int | None = 200
+    val_episodes: int | None = 50
+    test_episodes: int | None = 100
+    decoders: list[Literal["linear", "mlp"]] = field(default_factory=lambda: ["linear", "mlp"])
+    untrained: bool = True
+
+
 #: Where a study's jobs run: subprocesses here, SLURM jobs, or submitit's local executor (tests).
 LAUNCHERS = ("local", "slurm", "submitit_local")
 
@@ -274,6 +308,7 @@ class StudyConfig:
             ``submitit_local`` (submitit's executor on this machine; what the tests use).
         slurm: SLURM resources of each job when ``launcher`` is ``slurm``.
         evaluate: closed-loop evaluation of every probe (success, SPL); None (the default): none.
+        decode: decoding probes of every pretrained checkpoint (docs/decode.md); None (the default): none.
         runner: command prefix that runs ``embodied-aux`` subcommands; default this Python's
             ``-m embodied_aux`` (tests point it at a fake).
         equivalence_margin: the smallest acc3 difference the study treats as practically zero; the
@@ -306,6 +341,7 @@ class StudyConfig:
     runner: list[str] | None = None
     evaluate: EvaluateSpec | None = None
     equivalence_margin: float = EQUIVALENCE_MARGIN
+    decode: DecodeSpec | None = None
 
     @property
     def group(self) -> str:
@@ -317,6 +353,10 @@ class StudyConfig:
     def evaluation(self) -> EvaluateSpec | None:
         """The closed-loop evaluation section when it is on, else None."""
         return self.evaluate if self.evaluate is not None and self.evaluate.active else None
+
+    def decoding(self) -> DecodeSpec | None:
+        """The decoding section when it is on, else None."""
+        return self.decode if self.decode is not None and self.decode.enabled else None
 
 
 def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> None:
@@ -351,6 +391,7 @@ def validate_config(cfg: StudyConfig, known_losses: set[str] | None = None) -> N
     _validate_budgets(cfg.probe.budgets)
     _validate_slurm(cfg)
     _validate_evaluate(cfg)
+    _validate_decode(cfg)
     if cfg.data.num_workers is not None and cfg.data.num_workers < 0:
         raise UserError(f"data.num_workers: must be >= 0, got {cfg.data.num_workers}")
     seen: dict[str, int] = {}
@@ -430,3 +471,25 @@ def _validate_evaluate(cfg: StudyConfig) -> None:
             raise UserError(f"evaluate.policies: unknown policy {p!r}; expected some of {', '.join(REFERENCE_POLICIES)}")
     if len(set(spec.policies)) != len(spec.policies):
         raise UserError(f"evaluate.policies: duplicate policies in {spec.policies}")
+
+
+def _validate_decode(cfg: StudyConfig) -> None:
+    """The decoding section (checked even when it is off, as ``evaluate`` is)."""
+    spec = cfg.decode
+    if spec is None:
+        return
+    for key in ("train_episodes", "val_episodes", "test_episodes"):
+        value = getattr(spec, key)
+        if value is not None and value < 2:
+            raise UserError(f"decode.{key}: must be at least 2 episodes (null: all of them), got {value}")
+    if spec.seeds is not None:
+        unknown = [s for s in spec.seeds if s not in cfg.seeds]
+        if not spec.seeds or unknown:
+            raise UserError(f"decode.seeds: {unknown[0] if unknown else 'empty'}: expected some of the study's seeds {cfg.seeds} "
+                            "(null: all of them)")
+    if spec.tasks is not None:
+        bad = [t for t in spec.tasks if t not in cfg.tasks]
+        if not spec.tasks or bad:
+            raise UserError(f"decode.tasks: {bad[0] if bad else 'empty'}: expected some of the study's tasks {cfg.tasks}")
+    if not spec.decoders or len(set(spec.decoders)) != len(spec.decoders):
+        raise UserError(f"decode.decoders: expected linear and/or mlp, each once, got {spec.decoders}")

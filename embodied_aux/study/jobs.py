@@ -22,7 +22,7 @@ from embodied_aux.artifacts import PROBE_TASKS, ProbeResult, ProbeSummary
 from embodied_aux.errors import UserError, one_line
 from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES_PER_BATCH
 
-__all__ = ["end_to_end", "end_to_end_parser", "evaluate", "evaluate_parser", "fit_run_checkpoint", "main", "probe_checkpoint",
+__all__ = ["decode", "decode_parser", "end_to_end", "end_to_end_parser", "evaluate", "evaluate_parser", "fit_run_checkpoint", "main", "probe_checkpoint",
            "probe_fit_run", "probe_parser", "probe_result"]
 
 
@@ -200,18 +200,51 @@ def evaluate_parser() -> Any:
     return p
 
 
+def decode_parser() -> Any:
+    """``embodied-aux decode``'s options, plus ``--fit_run`` (the checkpoint a finished fit run's probe froze)."""
+    from embodied_aux.decode.cli import decode_parser as base
+
+    p = base()
+    p.prog = "embodied_aux.study.jobs decode"
+    p.add_argument("--fit_run", type=str | None, default=None, help="the fit run's folder (its run.json names the checkpoint)")
+    return p
+
+
+def decode(argv: Sequence[str]) -> Any:
+    """Decoding probes of a finished fit run's checkpoint (``--fit_run``), or of the untrained
+    architecture (``--untrained=true``); ``decode.json`` in ``--out`` (`embodied_aux.decode.run.run_decode`)."""
+    from embodied_aux.artifacts import PretrainedAgent
+    from embodied_aux.decode.cli import settings_of
+    from embodied_aux.decode.run import run_decode
+
+    a = decode_parser().parse_args(list(argv))
+    if (a.fit_run is None) == (not a.untrained) or a.ckpt_path is not None:
+        raise UserError("--fit_run: give a finished fit run, or --untrained=true (not both, and no --ckpt_path)")
+    settings = settings_of(a)
+    pretrained = None if a.fit_run is None else PretrainedAgent.load(fit_run_checkpoint(a.fit_run).resolve(), where="--fit_run: ")
+    res = run_decode(pretrained, a.data.root, a.out, settings, backbone=a.backbone, backbone_args=a.backbone_args,
+                     hidden_size=a.hidden_size, prev_action_embed=a.prev_action_embed, embed=a.embed, wandb_mode=a.wandb_mode,
+                     wandb_project=a.wandb.project, wandb_group=a.wandb.group, wandb_name=a.wandb.name, log=print)
+    print(f"decode {Path(a.out).name}: {len(res.scores)} figures in {res.wall_time_s:.0f}s", flush=True)
+    return res
+
+
 _USAGE = ("usage: python -m embodied_aux.study.jobs end-to-end --data.root=DIR --tasks=[...] --max_frames=N --out=FILE\n"
           "       python -m embodied_aux.study.jobs probe --fit_run=DIR --data.root=DIR --tasks=[...] --max_frames=N --out=FILE\n"
-          "       python -m embodied_aux.study.jobs evaluate --data.root=DIR --task=TASK (--source=RUN.json | --policy=P) --out=DIR")
+          "       python -m embodied_aux.study.jobs evaluate --data.root=DIR --task=TASK (--source=RUN.json | --policy=P) --out=DIR\n"
+          "       python -m embodied_aux.study.jobs decode --data.root=DIR (--fit_run=DIR | --untrained=true) --out=DIR")
 
 
 def main(argv: list[str]) -> int:
     """Run one job; a user mistake (a bad option included) is one line, ``PROG: error: ...``, exit 2,
     as the ``embodied-aux`` subcommands report theirs."""
-    if not argv or argv[0] not in ("end-to-end", "probe", "evaluate"):
+    if not argv or argv[0] not in ("end-to-end", "probe", "evaluate", "decode"):
         print(_USAGE, file=sys.stderr)
         return 2
     try:
+        if argv[0] == "decode":
+            decode(argv[1:])
+            return 0
         if argv[0] == "probe":
             a = probe_parser().parse_args(argv[1:])
             probe_fit_run(a.fit_run, a.data.root, a.tasks, a.seed, a.max_frames, a.out, lr=a.lr,

@@ -24,13 +24,13 @@ __all__ = ["BASELINES_RUN", "RESULT_FILES", "Job", "plan_jobs", "with_budget_job
            "jobs_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
 
 
-JobKind = Literal["fit", "end_to_end", "baselines", "probe", "evaluate"]
+JobKind = Literal["fit", "end_to_end", "baselines", "probe", "evaluate", "decode"]
 
 #: The baselines job's directory under ``OUT/runs/`` (it holds ``baselines.json``).
 BASELINES_RUN = "baselines"
 #: The result file of each kind of job, in its directory.
 RESULT_FILES: dict[str, str] = {"fit": "run.json", "end_to_end": "probe.json", "probe": "probe.json",
-                                "evaluate": "evaluate.json", "baselines": "baselines.json"}
+                                "evaluate": "evaluate.json", "baselines": "baselines.json", "decode": "decode.json"}
 
 
 def run_name(label: str, seed: int) -> str:
@@ -84,6 +84,10 @@ class Job:
                 from embodied_aux.study.evaluations import read_eval_json
 
                 return read_eval_json(self.result_path) is not None
+            if self.kind == "decode":
+                from embodied_aux.decode.result import DecodeResult
+
+                return self.result_path.is_file() and bool(DecodeResult.from_json(self.result_path).scores)
             return bool(read_baselines_json(self.result_path))
         except (OSError, UserError):
             return False
@@ -198,9 +202,11 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path, frames_root: Path | 
             jobs.append(Job(name, "fit", run_dir, fit_cmd + ["fit", f"--config={run_dir / 'run.yaml'}"],
                             files={"run.yaml": text}, fingerprint=_fingerprint(run)))
     jobs = with_budget_jobs(cfg, jobs, out)
+    from embodied_aux.study.decode import add_decode_jobs, plan_decode_jobs  # imports this module
     from embodied_aux.study.evaluations import add_evaluate_jobs, plan_evaluate_jobs  # imports this module
 
-    return add_evaluate_jobs(jobs, plan_evaluate_jobs(cfg, out, frames_root or data_root, jobs))
+    jobs = add_evaluate_jobs(jobs, plan_evaluate_jobs(cfg, out, frames_root or data_root, jobs))
+    return add_decode_jobs(jobs, plan_decode_jobs(cfg, out, data_root, jobs))
 
 
 def budget_job_name(source: str, budget: int) -> str:

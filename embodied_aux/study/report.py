@@ -14,6 +14,7 @@ from embodied_aux.stats import Interval
 from embodied_aux.study.chart import plot_figure2
 from embodied_aux.study.collect import Aggregate, StudyResults, collect
 from embodied_aux.study.curves import curves_section, learning_curves, plot_learning_curves, write_curves_csv
+from embodied_aux.study.decode import decode_section
 from embodied_aux.study.evaluations import closed_loop_section, collect_evaluations
 from embodied_aux.study.findings import ALPHA, FLOOR_METRIC, Comparisons, comparisons, controls, findings, floor_rows
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
@@ -105,6 +106,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         *_comparisons_section(res, fam),
     ]
     lines += closed_loop_section(res)
+    lines += decode_section(res, out)  # a study with a decode section: what each belief encodes
     lines += _cost_section(out)
     if res.incomplete:
         lines += ["## Runs without results", "",

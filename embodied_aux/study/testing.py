@@ -16,6 +16,11 @@ their files the same way. Set ``runner`` in a study config to
 job (`embodied_aux.study.jobs.evaluate_parser`) and writes an ``evaluate.json`` whose episodes
 succeed with a probability that rises with the evaluated probe's recorded acc3 (episode i succeeds
 when a draw shared by every row, u_i, is below it), so success ranks rows as acc3 does.
+
+``python -m embodied_aux.study.testing decode ...`` takes the options of the study's decoding job
+(`embodied_aux.study.jobs.decode_parser`) and writes a ``decode.json`` and ``sums.npz`` of 20 test
+episodes in 10 houses whose figures rise with the fit run's recorded acc3 (the untrained row sits
+near 0), so decodability ranks rows as acc3 does.
 """
 from __future__ import annotations
 
@@ -114,7 +119,74 @@ def _evaluate(argv: list[str]) -> int:
     return 0
 
 
+def _fake_sums(target: Any, level: float, n: int, *key: object) -> dict[str, Any]:
+    """Per-episode sums of every metric of ``target`` whose figure is about ``level`` (`embodied_aux.decode.scores`)."""
+    import numpy as np
+
+    out = {}
+    for metric in ("r2", "error") if target.kind == "regression" else ("balanced_accuracy",) if target.kind == "classification" \
+            else ("iou", "balanced_accuracy"):
+        rows = []
+        for i in range(n):
+            v = min(0.99, max(0.0, level + 0.1 * (_score(metric, i, *key) - 0.5)))
+            if metric == "r2":
+                rows.append([(1 - v) * 10.0, 10.0])
+            elif metric == "error":
+                rows.append([(1.5 - v) * 8, 8.0])
+            elif metric == "iou":
+                rows.append([v * 20.0, 20.0])
+            else:
+                k = 2 if target.kind == "map" else target.classes
+                rows.append([v * 4.0] * k + [4.0] * k)
+        out[metric] = np.asarray(rows)
+    return out
+
+
+def _decode(argv: list[str]) -> int:
+    """The decoding job, faked (module docstring); fails like the real one without its fit run."""
+    from embodied_aux.decode.result import DecodeResult, EpisodeSums, sums_key
+    from embodied_aux.decode.scores import STATISTICS
+    from embodied_aux.decode.targets import targets_for
+    from embodied_aux.study.jobs import decode_parser
+
+    opts = decode_parser().parse_args(argv)
+    name = opts.wandb.name or Path(opts.out).name
+    _record(name)
+    if name in set(filter(None, os.environ.get("FAKE_FAIL", "").split(","))):
+        return 3
+    acc3: dict[str, float] = {}
+    if opts.fit_run is not None:
+        run_json = Path(opts.fit_run) / "run.json"
+        if not run_json.is_file() or json.loads(run_json.read_text()).get("status") != "finished":
+            print(f"fake decode: {run_json} is not a finished fit run", file=sys.stderr)
+            return 3
+        probe = ProbeSummary.from_dict(json.loads(run_json.read_text())["probe"])
+        acc3 = {r.task: r.acc3 or 0.0 for r in probe.results}
+    n = 20
+    keys, sums, scores = {}, {}, []
+    for task in opts.tasks:
+        keys[task] = [f"test-00000{i % 2}.tar/h{i // 2:06d}-e{i % 2:04d}-{task}" for i in range(n)]
+        for t in targets_for(task):
+            base = 0.05 if opts.untrained else min(0.95, 0.1 + 1.5 * acc3.get(task, 0.3) * (0.5 + _score(t.name)))
+            for rep, level in (("belief", base), ("memoryless", base / 2), ("shuffled", 0.02), ("constant", 0.0)):
+                dec = "constant" if rep == "constant" else "linear"
+                for metric, arr in _fake_sums(t, level, n, task, t.name, rep, opts.seed, str(opts.fit_run)).items():
+                    sums[sums_key(task, rep, dec, t.name, metric)] = arr
+                    scores.append({"task": task, "target": t.name, "kind": t.kind, "metric": metric, "unit": t.unit,
+                                   "representation": rep, "decoder": dec, "value": float(STATISTICS[metric](arr.sum(0))), "ci": None})
+    out = Path(opts.out)
+    out.mkdir(parents=True, exist_ok=True)
+    EpisodeSums(keys, sums).save(out / "sums.npz")
+    DecodeResult(tasks=list(opts.tasks), seed=int(opts.seed), untrained=bool(opts.untrained), representations=["belief", "memoryless",
+                 "shuffled", "constant"], decoders=["linear"], scores=scores, sums="sums.npz",
+                 out_dir=str(out)).to_json(out / "decode.json")
+    return 0
+
+
 def main(argv: list[str]) -> int:
+    if argv and argv[0] == "decode":  # the study's decoding job (`_decode`)
+        time.sleep(float(os.environ.get("FAKE_SLEEP", "0")))
+        return _decode(argv[1:])
     if argv and argv[0] == "evaluate":  # the study's closed-loop job (`_evaluate`)
         time.sleep(float(os.environ.get("FAKE_SLEEP", "0")))
         return _evaluate(argv[1:])

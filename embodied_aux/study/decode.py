@@ -1,0 +1,359 @@
+"""The study's decoding probes: one ``decode`` job per pretrained checkpoint, the untrained control
+once per seed, and the report's "what each belief encodes".
+
+With a ``decode:`` section (`DecodeSpec`) the study adds, beside the jobs it plans anyway:
+
+- per (objective, seed) ``fit`` run: ``python -m embodied_aux.study.jobs decode --fit_run=RUN ...``
+  after that run finished (`Job.after`), decoding the checkpoint its probe froze, with the
+  memoryless, constant and shuffled controls;
+- per seed: ``... decode --untrained=true ...``, the same architecture with random weights, the
+  row (``untrained``) that every row's paired difference is taken against.
+
+Each job owns ``OUT/runs/decode/NAME/`` (``decode.json``, ``sums.npz``, ``log.txt``). The jobs the
+study planned without the section are untouched (same names, directories, commands and
+fingerprints; tested), so adding the section to a finished study runs only these jobs.
+
+Reading (`collect_decoding`): a row's seeds are combined on the same test episodes and every
+figure gets the study's two-level interval (seeds, then houses: `embodied_aux.stats`, definitions
+7 and 9); differences to ``untrained`` are paired on houses. `decode_section` writes the table, the
+figure (``decode.png``) and Spearman's rank correlation across rows between each target's
+decodability and acc3.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from embodied_aux.errors import UserError
+from embodied_aux.study.config import DecodeSpec, StudyConfig
+from embodied_aux.study.plan import Job, config_hash, jobs_prefix
+
+if TYPE_CHECKING:
+    from embodied_aux.stats import Interval
+    from embodied_aux.study.collect import StudyResults
+
+__all__ = ["DECODE_DIR", "UNTRAINED", "DecodeTable", "add_decode_jobs", "collect_decoding", "decode_section", "plan_decode_jobs",
+           "plot_decode"]
+
+#: folder under ``OUT/runs`` that holds every decoding job's own folder
+DECODE_DIR = "decode"
+#: the row of the untrained architecture (control (a))
+UNTRAINED = "untrained"
+#: the controls each checkpoint's job runs beside its belief (the untrained one is its own job)
+JOB_CONTROLS = ("memoryless", "constant", "shuffled")
+
+
+def _spec_args(cfg: StudyConfig, spec: DecodeSpec, data_root: Path, seed: int, run_dir: Path, name: str) -> list[str]:
+    tasks = spec.tasks or cfg.tasks
+    opt = lambda v: "null" if v is None else str(v)  # noqa: E731
+    return [f"--data.root={data_root}", f"--tasks={json.dumps(list(tasks))}", f"--seed={seed}",
+            f"--train_episodes={opt(spec.train_episodes)}", f"--val_episodes={opt(spec.val_episodes)}",
+            f"--test_episodes={opt(spec.test_episodes)}", f"--controls={json.dumps(list(JOB_CONTROLS))}",
+            f"--decoders={json.dumps(list(spec.decoders))}", f"--accelerator={'cuda' if cfg.trainer.get('accelerator') in ('gpu', 'cuda') else 'cpu'}",
+            f"--wandb.project={cfg.wandb.project}", f"--wandb.group={cfg.group}", f"--wandb.name={name}", f"--out={run_dir}"]
+
+
+def _spec_key(cfg: StudyConfig, spec: DecodeSpec) -> list[Any]:
+    """What of the section changes a job's result (not ``seeds``/``untrained``: which jobs exist)."""
+    return [spec.tasks or cfg.tasks, spec.train_episodes, spec.val_episodes, spec.test_episodes, spec.decoders]
+
+
+def plan_decode_jobs(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job]) -> list[Job]:
+    """The decoding jobs of ``cfg`` for the ``fit`` jobs already planned (empty without an active section)."""
+    spec = cfg.decoding()
+    if spec is None:
+        return []
+    runs = out / "runs" / DECODE_DIR
+    prefix = jobs_prefix(cfg)
+    seeds = [s for s in cfg.seeds if spec.seeds is None or s in spec.seeds]
+    by_name = {j.name: j for j in jobs}
+    hidden = (cfg.fit_overrides.get("model") or {}).get("hidden_size")
+    planned: list[Job] = []
+    for seed in seeds:
+        if spec.untrained:
+            dir_name = f"{UNTRAINED}-s{seed}"
+            run_dir, name = runs / dir_name, f"decode-{dir_name}"
+            argv = ["decode", "--untrained=true", f"--backbone={cfg.backbone}", f"--backbone_args={json.dumps(cfg.backbone_args)}",
+                    *([f"--hidden_size={hidden}"] if hidden else []), *_spec_args(cfg, spec, data_root, seed, run_dir, name)]
+            planned.append(Job(name, "decode", run_dir, prefix + argv,
+                               fingerprint=config_hash([UNTRAINED, seed, cfg.backbone, cfg.backbone_args, hidden, *_spec_key(cfg, spec)])))
+        for obj in cfg.objectives:
+            fit = by_name.get(f"{obj.display_label()}-s{seed}")
+            if fit is None or fit.kind != "fit":
+                continue
+            dir_name = fit.name
+            run_dir, name = runs / dir_name, f"decode-{dir_name}"
+            argv = ["decode", f"--fit_run={fit.run_dir}", *_spec_args(cfg, spec, data_root, seed, run_dir, name)]
+            planned.append(Job(name, "decode", run_dir, prefix + argv, after=[fit.name],
+                               fingerprint=config_hash(["checkpoint", fit.fingerprint, seed, *_spec_key(cfg, spec)])))
+    return planned
+
+
+def add_decode_jobs(jobs: list[Job], decodes: list[Job]) -> list[Job]:
+    """``jobs`` with each decoding job right after the last job it waits for (and its evaluations;
+    the untrained controls after the baselines), keeping the order of ``jobs`` among themselves."""
+    out = list(jobs)
+    for job in decodes:
+        names = [j.name for j in out]
+        if job.after:
+            at = max(names.index(n) for n in job.after) + 1
+        else:
+            at = names.index("baselines") + 1 if "baselines" in names else 0
+        while at < len(out) and out[at].kind in ("evaluate", "decode"):  # after the run's evaluations, in plan order
+            at += 1
+        out.insert(at, job)
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ reading
+
+
+@dataclass
+class DecodeTable:
+    """The study's decoding results: per row (objective labels, then ``untrained``), its seeds'
+    `DecodeResult` s and per-episode sums (loaded lazily)."""
+
+    spec: DecodeSpec | None = None
+    results: dict[tuple[str, int], Any] = field(default_factory=dict)  # (row, seed) -> DecodeResult
+    _sums: dict[tuple[str, int], Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def rows(self) -> list[str]:
+        out: list[str] = []
+        for row, _ in self.results:
+            if row not in out:
+                out.append(row)
+        return [r for r in out if r != UNTRAINED] + ([UNTRAINED] if UNTRAINED in out else [])
+
+    def seeds(self, row: str) -> list[int]:
+        return sorted(s for r, s in self.results if r == row)
+
+    def sums(self, row: str, seed: int) -> Any:
+        if (row, seed) not in self._sums:
+            self._sums[(row, seed)] = self.results[(row, seed)].load_sums()
+        return self._sums[(row, seed)]
+
+    def stacked(self, row: str, task: str, rep: str, decoder: str, target: str, metric: str) -> tuple[np.ndarray, list[str]] | None:
+        """[S, E, K] sums of a row's seeds on the same test episodes, and their keys; None when a seed
+        lacks them or the seeds were decoded on different episodes."""
+        arrays, keys = [], None
+        for seed in self.seeds(row):
+            s = self.sums(row, seed)
+            arr = s.get(task, rep, decoder, target, metric)
+            if arr is None:
+                return None
+            if keys is None:
+                keys = s.keys.get(task)
+            elif s.keys.get(task) != keys:
+                return None
+            arrays.append(arr)
+        if not arrays or keys is None:
+            return None
+        return np.stack(arrays), keys
+
+    def targets(self, task: str) -> list[tuple[str, str, str]]:
+        """(target, kind, primary metric) decoded on ``task``, in the order of the runs' tables."""
+        from embodied_aux.decode.scores import PRIMARY
+
+        out: list[tuple[str, str, str]] = []
+        for res in self.results.values():
+            for s in res.scores:
+                item = (s["target"], s["kind"], PRIMARY[s["kind"]])
+                if s["task"] == task and item not in out:
+                    out.append(item)
+        return out
+
+    def tasks(self) -> list[str]:
+        out: list[str] = []
+        for res in self.results.values():
+            out += [t for t in res.tasks if t not in out]
+        return out
+
+
+def _spec_from(data: Any) -> DecodeSpec | None:
+    if not isinstance(data, dict):
+        return None
+    try:
+        return DecodeSpec(**{k: v for k, v in data.items() if k in DecodeSpec.__dataclass_fields__})
+    except TypeError:
+        return None
+
+
+def collect_decoding(res: StudyResults, out: Path) -> DecodeTable:
+    """The finished decoding jobs of the study in ``out`` (an empty table without an active section);
+    the missing ones are noted in ``res.incomplete``."""
+    import yaml
+
+    from embodied_aux.decode.result import DecodeResult
+    from embodied_aux.study.collect import _job_status
+
+    try:
+        study = yaml.safe_load((out / "study.yaml").read_text()) or {}
+    except OSError:
+        study = {}
+    spec = _spec_from(study.get("decode")) if isinstance(study, dict) else None
+    table = DecodeTable(spec)
+    if spec is None or not spec.enabled:
+        return table
+    base = out / "runs" / DECODE_DIR
+    seeds = [s for s in res.seeds if spec.seeds is None or s in spec.seeds]
+    rows = [o.display_label() for o in res.objectives] + ([UNTRAINED] if spec.untrained else [])
+    for row in rows:
+        for seed in seeds:
+            folder = base / f"{row}-s{seed}"
+            try:
+                result = DecodeResult.from_json(folder / "decode.json") if (folder / "decode.json").is_file() else None
+            except UserError:
+                result = None
+            if result is None:
+                res.incomplete.append((f"decode-{row}-s{seed}", _job_status(folder), str(folder / "log.txt")))
+                continue
+            result.out_dir = str(folder)
+            table.results[(row, seed)] = result
+    return table
+
+
+def _interval(table: DecodeTable, row: str, task: str, target: str, metric: str, rep: str = "belief") -> Interval | None:
+    from embodied_aux.decode.scores import STATISTICS
+    from embodied_aux.stats import hierarchical_statistic_ci, house_of
+
+    got = table.stacked(row, task, rep, "linear", target, metric)
+    if got is None:
+        return None
+    arr, keys = got
+    return hierarchical_statistic_ci(arr, [house_of(k) for k in keys], STATISTICS[metric])
+
+
+def _difference(table: DecodeTable, row: str, task: str, target: str, metric: str) -> Interval | None:
+    from embodied_aux.decode.scores import STATISTICS
+    from embodied_aux.stats import hierarchical_statistic_difference_ci, house_of
+
+    a = table.stacked(row, task, "belief", "linear", target, metric)
+    b = table.stacked(UNTRAINED, task, "belief", "linear", target, metric)
+    if a is None or b is None or a[1] != b[1]:
+        return None
+    return hierarchical_statistic_difference_ci(a[0], b[0], [house_of(k) for k in a[1]], STATISTICS[metric])
+
+
+def _cell(iv: Any, signed: bool = False) -> str:
+    if iv is None:
+        return "—"
+    f = "+.3f" if signed else ".3f"
+    if iv.low != iv.low:
+        return f"{iv.value:{f}}"
+    return f"{iv.value:{f}} [{iv.low:{f}}, {iv.high:{f}}]"
+
+
+def _mean_value(table: DecodeTable, row: str, task: str, target: str, metric: str) -> float | None:
+    """A row's decodability: the mean over its seeds of the figure (the interval's point estimate)."""
+    iv = _interval(table, row, task, target, metric)
+    if iv is not None:
+        return iv.value
+    vals = [s["value"] for seed in table.seeds(row) if (s := table.results[(row, seed)].score(task, target, metric)) and
+            s.get("value") is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def rank_correlations(res: StudyResults, table: DecodeTable, task: str) -> list[tuple[str, Interval | None, int]]:
+    """Per target: Spearman's rho across the objective rows between its decodability (linear, mean
+    over seeds) and acc3 (mean over seeds), with its bootstrap CI over rows (definition 5)."""
+    from embodied_aux.stats import rank_correlation_ci
+
+    out = []
+    for target, _, metric in table.targets(task):
+        xs, ys = [], []
+        for row in table.rows:
+            if row == UNTRAINED:
+                continue
+            agg = res.acc3(row, task)
+            value = _mean_value(table, row, task, target, metric)
+            if agg is not None and value is not None:
+                xs.append(value)
+                ys.append(agg.mean)
+        out.append((target, rank_correlation_ci(xs, ys), len(xs)))
+    return out
+
+
+def plot_decode(table: DecodeTable, path: Path) -> Path | None:
+    """Heatmap per task: rows x targets, the linear decoder's primary figure (R², balanced accuracy, IoU)."""
+    from matplotlib.figure import Figure
+
+    tasks = table.tasks()
+    rows = table.rows
+    if not tasks or not rows:
+        return None
+    widths = [len(table.targets(t)) for t in tasks]
+    fig = Figure(figsize=(max(6.0, 0.55 * max(widths) + 3.0), (0.35 * len(rows) + 1.6) * len(tasks)), dpi=120)
+    axes = fig.subplots(len(tasks), 1, squeeze=False)[:, 0]
+    for ax, task in zip(axes, tasks):
+        targets = table.targets(task)
+        grid = np.full((len(rows), len(targets)), np.nan)
+        for i, row in enumerate(rows):
+            for j, (target, _, metric) in enumerate(targets):
+                v = _mean_value(table, row, task, target, metric)
+                grid[i, j] = np.nan if v is None else v
+        im = ax.imshow(np.clip(grid, -0.2, 1.0), vmin=-0.2, vmax=1.0, cmap="viridis", aspect="auto")
+        for i in range(len(rows)):
+            for j in range(len(targets)):
+                if np.isfinite(grid[i, j]):
+                    ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=6,
+                            color="white" if grid[i, j] < 0.5 else "black")
+        ax.set_xticks(range(len(targets)), [t for t, _, _ in targets], rotation=45, ha="right", fontsize=7)
+        ax.set_yticks(range(len(rows)), rows, fontsize=7)
+        ax.set_title(f"{task}: what each belief encodes (linear decoder; R², balanced accuracy, IoU)", fontsize=8)
+        fig.colorbar(im, ax=ax, fraction=0.025)
+    fig.tight_layout()
+    fig.savefig(path.with_suffix(".tmp.png"))
+    path.with_suffix(".tmp.png").replace(path)
+    return path
+
+
+def decode_section(res: StudyResults, out: Path, figure: str = "decode.png") -> list[str]:
+    """The report's decoding section (empty without an active ``decode`` section)."""
+    from embodied_aux.decode.result import md_table
+
+    table = collect_decoding(res, out)
+    if table.spec is None or not table.spec.enabled:
+        return []
+    lines = ["## What each belief encodes: decoding probes", ""]
+    if not table.results:
+        return lines + ["_No decoding job finished yet._", ""]
+    plot_decode(table, out / figure)
+    lines += [
+        "Linear decoders (ridge / logistic, regularisation chosen on val) of each frozen belief, fitted on train "
+        "episodes and scored on the test houses (`embodied-aux decode`, docs/decode.md): R² for regression targets, "
+        "balanced accuracy for classes, IoU for maps. Cell: mean over the row's seeds [95 % two-level CI: seeds, then "
+        "test houses]. `untrained`: the same architecture with random weights (control a); each job's own `decode.md` "
+        "(under `runs/decode/`) adds the MLP decoder, the memoryless and constant controls and the selectivity against "
+        "the shuffled control task.",
+        "",
+        f"![decoding]({figure})",
+        "",
+    ]
+    for task in table.tasks():
+        targets = table.targets(task)
+        header = ["row", *[f"{t} ({m.replace('balanced_accuracy', 'bal. acc.')})" for t, _, m in targets]]
+        body = [[row, *[_cell(_interval(table, row, task, t, m)) for t, _, m in targets]] for row in table.rows]
+        lines += [f"### {task}", "", md_table(header, body), ""]
+        if UNTRAINED in table.rows:
+            diff = [[row, *[_cell(_difference(table, row, task, t, m), signed=True) for t, _, m in targets]]
+                    for row in table.rows if row != UNTRAINED]
+            lines += [f"Difference to `untrained` (paired on the same test houses; each side's seeds drawn independently); "
+                      "a CI that contains 0 is unresolved:", "", md_table(header, diff), ""]
+        corr = rank_correlations(res, table, task)
+        body = []
+        for target, rho, n in corr:
+            if rho is None:
+                body.append([target, "undefined" + (" (under 3 rows)" if n < 3 else " (a column is constant)"), str(n), "—"])
+            else:
+                sign = "—" if rho.low != rho.low else ("unresolved" if rho.contains(0.0) else ("positive" if rho.low > 0 else "negative"))
+                body.append([target, _cell(rho, signed=True), str(n), sign])
+        lines += ["Does decodability rank the rows as acc3 does? Spearman's rank correlation across the objective rows "
+                  "between each target's decodability and acc3 on this task (each row's mean over its seeds), with a 95 % "
+                  "bootstrap CI over rows (`embodied_aux.stats`, definition 5):", "",
+                  md_table(["target", "Spearman(decodability, acc3) [95% CI]", "rows", "sign"], body), ""]
+    return lines
