@@ -1,0 +1,202 @@
+"""Decoding probes (`embodied_aux.decode`): known answers on the tiny simulator dataset, the cached
+beliefs against the agent's own forward pass, the intervals, and bad options.
+
+The known-answer tests replace the agent by a representation made from the episode's poses (a
+linear function of the position, or noise), so what the decoders must find is known exactly; the
+houses of the test split are never seen in training.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from embodied_aux.cli import main
+from embodied_aux.decode.result import DecodeResult, EpisodeSums
+from embodied_aux.decode.settings import DecodeSettings
+from embodied_aux.decode.targets import TARGETS, episode_targets, house_geometry
+
+HIDDEN = 16
+
+
+def _checkpoint(path: Path) -> Path:
+    """A pretraining checkpoint on frames (random_conv, 8 channels): weights as initialised with seed 1
+    (with seed 0 they would be exactly the untrained control's of ``--seed=0``)."""
+    from embodied_aux.losses.registry import get_entry
+    from embodied_aux.pretrain import PretrainModule
+
+    torch.manual_seed(1)
+    loss = get_entry("imitation").load()()
+    module = PretrainModule(loss_name="imitation", backbone="random_conv", backbone_args={"channels": 8}, hidden_size=HIDDEN, loss=loss)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _checkpoint(tmp_path_factory.mktemp("decode") / "model.ckpt")
+
+
+def _pose_rows(kind: str, seed: int = 0):  # type: ignore[no-untyped-def]
+    """A stand-in for `agent_rows`: beliefs that are a fixed linear function of the position relative
+    to the start (``kind="position"``) or noise (``"random"``), 16 wide; observations: noise."""
+    mix = np.random.default_rng(seed).standard_normal((2, HIDDEN))
+    rng = np.random.default_rng(seed + 1)
+
+    def rows(agent: Any, backbone: Any, batch: Any, device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
+        out = []
+        for meta, n in zip(batch.meta, batch.lengths.tolist()):
+            pos = episode_targets(meta, n, None, [TARGETS["position"]]).values["position"]
+            out.append(pos @ mix if kind == "position" else rng.standard_normal((n, HIDDEN)))
+        beliefs = np.concatenate(out).astype(np.float32)
+        return beliefs, rng.standard_normal((len(beliefs), 8)).astype(np.float32)
+
+    return rows
+
+
+def _decode(monkeypatch: pytest.MonkeyPatch, kind: str, ckpt: Path, data: Path, out: Path, **settings: Any) -> DecodeResult:
+    from embodied_aux.artifacts import PretrainedAgent
+    from embodied_aux.decode import run as run_module
+
+    monkeypatch.setattr(run_module, "agent_rows", _pose_rows(kind))
+    base = dict(tasks=("objectnav",), train_episodes=None, val_episodes=None, test_episodes=None, controls=("constant", "shuffled"),
+                decoders=("linear",), targets=("position", "room_type"))
+    return run_module.run_decode(PretrainedAgent.load(ckpt), data, out, DecodeSettings(**{**base, **settings}), wandb_mode="disabled",
+                                 log=lambda m: None)
+
+
+def test_a_belief_linear_in_position_decodes_it_and_noise_does_not(tiny_data: Path, ckpt: Path, tmp_path: Path,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    linear = _decode(monkeypatch, "position", ckpt, tiny_data, tmp_path / "linear")
+    noise = _decode(monkeypatch, "random", ckpt, tiny_data, tmp_path / "noise")
+    from embodied_aux.stats import house_of
+
+    with np.load(tmp_path / "linear" / "beliefs.npz", allow_pickle=False) as z:  # held-out houses
+        train, test = ({house_of(str(k)) for k in z[f"objectnav.{s}.keys"]} for s in ("train", "test"))
+    assert train and test and not train & test
+    sums = linear.load_sums()
+    r2 = linear.score("objectnav", "position", "r2")
+    assert r2 is not None and r2["value"] > 0.99 and r2["ci"][0] > 0.98, r2
+    err = linear.score("objectnav", "position", "error")
+    assert err is not None and err["value"] < 0.05 and err["unit"] == "m"
+    r2_noise = noise.score("objectnav", "position", "r2")
+    assert r2_noise is not None and abs(r2_noise["value"]) < 0.15, r2_noise
+    # the constant predictor is the reference of R²: exactly 0
+    const = linear.score("objectnav", "position", "r2", "constant", "constant")
+    assert const is not None and const["value"] == pytest.approx(0.0, abs=1e-12)
+    # shuffled across episodes, the position is another episode's: ~ chance, and the selectivity ~ 1
+    shuffled = linear.score("objectnav", "position", "r2", "shuffled", "linear")
+    assert shuffled is not None and shuffled["value"] < 0.2, shuffled
+    assert r2["selectivity"][0] > 0.7 and r2["selectivity"][1] > 0.5
+    assert set(sums.keys) == {"objectnav"} and len(sums.keys["objectnav"]) == linear.episodes["objectnav"]["test"]
+    table = (tmp_path / "linear" / "decode.md").read_text()
+    assert "| objectnav | position | r2 |" in table
+
+
+def test_cached_beliefs_are_the_agents_forward_pass(tiny_data: Path, ckpt: Path, tmp_path: Path) -> None:
+    from embodied_aux.artifacts import PretrainedAgent
+    from embodied_aux.backbones import batch_features
+    from embodied_aux.decode.beliefs import iter_batches, select_episodes, split_refs
+    from embodied_aux.decode.run import run_decode
+
+    settings = DecodeSettings(tasks=("leave_and_return",), train_episodes=4, val_episodes=2, test_episodes=2, targets=("steps",),
+                              controls=("untrained",), decoders=("linear",), max_frames_per_batch=64)
+    res = run_decode(PretrainedAgent.load(ckpt), tiny_data, tmp_path / "d", settings, wandb_mode="disabled", log=lambda m: None)
+    assert res.episodes["leave_and_return"] == {"train": 4, "val": 2, "test": 2}
+    with np.load(tmp_path / "d" / "beliefs.npz", allow_pickle=False) as z:
+        cached, keys = z["leave_and_return.test.rep.belief"], [str(k) for k in z["leave_and_return.test.keys"]]
+        untrained = z["leave_and_return.test.rep.untrained"]
+    agent = PretrainedAgent.load(ckpt)
+    refs = select_episodes(split_refs(tiny_data, "test", "leave_and_return"), 2)
+    rows = []
+    for batch in iter_batches(refs, 10_000):  # one episode at a time would do too: the GRU reads each episode alone
+        for i in range(batch.batch_size):
+            n = int(batch.lengths[i])
+            with torch.no_grad():
+                feats = batch_features(agent.backbone.eval(), batch)[i:i + 1, :n]
+                out = agent.agent.eval()(feats, batch.lengths[i:i + 1], None, None, actions=batch.actions[i:i + 1, :n])
+            rows.append(out.beliefs[0].numpy())
+        assert list(batch.keys) == keys
+    expected = np.concatenate(rows)
+    assert cached.shape == expected.shape == (int(sum(r.length for r in refs)), HIDDEN)
+    np.testing.assert_allclose(cached, expected, rtol=0, atol=1e-5)
+    assert not np.allclose(untrained, cached)  # the untrained control has its own (random) weights
+    # a rerun of the finished run reads it back instead of recomputing
+    again = run_decode(PretrainedAgent.load(ckpt), tiny_data, tmp_path / "d", settings, wandb_mode="disabled", log=lambda m: None)
+    assert again == res
+
+
+def test_house_targets_from_the_rebuilt_house(tiny_data: Path) -> None:
+    """Reachability and the visited map from the house the dataset was generated with."""
+    from embodied_aux.decode.beliefs import iter_batches, select_episodes, split_refs
+    from embodied_aux.sim.experts import build_world
+
+    info = json.loads((tiny_data / "dataset.json").read_text())
+    batch = next(iter_batches(select_episodes(split_refs(tiny_data, "train", "objectnav"), 1), 10_000))
+    meta, n = batch.meta[0], int(batch.lengths[0])
+    geo = house_geometry(info["generator"]["seed"], meta["house"], meta["house_room_types"])
+    house, nav = build_world(info["generator"]["seed"], meta["house"])
+    assert np.array_equal(geo.free, nav.free) and geo.house.wall.tobytes() == house.wall.tobytes()
+    t = episode_targets(meta, n, geo)
+    reach = t.values["reachability"]
+    # where the expert moved ahead and was not blocked, one step ahead is free; the visited map holds the path
+    assert reach.shape == (n, 12) and t.values["visited_map"].shape == (n, 81)
+    assert t.valid["visited_map"][:, 40].sum() == 0  # the agent's own cell is never scored
+    assert t.values["steps"][:, 0].tolist() == list(range(n))
+    assert t.valid["past_position_5"].sum() == max(0, n - 5)
+    assert set(np.unique(t.values["target_in_view"])) <= {0.0, 1.0} and t.values["target_in_view"][-1, 0] == 1.0  # done: in view
+
+
+def test_statistic_interval_is_the_accuracy_interval_for_a_ratio() -> None:
+    from embodied_aux.decode.scores import STATISTICS
+    from embodied_aux.stats import hierarchical_accuracy_ci, hierarchical_statistic_ci, hierarchical_statistic_difference_ci
+
+    rng = np.random.default_rng(0)
+    scored = rng.integers(5, 20, size=(3, 40))
+    correct = rng.binomial(scored, 0.6)
+    houses = [f"h{i // 4}" for i in range(40)]
+    ratio = lambda s: s[..., 0] / s[..., 1]  # noqa: E731
+    assert hierarchical_statistic_ci(np.stack([correct, scored], -1), houses, ratio) == hierarchical_accuracy_ci(correct, scored, houses)
+    # R² of a perfect predictor is 1 in every resample; against itself a difference is exactly 0
+    perfect = np.stack([np.zeros(40), rng.random(40) + 0.1], -1)
+    iv = hierarchical_statistic_ci(perfect, houses, STATISTICS["r2"])
+    assert (iv.value, iv.low, iv.high) == (1.0, 1.0, 1.0)
+    d = hierarchical_statistic_difference_ci(perfect, perfect, houses, STATISTICS["r2"])
+    assert (d.value, d.low, d.high) == (0.0, 0.0, 0.0)
+
+
+def test_episode_sums_roundtrip(tmp_path: Path) -> None:
+    sums = EpisodeSums({"objectnav": ["a/h000001-e0000-objectnav"]}, {"objectnav.belief.linear.steps.r2": np.array([[1.0, 2.0]])})
+    back = EpisodeSums.load(sums.save(tmp_path / "sums.npz"))
+    assert back.keys == sums.keys and np.array_equal(back.get("objectnav", "belief", "linear", "steps", "r2"), [[1.0, 2.0]])
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--out=OUT"], "--data.root"),
+    (["--data.root=DATA"], "--out"),
+    (["--data.root=DATA", "--out=OUT"], "--ckpt_path"),
+    (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--untrained=true"], "--ckpt_path"),
+    (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--tasks=[explore]"], "--tasks"),
+    (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--train_episodes=1"], "--train_episodes"),
+    (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--controls=[memory]"], "--controls"),
+    (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--decoders=[]"], "--decoders"),
+    (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--targets=[altitude]"], "--targets"),
+    (["--data.root=DATA", "--out=OUT", "--ckpt_path=MISSING"], "--ckpt_path"),
+    (["--data.root=NODATA", "--out=OUT", "--ckpt_path=CKPT"], "dataset.json"),
+])
+def test_bad_options_are_one_line_errors(args: list[str], needle: str, tiny_data: Path, ckpt: Path, tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    subs = {"DATA": str(tiny_data), "NODATA": str(tmp_path / "nothing"), "OUT": str(tmp_path / "out"), "CKPT": str(ckpt),
+            "MISSING": str(tmp_path / "missing.ckpt")}
+    argv = ["decode"] + [f"{a.partition('=')[0]}={subs.get(a.partition('=')[2], a.partition('=')[2])}" for a in args]
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("embodied-aux decode: error:") and needle in err, err
+    assert "Traceback" not in err and not (tmp_path / "out").exists()
