@@ -14,7 +14,9 @@
   it needs the shuffled control task to mean anything (Hewitt & Liang 2019).
 - **constant**: the train mean (regression), majority class, majority per map cell: the floor.
 
-Inputs are standardised with the train split's mean and standard deviation.
+Inputs are standardised with the train split's mean and standard deviation; a representation wider
+than the belief (the memoryless control's 1568 numbers) is read through its top principal
+components on the train split, as many as the belief has units (`Projection`).
 
 >>> import numpy as np
 >>> rng = np.random.default_rng(0)
@@ -32,7 +34,7 @@ import numpy as np
 
 from embodied_aux.decode.targets import Target
 
-__all__ = ["LOGISTIC_PENALTIES", "MLP_HIDDEN", "MLP_WEIGHT_DECAYS", "RIDGE_PENALTIES", "LinearFit", "RidgeSolver", "Standardizer",
+__all__ = ["LOGISTIC_PENALTIES", "MLP_HIDDEN", "MLP_WEIGHT_DECAYS", "RIDGE_PENALTIES", "LinearFit", "Projection", "RidgeSolver", "Standardizer",
            "constant_predictions", "fit_logistic", "fit_mlp"]
 
 #: ridge penalties, times the number of train steps (inputs standardised: the Gram's diagonal is ~ steps)
@@ -55,6 +57,30 @@ class Standardizer:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         return (x - self.mean) / self.scale
+
+
+class Projection:
+    """Standardise, then keep the top ``width`` principal components of the train rows (all of them
+    when there are no more columns): a wider representation is read through as many inputs as the
+    belief has (the memoryless control's 1568 numbers through the belief's 512)."""
+
+    def __init__(self, x: np.ndarray, width: int | None = None) -> None:
+        self.scale = Standardizer(x)
+        self.basis: np.ndarray | None = None
+        if width is not None and x.shape[1] > width:
+            z = self.scale(x)
+            if len(z) < z.shape[1]:  # fewer rows than columns: the components from the rows' Gram matrix
+                vals, u = np.linalg.eigh(z @ z.T)
+                keep = np.argsort(vals)[::-1][:width]
+                keep = keep[vals[keep] > 1e-9 * max(vals.max(), 1e-30)]
+                self.basis = (z.T @ u[:, keep]) / np.sqrt(vals[keep])[None, :]
+            else:
+                _, vecs = np.linalg.eigh(z.T @ z)
+                self.basis = vecs[:, ::-1][:, :width].copy()
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        z = self.scale(x)
+        return z if self.basis is None else z @ self.basis
 
 
 @dataclass
@@ -135,7 +161,7 @@ def _class_weights(y: np.ndarray, k: int) -> np.ndarray:
 
 
 def fit_logistic(target: Target, x: np.ndarray, y: np.ndarray, valid: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
-                 valid_val: np.ndarray, penalties: Sequence[float] = LOGISTIC_PENALTIES, max_iter: int = 100) -> LinearFit:
+                 valid_val: np.ndarray, penalties: Sequence[float] = LOGISTIC_PENALTIES, max_iter: int = 50) -> LinearFit:
     """L2 logistic regression (softmax over classes, or a sigmoid per map cell) with the penalty
     whose val balanced accuracy (IoU for a map) is best."""
     import torch
@@ -279,9 +305,10 @@ def fit_mlp(targets: Sequence[Target], x: np.ndarray, ys: dict[str, np.ndarray],
             net.eval()
             with torch.no_grad():
                 val = float(loss_of(net(xv), yv, vv))
-            if val < local_best - 1e-6:
+            val = val if np.isfinite(val) else np.inf
+            if best is None or val < local_best - 1e-6:
                 local_best, stale = val, 0
-                if best is None or val < best[0]:
+                if best is None or val <= best[0]:
                     best = (val, {k: v.detach().clone() for k, v in net.state_dict().items()})
             else:
                 stale += 1

@@ -183,12 +183,13 @@ def _shuffled(split: _Split, targets: Sequence[Target], rng: np.random.Generator
 
 def _decode_rep(name: str, x: dict[str, np.ndarray], ys: dict[str, dict[str, np.ndarray]], vs: dict[str, dict[str, np.ndarray]],
                 targets: Sequence[Target], splits: dict[str, _Split], settings: DecodeSettings, task: str,
-                sums: dict[str, np.ndarray], penalties: dict[str, float]) -> None:
+                sums: dict[str, np.ndarray], penalties: dict[str, float], width: int | None = None) -> None:
     """Fit every decoder of ``settings`` for every target on one representation ``x[split]``; the
-    test episodes' sums go into ``sums``, the chosen penalties into ``penalties``."""
-    from embodied_aux.decode.decoders import RidgeSolver, Standardizer, fit_logistic, fit_mlp
+    test episodes' sums go into ``sums``, the chosen penalties into ``penalties``; a representation
+    wider than ``width`` is read through its top ``width`` principal components (`Projection`)."""
+    from embodied_aux.decode.decoders import Projection, RidgeSolver, fit_logistic, fit_mlp
 
-    scale = Standardizer(x["train"])
+    scale = Projection(x["train"], width)
     xs = {s: scale(x[s]).astype(np.float64) for s in SPLITS}
     test = splits["test"].episodes
     episode, n_test = test.episode_index(), len(test.lengths)
@@ -198,6 +199,8 @@ def _decode_rep(name: str, x: dict[str, np.ndarray], ys: dict[str, dict[str, np.
         for metric, arr in episode_sums(t, pred, ys["test"][t.name], vs["test"][t.name], episode, n_test, mean).items():
             sums[sums_key(task, name, decoder, t.name, metric)] = arr
 
+    # a target with no scored step in some split (the position 25 steps ago in short episodes) cannot be fitted
+    targets = [t for t in targets if all(vs[s][t.name].any() for s in SPLITS)]
     if "linear" in settings.decoders:
         ridge = RidgeSolver(xs["train"])
         for t in targets:
@@ -355,6 +358,29 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
     t_beliefs = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    threads = torch.get_num_threads()
+    # The fits are many small matrix products: with several intra-op threads torch spends more time
+    # waking and spinning them than computing (measured: 4x the CPU time of one thread on 2 cores).
+    torch.set_num_threads(1)
+    try:
+        result = _fit_all(settings, data, chosen, root, config, left_out, t_beliefs, t0, start, out)
+    finally:
+        torch.set_num_threads(threads)
+    table = markdown_table(result)
+    tmp = out / "decode.md.tmp"
+    tmp.write_text(table + "\n")
+    os.replace(tmp, out / "decode.md")
+    result.to_json(result_path)
+    log_to_wandb(result, out, table, wandb_mode, wandb_project, wandb_group, wandb_name)
+    return result
+
+
+def _fit_all(settings: DecodeSettings, data: dict[str, dict[str, _Split]], chosen: dict[str, list[Target]], root: Path,
+             config: dict[str, Any], left_out: list[dict[str, str]], t_beliefs: float, t0: float, start: float,
+             out: Path) -> DecodeResult:
+    """Every decoder on every representation and control, the sums and the summary (`run_decode`)."""
+    import torch
+
     sums: dict[str, np.ndarray] = {}
     penalties: dict[str, float] = {}
     keys: dict[str, list[str]] = {}
@@ -367,7 +393,9 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(settings.seed)
             for rep in reps:
-                _decode_rep(rep, {s: splits[s].episodes.reps[rep] for s in SPLITS}, ys, vs, targets, splits, settings, task, sums, penalties)
+                width = splits["train"].episodes.reps["belief"].shape[1]
+                _decode_rep(rep, {s: splits[s].episodes.reps[rep] for s in SPLITS}, ys, vs, targets, splits, settings, task, sums,
+                            penalties, width)
             if "shuffled" in settings.controls:
                 rng = np.random.default_rng([settings.seed, 0x5F1E])
                 shuffled = {s: _shuffled(splits[s], targets, rng) for s in SPLITS}
@@ -384,7 +412,7 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
 
     sums_path = EpisodeSums(keys, sums).save(out / "sums.npz")
     result = DecodeResult(
-        tasks=list(settings.tasks), seed=settings.seed, ckpt_path=config["ckpt_path"], untrained=untrained_row,
+        tasks=list(settings.tasks), seed=settings.seed, ckpt_path=config["ckpt_path"], untrained=bool(config["untrained"]),
         data_root=config["data_root"],
         representations=[*reps, *(["shuffled"] if "shuffled" in settings.controls else []),
                          *(["constant"] if "constant" in settings.controls else [])],
@@ -395,12 +423,6 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
         timings={"beliefs": round(t_beliefs, 3), "fit": round(t_fit, 3), "total": round(time.perf_counter() - start, 3)},
         wall_time_s=round(time.perf_counter() - start, 3),
     )
-    table = markdown_table(result)
-    tmp = out / "decode.md.tmp"
-    tmp.write_text(table + "\n")
-    os.replace(tmp, out / "decode.md")
-    result.to_json(result_path)
-    log_to_wandb(result, out, table, wandb_mode, wandb_project, wandb_group, wandb_name)
     return result
 
 
