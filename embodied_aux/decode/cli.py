@@ -1,7 +1,6 @@
 """``embodied-aux decode``: what the frozen belief encodes (jsonargparse options, one-line errors)."""
 from __future__ import annotations
 
-import sys
 from typing import Any, Literal, Sequence
 
 from embodied_aux.options import OptionParser

@@ -342,7 +342,7 @@ def decode_section(res: StudyResults, out: Path, figure: str = "decode.png") -> 
         if UNTRAINED in table.rows:
             diff = [[row, *[_cell(_difference(table, row, task, t, m), signed=True) for t, _, m in targets]]
                     for row in table.rows if row != UNTRAINED]
-            lines += [f"Difference to `untrained` (paired on the same test houses; each side's seeds drawn independently); "
+            lines += ["Difference to `untrained` (paired on the same test houses; each side's seeds drawn independently); "
                       "a CI that contains 0 is unresolved:", "", md_table(header, diff), ""]
         corr = rank_correlations(res, table, task)
         body = []
