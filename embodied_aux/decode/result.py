@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from embodied_aux.atomic import atomic_path
 from embodied_aux.artifacts import _Artifact
 from embodied_aux.errors import UserError
 
@@ -38,9 +39,8 @@ class EpisodeSums:
         path = Path(path)
         arrays = {f"{task}.keys": np.asarray(keys, dtype=np.str_) for task, keys in self.keys.items()}
         arrays.update(self.sums)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=".npz", what="decoding sums") as tmp:
+            np.savez_compressed(tmp, **arrays)
         return path
 
     @classmethod

@@ -23,6 +23,7 @@ from typing import Any, Literal, Mapping, Sequence
 
 import numpy as np
 
+from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.errors import DataError
 
 __all__ = ["EpisodeTargets", "HouseGeometry", "MAP_CELL", "MAP_SIZE", "PAST_OFFSETS", "REACH_STEPS", "TARGETS", "Target",
@@ -73,7 +74,7 @@ def _room_types() -> int:
     return len(ROOM_TYPES)
 
 
-_BOTH = ("objectnav", "leave_and_return")
+_BOTH = tuple(PROBE_TASKS)
 TARGETS: dict[str, Target] = {t.name: t for t in [
     Target("position", "regression", _BOTH, "m", "euclidean", doc="position relative to the start, in the start's frame"),
     Target("heading", "regression", _BOTH, "deg", "angle", doc="heading relative to the start's, as (sin, cos)"),

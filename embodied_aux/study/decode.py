@@ -30,7 +30,7 @@ import numpy as np
 
 from embodied_aux.errors import UserError
 from embodied_aux.study.config import DecodeSpec, StudyConfig
-from embodied_aux.study.plan import Job, config_hash, jobs_prefix
+from embodied_aux.study.plan import Job, config_hash, insert_after_sources, jobs_prefix
 
 if TYPE_CHECKING:
     from embodied_aux.stats import Interval
@@ -96,17 +96,7 @@ def plan_decode_jobs(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Jo
 def add_decode_jobs(jobs: list[Job], decodes: list[Job]) -> list[Job]:
     """``jobs`` with each decoding job right after the last job it waits for (and its evaluations;
     the untrained controls after the baselines), keeping the order of ``jobs`` among themselves."""
-    out = list(jobs)
-    for job in decodes:
-        names = [j.name for j in out]
-        if job.after:
-            at = max(names.index(n) for n in job.after) + 1
-        else:
-            at = names.index("baselines") + 1 if "baselines" in names else 0
-        while at < len(out) and out[at].kind in ("evaluate", "decode"):  # after the run's evaluations, in plan order
-            at += 1
-        out.insert(at, job)
-    return out
+    return insert_after_sources(jobs, decodes, follow=("evaluate", "decode"))
 
 
 # ------------------------------------------------------------------------------------------------ reading

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 from embodied_aux.artifacts import END_TO_END
 from embodied_aux.errors import UserError
 from embodied_aux.study.config import EvaluateSpec, StudyConfig
-from embodied_aux.study.plan import Job, config_hash, jobs_prefix
+from embodied_aux.study.plan import Job, config_hash, insert_after_sources, jobs_prefix
 
 if TYPE_CHECKING:
     from embodied_aux.evaluate.result import EvalResult
@@ -116,17 +116,7 @@ def add_evaluate_jobs(jobs: list[Job], evaluations: list[Job]) -> list[Job]:
     """``jobs`` with each evaluation placed right after the last job it waits for (the reference
     policies after the baselines, else first), so that an interrupted study has the closed-loop
     numbers of its first seeds; the order of ``jobs`` among themselves is kept."""
-    out = list(jobs)
-    for ev in evaluations:
-        names = [j.name for j in out]
-        if ev.after:
-            at = max(names.index(n) for n in ev.after) + 1
-        else:
-            at = names.index("baselines") + 1 if "baselines" in names else 0
-        while at < len(out) and out[at].kind == "evaluate":  # keep the evaluations of one run in plan order
-            at += 1
-        out.insert(at, ev)
-    return out
+    return insert_after_sources(jobs, evaluations, follow=("evaluate",))
 
 
 # ------------------------------------------------------------------------------------------------ reading

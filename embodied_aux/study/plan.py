@@ -213,6 +213,24 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path, frames_root: Path | 
     return add_decode_jobs(jobs, plan_decode_jobs(cfg, out, data_root, jobs))
 
 
+def insert_after_sources(jobs: list[Job], added: list[Job], follow: tuple[str, ...]) -> list[Job]:
+    """``jobs`` with each of ``added`` right after the last job it waits for (``Job.after``; none:
+    after the baselines, else first) and after the jobs of the kinds in ``follow`` already placed
+    there, so that an interrupted study has the extra results of its first seeds and ``added``
+    keeps its own order; the order of ``jobs`` among themselves is kept."""
+    out = list(jobs)
+    for job in added:
+        names = [j.name for j in out]
+        if job.after:
+            at = max(names.index(n) for n in job.after) + 1
+        else:
+            at = names.index("baselines") + 1 if "baselines" in names else 0
+        while at < len(out) and out[at].kind in follow:
+            at += 1
+        out.insert(at, job)
+    return out
+
+
 def budget_job_name(source: str, budget: int) -> str:
     """``LABEL-sSEED-probeB``: the probes of the ``LABEL-sSEED`` representation at ``budget`` frames."""
     return f"{source}-probe{budget}"
