@@ -57,6 +57,8 @@ def test_the_demo_config_trains_what_the_demo_trained(tmp_path: Path, tiny_data:
     assert (old["data"].pop("tasks"), new["data"].pop("tasks")) == ("explore", ["explore"])  # fit's default, as a list
     # the demo leaves the loader workers to fit's own choice (auto), as the old demo did
     assert new["data"]["num_workers"] is None
+    # the study's probes skip the val pass the old demo made: nothing reports it (test figures unchanged)
+    assert (old["probe"].pop("val_split"), new["probe"].pop("val_split")) == ("val", None)
     assert new == old
 
 

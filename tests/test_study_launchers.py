@@ -181,7 +181,9 @@ def test_submitit_local_job_that_dies_names_its_state_and_scheduler_log(tmp_path
     data = tmp_path / "data"
     data.mkdir()
     (data / "dataset.json").write_text("{}")
-    killer = [sys.executable, "-c", "import os, signal; os.kill(os.getppid(), signal.SIGKILL)"]
+    # kills the job's process (its parent); the study's own bench stage, which runs the same
+    # runner from the study's process, only fails (and the study says so and goes on)
+    killer = [sys.executable, "-c", "import os, signal, sys; sys.exit(3) if 'bench' in sys.argv else os.kill(os.getppid(), signal.SIGKILL)"]
     cfg = _fake_cfg(tmp_path, launcher="submitit_local", baselines=[], runner=killer, objectives=[ObjectiveSpec("imitation")])
     cfg.data.root = str(data)
     logs: list[str] = []
