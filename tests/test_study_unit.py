@@ -154,7 +154,8 @@ def test_labels_and_fit_config(tmp_path: Path) -> None:
     assert run["loss"] == "cpca" and run["loss_args"] == {"horizon": 4} and run["seed_everything"] == 1
     assert run["data"]["tasks"] == ["objectnav"] and run["data"]["root"] == str(tmp_path / "data")
     assert run["probe"] == {"tasks": ["objectnav", "leave_and_return"], "seeds": [1], "max_frames": cfg.probe.max_frames,
-                            "max_frames_per_batch": cfg.probe.max_frames_per_batch, "lr": cfg.probe.lr}
+                            "max_frames_per_batch": cfg.probe.max_frames_per_batch, "lr": cfg.probe.lr,
+                            "val_split": None}  # the study reports test only: no val pass after its probes
     assert run["budget"] == {"max_frames": cfg.pretrain.max_frames}
     assert run["trainer"]["accelerator"] == "gpu" and run["trainer"]["precision"] == "bf16-mixed"
     assert run["model"]["hidden_size"] == 256 and run["model"]["backbone"] == "random_conv"
