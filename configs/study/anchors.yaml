@@ -15,12 +15,12 @@
 # row on 300K x (full step / sampled step), the ratio of the median training-step CPU times
 # measured in one run of
 #     benchmarks/bench_losses.py --frames 1024 --repeats 3 --only NAME --horizons 8 --skip-alone
-#         --anchor-fractions 0.5,0.25 --threads 1 --clock cpu
-# (2-core machine shared with a running study, so same-run ratios only; docs/records/anchor-fractions.txt):
-#     hindsight_traj  1.34x -> 402,000 frames  (its goals must stay exact: only the window encoder's
+#         --anchor-fractions 0.25 --threads 1 --clock cpu
+# (2-core machine, nothing else running; docs/records/anchor-fractions-quiet.txt):
+#     hindsight_traj  1.33x -> 399,000 frames  (its goals must stay exact: only the window encoder's
 #                                               backward is sampled, so the saving is the smallest)
-#     cpca k=8        1.46x -> 438,000 frames
-#     pbl k=8         1.66x -> 498,000 frames
+#     cpca k=8        1.75x -> 525,000 frames
+#     pbl k=8         1.67x -> 501,000 frames
 # The evaluation passes and the probes cost the same for both rows of a pair, so the matched budget
 # is the pretraining step's; re-measure and re-derive these if the objectives' code changes.
 #
@@ -29,11 +29,11 @@ name: anchors
 out: studies/anchors
 objectives:
   - {loss: hindsight_traj}
-  - {loss: hindsight_traj, loss_args: {anchor_fraction: 0.25}, pretrain_frames: 402000}
+  - {loss: hindsight_traj, loss_args: {anchor_fraction: 0.25}, pretrain_frames: 399000}
   - {loss: cpca, loss_args: {horizon: 8}, pretrain_tasks: [objectnav]}
-  - {loss: cpca, loss_args: {horizon: 8, anchor_fraction: 0.25}, pretrain_tasks: [objectnav], pretrain_frames: 438000}
+  - {loss: cpca, loss_args: {horizon: 8, anchor_fraction: 0.25}, pretrain_tasks: [objectnav], pretrain_frames: 525000}
   - {loss: pbl, loss_args: {horizon: 8}}
-  - {loss: pbl, loss_args: {horizon: 8, anchor_fraction: 0.25}, pretrain_frames: 498000}
+  - {loss: pbl, loss_args: {horizon: 8, anchor_fraction: 0.25}, pretrain_frames: 501000}
 seeds: [0, 1, 2]
 tasks: [objectnav, leave_and_return]
 baselines: [move_ahead, modal|A, modal|T]   # to say whether a row left the floor

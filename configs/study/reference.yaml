@@ -43,9 +43,9 @@ objectives:
   - {loss: imitation, pretrain_tasks: [random_walk]}
   # Anchor sampling at equal CPU time (configs/study/anchors.yaml says how the frame budgets match
   # the full rows' CPU-seconds): each paired with its full row above, by seed and test house.
-  - {loss: hindsight_traj, loss_args: {anchor_fraction: 0.25}, pretrain_frames: 402000}
-  - {loss: cpca, loss_args: {horizon: 8, anchor_fraction: 0.25}, pretrain_tasks: [objectnav], pretrain_frames: 438000}
-  - {loss: pbl, loss_args: {horizon: 8, anchor_fraction: 0.25}, pretrain_frames: 498000}
+  - {loss: hindsight_traj, loss_args: {anchor_fraction: 0.25}, pretrain_frames: 399000}
+  - {loss: cpca, loss_args: {horizon: 8, anchor_fraction: 0.25}, pretrain_tasks: [objectnav], pretrain_frames: 525000}
+  - {loss: pbl, loss_args: {horizon: 8, anchor_fraction: 0.25}, pretrain_frames: 501000}
 seeds: [0, 1, 2]
 tasks: [objectnav, leave_and_return]
 baselines: [move_ahead, modal|A, modal|T, end_to_end]
