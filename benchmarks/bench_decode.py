@@ -1,6 +1,6 @@
 """What decoding costs beside the probe it accompanies: CPU-seconds and wall time, on one dataset.
 
-    python benchmarks/bench_decode.py --data.root=DATA --probe_frames=2000 --out=docs/records/decode-cost.json
+    python benchmarks/bench_decode.py --data.root=DATA --probe_frames=2000 --record
 
 Builds a pretraining checkpoint of the small study's architecture (``random_conv`` 128 channels,
 GRU 512, previous-action embedding 6; weights as initialised: cost does not depend on them), then
@@ -31,7 +31,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from record_study import _commit, _machine  # noqa: E402
+from records import add_record_option, make_record, write_record  # noqa: E402
 
 
 def _cpu() -> float:
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--probe_frames", type=int, default=2000, help="frames of each timed probe (per task)")
     p.add_argument("--study_probe_frames", type=int, default=25_000, help="the study's probe budget per task (small: 25,000)")
     p.add_argument("--work", type=Path, default=Path("/tmp/bench-decode"))
-    p.add_argument("--out", type=Path, required=True)
+    add_record_option(p)
     a = p.parse_args(argv)
 
     import lightning.pytorch as pl
@@ -109,19 +109,14 @@ def main(argv: list[str] | None = None) -> int:
         "measured_here_decode_over_probe_train_cpu": round(decode["cpu_s"] / sum(v["train_cpu_s"] for v in probe.values()), 3),
     }
     contended = max(load_before[0], load_after[0]) > (os.cpu_count() or 1)
-    record = {"schema": "embodied_aux_record", "schema_version": 1, "commit": _commit(Path(__file__).parent), "machine": _machine(),
-              "command": "python benchmarks/bench_decode.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-              "load_average": {"before": [round(x, 2) for x in load_before], "after": [round(x, 2) for x in load_after]},
-              "contended": contended,
-              "note": ("measured while other work ran on this machine (load average above its cores): wall times are inflated, "
-                       "CPU-seconds less so (shared caches)") if contended else "",
-              "probe": probe, "decode": decode, "figures": figures}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = a.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    tmp.replace(a.out)
+    note = ("measured while other work ran on this machine (load average above its cores): wall times are inflated, "
+            "CPU-seconds less so (shared caches)") if contended else ""
+    record = make_record("bench_decode", sys.argv[1:] if argv is None else argv,
+                         {"load_average": {"before": [round(x, 2) for x in load_before], "after": [round(x, 2) for x in load_after]},
+                          "contended": contended, "probe": probe, "decode": decode, **figures}, note=note)
     print(json.dumps(figures, indent=1))
-    print(f"record: {a.out}")
+    if a.record is not None:
+        print(f"record: {write_record(record, a.record or None)}")
     return 0
 
 

@@ -3,7 +3,7 @@ for each learning rate and pretraining budget, one ``embodied-aux fit`` of an ob
 probes (``--probe.eval_split=val``) report val acc3 per task; written as a record.
 
     python benchmarks/sweep_pretrain.py --data_root=FEATURES --loss=imitation --lrs 0.0001 0.0003 0.001 \\
-        --max_frames 300000 --probe_frames=100000 --out=docs/records/pretrain-sweep.json
+        --max_frames 300000 --probe_frames=100000 --out=benchmarks/results/studies/pretrain-sweep.json
 
 Each point runs alone (one after another, so each has the cores to itself). The test split is
 never looked at. The record holds each point's val acc3 and acc3_nontrivial per task, the
@@ -21,7 +21,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from record_study import _commit, _machine  # noqa: E402
+from records import default_path, make_record, write_record  # noqa: E402
 
 
 def _fit(args: argparse.Namespace, lr: float, frames: int, run_dir: Path) -> dict[str, Any]:
@@ -56,24 +56,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--probe_batch", type=int, default=512)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--work", type=Path, default=Path("sweep-pretrain"), help="folder of the fit runs")
-    p.add_argument("--out", type=Path, required=True, help="the record to write (rewritten after every point)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="the record to write, rewritten after every point (default: under benchmarks/results/sweep_pretrain/)")
     args = p.parse_args(argv)
     points: list[dict[str, Any]] = []
-    record: dict[str, Any] = {"schema": "embodied_aux_record", "schema_version": 1, "commit": _commit(Path(__file__).parent),
-                              "machine": _machine(), "command": " ".join(["python", *sys.argv]), "points": points}
+    record = make_record("sweep_pretrain", sys.argv[1:] if argv is None else argv, {"points": points})
+    args.out = args.out or default_path(record)
     for frames in args.max_frames:
         for lr in args.lrs:
             point = _fit(args, lr, frames, args.work / f"{args.loss}-lr{lr:g}-f{frames}")
             points.append(point)
             print(json.dumps(point), flush=True)
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(record, indent=1) + "\n")
+            write_record(record, args.out)
     full = {(pt["lr"], pt["max_frames"]): sum(pt["val_acc3"].values()) / len(pt["val_acc3"]) for pt in points if len(pt["val_acc3"]) == len(args.tasks)}
     if full:
         (lr, frames), value = max(full.items(), key=lambda kv: kv[1])
-        record["best"] = {"lr": lr, "max_frames": frames, "mean_val_acc3": value}
-    args.out.write_text(json.dumps(record, indent=1) + "\n")
-    print(f"best on val: {json.dumps(record.get('best'))}; record: {args.out}")
+        record["figures"]["best"] = {"lr": lr, "max_frames": frames, "mean_val_acc3": value}
+    write_record(record, args.out)
+    print(f"best on val: {json.dumps(record['figures'].get('best'))}; record: {args.out}")
     return 0
 
 

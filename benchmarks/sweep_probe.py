@@ -2,7 +2,7 @@
 sizes, for a frozen pretrained checkpoint and for the end-to-end model, written as a record.
 
     python benchmarks/sweep_probe.py --data_root=FEATURES --ckpt_path=RUN/checkpoints/best.ckpt \\
-        --lrs 0.0003 0.001 0.003 --batches 512 --max_frames=100000 --out=docs/records/probe-sweep.json
+        --lrs 0.0003 0.001 0.003 --batches 512 --max_frames=100000 --out=benchmarks/results/studies/probe-sweep.json
 
 Every point is one ``embodied-aux probe`` per task (``--eval_split=val``: the test split is never
 looked at while choosing), run one after another so that each has the cores to itself; the
@@ -22,7 +22,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from record_study import _commit, _machine  # noqa: E402
+from records import default_path, make_record, write_record  # noqa: E402
 
 
 def _probe(model: str, args: argparse.Namespace, task: str, lr: float, batch: int, out: Path) -> dict[str, Any]:
@@ -51,11 +51,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max_frames", type=int, default=100_000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--work", type=Path, default=Path("sweep-probe"), help="folder of the probe runs")
-    p.add_argument("--out", type=Path, required=True, help="the record to write (rewritten after every point)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="the record to write, rewritten after every point (default: under benchmarks/results/sweep_probe/)")
     args = p.parse_args(argv)
     points: list[dict[str, Any]] = []
-    record: dict[str, Any] = {"schema": "embodied_aux_record", "schema_version": 1, "commit": _commit(Path(__file__).parent),
-                              "machine": _machine(), "command": " ".join(["python", *sys.argv]), "points": points}
+    record = make_record("sweep_probe", sys.argv[1:] if argv is None else argv, {"points": points})
+    args.out = args.out or default_path(record)
     for model in args.models:
         for batch in args.batches:
             for lr in args.lrs:
@@ -63,8 +64,7 @@ def main(argv: list[str] | None = None) -> int:
                     point = _probe(model, args, task, lr, batch, args.work / f"{model}-lr{lr:g}-b{batch}" / task)
                     points.append(point)
                     print(json.dumps(point), flush=True)
-                    args.out.parent.mkdir(parents=True, exist_ok=True)
-                    args.out.write_text(json.dumps(record, indent=1) + "\n")
+                    write_record(record, args.out)
     best: dict[str, Any] = {}
     for model in args.models:
         scores: dict[tuple[float, int], list[float]] = {}
@@ -75,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         if full:
             (lr, batch), value = max(full.items(), key=lambda kv: kv[1])
             best[model] = {"lr": lr, "batch": batch, "mean_val_acc3": value}
-    record["best"] = best
-    args.out.write_text(json.dumps(record, indent=1) + "\n")
+    record["figures"]["best"] = best
+    write_record(record, args.out)
     print(f"best on val: {json.dumps(best)}; record: {args.out}")
     return 0
 
