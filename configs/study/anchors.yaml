@@ -16,7 +16,7 @@
 # measured in one run of
 #     benchmarks/bench_losses.py --frames 1024 --repeats 3 --only NAME --horizons 8 --skip-alone
 #         --anchor-fractions 0.25 --threads 1 --clock cpu
-# (2-core machine, nothing else running; docs/records/anchor-fractions-quiet.txt):
+# (2-core machine, nothing else running; benchmarks/results/bench_losses/anchor-fractions-quiet-*.json):
 #     hindsight_traj  1.33x -> 399,000 frames  (its goals must stay exact: only the window encoder's
 #                                               backward is sampled, so the saving is the smallest)
 #     cpca k=8        1.75x -> 525,000 frames

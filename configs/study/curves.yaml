@@ -3,7 +3,7 @@
 # the same data, backbone and probe settings as the reference study. Does a 3x step past 300K gain
 # less than 0.01 acc3 (docs/reproduce.md, "Sizing the reference study")? About an hour on 2 cores.
 #
-# Probe learning rates chosen on the val split (docs/records/probe-sweep.json): 3e-3 for the frozen
+# Probe learning rates chosen on the val split (benchmarks/results/studies/probe-sweep.json): 3e-3 for the frozen
 # probes, 1e-3 for end_to_end.
 #
 #   embodied-aux study --config configs/study/curves.yaml

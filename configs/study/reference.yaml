@@ -11,9 +11,9 @@
 # Here every row gets a learning curve of seed 0 (30K, 100K and the main 300K probe frames: about
 # 8,000 CPU-s more; three seeds would triple that).
 #
-# Probe learning rates chosen on the val split (docs/records/probe-sweep.json): 3e-3 for the frozen
+# Probe learning rates chosen on the val split (benchmarks/results/studies/probe-sweep.json): 3e-3 for the frozen
 # probes, 1e-3 for end_to_end. Pretraining's learning rate and budget chosen on val by imitation's
-# probes (docs/records/pretrain-sweep.json): 1e-3 (3e-4 and 3e-3 are within 0.01, 1e-4 below);
+# probes (benchmarks/results/studies/pretrain-sweep.json): 1e-3 (3e-4 and 3e-3 are within 0.01, 1e-4 below);
 # 300K -> 1M pretraining frames gains under 0.01 val acc3 on both tasks, 100K -> 300K 0.016-0.052.
 #
 # The three rows with anchor_fraction 0.25 are the rollout objectives trained from a quarter of
