@@ -8,7 +8,7 @@ TORCH_SPEC ?= torch==2.13.0
 PLUGINS := $(sort $(wildcard plugins/*/pyproject.toml))
 DEMO_DIR ?= demo
 
-.PHONY: install demo test test-fast bench clean
+.PHONY: install demo test test-fast bench docs clean
 
 install: $(VENV)/.installed
 
@@ -28,14 +28,18 @@ test: install
 test-fast: install
 	WANDB_MODE=offline $(PY) -m pytest -q -m "not slow"
 
+# every benchmark writes its record under benchmarks/results/ (benchmarks/records.py); `make docs` renders the docs' tables from them
 bench: install
-	$(PY) benchmarks/bench_sim.py
-	$(PY) benchmarks/bench_train.py
-	$(PY) benchmarks/bench_recurrence.py
-	$(PY) benchmarks/bench_losses.py
-	$(PY) benchmarks/bench_pipeline.py
-	$(PY) benchmarks/bench_memory.py
-	$(PY) benchmarks/bench_evaluate.py
+	$(PY) benchmarks/bench_sim.py --record
+	$(PY) benchmarks/bench_train.py --record
+	$(PY) benchmarks/bench_recurrence.py --record
+	$(PY) benchmarks/bench_losses.py --record
+	$(PY) benchmarks/bench_pipeline.py --record
+	$(PY) benchmarks/bench_memory.py --record
+	$(PY) benchmarks/bench_evaluate.py --record
+
+docs: install
+	$(PY) benchmarks/render_docs.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache
