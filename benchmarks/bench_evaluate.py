@@ -8,25 +8,39 @@ channels, GRU 512, the demo's shape): its argmax rarely says ``done``, so nearly
 runs to ``--max_steps``, the worst case for time (a trained probe stops earlier). Prints, per
 policy, wall time and CPU time of the process (world building included), episodes, frames
 rendered and frames/s, and the load average: on a shared machine wall time measures the load,
-CPU-s / threads is what the same work takes on idle cores.
+CPU-s / threads is what the same work takes on idle cores. ``--record [PATH]`` writes the run's
+record (`records`): ``figures.policies`` (per policy ``episodes``, ``frames``, ``wall_s``, ``cpu_s``,
+``steps_per_episode``, ``success``, ``spl``) and ``load_average`` (before, after).
 """
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from pathlib import Path
 
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from records import add_record_option, recording  # noqa: E402
 
-def main() -> None:
+
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--max_steps", type=int, default=200)
     ap.add_argument("--threads", type=int, default=2, help="torch intra-op threads (the target is 2 cores)")
     ap.add_argument("--policies", default="expert,probe")
-    args = ap.parse_args()
+    add_record_option(ap)
+    args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    with recording("bench_evaluate", argv, args.record) as rec:
+        _run(args, rec.figures)
+    return 0
+
+
+def _run(args: argparse.Namespace, figures: dict[str, object]) -> None:
 
     from embodied_aux.evaluate.episodes import split_episodes
     from embodied_aux.evaluate.policies import ExpertPolicy, ProbePolicy
@@ -37,6 +51,9 @@ def main() -> None:
     from embodied_aux.sim.world import object_type_names
 
     settings = resolve_settings("small")
+    before = os.getloadavg()
+    policies: list[dict[str, object]] = []
+    figures["policies"] = policies
     print(f"load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())}; cpus {os.cpu_count()}; torch threads {args.threads}")
     for name in args.policies.split(","):
         if name == "probe":
@@ -54,8 +71,12 @@ def main() -> None:
         print(f"{name:>7}: {len(outcomes)} episodes in {wall:.1f} s wall, {cpu:.1f} CPU-s (all threads); "
               f"{frames} frames rendered ({frames / wall:.0f} frames/s); steps {res.metric('steps'):.1f}/episode, "
               f"success {res.metric('success'):.3f}, SPL {res.metric('spl'):.3f}")
+        policies.append({"policy": name, "episodes": len(outcomes), "frames": frames, "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
+                         "steps_per_episode": round(res.metric("steps"), 1), "success": round(res.metric("success"), 3),
+                         "spl": round(res.metric("spl"), 3)})
+    figures["load_average"] = [round(before[0], 1), round(os.getloadavg()[0], 1)]
     print(f"load average after: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

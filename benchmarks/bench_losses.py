@@ -20,7 +20,7 @@ and the ratios the issue sets targets for:
    the full objective's frames the sampled one trains in the same CPU time (the ratio of medians):
    the figure a study uses to compare the two at equal CPU time.
 
-4. *Targets* (issue #14 item 2), from the two tables: ``hindsight_traj``'s step <= 1.5x
+4. *Targets*, from the two tables: ``hindsight_traj``'s step <= 1.5x
    imitation's; ``cpca`` and ``cpca_softmax`` at every horizon >= 2x faster than AllenAct's
    counterpart, and ``cpca`` at horizon 16 <= 2x imitation's step; every other objective >= 2x
    AllenAct's counterpart where one exists and <= 1.3x imitation's step. Each line says
@@ -51,6 +51,13 @@ stand-ins in ``fake_gym.py`` (``--allenact-shim``, default ``$EMBODIED_AUX_ALLEN
 
 On a machine shared with other jobs, ``--threads 1 --clock cpu`` times this process's CPU seconds,
 which time spent waiting for a core does not inflate (memory-bandwidth contention still does).
+
+``--record [PATH]`` writes the run's record (`records`); its ``figures`` hold ``peak_gflops``,
+``alone`` (per objective ``label``, ``ours_ms``, ``gflop``, ``allenact_ms``, ``allenact_gflop``),
+``step`` (``label``, ``ms``, ``x_imitation``, ``frames_per_s``, ``gflop``, ``share_of_peak``,
+``gflop_x_imitation``), ``anchors`` (the anchor-sampling rows), ``targets`` (``what``, ``value``,
+``bound``, ``at_most``, ``met``, ``needed``, ``running``) and ``other_steps_x_imitation`` (the range
+of the step ratios whose target is the common <= 1.3x, ``pbl``'s aside).
 """
 from __future__ import annotations
 
@@ -75,6 +82,9 @@ from embodied_aux.losses import AgentDims
 from embodied_aux.losses.registry import load_all
 from embodied_aux.models import PREV_ACTION_EMBED, AgentOutput
 from embodied_aux.pretrain import PretrainModule
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from records import Recording, add_record_option, recording  # noqa: E402
 
 OBS_DIM, HIDDEN = 1568, 512
 #: objectives that take a horizon; each runs at every ``--horizons`` value
@@ -432,6 +442,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--anchor-fractions", default="",
                         help="comma-separated anchor_fraction values (< 1): objectives with that option also run their "
                              "training step sampled, and a table gives full / sampled from the same rounds")
+    add_record_option(parser)
     args = parser.parse_args(argv)
     try:
         fractions = [float(f) for f in args.anchor_fractions.split(",") if f.strip()]
@@ -443,6 +454,12 @@ def main(argv: list[str] | None = None) -> int:
     sys.stdout.reconfigure(line_buffering=True)  # type: ignore[attr-defined]
     if args.threads:
         torch.set_num_threads(args.threads)
+    with recording("bench_losses", argv, args.record) as rec:
+        return _run(args, parser, fractions, memory, rec)
+
+
+def _run(args: argparse.Namespace, parser: argparse.ArgumentParser, fractions: list[float], memory: Any, rec: Recording) -> int:
+    figures = rec.figures
     loaded, errors = load_all()
     for name, err in errors.items():
         print(f"skipping broken plugin {name}: {err}", file=sys.stderr)
@@ -504,6 +521,7 @@ def main(argv: list[str] | None = None) -> int:
 
     rate = peak.best
     print(f"# matmul peak: {rate / 1e9:.0f} GFLOP/s, the best sample of the run (every %peak and target line below uses it)")
+    figures["peak_gflops"] = round(rate / 1e9, 1)
     if not args.skip_alone:
         print("\n## objective alone: forward + backward on fixed O and B" + ("" if allenact else f"  ({SKIPPED})"))
         print(f"{'objective':<26} {'ours ms':>9} {'GFLOP':>6} {'%peak':>6} {'AllenAct ms':>12} {'GFLOP':>6} {'%peak':>6} "
@@ -515,6 +533,10 @@ def main(argv: list[str] | None = None) -> int:
                     f"{format_ratios(alone_times[key], alone_times[cfg.label])}" if theirs is not None
                     else f"{'-':>12} {'-':>6} {'-':>6} {'-':>14}")
             print(f"{cfg.label:<26} {ours * 1e3:>9.1f} {alone_flops[cfg.label] / 1e9:>6.1f} {alone_flops[cfg.label] / rate / ours:>6.0%} {cols}")
+            figures.setdefault("alone", []).append(
+                {"label": cfg.label, "ours_ms": round(ours * 1e3, 2), "gflop": round(alone_flops[cfg.label] / 1e9, 2),
+                 "allenact_ms": round(theirs * 1e3, 2) if theirs is not None else None,
+                 "allenact_gflop": round(alone_flops[key] / 1e9, 2) if theirs is not None else None})
         if allenact is None:
             print(SKIPPED)
     if not args.skip_step:
@@ -526,6 +548,10 @@ def main(argv: list[str] | None = None) -> int:
             rel = f"{m / base:.2f}" if base else "-"
             flop_rel = f"{flops / step_flops[base_cfg.label]:.2f}" if base else "-"  # the step ratio at equal efficiency
             print(f"{cfg.label:<38} {m * 1e3:>9.1f} {rel:>12} {batch.num_frames / m:>10.0f} {flops / 1e9:>6.1f} {flops / rate / m:>6.0%} {flop_rel:>18}")
+            figures.setdefault("step", []).append(
+                {"label": cfg.label, "ms": round(m * 1e3, 2), "x_imitation": round(m / base, 3) if base else None,
+                 "frames_per_s": round(batch.num_frames / m), "gflop": round(flops / 1e9, 2), "share_of_peak": round(flops / rate / m, 3),
+                 "gflop_x_imitation": round(flops / step_flops[base_cfg.label], 3) if base else None})
 
     if anchor_pairs and not args.skip_step:
         print(f"\n## anchor sampling: training step, full / sampled (same rounds; {args.clock} clock)")
@@ -534,13 +560,25 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'objective':<26} {'fraction':>8} {'full/sampled per round':>26} {'frames at equal CPU':>18} {'GFLOP ratio':>13}")
         for row in anchor_rows(anchor_pairs, step_times, step_flops):
             print(row.line())
+            figures.setdefault("anchors", []).append(
+                {"label": row.full, "fraction": row.fraction, "round_median": round(row.ratio, 3), "round_low": round(row.low, 3),
+                 "round_high": round(row.high, 3), "frames_at_equal_cpu": round(row.medians, 3),
+                 "gflop_ratio": round(row.flops, 3) if row.flops is not None else None})
     rows = targets(configs, alone, theirs_alone, step, {k: v / rate for k, v in alone_flops.items()},
                    {k: v / rate for k, v in step_flops.items()})
     if rows:
-        print("\n## targets (issue #14 item 2): ratios of the medians above, this run only; 'needs': how near the matmul peak "
+        print("\n## targets: ratios of the medians above, this run only; 'needs': how near the matmul peak "
               "our whole call would have to run to meet the target (over 100 %: no implementation of this arithmetic can)")
         for row in rows:
             print(row.line())
+        def r3(v: float | None) -> float | None:
+            return None if v is None else round(v, 3)
+
+        figures["targets"] = [{"what": r.what, "value": r3(r.value), "bound": r.bound, "at_most": r.at_most, "met": r.met,
+                               "needed": r3(r.needed), "running": r3(r.running)} for r in rows]
+        common = [r.value for r in rows if r.at_most and r.bound == OTHER_STEP and r.value is not None and not r.what.startswith("pbl")]
+        if common:
+            figures["other_steps_x_imitation"] = {"low": round(min(common), 3), "high": round(max(common), 3)}
     return 0
 
 

@@ -19,6 +19,9 @@ handing out fresh pages shows up there, whatever the wall clock does.
 
     .venv/bin/python benchmarks/bench_memory.py
     .venv/bin/python benchmarks/bench_memory.py --losses imitation pbl --rounds 3 --all
+
+``--record [PATH]`` writes the run's record (`records`): ``figures.rows`` holds per objective and
+memory mode ``frames_per_s``, ``wall_ms``, ``user_ms``, ``sys_ms``, ``faults`` and ``peak_mb``.
 """
 from __future__ import annotations
 
@@ -59,6 +62,9 @@ for _ in range({steps}):
 print(json.dumps({{"frames": batch.num_frames, "rows": rows, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
 """
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from records import add_record_option, recording  # noqa: E402
+
 MODES = ("huge", "huge+heap<32M", "huge+heap")
 LOSS_ARGS = {"cpca": {"horizon": 4}}
 
@@ -85,7 +91,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=5, help="timed steps per process")
     ap.add_argument("--rounds", type=int, default=2, help="processes per configuration, alternating")
     ap.add_argument("--all", action="store_true", help="also run without huge pages (glibc's defaults)")
+    add_record_option(ap)
     args = ap.parse_args(argv)
+    with recording("bench_memory", argv, args.record) as rec:
+        rec.figures.update({"frames": args.frames, "channels": args.channels, "steps": args.steps, "rounds": args.rounds, "rows": []})
+        _run(args, rec.figures["rows"])
+    return 0
+
+
+def _run(args: argparse.Namespace, recorded: list[dict[str, object]]) -> None:
     modes = (("neither",) if args.all else ()) + MODES
     print(f"C={args.channels} frames={args.frames}, {args.rounds} processes x {args.steps} steps per configuration, alternating")
     print(f"{'objective':<16} {'memory':<14} {'frames/s':>9} {'wall ms':>8} {'user ms':>8} {'sys ms':>7} {'faults':>7} {'peak MB':>8}")
@@ -102,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
         for mode in modes:
             wall, user, sys_, faults = (statistics.median(r[i] for r in rows[mode]) for i in range(4))
             print(f"{loss:<16} {mode:<14} {frames / wall:>9,.0f} {wall * 1e3:>8.0f} {user * 1e3:>8.0f} {sys_ * 1e3:>7.0f} {faults:>7.0f} {peak[mode]:>8,.0f}")
-    return 0
+            recorded.append({"loss": loss, "mode": mode, "frames_per_s": round(frames / wall), "wall_ms": round(wall * 1e3),
+                        "user_ms": round(user * 1e3), "sys_ms": round(sys_ * 1e3), "faults": round(faults), "peak_mb": round(peak[mode])})
 
 
 if __name__ == "__main__":

@@ -17,6 +17,13 @@ The data is a subset of ``small`` (``make-data --preset small --houses 10``, mad
 unless --data points at a frame dataset. Nothing under --workdir is deleted unless --clean.
 
     python benchmarks/bench_pipeline.py [--data DIR] [--steps 30] [--channels 128] [--workdir /tmp/bench-pipeline] [--clean]
+        [--record [PATH]]
+
+``--record`` writes the run's record (`records`): ``figures`` holds ``loader_frames_per_s``,
+``bench_step_frames_per_s`` (and ``_before_fit``/``_after_fit``), ``fit_frames_per_s`` and
+``fit_share_of_bench``, ``fit_one_worker_frames_per_s`` and its share (two cores or fewer),
+``fit_from_frames_frames_per_s``, ``features_over_frames`` and ``probe.TASK.frames_per_s`` /
+``features_per_s``, what docs/performance.md renders.
 """
 from __future__ import annotations
 
@@ -26,6 +33,7 @@ import os
 import resource
 import shutil
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -38,6 +46,9 @@ from embodied_aux.cpus import usable_cpus
 from embodied_aux.data.datamodule import auto_workers
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from records import Recording, add_record_option, recording  # noqa: E402
+
 #: untimed steps at the start of every timed loop (fit, bench step, probe): the allocator and caches warm up
 WARMUP = 3
 
@@ -162,7 +173,7 @@ def probe_rate(ckpt: Path, root: Path, out: Path, frames: int, workers: int, emb
     return timer.rate
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=None, help="a frame dataset (default: a small subset made in --workdir)")
     ap.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "bench-pipeline")
@@ -173,10 +184,18 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None, help="loader workers (default: the config's, auto_workers)")
     ap.add_argument("--probe-frames", type=int, default=30_000)
     ap.add_argument("--clean", action="store_true", help="delete --workdir at the end")
-    args = ap.parse_args()
+    add_record_option(ap)
+    args = ap.parse_args(argv)
     memory = configure_cpu_memory()  # as the embodied-aux command does (embodied_aux.cpu_memory)
     os.environ.setdefault("WANDB_MODE", "offline")
     os.environ.setdefault("WANDB_SILENT", "true")
+    with recording("bench_pipeline", argv, args.record) as rec:
+        _run(args, memory, rec)
+    return 0
+
+
+def _run(args: argparse.Namespace, memory: object, rec: Recording) -> None:
+    f = rec.figures
 
     args.workdir.mkdir(parents=True, exist_ok=True)
     data = args.data
@@ -201,6 +220,8 @@ def main() -> None:
     workers = auto_workers() if args.workers is None else args.workers
     loader, loader_cpu, batches = loader_rate(feats, args.frames, workers, batches=args.steps + WARMUP)
     print(f"loader alone (features, {workers} worker(s)): {loader:,.0f} frames/s; {loader_cpu:,.0f} frames per CPU-second")
+    f.update({"data": str(data), "frames": n_frames, "workers": workers, "loader_frames_per_s": round(loader),
+              "loader_frames_per_cpu_s": round(loader_cpu)})
     runs = args.workdir / "runs"
     shutil.rmtree(runs, ignore_errors=True)
     # the bench step on the fit's own batches, right before and right after the fit: the machine's
@@ -216,9 +237,13 @@ def main() -> None:
           f"({fit_feat / max(before, after):.0%} of the faster of the two; {fit_cpu / step_cpu:.0%} in frames per CPU-second of the training "
           f"process); loader alone = {loader / fit_feat:.1f}x the fit in frames/s, {loader_cpu / fit_cpu:.1f}x in frames per CPU-second "
           f"({fit_cpu:,.0f} for the training process)")
+    f.update({"bench_step_frames_per_s": round(step_feat), "bench_step_before_fit": round(before), "bench_step_after_fit": round(after),
+              "fit_frames_per_s": round(fit_feat), "fit_share_of_bench": round(fit_feat / step_feat, 3),
+              "fit_share_of_faster_bench": round(fit_feat / max(before, after), 3), "fit_cpu_share_of_bench": round(fit_cpu / step_cpu, 3)})
     if workers == 0:  # the other choice, for comparison
         fit_w1, *_ = fit_rate(feats, runs / "features-1worker", args.steps, None, args.channels, ("--data.num_workers=1",))
         print(f"fit with one loader worker instead: {fit_w1:,.0f} frames/s = {fit_w1 / step_feat:.0%} of the bench step")
+        f.update({"fit_one_worker_frames_per_s": round(fit_w1), "fit_one_worker_share_of_bench": round(fit_w1 / step_feat, 3)})
     elif usable_cpus() <= 2 * workers:
         # On a machine with no core to spare, the loader worker and the training threads share the
         # cores, and the ratio above measures that contention as much as the loop. With one
@@ -230,8 +255,10 @@ def main() -> None:
         torch.set_num_threads(threads)
         print(f"with one training thread (a core left for the loader worker): bench step {step1:,.0f} frames/s, "
               f"fit {fit1:,.0f} frames/s = {fit1 / step1:.0%} of the bench step")
+        f.update({"one_thread_bench_step_frames_per_s": round(step1), "one_thread_fit_frames_per_s": round(fit1)})
     fit_frames, _, ckpt_frames, _ = fit_rate(data, runs / "frames", args.steps, "random_conv", args.channels)
     print(f"fit (frames, random_conv on the fly): {fit_frames:,.0f} frames/s; features are {fit_feat / fit_frames:.2f}x")
+    f.update({"fit_from_frames_frames_per_s": round(fit_frames), "features_over_frames": round(fit_feat / fit_frames, 3)})
     saved = 1 / fit_frames - 1 / fit_feat
     if built and saved > 0:
         print(f"embedding once pays for itself after {embed_s / saved:,.0f} training frames "
@@ -242,9 +269,10 @@ def main() -> None:
         print(f"probe train ({task}, frames, num_workers=0): {p_frames:,.0f} frames/s")
         p_feat = probe_rate(ckpt_feat, data, runs / f"probe-{task}-features", args.probe_frames, 0, None, task)
         print(f"probe train ({task}, the checkpoint's cached features, num_workers=0): {p_feat:,.0f} frames/s = {p_feat / p_frames:.2f}x")
+        f.setdefault("probe", {})[task] = {"frames_per_s": round(p_frames), "features_per_s": round(p_feat)}
     if args.clean:
         shutil.rmtree(args.workdir, ignore_errors=True)
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

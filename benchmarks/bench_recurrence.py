@@ -11,7 +11,11 @@ Three same-run comparisons, each in interleaved rounds (`embodied_aux.benchmarki
 3. AdamW's step over the agent's trainable shapes (C=128) and a LeaveAndReturn probe's: the default
    (a per-tensor loop on CPU) against ``fused=True`` (`embodied_aux.pretrain.adamw`).
 
-    python benchmarks/bench_recurrence.py [--repeats 7] [--threads N] [--hidden 512]
+    python benchmarks/bench_recurrence.py [--repeats 7] [--threads N] [--hidden 512] [--record [PATH]]
+
+``--record`` writes the run's record (`records`): ``figures.matmul`` (per ``rows``: ``addmm_us``,
+``reordered_us``, ``round_median``), ``figures.recurrence`` and ``figures.adamw`` (per case
+``what``, the two medians in ms and ``round_median``).
 """
 from __future__ import annotations
 
@@ -22,13 +26,18 @@ import statistics
 import sys
 from typing import Callable, Iterator
 
+from pathlib import Path
+
 import torch
 
 import embodied_aux.models.small_rows as small_rows
-from embodied_aux.benchmarking import format_ratios, interleaved_times
+from embodied_aux.benchmarking import format_ratios, interleaved_times, round_ratios
 from embodied_aux.cpu_memory import configure_cpu_memory
 from embodied_aux.models.gru import PackedLayout, gru_packed
 from embodied_aux.models.small_rows import SmallRowsWeight
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from records import add_record_option, recording  # noqa: E402
 
 ROWS = (4, 8, 16, 34, 64, 256)
 #: episode lengths of the timed batches: a LeaveAndReturn probe batch, an ObjectNav one, a pretraining one
@@ -53,23 +62,28 @@ def _small_rows(rows: int) -> Iterator[None]:
         small_rows.SMALL_ROWS = keep
 
 
-def _compare(name: str, fns: dict[str, Callable[[int], object]], repeats: int, per: float = 1.0, unit: str = "ms") -> None:
+def _compare(name: str, fns: dict[str, Callable[[int], object]], repeats: int, per: float = 1.0, unit: str = "ms") -> dict[str, float]:
+    """Print one comparison; return its medians (in ``unit``, keyed ``NAME_UNIT``) and per-round ratios."""
     times = interleaved_times(fns, repeats)
     (a, plain), (b, ours) = times.items()
     print(f"{name:<40} {a} {_median_ms(plain) * per:8.3f} {unit}   {b} {_median_ms(ours) * per:8.3f} {unit}   "
           f"{b} faster by {format_ratios(plain, ours)}")
+    mid, low, high = round_ratios(plain, ours)
+    return {f"{a}_{unit}": round(_median_ms(plain) * per, 3), f"{b}_{unit}": round(_median_ms(ours) * per, 3),
+            "round_median": round(mid, 3), "round_low": round(low, 3), "round_high": round(high, 3)}
 
 
-def few_row_matmuls(hidden: int, repeats: int) -> None:
+def few_row_matmuls(hidden: int, repeats: int) -> list[dict[str, float]]:
     print(f"\n1. one step's [rows, {hidden}] x [{hidden}, {3 * hidden}] (us per call, 50 calls a round)")
     torch.manual_seed(0)
     w, b = torch.randn(3 * hidden, hidden), torch.randn(3 * hidden)
+    out: list[dict[str, float]] = []
     for rows in ROWS:
         x = torch.randn(rows, hidden)
         mm = SmallRowsWeight(w, rows)
         if not mm.reordered:
             print("   oneDNN's reordered linear is not available in this torch: nothing to compare")
-            return
+            return out
 
         def plain(_: int, x: torch.Tensor = x) -> None:
             for _ in range(50):
@@ -80,12 +94,14 @@ def few_row_matmuls(hidden: int, repeats: int) -> None:
                 for _ in range(50):
                     mm(x, b)
 
-        _compare(f"   {rows} rows", {"addmm": plain, "reordered": ours}, repeats, per=1e3 / 50, unit="us")
+        out.append({"rows": rows, **_compare(f"   {rows} rows", {"addmm": plain, "reordered": ours}, repeats, per=1e3 / 50, unit="us")})
+    return out
 
 
-def recurrences(hidden: int, repeats: int) -> None:
+def recurrences(hidden: int, repeats: int) -> list[dict[str, object]]:
     print(f"\n2. GRU recurrence forward + backward, H={hidden} (ms), SMALL_ROWS=0 (addmm) against {small_rows.SMALL_ROWS}")
     rng = random.Random(0)
+    out: list[dict[str, object]] = []
     for name, lengths in BATCHES.items():
         layout = PackedLayout(torch.tensor(lengths))
         torch.manual_seed(rng.randrange(1000))
@@ -99,10 +115,11 @@ def recurrences(hidden: int, repeats: int) -> None:
                     gru_packed(gi, w, b, h0, layout.batch_sizes).sum().backward()
             return step
 
-        _compare(f"   {name}", {"addmm": run(0), "reordered": run(small_rows.SMALL_ROWS)}, repeats)
+        out.append({"batch": name, **_compare(f"   {name}", {"addmm": run(0), "reordered": run(small_rows.SMALL_ROWS)}, repeats)})
+    return out
 
 
-def optimizer_steps(hidden: int, repeats: int) -> None:
+def optimizer_steps(hidden: int, repeats: int) -> list[dict[str, object]]:
     from embodied_aux.pretrain import adamw
 
     print("\n3. AdamW step (ms): torch's default on this device against fused (embodied_aux.pretrain.adamw)")
@@ -112,6 +129,7 @@ def optimizer_steps(hidden: int, repeats: int) -> None:
         "leave_and_return probe (goal GRU, fusion, readout)": [*gru, (9, 6), (128, 64), (128,), (32, 128), (32,), (259, hidden), (259,),
                                                                (32, hidden), (32,)],
     }
+    out: list[dict[str, object]] = []
     for name, sizes in shapes.items():
         opts = {}
         for kind in ("default", "fused"):
@@ -119,7 +137,8 @@ def optimizer_steps(hidden: int, repeats: int) -> None:
             for p in params:
                 p.grad = torch.randn(p.shape)
             opts[kind] = torch.optim.AdamW(params, lr=1e-3) if kind == "default" else adamw(params, lr=1e-3, weight_decay=0.0)
-        _compare(f"   {name}", {k: (lambda _, o=o: o.step()) for k, o in opts.items()}, repeats)
+        out.append({"what": name, **_compare(f"   {name}", {k: (lambda _, o=o: o.step()) for k, o in opts.items()}, repeats)})
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -127,17 +146,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=7, help="interleaved rounds of each comparison (after a warm-up round)")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     ap.add_argument("--hidden", type=int, default=512, help="GRU hidden size (the agent's 512)")
+    add_record_option(ap)
     args = ap.parse_args(argv)
     if args.repeats < 1 or args.hidden < 1:
         ap.error("--repeats and --hidden must be >= 1")
     memory = configure_cpu_memory()  # as the embodied-aux command does (embodied_aux.cpu_memory)
     if args.threads:
         torch.set_num_threads(args.threads)
-    print(f"threads={torch.get_num_threads()} {memory} oneDNN={torch.backends.mkldnn.is_available()} SMALL_ROWS={small_rows.SMALL_ROWS} "
-          f"torch={torch.__version__}; medians of {args.repeats} rounds, ratio = median of per-round ratios (min-max)")
-    few_row_matmuls(args.hidden, args.repeats)
-    recurrences(args.hidden, args.repeats)
-    optimizer_steps(args.hidden, args.repeats)
+    with recording("bench_recurrence", argv, args.record) as rec:
+        print(f"threads={torch.get_num_threads()} {memory} oneDNN={torch.backends.mkldnn.is_available()} SMALL_ROWS={small_rows.SMALL_ROWS} "
+              f"torch={torch.__version__}; medians of {args.repeats} rounds, ratio = median of per-round ratios (min-max)")
+        rec.figures["matmul"] = few_row_matmuls(args.hidden, args.repeats)
+        rec.figures["recurrence"] = recurrences(args.hidden, args.repeats)
+        rec.figures["adamw"] = optimizer_steps(args.hidden, args.repeats)
     return 0
 
 

@@ -1,20 +1,28 @@
 """Benchmark the embedded simulator: batched render fps and end-to-end generation fps.
 
-Run: ``python benchmarks/bench_sim.py [--repeats 7] [--houses 4]``. Prints medians over repeats
-(the machine may be shared; medians are steadier than means). One process, one core.
+Run: ``python benchmarks/bench_sim.py [--repeats 7] [--houses 4] [--record [PATH]]``. Prints medians
+over repeats (the machine may be shared; medians are steadier than means). One process, one core.
+``--record`` writes the run's record (`records`): ``figures.render`` (per ``resolution`` and
+``batch``: ``frames_per_s``), ``planning_steps_per_s`` per task, ``generation_frames_per_s`` and
+``generation_s_per_house``.
 """
 from __future__ import annotations
 
 import argparse
 import io
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from embodied_aux.sim.dataset import house_samples, resolve_settings
 from embodied_aux.sim.experts import HouseTasks, build_world
 from embodied_aux.sim.render import Renderer
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from records import add_record_option, recording  # noqa: E402
 
 
 def _poses(nav, n: int, seed: int = 0) -> np.ndarray:  # type: ignore[no-untyped-def]
@@ -63,19 +71,28 @@ def bench_generation(houses: int, resolution: int) -> tuple[float, float]:
     return statistics.median(fps), sum(secs) / len(secs)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--houses", type=int, default=4)
-    a = p.parse_args()
-    for res, batch in ((64, 64), (64, 256), (64, 1), (224, 8), (224, 64)):
-        print(f"render {res}x{res} batch {batch:>3}: {bench_render(res, batch, a.repeats, a.houses):8.0f} frames/s")
-    for task, fps in bench_planning(a.repeats, a.houses).items():
-        print(f"planning {task:<17}: {fps:8.0f} steps/s (expert actions per second, BFS included)")
-    fps, per_house = bench_generation(a.houses, 64)
-    print(f"end-to-end generation 64x64: {fps:8.0f} frames/s per process (world + planning + rendering + encoding), "
-          f"{per_house:.2f} s per house of the small preset")
+    add_record_option(p)
+    a = p.parse_args(argv)
+    with recording("bench_sim", argv, a.record) as rec:
+        rec.figures["render"] = []
+        for res, batch in ((64, 64), (64, 256), (64, 1), (224, 8), (224, 64)):
+            fps = bench_render(res, batch, a.repeats, a.houses)
+            rec.figures["render"].append({"resolution": res, "batch": batch, "frames_per_s": round(fps)})
+            print(f"render {res}x{res} batch {batch:>3}: {fps:8.0f} frames/s")
+        planning = bench_planning(a.repeats, a.houses)
+        rec.figures["planning_steps_per_s"] = {task: round(fps) for task, fps in planning.items()}
+        for task, fps in planning.items():
+            print(f"planning {task:<17}: {fps:8.0f} steps/s (expert actions per second, BFS included)")
+        fps, per_house = bench_generation(a.houses, 64)
+        rec.figures.update({"generation_frames_per_s": round(fps), "generation_s_per_house": round(per_house, 3)})
+        print(f"end-to-end generation 64x64: {fps:8.0f} frames/s per process (world + planning + rendering + encoding), "
+              f"{per_house:.2f} s per house of the small preset")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -18,14 +18,19 @@ would have to run to meet it (``embodied_aux.benchmarking``).
     python benchmarks/bench_train.py [--frames 2048] [--episode-len 64] [--repeats 5] [--channels 128 2048]
         [--inputs features frames] [--threads N] [--device cpu|cuda] [--profile]
 
-"h/100M" is the hours the project's step would take for 100M frames (issue #14's GPU target: under
-one, from features, with ``--device cuda``).
+"h/100M" is the hours the project's step would take for 100M frames (the GPU target: under one,
+from features, with ``--device cuda``). ``--record [PATH]`` writes the run's record (`records`):
+``figures.rows`` holds one entry per setting (``inputs``, ``channels``, ``plain_frames_per_s``,
+``project_frames_per_s``, ``ratio``, ``round_median``/``round_low``/``round_high``, ``gflop``,
+``peak_gflops``, ``share_of_peak``, ``target_needs``), what ``docs/performance.md`` renders.
 """
 from __future__ import annotations
 
 import argparse
 import statistics
-from typing import Callable
+import sys
+from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -35,6 +40,9 @@ from embodied_aux.benchmarking import MatmulPeak, interleaved_times, matmul_flop
 from embodied_aux.cpu_memory import configure_cpu_memory
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.pretrain import PretrainModule
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from records import Recording, add_record_option, recording  # noqa: E402
 
 
 def make_batch(frames: int, episode_len: int, *, channels: int | None = None, resolution: int = 64, seed: int = 0) -> TrajectoryBatch:
@@ -111,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's, one per core)")
     ap.add_argument("--device", default="cpu", help="cpu, or cuda on a GPU machine (the agent's GRU then runs cuDNN's packed path)")
     ap.add_argument("--profile", action="store_true", help="print torch.profiler's top ops of the project's step")
+    add_record_option(ap)
     args = ap.parse_args(argv)
     try:
         device = torch.device(args.device)
@@ -121,6 +130,12 @@ def main(argv: list[str] | None = None) -> int:
     memory = configure_cpu_memory()  # as the embodied-aux command does (embodied_aux.cpu_memory)
     if args.threads:
         torch.set_num_threads(args.threads)
+    with recording("bench_train", argv, args.record) as rec:
+        return _run(args, device, memory, rec)
+
+
+def _run(args: argparse.Namespace, device: torch.device, memory: Any, rec: Recording) -> int:
+    rec.figures["rows"] = rows = []
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
 
     def timed(step: Callable[[], None]) -> Callable[[int], None]:
@@ -152,6 +167,12 @@ def main(argv: list[str] | None = None) -> int:
             # to be `bound` x the plain step the project step may take plain / bound: how near the peak is that?
             target = f"{bound:g}x: {floor / (med['plain'] / bound):.0%}" if bound else "-"
             n = batch.num_frames
+            rows.append({"inputs": inputs, "channels": c, "plain_frames_per_s": round(n / med["plain"]),
+                         "project_frames_per_s": round(n / med["project"]), "ratio": round(med["plain"] / med["project"], 3),
+                         "round_median": round(mid, 3), "round_low": round(low, 3), "round_high": round(high, 3),
+                         "gflop": round(flops / 1e9, 2), "peak_gflops": round(peak.best / 1e9, 1),
+                         "share_of_peak": round(floor / med["project"], 3),
+                         "target_needs": round(floor / (med["plain"] / bound), 3) if bound else None})
             print(f"{inputs:<9} {c:>5} {batch.batch_size:>3} {batch.max_len:>4} {n / med['plain']:>10,.0f} {n / med['project']:>12,.0f} "
                   f"{med['plain'] / med['project']:>5.2f}x {mid:>16.2f}x ({low:.2f}-{high:.2f}x) {flops / 1e9:>6.1f} {peak.best / 1e9:>12.0f} "
                   f"{floor / med['project']:>6.0%} {GPU_FRAMES / (n / med['project']) / 3600:>7.1f}  {target}")

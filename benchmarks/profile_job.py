@@ -2,6 +2,7 @@
 
     OMP_NUM_THREADS=1 python benchmarks/profile_job.py embodied_aux fit --config=RUN/run.yaml
     OMP_NUM_THREADS=1 python benchmarks/profile_job.py embodied_aux.study.jobs end-to-end --data.root=DIR ...
+    OMP_NUM_THREADS=1 python benchmarks/profile_job.py --record[=PATH] embodied_aux fit ...
 
 Runs the job's command in this process with Lightning's loops and the project's loaders wrapped,
 and prints at exit one ``PHASES`` line per phase: CPU-seconds of this process (every thread;
@@ -9,6 +10,8 @@ and prints at exit one ``PHASES`` line per phase: CPU-seconds of this process (e
 pretraining's val pass each epoch). ``startup`` is everything before the command's ``main`` (the
 imports). One thread keeps the figures about work: two threads of a busy machine spin-wait for
 each other and inflate every phase alike. cProfile would multiply the imports' cost several times.
+``--record`` (before the module; ``--record=PATH`` to choose the file) also writes the phases as a
+record (`records`): ``figures.cpu_s`` maps each phase (and ``total``) to its CPU-seconds.
 """
 from __future__ import annotations
 
@@ -19,12 +22,17 @@ import resource
 import runpy
 import sys
 import time
+from pathlib import Path
 from typing import Any, Callable
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from records import make_record, write_record  # noqa: E402
 
 T: dict[str, float] = collections.defaultdict(float)
 N: collections.Counter[str] = collections.Counter()
 STACK: list[str] = []
 START = time.process_time()
+RECORD: list[str] = []  # the --record target ("" for the default place), when asked for
 
 
 def wrap(obj: Any, name: str, label: str | Callable[[Any], str], gen: bool = False) -> None:
@@ -72,9 +80,16 @@ def report() -> None:
     print(f"PHASES total {me.ru_utime + me.ru_stime:.1f} CPU-s (children reaped {kids.ru_utime + kids.ru_stime:.1f})", file=sys.stderr)
     for k in sorted(T):
         print(f"PHASES {k:<70} {T[k]:8.2f}  x{N[k]}", file=sys.stderr)
+    if RECORD:
+        cpu = {"total": round(me.ru_utime + me.ru_stime, 2), **{k: round(T[k], 2) for k in sorted(T)}}
+        record = make_record("profile_job", RECORD[1:], {"cpu_s": cpu, "calls": dict(N)})
+        print(f"record: {write_record(record, RECORD[0] or None)}", file=sys.stderr)
 
 
 def main() -> None:
+    if len(sys.argv) > 1 and (sys.argv[1] == "--record" or sys.argv[1].startswith("--record=")):
+        target = sys.argv.pop(1).partition("=")[2]
+        RECORD[:] = [target, *sys.argv[1:]]
     if len(sys.argv) < 2:
         raise SystemExit(__doc__)
     import embodied_aux.cli as cli

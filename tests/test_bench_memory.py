@@ -10,8 +10,12 @@ def bench(load_benchmark):
     return load_benchmark("bench_memory")
 
 
-def test_each_configuration_runs_in_its_own_process_and_reports_a_step(bench, capsys: pytest.CaptureFixture[str]) -> None:
-    assert bench.main(["--losses", "imitation", "--frames", "128", "--steps", "1", "--rounds", "1", "--channels", "8"]) == 0
+def test_each_configuration_runs_in_its_own_process_and_reports_a_step(bench, load_benchmark, tmp_path,
+                                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    assert bench.main(["--losses", "imitation", "--frames", "128", "--steps", "1", "--rounds", "1", "--channels", "8",
+                       "--record", str(tmp_path / "r.json")]) == 0
+    recorded = load_benchmark("records").read_record(tmp_path / "r.json")["figures"]["rows"]
+    assert [(r["loss"], r["mode"]) for r in recorded] == [("imitation", m) for m in ("huge", "huge+heap<32M", "huge+heap")]
     rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith("imitation")]
     assert [r[1] for r in rows] == ["huge", "huge+heap<32M", "huge+heap"]
     for row in rows:

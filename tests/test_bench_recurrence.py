@@ -15,8 +15,11 @@ def bench(load_benchmark):
 
 
 @pytest.mark.skipif(not ONEDNN, reason="this torch has no oneDNN linear")
-def test_every_comparison_prints_both_times_and_the_ratio(bench, capsys: pytest.CaptureFixture[str]) -> None:
-    assert bench.main(["--repeats", "1", "--hidden", "16"]) == 0
+def test_every_comparison_prints_both_times_and_the_ratio(bench, load_benchmark, tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert bench.main(["--repeats", "1", "--hidden", "16", "--record", str(tmp_path / "r.json")]) == 0
+    figures = load_benchmark("records").read_record(tmp_path / "r.json")["figures"]  # the keys docs/performance.md renders
+    assert [m["rows"] for m in figures["matmul"]] == list(bench.ROWS) and all(m["addmm_us"] > 0 for m in figures["matmul"])
+    assert [a.keys() >= {"what", "default_ms", "fused_ms", "round_median"} for a in figures["adamw"]] == [True, True]
     out = capsys.readouterr().out
     ratio = r"faster by \d+\.\d\dx \(\d+\.\d\d-\d+\.\d\dx\)"
     rows = re.findall(rf"^\s+(\d+) rows\s+addmm\s+[\d.]+ us\s+reordered\s+[\d.]+ us\s+reordered {ratio}$", out, re.M)

@@ -37,6 +37,21 @@ def test_the_flop_count_is_the_project_steps(bench) -> None:
     assert minimum <= flops <= 1.1 * minimum
 
 
+def test_its_record_is_what_the_performance_page_renders(bench, load_benchmark, tmp_path, monkeypatch, capsys) -> None:
+    """``--record PATH`` leaves the run's rows in the keys `render_docs` reads: a new run moves the table."""
+    out = tmp_path / "bench_train" / "run.json"
+    assert bench.main(["--frames", "48", "--episode-len", "12", "--channels", "8", "--inputs", "features", "--repeats", "1",
+                       "--record", str(out)]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == f"record: {out}"
+    rec = load_benchmark("records").read_record(out)
+    (row,) = rec["figures"]["rows"]
+    assert row["channels"] == 8 and row["project_frames_per_s"] > 0 and row["ratio"] > 0 and row["target_needs"] is None
+    assert rec["machine"]["threads"] == torch.get_num_threads() and rec["output"][0].startswith("device=cpu ")
+    render = load_benchmark("render_docs")
+    monkeypatch.setattr(render, "ROOT", tmp_path)
+    assert f"| 1 | 8 | {row['plain_frames_per_s']:,} | {row['project_frames_per_s']:,} |" in "\n".join(render.block_train_throughput())
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
 def test_a_cuda_device_without_cuda_is_a_one_line_error(bench, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
