@@ -110,11 +110,12 @@ def make_record(benchmark: str, command: str | Sequence[str], figures: dict[str,
     return record
 
 
-def default_path(record: dict[str, Any], root: Path = RESULTS) -> Path:
-    """``root/BENCHMARK/YYYYMMDDTHHMMSS-COMMIT.json``: sorted by name is sorted by time."""
+def default_path(record: dict[str, Any], root: Path | None = None) -> Path:
+    """``root/BENCHMARK/YYYYMMDDTHHMMSS-COMMIT.json`` (root: `RESULTS`): sorted by name is sorted by time."""
+    root = RESULTS if root is None else root
     stamp = "".join(c for c in str(record["date"]).split("+")[0] if c.isalnum())
-    sha = str(record["commit"]).replace("+dirty", "-dirty")
-    return root / str(record["benchmark"]) / f"{stamp}-{sha[:7] if sha != UNKNOWN else sha}.json"
+    sha, dirty = str(record["commit"]).partition("+dirty")[:2]
+    return root / str(record["benchmark"]) / f"{stamp}-{sha[:7] if sha != UNKNOWN else sha}{'-dirty' if dirty else ''}.json"
 
 
 def write_record(record: dict[str, Any], path: Path | str | None = None) -> Path:
@@ -144,8 +145,9 @@ def read_record(path: Path | str) -> dict[str, Any]:
     return data
 
 
-def load_records(folder: str | None = None, root: Path = RESULTS) -> list[dict[str, Any]]:
-    """Every record under ``root`` (in its subfolder ``folder`` when given), oldest first (by date, then file name)."""
+def load_records(folder: str | None = None, root: Path | None = None) -> list[dict[str, Any]]:
+    """Every record under ``root`` (`RESULTS`; in its subfolder ``folder`` when given), oldest first (by date, then name)."""
+    root = RESULTS if root is None else root
     paths = sorted((root / folder).rglob("*.json") if folder else root.rglob("*.json"))
     records = [read_record(p) for p in paths]
     return sorted(records, key=lambda r: (str(r["date"]), Path(r["path"]).name))
@@ -196,8 +198,9 @@ def recording(benchmark: str, argv: Sequence[str] | None, target: str | None) ->
     ...     with recording("bench_demo", ["--n", "2"], str(Path(tmp) / "r.json")) as rec:
     ...         print("rate 3.0")
     ...         rec.figures["rate"] = 3.0
-    ...     back = read_record(rec.path)
+    ...     back = read_record(rec.path)  # doctest: +ELLIPSIS
     rate 3.0
+    record: .../r.json
     >>> back["output"], back["figures"], back["command"]
     (['rate 3.0'], {'rate': 3.0}, 'python benchmarks/bench_demo.py --n 2')
     """

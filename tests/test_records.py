@@ -49,7 +49,7 @@ def test_without_a_path_the_record_goes_under_results_named_by_time_and_commit(r
     rec = json.loads(path.read_text())
     stamp, sha = path.stem.split("-", 1)
     assert stamp == "".join(c for c in rec["date"] if c.isalnum())
-    assert sha.startswith(rec["commit"].replace("+dirty", "-dirty")[:7])
+    assert sha == (rec["commit"][:7] if rec["commit"] != "unknown" else "unknown") + ("-dirty" if rec["commit"].endswith("+dirty") else "")
     assert [r["figures"] for r in records.load_records("bench_fake")] == [{"rate": 7.5}]
 
 
@@ -84,3 +84,9 @@ def test_records_are_listed_oldest_first(records, tmp_path: Path) -> None:
         records.write_record(records.make_record("x", [], {"n": name}, machine_info={}, commit_sha="unknown", date=date),
                              tmp_path / "x" / f"{name}.json")
     assert [r["figures"]["n"] for r in records.load_records("x", tmp_path)] == ["a", "b", "c"]
+
+
+def test_its_examples_run(records) -> None:
+    import doctest
+
+    assert doctest.testmod(records).failed == 0
