@@ -12,6 +12,7 @@ from typing import Any
 
 from embodied_aux.atomic import atomic_write_text
 from embodied_aux.stats import Interval
+from embodied_aux.study.anchor_pairs import anchor_pairs_section
 from embodied_aux.study.chart import plot_figure2
 from embodied_aux.study.collect import Aggregate, StudyResults, collect
 from embodied_aux.study.curves import curves_section, learning_curves, plot_learning_curves, write_curves_csv
@@ -105,6 +106,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         md_table(["finding (reference study)", "ours", "evidence"], [[a, b, c] for a, b, c in found]),
         "",
         *_comparisons_section(res, fam),
+        *anchor_pairs_section(res),  # rows with anchor_fraction < 1 against their full rows
     ]
     lines += closed_loop_section(res)
     lines += decode_section(res, out)  # a study with a decode section: what each belief encodes
