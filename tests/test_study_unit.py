@@ -400,6 +400,27 @@ def test_missing_data_without_preset_is_a_user_error(tmp_path: Path) -> None:
         run_study(cfg, log=lambda m: None)
 
 
+@pytest.mark.parametrize("dry_run", [False, True])
+def test_reused_data_without_a_rows_trajectories_is_a_user_error(tmp_path: Path, dry_run: bool) -> None:
+    """A reused dataset without random_walk trajectories stops the study before anything runs (a
+    dry run too), naming the task, the row that needs it and what the dataset holds."""
+    cfg = _fake_study(tmp_path)
+    root = tmp_path / "data"
+    root.mkdir()
+    from embodied_aux.data.schema import ACTION_NAMES
+
+    (root / "dataset.json").write_text(json.dumps({"format_version": 1, "action_names": list(ACTION_NAMES),
+                                                   "tasks": ["explore", "objectnav", "leave_and_return"]}))
+    cfg.data.root = str(root)
+    with pytest.raises(UserError, match=r"^data.root: .* has no random_walk trajectories, which the study needs: "
+                                        r"random_walk \(imitation@random_walk\); it holds explore, objectnav, leave_and_return"):
+        run_study(cfg, log=lambda m: None, dry_run=dry_run)
+    assert not (Path(cfg.out) / "runs").exists()  # nothing planned or run
+    cfg.objectives = [o for o in cfg.objectives if o.pretrain_tasks != ["random_walk"]]
+    if dry_run:  # the same dataset serves a study without the row
+        assert run_study(cfg, log=lambda m: None, dry_run=True) == 0
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_kill_midway_then_resume_fake(tmp_path: Path, sig: signal.Signals) -> None:
     """Kill the study while its second run is going; the rerun does only what was unfinished."""

@@ -113,10 +113,32 @@ def make_data_argv(cfg: StudyConfig, root: Path) -> list[str]:
     return ["make-data", f"--preset={cfg.data.preset}", f"--out={root}", f"--tasks=[{','.join(tasks)}]"]
 
 
+def check_data_tasks(cfg: StudyConfig, root: Path) -> None:
+    """A dataset the study reuses must hold every task a row pretrains or is probed on: a row whose
+    trajectories are missing would only fail when its turn comes, hours into the study."""
+    from embodied_aux.data.shards import read_dataset_info
+
+    have = list(read_dataset_info(root).get("tasks") or [])
+    need: dict[str, list[str]] = {}
+    for o in cfg.objectives:
+        for t in o.pretrain_tasks:
+            need.setdefault(t, []).append(o.display_label())
+    for t in cfg.tasks:
+        need.setdefault(t, []).append("the probes")
+    missing = [t for t in TASKS if t in need and t not in have]
+    if missing:
+        who = "; ".join(f"{t} ({', '.join(need[t])})" for t in missing)
+        hint = ("move it away and the study generates one with every task (data.preset), or "
+                if cfg.data.preset else "") + "remake it with 'embodied-aux make-data --tasks=[...]'"
+        raise UserError(f"data.root: {root} has no {', '.join(missing)} trajectories, which the study needs: {who}; "
+                        f"it holds {', '.join(have) or 'no task'}; {hint}")
+
+
 def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[str], None]) -> Path:
     """The dataset folder; generated with ``make-data --preset`` when missing and a preset is set."""
     root = Path(cfg.data.root) if cfg.data.root else out / "data"
     if (root / "dataset.json").exists():
+        check_data_tasks(cfg, root)
         return root.resolve()
     if cfg.data.preset is None:
         raise UserError(f"data.root: {root} has no dataset.json; point --data.root at a dataset or set --data.preset")
@@ -265,6 +287,8 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
              f"{'' if cfg.launcher == 'slurm' else f', parallel {cfg.parallel}'}, out {out}")
         if dry_run:
             data_root = Path(cfg.data.root) if cfg.data.root else out / "data"
+            if (data_root / "dataset.json").exists():
+                check_data_tasks(cfg, data_root)
         else:
             with record_stage(out, "data"):
                 data_root = _ensure_data(cfg, out, prefix, _log)
