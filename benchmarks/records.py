@@ -160,7 +160,10 @@ def add_record_option(parser: argparse.ArgumentParser) -> None:
                              "or under benchmarks/results/BENCHMARK/ without PATH")
 
 
-class _Tee(io.TextIOBase):
+class _Tee:
+    """``stream`` that also keeps what was written; everything else (``fileno``, ``isatty``, ``encoding``:
+    what a library wrapping stdout asks for, W&B's console capture among them) is the stream's own."""
+
     def __init__(self, stream: Any) -> None:
         self.stream, self.text = stream, io.StringIO()
 
@@ -170,6 +173,9 @@ class _Tee(io.TextIOBase):
 
     def flush(self) -> None:
         self.stream.flush()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.stream, name)
 
 
 class Recording:
@@ -210,7 +216,7 @@ def recording(benchmark: str, argv: Sequence[str] | None, target: str | None) ->
         yield rec
         return
     tee = _Tee(sys.stdout)
-    with contextlib.redirect_stdout(tee):  # type: ignore[type-var]
+    with contextlib.redirect_stdout(tee):  # type: ignore[type-var]  # (a duck-typed text stream)
         yield rec
     record = make_record(benchmark, args, rec.figures, note=rec.note, output=tee.text.getvalue().splitlines())
     rec.path = write_record(record, target or None)
