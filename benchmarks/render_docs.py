@@ -401,7 +401,7 @@ def block_study_costs() -> list[str]:
     tiny = latest("bench_study")[0]
     rows = []
     t = tiny["figures"]["study"]["cost"]["total"]
-    rows.append(["`smoke.yaml` (tiny data, 3 rows, 1 seed)", num(t["jobs"]), num(t["frames"]), num(t["cpu_s"] / 3600, ".2f"),
+    rows.append(["`smoke.yaml` with `imitation` only (tiny data, 1 seed)", num(t["jobs"]), num(t["frames"]), num(t["cpu_s"] / 3600, ".2f"),
                  "meaningless (contended)", "yes"])
     for stem, label in (("demo", "`demo.yaml` (`make demo`)"), ("demo-curves", "`demo.yaml` + curves 10K, 30K, 300K"),
                         ("curves", "`curves.yaml` (2 rows, curves to 1M)")):
@@ -414,7 +414,7 @@ def block_study_costs() -> list[str]:
     rows.append(["`resolve.yaml` (8 rows, 2 seeds) + closed loop + curves", num(sum(r["jobs"].values())), num(r["frames"]),
                  f"{r['cpu_hours']['runs']:.1f} (runs), ~{r['cpu_hours']['all']:.1f} (all)", _hours(sum(r["wall_s"].values())), "the runs"])
     s = recs["small"]["figures"]
-    rows.append(["`small.yaml` (14 rows, 1 seed, 40K / 25K frames)", num(sum(s["jobs"].values())), UNKNOWN, UNKNOWN,
+    rows.append(["`small.yaml`, an earlier 14-row version (1 seed, 40K / 25K frames)", num(sum(s["jobs"].values())), UNKNOWN, UNKNOWN,
                  _hours(s["wall_s"]["all"]), "yes"])
     used = [tiny, *(recs[k] for k in ("demo", "demo-curves", "curves", "resolve", "small"))]
     return table(["study", "jobs", "frames trained", "CPU-hours", "wall", "shared with other work"], rows,
