@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from embodied_aux.study.cost import study_cost  # noqa: E402
-from records import UNKNOWN, commit, machine, make_record, write_record  # noqa: E402
+from records import RESULTS, UNKNOWN, commit, machine, make_record, write_record  # noqa: E402
 
 
 def _tables(folder: Path) -> dict[str, list[dict[str, str]]]:
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--wall_s", type=float, default=None, help="wall time of the whole command (install included)")
     p.add_argument("--threads", type=int, default=None, help="torch threads of the study's jobs (default: unknown)")
     p.add_argument("--note", default="", help="anything a reader of the figures must know (what else ran)")
-    p.add_argument("--out", type=Path, default=None, help="the record (default: under benchmarks/results/study/)")
+    p.add_argument("--out", type=Path, default=None, help="the record (default: benchmarks/results/studies/FOLDER_NAME.json)")
     args = p.parse_args(argv)
     if not (args.folder / "study.yaml").is_file():
         p.error(f"{args.folder}: no study.yaml (not a study or demo folder)")
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     record = make_record("study", args.command, {"wall_s": args.wall_s, "cost": study_cost(args.folder).to_dict(),
                                                  "tables": _tables(args.folder)},
                          note=args.note, machine_info=info, commit_sha=commit(args.folder))
-    print(f"record: {write_record(record, args.out)}")
+    print(f"record: {write_record(record, args.out or RESULTS / 'studies' / f'{args.folder.resolve().name}.json')}")
     return 0
 
 
