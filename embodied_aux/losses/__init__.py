@@ -5,7 +5,7 @@ Plugins import only from here and from :mod:`embodied_aux.models` (and the data 
 from __future__ import annotations
 
 from embodied_aux.losses.anchors import AnchorSample, anchor_mean, check_anchor_fraction, sample_anchors
-from embodied_aux.losses.base import AgentDims, AuxLoss, action_cross_entropy, masked_mean
+from embodied_aux.losses.base import AgentDims, AuxLoss, action_cross_entropy, check_range, masked_mean
 from embodied_aux.losses.registry import (
     ENTRY_POINT_GROUP,
     AUTOLOAD_ENV,
@@ -28,6 +28,7 @@ __all__ = [
     "action_cross_entropy",
     "anchor_mean",
     "check_anchor_fraction",
+    "check_range",
     "create_loss",
     "discover_losses",
     "get_loss_class",

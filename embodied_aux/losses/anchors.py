@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from embodied_aux.losses.base import check_range
+
 __all__ = ["AnchorSample", "anchor_mean", "check_anchor_fraction", "sample_anchors"]
 
 
@@ -36,8 +38,7 @@ def check_anchor_fraction(value: float) -> float:
     ...
     ValueError: anchor_fraction must be in (0, 1] (the share of each episode's steps a rollout starts from), got 0
     """
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value <= 1.0:  # NaN fails too
-        raise ValueError(f"anchor_fraction must be in (0, 1] (the share of each episode's steps a rollout starts from), got {value!r}")
+    check_range("anchor_fraction", value, 0, 1, low_open=True, why="the share of each episode's steps a rollout starts from")
     return float(value)
 
 

@@ -85,15 +85,56 @@ class AuxLoss(nn.Module):
         return f"goal_dim={self.goal_dim}"
 
 
+def _bound(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else repr(x)
+
+
+def check_range(name: str, value: Any, low: float | None = None, high: float | None = None, *,
+                low_open: bool = False, high_open: bool = False, why: str = "") -> Any:
+    """``value`` when it is a number within the bounds; else a one-line ``ValueError`` quoting it.
+
+    The one check every objective's keyword-only hyper-parameters go through, so that each says
+    what it expected in the same words. ``low``/``high``: the bounds (None: unbounded), inclusive
+    unless ``low_open``/``high_open``; ``why``: said after the bounds. NaN and booleans fail.
+
+    >>> check_range("horizon", 4, 1)
+    4
+    >>> check_range("subsample_rate", 0.0, 0, 1, low_open=True)
+    Traceback (most recent call last):
+    ...
+    ValueError: subsample_rate must be in (0, 1], got 0.0
+    """
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if ok and low is not None:
+        ok = value > low if low_open else value >= low
+    if ok and high is not None:
+        ok = value < high if high_open else value <= high
+    if ok and value != value:  # NaN compares false to everything, unbounded included
+        ok = False
+    if not ok:
+        if high is None:
+            bounds = f"{'>' if low_open else '>='} {_bound(low)}" if low is not None else "a number"
+        elif low is None:
+            bounds = f"{'<' if high_open else '<='} {_bound(high)}"
+        else:
+            bounds = f"in {'(' if low_open else '['}{_bound(low)}, {_bound(high)}{')' if high_open else ']'}"
+        raise ValueError(f"{name} must be {bounds}{f' ({why})' if why else ''}, got {value!r}")
+    return value
+
+
 def masked_mean(values: Tensor, mask: Tensor) -> Tensor:
     """Mean of ``values`` over True entries of ``mask``; 0 (with gradient) when none are set.
 
+    The masked-out entries are selected away, not multiplied by 0: a NaN or inf at a padded step
+    (``0 * nan`` is NaN) never reaches the loss or its gradient, as torchrl's ``_reduce_loss``.
+
     >>> import torch
-    >>> masked_mean(torch.tensor([1.0, 3.0, 100.0]), torch.tensor([True, True, False]))
+    >>> masked_mean(torch.tensor([1.0, 3.0, float("nan")]), torch.tensor([True, True, False]))
     tensor(2.)
     """
-    mask = mask.to(values.dtype)
-    return (values * mask).sum() / mask.sum().clamp(min=1.0)
+    mask = mask.to(torch.bool)
+    kept = torch.where(mask, values, torch.zeros((), dtype=values.dtype, device=values.device))
+    return kept.sum() / mask.to(values.dtype).sum().clamp(min=1.0)
 
 
 def action_cross_entropy(logits: Tensor, target: Tensor, mask: Tensor, *, label_smoothing: float = 0.0) -> tuple[Tensor, Tensor]:

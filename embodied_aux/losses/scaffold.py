@@ -93,7 +93,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, check_range, masked_mean
 from embodied_aux.models import AgentOutput
 
 
@@ -117,8 +117,7 @@ class {cls}(AuxLoss):
 
     def __init__(self, *, weight: float = 1.0) -> None:
         super().__init__()
-        if not weight > 0:
-            raise ValueError(f"weight must be > 0, got {{weight!r}}")
+        check_range("weight", weight, 0, low_open=True)
         self.weight = weight
 
     def build(self, dims: AgentDims) -> None:

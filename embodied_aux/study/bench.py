@@ -19,13 +19,13 @@ its bench when it is resumed; ``embodied-aux report`` on a folder without one sa
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Iterator, Literal
 
+from embodied_aux.atomic import atomic_write_text
 from embodied_aux.errors import UserError
 
 if TYPE_CHECKING:
@@ -237,9 +237,7 @@ class StudyBench:
     def to_json(self, path: Path) -> None:
         data = {"schema": self.SCHEMA, "schema_version": self.VERSION, "threads": self.threads, "data_root": self.data_root,
                 "backbone": self.backbone, "rates": [r.to_dict() for r in self.rates.values()]}
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(data, indent=1))
-        os.replace(tmp, path)
+        atomic_write_text(path, json.dumps(data, indent=1))
 
     @classmethod
     def read(cls, path: Path) -> StudyBench | None:

@@ -14,6 +14,7 @@ from typing import Any
 from embodied_aux.artifacts import END_TO_END, PROBE_TASKS, STAT_BASELINES
 from embodied_aux.errors import UserError
 from embodied_aux.study.config import EQUIVALENCE_MARGIN, ObjectiveSpec
+from embodied_aux.study.jobfile import job_state, job_wall
 from embodied_aux.study.results import ResultRow, read_baselines_json, read_probe_json, read_run_json
 
 __all__ = ["Aggregate", "StudyResults", "collect"]
@@ -204,14 +205,6 @@ def _objectives_from(data: dict[str, Any]) -> list[ObjectiveSpec]:
     return out
 
 
-def _job_status(run_dir: Path) -> str:
-    try:
-        data = json.loads((run_dir / "job.json").read_text())
-    except (OSError, ValueError):
-        return "not started"
-    return str(data.get("status", "not started")) if isinstance(data, dict) else "not started"
-
-
 def collect(out: Path) -> StudyResults:
     """Read every finished run of the study in ``out`` (described by ``out/study.yaml``)."""
     import yaml
@@ -230,7 +223,7 @@ def collect(out: Path) -> StudyResults:
     runs = out / "runs"
 
     def note(run_dir: Path) -> None:
-        res.incomplete.append((run_dir.name, _job_status(run_dir), str(run_dir / "log.txt")))
+        res.incomplete.append((run_dir.name, job_state(run_dir), str(run_dir / "log.txt")))
 
     if any(b in STAT_BASELINES for b in baselines):
         bdir = runs / "baselines"
@@ -255,7 +248,7 @@ def collect(out: Path) -> StudyResults:
                 scores_e = []
             if not scores_e:
                 note(edir)
-            wall = _job_wall(edir)
+            wall = job_wall(edir)
             for s in scores_e:
                 if s.task in tasks:
                     res.rows.append(ResultRow("end_to_end", END_TO_END, "", "", "", seed,
@@ -280,7 +273,7 @@ def collect(out: Path) -> StudyResults:
                 res.rows.append(ResultRow(
                     "objective", label, obj.loss, json.dumps(obj.loss_args, sort_keys=True), "+".join(obj.pretrain_tasks),
                     seed, s.seed if s.seed is not None else seed, s.task, s.acc3, s.acc1, rec.pretrain_action_acc,
-                    rec.pretrain_val_loss, rec.frames, rec.wall_time_s if rec.wall_time_s is not None else _job_wall(rdir),
+                    rec.pretrain_val_loss, rec.frames, rec.wall_time_s if rec.wall_time_s is not None else job_wall(rdir),
                     str(rdir.relative_to(out)), **s.cells, episodes=_rel(s.episodes, out)))
     _collect_curves(res, out, data, note)
     return res
@@ -322,7 +315,7 @@ def _collect_curves(res: StudyResults, out: Path, data: dict[str, Any], note: An
                     rec = read_run_json(runs / source / "run.json") if obj is not None else None
                 except UserError:
                     rec = None
-                wall = _job_wall(bdir)
+                wall = job_wall(bdir)
                 for s in scores:
                     if s.task not in res.tasks:
                         continue
@@ -350,11 +343,3 @@ def _rel(path: str | None, out: Path) -> str:
         return str(p.resolve().relative_to(out.resolve()))
     except ValueError:
         return str(p)
-
-
-def _job_wall(run_dir: Path) -> float | None:
-    try:
-        value = json.loads((run_dir / "job.json").read_text()).get("wall_time_s")
-        return float(value) if value is not None else None
-    except (OSError, ValueError, TypeError):
-        return None

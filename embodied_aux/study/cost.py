@@ -28,12 +28,14 @@ the study's CPU time (`TARGETS`).
 from __future__ import annotations
 
 import json
-import os
 import resource
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
+
+from embodied_aux.atomic import atomic_write_text
+from embodied_aux.study.jobfile import JOB_FILE, read_job_status
 
 __all__ = ["COST_HEADER", "STAGES_FILE", "TARGETS", "KindCost", "StudyCost", "record_stage", "study_cost", "TRAINING_KINDS"]
 
@@ -190,9 +192,7 @@ class record_stage:  # noqa: N801 - used as a context manager, like contextlib's
         entry["wall_s"] = float(entry.get("wall_s", 0.0)) + time.monotonic() - self._t0
         entry["cpu_s"] = float(entry.get("cpu_s", 0.0)) + _cpu_now() - self._cpu0
         stages[self.name] = entry
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(stages, indent=2))
-        os.replace(tmp, path)
+        atomic_write_text(path, json.dumps(stages, indent=2))
 
 
 def _cpu_now() -> float:
@@ -265,8 +265,8 @@ def study_cost(out: Path) -> StudyCost:
         if isinstance(entry, dict):
             cost.kinds.append(KindCost(name, 1, 0, float(entry.get("cpu_s", 0.0)), float(entry.get("wall_s", 0.0))))
     by_kind: dict[str, KindCost] = {}
-    for status_path in sorted((out / "runs").glob("**/job.json")):
-        status = _read_json(status_path)
+    for status_path in sorted((out / "runs").glob(f"**/{JOB_FILE}")):
+        status = read_job_status(status_path.parent)
         if status.get("status") != "finished":
             continue
         kind = str(status.get("kind", "?"))

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from embodied_aux.atomic import atomic_path
 from embodied_aux.errors import UserError
 from embodied_aux.study.config import DecodeSpec, StudyConfig
 from embodied_aux.study.plan import Job, config_hash, insert_after_sources, jobs_prefix
@@ -179,7 +180,7 @@ def collect_decoding(res: StudyResults, out: Path) -> DecodeTable:
     import yaml
 
     from embodied_aux.decode.result import DecodeResult
-    from embodied_aux.study.collect import _job_status
+    from embodied_aux.study.jobfile import job_state
 
     try:
         study = yaml.safe_load((out / "study.yaml").read_text()) or {}
@@ -200,7 +201,7 @@ def collect_decoding(res: StudyResults, out: Path) -> DecodeTable:
             except UserError:
                 result = None
             if result is None:
-                res.incomplete.append((f"decode-{row}-s{seed}", _job_status(folder), str(folder / "log.txt")))
+                res.incomplete.append((f"decode-{row}-s{seed}", job_state(folder), str(folder / "log.txt")))
                 continue
             result.out_dir = str(folder)
             table.results[(row, seed)] = result
@@ -297,8 +298,8 @@ def plot_decode(table: DecodeTable, path: Path) -> Path | None:
         ax.set_title(f"{task}: what each belief encodes (linear decoder; R², balanced accuracy, IoU)", fontsize=8)
         fig.colorbar(im, ax=ax, fraction=0.025)
     fig.tight_layout()
-    fig.savefig(path.with_suffix(".tmp.png"))
-    path.with_suffix(".tmp.png").replace(path)
+    with atomic_path(path, ".png", what="figure") as tmp:
+        fig.savefig(tmp)
     return path
 
 

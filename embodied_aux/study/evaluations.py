@@ -173,7 +173,7 @@ def collect_evaluations(res: StudyResults, out: Path) -> ClosedLoop:
     ``evaluate`` section gets an empty `ClosedLoop` and unchanged rows."""
     import yaml
 
-    from embodied_aux.study.collect import _job_status
+    from embodied_aux.study.jobfile import job_state
 
     try:
         study = yaml.safe_load((out / "study.yaml").read_text()) or {}
@@ -195,7 +195,7 @@ def collect_evaluations(res: StudyResults, out: Path) -> ClosedLoop:
         except UserError:
             ev = None
         if ev is None:
-            res.incomplete.append((f"evaluate-{name}", _job_status(base / name), str(base / name / "log.txt")))
+            res.incomplete.append((f"evaluate-{name}", job_state(base / name), str(base / name / "log.txt")))
         return ev
 
     for policy in spec.policies:

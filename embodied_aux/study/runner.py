@@ -10,7 +10,6 @@ each start two threads per op; on SLURM it submits everything and the cluster sc
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import signal
 import time
@@ -18,8 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from embodied_aux.atomic import atomic_write_json, atomic_write_text
+from embodied_aux.atomic import atomic_write_text
 from embodied_aux.cpus import usable_cpus as cpu_count
+from embodied_aux.study.jobfile import read_job_status, write_job_status
 from embodied_aux.study.launchers import Handle, Launcher, LocalLauncher, reap_orphan
 from embodied_aux.study.plan import Job
 
@@ -56,16 +56,7 @@ class _Interrupted(Exception):
 
 
 def _write_status(job: Job, **fields_: object) -> None:
-    atomic_write_json(job.run_dir / "job.json", {"name": job.name, "kind": job.kind, "fingerprint": job.fingerprint, **fields_},
-                      indent=2, sort_keys=False)
-
-
-def _read_status(job: Job) -> dict[str, object]:
-    try:
-        data = json.loads((job.run_dir / "job.json").read_text())
-        return data if isinstance(data, dict) else {}
-    except (OSError, ValueError):
-        return {}
+    write_job_status(job.run_dir, {"name": job.name, "kind": job.kind, "fingerprint": job.fingerprint, **fields_})
 
 
 def run_jobs(
@@ -87,7 +78,7 @@ def run_jobs(
     summary = RunSummary()
     pending: list[Job] = []
     for job in jobs:
-        status = _read_status(job)
+        status = read_job_status(job.run_dir)
         if status.get("status") == "running":
             reap_orphan(job, status, log)
         if job.is_finished():

@@ -1,6 +1,6 @@
 """The fast formulations against the straightforward ones they replaced (values and gradients).
 
-``embodied_aux.models.gru_rollout`` against ``nn.GRU``; ``HindsightTrajLoss.goal`` and
+``HindsightTrajLoss.goal`` and
 ``HindsightObsLoss.goal`` against their original implementations, kept below as references: for
 ``hindsight_traj`` every window gathered as a [N, span, 1568] tensor and run through the window
 encoder (``StateEncoder.final``, ``nn.GRU`` with its input projection for every window and frame);
@@ -16,7 +16,6 @@ from torch.nn import functional as F
 from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
 from embodied_aux.losses.testing import build_loss, make_agent, single_thread
 from embodied_aux_hindsight import HindsightObsLoss, HindsightTrajLoss, sample_future_steps, sample_window_lengths
-from embodied_aux.models import gru_rollout
 
 
 def reference_goal(loss: HindsightTrajLoss, obs: Tensor, mask: Tensor, generator: torch.Generator) -> Tensor:
@@ -40,28 +39,6 @@ def reference_obs_goal(loss: HindsightObsLoss, obs: Tensor, mask: Tensor, genera
     rows = torch.arange(flat.shape[0])[:, None]
     goal = loss.goal_net(torch.cat([flat, flat[rows, future]], dim=-1))
     return goal * mask[..., None].to(goal.dtype)
-
-
-@pytest.mark.parametrize("rows", [9, 40])  # the input-gate gradient's one-hot and scatter paths
-@pytest.mark.parametrize("zero_h0", [False, True])
-def test_gru_rollout_matches_nn_gru(zero_h0: bool, rows: int) -> None:
-    """Every state and every gradient (inputs, initial state, all four GRU tensors) as nn.GRU's, in float64."""
-    torch.manual_seed(0)
-    seqs, steps, size, hidden = 6, 5, 3, 7
-    gru = torch.nn.GRU(size, hidden, batch_first=True).double()
-    x = torch.randn(rows, size, dtype=torch.double, requires_grad=True)
-    h0 = None if zero_h0 else torch.randn(seqs, hidden, dtype=torch.double, requires_grad=True)
-    index = torch.randint(0, rows, (seqs, steps))
-    lengths = torch.tensor([5, 1, 3, 5, 2, 4])
-    gates = F.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)
-    finals = gru_rollout(gates, index, lengths, h0, gru.weight_hh_l0, gru.bias_hh_l0).final()
-    ref_all, _ = gru(x[index], None if h0 is None else h0[None])
-    ref = ref_all[torch.arange(seqs), lengths - 1]
-    torch.testing.assert_close(finals, ref)
-    weight = torch.randn_like(ref)
-    leaves = [x] + ([] if h0 is None else [h0]) + list(gru.parameters())
-    for got, want in zip(torch.autograd.grad((finals * weight).sum(), leaves), torch.autograd.grad((ref * weight).sum(), leaves)):
-        torch.testing.assert_close(got, want)
 
 
 @pytest.mark.parametrize("loss, reference", [

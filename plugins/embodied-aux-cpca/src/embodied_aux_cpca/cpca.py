@@ -6,7 +6,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, anchor_mean, check_anchor_fraction, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, anchor_mean, check_anchor_fraction, check_range, masked_mean
 from embodied_aux.models import AgentOutput
 from embodied_aux_cpca.rollout import ActionRollout, future_targets, sample_queries
 
@@ -60,8 +60,7 @@ class CPCALoss(AuxLoss):
     def __init__(self, *, horizon: int = 4, action_embed_dim: int = 4, hidden: int = 32, anchor_fraction: float = 1.0) -> None:
         super().__init__()
         for name, value in (("horizon", horizon), ("action_embed_dim", action_embed_dim), ("hidden", hidden)):
-            if value < 1:
-                raise ValueError(f"{name} must be >= 1, got {value!r}")
+            check_range(name, value, 1)
         self.horizon = horizon
         self.action_embed_dim = action_embed_dim
         self.hidden = hidden

@@ -6,7 +6,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, check_range, masked_mean
 from embodied_aux.models import AgentOutput
 from embodied_aux_dynamics.sampling import next_step_mask, subsample_mask
 
@@ -39,10 +39,8 @@ class FwdDynLoss(AuxLoss):
 
     def __init__(self, *, action_embed_dim: int = 4, subsample_rate: float = 1.0) -> None:
         super().__init__()
-        if action_embed_dim < 1:
-            raise ValueError(f"action_embed_dim must be >= 1, got {action_embed_dim!r}")
-        if not 0.0 < subsample_rate <= 1.0:
-            raise ValueError(f"subsample_rate must be in (0, 1], got {subsample_rate!r}")
+        check_range("action_embed_dim", action_embed_dim, 1)
+        check_range("subsample_rate", subsample_rate, 0, 1, low_open=True)
         self.action_embed_dim = action_embed_dim
         self.subsample_rate = subsample_rate
 

@@ -6,7 +6,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy
+from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy, check_range
 from embodied_aux.models import AgentOutput
 from embodied_aux_dynamics.sampling import next_step_mask, subsample_mask
 
@@ -36,10 +36,8 @@ class InvDynLoss(AuxLoss):
 
     def __init__(self, *, subsample_rate: float = 1.0, subsample_min: int = 10) -> None:
         super().__init__()
-        if not 0.0 < subsample_rate <= 1.0:
-            raise ValueError(f"subsample_rate must be in (0, 1], got {subsample_rate!r}")
-        if subsample_min < 0:
-            raise ValueError(f"subsample_min must be >= 0, got {subsample_min!r}")
+        check_range("subsample_rate", subsample_rate, 0, 1, low_open=True)
+        check_range("subsample_min", subsample_min, 0)
         self.subsample_rate = subsample_rate
         self.subsample_min = subsample_min
 

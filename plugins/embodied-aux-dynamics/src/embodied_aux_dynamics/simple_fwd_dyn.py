@@ -6,7 +6,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, check_range, masked_mean
 from embodied_aux.models import AgentOutput
 from embodied_aux_dynamics.fwd_dyn import next_feature_target
 from embodied_aux_dynamics.sampling import next_step_mask
@@ -32,8 +32,7 @@ class SimpleFwdDynLoss(AuxLoss):
 
     def __init__(self, *, action_embed_dim: int = 4) -> None:
         super().__init__()
-        if action_embed_dim < 1:
-            raise ValueError(f"action_embed_dim must be >= 1, got {action_embed_dim!r}")
+        check_range("action_embed_dim", action_embed_dim, 1)
         self.action_embed_dim = action_embed_dim
 
     def build(self, dims: AgentDims) -> None:

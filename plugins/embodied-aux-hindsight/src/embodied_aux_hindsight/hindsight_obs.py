@@ -8,7 +8,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy
+from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy, check_range
 from embodied_aux.models import AgentOutput
 from embodied_aux_hindsight.sampling import GOAL_DIM, sample_future_steps
 
@@ -40,10 +40,8 @@ class HindsightObsLoss(AuxLoss):
 
     def __init__(self, *, max_distance: int = 20, hidden: int = 128) -> None:
         super().__init__()
-        if max_distance < 1:
-            raise ValueError(f"max_distance must be >= 1, got {max_distance!r}")
-        if hidden < 1:
-            raise ValueError(f"hidden must be >= 1, got {hidden!r}")
+        check_range("max_distance", max_distance, 1)
+        check_range("hidden", hidden, 1)
         self.max_distance = max_distance
         self.hidden = hidden
 

@@ -8,7 +8,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, check_anchor_fraction, masked_mean, sample_anchors
+from embodied_aux.losses import AgentDims, AuxLoss, check_anchor_fraction, check_range, masked_mean, sample_anchors
 from embodied_aux.models import AgentOutput, StateEncoder
 from embodied_aux.models import gru_rollout
 from embodied_aux_hindsight.sampling import GOAL_DIM, sample_window_lengths
@@ -49,8 +49,7 @@ class HindsightTrajLoss(AuxLoss):
 
     def __init__(self, *, max_length: int = 20, anchor_fraction: float = 1.0) -> None:
         super().__init__()
-        if max_length < 1:
-            raise ValueError(f"max_length must be >= 1, got {max_length!r}")
+        check_range("max_length", max_length, 1)
         self.max_length = max_length
         self.anchor_fraction = check_anchor_fraction(anchor_fraction)
 

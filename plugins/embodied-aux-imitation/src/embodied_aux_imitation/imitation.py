@@ -5,7 +5,7 @@ import torch
 from torch import Tensor, nn
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy
+from embodied_aux.losses import AgentDims, AuxLoss, action_cross_entropy, check_range
 from embodied_aux.models import AgentOutput
 
 
@@ -33,8 +33,7 @@ class ImitationLoss(AuxLoss):
 
     def __init__(self, *, label_smoothing: float = 0.0) -> None:
         super().__init__()
-        if not 0.0 <= label_smoothing < 1.0:
-            raise ValueError(f"label_smoothing must be in [0, 1), got {label_smoothing!r}")
+        check_range("label_smoothing", label_smoothing, 0, 1, high_open=True)
         self.label_smoothing = label_smoothing
 
     def build(self, dims: AgentDims) -> None:

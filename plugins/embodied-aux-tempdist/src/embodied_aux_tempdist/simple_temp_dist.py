@@ -5,7 +5,7 @@ import torch
 from torch import Tensor, nn
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, check_range, masked_mean
 from embodied_aux.models import AgentOutput
 from embodied_aux_tempdist.sampling import sample_past_offsets
 
@@ -32,10 +32,8 @@ class SimpleTempDistLoss(AuxLoss):
 
     def __init__(self, *, max_distance: int = 20, hidden: int = 128) -> None:
         super().__init__()
-        if max_distance < 1:
-            raise ValueError(f"max_distance must be >= 1, got {max_distance!r}")
-        if hidden < 1:
-            raise ValueError(f"hidden must be >= 1, got {hidden!r}")
+        check_range("max_distance", max_distance, 1)
+        check_range("hidden", hidden, 1)
         self.max_distance = max_distance
         self.hidden = hidden
 

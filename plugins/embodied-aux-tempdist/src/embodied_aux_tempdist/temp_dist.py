@@ -5,7 +5,7 @@ import torch
 from torch import Tensor, nn
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, check_range, masked_mean
 from embodied_aux.models import AgentOutput
 from embodied_aux_tempdist.sampling import sample_pairs
 
@@ -34,10 +34,8 @@ class TempDistLoss(AuxLoss):
 
     def __init__(self, *, num_pairs: int = 8, min_length: int = 7) -> None:
         super().__init__()
-        if num_pairs < 1:
-            raise ValueError(f"num_pairs must be >= 1, got {num_pairs!r}")
-        if min_length < 2:
-            raise ValueError(f"min_length must be >= 2 (a distance needs two frames), got {min_length!r}")
+        check_range("num_pairs", num_pairs, 1)
+        check_range("min_length", min_length, 2, why="a distance needs two frames")
         self.num_pairs = num_pairs
         self.min_length = min_length
 

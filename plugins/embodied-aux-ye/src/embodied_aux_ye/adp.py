@@ -6,7 +6,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, masked_mean
+from embodied_aux.losses import AgentDims, AuxLoss, check_range, masked_mean
 from embodied_aux.models import AgentOutput
 from embodied_aux_ye.windows import window_actions, window_mask
 
@@ -47,8 +47,7 @@ class ADPLoss(AuxLoss):
     def __init__(self, *, horizon: int = 6, hidden: int = 32) -> None:
         super().__init__()
         for name, value in (("horizon", horizon), ("hidden", hidden)):
-            if value < 1:
-                raise ValueError(f"{name} must be >= 1, got {value!r}")
+            check_range(name, value, 1)
         self.horizon = horizon
         self.hidden = hidden
 

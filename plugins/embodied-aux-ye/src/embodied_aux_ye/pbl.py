@@ -6,7 +6,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from embodied_aux.data.batch import TrajectoryBatch
-from embodied_aux.losses import AgentDims, AuxLoss, anchor_mean, check_anchor_fraction, masked_mean, sample_anchors
+from embodied_aux.losses import AgentDims, AuxLoss, anchor_mean, check_anchor_fraction, check_range, masked_mean, sample_anchors
 from embodied_aux.models import Agent, AgentOutput, Compressor, gru_rollout
 from embodied_aux_ye.windows import window_mask
 
@@ -65,12 +65,9 @@ class PBLLoss(AuxLoss):
                  reverse_weight: float = 1.0, anchor_fraction: float = 1.0) -> None:
         super().__init__()
         for name, value in (("horizon", horizon), ("hidden", hidden), ("action_embed_dim", action_embed_dim)):
-            if value < 1:
-                raise ValueError(f"{name} must be >= 1, got {value!r}")
-        if not 0.0 <= ema_decay < 1.0:
-            raise ValueError(f"ema_decay must be in [0, 1), got {ema_decay!r}")
-        if not reverse_weight >= 0.0:
-            raise ValueError(f"reverse_weight must be >= 0, got {reverse_weight!r}")
+            check_range(name, value, 1)
+        check_range("ema_decay", ema_decay, 0, 1, high_open=True)
+        check_range("reverse_weight", reverse_weight, 0)
         self.horizon = horizon
         self.hidden = hidden
         self.action_embed_dim = action_embed_dim

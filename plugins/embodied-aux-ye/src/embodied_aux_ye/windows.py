@@ -4,6 +4,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from embodied_aux.losses import check_range
+
 
 def window_mask(mask: Tensor, horizon: int) -> Tensor:
     """True at (b, t) when t and t + ``horizon`` are both real steps of episode b.
@@ -16,8 +18,7 @@ def window_mask(mask: Tensor, horizon: int) -> Tensor:
     >>> window_mask(torch.tensor([[True, True, True, True], [True, True, False, False]]), 2).tolist()
     [[True, True, False, False], [False, False, False, False]]
     """
-    if horizon < 1:
-        raise ValueError(f"horizon must be >= 1, got {horizon!r}")
+    check_range("horizon", horizon, 1)
     lengths = mask.sum(1)
     steps = torch.arange(mask.shape[1], device=mask.device)
     return mask & (steps[None, :] + horizon < lengths[:, None])
