@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from record_study import _commit, _machine  # noqa: E402
+from embodied_aux.wandb_mode import WandbTarget
 
 
 def _cpu() -> float:
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     from embodied_aux.artifacts import PROBE_TASKS, PretrainedAgent
     from embodied_aux.decode.run import run_decode
     from embodied_aux.decode.settings import DecodeSettings
-    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.run import ProbeSettings, run_probe
 
     load_before = os.getloadavg()
     a.work.mkdir(parents=True, exist_ok=True)
@@ -82,12 +83,10 @@ def main(argv: list[str] | None = None) -> int:
     probe: dict[str, Any] = {}
     for task in PROBE_TASKS:
         clock = Clock()
-        res = run_probe(PretrainedAgent.load(ckpt), a.data_root, task, seed=0, max_frames=a.probe_frames, lr=2e-3,
-                        max_frames_per_batch=128, out_dir=a.work / f"probe-{task}", resume=False, callbacks=[clock],
-                        progress_bar=False, num_workers=0, accelerator="cpu")
+        res = run_probe(PretrainedAgent.load(ckpt), a.data_root, ProbeSettings(task=task, seed=0, max_frames=a.probe_frames, lr=2e-3, max_frames_per_batch=128, num_workers=0, accelerator="cpu"), out_dir=a.work / f"probe-{task}", resume=False, callbacks=[clock], progress_bar=False)
         probe[task] = {"frames": res.frames, "steps": res.steps, "train_cpu_s": round(clock.cpu, 2), "train_wall_s": round(clock.wall, 2)}
     c0, t0 = _cpu(), time.perf_counter()
-    dec = run_decode(PretrainedAgent.load(ckpt), a.data_root, a.work / "decode", DecodeSettings(), wandb_mode="disabled",
+    dec = run_decode(PretrainedAgent.load(ckpt), a.data_root, a.work / "decode", DecodeSettings(), wandb=WandbTarget("disabled"),
                      log=lambda m: None)
     decode = {"cpu_s": round(_cpu() - c0, 2), "wall_s": round(time.perf_counter() - t0, 2), "timings_wall_s": dec.timings,
               "episodes": dec.episodes, "steps": dec.steps}

@@ -154,11 +154,10 @@ def fit_rate(root: Path, run: Path, steps: int, backbone: str | None, channels: 
 
 def probe_rate(ckpt: Path, root: Path, out: Path, frames: int, workers: int, embed: bool | None, task: str = "objectnav") -> float:
     from embodied_aux.artifacts import PretrainedAgent
-    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.run import ProbeSettings, run_probe
 
     timer = StepTimer()
-    run_probe(PretrainedAgent.load(ckpt), root, task, seed=0, max_frames=frames, out_dir=out, num_workers=workers, val_split=None,
-              callbacks=[timer], accelerator="cpu", resume=False, embed=embed, progress_bar=False)
+    run_probe(PretrainedAgent.load(ckpt), root, ProbeSettings(task=task, seed=0, max_frames=frames, num_workers=workers, val_split=None, accelerator="cpu", embed=embed), out_dir=out, callbacks=[timer], resume=False, progress_bar=False)
     return timer.rate
 
 

@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import argparse
 import re
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 from jsonargparse import ArgumentParser
 
 from embodied_aux.errors import OneLineOptionErrors, OptionError
 
-__all__ = ["OptionParser", "add_flag", "add_option", "add_progress", "dataset_root", "as_name_list"]
+__all__ = ["OptionParser", "add_flag", "add_option", "add_progress", "add_settings_arguments", "dataset_root", "as_name_list", "settings_from"]
 
 
 class OptionParser(OneLineOptionErrors, ArgumentParser):
@@ -117,3 +117,41 @@ def as_name_list(value: str | Sequence[str] | None, option: str) -> list[str] | 
     if not names:
         raise OptionError(f"{option}: no names given (expected e.g. {option}=[a,b] or {option}=a,b)")
     return names
+
+
+def add_settings_arguments(parser: ArgumentParser, cls: type, *, skip: Sequence[str] = (), defaults: Mapping[str, Any] | None = None,
+                           names: Mapping[str, str] | None = None) -> ArgumentParser:
+    """One option per field of the settings dataclass ``cls`` (a frozen dataclass whose fields are
+    declared once with their type, default and ``metadata["help"]``): ``--NAME``, or
+    ``--names[NAME]``. ``skip``: fields the command fixes itself; ``defaults``: a command's own
+    defaults where they differ (the study's jobs choose their loader workers as ``fit`` does)."""
+    import dataclasses
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        default = (defaults or {}).get(f.name, f.default)
+        parser.add_argument(f"--{(names or {}).get(f.name, f.name)}", type=hints[f.name], default=default, help=f.metadata.get("help"))
+    return parser
+
+
+def settings_from(cls: type, ns: Any, names: Mapping[str, str] | None = None, **fixed: Any) -> Any:
+    """The ``cls`` settings a parser built by `add_settings_arguments` read from ``ns`` (a field
+    the parser lacks keeps its default; ``fixed`` wins)."""
+    import dataclasses
+
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name in fixed:
+            continue
+        node = ns
+        try:
+            for part in (names or {}).get(f.name, f.name).split("."):
+                node = node[part] if isinstance(node, Mapping) else getattr(node, part)
+        except (AttributeError, KeyError):
+            continue
+        values[f.name] = node
+    return cls(**values, **fixed)
+

@@ -6,11 +6,23 @@ from __future__ import annotations
 
 import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["INIT_TIMEOUT_S", "choose_wandb_mode", "init_run", "init_timeout_s", "online_unavailable", "resolve_wandb_mode",
-           "wandb_account_configured"]
+__all__ = ["INIT_TIMEOUT_S", "WandbTarget", "choose_wandb_mode", "init_run", "init_timeout_s", "online_unavailable",
+           "resolve_wandb_mode", "wandb_account_configured"]
+
+
+@dataclass(frozen=True)
+class WandbTarget:
+    """Where a command's run logs: the W&B mode (None: `resolve_wandb_mode`'s rule), project, group
+    and run name (None: the command's own)."""
+
+    mode: str | None = None
+    project: str = "embodied-aux"
+    group: str | None = None
+    name: str | None = None
 
 
 def wandb_account_configured() -> bool:

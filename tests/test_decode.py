@@ -19,6 +19,7 @@ from embodied_aux.cli import main
 from embodied_aux.decode.result import DecodeResult, EpisodeSums
 from embodied_aux.decode.settings import DecodeSettings
 from embodied_aux.decode.targets import TARGETS, episode_targets, house_geometry
+from embodied_aux.wandb_mode import WandbTarget
 
 HIDDEN = 16
 
@@ -66,7 +67,7 @@ def _decode(monkeypatch: pytest.MonkeyPatch, kind: str, ckpt: Path, data: Path, 
     monkeypatch.setattr(run_module, "agent_rows", _pose_rows(kind))
     base = dict(tasks=("objectnav",), train_episodes=None, val_episodes=None, test_episodes=None, controls=("constant", "shuffled"),
                 decoders=("linear",), targets=("position", "room_type"))
-    return run_module.run_decode(PretrainedAgent.load(ckpt), data, out, DecodeSettings(**{**base, **settings}), wandb_mode="disabled",
+    return run_module.run_decode(PretrainedAgent.load(ckpt), data, out, DecodeSettings(**{**base, **settings}), wandb=WandbTarget("disabled"),
                                  log=lambda m: None)
 
 
@@ -106,7 +107,7 @@ def test_cached_beliefs_are_the_agents_forward_pass(tiny_data: Path, ckpt: Path,
 
     settings = DecodeSettings(tasks=("leave_and_return",), train_episodes=4, val_episodes=2, test_episodes=2, targets=("steps",),
                               controls=("untrained",), decoders=("linear",), max_frames_per_batch=64)
-    res = run_decode(PretrainedAgent.load(ckpt), tiny_data, tmp_path / "d", settings, wandb_mode="disabled", log=lambda m: None)
+    res = run_decode(PretrainedAgent.load(ckpt), tiny_data, tmp_path / "d", settings, wandb=WandbTarget("disabled"), log=lambda m: None)
     assert res.episodes["leave_and_return"] == {"train": 4, "val": 2, "test": 2}
     with np.load(tmp_path / "d" / "beliefs.npz", allow_pickle=False) as z:
         cached, keys = z["leave_and_return.test.rep.belief"], [str(k) for k in z["leave_and_return.test.keys"]]
@@ -127,7 +128,7 @@ def test_cached_beliefs_are_the_agents_forward_pass(tiny_data: Path, ckpt: Path,
     np.testing.assert_allclose(cached, expected, rtol=0, atol=1e-5)
     assert not np.allclose(untrained, cached)  # the untrained control has its own (random) weights
     # a rerun of the finished run reads it back instead of recomputing
-    again = run_decode(PretrainedAgent.load(ckpt), tiny_data, tmp_path / "d", settings, wandb_mode="disabled", log=lambda m: None)
+    again = run_decode(PretrainedAgent.load(ckpt), tiny_data, tmp_path / "d", settings, wandb=WandbTarget("disabled"), log=lambda m: None)
     assert again == res
 
 

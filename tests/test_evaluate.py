@@ -143,13 +143,12 @@ def test_first_episodes_only(tiny_data: Path) -> None:
 @pytest.fixture(scope="module")
 def probe_ckpts(tiny_data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A (briefly trained, end-to-end) probe checkpoint per task on the tiny dataset's frames."""
-    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.run import ProbeSettings, run_probe
 
     out = tmp_path_factory.mktemp("probes")
     ckpts = {}
     for task in ("objectnav", "leave_and_return"):
-        res = run_probe(None, tiny_data, task, max_frames=200, end_to_end=True, hidden_size=16, backbone="random_conv",
-                        backbone_args={"channels": 16}, out_dir=out / task, val_split=None, accelerator="cpu")
+        res = run_probe(None, tiny_data, ProbeSettings(task=task, max_frames=200, end_to_end=True, hidden_size=16, backbone="random_conv", backbone_args={"channels": 16}, val_split=None, accelerator="cpu"), out_dir=out / task)
         ckpts[task] = Path(res.checkpoint)
     return ckpts
 
@@ -182,11 +181,11 @@ def test_probe_stepped_one_frame_at_a_time_equals_the_probe_over_whole_episodes(
 
 
 def test_probe_rollout_from_a_checkpoint_is_reproducible(tiny_data: Path, probe_ckpts: dict[str, Path], tmp_path: Path) -> None:
-    from embodied_aux.evaluate.run import run_evaluate
+    from embodied_aux.evaluate.run import EvaluateSettings, WandbTarget, run_evaluate
 
     for task, ckpt in probe_ckpts.items():
-        runs = [run_evaluate(tiny_data, ckpt, policy="probe", max_steps=40, mode=mode, out_dir=tmp_path / f"{task}-{mode}-{k}",
-                             progress=False, wandb_mode="disabled") for mode in ("first_action", "plan") for k in range(2)]
+        runs = [run_evaluate(tiny_data, ckpt, None, EvaluateSettings(policy="probe", max_steps=40, mode=mode),
+                             out_dir=tmp_path / f"{task}-{mode}-{k}", progress=False, wandb=WandbTarget("disabled")) for mode in ("first_action", "plan") for k in range(2)]
         assert runs[0].task == task and len(runs[0].episodes) == 4
         assert runs[0].episodes == runs[1].episodes and runs[2].episodes == runs[3].episodes
         assert runs[0].frames == sum(o.steps for o in runs[0].episodes)
@@ -286,11 +285,10 @@ def test_a_probe_trained_on_cached_features_runs_their_source_backbone_in_closed
     frames, so the policy runs the backbone that made the features, and sees what the probe saw."""
     from embodied_aux.backbones.cache import ensure_feature_cache
     from embodied_aux.evaluate.run import build_policy
-    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.run import ProbeSettings, run_probe
 
     args = {"channels": 16, "seed": 0}
-    res = run_probe(None, tiny_data, "objectnav", max_frames=100, end_to_end=True, hidden_size=16, backbone="random_conv",
-                    backbone_args=args, out_dir=tmp_path / "probe", val_split=None, accelerator="cpu", embed=True)
+    res = run_probe(None, tiny_data, ProbeSettings(task="objectnav", max_frames=100, end_to_end=True, hidden_size=16, backbone="random_conv", backbone_args=args, val_split=None, accelerator="cpu", embed=True), out_dir=tmp_path / "probe")
     cache = ensure_feature_cache(tiny_data, "random_conv", args, progress=False, log=None)
     assert res.data_root == str(cache)
     policy, task = build_policy("probe", res.checkpoint, None, "first_action", 0)

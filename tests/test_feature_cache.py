@@ -148,7 +148,7 @@ def test_fit_on_cache_with_a_frame_config_then_probe_finds_the_same_features(tin
     random_conv arguments stay behind), the checkpoint records the backbone behind the features, and
     a probe given the *frame* dataset reads that backbone's cache, not the frames."""
     from embodied_aux.artifacts import PretrainedAgent
-    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.run import ProbeSettings, run_probe
     from embodied_aux.training_cli import run_lightning_cli
 
     cache = ensure_feature_cache(tiny, "random_conv", SMALL, progress=False, log=None)
@@ -164,16 +164,14 @@ def test_fit_on_cache_with_a_frame_config_then_probe_finds_the_same_features(tin
     source = {"name": "random_conv", "args": {"channels": 8, "seed": 0}}
     assert hp["backbone"] == "precomputed" and hp["backbone_args"] == {"channels": 8, "source": source}
 
-    res = run_probe(PretrainedAgent.load(ckpt), tiny, "objectnav", max_frames=60, max_frames_per_batch=64, out_dir=tmp_path / "probe",
-                    val_split=None, accelerator="cpu")
+    res = run_probe(PretrainedAgent.load(ckpt), tiny, ProbeSettings(task="objectnav", max_frames=60, max_frames_per_batch=64, val_split=None, accelerator="cpu"), out_dir=tmp_path / "probe")
     assert res.data_root == str(cache) and res.frames >= 60
     # the features of another backbone are refused, in one line
     other = ensure_feature_cache(tiny, "random_conv", {"channels": 8, "seed": 1}, progress=False, log=None)
     with pytest.raises(UserError, match=r"trained on features of random_conv \{\"channels\": 8, \"seed\": 0\}.*\"seed\": 1"):
-        run_probe(PretrainedAgent.load(ckpt), other, "objectnav", max_frames=60, out_dir=tmp_path / "probe2", val_split=None, accelerator="cpu")
+        run_probe(PretrainedAgent.load(ckpt), other, ProbeSettings(task="objectnav", max_frames=60, val_split=None, accelerator="cpu"), out_dir=tmp_path / "probe2")
     with pytest.raises(UserError, match="trained on precomputed features"):
-        run_probe(PretrainedAgent.load(ckpt), tiny, "objectnav", max_frames=60, out_dir=tmp_path / "probe3", val_split=None, accelerator="cpu",
-                  embed=False)
+        run_probe(PretrainedAgent.load(ckpt), tiny, ProbeSettings(task="objectnav", max_frames=60, val_split=None, accelerator="cpu", embed=False), out_dir=tmp_path / "probe3")
 
 
 @pytest.mark.parametrize("embed", [True, False])

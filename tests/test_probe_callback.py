@@ -79,7 +79,7 @@ def test_without_a_checkpoint_on_disk_the_live_module_is_probed_and_nothing_is_s
     from embodied_aux.losses.registry import get_entry
     from embodied_aux.pretrain import PretrainModule
     from embodied_aux.probe.callback import FreezeAndProbe
-    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.run import ProbeSettings, run_probe
 
     data = write_probe_dataset(tmp_path / "data")
     torch.manual_seed(0)
@@ -100,8 +100,7 @@ def test_without_a_checkpoint_on_disk_the_live_module_is_probed_and_nothing_is_s
     assert pretraining_ckpts == []  # only the probe's own checkpoints/last.ckpt exist
 
     saved = PretrainedAgent.from_module(model).save(tmp_path / "copy" / "model.ckpt")
-    reloaded = run_probe(PretrainedAgent.load(saved), str(data), "objectnav", 0, 120, 1e-2, max_frames_per_batch=64,
-                         out_dir=tmp_path / "copy" / "probe", accelerator="cpu", devices=1, progress_bar=False)
+    reloaded = run_probe(PretrainedAgent.load(saved), str(data), ProbeSettings(task="objectnav", seed=0, max_frames=120, lr=1e-2, max_frames_per_batch=64, accelerator="cpu", devices=1), out_dir=tmp_path / "copy" / "probe", progress_bar=False)
     assert (live.acc3, live.acc1, live.loss, live.frames, live.steps) == (
         reloaded.acc3, reloaded.acc1, reloaded.loss, reloaded.frames, reloaded.steps)
     assert live.metrics == reloaded.metrics

@@ -81,11 +81,10 @@ def pretrain_ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.mark.parametrize("task", ["objectnav", "leave_and_return"])
 def test_probe_trains_and_leaves_frozen_weights_identical(task: str, probe_data: Path, pretrain_ckpt: Path, tmp_path: Path) -> None:
     from embodied_aux.pretrain import load_pretrained_agent
-    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.run import ProbeSettings, run_probe
 
     before = {k: v.clone() for k, v in load_pretrained_agent(pretrain_ckpt).agent.state_dict().items()}
-    res = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, task, seed=0, max_frames=300, max_frames_per_batch=64, out_dir=tmp_path / "p",
-                    lr=1e-2, save_every_n_steps=2)
+    res = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, ProbeSettings(task=task, seed=0, max_frames=300, max_frames_per_batch=64, lr=1e-2, save_every_n_steps=2), out_dir=tmp_path / "p")
     assert res.frozen_unchanged is True
     assert res.frames >= 300 and res.steps > 0
     assert set(res.metrics) == {"val", "test"}
@@ -123,12 +122,10 @@ def test_saved_checkpoint_holds_the_final_weights_and_reproduces_acc3(end_to_end
     Lightning's "weights_only was not set" line."""
     from embodied_aux.data.datamodule import TrajectoryDataModule
     from embodied_aux.probe.module import load_probe_module
-    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.run import ProbeSettings, run_probe
 
     caplog.set_level(logging.INFO, logger="lightning.pytorch")
-    res = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", seed=0, max_frames=300, max_frames_per_batch=32,
-                    end_to_end=end_to_end,
-                    out_dir=tmp_path / "p", lr=1e-2, save_every_n_steps=5)
+    res = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, ProbeSettings(task="objectnav", seed=0, max_frames=300, max_frames_per_batch=32, end_to_end=end_to_end, lr=1e-2, save_every_n_steps=5), out_dir=tmp_path / "p")
     assert res.steps > 5 and res.steps % 5 != 0, res.steps  # the stop step is not a periodic save: the case that was broken
     last = Path(res.checkpoint)
     assert last == tmp_path / "p" / "checkpoints" / "last.ckpt"
@@ -180,18 +177,18 @@ class FirstStep(pl.Callback):
 # tell that our datamodule resumes the epoch's data where it stopped (docs/probe.md).
 @pytest.mark.filterwarnings("ignore:You're resuming from a checkpoint that ended before the epoch ended")
 def test_probe_resumes_from_its_own_checkpoint(probe_data: Path, pretrain_ckpt: Path, tmp_path: Path) -> None:
-    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.run import ProbeSettings, run_probe
 
-    kw: dict[str, Any] = dict(seed=1, max_frames=400, max_frames_per_batch=48, save_every_n_steps=3, val_split=None)
-    full = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "full", **kw)
+    kw = ProbeSettings(task="objectnav", seed=1, max_frames=400, max_frames_per_batch=48, save_every_n_steps=3, val_split=None)
+    full = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, kw, out_dir=tmp_path / "full")
     assert full.steps > 4
     with pytest.raises(Interrupt):
-        run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "cut", callbacks=[InterruptAt(3)], **kw)
+        run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, kw, out_dir=tmp_path / "cut", callbacks=[InterruptAt(3)])
     assert not (tmp_path / "cut" / "result.json").exists()
     saved = torch.load(tmp_path / "cut" / "checkpoints" / "last.ckpt", weights_only=True)
     assert saved["global_step"] == 3
     first = FirstStep()
-    resumed = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "cut", callbacks=[first], **kw)
+    resumed = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, kw, out_dir=tmp_path / "cut", callbacks=[first])
     assert first.first == 3  # continued from the saved step, not from 0
     assert resumed.resumed_from and resumed.frames >= 400
     assert resumed.frozen_unchanged is True
@@ -201,27 +198,25 @@ def test_probe_resumes_from_its_own_checkpoint(probe_data: Path, pretrain_ckpt: 
     assert (resumed.steps, resumed.frames) == (full.steps, full.frames)
     assert resumed.acc3 == pytest.approx(full.acc3, abs=1e-6) and resumed.acc1 == pytest.approx(full.acc1, abs=1e-6)
     # a finished probe is not run again, and different settings in the same folder are refused
-    assert run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "cut", **kw) == resumed
+    assert run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, kw, out_dir=tmp_path / "cut") == resumed
     from embodied_aux.errors import UserError
 
     with pytest.raises(UserError, match="max_frames"):
-        run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "objectnav", out_dir=tmp_path / "cut", **{**kw, "max_frames": 500})
+        run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, kw.replace(max_frames=500), out_dir=tmp_path / "cut")
 
 
 def test_skipping_the_val_pass_changes_no_test_figure(probe_data: Path, pretrain_ckpt: Path, tmp_path: Path) -> None:
     """The study's probes skip the val pass (``val_split=None``): training and the test evaluation are
     the same to the last bit, and a probe folder resumes whichever the earlier run did."""
-    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.run import ProbeSettings, run_probe
     from embodied_aux.probe.scores import EpisodeScores
 
-    runs = {split: run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "leave_and_return", seed=0, max_frames=200,
-                             max_frames_per_batch=64, out_dir=tmp_path / str(split), val_split=split)
+    runs = {split: run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, ProbeSettings(task="leave_and_return", seed=0, max_frames=200, max_frames_per_batch=64, val_split=split), out_dir=tmp_path / str(split))
             for split in ("val", None)}
     with_val, without = runs["val"], runs[None]
     assert set(with_val.metrics) == {"val", "test"} and set(without.metrics) == {"test"}
     assert without.metrics["test"] == with_val.metrics["test"] and (without.steps, without.frames) == (with_val.steps, with_val.frames)
     a, b = EpisodeScores.load(with_val.episodes), EpisodeScores.load(without.episodes)
     assert a.keys == b.keys and all(np.array_equal(a.correct[m], b.correct[m]) and np.array_equal(a.scored[m], b.scored[m]) for m in a.scored)
-    again = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, "leave_and_return", seed=0, max_frames=200,
-                      max_frames_per_batch=64, out_dir=tmp_path / "None", val_split="val")
+    again = run_probe(PretrainedAgent.load(pretrain_ckpt), probe_data, ProbeSettings(task="leave_and_return", seed=0, max_frames=200, max_frames_per_batch=64, val_split="val"), out_dir=tmp_path / "None")
     assert again.acc3 == without.acc3 and set(again.metrics) == {"test"}  # the finished run, not a new one

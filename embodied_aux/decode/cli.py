@@ -69,11 +69,12 @@ def decode_main(argv: Sequence[str]) -> int:
     from embodied_aux.artifacts import PretrainedAgent
     from embodied_aux.decode.result import markdown_table
     from embodied_aux.decode.run import run_decode
+    from embodied_aux.wandb_mode import WandbTarget
 
     pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path, where="--ckpt_path: ")
     res = run_decode(pretrained, a.data.root, a.out, settings, backbone=a.backbone, backbone_args=a.backbone_args,
-                     hidden_size=a.hidden_size, prev_action_embed=a.prev_action_embed, embed=a.embed, wandb_mode=a.wandb_mode,
-                     wandb_project=a.wandb.project, wandb_group=a.wandb.group, wandb_name=a.wandb.name)
+                     hidden_size=a.hidden_size, prev_action_embed=a.prev_action_embed, embed=a.embed,
+                     wandb=WandbTarget(a.wandb_mode, a.wandb.project, a.wandb.group, a.wandb.name))
     print(markdown_table(res))
     tests = ", ".join(f"{task}: {n['test']} test episodes" for task, n in res.episodes.items())
     print(f"\nvalue [95 % CI over test houses] ({tests}); differences paired on the same episodes")

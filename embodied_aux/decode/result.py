@@ -18,6 +18,7 @@ import numpy as np
 
 from embodied_aux.atomic import atomic_path
 from embodied_aux.artifacts import _Artifact
+from embodied_aux.markdown import md_table
 from embodied_aux.errors import UserError
 
 __all__ = ["DecodeResult", "EpisodeSums", "markdown_table", "md_table", "sums_key"]
@@ -153,12 +154,3 @@ def markdown_table(result: DecodeResult) -> str:
         line += [_cell(main, k) for k in extra]
         rows.append(line)
     return md_table(header, rows)
-
-
-def md_table(header: list[str], rows: list[list[str]]) -> str:
-    """A Markdown table (``|`` inside a cell escaped); the study's tables are drawn the same way."""
-    def cell(text: str) -> str:
-        return str(text).replace("|", "\\|").replace("\n", " ")
-
-    lines = ["| " + " | ".join(map(cell, header)) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    return "\n".join(lines + ["| " + " | ".join(map(cell, r)) + " |" for r in rows])

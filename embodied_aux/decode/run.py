@@ -23,6 +23,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from embodied_aux.atomic import atomic_path, atomic_write_text
+from embodied_aux.wandb_mode import WandbTarget
 from embodied_aux.artifacts import AgentSpec, PretrainedAgent, write_json
 from embodied_aux.data import schema
 from embodied_aux.decode.beliefs import EpisodeSet, agent_rows, iter_batches, select_episodes, split_refs
@@ -126,9 +128,8 @@ def _save_cache(path: Path, config: dict[str, Any], data: dict[str, dict[str, _S
             for name in s.values:
                 arrays[f"{p}.y.{name}"] = s.values[name]
                 arrays[f"{p}.v.{name}"] = s.valid[name]
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic_path(path, ".npz", what="decoding cache") as tmp:
+        np.savez(tmp, **arrays)
 
 
 def _load_cache(path: Path, config: dict[str, Any]) -> dict[str, dict[str, _Split]] | None:
@@ -276,8 +277,7 @@ def _summarise(task: str, targets: Sequence[Target], keys: list[str], sums: dict
 def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                settings: DecodeSettings = DecodeSettings(), *, backbone: str | None = None, backbone_args: dict[str, Any] | None = None,
                hidden_size: int | None = None, prev_action_embed: int | None = None, embed: bool | None = None,
-               wandb_mode: str | None = None, wandb_project: str = "embodied-aux", wandb_group: str | None = None,
-               wandb_name: str | None = None, log: Callable[[str], None] = _log) -> DecodeResult:
+               wandb: WandbTarget = WandbTarget(), log: Callable[[str], None] = _log) -> DecodeResult:
     """Decode what the frozen agent's beliefs encode (docs/decode.md); writes ``out_dir`` (module docstring).
 
     Args:
@@ -289,7 +289,7 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
         out_dir: the run's folder.
         settings: `DecodeSettings`.
         embed: which storage to read, as ``embodied-aux probe --embed``.
-        wandb_mode, wandb_project, wandb_group, wandb_name: the W&B run the table is logged to.
+        wandb: the W&B run the table is logged to (mode, project, group, name).
     """
     import torch
 
@@ -367,11 +367,9 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
     finally:
         torch.set_num_threads(threads)
     table = markdown_table(result)
-    tmp = out / "decode.md.tmp"
-    tmp.write_text(table + "\n")
-    os.replace(tmp, out / "decode.md")
+    atomic_write_text(out / "decode.md", table + "\n")
     result.to_json(result_path)
-    log_to_wandb(result, out, table, wandb_mode, wandb_project, wandb_group, wandb_name)
+    log_to_wandb(result, out, table, wandb.mode, wandb.project, wandb.group, wandb.name)
     return result
 
 

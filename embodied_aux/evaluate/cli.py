@@ -5,16 +5,14 @@ import json
 import sys
 from typing import Literal, Sequence
 
-from embodied_aux.options import OptionParser, add_progress
+from embodied_aux.options import OptionParser, add_progress, add_settings_arguments, settings_from
 
 __all__ = ["evaluate_main", "evaluate_parser"]
 
 
 def evaluate_parser() -> OptionParser:
     from embodied_aux.artifacts import PROBE_TASKS
-    from embodied_aux.evaluate.policies import POLICIES, Mode
-    from embodied_aux.evaluate.rollout import DEFAULT_BATCH_EPISODES
-    from embodied_aux.evaluate.run import DEFAULT_MAX_STEPS
+    from embodied_aux.evaluate.settings import EvaluateSettings
 
     p = OptionParser(prog="embodied-aux evaluate",
                      description="Closed-loop evaluation: run a probe's policy (frozen representation + its trained goal "
@@ -24,14 +22,7 @@ def evaluate_parser() -> OptionParser:
     p.add_argument("--data.root", type=str, required=True, help="dataset folder made by make-data (its dataset.json's settings)")
     p.add_argument("--task", type=Literal[PROBE_TASKS] | None, default=None,  # type: ignore[valid-type]
                    help="default: the probe checkpoint's task")
-    p.add_argument("--policy", type=Literal[POLICIES], default="probe")  # type: ignore[valid-type]
-    p.add_argument("--mode", type=Mode, default="first_action",
-                   help="first_action: execute the plan's first action each step; plan: the whole k-step plan, then re-plan")
-    p.add_argument("--episodes", type=int | None, default=None, help="the first N episodes of the split (default: all)")
-    p.add_argument("--split", type=str, default="test")
-    p.add_argument("--max_steps", type=int, default=DEFAULT_MAX_STEPS, help="actions before an episode is cut off as a failure")
-    p.add_argument("--seed", type=int, default=0, help="random policy and bootstrap seed")
-    p.add_argument("--batch_episodes", type=int, default=DEFAULT_BATCH_EPISODES, help="episodes rolled out together")
+    add_settings_arguments(p, EvaluateSettings)
     p.add_argument("--accelerator", type=Literal["cpu", "cuda"], default="cpu")
     p.add_argument("--out", type=str | None, default=None, help="output folder (default: PROBE_RUN/evaluate/SPLIT-MODE)")
     p.add_argument("--wandb_mode", type=Literal["online", "offline", "disabled"] | None, default=None,
@@ -44,11 +35,12 @@ def evaluate_main(argv: Sequence[str]) -> int:
     """``embodied-aux evaluate --ckpt_path=CKPT --data.root=DIR [--task=...] [--policy=...] [--out=DIR]``."""
     from embodied_aux.evaluate.result import markdown_table
     from embodied_aux.evaluate.run import run_evaluate
+    from embodied_aux.evaluate.settings import EvaluateSettings, WandbTarget
 
     a = evaluate_parser().parse_args(list(argv))
-    res = run_evaluate(a.data.root, a.ckpt_path, a.task, policy=a.policy, episodes=a.episodes, split=a.split, mode=a.mode,
-                       max_steps=a.max_steps, seed=a.seed, out_dir=a.out, batch_episodes=a.batch_episodes, device=a.accelerator,
-                       progress=a.progress, wandb_mode=a.wandb_mode)
+    settings = settings_from(EvaluateSettings, a)
+    res = run_evaluate(a.data.root, a.ckpt_path, a.task, settings, out_dir=a.out, device=a.accelerator, progress=a.progress,
+                       wandb=WandbTarget(mode=a.wandb_mode))
     print(markdown_table([res]), end="")
     print(json.dumps({"task": res.task, "policy": res.policy, "episodes": len(res.episodes),
                       **{m: round(res.metric(m), 4) for m in ("success", "spl")}, "wall_time_s": res.wall_time_s}), file=sys.stderr)

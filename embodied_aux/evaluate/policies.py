@@ -27,12 +27,11 @@ from torch import Tensor
 
 from embodied_aux.data.schema import DONE, MOVE_ACTIONS, TASKS, Action
 from embodied_aux.evaluate.episodes import EvalEpisode, HouseWorld
+from embodied_aux.evaluate.settings import POLICIES, Mode
 from embodied_aux.sim.nav import ACTION_COSTS
 
 __all__ = ["ExpertPolicy", "MoveAheadPolicy", "Policy", "ProbePolicy", "RandomPolicy", "expert_action", "POLICIES"]
 
-POLICIES = ("probe", "expert", "random", "move_ahead")
-Mode = Literal["first_action", "plan"]
 
 
 class Policy:

@@ -19,11 +19,11 @@ from embodied_aux.data.schema import DONE, Action
 from embodied_aux.evaluate.episodes import EvalEpisode, HouseWorld
 from embodied_aux.evaluate.policies import Policy
 from embodied_aux.evaluate.result import EpisodeOutcome
+from embodied_aux.evaluate.settings import DEFAULT_BATCH_EPISODES
 from embodied_aux.sim.nav import ACTION_COSTS
 
 __all__ = ["DEFAULT_BATCH_EPISODES", "rollout", "rollout_batch", "spl"]
 
-DEFAULT_BATCH_EPISODES = 256
 _MOVES = (int(Action.MOVE_AHEAD), int(Action.MOVE_BACK))
 
 

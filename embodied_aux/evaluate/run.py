@@ -10,14 +10,12 @@ from embodied_aux.errors import OptionError, UserError
 from embodied_aux.evaluate.episodes import count_split_episodes, dataset_settings, split_episodes
 from embodied_aux.evaluate.policies import POLICIES, ExpertPolicy, MoveAheadPolicy, Policy, ProbePolicy, RandomPolicy
 from embodied_aux.evaluate.result import METRICS, EvalResult, markdown_table
-from embodied_aux.evaluate.rollout import DEFAULT_BATCH_EPISODES, rollout
+from embodied_aux.evaluate.rollout import rollout
+from embodied_aux.evaluate.settings import DEFAULT_BATCH_EPISODES, DEFAULT_MAX_STEPS, EvaluateSettings, WandbTarget
 from embodied_aux.wandb_mode import choose_wandb_mode, init_run, resolve_wandb_mode
 
-__all__ = ["DEFAULT_MAX_STEPS", "default_out_dir", "run_evaluate"]
+__all__ = ["DEFAULT_BATCH_EPISODES", "DEFAULT_MAX_STEPS", "EvaluateSettings", "WandbTarget", "default_out_dir", "run_evaluate"]
 
-#: over twice the longest expert path of `small`'s test split (measured: ObjectNav 74 actions,
-#: LeaveAndReturn's return 89; medians 20 and 22). ProcTHOR's ObjectNav allows 500 in far larger houses.
-DEFAULT_MAX_STEPS = 200
 
 
 def default_out_dir(ckpt_path: str | None, task: str, policy: str, split: str, mode: str) -> Path:
@@ -68,46 +66,35 @@ def run_evaluate(
     data_root: str | os.PathLike[str],
     ckpt_path: str | os.PathLike[str] | None = None,
     task: str | None = None,
+    settings: EvaluateSettings = EvaluateSettings(),
     *,
-    policy: str = "probe",
-    episodes: int | None = None,
-    split: str = "test",
-    mode: str = "first_action",
-    max_steps: int = DEFAULT_MAX_STEPS,
-    seed: int = 0,
     out_dir: str | os.PathLike[str] | None = None,
-    batch_episodes: int = DEFAULT_BATCH_EPISODES,
     device: str = "cpu",
     progress: bool = True,
-    wandb_mode: str | None = None,
-    wandb_project: str = "embodied-aux",
-    wandb_group: str | None = None,
-    wandb_name: str | None = None,
+    wandb: WandbTarget = WandbTarget(),
 ) -> EvalResult:
-    """Roll a policy out on a split's episodes; write ``evaluate.json`` and ``evaluate.md`` in
-    ``out_dir`` (default: `default_out_dir`) and log to W&B (``wandb_mode``; see `resolve_wandb_mode`;
-    a study passes its group and the job's name)."""
+    """Roll a policy out on a split's episodes (`EvaluateSettings`); write ``evaluate.json`` and
+    ``evaluate.md`` in ``out_dir`` (default: `default_out_dir`) and log to W&B (``wandb.mode``; see
+    `resolve_wandb_mode`; a study passes its group and the job's name)."""
     import torch
 
-    if max_steps < 1:
-        raise OptionError(f"--max_steps must be >= 1, got {max_steps}")
-    if batch_episodes < 1:
-        raise OptionError(f"--batch_episodes must be >= 1, got {batch_episodes}")
-    settings = dataset_settings(data_root)
+    s = settings
+    data = dataset_settings(data_root)
     ckpt = None if ckpt_path is None else str(Path(ckpt_path).resolve())
-    agent, task = build_policy(policy, ckpt, task, mode, seed, device)
-    out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, policy, split, mode)
-    wandb_mode = choose_wandb_mode(wandb_mode, out)  # before the rollout: online that cannot work is offline now
-    houses = split_episodes(settings, split, task, episodes)
-    total = count_split_episodes(settings, split) if episodes is None else min(episodes, count_split_episodes(settings, split))
-    torch.manual_seed(seed)
-    outcomes, info = rollout(houses, agent, max_steps, batch_episodes=batch_episodes, total=total, progress=progress)
-    result = EvalResult.from_outcomes(outcomes, seed=seed, task=task, split=split, policy=policy, mode=mode, max_steps=max_steps,
-                                      ckpt_path=ckpt, data_root=str(Path(data_root).resolve()), frames=info["frames"],
-                                      wall_time_s=info["wall_time_s"])
+    agent, task = build_policy(s.policy, ckpt, task, s.mode, s.seed, device)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, s.policy, s.split, s.mode)
+    wandb_mode = choose_wandb_mode(wandb.mode, out)  # before the rollout: online that cannot work is offline now
+    houses = split_episodes(data, s.split, task, s.episodes)
+    n = count_split_episodes(data, s.split)
+    total = n if s.episodes is None else min(s.episodes, n)
+    torch.manual_seed(s.seed)
+    outcomes, info = rollout(houses, agent, s.max_steps, batch_episodes=s.batch_episodes, total=total, progress=progress)
+    result = EvalResult.from_outcomes(outcomes, seed=s.seed, task=task, split=s.split, policy=s.policy, mode=s.mode,
+                                      max_steps=s.max_steps, ckpt_path=ckpt, data_root=str(Path(data_root).resolve()),
+                                      frames=info["frames"], wall_time_s=info["wall_time_s"])
     result.to_json(out / "evaluate.json")
     atomic_write_text(out / "evaluate.md", markdown_table([result]))
-    log_to_wandb(result, out, wandb_mode, wandb_project, group=wandb_group, name=wandb_name)
+    log_to_wandb(result, out, wandb_mode, wandb.project, group=wandb.group, name=wandb.name)
     return result
 
 

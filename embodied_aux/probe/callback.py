@@ -33,7 +33,8 @@ import torch
 
 from embodied_aux.artifacts import PLAN_CLASSES, PROBE_TASKS, PretrainedAgent, ProbeResult, ProbeSummary
 from embodied_aux.errors import OptionError, UserError
-from embodied_aux.probe.run import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH, run_probe
+from embodied_aux.probe.run import run_probe
+from embodied_aux.probe.settings import ProbeSettings
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,8 @@ __all__ = ["FreezeAndProbe"]
 
 METRICS = ("acc3", "acc1", "loss", "acc3_nontrivial", *(f"acc3_{c}" for c in PLAN_CLASSES))
 SUMMARY_METRICS = (*METRICS, "val_acc3")
+#: The probe's defaults, declared once in `ProbeSettings`; the callback's options are its per-run view.
+_DEFAULT = ProbeSettings()
 
 
 class FreezeAndProbe(pl.Callback):
@@ -66,13 +69,13 @@ class FreezeAndProbe(pl.Callback):
         self,
         tasks: list[str] = list(PROBE_TASKS),  # noqa: B006 (copied; plain data for the CLI)
         seeds: list[int] = [0],  # noqa: B006
-        max_frames: int = DEFAULT_MAX_FRAMES,
-        lr: float = DEFAULT_LR,
-        max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH,
+        max_frames: int = _DEFAULT.max_frames,
+        lr: float = _DEFAULT.lr,
+        max_frames_per_batch: int = _DEFAULT.max_frames_per_batch,
         data_root: str | None = None,
-        eval_split: str = "test",
-        val_split: str | None = "val",
-        k: int = 3,
+        eval_split: str = _DEFAULT.eval_split,
+        val_split: str | None = _DEFAULT.val_split,
+        k: int = _DEFAULT.k,
         num_workers: int = 0,
         enabled: bool = True,
         barrier: bool = True,
@@ -150,6 +153,13 @@ class FreezeAndProbe(pl.Callback):
                 return PretrainedAgent.load(Path(path).resolve())
         return PretrainedAgent.from_module(pl_module)
 
+    def settings(self, task: str, seed: int, accelerator: str = "auto", devices: Any = 1) -> ProbeSettings:
+        """The `ProbeSettings` of this callback's (task, seed) probe on the pretraining run's device."""
+        return ProbeSettings(task=task, seed=seed, max_frames=self.max_frames, lr=self.lr,
+                             max_frames_per_batch=self.max_frames_per_batch, eval_split=self.eval_split,
+                             val_split=self.val_split, k=self.k, num_workers=self.num_workers, accelerator=accelerator,
+                             devices=devices)
+
     def _data_root(self, trainer: pl.Trainer) -> str:
         if self.data_root:
             return self.data_root
@@ -174,9 +184,7 @@ class FreezeAndProbe(pl.Callback):
                 prev = self.results.get(key)
                 if prev is None or prev[0] != source:
                     log.info("probe: %s seed %d on %s", task, seed, source)
-                    res = run_probe(pretrained, data_root, task, seed, self.max_frames, self.lr,
-                                    max_frames_per_batch=self.max_frames_per_batch, eval_split=self.eval_split, val_split=self.val_split, k=self.k,
-                                    num_workers=self.num_workers, accelerator=accelerator, devices=devices,
+                    res = run_probe(pretrained, data_root, self.settings(task, seed, accelerator, devices),
                                     out_dir=where / "probe" / f"{task}-seed{seed}",
                                     progress_bar=trainer.progress_bar_callback is not None)
                     prev = (source, res)

@@ -4,13 +4,13 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any, Sequence
 
 from jsonargparse import ArgumentParser
 
 from embodied_aux.artifacts import PROBE_TASKS
 from embodied_aux.options import OptionParser, add_progress
-from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
+from embodied_aux.probe.settings import ProbeSettings, add_probe_arguments
 
 __all__ = ["baselines_main", "probe_main"]
 
@@ -20,28 +20,13 @@ def _parse(parser: ArgumentParser, argv: Sequence[str]) -> Any:
 
 
 def probe_parser() -> ArgumentParser:
+    """``embodied-aux probe``'s options: the checkpoint, the dataset, the output folder and one option
+    per `ProbeSettings` field (declared there once)."""
     p = OptionParser(prog="embodied-aux probe", description="Freeze a pretraining checkpoint and train the k-step "
                        "action probe on one downstream task; prints and writes result.json.")
     p.add_argument("--ckpt_path", type=str | None, default=None, help="pretraining checkpoint (frozen compressor + GRU)")
     p.add_argument("--data.root", type=str, required=True, help="dataset folder (dataset.json + shards)")
-    p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
-    p.add_argument("--data.num_workers", type=int, default=0)
-    p.add_argument("--task", type=Literal[PROBE_TASKS], default=PROBE_TASKS[0])  # type: ignore[valid-type]
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max_frames", type=int, default=DEFAULT_MAX_FRAMES, help="training budget in real frames")
-    p.add_argument("--lr", type=float, default=DEFAULT_LR)
-    p.add_argument("--k", type=int, default=3, help="plan horizon")
-    p.add_argument("--end_to_end", type=bool, default=False, help="train every module from random weights (upper bound)")
-    p.add_argument("--backbone", type=str | None, default=None, help="end-to-end without --ckpt_path: backbone name")
-    p.add_argument("--backbone_args", type=dict[str, Any] | None, default=None)
-    p.add_argument("--hidden_size", type=int | None, default=None, help="end-to-end without --ckpt_path: GRU size (512)")
-    p.add_argument("--prev_action_embed", type=int | None, default=None,
-                   help="end-to-end without --ckpt_path: previous-action embedding size (6; 0 for none)")
-    p.add_argument("--embed", type=bool | None, default=None,
-                   help="frame datasets: true reads the cached float16 features of the checkpoint's backbone (built if "
-                        "missing), false the frames; default: what the checkpoint was trained on")
-    p.add_argument("--eval_split", type=str, default="test")
-    p.add_argument("--accelerator", type=str, default="auto")
+    add_probe_arguments(p, skip=("devices",))
     p.add_argument("--out", type=str | None, default=None, help="probe run folder (default: beside the checkpoint)")
     add_progress(p, "--progress_bar", help="show Lightning's progress bar while the probe trains")
     return p
@@ -53,12 +38,9 @@ def probe_main(argv: Sequence[str]) -> int:
     from embodied_aux.probe.run import run_probe
 
     a = _parse(probe_parser(), argv)
+    settings = ProbeSettings.from_namespace(a)
     pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path, where="--ckpt_path: ")
-    res = run_probe(pretrained, a.data.root, a.task, a.seed, a.max_frames, a.lr, max_frames_per_batch=a.data.max_frames_per_batch,
-                    end_to_end=a.end_to_end, out_dir=a.out, eval_split=a.eval_split, k=a.k, num_workers=a.data.num_workers,
-                    backbone=a.backbone, backbone_args=a.backbone_args, hidden_size=a.hidden_size,
-                    prev_action_embed=a.prev_action_embed, accelerator=a.accelerator, progress_bar=a.progress,
-                    embed=a.embed)
+    res = run_probe(pretrained, a.data.root, settings, out_dir=a.out, progress_bar=a.progress)
     print(json.dumps({k: getattr(res, k) for k in ("task", "seed", "end_to_end", "eval_split", "acc3", "acc1", "loss", "frames",
                                                    "steps", "wall_time_s", "out_dir", "checkpoint")}))
     return 0

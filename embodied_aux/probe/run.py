@@ -26,6 +26,7 @@ import logging
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -43,11 +44,12 @@ from embodied_aux.models.action_embedding import PREV_ACTION_EMBED
 from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES, DEFAULT_MAX_FRAMES_PER_BATCH
 from embodied_aux.probe.module import FreezePretrained, ProbeModule
 from embodied_aux.probe.scores import PLAN_CLASSES, EpisodeScorer, task_modal_plan
+from embodied_aux.probe.settings import ProbeSettings
 
 log = logging.getLogger(__name__)
 
 
-__all__ = ["DEFAULT_LR", "DEFAULT_MAX_FRAMES", "DEFAULT_MAX_FRAMES_PER_BATCH", "default_out_dir", "run_probe"]
+__all__ = ["DEFAULT_LR", "DEFAULT_MAX_FRAMES", "DEFAULT_MAX_FRAMES_PER_BATCH", "ProbeSettings", "default_out_dir", "run_probe"]
 
 
 def default_out_dir(ckpt_path: str | None, task: str, seed: int, end_to_end: bool) -> Path:
@@ -109,90 +111,89 @@ def _probe_data(pretrained: PretrainedAgent | None, data_root: str | os.PathLike
 def run_probe(
     pretrained: PretrainedAgent | None,
     data_root: str | os.PathLike[str],
-    task: str,
-    seed: int = 0,
-    max_frames: int = DEFAULT_MAX_FRAMES,
-    lr: float = DEFAULT_LR,
+    settings: ProbeSettings,
     *,
-    max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH,
-    end_to_end: bool = False,
     out_dir: str | os.PathLike[str] | None = None,
-    eval_split: str = "test",
-    val_split: str | None = "val",
-    k: int = 3,
-    weight_decay: float = 0.0,
-    num_workers: int | None = 0,
-    backbone: str | None = None,
-    backbone_args: dict[str, Any] | None = None,
-    hidden_size: int | None = None,
-    prev_action_embed: int | None = None,
-    accelerator: str = "auto",
-    devices: int | list[int] | str = 1,
-    save_every_n_steps: int = 100,
     resume: bool = True,
     callbacks: Sequence[Callback] = (),
     logger: Any = False,
     progress_bar: bool = True,
-    embed: bool | None = None,
 ) -> ProbeResult:
-    """Train the k-step probe on ``task`` and evaluate it on held-out houses.
+    """Train the k-step probe on ``settings.task`` and evaluate it on held-out houses.
 
     Args:
         pretrained: the pretrained agent whose compressor and GRU are frozen and probed (a live one
             from `FreezeAndProbe`, or `PretrainedAgent.load` of a checkpoint in the CLI); with
-            ``end_to_end`` optional and used only for its backbone and sizes.
-        data_root: dataset folder with ``task`` episodes in the train, val and test splits.
-        task: ``objectnav`` or ``leave_and_return``.
-        seed: initialisation and data-order seed.
-        max_frames: training budget in real frames.
-        lr: AdamW learning rate.
-        max_frames_per_batch: cap on real frames per batch of whole episodes.
-        end_to_end: train every module from random weights.
+            ``settings.end_to_end`` optional and used only for its backbone and sizes.
+        data_root: dataset folder with the task's episodes in the train, val and test splits.
+        settings: the probe's settings (`ProbeSettings`: task, seed, budget, optimiser, splits,
+            architecture for an end-to-end probe without a checkpoint, storage, Trainer). With
+            ``embed`` None it reads what the checkpoint was trained on (the cached features of its
+            backbone when it trained on features, else the frames); True reads the cached features
+            of the checkpoint's backbone (built if missing); False reads frames.
         out_dir: the probe run's folder (default: `default_out_dir`).
-        eval_split: split whose metrics are reported as ``acc3``/``acc1`` (held-out houses).
-        val_split: also evaluated (None: skip).
-        backbone, backbone_args, hidden_size, prev_action_embed: architecture for ``end_to_end``
-            without a checkpoint (None: the backbone's channels, 512, 6).
-        accelerator, devices: the probe Trainer's (one device).
-        save_every_n_steps: probe checkpoint interval (resume granularity).
         resume: continue from ``out_dir/checkpoints/last.ckpt`` / return a finished ``result.json``.
         callbacks: extra callbacks for the probe Trainer (tests use one to interrupt it).
         logger: a Lightning logger for the probe Trainer, or False.
         progress_bar: show Lightning's progress bar (a line per probe says task, seed and budget).
-        embed: which storage to read when ``data_root`` holds frames (`resolve_data_root`): None
-            reads what the checkpoint was trained on (the cached features of its backbone when it
-            trained on features, else the frames); True reads the cached features of the
-            checkpoint's backbone (built if missing); False reads frames. A feature dataset is
-            read as it is, after checking that the checkpoint's backbone made it.
 
     Returns:
         the `ProbeResult` (also written to ``out_dir/result.json``).
-    """
-    from embodied_aux.data.datamodule import TrajectoryDataModule
 
-    if max_frames < 1:
-        raise UserError(f"--max_frames must be >= 1, got {max_frames}")
-    if pretrained is None and not end_to_end:
-        raise UserError("a frozen probe needs a pretrained agent (--ckpt_path), or --end_to_end")
+    The phases: validate, resume check, build, fit, evaluate, write.
+    """
+    n_types = _validate(pretrained, data_root, settings)
     ckpt = None if pretrained is None or pretrained.path is None else str(pretrained.path)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, settings.task, settings.seed, settings.end_to_end)
+    config = settings.fingerprint(ckpt, data_root)
+    done = _resume_check(out, config, resume)
+    if done is not None:
+        return done
+    start = time.perf_counter()
+    data_root, module = _build(pretrained, data_root, settings, n_types)
+    existed = {p for p in out.rglob("*")} if out.exists() else None
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / CONFIG_FILE, config)
+    what = "end-to-end" if settings.end_to_end else f"frozen {ckpt}"
+    print(f"probe: task {settings.task}, seed {settings.seed}, budget {settings.max_frames:,} frames, {what} -> {out}",
+          file=sys.stderr, flush=True)
+    try:
+        frozen_before = module.frozen_state()
+        trainer, budget, resume_from = _fit(module, data_root, settings, out, resume, callbacks, logger, progress_bar)
+        steps = int(trainer.global_step)
+        metrics, scores = _evaluate(trainer, module, data_root, settings)
+        frozen_after = module.frozen_state()
+        unchanged = all(torch.equal(frozen_before[key], frozen_after[key].cpu()) for key in frozen_before)
+        if not settings.end_to_end and not unchanged:
+            raise RuntimeError("probe changed the frozen pretrained weights (bug): compressor/GRU differ after probing")
+        return _write(out, settings, config, metrics, scores, _Run(budget.frames_seen, steps, resume_from,
+                                                                   unchanged, time.perf_counter() - start, str(data_root)))
+    except Exception:
+        _discard_unstarted(out, existed)
+        raise
+
+
+CONFIG_FILE, RESULT_FILE = "probe-config.json", "result.json"
+
+
+def _validate(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[str], s: ProbeSettings) -> int:
+    """Refuse a probe that cannot run (no agent, no episodes of the task in a split it reads);
+    returns the dataset's number of object types (the goal encoder's vocabulary)."""
+    if pretrained is None and not s.end_to_end:
+        raise UserError("a frozen probe needs a pretrained agent (--ckpt_path), or --end_to_end")
     info = validate_dataset(data_root)
-    for split in dict.fromkeys(["train", val_split, eval_split]):
-        if split is not None and not info.get("counts", {}).get(split, {}).get(task):
+    for split in dict.fromkeys(["train", s.val_split, s.eval_split]):
+        if split is not None and not info.get("counts", {}).get(split, {}).get(s.task):
             have = [t for t, n in info.get("counts", {}).get(split, {}).items() if t != "frames" and n]
-            raise UserError(f"--task={task}: {data_root} has no {task} episodes in split {split!r} (it has: {', '.join(have) or 'none'})")
-    n_types = max(1, len(info.get("object_types", [])))
-    out = Path(out_dir) if out_dir is not None else default_out_dir(ckpt, task, seed, end_to_end)
-    config = {
-        "ckpt_path": None if ckpt is None else str(Path(ckpt).resolve()), "data_root": str(Path(data_root).resolve()),
-        "task": task, "seed": seed, "max_frames": max_frames, "lr": lr, "max_frames_per_batch": max_frames_per_batch,
-        "end_to_end": end_to_end, "eval_split": eval_split, "val_split": val_split, "k": k, "weight_decay": weight_decay,
-        "backbone": backbone, "backbone_args": backbone_args, "hidden_size": hidden_size,
-    }
-    if prev_action_embed is not None:  # only when set, so probe folders from before the option still resume
-        config["prev_action_embed"] = prev_action_embed
-    if embed is not None:
-        config["embed"] = embed
-    config_path, result_path, last = out / "probe-config.json", out / "result.json", out / "checkpoints" / "last.ckpt"
+            raise UserError(f"--task={s.task}: {data_root} has no {s.task} episodes in split {split!r} "
+                            f"(it has: {', '.join(have) or 'none'})")
+    return max(1, len(info.get("object_types", [])))
+
+
+def _resume_check(out: Path, config: dict[str, Any], resume: bool) -> ProbeResult | None:
+    """A finished probe of the same settings in ``out``: its result; a probe of other settings
+    there: refused (not mixed); None: train (from ``last.ckpt`` when there is one)."""
+    config_path, result_path, last = out / CONFIG_FILE, out / RESULT_FILE, out / "checkpoints" / "last.ckpt"
     if config_path.is_file() and resume:
         try:
             previous = json.loads(config_path.read_text())
@@ -208,75 +209,96 @@ def run_probe(
             return ProbeResult.from_json(result_path)
     elif not resume and (result_path.exists() or last.exists()):
         raise UserError(f"{out}: holds a previous probe run; choose another --out or resume")
+    return None
 
-    start = time.perf_counter()
-    data_root, backbone, backbone_args = _probe_data(pretrained, data_root, backbone, backbone_args, embed)
-    # built before anything is written: a bad checkpoint or option leaves no probe folder behind
-    spec = None if pretrained is not None else probe_spec(backbone, backbone_args, hidden_size, prev_action_embed)
-    module = ProbeModule(task=task, pretrained=pretrained, spec=spec, end_to_end=end_to_end, num_object_types=n_types, k=k,
-                         lr=lr, weight_decay=weight_decay, seed=seed)
-    existed = {p for p in out.rglob("*")} if out.exists() else None
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(config_path, config)
-    what = "end-to-end" if end_to_end else f"frozen {ckpt}"
-    print(f"probe: task {task}, seed {seed}, budget {max_frames:,} frames, {what} -> {out}", file=sys.stderr, flush=True)
-    try:
-        frozen_before = module.frozen_state()
-        budget = FrameBudget(max_frames)
-        checkpoint = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
-                                     every_n_train_steps=save_every_n_steps, auto_insert_metric_name=False)
-        trainer = use_atomic_checkpoints(pl.Trainer(
-            accelerator=accelerator, devices=devices, max_epochs=-1, max_steps=-1, logger=logger,
-            callbacks=[budget, FreezePretrained(), checkpoint, *callbacks], default_root_dir=str(out),
-            enable_progress_bar=progress_bar, enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0,
-            log_every_n_steps=10,
-        ))
-        train_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
-                                        max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
-        resume_from = str(last) if resume and last.is_file() else None
+
+def _build(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[str], s: ProbeSettings,
+           n_types: int) -> tuple[Path, ProbeModule]:
+    """The folder the probe reads and its module, built before anything is written: a bad
+    checkpoint or option leaves no probe folder behind."""
+    root, backbone, backbone_args = _probe_data(pretrained, data_root, s.backbone, s.backbone_args, s.embed)
+    spec = None if pretrained is not None else probe_spec(backbone, backbone_args, s.hidden_size, s.prev_action_embed)
+    module = ProbeModule(task=s.task, pretrained=pretrained, spec=spec, end_to_end=s.end_to_end, num_object_types=n_types,
+                         k=s.k, lr=s.lr, weight_decay=s.weight_decay, seed=s.seed)
+    return root, module
+
+
+def _datamodule(data_root: Path, s: ProbeSettings, val_split: str | None) -> Any:
+    from embodied_aux.data.datamodule import TrajectoryDataModule
+
+    return TrajectoryDataModule(str(data_root), tasks=[s.task], val_split=val_split, test_split=s.eval_split,
+                                max_frames_per_batch=s.max_frames_per_batch, num_workers=s.num_workers, seed=s.seed)
+
+
+def _fit(module: ProbeModule, data_root: Path, s: ProbeSettings, out: Path, resume: bool, callbacks: Sequence[Callback],
+         logger: Any, progress_bar: bool) -> tuple[pl.Trainer, FrameBudget, str | None]:
+    """Train to the frame budget (resuming from ``last.ckpt``), then save the final weights."""
+    last = out / "checkpoints" / "last.ckpt"
+    budget = FrameBudget(s.max_frames)
+    checkpoint = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", save_last=True, save_top_k=0,
+                                 every_n_train_steps=s.save_every_n_steps, auto_insert_metric_name=False)
+    trainer = use_atomic_checkpoints(pl.Trainer(
+        accelerator=s.accelerator, devices=s.devices, max_epochs=-1, max_steps=-1, logger=logger,
+        callbacks=[budget, FreezePretrained(), checkpoint, *callbacks], default_root_dir=str(out),
+        enable_progress_bar=progress_bar, enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0,
+        log_every_n_steps=10,
+    ))
+    resume_from = str(last) if resume and last.is_file() else None
+    with lightning_advisories_silenced():
+        trainer.fit(module, datamodule=_datamodule(data_root, s, None), ckpt_path=resume_from)
+    # The final weights, whatever step training stopped at: these produce the metrics. The whole
+    # training state (optimizer, loops), so a probe run resumes from it; named, because
+    # Lightning >= 2.6 logs a line when it is left to default.
+    trainer.save_checkpoint(last, weights_only=False)
+    return trainer, budget, resume_from
+
+
+def _evaluate(trainer: pl.Trainer, module: ProbeModule, data_root: Path, s: ProbeSettings) -> tuple[dict[str, dict[str, float]], Any]:
+    """Metrics on ``val_split`` (when set) and ``eval_split``, and the latter's per-episode scores."""
+    metrics: dict[str, dict[str, float]] = {}
+    if s.val_split is not None:
+        trainer.limit_val_batches = 1.0  # training ran with validation off; evaluate the whole split now
         with lightning_advisories_silenced():
-            trainer.fit(module, datamodule=train_dm, ckpt_path=resume_from)
-        fit_steps = int(trainer.global_step)
-        # The final weights, whatever step training stopped at: these produce the metrics below. The
-        # whole training state (optimizer, loops), so a probe run resumes from it; named, because
-        # Lightning >= 2.6 logs a line when it is left to default.
-        trainer.save_checkpoint(last, weights_only=False)
+            metrics[s.val_split] = _metrics(trainer.validate(module, datamodule=_datamodule(data_root, s, s.val_split),
+                                                             verbose=False), "val", s.task)
+    module.scorer = EpisodeScorer(module.net.vocab, task_modal_plan(data_root, s.task, module.net.vocab))
+    with lightning_advisories_silenced():
+        metrics[s.eval_split] = _metrics(trainer.test(module, datamodule=_datamodule(data_root, s, None), verbose=False),
+                                         "test", s.task)
+    scores, module.scorer = module.scorer.result(), None
+    return metrics, scores
 
-        metrics: dict[str, dict[str, float]] = {}
-        if val_split is not None:
-            val_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=val_split, test_split=eval_split,
-                                          max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
-            trainer.limit_val_batches = 1.0  # training ran with validation off; evaluate the whole split now
-            with lightning_advisories_silenced():
-                metrics[val_split] = _metrics(trainer.validate(module, datamodule=val_dm, verbose=False), "val", task)
-        test_dm = TrajectoryDataModule(str(data_root), tasks=[task], val_split=None, test_split=eval_split,
-                                       max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, seed=seed)
-        module.scorer = EpisodeScorer(module.net.vocab, task_modal_plan(data_root, task, module.net.vocab))
-        with lightning_advisories_silenced():
-            metrics[eval_split] = _metrics(trainer.test(module, datamodule=test_dm, verbose=False), "test", task)
-        scores, module.scorer = module.scorer.result(), None
 
-        frozen_after = module.frozen_state()
-        unchanged = all(torch.equal(frozen_before[key], frozen_after[key].cpu()) for key in frozen_before)
-        if not end_to_end and not unchanged:
-            raise RuntimeError("probe changed the frozen pretrained weights (bug): compressor/GRU differ after probing")
-        final = metrics[eval_split]
-        episodes_path = scores.save(out / "episodes.npz")
-        values, cis = scores.summary()
-        result = ProbeResult(
-            task=task, seed=seed, acc3=final.get("acc3"), acc1=final.get("acc1"), loss=final.get("loss"), k=k,
-            end_to_end=end_to_end, eval_split=eval_split, metrics=metrics, frames=int(budget.frames_seen), steps=fit_steps,
-            wall_time_s=round(time.perf_counter() - start, 3), ckpt_path=config["ckpt_path"], resumed_from=resume_from,
-            frozen_unchanged=bool(unchanged) if not end_to_end else None, lr=lr, max_frames=max_frames,
-            max_frames_per_batch=max_frames_per_batch, out_dir=str(out), data_root=str(data_root), checkpoint=str(last),
-            acc3_nontrivial=values["acc3_nontrivial"], plan_classes={c: values[f"acc3_{c}"] for c in PLAN_CLASSES}, ci=cis,
-            episodes=str(episodes_path.resolve()),
-        )
-        result.to_json(result_path)
-        return result
-    except Exception:
-        _discard_unstarted(out, existed)
-        raise
+@dataclass(frozen=True)
+class _Run:
+    """What training left for the result beside the metrics."""
+
+    frames: int
+    steps: int
+    resumed_from: str | None
+    frozen_unchanged: bool
+    wall_time_s: float
+    data_root: str
+
+
+def _write(out: Path, s: ProbeSettings, config: dict[str, Any], metrics: dict[str, dict[str, float]], scores: Any,
+           run: _Run) -> ProbeResult:
+    """``episodes.npz`` and ``result.json`` (the `ProbeResult`), the latter last: it says the probe finished."""
+    final = metrics[s.eval_split]
+    episodes_path = scores.save(out / "episodes.npz")
+    values, cis = scores.summary()
+    result = ProbeResult(
+        task=s.task, seed=s.seed, acc3=final.get("acc3"), acc1=final.get("acc1"), loss=final.get("loss"), k=s.k,
+        end_to_end=s.end_to_end, eval_split=s.eval_split, metrics=metrics, frames=int(run.frames), steps=int(run.steps),
+        wall_time_s=round(run.wall_time_s, 3), ckpt_path=config["ckpt_path"], resumed_from=run.resumed_from,
+        frozen_unchanged=bool(run.frozen_unchanged) if not s.end_to_end else None, lr=s.lr, max_frames=s.max_frames,
+        max_frames_per_batch=s.max_frames_per_batch, out_dir=str(out), data_root=run.data_root,
+        checkpoint=str(out / "checkpoints" / "last.ckpt"),
+        acc3_nontrivial=values["acc3_nontrivial"], plan_classes={c: values[f"acc3_{c}"] for c in PLAN_CLASSES}, ci=cis,
+        episodes=str(episodes_path.resolve()),
+    )
+    result.to_json(out / RESULT_FILE)
+    return result
 
 
 def _discard_unstarted(out: Path, existed: set[Path] | None) -> None:

@@ -21,31 +21,30 @@ from typing import Any, Literal, Sequence
 
 from embodied_aux.artifacts import PROBE_TASKS, ProbeResult, ProbeSummary
 from embodied_aux.errors import UserError, one_line
-from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES_PER_BATCH
+from embodied_aux.probe.settings import ProbeSettings, add_probe_arguments
 
-__all__ = ["decode", "decode_parser", "end_to_end", "end_to_end_parser", "evaluate", "evaluate_parser", "fit_run_checkpoint", "main", "probe_checkpoint",
-           "probe_fit_run", "probe_parser", "probe_result"]
+__all__ = ["decode", "decode_parser", "end_to_end", "end_to_end_parser", "evaluate", "evaluate_parser", "fit_run_checkpoint",
+           "job_settings", "main", "probe_checkpoint", "probe_fit_run", "probe_parser", "probe_result"]
 
 
-def end_to_end(data_root: str, tasks: Sequence[str], seed: int, max_frames: int, out: str | Path | None = None,
-               backbone: str | None = None, backbone_args: dict[str, Any] | None = None,
-               max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH, num_workers: int | None = None, accelerator: str = "auto",
-               lr: float = DEFAULT_LR, probe_dir: str | Path | None = None) -> ProbeSummary:
-    """End-to-end probe on every task at one seed, each in ``probe_dir/TASK-seedS`` (default: beside
-    ``out``); the `ProbeSummary` is written to ``out`` when given. Evaluated on the test split only,
-    as the study's other probes (no val pass: `embodied_aux.study.plan.fit_config`)."""
+def end_to_end(data_root: str, tasks: Sequence[str], settings: ProbeSettings, out: str | Path | None = None,
+               probe_dir: str | Path | None = None) -> ProbeSummary:
+    """End-to-end probe on every task at one seed (``settings`` for each task in turn, every module
+    from random weights), each in ``probe_dir/TASK-seedS`` (default: beside ``out``); the
+    `ProbeSummary` is written to ``out`` when given. Evaluated on the test split only, as the
+    study's other probes (no val pass: `embodied_aux.study.plan.fit_config`)."""
     from embodied_aux.probe.run import run_probe
 
+    settings = settings.replace(end_to_end=True, val_split=None)
+    seed = settings.seed
     base = Path(probe_dir) if probe_dir is not None else Path(out).parent if out is not None else Path("end_to_end")
     results = []
     for task in tasks:
-        res = run_probe(None, data_root, task, seed=seed, max_frames=max_frames, end_to_end=True, val_split=None,
-                        out_dir=base / f"{task}-seed{seed}", backbone=backbone, backbone_args=backbone_args,
-                        max_frames_per_batch=max_frames_per_batch, num_workers=num_workers, accelerator=accelerator, lr=lr,
+        res = run_probe(None, data_root, settings.replace(task=task), out_dir=base / f"{task}-seed{seed}",
                         progress_bar=False)  # a job's log is a file: a line per probe, no bar
         print(f"end_to_end {task} seed {seed}: acc3 {res.acc3} acc1 {res.acc1}", flush=True)
         results.append(res)
-    summary = ProbeSummary(results, data_root=str(data_root), max_frames=max_frames, lr=lr, seeds=[seed],
+    summary = ProbeSummary(results, data_root=str(data_root), max_frames=settings.max_frames, lr=settings.lr, seeds=[seed],
                            wall_time_s=round(sum(r.wall_time_s for r in results), 3))
     if out is not None:
         summary.to_json(out)
@@ -68,40 +67,43 @@ def fit_run_checkpoint(fit_run: str | Path) -> Path:
                     f"{rec.probe.checkpoint if rec.probe else None!r}, best_checkpoint {rec.best_checkpoint!r})")
 
 
-def probe_fit_run(fit_run: str | Path, data_root: str, tasks: Sequence[str], seed: int, max_frames: int, out: str | Path,
-                  lr: float = DEFAULT_LR, max_frames_per_batch: int = DEFAULT_MAX_FRAMES_PER_BATCH, k: int = 3,
-                  eval_split: str = "test", num_workers: int | None = 0, accelerator: str = "auto") -> ProbeSummary:
-    """Frozen probes of a finished fit run's checkpoint on each task at ``max_frames`` frames, each in
-    ``OUT_DIR/TASK-seedS`` (beside ``out``); writes the `ProbeSummary` to ``out``."""
+def probe_fit_run(fit_run: str | Path, data_root: str, tasks: Sequence[str], settings: ProbeSettings, out: str | Path) -> ProbeSummary:
+    """Frozen probes of a finished fit run's checkpoint on each task at ``settings.max_frames``
+    frames (no val pass), each in ``OUT_DIR/TASK-seedS`` (beside ``out``); writes the `ProbeSummary` to ``out``."""
     from embodied_aux.artifacts import PretrainedAgent
     from embodied_aux.probe.run import run_probe
 
+    settings = settings.replace(end_to_end=False, val_split=None)
+    seed, max_frames = settings.seed, settings.max_frames
     ckpt = fit_run_checkpoint(fit_run)
     pretrained = PretrainedAgent.load(ckpt.resolve())
     base = Path(out).parent
     results = []
     for task in tasks:
-        res = run_probe(pretrained, data_root, task, seed=seed, max_frames=max_frames, lr=lr, val_split=None,
-                        max_frames_per_batch=max_frames_per_batch, k=k, eval_split=eval_split, num_workers=num_workers,
-                        accelerator=accelerator, out_dir=base / f"{task}-seed{seed}", progress_bar=False)
+        res = run_probe(pretrained, data_root, settings.replace(task=task), out_dir=base / f"{task}-seed{seed}", progress_bar=False)
         print(f"probe {Path(fit_run).name} {task} seed {seed} at {max_frames} frames: acc3 {res.acc3} acc1 {res.acc1}", flush=True)
         results.append(res)
-    summary = ProbeSummary(results, checkpoint=str(pretrained.path), data_root=str(data_root), eval_split=eval_split, k=k,
-                           max_frames=max_frames, lr=lr, seeds=[seed], wall_time_s=round(sum(r.wall_time_s for r in results), 3))
+    summary = ProbeSummary(results, checkpoint=str(pretrained.path), data_root=str(data_root), eval_split=settings.eval_split,
+                           k=settings.k, max_frames=max_frames, lr=settings.lr, seeds=[seed],
+                           wall_time_s=round(sum(r.wall_time_s for r in results), 3))
     summary.to_json(out)
     return summary
 
 
-def _add_probe_job_options(p: Any) -> Any:
-    """The options both probing jobs take, in one spelling: data, tasks, seed, budget, lr, accelerator, out."""
+#: What the study's probing jobs fix themselves (each task in turn, frozen or from random weights,
+#: no val pass) or leave to `ProbeSettings` (one device, its checkpoint interval, the storage the
+#: checkpoint trained on).
+_JOB_FIXED = ("task", "end_to_end", "val_split", "devices", "save_every_n_steps", "embed", "weight_decay")
+
+
+def _add_probe_job_options(p: Any, skip: tuple[str, ...]) -> Any:
+    """The options both probing jobs take, in one spelling: the dataset, the tasks, the output, and
+    one option per `ProbeSettings` field they read (the declaration's type, default and help; the
+    loader's workers chosen as ``fit`` does unless set; the budget always given)."""
     p.add_argument("--data.root", type=str, required=True)
-    p.add_argument("--data.max_frames_per_batch", type=int, default=DEFAULT_MAX_FRAMES_PER_BATCH)
-    p.add_argument("--data.num_workers", type=int, default=None, help="loader workers (default: in-process on two cores or fewer, else one)")
     p.add_argument("--tasks", type=list[str], required=True)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max_frames", type=int, required=True)
-    p.add_argument("--lr", type=float, default=DEFAULT_LR)
-    p.add_argument("--accelerator", type=str, default="auto")
+    p.add_argument("--max_frames", type=int, required=True, help="training budget in real frames")
+    add_probe_arguments(p, skip=(*_JOB_FIXED, "max_frames", *skip), defaults={"num_workers": None})
     p.add_argument("--out", type=str, required=True, help="the ProbeSummary JSON to write")
     return p
 
@@ -112,10 +114,8 @@ def probe_parser() -> Any:
     p = OptionParser(prog="embodied_aux.study.jobs probe",
                      description="Frozen probes of a finished fit run's checkpoint on each task at one budget.")
     p.add_argument("--fit_run", type=str, required=True, help="the fit run's folder (its run.json names the checkpoint)")
-    _add_probe_job_options(p)
-    p.add_argument("--k", type=int, default=3)
-    p.add_argument("--eval_split", type=str, default="test")
-    return p
+    # the checkpoint fixes the architecture
+    return _add_probe_job_options(p, skip=("backbone", "backbone_args", "hidden_size", "prev_action_embed"))
 
 
 def end_to_end_parser() -> Any:
@@ -123,10 +123,12 @@ def end_to_end_parser() -> Any:
 
     p = OptionParser(prog="embodied_aux.study.jobs end-to-end",
                      description="End-to-end probes (all modules from random weights) on each task at one seed.")
-    _add_probe_job_options(p)
-    p.add_argument("--backbone", type=str | None, default=None)
-    p.add_argument("--backbone_args", type=dict[str, Any] | None, default=None)
-    return p
+    return _add_probe_job_options(p, skip=("k", "eval_split", "hidden_size", "prev_action_embed"))
+
+
+def job_settings(ns: Any) -> ProbeSettings:
+    """The `ProbeSettings` a probing job's options say (`probe_parser`, `end_to_end_parser`)."""
+    return ProbeSettings.from_namespace(ns)
 
 
 def probe_result(source: str | Path, task: str, seed: int) -> ProbeResult:
@@ -160,28 +162,28 @@ def probe_checkpoint(source: str | Path, task: str, seed: int) -> str:
     return r.checkpoint
 
 
-def evaluate(data_root: str, out: str | Path, task: str, *, source: str | None = None, probe_seed: int = 0,
-             policy: str = "probe", episodes: int | None = None, split: str = "test", mode: str = "first_action",
-             max_steps: int = 200, accelerator: str = "cpu", wandb_project: str = "embodied-aux",
-             wandb_group: str | None = None, wandb_name: str | None = None) -> Any:
-    """Closed-loop evaluation of the probe ``source`` recorded for (``task``, ``probe_seed``), or of
-    the reference ``policy``; ``evaluate.json`` in ``out`` (`embodied_aux.evaluate.run.run_evaluate`)."""
+def evaluate(data_root: str, out: str | Path, task: str, settings: Any = None, *, source: str | None = None,
+             probe_seed: int = 0, accelerator: str = "cpu", wandb: Any = None) -> Any:
+    """Closed-loop evaluation (`EvaluateSettings`, default ones when None) of the probe ``source``
+    recorded for (``task``, ``probe_seed``), or of the reference ``settings.policy``;
+    ``evaluate.json`` in ``out`` (`embodied_aux.evaluate.run.run_evaluate`)."""
     from embodied_aux.evaluate.run import run_evaluate
+    from embodied_aux.evaluate.settings import EvaluateSettings, WandbTarget
 
-    if (source is None) == (policy == "probe"):
+    settings = settings if settings is not None else EvaluateSettings()
+    if (source is None) == (settings.policy == "probe"):
         raise UserError("--source: needed with --policy=probe (a run's run.json or probe.json), and only then")
     ckpt = probe_checkpoint(source, task, probe_seed) if source is not None else None
-    res = run_evaluate(data_root, ckpt, task, policy=policy, episodes=episodes, split=split, mode=mode, max_steps=max_steps,
-                       out_dir=out, device="cuda" if accelerator in ("gpu", "cuda") else "cpu", progress=False,
-                       wandb_project=wandb_project, wandb_group=wandb_group, wandb_name=wandb_name)
-    print(f"evaluate {policy} {task}: success {res.metric('success'):.3f} SPL {res.metric('spl'):.3f} "
+    res = run_evaluate(data_root, ckpt, task, settings, out_dir=out, device="cuda" if accelerator in ("gpu", "cuda") else "cpu",
+                       progress=False, wandb=wandb if wandb is not None else WandbTarget())
+    print(f"evaluate {settings.policy} {task}: success {res.metric('success'):.3f} SPL {res.metric('spl'):.3f} "
           f"over {len(res.episodes)} episodes in {res.wall_time_s:.0f}s", flush=True)
     return res
 
 
 def evaluate_parser() -> Any:
-    from embodied_aux.evaluate.policies import POLICIES, Mode
-    from embodied_aux.options import OptionParser
+    from embodied_aux.evaluate.settings import EvaluateSettings
+    from embodied_aux.options import OptionParser, add_settings_arguments
 
     p = OptionParser(prog="embodied_aux.study.jobs evaluate",
                      description="Closed-loop evaluation of a finished run's probe, or of a reference policy.")
@@ -189,11 +191,7 @@ def evaluate_parser() -> Any:
     p.add_argument("--task", type=Literal[PROBE_TASKS], required=True)  # type: ignore[valid-type]
     p.add_argument("--source", type=str | None, default=None, help="run.json of a fit run or probe.json of an end-to-end job")
     p.add_argument("--probe_seed", type=int, default=0)
-    p.add_argument("--policy", type=Literal[POLICIES], default="probe")  # type: ignore[valid-type]
-    p.add_argument("--episodes", type=int | None, default=None)
-    p.add_argument("--split", type=str, default="test")
-    p.add_argument("--mode", type=Mode, default="first_action")
-    p.add_argument("--max_steps", type=int, default=200)
+    add_settings_arguments(p, EvaluateSettings)
     p.add_argument("--accelerator", type=str, default="cpu")
     p.add_argument("--wandb.project", type=str, default="embodied-aux")
     p.add_argument("--wandb.group", type=str | None, default=None)
@@ -218,6 +216,7 @@ def decode(argv: Sequence[str]) -> Any:
     from embodied_aux.artifacts import PretrainedAgent
     from embodied_aux.decode.cli import settings_of
     from embodied_aux.decode.run import run_decode
+    from embodied_aux.wandb_mode import WandbTarget
 
     a = decode_parser().parse_args(list(argv))
     if (a.fit_run is None) == (not a.untrained) or a.ckpt_path is not None:
@@ -225,8 +224,8 @@ def decode(argv: Sequence[str]) -> Any:
     settings = settings_of(a)
     pretrained = None if a.fit_run is None else PretrainedAgent.load(fit_run_checkpoint(a.fit_run).resolve(), where="--fit_run: ")
     res = run_decode(pretrained, a.data.root, a.out, settings, backbone=a.backbone, backbone_args=a.backbone_args,
-                     hidden_size=a.hidden_size, prev_action_embed=a.prev_action_embed, embed=a.embed, wandb_mode=a.wandb_mode,
-                     wandb_project=a.wandb.project, wandb_group=a.wandb.group, wandb_name=a.wandb.name, log=print)
+                     hidden_size=a.hidden_size, prev_action_embed=a.prev_action_embed, embed=a.embed,
+                     wandb=WandbTarget(a.wandb_mode, a.wandb.project, a.wandb.group, a.wandb.name), log=print)
     print(f"decode {Path(a.out).name}: {len(res.scores)} figures in {res.wall_time_s:.0f}s", flush=True)
     return res
 
@@ -254,20 +253,18 @@ def main(argv: list[str]) -> int:
             return 0
         if argv[0] == "probe":
             a = probe_parser().parse_args(argv[1:])
-            probe_fit_run(a.fit_run, a.data.root, a.tasks, a.seed, a.max_frames, a.out, lr=a.lr,
-                          max_frames_per_batch=a.data.max_frames_per_batch, k=a.k, eval_split=a.eval_split,
-                          num_workers=a.data.num_workers, accelerator=a.accelerator)
+            probe_fit_run(a.fit_run, a.data.root, a.tasks, job_settings(a), a.out)
             return 0
         if argv[0] == "evaluate":
+            from embodied_aux.evaluate.settings import EvaluateSettings, WandbTarget
+            from embodied_aux.options import settings_from
+
             e = evaluate_parser().parse_args(argv[1:])
-            evaluate(e.data.root, e.out, e.task, source=e.source, probe_seed=e.probe_seed, policy=e.policy, episodes=e.episodes,
-                     split=e.split, mode=e.mode, max_steps=e.max_steps, accelerator=e.accelerator,
-                     wandb_project=e.wandb.project, wandb_group=e.wandb.group, wandb_name=e.wandb.name)
+            evaluate(e.data.root, e.out, e.task, settings_from(EvaluateSettings, e), source=e.source, probe_seed=e.probe_seed,
+                     accelerator=e.accelerator, wandb=WandbTarget(project=e.wandb.project, group=e.wandb.group, name=e.wandb.name))
             return 0
         a = end_to_end_parser().parse_args(argv[1:])
-        end_to_end(a.data.root, a.tasks, a.seed, a.max_frames, a.out, backbone=a.backbone, backbone_args=a.backbone_args,
-                   max_frames_per_batch=a.data.max_frames_per_batch, num_workers=a.data.num_workers,
-                   accelerator=a.accelerator, lr=a.lr)
+        end_to_end(a.data.root, a.tasks, job_settings(a), a.out)
     except UserError as exc:
         print(f"embodied_aux.study.jobs {argv[0]}: error: {one_line(exc)}", file=sys.stderr)
         return 2
