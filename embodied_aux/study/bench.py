@@ -30,7 +30,7 @@ from embodied_aux.errors import UserError
 
 if TYPE_CHECKING:
     from embodied_aux.study.config import StudyConfig
-    from embodied_aux.study.plan import Job
+    from embodied_aux.study.job import Job
 
 __all__ = ["BENCH_FILE", "BenchRate", "StepSetting", "StudyBench", "bench_parser", "ensure_bench", "job_parts", "main",
            "measure", "plan_settings"]
@@ -372,8 +372,8 @@ def ensure_bench(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job], 
                  log: Callable[[str], None]) -> StudyBench | None:
     """Bench what the plan needs and ``OUT/bench.json`` lacks (everything when the jobs' thread
     count changed); a failed bench is logged and the study goes on without utilization."""
-    from embodied_aux.study.cli import _run_logged
-    from embodied_aux.study.plan import jobs_prefix
+    from embodied_aux.study.launchers import run_logged
+    from embodied_aux.study.job import jobs_prefix
 
     path = out / BENCH_FILE
     planned, model = plan_settings(cfg, jobs)
@@ -396,7 +396,7 @@ def ensure_bench(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job], 
             f"--out={path}"]
     log(f"bench: timing the training step on {len(todo)} setting(s) ({threads or 'default'} threads; log {log_path})")
     t0 = time.monotonic()
-    code = _run_logged(jobs_prefix(cfg) + argv, log_path, log, echo="bench:", env=env, every_s=0.0)
+    code = run_logged(jobs_prefix(cfg) + argv, log_path, log, echo="bench:", env=env, every_s=0.0)
     bench = StudyBench.read(path)
     if code != 0 or bench is None:
         log(f"bench: failed (exit {code}; see {log_path}); the report's utilization stays unmeasured")

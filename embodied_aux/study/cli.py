@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ from embodied_aux.data.schema import TASKS
 from embodied_aux.errors import UserError
 from embodied_aux.procs import alive
 from embodied_aux.study.config import StudyConfig, validate_config
+from embodied_aux.study.launchers import run_logged
 
 __all__ = ["study_main", "report_main", "make_data_argv", "parse_study_args", "run_parsed_study", "run_study",
            "with_absolute_paths"]
@@ -125,61 +125,12 @@ def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[
     argv = make_data_argv(cfg, root)
     log(f"data: generating the {cfg.data.preset!r} dataset into {root} ({' '.join(argv)}; log {log_path})")
     t0 = time.monotonic()
-    code = _run_logged(prefix + argv, log_path, log, echo="make-data")
+    code = run_logged(prefix + argv, log_path, log, echo="make-data")
     if code != 0 or not (root / "dataset.json").exists():
         tail = log_path.read_text(errors="replace").strip().splitlines()[-1:] if log_path.exists() else []
         raise UserError(f"data.preset: make-data failed (exit {code}); see {log_path}" + (f": {tail[0][:200]}" if tail else ""))
     log(f"data: done in {time.monotonic() - t0:.0f}s")
     return root.resolve()
-
-
-def _run_logged(command: list[str], log_path: Path, log: Callable[[str], None], echo: str, every_s: float = 10.0,
-                env: dict[str, str] | None = None) -> int:
-    """Run ``command`` with its output in ``log_path``, passing its progress lines (those starting
-    with ``echo``) to ``log`` at most every ``every_s`` seconds, and the last one at the end.
-    ``env``: the child's environment (None: this process's).
-
-    The child has its own process group and dies with the study (even a SIGKILLed one); an
-    interrupt of the study (SIGINT, or SIGTERM turned into one) stops the group before it goes on.
-    """
-    import threading
-
-    from embodied_aux.procs import die_with_parent
-
-    last: list[str] = []
-
-    def pump(stream: Any, fh: Any) -> None:
-        shown = 0.0
-        for raw in iter(stream.readline, b""):
-            fh.write(raw)
-            fh.flush()
-            text = raw.decode(errors="replace").strip()
-            if text.startswith(echo):
-                last[:] = [text]
-                if time.monotonic() - shown >= every_s:
-                    shown = time.monotonic()
-                    log(text)
-                    last.clear()
-
-    with log_path.open("wb") as fh:
-        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                start_new_session=True, preexec_fn=die_with_parent if sys.platform.startswith("linux") else None)
-        reader = threading.Thread(target=pump, args=(proc.stdout, fh), daemon=True)
-        reader.start()
-        try:
-            code = proc.wait()
-        except BaseException:  # interrupted: take make-data and its workers down first
-            from embodied_aux.study.launchers import stop_processes
-
-            stop_processes([proc])
-            raise
-        finally:
-            reader.join(timeout=5)
-            if proc.stdout is not None:
-                proc.stdout.close()
-    if last:
-        log(last[0])
-    return code
 
 
 def _feature_root(cfg: StudyConfig, data_root: Path, dry_run: bool, log: Callable[[str], None]) -> Path:
@@ -241,7 +192,7 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
     from embodied_aux.study.bench import ensure_bench
     from embodied_aux.study.cost import COST_HEADER, record_stage, study_cost
     from embodied_aux.study.launchers import make_launcher
-    from embodied_aux.study.plan import plan_jobs, runner_prefix
+    from embodied_aux.study.plan import plan_jobs, runner_prefix, write_plan
     from embodied_aux.study.report import build_report, log_to_wandb, resolve_wandb_mode
     from embodied_aux.study.runner import child_env, run_jobs
 
@@ -272,6 +223,7 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
             run_root = _feature_root(cfg, data_root, dry_run, _log)
         atomic_write_text(out / "study.yaml", yaml.safe_dump(_study_dump(cfg, data_root, run_root), sort_keys=False))
         jobs = plan_jobs(cfg, out, run_root, frames_root=data_root)
+        write_plan(out, jobs)  # what every later reader takes the names, folders and fingerprints from
         if dry_run:
             for job in jobs:
                 job.run_dir.mkdir(parents=True, exist_ok=True)

@@ -282,7 +282,7 @@ def collect(out: Path) -> StudyResults:
 def _collect_curves(res: StudyResults, out: Path, data: dict[str, Any], note: Any) -> None:
     """The learning curves' budget runs (``LABEL-sSEED-probeB``, ``end_to_end-sSEED-probeB``) into
     `StudyResults.curve_rows`; the main rows get their budget, ``probe.max_frames``."""
-    from embodied_aux.study.plan import budget_job_name
+    from embodied_aux.study.job import budget_job_name
 
     probe = data.get("probe") or {}
     res.main_frames = int(probe["max_frames"]) if probe.get("max_frames") is not None else None

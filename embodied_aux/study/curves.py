@@ -252,7 +252,7 @@ def _resolved_cell(r: tuple[int | None, Interval | None] | None) -> str:
 def curves_section(res: StudyResults, curves: Curves | None) -> list[str]:
     """The report's learning-curve section (Markdown lines); empty without ``probe.budgets``."""
     from embodied_aux.study.chart import TASK_TITLES
-    from embodied_aux.study.tables import md_table
+    from embodied_aux.markdown import md_table
 
     if curves is None:
         return []

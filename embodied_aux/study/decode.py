@@ -31,7 +31,7 @@ import numpy as np
 from embodied_aux.atomic import atomic_path
 from embodied_aux.errors import UserError
 from embodied_aux.study.config import DecodeSpec, StudyConfig
-from embodied_aux.study.plan import Job, config_hash, insert_after_sources, jobs_prefix
+from embodied_aux.study.job import Job, config_hash, insert_after_sources, jobs_prefix
 
 if TYPE_CHECKING:
     from embodied_aux.stats import Interval
@@ -305,7 +305,7 @@ def plot_decode(table: DecodeTable, path: Path) -> Path | None:
 
 def decode_section(res: StudyResults, out: Path, figure: str = "decode.png") -> list[str]:
     """The report's decoding section (empty without an active ``decode`` section)."""
-    from embodied_aux.decode.result import md_table
+    from embodied_aux.markdown import md_table
 
     table = collect_decoding(res, out)
     if table.spec is None or not table.spec.enabled:

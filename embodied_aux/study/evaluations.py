@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 from embodied_aux.artifacts import END_TO_END
 from embodied_aux.errors import UserError
 from embodied_aux.study.config import EvaluateSpec, StudyConfig
-from embodied_aux.study.plan import Job, config_hash, insert_after_sources, jobs_prefix
+from embodied_aux.study.job import Job, config_hash, insert_after_sources, jobs_prefix
 
 if TYPE_CHECKING:
     from embodied_aux.evaluate.result import EvalResult
@@ -297,7 +297,7 @@ def closed_loop_table(res: StudyResults) -> str:
     """Per probed row and task: acc3, closed-loop success and SPL (each mean over the evaluated seeds
     [95 % CI over seeds and houses]) and the seeds evaluated; then the reference policies on the same episodes."""
     from embodied_aux.stats import Interval as StatInterval
-    from embodied_aux.study.tables import md_table
+    from embodied_aux.markdown import md_table
 
     loop = res.closed_loop
     assert loop is not None
@@ -332,7 +332,7 @@ def closed_loop_table(res: StudyResults) -> str:
 
 def closed_loop_section(res: StudyResults) -> list[str]:
     """The report's closed-loop section (empty without an active ``evaluate`` section)."""
-    from embodied_aux.study.tables import md_table
+    from embodied_aux.markdown import md_table
 
     loop = res.closed_loop
     if loop is None or not loop.active or loop.spec is None:

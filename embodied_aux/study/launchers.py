@@ -35,9 +35,9 @@ from embodied_aux.procs import alive, die_with_parent
 
 if TYPE_CHECKING:
     from embodied_aux.study.config import SlurmSpec, StudyConfig
-    from embodied_aux.study.plan import Job
+    from embodied_aux.study.job import Job
 
-__all__ = ["Outcome", "Handle", "Launcher", "LocalLauncher", "SubmititLauncher", "make_launcher",
+__all__ = ["Outcome", "Handle", "Launcher", "LocalLauncher", "SubmititLauncher", "make_launcher", "run_logged",
            "executor_parameters", "reap_orphan", "run_command", "stop_processes", "THREAD_VARS"]
 
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
@@ -399,6 +399,54 @@ def make_launcher(cfg: StudyConfig, out: Path, env: dict[str, str], cwd: Path | 
         cluster = "local"
     folder = Path(cfg.slurm.folder) if cfg.slurm.folder else out / "submitit"
     return SubmititLauncher(cluster, cfg.slurm, dict(cfg.trainer), folder, f"ea-{cfg.name}", passed, cfg.parallel, cwd)
+
+
+# ------------------------------------------------------------------------------ the study's own stages
+
+
+def run_logged(command: list[str], log_path: Path, log: Callable[[str], None], echo: str, every_s: float = 10.0,
+                env: dict[str, str] | None = None) -> int:
+    """Run ``command`` with its output in ``log_path``, passing its progress lines (those starting
+    with ``echo``) to ``log`` at most every ``every_s`` seconds, and the last one at the end.
+    ``env``: the child's environment (None: this process's).
+
+    The child has its own process group and dies with the study (even a SIGKILLed one); an
+    interrupt of the study (SIGINT, or SIGTERM turned into one) stops the group before it goes on.
+    """
+    import threading
+
+    last: list[str] = []
+
+    def pump(stream: Any, fh: Any) -> None:
+        shown = 0.0
+        for raw in iter(stream.readline, b""):
+            fh.write(raw)
+            fh.flush()
+            text = raw.decode(errors="replace").strip()
+            if text.startswith(echo):
+                last[:] = [text]
+                if time.monotonic() - shown >= every_s:
+                    shown = time.monotonic()
+                    log(text)
+                    last.clear()
+
+    with log_path.open("wb") as fh:
+        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                start_new_session=True, preexec_fn=die_with_parent if sys.platform.startswith("linux") else None)
+        reader = threading.Thread(target=pump, args=(proc.stdout, fh), daemon=True)
+        reader.start()
+        try:
+            code = proc.wait()
+        except BaseException:  # interrupted: take make-data and its workers down first
+            stop_processes([proc])
+            raise
+        finally:
+            reader.join(timeout=5)
+            if proc.stdout is not None:
+                proc.stdout.close()
+    if last:
+        log(last[0])
+    return code
 
 
 # ------------------------------------------------------------------------------ what a killed study left

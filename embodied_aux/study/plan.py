@@ -8,114 +8,33 @@ how to tell from its directory whether it already finished, which is what makes 
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
-import sys
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from embodied_aux.artifacts import END_TO_END, STAT_BASELINES
-from embodied_aux.errors import UserError
 from embodied_aux.study.config import StudyConfig
-from embodied_aux.study.results import read_baselines_json, read_probe_json, read_run_json
+from embodied_aux.study.decode import add_decode_jobs, plan_decode_jobs
+from embodied_aux.study.evaluations import add_evaluate_jobs, plan_evaluate_jobs
+from embodied_aux.study.job import (
+    BASELINES_RUN,
+    RESULT_FILES,
+    Job,
+    JobKind,
+    budget_job_name,
+    config_hash,
+    deep_merge,
+    insert_after_sources,
+    jobs_prefix,
+    read_plan,
+    run_name,
+    runner_prefix,
+    write_plan,
+)
 
-__all__ = ["BASELINES_RUN", "RESULT_FILES", "Job", "plan_jobs", "with_budget_jobs", "budget_job_name", "fit_config", "run_name", "runner_prefix",
-           "jobs_prefix", "deep_merge", "config_hash", "STAT_BASELINES"]
-
-
-JobKind = Literal["fit", "end_to_end", "baselines", "probe", "evaluate", "decode"]
-
-#: The baselines job's directory under ``OUT/runs/`` (it holds ``baselines.json``).
-BASELINES_RUN = "baselines"
-#: The result file of each kind of job, in its directory.
-RESULT_FILES: dict[str, str] = {"fit": "run.json", "end_to_end": "probe.json", "probe": "probe.json",
-                                "evaluate": "evaluate.json", "baselines": "baselines.json", "decode": "decode.json"}
-
-
-def run_name(label: str, seed: int) -> str:
-    """``LABEL-sSEED``: a run's directory under ``OUT/runs/`` and its W&B name (``end_to_end-s0`` too)."""
-    return f"{label}-s{seed}"
-
-
-@dataclass
-class Job:
-    """One subprocess of the study and the directory it owns.
-
-    Args:
-        name: directory name under ``OUT/runs/`` (``LABEL-sSEED``); also the W&B run name.
-        kind: ``fit`` (pretrain + freeze-and-probe), ``end_to_end`` (probe from random init), ``baselines``,
-            ``probe`` (a finished fit run's checkpoint probed at another budget: learning curves) or
-            ``evaluate`` (closed loop, `embodied_aux.study.evaluations`).
-        run_dir: the job's directory; its log is ``run_dir/log.txt``.
-        command: the full command line.
-        files: files to write into ``run_dir`` before starting (the run's YAML config).
-        fingerprint: hash of what determines the result, to warn when a finished run is stale.
-        after: names of jobs that must have finished before this one starts (the runner holds it
-            until then, and does not start it when one of them failed).
-    """
-
-    name: str
-    kind: JobKind
-    run_dir: Path
-    command: list[str]
-    files: dict[str, str] = field(default_factory=dict)
-    fingerprint: str = ""
-    after: list[str] = field(default_factory=list)
-
-    @property
-    def log_path(self) -> Path:
-        return self.run_dir / "log.txt"
-
-    @property
-    def result_path(self) -> Path:
-        """The file whose presence says the job finished (what `is_finished` reads)."""
-        return self.run_dir / RESULT_FILES[self.kind]
-
-    def is_finished(self) -> bool:
-        """True when the job's own output says it finished (the source of truth for resuming)."""
-        try:
-            if self.kind == "fit":
-                rec = read_run_json(self.result_path)
-                return rec is not None and rec.status == "finished"
-            if self.kind in ("end_to_end", "probe"):
-                return bool(read_probe_json(self.result_path))
-            if self.kind == "evaluate":
-                from embodied_aux.study.evaluations import read_eval_json
-
-                return read_eval_json(self.result_path) is not None
-            if self.kind == "decode":
-                from embodied_aux.decode.result import DecodeResult
-
-                return self.result_path.is_file() and bool(DecodeResult.from_json(self.result_path).scores)
-            return bool(read_baselines_json(self.result_path))
-        except (OSError, UserError):
-            return False
-
-
-def runner_prefix(cfg: StudyConfig) -> list[str]:
-    """The command that runs ``embodied-aux SUBCOMMAND``: this interpreter, so the venv is kept."""
-    return list(cfg.runner) if cfg.runner else [sys.executable, "-m", "embodied_aux"]
-
-
-def jobs_prefix(cfg: StudyConfig) -> list[str]:
-    """The command that runs the study's own jobs (`embodied_aux.study.jobs`: end-to-end, baselines)."""
-    return list(cfg.runner) if cfg.runner else [sys.executable, "-m", "embodied_aux.study.jobs"]
-
-
-def deep_merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
-    """``base`` with ``extra`` merged in recursively (``extra`` wins); neither input is changed."""
-    out = copy.deepcopy(base)
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = deep_merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
-
-
-def config_hash(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+__all__ = ["BASELINES_RUN", "RESULT_FILES", "Job", "JobKind", "plan_jobs", "with_budget_jobs", "budget_job_name", "fit_config",
+           "run_name", "runner_prefix", "jobs_prefix", "deep_merge", "config_hash", "insert_after_sources", "read_plan",
+           "write_plan", "STAT_BASELINES"]
 
 
 def _logger(cfg: StudyConfig, name: str, run_dir: Path, job_type: str) -> dict[str, Any]:
@@ -206,34 +125,8 @@ def plan_jobs(cfg: StudyConfig, out: Path, data_root: Path, frames_root: Path | 
             jobs.append(Job(name, "fit", run_dir, fit_cmd + ["fit", f"--config={run_dir / 'run.yaml'}"],
                             files={"run.yaml": text}, fingerprint=_fingerprint(run)))
     jobs = with_budget_jobs(cfg, jobs, out)
-    from embodied_aux.study.decode import add_decode_jobs, plan_decode_jobs  # imports this module
-    from embodied_aux.study.evaluations import add_evaluate_jobs, plan_evaluate_jobs  # imports this module
-
     jobs = add_evaluate_jobs(jobs, plan_evaluate_jobs(cfg, out, frames_root or data_root, jobs))
     return add_decode_jobs(jobs, plan_decode_jobs(cfg, out, data_root, jobs))
-
-
-def insert_after_sources(jobs: list[Job], added: list[Job], follow: tuple[str, ...]) -> list[Job]:
-    """``jobs`` with each of ``added`` right after the last job it waits for (``Job.after``; none:
-    after the baselines, else first) and after the jobs of the kinds in ``follow`` already placed
-    there, so that an interrupted study has the extra results of its first seeds and ``added``
-    keeps its own order; the order of ``jobs`` among themselves is kept."""
-    out = list(jobs)
-    for job in added:
-        names = [j.name for j in out]
-        if job.after:
-            at = max(names.index(n) for n in job.after) + 1
-        else:
-            at = names.index("baselines") + 1 if "baselines" in names else 0
-        while at < len(out) and out[at].kind in follow:
-            at += 1
-        out.insert(at, job)
-    return out
-
-
-def budget_job_name(source: str, budget: int) -> str:
-    """``LABEL-sSEED-probeB``: the probes of the ``LABEL-sSEED`` representation at ``budget`` frames."""
-    return f"{source}-probe{budget}"
 
 
 def with_budget_jobs(cfg: StudyConfig, jobs: list[Job], out: Path) -> list[Job]:

@@ -21,7 +21,7 @@ from embodied_aux.atomic import atomic_write_text
 from embodied_aux.cpus import usable_cpus as cpu_count
 from embodied_aux.study.jobfile import read_job_status, write_job_status
 from embodied_aux.study.launchers import Handle, Launcher, LocalLauncher, reap_orphan
-from embodied_aux.study.plan import Job
+from embodied_aux.study.job import Job
 
 __all__ = ["RunSummary", "run_jobs", "child_env", "cpu_count"]
 

@@ -6,6 +6,7 @@ import re
 from typing import Any, Iterable
 
 from embodied_aux.data.schema import TASKS
+from embodied_aux.markdown import md_table
 from embodied_aux.study.collect import StudyResults
 from embodied_aux.study.reference import REFERENCE_LABEL, TABLE1_OBJECTIVES
 
@@ -15,15 +16,6 @@ __all__ = ["md_table", "md_summary", "summary_table", "table1", "table2", "table
 
 def _f(x: float | None, digits: int = 3) -> str:
     return "—" if x is None else f"{x:.{digits}f}"
-
-
-def md_table(header: list[str], rows: Iterable[list[str]]) -> str:
-    def cell(text: str) -> str:  # "modal|A" would otherwise split the cell
-        return str(text).replace("|", "\\|").replace("\n", " ")
-
-    lines = ["| " + " | ".join(map(cell, header)) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(map(cell, r)) + " |" for r in rows]
-    return "\n".join(lines)
 
 
 def summary_table(res: StudyResults) -> tuple[list[str], list[list[Any]]]:
