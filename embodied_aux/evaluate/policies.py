@@ -19,7 +19,7 @@ is called once per batch of episodes before the first step.
 """
 from __future__ import annotations
 
-from typing import Any, Literal, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import torch

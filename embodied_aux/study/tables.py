@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import re
-from typing import Any, Iterable
+from typing import Any
 
 from embodied_aux.data.schema import TASKS
 from embodied_aux.markdown import md_table
