@@ -293,6 +293,15 @@ def test_report_from_synthetic_runs(tmp_path: Path) -> None:
     beat = next(v for k, v in verdicts.items() if k.startswith("All pretrained"))
     assert beat[0] == "agrees" and "weakest inv_dyn − modal|T" in beat[1]
     assert "end-to-end model" in md and "| agrees |" in md
+    # findings.json: the same verdicts, each with its deciding comparison from the family
+    record = json.loads((out / "findings.json").read_text())
+    by_tag = {f["tag"]: f for f in record["findings"]}
+    assert [f["verdict"] for f in record["findings"]] == [v for v, _ in verdicts.values()]
+    deciding = {c["number"]: c for c in record["comparisons"]}[by_tag["finding 5"]["deciding"]]
+    assert (deciding["a"], deciding["verdict"], deciding["threshold"]) == ("end_to_end", "agrees", 0.0)
+    assert deciding["low"] > 0 and deciding["p_holm"] < record["alpha"] and "finding 5" in deciding["used_by"]
+    assert by_tag["finding 1"]["counts"]["agrees"] == len(by_tag["finding 1"]["comparisons"]) > 0
+    assert record["family_size"] == len(record["comparisons"])
     assert len(res.incomplete) == 1
     # action objectives are those whose plugin declares an action_metric (inv_dyn does), not a fixed list
     assert res.action_labels == {"imitation", "simple_inv_dyn", "inv_dyn"}

@@ -40,7 +40,7 @@ from embodied_aux.study.reference import REFERENCE, TABLE1_OBJECTIVES
 from embodied_aux.study.tables import table2_rows
 
 __all__ = ["ALPHA", "CONTROL_METRICS", "FLOOR_METRIC", "Comparison", "Comparisons", "best_baseline", "comparisons",
-           "controls", "findings", "floor_rows", "left_floor", "verdict_of"]
+           "controls", "deciding", "findings", "findings_record", "floor_rows", "left_floor", "verdict_of"]
 
 #: family-wise error rate the comparisons are held to (Holm), the complement of the CIs' level
 ALPHA = round(1 - CONFIDENCE, 10)
@@ -386,3 +386,38 @@ def _controls(res: StudyResults, fam: Comparisons) -> list[tuple[str, str, str, 
                 c = fam.compare(a, b, task, metric, used_by="controls")  # type: ignore[arg-type]
                 out.append((f"{a} − {b}", task, metric, f"{c.verdict}: {c.evidence()}"))
     return out
+
+
+#: what each finding's comparisons are marked with (`Comparison.used_by`), in `findings`' order
+FINDING_TAGS = ("finding 1", "finding 2", "finding 3", "finding 4", "finding 5", "open control")
+
+
+def deciding(cmps: list[Comparison], verdict: str) -> Comparison | None:
+    """The comparison that decides a finding's ``verdict``: among those that read the same, the one
+    nearest its threshold (the weakest agreement, the narrowest miss); None without one."""
+    same = [c for c in cmps if c.verdict == verdict and c.diff is not None] or [c for c in cmps if c.diff is not None]
+    if not same:
+        return None
+    return min(same, key=lambda c: abs(c.diff.value - c.threshold))  # type: ignore[union-attr]
+
+
+def findings_record(found: list[tuple[str, str, str]], fam: Comparisons) -> dict[str, Any]:
+    """``findings.json``: every finding with its verdict and deciding comparison, and the whole
+    family (each comparison's difference, interval, threshold, p and Holm p), for docs generated
+    from a study's results instead of copied by hand."""
+    def comparison(c: Comparison) -> dict[str, Any]:
+        d = c.diff
+        return {"number": c.number, "a": c.a, "b": c.b, "task": c.task, "metric": c.metric, "expect": c.expect,
+                "threshold": c.threshold, "value": None if d is None else float(d.value),
+                "low": None if d is None else float(d.low), "high": None if d is None else float(d.high),
+                "p": c.p, "p_holm": c.p_holm, "on_floor": c.on_floor, "verdict": c.verdict, "used_by": list(c.used_by)}
+
+    out = []
+    for (text, verdict, evidence), tag in zip(found, FINDING_TAGS):
+        cmps = [c for c in fam if tag in c.used_by]
+        top = deciding(cmps, verdict)
+        counts = {v: sum(c.verdict == v for c in cmps) for v in ("agrees", "disagrees", "unresolved", "uninformative")}
+        out.append({"tag": tag, "finding": text, "verdict": verdict, "evidence": evidence, "counts": counts,
+                    "comparisons": [c.number for c in cmps], "deciding": None if top is None else top.number})
+    return {"schema": "study_findings", "schema_version": 1, "alpha": ALPHA, "family_size": len(fam),
+            "tested": len(fam.tested), "findings": out, "comparisons": [comparison(c) for c in fam]}

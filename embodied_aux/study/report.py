@@ -7,6 +7,7 @@ This module puts them together and re-exports the names callers use.
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,8 @@ from embodied_aux.study.collect import Aggregate, StudyResults, collect
 from embodied_aux.study.curves import curves_section, learning_curves, plot_learning_curves, write_curves_csv
 from embodied_aux.study.decode import decode_section
 from embodied_aux.study.evaluations import closed_loop_section, collect_evaluations
-from embodied_aux.study.findings import ALPHA, FLOOR_METRIC, Comparisons, comparisons, controls, findings, floor_rows
+from embodied_aux.study.findings import (ALPHA, FLOOR_METRIC, Comparisons, comparisons, controls, findings, findings_record,
+                                        floor_rows)
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
 from embodied_aux.study.results import write_csv
 from embodied_aux.study.tables import md_summary, md_table, table1, table2
@@ -48,6 +50,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
     fam = comparisons(res, ref)
     ctl = controls(res, fam)
     found = findings(res, ref, fam)
+    atomic_write_text(out / "findings.json", json.dumps(findings_record(found, fam), indent=1) + "\n")
     lines = [
         f"# Study `{res.name}`",
         "",
