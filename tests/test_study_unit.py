@@ -302,6 +302,9 @@ def test_report_from_synthetic_runs(tmp_path: Path) -> None:
     assert deciding["low"] > 0 and deciding["p_holm"] < record["alpha"] and "finding 5" in deciding["used_by"]
     assert by_tag["finding 1"]["counts"]["agrees"] == len(by_tag["finding 1"]["comparisons"]) > 0
     assert record["family_size"] == len(record["comparisons"])
+    imit_on = next(r for r in record["rows"] if r["label"] == "imitation" and r["task"] == "objectnav")
+    assert (imit_on["seeds"], imit_on["best"], imit_on["mean"]) == (2, 0.5, 0.45)
+    assert imit_on["acc3"]["low"] == pytest.approx(low, abs=5e-4) and imit_on["left_floor"] in (True, False)
     assert len(res.incomplete) == 1
     # action objectives are those whose plugin declares an action_metric (inv_dyn does), not a fixed list
     assert res.action_labels == {"imitation", "simple_inv_dyn", "inv_dyn"}

@@ -401,10 +401,25 @@ def deciding(cmps: list[Comparison], verdict: str) -> Comparison | None:
     return min(same, key=lambda c: abs(c.diff.value - c.threshold))  # type: ignore[union-attr]
 
 
-def findings_record(found: list[tuple[str, str, str]], fam: Comparisons) -> dict[str, Any]:
-    """``findings.json``: every finding with its verdict and deciding comparison, and the whole
-    family (each comparison's difference, interval, threshold, p and Holm p), for docs generated
-    from a study's results instead of copied by hand."""
+def findings_record(res: StudyResults, found: list[tuple[str, str, str]], fam: Comparisons) -> dict[str, Any]:
+    """``findings.json``: every row's mean acc3 and `FLOOR_METRIC` per task with their two-level
+    intervals and whether it left the floor, every finding with its verdict and deciding
+    comparison, and the whole family (each comparison's difference, interval, threshold, p and Holm
+    p), for docs generated from a study's results instead of copied by hand."""
+    def interval(label: str, task: str, metric: str) -> dict[str, float] | None:
+        iv = res.interval(label, task, metric)
+        return None if iv is None else {"value": float(iv.value), "low": float(iv.low), "high": float(iv.high)}
+
+    rows = []
+    for label in res.labels():
+        for task in res.tasks:
+            agg = res.acc3(label, task)
+            if agg is None:
+                continue
+            rows.append({"label": label, "kind": res.kind_of(label), "task": task, "seeds": len(agg.values),
+                         "best": agg.best, "mean": agg.mean, "acc3": interval(label, task, "acc3"),
+                         FLOOR_METRIC: interval(label, task, FLOOR_METRIC), "left_floor": left_floor(res, label, task)})
+
     def comparison(c: Comparison) -> dict[str, Any]:
         d = c.diff
         return {"number": c.number, "a": c.a, "b": c.b, "task": c.task, "metric": c.metric, "expect": c.expect,
@@ -420,4 +435,4 @@ def findings_record(found: list[tuple[str, str, str]], fam: Comparisons) -> dict
         out.append({"tag": tag, "finding": text, "verdict": verdict, "evidence": evidence, "counts": counts,
                     "comparisons": [c.number for c in cmps], "deciding": None if top is None else top.number})
     return {"schema": "study_findings", "schema_version": 1, "alpha": ALPHA, "family_size": len(fam),
-            "tested": len(fam.tested), "findings": out, "comparisons": [comparison(c) for c in fam]}
+            "tested": len(fam.tested), "rows": rows, "findings": out, "comparisons": [comparison(c) for c in fam]}

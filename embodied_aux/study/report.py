@@ -50,7 +50,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
     fam = comparisons(res, ref)
     ctl = controls(res, fam)
     found = findings(res, ref, fam)
-    atomic_write_text(out / "findings.json", json.dumps(findings_record(found, fam), indent=1) + "\n")
+    atomic_write_text(out / "findings.json", json.dumps(findings_record(res, found, fam), indent=1) + "\n")
     lines = [
         f"# Study `{res.name}`",
         "",
