@@ -458,6 +458,59 @@ def block_readme_results() -> list[str]:
              f"[`{rel}/results.csv`]({rel}/results.csv).*"]
 
 
+def _findings(study: Path) -> dict[str, Any]:
+    import json
+
+    return json.loads((study / "findings.json").read_text())
+
+
+def _iv(d: dict[str, Any] | None, signed: bool = False) -> str:
+    if not d:
+        return "—"
+    f = "+.3f" if signed else ".3f"
+    return f"{d['value']:{f}} [{d['low']:{f}}, {d['high']:{f}}]"
+
+
+def study_results_table(study: Path) -> list[str]:
+    """Every row of a study (``findings.json``): mean acc3 and acc3_nontrivial per task over its seeds,
+    each with its two-level 95 % interval (seeds, then test houses), and whether it left the floor."""
+    rec = _findings(study)
+    rows: dict[str, dict[str, Any]] = {}
+    for r in rec["rows"]:
+        rows.setdefault(r["label"], {})[r["task"]] = r
+    out = []
+    for label, by_task in rows.items():
+        kind = next(iter(by_task.values()))["kind"]
+        floor = [t for t in ("objectnav", "leave_and_return") if t in by_task and by_task[t]["left_floor"] is True]
+        out.append([label.replace("|", "\\|") + (" (upper bound)" if kind == "end_to_end" else ""),
+                    *[_iv(by_task.get(t, {}).get(m)) for m in ("acc3", "acc3_nontrivial") for t in ("objectnav", "leave_and_return")],
+                    "—" if kind == "baseline" else (", ".join("ObjectNav" if t == "objectnav" else "LeaveAndReturn" for t in floor) or "no")])
+    seeds = max(r["seeds"] for r in rec["rows"])
+    rel = study.relative_to(REPO) if study.is_relative_to(REPO) else study
+    return table(["row", "ObjectNav acc3", "LeaveAndReturn acc3", "ObjectNav acc3_nontrivial", "LeaveAndReturn acc3_nontrivial",
+                  "left the floor"], out) + \
+        ["", f"*Mean of up to {seeds} seeds per row with its 95 % two-level bootstrap interval (the row's seeds, then the test "
+             f"houses with all their episodes); from [`{rel}/findings.json`]({rel}/findings.json).*"]
+
+
+def study_reading(study: Path) -> list[str]:
+    """Each of the reference study's findings: our verdict, the comparison that decides it with its
+    interval and Holm-adjusted p, and how its comparisons read (``findings.json``)."""
+    rec = _findings(study)
+    by_number = {c["number"]: c for c in rec["comparisons"]}
+    out = []
+    for f in rec["findings"]:
+        c = by_number.get(f["deciding"])
+        decide = "—" if c is None else (f"{c['a']} − {c['b']}, {c['task']}: {_iv(c, signed=True)}"
+                                        + (f", threshold {c['threshold']:g}" if c["threshold"] else "")
+                                        + ("" if c["p_holm"] is None else f", Holm p {c['p_holm']:.3g}"))
+        counts = ", ".join(f"{n} {v}" for v, n in f["counts"].items() if n)
+        out.append([f["finding"].replace("|", "\\|"), f"**{f['verdict']}**", decide.replace("|", "\\|"), counts or "—"])
+    return table(["finding (reference study)", "ours", "deciding comparison [95 % CI]", "its comparisons"], out) + \
+        ["", f"*{rec['family_size']} comparisons in one family, Holm-adjusted at {rec['alpha']:g}; every comparison in "
+             "the study's report.*"]
+
+
 BLOCKS: dict[str, Callable[[], list[str]]] = {
     "targets": block_targets, "train-ratio": block_train_ratio, "train-throughput": block_train_throughput,
     "profile-pretrain": block_profile_pretrain, "profile-probe": block_profile_probe, "recurrence": block_recurrence,

@@ -85,3 +85,26 @@ def test_nothing_points_at_the_old_records_folder() -> None:
     hits = [str(p.relative_to(REPO)) for p in [*REPO.glob("*.md"), *(REPO / "docs").rglob("*.md"), *(REPO / "configs").rglob("*.yaml"),
                                                *(REPO / "benchmarks").glob("*.py")] if "docs/records" in p.read_text()]
     assert not hits
+
+
+def test_study_tables_render_from_a_studys_findings(render, tmp_path: Path) -> None:
+    """The results table and the reading come from ``findings.json`` as the report wrote it: mean
+    over seeds with the two-level interval, each finding's verdict and its deciding comparison."""
+    import json
+
+    from embodied_aux.study.report import build_report
+    from tests.test_study_unit import _write_synthetic_study
+
+    out = tmp_path / "s"
+    _write_synthetic_study(out)
+    build_report(out)
+    rec = json.loads((out / "findings.json").read_text())
+    table = "\n".join(render.study_results_table(out))
+    imit = next(r for r in rec["rows"] if r["label"] == "imitation" and r["task"] == "objectnav")
+    line = next(x for x in table.splitlines() if x.startswith("| imitation |"))
+    assert f"| {imit['acc3']['value']:.3f} [{imit['acc3']['low']:.3f}, {imit['acc3']['high']:.3f}] |" in line
+    assert "| modal\\|T | " in table and "(upper bound)" in table and "Mean of up to 2 seeds" in table
+    reading = render.study_reading(out)
+    e2e = next(x for x in reading if x.startswith("| The end-to-end model"))
+    assert "| **agrees** | end_to_end − " in e2e and "Holm p" in e2e
+    assert len([x for x in reading if x.startswith("| ") and "finding (reference study)" not in x]) == len(rec["findings"])
