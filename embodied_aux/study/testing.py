@@ -281,7 +281,11 @@ def main(argv: list[str]) -> int:
     if command == "make-data":
         out = Path(opts.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "dataset.json").write_text(json.dumps({"fake": True, "tasks": as_name_list(opts.tasks, "--tasks")}))
+        from embodied_aux.data.schema import ACTION_NAMES, FORMAT_VERSION
+
+        # no shards, but a dataset.json every reader accepts (a resumed study checks its tasks)
+        (out / "dataset.json").write_text(json.dumps({"format_version": FORMAT_VERSION, "action_names": list(ACTION_NAMES),
+                                                      "tasks": as_name_list(opts.tasks, "--tasks")}))
         _record("make-data")
         return 0
     print(f"fake embodied-aux: unknown command {command!r}", file=sys.stderr)
