@@ -180,7 +180,11 @@ def test_submitit_local_job_that_dies_names_its_state_and_scheduler_log(tmp_path
     no run log; the failure line says what submitit saw and points at submitit's log."""
     data = tmp_path / "data"
     data.mkdir()
-    (data / "dataset.json").write_text("{}")
+    from embodied_aux.data.schema import ACTION_NAMES, FORMAT_VERSION, TASKS
+
+    # a dataset.json the study accepts (its tasks are checked before anything runs)
+    (data / "dataset.json").write_text(json.dumps({"format_version": FORMAT_VERSION, "action_names": list(ACTION_NAMES),
+                                                   "tasks": list(TASKS)}))
     # kills the job's process (its parent); the study's own bench stage, which runs the same
     # runner from the study's process, only fails (and the study says so and goes on)
     killer = [sys.executable, "-c", "import os, signal, sys; sys.exit(3) if 'bench' in sys.argv else os.kill(os.getppid(), signal.SIGKILL)"]
