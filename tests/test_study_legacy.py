@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from embodied_aux.study.config import DecodeSpec, EvaluateSpec, ObjectiveSpec, StudyConfig
+from embodied_aux.study.config import StudyConfig
 from embodied_aux.study.job import PLAN_FILE, read_plan, write_plan
 from embodied_aux.study.jobfile import read_job_status
 from embodied_aux.study.plan import plan_jobs
@@ -24,16 +24,19 @@ from embodied_aux.study.plan import plan_jobs
 LEGACY = Path(__file__).resolve().parent / "data" / "legacy-study"
 
 
+def _make_module():
+    """``tests/data/legacy-study/make.py``, which declares the study the folder was made from."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("legacy_study_make", LEGACY / "make.py")
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
 def legacy_config(out: Path, runner: list[str] | None = None) -> StudyConfig:
-    """The study of ``tests/data/legacy-study`` (as ``make.py`` there declares it)."""
-    cfg = StudyConfig(name="legacy", out=str(out), runner=runner, embed=False, seeds=[0, 1],
-                      objectives=[ObjectiveSpec("imitation"), ObjectiveSpec("cpca", {"horizon": 4}, ["objectnav"])],
-                      evaluate=EvaluateSpec(episodes=4, seeds=[0]), decode=DecodeSpec(seeds=[1]))
-    cfg.data.preset = "tiny"
-    cfg.wandb.mode = "disabled"
-    cfg.probe.budgets = [1000]
-    cfg.probe.budget_seeds = [0]
-    return cfg
+    """The study of ``tests/data/legacy-study``, as ``make.py`` there declares it (one declaration)."""
+    return _make_module().config(out, runner)
 
 
 def _normalised(jobs: list) -> list[dict]:

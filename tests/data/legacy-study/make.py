@@ -6,7 +6,7 @@
 ``plan.json``: that planner's jobs for the study below (interpreter as PYTHON, folders /OUT and
 /DATA); ``study/``: what a fake run of it (`embodied_aux.study.testing`) left that a resume
 reads: ``study.yaml`` and every job's ``job.json``, result file and ``run.yaml``. The study is
-`tests.test_study_legacy.legacy_config`.
+read by `tests.test_study_legacy.legacy_config` from `config` below.
 """
 import json
 import shutil
