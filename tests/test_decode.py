@@ -200,3 +200,139 @@ def test_bad_options_are_one_line_errors(args: list[str], needle: str, tiny_data
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("embodied-aux decode: error:") and needle in err, err
     assert "Traceback" not in err and not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------------------------------------------ the fits' numerics
+
+
+def _correlated(n: int, d: int, seed: int = 0) -> np.ndarray:
+    """Rows with a decaying spectrum, like a GRU's belief (some directions carry little variance)."""
+    rng = np.random.default_rng(seed)
+    return (rng.standard_normal((n, d)) * np.geomspace(3.0, 0.01, d)[None, :]) @ np.linalg.qr(rng.standard_normal((d, d)))[0]
+
+
+def test_the_closed_form_ridge_path_is_ridge_at_each_penalty() -> None:
+    """Every penalty of `RidgeSolver`'s path is ridge regression with an unpenalised intercept on the
+    rows it is given (scikit-learn's ``Ridge(alpha=penalty * n)``), solved directly."""
+    from embodied_aux.decode.decoders import RIDGE_PENALTIES, RidgeSolver
+
+    rng = np.random.default_rng(1)
+    x = _correlated(300, 12)
+    y = x @ rng.standard_normal((12, 2)) + 0.5 * rng.standard_normal((300, 2)) + 3.0
+    solver = RidgeSolver(x)
+    sklearn = None
+    try:
+        import sklearn.linear_model as sklearn  # type: ignore[no-redef]
+    except ImportError:
+        pass
+    for rows in (np.ones(300, bool), np.arange(300) % 7 != 0):  # all rows, and a subset (a past position's)
+        n = int(rows.sum())
+        xc, yc = x[rows] - x[rows].mean(0), y[rows] - y[rows].mean(0)
+        for p in RIDGE_PENALTIES:
+            fit = solver.fit(y, rows, x, y, np.ones(300, bool), penalties=(p,))
+            direct = np.linalg.solve(xc.T @ xc + p * n * np.eye(12), xc.T @ yc)
+            np.testing.assert_allclose(fit.weight, direct, rtol=1e-8, atol=1e-10)
+            np.testing.assert_allclose(fit.bias, y[rows].mean(0) - x[rows].mean(0) @ direct, rtol=1e-8, atol=1e-10)
+            if sklearn is not None:
+                ref = sklearn.Ridge(alpha=p * n, solver="cholesky").fit(x[rows], y[rows])
+                np.testing.assert_allclose(fit.weight, ref.coef_.T, rtol=1e-6, atol=1e-9)
+    # the eigendecompositions are kept per row set: the two sets above, nothing else
+    assert len(solver._eig) == 2
+
+
+def test_the_preconditioned_logistic_path_reaches_each_penalty_s_optimum() -> None:
+    """`logistic_path` (float32 L-BFGS in the scaled principal axes, warm-started down the path, the
+    gradient by hand) ends where a float64 reference solver of the same objective does, for a
+    softmax with class weights and for map cells with unscored cells; with the default iteration
+    cap, within a hundredth of each probability."""
+    import scipy.optimize
+
+    from embodied_aux.decode.decoders import LOGISTIC_PENALTIES, _class_weights, logistic_path
+    from embodied_aux.decode.targets import Target
+
+    rng = np.random.default_rng(2)
+    n, d = 600, 16
+    x = _correlated(n, d, 3)
+    x = (x - x.mean(0)) / x.std(0)
+    logits = x @ rng.standard_normal((d, 3))
+    classes = np.argmax(logits + rng.gumbel(size=logits.shape), axis=1)
+    cells = (x @ rng.standard_normal((d, 4)) + rng.logistic(size=(n, 4)) > 0.8).astype(np.float64)
+    scored = rng.random((n, 4)) > 0.2
+    softmax = Target("c", "classification", ("objectnav",), classes=4)  # class 3 never occurs
+    cell_map = Target("m", "map", ("objectnav",))
+
+    def reference(kind: str, p: float, k: int) -> np.ndarray:
+        def f(theta: np.ndarray) -> tuple[float, np.ndarray]:
+            w, b = theta[:-k].reshape(d, k), theta[-k:]
+            z = x @ w + b
+            if kind == "classification":
+                cw = _class_weights(classes, k)[classes]
+                z = z - z.max(1, keepdims=True)
+                prob = np.exp(z) / np.exp(z).sum(1, keepdims=True)
+                loss = -(cw * np.log(prob[np.arange(n), classes])).sum() / cw.sum()
+                g = prob.copy()
+                g[np.arange(n), classes] -= 1.0
+                g *= (cw / cw.sum())[:, None]
+            else:
+                loss = ((np.logaddexp(0.0, z) - cells * z) * scored).sum() / scored.sum()
+                g = (1.0 / (1.0 + np.exp(-z)) - cells) * scored / scored.sum()
+            return loss + 0.5 * p * (w * w).sum(), np.concatenate([(x.T @ g + p * w).ravel(), g.sum(0)])
+
+        res = scipy.optimize.minimize(f, np.zeros(d * k + k), jac=True, method="L-BFGS-B",
+                                      options={"maxiter": 10_000, "gtol": 1e-12, "ftol": 1e-15})
+        w, b = res.x[:-k].reshape(d, k), res.x[-k:]
+        z = x @ w + b
+        if kind == "classification":
+            e = np.exp(z - z.max(1, keepdims=True))
+            return e / e.sum(1, keepdims=True)
+        return 1.0 / (1.0 + np.exp(-z))
+
+    for target, y, valid, k in ((softmax, classes[:, None].astype(np.float64), np.ones(n, bool), 4),
+                                (cell_map, cells, scored, 4)):
+        fits = list(logistic_path(target, x, y, valid, max_iter=500))
+        capped = list(logistic_path(target, x, y, valid))
+        assert [f.penalty for f in fits] == [f.penalty for f in capped] == list(LOGISTIC_PENALTIES)
+        for fit, fast in zip(fits, capped):
+            ref = reference(target.kind, fit.penalty, k)
+            np.testing.assert_allclose(fit.predict(x), ref, atol=2e-3)
+            np.testing.assert_allclose(fast.predict(x), ref, atol=1e-2)
+
+
+def test_the_float32_projection_keeps_the_top_components() -> None:
+    """The memoryless control's principal components in float32 span what float64 finds."""
+    from embodied_aux.decode.decoders import Projection
+
+    rng = np.random.default_rng(4)
+    x = (rng.standard_normal((500, 40)) * np.geomspace(10.0, 0.1, 40)[None, :]) @ np.linalg.qr(rng.standard_normal((40, 40)))[0]
+    proj = Projection(x, 10)
+    z = proj(x)
+    assert z.shape == (500, 10)
+    s = proj.scale(x)
+    _, vecs = np.linalg.eigh(s.T @ s)
+    top = vecs[:, ::-1][:, :10]
+    cosines = np.linalg.svd(top.T @ np.asarray(proj.basis, dtype=np.float64), compute_uv=False)
+    assert cosines.min() > 1 - 1e-5
+    narrow = Projection(x[:20], 30)  # fewer rows than columns: the rows' Gram matrix, at most rows-1 components
+    assert narrow(x).shape[1] <= 19
+
+
+def test_the_mlp_decodes_a_nonlinear_target() -> None:
+    """The MLP's shared trunk and sliced heads fit a regression, a class and a map target at once."""
+    from embodied_aux.decode.decoders import fit_mlp
+    from embodied_aux.decode.targets import TARGETS
+
+    rng = np.random.default_rng(5)
+    n = 3000
+    x = rng.standard_normal((n, 8)).astype(np.float32)
+    ys = {"steps": (x[:, :1] ** 2) * 3.0 + x[:, 1:2], "room_type": (x[:, 1:2] > 0).astype(np.float64) + 2 * (x[:, 2:3] > 0),
+          "reachability": (np.abs(x[:, 3:4] + x[:, 4:5] * np.arange(12)[None, :] / 6) < 1).astype(np.float64)}
+    valids = {"steps": np.ones(n, bool), "room_type": np.ones(n, bool), "reachability": rng.random((n, 12)) > 0.1}
+    targets = [TARGETS[k] for k in ys]
+    tr, va = slice(0, 2400), slice(2400, n)
+    predict = fit_mlp(targets, x[tr], {k: v[tr] for k, v in ys.items()}, {k: v[tr] for k, v in valids.items()}, x[va],
+                      {k: v[va] for k, v in ys.items()}, {k: v[va] for k, v in valids.items()})
+    pred = predict(x[va])
+    y = ys["steps"][va]
+    assert 1 - ((pred["steps"] - y) ** 2).sum() / ((y - y.mean()) ** 2).sum() > 0.8
+    assert (pred["room_type"] == ys["room_type"][va, 0]).mean() > 0.85
+    assert (pred["reachability"] == ys["reachability"][va].astype(bool))[valids["reachability"][va]].mean() > 0.75
