@@ -48,7 +48,7 @@ def _pose_rows(kind: str, seed: int = 0):  # type: ignore[no-untyped-def]
     mix = np.random.default_rng(seed).standard_normal((2, HIDDEN))
     rng = np.random.default_rng(seed + 1)
 
-    def rows(agent: Any, backbone: Any, batch: Any, device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
+    def rows(agent: Any, features: Any, batch: Any) -> tuple[np.ndarray, np.ndarray]:
         out = []
         for meta, n in zip(batch.meta, batch.lengths.tolist()):
             pos = episode_targets(meta, n, None, [TARGETS["position"]]).values["position"]

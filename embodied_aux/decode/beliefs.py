@@ -11,7 +11,8 @@ row per step for each representation:
 
 - ``belief``: the GRU output B_t of the agent (what the probe reads);
 - ``memoryless``: the compressor output O_t flattened (1568), the current observation alone;
-- ``untrained``: B_t of the same architecture with random weights (seeded), the same backbone.
+- ``untrained``: B_t of the same architecture with random weights (seeded), the same backbone
+  (its features computed once per batch for both agents).
 
 It reads shards through the data layer's one reader (`index_shards`, `read_episodes`,
 `decode_sample`), without Lightning.
@@ -29,7 +30,7 @@ from embodied_aux.data.shards import decode_sample, list_shards
 from embodied_aux.errors import UserError
 from embodied_aux.stats import house_of
 
-__all__ = ["EpisodeSet", "REPRESENTATIONS", "agent_rows", "iter_batches", "select_episodes", "split_refs"]
+__all__ = ["EpisodeSet", "REPRESENTATIONS", "agent_rows", "batch_inputs", "iter_batches", "select_episodes", "split_refs"]
 
 #: the representations a decoder reads (module docstring), in table order
 REPRESENTATIONS: tuple[str, ...] = ("belief", "memoryless", "untrained")
@@ -112,16 +113,22 @@ def iter_batches(refs: Sequence[EpisodeRef], max_frames: int) -> Iterator[Any]:
         yield flush(group)
 
 
-def agent_rows(agent: Any, backbone: Any, batch: Any, device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
-    """(beliefs B [N, hidden], observations O [N, 1568]) of a batch's real steps, in ``x[mask]`` order:
-    the agent's own forward pass, without a goal, in eval mode and without gradients."""
-    import torch
-
+def batch_inputs(backbone: Any, batch: Any, device: str = "cpu") -> tuple[Any, Any]:
+    """(the batch on ``device``, its backbone features V): computed once per batch and shared by every
+    agent that reads it (the decoded one and the untrained control have the same frozen backbone)."""
     from embodied_aux.backbones import batch_features
 
     batch = batch.to(device)
+    return batch, batch_features(backbone, batch)
+
+
+def agent_rows(agent: Any, features: Any, batch: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(beliefs B [N, hidden], observations O [N, 1568]) of a batch's real steps, in ``x[mask]`` order:
+    the agent's own forward pass on the batch's backbone features (`batch_inputs`), without a goal,
+    in eval mode and without gradients."""
+    import torch
+
     with torch.no_grad():
-        features = batch_features(backbone, batch)
         out = agent(features, batch.lengths, batch.mask, None, actions=batch.actions)
     mask = out.mask
     return (out.beliefs[mask].float().cpu().numpy(), out.obs_flat[mask].float().cpu().numpy())

@@ -95,7 +95,8 @@ class DecodeResult(_Artifact):
     sums: str | None = None
     out_dir: str | None = None
     settings: dict[str, Any] = field(default_factory=dict)
-    #: seconds: ``beliefs`` (reading, backbone, agent), ``targets``, ``fit`` (every decoder), ``total``
+    #: wall seconds ``beliefs`` (reading, backbone, agents, targets), ``fit`` (every decoder), ``total``; and this
+    #: process's CPU-seconds per phase, ``cpu_PHASE`` for each of `embodied_aux.decode.run.PHASES`, and ``cpu_total``
     timings: dict[str, float] = field(default_factory=dict)
     wall_time_s: float = 0.0
 

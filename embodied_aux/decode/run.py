@@ -17,15 +17,16 @@ import json
 import os
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
 from embodied_aux.artifacts import AgentSpec, PretrainedAgent, write_json
 from embodied_aux.data import schema
-from embodied_aux.decode.beliefs import EpisodeSet, agent_rows, iter_batches, select_episodes, split_refs
+from embodied_aux.decode.beliefs import EpisodeSet, agent_rows, batch_inputs, iter_batches, select_episodes, split_refs
 from embodied_aux.decode.result import DecodeResult, EpisodeSums, markdown_table, sums_key
 from embodied_aux.decode.scores import PRIMARY, STATISTICS, episode_sums, metrics_of, predict_classes
 from embodied_aux.decode.settings import CONTROLS, DECODERS, SPLITS, DecodeSettings
@@ -33,6 +34,43 @@ from embodied_aux.decode.targets import TARGETS, Target, episode_targets, house_
 from embodied_aux.errors import OptionError, UserError
 
 __all__ = ["CONTROLS", "DECODERS", "DecodeSettings", "run_decode"]
+
+#: the phases whose CPU-seconds `DecodeResult.timings` records (``cpu_PHASE``), in run order
+PHASES: tuple[str, ...] = ("read", "forward", "targets", "standardise", "ridge", "logistic", "mlp", "controls", "intervals",
+                           "write")
+
+
+class _Clock:
+    """CPU-seconds of this process (every thread: `time.process_time`) per phase of a run; phases do not nest."""
+
+    def __init__(self) -> None:
+        self.cpu: dict[str, float] = {}
+        self.start = time.process_time()
+
+    @contextmanager
+    def __call__(self, phase: str) -> Iterator[None]:
+        t = time.process_time()
+        try:
+            yield
+        finally:
+            self.cpu[phase] = self.cpu.get(phase, 0.0) + time.process_time() - t
+
+    def each(self, items: Iterable[Any], phase: str) -> Iterator[Any]:
+        """``items``, the time spent producing each one (a generator's work) charged to ``phase``."""
+        it = iter(items)
+        while True:
+            with self(phase):
+                try:
+                    item = next(it)
+                except StopIteration:
+                    return
+            yield item
+
+    def timings(self) -> dict[str, float]:
+        out = {f"cpu_{k}": round(self.cpu.get(k, 0.0), 3) for k in PHASES}
+        out["cpu_total"] = round(time.process_time() - self.start, 3)
+        return out
+
 
 def _log(msg: str) -> None:
     print(f"decode: {msg}", file=sys.stderr, flush=True)
@@ -86,26 +124,31 @@ class _Split:
 
 
 def _collect(root: Path, task: str, split: str, limit: int | None, agents: dict[str, Any], backbone: Any, settings: DecodeSettings,
-             targets: Sequence[Target], geometry: Callable[[dict[str, Any]], Any]) -> _Split:
-    refs = select_episodes(split_refs(root, split, task), limit)
+             targets: Sequence[Target], geometry: Callable[[dict[str, Any]], Any], clock: _Clock) -> _Split:
+    with clock("read"):
+        refs = select_episodes(split_refs(root, split, task), limit)
     keys: list[str] = []
     lengths: list[int] = []
     rows: dict[str, list[np.ndarray]] = {"belief": [], "memoryless": [], **({"untrained": []} if "untrained" in agents else {})}
     values: dict[str, list[np.ndarray]] = {t.name: [] for t in targets}
     valid: dict[str, list[np.ndarray]] = {t.name: [] for t in targets}
-    for batch in iter_batches(refs, settings.max_frames_per_batch):
-        beliefs, obs = agent_rows(agents["belief"], backbone, batch, settings.device)
-        rows["belief"].append(beliefs)
-        rows["memoryless"].append(obs)
-        if "untrained" in agents:
-            rows["untrained"].append(agent_rows(agents["untrained"], backbone, batch, settings.device)[0])
-        for key, meta, n in zip(batch.keys, batch.meta, batch.lengths.tolist()):
-            keys.append(key)
-            lengths.append(n)
-            ep = episode_targets(meta, n, geometry(meta), targets, where=key)
-            for t in targets:
-                values[t.name].append(ep.values[t.name])
-                valid[t.name].append(ep.valid[t.name])
+    for batch in clock.each(iter_batches(refs, settings.max_frames_per_batch), "read"):
+        with clock("forward"):
+            on_device, features = batch_inputs(backbone, batch, settings.device)
+            beliefs, obs = agent_rows(agents["belief"], features, on_device)
+            rows["belief"].append(beliefs)
+            rows["memoryless"].append(obs)
+            if "untrained" in agents:
+                rows["untrained"].append(agent_rows(agents["untrained"], features, on_device)[0])
+            del on_device, features
+        with clock("targets"):
+            for key, meta, n in zip(batch.keys, batch.meta, batch.lengths.tolist()):
+                keys.append(key)
+                lengths.append(n)
+                ep = episode_targets(meta, n, geometry(meta), targets, where=key)
+                for t in targets:
+                    values[t.name].append(ep.values[t.name])
+                    valid[t.name].append(ep.valid[t.name])
     reps = {name: np.concatenate(parts).astype(np.float32) for name, parts in rows.items() if parts}
     out = _Split(EpisodeSet(keys, np.asarray(lengths, dtype=np.int64), [], reps))
     for t in targets:
@@ -181,16 +224,42 @@ def _shuffled(split: _Split, targets: Sequence[Target], rng: np.random.Generator
     return values, valid
 
 
-def _decode_rep(name: str, x: dict[str, np.ndarray], ys: dict[str, dict[str, np.ndarray]], vs: dict[str, dict[str, np.ndarray]],
-                targets: Sequence[Target], splits: dict[str, _Split], settings: DecodeSettings, task: str,
-                sums: dict[str, np.ndarray], penalties: dict[str, float], width: int | None = None) -> None:
-    """Fit every decoder of ``settings`` for every target on one representation ``x[split]``; the
-    test episodes' sums go into ``sums``, the chosen penalties into ``penalties``; a representation
-    wider than ``width`` is read through its top ``width`` principal components (`Projection`)."""
-    from embodied_aux.decode.decoders import Projection, RidgeSolver, fit_logistic, fit_mlp
+@dataclass
+class _Design:
+    """One representation's decoder inputs, standardised (and projected) once, and the ridge solver
+    on its train rows (its Gram matrix and eigendecompositions): the belief's decoders and the
+    shuffled control task (the same belief, other episodes' targets) share both."""
 
-    scale = Projection(x["train"], width)
-    xs = {s: scale(x[s]).astype(np.float64) for s in SPLITS}
+    xs: dict[str, np.ndarray]
+    _ridge: Any = None
+
+    @property
+    def ridge(self) -> Any:
+        if self._ridge is None:
+            from embodied_aux.decode.decoders import RidgeSolver
+
+            self._ridge = RidgeSolver(self.xs["train"])
+        return self._ridge
+
+
+def _design(x: dict[str, np.ndarray], width: int | None, clock: _Clock) -> _Design:
+    """Standardised with the train rows; a representation wider than ``width`` is read through its
+    top ``width`` principal components (`Projection`)."""
+    from embodied_aux.decode.decoders import Projection
+
+    with clock("standardise"):
+        scale = Projection(x["train"], width)
+        return _Design({s: scale(x[s]).astype(np.float64) for s in SPLITS})
+
+
+def _decode_rep(name: str, design: _Design, ys: dict[str, dict[str, np.ndarray]], vs: dict[str, dict[str, np.ndarray]],
+                targets: Sequence[Target], splits: dict[str, _Split], settings: DecodeSettings, task: str,
+                sums: dict[str, np.ndarray], penalties: dict[str, float], clock: _Clock) -> None:
+    """Fit every decoder of ``settings`` for every target on one representation (``design``); the
+    test episodes' sums go into ``sums``, the chosen penalties into ``penalties``."""
+    from embodied_aux.decode.decoders import fit_logistic, fit_mlp
+
+    xs = design.xs
     test = splits["test"].episodes
     episode, n_test = test.episode_index(), len(test.lengths)
 
@@ -202,22 +271,25 @@ def _decode_rep(name: str, x: dict[str, np.ndarray], ys: dict[str, dict[str, np.
     # a target with no scored step in some split (the position 25 steps ago in short episodes) cannot be fitted
     targets = [t for t in targets if all(vs[s][t.name].any() for s in SPLITS)]
     if "linear" in settings.decoders:
-        ridge = RidgeSolver(xs["train"])
         for t in targets:
             if t.kind == "regression":
-                fit = ridge.fit(ys["train"][t.name], vs["train"][t.name], xs["val"], ys["val"][t.name], vs["val"][t.name].astype(bool))
-                pred = fit.predict(xs["test"])
+                with clock("ridge"):
+                    fit = design.ridge.fit(ys["train"][t.name], vs["train"][t.name], xs["val"], ys["val"][t.name],
+                                           vs["val"][t.name].astype(bool))
+                    pred = fit.predict(xs["test"])
+                    record("linear", t, pred)
             else:
-                fit = fit_logistic(t, xs["train"], ys["train"][t.name], vs["train"][t.name], xs["val"], ys["val"][t.name],
-                                   vs["val"][t.name])
-                pred = predict_classes(t, fit.predict(xs["test"]))
+                with clock("logistic"):
+                    fit = fit_logistic(t, xs["train"], ys["train"][t.name], vs["train"][t.name], xs["val"], ys["val"][t.name],
+                                       vs["val"][t.name], basis=design.ridge.basis())
+                    record("linear", t, predict_classes(t, fit.predict(xs["test"])))
             penalties[sums_key(task, name, "linear", t.name, "penalty")] = fit.penalty
-            record("linear", t, pred)
     if "mlp" in settings.decoders:
-        predict = fit_mlp(targets, xs["train"], ys["train"], vs["train"], xs["val"], ys["val"], vs["val"], seed=settings.seed)
-        preds = predict(xs["test"])
-        for t in targets:
-            record("mlp", t, preds[t.name])
+        with clock("mlp"):
+            predict = fit_mlp(targets, xs["train"], ys["train"], vs["train"], xs["val"], ys["val"], vs["val"], seed=settings.seed)
+            preds = predict(xs["test"])
+            for t in targets:
+                record("mlp", t, preds[t.name])
 
 
 def _constant(targets: Sequence[Target], splits: dict[str, _Split], task: str, sums: dict[str, np.ndarray]) -> None:
@@ -296,7 +368,7 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
     from embodied_aux.data.validate import validate_dataset
 
     settings.check()
-    start = time.perf_counter()
+    start, clock = time.perf_counter(), _Clock()
     out = Path(out_dir)
     if pretrained is not None:
         spec, root = pretrained.spec, _checkpoint_root(pretrained, data_root, embed)
@@ -350,26 +422,32 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
     limits = {"train": settings.train_episodes, "val": settings.val_episodes, "test": settings.test_episodes}
     cache_path = out / "beliefs.npz"
     t0 = time.perf_counter()
-    data = _load_cache(cache_path, config) if cache_path.is_file() else None
+    with clock("read"):
+        data = _load_cache(cache_path, config) if cache_path.is_file() else None
     if data is None:
-        data = {task: {split: _collect(root, task, split, limits[split], agents, bb, settings, chosen[task], geometry)
+        data = {task: {split: _collect(root, task, split, limits[split], agents, bb, settings, chosen[task], geometry, clock)
                        for split in SPLITS} for task in settings.tasks}
-        _save_cache(cache_path, config, data)
+        with clock("write"):
+            _save_cache(cache_path, config, data)
     t_beliefs = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     threads = torch.get_num_threads()
     # The fits are many small matrix products: with several intra-op threads torch spends more time
     # waking and spinning them than computing (measured: 4x the CPU time of one thread on 2 cores).
+    # Their linear algebra runs in torch for the same reason: numpy's BLAS keeps its own threads,
+    # and on a busy machine they spun 10-60x the CPU time of one thread through an eigendecomposition.
     torch.set_num_threads(1)
     try:
-        result = _fit_all(settings, data, chosen, root, config, left_out, t_beliefs, t0, start, out)
+        result = _fit_all(settings, data, chosen, root, config, left_out, t_beliefs, t0, start, out, clock)
     finally:
         torch.set_num_threads(threads)
-    table = markdown_table(result)
-    tmp = out / "decode.md.tmp"
-    tmp.write_text(table + "\n")
-    os.replace(tmp, out / "decode.md")
+    with clock("write"):
+        table = markdown_table(result)
+        tmp = out / "decode.md.tmp"
+        tmp.write_text(table + "\n")
+        os.replace(tmp, out / "decode.md")
+    result.timings.update(clock.timings())
     result.to_json(result_path)
     log_to_wandb(result, out, table, wandb_mode, wandb_project, wandb_group, wandb_name)
     return result
@@ -377,7 +455,7 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
 
 def _fit_all(settings: DecodeSettings, data: dict[str, dict[str, _Split]], chosen: dict[str, list[Target]], root: Path,
              config: dict[str, Any], left_out: list[dict[str, str]], t_beliefs: float, t0: float, start: float,
-             out: Path) -> DecodeResult:
+             out: Path, clock: _Clock) -> DecodeResult:
     """Every decoder on every representation and control, the sums and the summary (`run_decode`)."""
     import torch
 
@@ -390,27 +468,32 @@ def _fit_all(settings: DecodeSettings, data: dict[str, dict[str, _Split]], chose
         splits, targets = data[task], chosen[task]
         ys = {s: splits[s].values for s in SPLITS}
         vs = {s: splits[s].valid for s in SPLITS}
+        width = splits["train"].episodes.reps["belief"].shape[1]
+        designs: dict[str, _Design] = {}
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(settings.seed)
             for rep in reps:
-                width = splits["train"].episodes.reps["belief"].shape[1]
-                _decode_rep(rep, {s: splits[s].episodes.reps[rep] for s in SPLITS}, ys, vs, targets, splits, settings, task, sums,
-                            penalties, width)
+                designs[rep] = _design({s: splits[s].episodes.reps[rep] for s in SPLITS}, width, clock)
+                _decode_rep(rep, designs[rep], ys, vs, targets, splits, settings, task, sums, penalties, clock)
             if "shuffled" in settings.controls:
-                rng = np.random.default_rng([settings.seed, 0x5F1E])
-                shuffled = {s: _shuffled(splits[s], targets, rng) for s in SPLITS}
-                _decode_rep("shuffled", {s: splits[s].episodes.reps["belief"] for s in SPLITS},
-                            {s: shuffled[s][0] for s in SPLITS}, {s: shuffled[s][1] for s in SPLITS}, targets, splits, settings, task,
-                            sums, penalties)
+                with clock("controls"):
+                    rng = np.random.default_rng([settings.seed, 0x5F1E])
+                    shuffled = {s: _shuffled(splits[s], targets, rng) for s in SPLITS}
+                _decode_rep("shuffled", designs["belief"], {s: shuffled[s][0] for s in SPLITS}, {s: shuffled[s][1] for s in SPLITS},
+                            targets, splits, settings, task, sums, penalties, clock)
+        del designs
         if "constant" in settings.controls:
-            _constant(targets, splits, task, sums)
+            with clock("controls"):
+                _constant(targets, splits, task, sums)
         keys[task] = list(splits["test"].episodes.keys)
         all_reps = [*reps, *(["shuffled"] if "shuffled" in settings.controls else []),
                     *(["constant"] if "constant" in settings.controls else [])]
-        scores += _summarise(task, targets, keys[task], sums, all_reps, list(settings.decoders), penalties)
+        with clock("intervals"):
+            scores += _summarise(task, targets, keys[task], sums, all_reps, list(settings.decoders), penalties)
     t_fit = time.perf_counter() - t0
 
-    sums_path = EpisodeSums(keys, sums).save(out / "sums.npz")
+    with clock("write"):
+        sums_path = EpisodeSums(keys, sums).save(out / "sums.npz")
     result = DecodeResult(
         tasks=list(settings.tasks), seed=settings.seed, ckpt_path=config["ckpt_path"], untrained=bool(config["untrained"]),
         data_root=config["data_root"],
