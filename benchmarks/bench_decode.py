@@ -1,21 +1,38 @@
-"""What decoding costs beside the probe it accompanies: CPU-seconds and wall time, on one dataset.
+"""What decoding costs beside the probe it accompanies: CPU-seconds per phase, on one dataset.
 
     python benchmarks/bench_decode.py --data.root=DATA --probe_frames=2000 --out=docs/records/decode-cost.json
+    python benchmarks/bench_decode.py --data.root=STUDY/data --fit_run=STUDY/runs/imitation-s0 --probe_frames=20000 \\
+        --out=docs/records/decode-cost-small.json
 
-Builds a pretraining checkpoint of the small study's architecture (``random_conv`` 128 channels,
-GRU 512, previous-action embedding 6; weights as initialised: cost does not depend on them), then
+Decodes one checkpoint as a study's decoding job does, and trains its probe for a short while:
 
-1. trains the frozen probe on each task for ``--probe_frames`` frames at the small study's batch
-   (128 frames), timing only its training loop (a callback from train start to train end);
-2. runs ``decode`` with its defaults on the same data (beliefs, targets, every decoder and control).
+1. the checkpoint: ``--fit_run`` (a finished fit run of a study: the checkpoint its probe froze),
+   ``--ckpt_path``, or else one built here with the small study's architecture (``random_conv`` 128
+   channels, GRU 512, previous-action embedding 6; weights as initialised: cost does not depend on
+   them);
+2. the probe on each task for ``--probe_frames`` frames at the study's probe batch and learning
+   rate (``--probe_max_frames_per_batch``, ``--probe_lr``), timing only its training loop; it reads
+   what the study reads (the backbone's features, ``--embed``; a missing cache is built here, before
+   anything is timed);
+3. ``decode`` with the study job's settings (`embodied_aux.study.decode.JOB_CONTROLS`, the
+   default episode caps; ``--controls`` to change them); the record keeps its CPU-seconds per phase
+   (reading, forward pass, targets, standardising, ridge, logistic, MLP, controls, intervals,
+   writing);
+4. the cost of starting a decoding job's process (python, torch and the package imported);
+5. with ``--compare=true``, the belief's logistic and MLP decoders refitted with the previous
+   solvers (`_compare`): what the current ones save and whether the figures moved.
 
-The record holds both measurements and the ratio for a whole study's checkpoint: the probe's CPU-s
-per frame times the study's probe budget (``--study_probe_frames`` per task, the small study's
-25,000, both tasks), against decoding's CPU-s per decoded step times the steps its default episode
-caps give on this data's episode lengths. Both are linear extrapolations; decoding's is an
-overestimate (its fixed costs are counted per step). CPU-seconds are this process's (user + system);
-on a machine shared with other work, wall time is not a measure of cost, so the record states the
-load average seen before and after.
+A probe of the study's budget (``--study_probe_frames``, 300,000 per task) takes too long to run
+beside other work, so the record states the probe's frames per CPU-second measured on the short
+probe and the training CPU-seconds that rate gives at the study's budget, labelled as extrapolated
+(the probe's training loop costs the same per frame throughout: one batch after another). The
+decoding job is measured whole. The ratio is per checkpoint (decoding against the two probes at the
+study's budget); a study also decodes the untrained architecture once per seed (``--checkpoints``,
+``--seeds``), counted in the whole-study share, while the probes at smaller budgets and the
+end-to-end probes are left out of its denominator (the share is an upper bound).
+
+CPU-seconds are this process's (user + system, every thread); on a machine shared with other work,
+wall time is not a measure of cost, so the record states the load average seen before and after.
 """
 from __future__ import annotations
 
@@ -23,6 +40,7 @@ import argparse
 import json
 import os
 import resource
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -45,32 +63,143 @@ def _checkpoint(path: Path) -> Path:
     from embodied_aux.losses.registry import get_entry
     from embodied_aux.pretrain import PretrainModule
 
-    torch.manual_seed(0)
+    torch.manual_seed(1)  # with seed 0 its weights would be exactly the untrained control's (``--seed=0``)
     module = PretrainModule(loss_name="imitation", backbone="random_conv", backbone_args={"channels": 128, "seed": 0},
                             hidden_size=512, loss=get_entry("imitation").load()())
     torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, path)
     return path
 
 
+def _startup_cpu() -> float:
+    """CPU-seconds of a fresh process that imports what a decoding job imports before it decodes."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    subprocess.run([sys.executable, "-c", "import torch, embodied_aux.decode.run, embodied_aux.study.jobs"], check=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+
+
+def _compare(cache: Path, tasks: list[str], seed: int) -> dict[str, Any]:
+    """The belief's decoders refitted with the previous solvers beside the current ones, on the cached
+    rows of the run (``beliefs.npz``): CPU-seconds, the penalty chosen and the test figure of each.
+
+    previous logistic: L-BFGS in the raw standardised coordinates, float64, 50 iterations per penalty
+    (history 100, gradient tolerance 1e-6); previous MLP: weight decay chosen between 1e-4 and 1e-2.
+    """
+    import numpy as np
+    import torch
+
+    from embodied_aux.decode.decoders import Projection, RidgeSolver, fit_logistic, fit_mlp, logistic_path
+    from embodied_aux.decode.scores import PRIMARY, STATISTICS, episode_sums, predict_classes
+    from embodied_aux.decode.targets import TARGETS
+
+    def previous_logistic(t: Any, x: Any, y: Any, v: Any, xv: Any, yv: Any, vv: Any) -> Any:
+        best = None
+        for fit in logistic_path(t, x, y, v, precondition=False, dtype=torch.float64, max_iter=50, tolerance=1e-6, history_size=100):
+            s_ = episode_sums(t, predict_classes(t, fit.predict(xv)), yv, vv, np.zeros(len(xv), dtype=np.int64), 1)
+            score = float(STATISTICS[PRIMARY[t.kind]](s_[PRIMARY[t.kind]][0]))
+            if best is None or score > best[0] + 1e-12:
+                best = (score, fit)
+        return best[1]
+
+    def figure(t: Any, pred: Any, y: Any, v: Any, mean: Any = None) -> float:
+        s_ = episode_sums(t, pred, y, v, np.zeros(len(y), dtype=np.int64), 1, mean)
+        return round(float(STATISTICS[PRIMARY[t.kind]](s_[PRIMARY[t.kind]][0])), 4)
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    out: dict[str, Any] = {}
+    try:
+        with np.load(cache, allow_pickle=False) as z:
+            for task in tasks:
+                get = lambda kind, split, name: z[f"{task}.{split}.{kind}.{name}"]  # noqa: E731
+                names = sorted({f.split(".", 3)[3] for f in z.files if f.startswith(f"{task}.train.y.")})
+                targets = [TARGETS[n] for n in TARGETS if n in names and all(get("v", s, n).any() for s in ("train", "val", "test"))]
+                scale = Projection(get("rep", "train", "belief"), get("rep", "train", "belief").shape[1])
+                xs = {s: scale(get("rep", s, "belief")).astype(np.float64) for s in ("train", "val", "test")}
+                basis = RidgeSolver(xs["train"]).basis()
+                rows: list[dict[str, Any]] = []
+                for t in targets:
+                    if t.kind == "regression":
+                        continue
+                    args = (t, xs["train"], get("y", "train", t.name), get("v", "train", t.name), xs["val"], get("y", "val", t.name),
+                            get("v", "val", t.name))
+                    entry: dict[str, Any] = {"target": t.name, "decoder": "linear", "metric": PRIMARY[t.kind]}
+                    for label, fit_of in (("previous", lambda: previous_logistic(*args)), ("current", lambda: fit_logistic(*args, basis=basis))):
+                        c0 = _cpu()
+                        fit = fit_of()
+                        entry[label] = {"cpu_s": round(_cpu() - c0, 2), "penalty": fit.penalty,
+                                        "test": figure(t, predict_classes(t, fit.predict(xs["test"])), get("y", "test", t.name),
+                                                       get("v", "test", t.name))}
+                    rows.append(entry)
+                ys = {s: {t.name: get("y", s, t.name) for t in targets} for s in ("train", "val", "test")}
+                vs = {s: {t.name: get("v", s, t.name) for t in targets} for s in ("train", "val", "test")}
+                mlp: dict[str, Any] = {}
+                for label, decays in (("previous", (1e-4, 1e-2)), ("current", None)):
+                    c0 = _cpu()
+                    with torch.random.fork_rng(devices=[]):
+                        torch.manual_seed(seed)
+                        kw = {} if decays is None else {"weight_decays": decays}
+                        predict = fit_mlp(targets, xs["train"], ys["train"], vs["train"], xs["val"], ys["val"], vs["val"], seed=seed, **kw)
+                    preds = predict(xs["test"])
+                    mlp[label] = {"cpu_s": round(_cpu() - c0, 2), "test": {
+                        t.name: figure(t, preds[t.name], ys["test"][t.name], vs["test"][t.name],
+                                       ys["train"][t.name][vs["train"][t.name].astype(bool)].mean(axis=0) if t.kind == "regression" else None)
+                        for t in targets}}
+                out[task] = {"logistic": rows, "mlp": mlp}
+    finally:
+        torch.set_num_threads(threads)
+    return out
+
+
+def _flag(text: str) -> bool:
+    if text.lower() in ("true", "1", "yes"):
+        return True
+    if text.lower() in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
 def main(argv: list[str] | None = None) -> int:
+    from embodied_aux.study.decode import JOB_CONTROLS
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data.root", dest="data_root", type=Path, required=True)
+    p.add_argument("--fit_run", type=Path, default=None, help="a finished fit run of a study: decode the checkpoint its probe froze")
+    p.add_argument("--ckpt_path", type=Path, default=None, help="a pretraining checkpoint (default: one built here)")
+    p.add_argument("--embed", type=_flag, default=True, help="read the backbone's features, as the study does (default true)")
+    p.add_argument("--controls", type=str, default=",".join(JOB_CONTROLS), help="decode's controls (default: a study job's)")
     p.add_argument("--probe_frames", type=int, default=2000, help="frames of each timed probe (per task)")
-    p.add_argument("--study_probe_frames", type=int, default=25_000, help="the study's probe budget per task (small: 25,000)")
+    p.add_argument("--probe_max_frames_per_batch", type=int, default=512, help="the study's probe batch (reference: 512)")
+    p.add_argument("--probe_lr", type=float, default=3e-3, help="the study's probe learning rate (reference: 3e-3)")
+    p.add_argument("--study_probe_frames", type=int, default=300_000, help="the study's probe budget per task (reference: 300,000)")
+    p.add_argument("--checkpoints", type=int, default=61, help="pretrained checkpoints the study decodes (reference: 61)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds: one untrained-architecture decoding job each (reference: 3)")
+    p.add_argument("--compare", type=_flag, default=False,
+                   help="also refit the belief's logistic and MLP decoders with the previous solvers (CPU-s, test figures)")
     p.add_argument("--work", type=Path, default=Path("/tmp/bench-decode"))
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args(argv)
+    if a.fit_run is not None and a.ckpt_path is not None:
+        p.error("--fit_run and --ckpt_path: give one")
+
+    import shutil
 
     import lightning.pytorch as pl
 
     from embodied_aux.artifacts import PROBE_TASKS, PretrainedAgent
-    from embodied_aux.decode.run import run_decode
+    from embodied_aux.decode.run import PHASES, run_decode
     from embodied_aux.decode.settings import DecodeSettings
     from embodied_aux.probe.run import run_probe
 
     load_before = os.getloadavg()
     a.work.mkdir(parents=True, exist_ok=True)
-    ckpt = _checkpoint(a.work / "model.ckpt")
+    if a.fit_run is not None:
+        from embodied_aux.study.jobs import fit_run_checkpoint
+
+        ckpt = fit_run_checkpoint(a.fit_run).resolve()
+    else:
+        ckpt = a.ckpt_path if a.ckpt_path is not None else _checkpoint(a.work / "model.ckpt")
+    embed = True if a.embed else None
 
     class Clock(pl.Callback):
         def on_train_start(self, trainer: Any, module: Any) -> None:
@@ -82,31 +211,40 @@ def main(argv: list[str] | None = None) -> int:
     probe: dict[str, Any] = {}
     for task in PROBE_TASKS:
         clock = Clock()
-        res = run_probe(PretrainedAgent.load(ckpt), a.data_root, task, seed=0, max_frames=a.probe_frames, lr=2e-3,
-                        max_frames_per_batch=128, out_dir=a.work / f"probe-{task}", resume=False, callbacks=[clock],
-                        progress_bar=False, num_workers=0, accelerator="cpu")
-        probe[task] = {"frames": res.frames, "steps": res.steps, "train_cpu_s": round(clock.cpu, 2), "train_wall_s": round(clock.wall, 2)}
+        shutil.rmtree(a.work / f"probe-{task}", ignore_errors=True)
+        res = run_probe(PretrainedAgent.load(ckpt), a.data_root, task, seed=0, max_frames=a.probe_frames, lr=a.probe_lr,
+                        max_frames_per_batch=a.probe_max_frames_per_batch, out_dir=a.work / f"probe-{task}", resume=False,
+                        callbacks=[clock], progress_bar=False, num_workers=0, accelerator="cpu", embed=embed)
+        rate = res.frames / clock.cpu
+        probe[task] = {"frames": res.frames, "steps": res.steps, "train_cpu_s": round(clock.cpu, 2), "train_wall_s": round(clock.wall, 2),
+                       "frames_per_cpu_s": round(rate, 1),
+                       "extrapolated_train_cpu_s_at_study_budget": round(a.study_probe_frames / rate, 1)}
+
+    # after the probes: the feature cache they read exists, so decoding is timed without building it
+    settings = DecodeSettings(controls=tuple(c for c in a.controls.split(",") if c)).check()
+    shutil.rmtree(a.work / "decode", ignore_errors=True)  # a rerun must decode, not read the last run's result
     c0, t0 = _cpu(), time.perf_counter()
-    dec = run_decode(PretrainedAgent.load(ckpt), a.data_root, a.work / "decode", DecodeSettings(), wandb_mode="disabled",
+    dec = run_decode(PretrainedAgent.load(ckpt), a.data_root, a.work / "decode", settings, embed=embed, wandb_mode="disabled",
                      log=lambda m: None)
-    decode = {"cpu_s": round(_cpu() - c0, 2), "wall_s": round(time.perf_counter() - t0, 2), "timings_wall_s": dec.timings,
-              "episodes": dec.episodes, "steps": dec.steps}
+    decode_cpu, decode_wall = _cpu() - c0, time.perf_counter() - t0
+    phases = {k: dec.timings.get(f"cpu_{k}", 0.0) for k in PHASES}
+    startup = _startup_cpu()
+    compare = _compare(a.work / "decode" / "beliefs.npz", list(settings.tasks), settings.seed) if a.compare else None
+
     load_after = os.getloadavg()
 
-    settings = DecodeSettings()
-    caps = {"train": settings.train_episodes, "val": settings.val_episodes, "test": settings.test_episodes}
+    job_cpu = decode_cpu + startup
+    probe_cpu_study = sum(v["extrapolated_train_cpu_s_at_study_budget"] for v in probe.values())
     decoded_steps = sum(n for per in dec.steps.values() for n in per.values())
-    default_steps = sum(caps[s] * dec.steps[t][s] / max(dec.episodes[t][s], 1) for t in dec.steps for s in caps)  # type: ignore[operator]
-    probe_cpu_per_frame = sum(v["train_cpu_s"] for v in probe.values()) / sum(v["frames"] for v in probe.values())
-    study_probe_cpu = probe_cpu_per_frame * a.study_probe_frames * len(PROBE_TASKS)
-    study_decode_cpu = decode["cpu_s"] / decoded_steps * default_steps
     figures = {
-        "probe_train_cpu_s_per_frame": round(probe_cpu_per_frame, 6),
-        "decode_cpu_s_per_step": round(decode["cpu_s"] / decoded_steps, 6),
-        "per_checkpoint_probe_train_cpu_s": round(study_probe_cpu, 1),
-        "per_checkpoint_decode_cpu_s": round(study_decode_cpu, 1),
-        "decode_share_of_probe_training": round(study_decode_cpu / study_probe_cpu, 3),
-        "measured_here_decode_over_probe_train_cpu": round(decode["cpu_s"] / sum(v["train_cpu_s"] for v in probe.values()), 3),
+        "decode_cpu_s": round(decode_cpu, 2),
+        "decode_job_cpu_s": round(job_cpu, 2),
+        "decode_cpu_s_per_step": round(decode_cpu / max(decoded_steps, 1), 6),
+        "probe_frames_per_cpu_s": round(sum(v["frames"] for v in probe.values()) / sum(v["train_cpu_s"] for v in probe.values()), 1),
+        "measured_here_decode_over_probe_train_cpu": round(decode_cpu / sum(v["train_cpu_s"] for v in probe.values()), 3),
+        "extrapolated_probe_train_cpu_s_per_checkpoint": round(probe_cpu_study, 1),
+        "extrapolated_decode_share_per_checkpoint": round(job_cpu / probe_cpu_study, 4),
+        "extrapolated_decode_share_of_study_probe_training": round(job_cpu * (a.checkpoints + a.seeds) / (probe_cpu_study * a.checkpoints), 4),
     }
     contended = max(load_before[0], load_after[0]) > (os.cpu_count() or 1)
     record = {"schema": "embodied_aux_record", "schema_version": 1, "commit": _commit(Path(__file__).parent), "machine": _machine(),
@@ -115,12 +253,19 @@ def main(argv: list[str] | None = None) -> int:
               "contended": contended,
               "note": ("measured while other work ran on this machine (load average above its cores): wall times are inflated, "
                        "CPU-seconds less so (shared caches)") if contended else "",
-              "probe": probe, "decode": decode, "figures": figures}
+              "data_root": str(a.data_root), "checkpoint": str(ckpt), "embed": a.embed,
+              "study": {"probe_frames_per_task": a.study_probe_frames, "checkpoints": a.checkpoints, "seeds": a.seeds},
+              "decode": {"cpu_s": round(decode_cpu, 2), "wall_s": round(decode_wall, 2), "cpu_s_by_phase": phases,
+                         "job_startup_cpu_s": round(startup, 2), "timings": dec.timings, "controls": list(settings.controls),
+                         "decoders": list(settings.decoders), "episodes": dec.episodes, "steps": dec.steps},
+              "probe": probe, "figures": figures, **({"previous_solvers": compare} if compare is not None else {}),
+              "extrapolated": ["probe.*.extrapolated_train_cpu_s_at_study_budget", "figures.extrapolated_*: the probe's training CPU "
+                               "at the study's budget from its frames per CPU-second on the short probe"]}
     a.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = a.out.with_suffix(".tmp")
     tmp.write_text(json.dumps(record, indent=1) + "\n")
     tmp.replace(a.out)
-    print(json.dumps(figures, indent=1))
+    print(json.dumps({"decode_cpu_s_by_phase": phases, **figures}, indent=1))
     print(f"record: {a.out}")
     return 0
 
