@@ -84,6 +84,8 @@ def _compare(cache: Path, tasks: list[str], seed: int) -> dict[str, Any]:
 
     previous logistic: L-BFGS in the raw standardised coordinates, float64, 50 iterations per penalty
     (history 100, gradient tolerance 1e-6); previous MLP: weight decay chosen between 1e-4 and 1e-2.
+    Beside them, the current logistic fit on every second train step of each episode: what halving
+    its rows would save and move (not what ``decode`` does).
     """
     import numpy as np
     import torch
@@ -117,6 +119,7 @@ def _compare(cache: Path, tasks: list[str], seed: int) -> dict[str, Any]:
                 scale = Projection(get("rep", "train", "belief"), get("rep", "train", "belief").shape[1])
                 xs = {s: scale(get("rep", s, "belief")).astype(np.float64) for s in ("train", "val", "test")}
                 basis = RidgeSolver(xs["train"]).basis()
+                even = np.concatenate([np.arange(n) % 2 == 0 for n in z[f"{task}.train.lengths"]])  # a lever not taken: half the rows
                 rows: list[dict[str, Any]] = []
                 for t in targets:
                     if t.kind == "regression":
@@ -124,7 +127,9 @@ def _compare(cache: Path, tasks: list[str], seed: int) -> dict[str, Any]:
                     args = (t, xs["train"], get("y", "train", t.name), get("v", "train", t.name), xs["val"], get("y", "val", t.name),
                             get("v", "val", t.name))
                     entry: dict[str, Any] = {"target": t.name, "decoder": "linear", "metric": PRIMARY[t.kind]}
-                    for label, fit_of in (("previous", lambda: previous_logistic(*args)), ("current", lambda: fit_logistic(*args, basis=basis))):
+                    half = (t, xs["train"][even], get("y", "train", t.name)[even], get("v", "train", t.name)[even], *args[4:])
+                    for label, fit_of in (("previous", lambda: previous_logistic(*args)), ("current", lambda: fit_logistic(*args, basis=basis)),
+                                          ("current_every_second_step", lambda: fit_logistic(*half))):
                         c0 = _cpu()
                         fit = fit_of()
                         entry[label] = {"cpu_s": round(_cpu() - c0, 2), "penalty": fit.penalty,
