@@ -1,8 +1,7 @@
 """What decoding costs beside the probe it accompanies: CPU-seconds per phase, on one dataset.
 
-    python benchmarks/bench_decode.py --data.root=DATA --probe_frames=2000 --out=docs/records/decode-cost.json
-    python benchmarks/bench_decode.py --data.root=STUDY/data --fit_run=STUDY/runs/imitation-s0 --probe_frames=20000 \\
-        --out=docs/records/decode-cost-small.json
+    python benchmarks/bench_decode.py --data.root=DATA --probe_frames=2000 --record
+    python benchmarks/bench_decode.py --data.root=STUDY/data --fit_run=STUDY/runs/imitation-s0 --probe_frames=20000 --record
 
 Decodes one checkpoint as a study's decoding job does, and trains its probe for a short while:
 
@@ -49,7 +48,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from record_study import _commit, _machine  # noqa: E402
+from records import add_record_option, make_record, write_record  # noqa: E402
 
 
 def _cpu() -> float:
@@ -156,6 +155,15 @@ def _compare(cache: Path, tasks: list[str], seed: int) -> dict[str, Any]:
     return out
 
 
+def _preset(root: Path) -> str | None:
+    """The ``make-data`` preset the dataset was generated with (None when it does not say)."""
+    try:
+        gen = json.loads((root / "dataset.json").read_text()).get("generator") or {}
+    except (OSError, ValueError):
+        return None
+    return gen.get("preset") if isinstance(gen, dict) else None
+
+
 def _flag(text: str) -> bool:
     if text.lower() in ("true", "1", "yes"):
         return True
@@ -182,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--compare", type=_flag, default=False,
                    help="also refit the belief's logistic and MLP decoders with the previous solvers (CPU-s, test figures)")
     p.add_argument("--work", type=Path, default=Path("/tmp/bench-decode"))
-    p.add_argument("--out", type=Path, required=True)
+    add_record_option(p)
     a = p.parse_args(argv)
     if a.fit_run is not None and a.ckpt_path is not None:
         p.error("--fit_run and --ckpt_path: give one")
@@ -194,7 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     from embodied_aux.artifacts import PROBE_TASKS, PretrainedAgent
     from embodied_aux.decode.run import PHASES, run_decode
     from embodied_aux.decode.settings import DecodeSettings
-    from embodied_aux.probe.run import run_probe
+    from embodied_aux.probe.run import ProbeSettings, run_probe
+    from embodied_aux.wandb_mode import WandbTarget
 
     load_before = os.getloadavg()
     a.work.mkdir(parents=True, exist_ok=True)
@@ -217,9 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     for task in PROBE_TASKS:
         clock = Clock()
         shutil.rmtree(a.work / f"probe-{task}", ignore_errors=True)
-        res = run_probe(PretrainedAgent.load(ckpt), a.data_root, task, seed=0, max_frames=a.probe_frames, lr=a.probe_lr,
-                        max_frames_per_batch=a.probe_max_frames_per_batch, out_dir=a.work / f"probe-{task}", resume=False,
-                        callbacks=[clock], progress_bar=False, num_workers=0, accelerator="cpu", embed=embed)
+        res = run_probe(PretrainedAgent.load(ckpt), a.data_root,
+                        ProbeSettings(task=task, seed=0, max_frames=a.probe_frames, lr=a.probe_lr, max_frames_per_batch=a.probe_max_frames_per_batch,
+                                      val_split=None, num_workers=0, accelerator="cpu", embed=embed),
+                        out_dir=a.work / f"probe-{task}", resume=False, callbacks=[clock], progress_bar=False)
         rate = res.frames / clock.cpu
         probe[task] = {"frames": res.frames, "steps": res.steps, "train_cpu_s": round(clock.cpu, 2), "train_wall_s": round(clock.wall, 2),
                        "frames_per_cpu_s": round(rate, 1),
@@ -229,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = DecodeSettings(controls=tuple(c for c in a.controls.split(",") if c)).check()
     shutil.rmtree(a.work / "decode", ignore_errors=True)  # a rerun must decode, not read the last run's result
     c0, t0 = _cpu(), time.perf_counter()
-    dec = run_decode(PretrainedAgent.load(ckpt), a.data_root, a.work / "decode", settings, embed=embed, wandb_mode="disabled",
+    dec = run_decode(PretrainedAgent.load(ckpt), a.data_root, a.work / "decode", settings, embed=embed, wandb=WandbTarget("disabled"),
                      log=lambda m: None)
     decode_cpu, decode_wall = _cpu() - c0, time.perf_counter() - t0
     phases = {k: dec.timings.get(f"cpu_{k}", 0.0) for k in PHASES}
@@ -252,26 +262,23 @@ def main(argv: list[str] | None = None) -> int:
         "extrapolated_decode_share_of_study_probe_training": round(job_cpu * (a.checkpoints + a.seeds) / (probe_cpu_study * a.checkpoints), 4),
     }
     contended = max(load_before[0], load_after[0]) > (os.cpu_count() or 1)
-    record = {"schema": "embodied_aux_record", "schema_version": 1, "commit": _commit(Path(__file__).parent), "machine": _machine(),
-              "command": "python benchmarks/bench_decode.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-              "load_average": {"before": [round(x, 2) for x in load_before], "after": [round(x, 2) for x in load_after]},
-              "contended": contended,
-              "note": ("measured while other work ran on this machine (load average above its cores): wall times are inflated, "
-                       "CPU-seconds less so (shared caches)") if contended else "",
-              "data_root": str(a.data_root), "checkpoint": str(ckpt), "embed": a.embed,
-              "study": {"probe_frames_per_task": a.study_probe_frames, "checkpoints": a.checkpoints, "seeds": a.seeds},
-              "decode": {"cpu_s": round(decode_cpu, 2), "wall_s": round(decode_wall, 2), "cpu_s_by_phase": phases,
-                         "job_startup_cpu_s": round(startup, 2), "timings": dec.timings, "controls": list(settings.controls),
-                         "decoders": list(settings.decoders), "episodes": dec.episodes, "steps": dec.steps},
-              "probe": probe, "figures": figures, **({"previous_solvers": compare} if compare is not None else {}),
-              "extrapolated": ["probe.*.extrapolated_train_cpu_s_at_study_budget", "figures.extrapolated_*: the probe's training CPU "
-                               "at the study's budget from its frames per CPU-second on the short probe"]}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = a.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    tmp.replace(a.out)
+    note = ("measured while other work ran on this machine (load average above its cores): wall times are inflated, "
+            "CPU-seconds less so (shared caches)") if contended else ""
+    record = make_record("bench_decode", sys.argv[1:] if argv is None else argv, {
+        **figures,
+        "load_average": {"before": [round(x, 2) for x in load_before], "after": [round(x, 2) for x in load_after]},
+        "contended": contended, "data_root": str(a.data_root), "data_preset": _preset(a.data_root), "checkpoint": str(ckpt),
+        "embed": a.embed,
+        "study": {"probe_frames_per_task": a.study_probe_frames, "checkpoints": a.checkpoints, "seeds": a.seeds},
+        "decode": {"cpu_s": round(decode_cpu, 2), "wall_s": round(decode_wall, 2), "cpu_s_by_phase": phases,
+                   "job_startup_cpu_s": round(startup, 2), "timings": dec.timings, "controls": list(settings.controls),
+                   "decoders": list(settings.decoders), "episodes": dec.episodes, "steps": dec.steps},
+        "probe": probe, **({"previous_solvers": compare} if compare is not None else {}),
+        "extrapolated": ["probe.*.extrapolated_train_cpu_s_at_study_budget", "extrapolated_*: the probe's training CPU at the "
+                         "study's budget from its frames per CPU-second on the short probe"]}, note=note)
     print(json.dumps({"decode_cpu_s_by_phase": phases, **figures}, indent=1))
-    print(f"record: {a.out}")
+    if a.record is not None:
+        print(f"record: {write_record(record, a.record or None)}")
     return 0
 
 

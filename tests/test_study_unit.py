@@ -293,6 +293,18 @@ def test_report_from_synthetic_runs(tmp_path: Path) -> None:
     beat = next(v for k, v in verdicts.items() if k.startswith("All pretrained"))
     assert beat[0] == "agrees" and "weakest inv_dyn − modal|T" in beat[1]
     assert "end-to-end model" in md and "| agrees |" in md
+    # findings.json: the same verdicts, each with its deciding comparison from the family
+    record = json.loads((out / "findings.json").read_text())
+    by_tag = {f["tag"]: f for f in record["findings"]}
+    assert [f["verdict"] for f in record["findings"]] == [v for v, _ in verdicts.values()]
+    deciding = {c["number"]: c for c in record["comparisons"]}[by_tag["finding 5"]["deciding"]]
+    assert (deciding["a"], deciding["verdict"], deciding["threshold"]) == ("end_to_end", "agrees", 0.0)
+    assert deciding["low"] > 0 and deciding["p_holm"] < record["alpha"] and "finding 5" in deciding["used_by"]
+    assert by_tag["finding 1"]["counts"]["agrees"] == len(by_tag["finding 1"]["comparisons"]) > 0
+    assert record["family_size"] == len(record["comparisons"])
+    imit_on = next(r for r in record["rows"] if r["label"] == "imitation" and r["task"] == "objectnav")
+    assert (imit_on["seeds"], imit_on["best"], imit_on["mean"]) == (2, 0.5, 0.45)
+    assert imit_on["acc3"]["low"] == pytest.approx(low, abs=5e-4) and imit_on["left_floor"] in (True, False)
     assert len(res.incomplete) == 1
     # action objectives are those whose plugin declares an action_metric (inv_dyn does), not a fixed list
     assert res.action_labels == {"imitation", "simple_inv_dyn", "inv_dyn"}
@@ -398,6 +410,27 @@ def test_missing_data_without_preset_is_a_user_error(tmp_path: Path) -> None:
     cfg.data.root = str(tmp_path / "none")
     with pytest.raises(UserError, match="data.root"):
         run_study(cfg, log=lambda m: None)
+
+
+@pytest.mark.parametrize("dry_run", [False, True])
+def test_reused_data_without_a_rows_trajectories_is_a_user_error(tmp_path: Path, dry_run: bool) -> None:
+    """A reused dataset without random_walk trajectories stops the study before anything runs (a
+    dry run too), naming the task, the row that needs it and what the dataset holds."""
+    cfg = _fake_study(tmp_path)
+    root = tmp_path / "data"
+    root.mkdir()
+    from embodied_aux.data.schema import ACTION_NAMES
+
+    (root / "dataset.json").write_text(json.dumps({"format_version": 1, "action_names": list(ACTION_NAMES),
+                                                   "tasks": ["explore", "objectnav", "leave_and_return"]}))
+    cfg.data.root = str(root)
+    with pytest.raises(UserError, match=r"^data.root: .* has no random_walk trajectories, which the study needs: "
+                                        r"random_walk \(imitation@random_walk\); it holds explore, objectnav, leave_and_return"):
+        run_study(cfg, log=lambda m: None, dry_run=dry_run)
+    assert not (Path(cfg.out) / "runs").exists()  # nothing planned or run
+    cfg.objectives = [o for o in cfg.objectives if o.pretrain_tasks != ["random_walk"]]
+    if dry_run:  # the same dataset serves a study without the row
+        assert run_study(cfg, log=lambda m: None, dry_run=True) == 0
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])

@@ -7,17 +7,20 @@ This module puts them together and re-exports the names callers use.
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
 from embodied_aux.atomic import atomic_write_text
 from embodied_aux.stats import Interval
+from embodied_aux.study.anchor_pairs import anchor_pairs_section
 from embodied_aux.study.chart import plot_figure2
 from embodied_aux.study.collect import Aggregate, StudyResults, collect
 from embodied_aux.study.curves import curves_section, learning_curves, plot_learning_curves, write_curves_csv
 from embodied_aux.study.decode import decode_section
 from embodied_aux.study.evaluations import closed_loop_section, collect_evaluations
-from embodied_aux.study.findings import ALPHA, FLOOR_METRIC, Comparisons, comparisons, controls, findings, floor_rows
+from embodied_aux.study.findings import (ALPHA, FLOOR_METRIC, Comparisons, comparisons, controls, findings, findings_record,
+                                        floor_rows)
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
 from embodied_aux.study.results import write_csv
 from embodied_aux.study.tables import md_summary, md_table, table1, table2
@@ -47,6 +50,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
     fam = comparisons(res, ref)
     ctl = controls(res, fam)
     found = findings(res, ref, fam)
+    atomic_write_text(out / "findings.json", json.dumps(findings_record(res, found, fam), indent=1) + "\n")
     lines = [
         f"# Study `{res.name}`",
         "",
@@ -105,6 +109,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         md_table(["finding (reference study)", "ours", "evidence"], [[a, b, c] for a, b, c in found]),
         "",
         *_comparisons_section(res, fam),
+        *anchor_pairs_section(res),  # rows with anchor_fraction < 1 against their full rows
     ]
     lines += closed_loop_section(res)
     lines += decode_section(res, out)  # a study with a decode section: what each belief encodes
