@@ -35,7 +35,8 @@ import numpy as np
 
 from embodied_aux.decode.targets import Target
 
-__all__ = ["LOGISTIC_MAX_ITER", "LOGISTIC_PENALTIES", "LOGISTIC_TOLERANCE", "MLP_BATCH", "MLP_EPOCHS", "MLP_HIDDEN", "MLP_LR", "MLP_PATIENCE", "MLP_WEIGHT_DECAYS", "RIDGE_PENALTIES", "LinearFit", "Projection", "RidgeSolver", "Standardizer",
+__all__ = ["LOGISTIC_MAX_ITER", "LOGISTIC_PENALTIES", "LOGISTIC_TOLERANCE", "MLP_BATCH", "MLP_EPOCHS", "MLP_HIDDEN", "MLP_LR",
+           "MLP_PATIENCE", "MLP_WEIGHT_DECAYS", "RIDGE_PENALTIES", "LinearFit", "Projection", "RidgeSolver", "Standardizer",
            "constant_predictions", "fit_logistic", "fit_mlp", "logistic_path"]
 
 #: ridge penalties, times the number of train steps (inputs standardised: the Gram's diagonal is ~ steps)
