@@ -377,16 +377,21 @@ def block_probe_design() -> list[str]:
 def block_decode_cost() -> list[str]:
     (r,) = latest("bench_decode")
     f = r["figures"]
-    probe = sum(v["train_cpu_s"] for v in f["probe"].values())
-    frames = sum(v["frames"] for v in f["probe"].values())
-    rows = [["decoding (every decoder and control, default settings)", num(f["decode"]["cpu_s"], ".1f")],
-            [f"the probe's training, {frames:,} frames over both tasks", num(probe, ".1f")],
-            ["decoding / probe training, here", times(f["measured_here_decode_over_probe_train_cpu"])],
-            ["decoding / probe training, extrapolated to a small-study checkpoint", times(f["decode_share_of_probe_training"])]]
-    share = f["decode"]["timings_wall_s"]["beliefs"] / f["decode"]["timings_wall_s"]["total"]
-    return table(["decoding beside the probe it accompanies", "CPU-s"], rows, ["---", "---:"]) + \
-        ["", f"The forward pass (with reading the data and the targets) was {pct(share)} of decoding's wall time, the fits the rest.",
-         "", provenance([r], "contended machine; " if f.get("contended") else "")]
+    d = f["decode"]
+    share = lambda v: num(v * 100 if known(v) else v, ".1f", " %")  # noqa: E731
+    rows = [[f"{phase}", num(cpu, ".2f")] for phase, cpu in d["cpu_s_by_phase"].items()]
+    rows += [["**decoding, whole** (`run_decode`)", num(d["cpu_s"], ".1f")],
+             ["a decoding job's process start (python, torch, the package)", num(d["job_startup_cpu_s"], ".1f")],
+             ["the probe's training, frames per CPU-second (measured, both tasks)", num(f["probe_frames_per_cpu_s"], ",.0f")],
+             [f"the probe's training at {f['study']['probe_frames_per_task']:,} frames per task, both tasks (extrapolated)",
+              num(f["extrapolated_probe_train_cpu_s_per_checkpoint"], ",.0f")],
+             ["decoding job / probe training per checkpoint (extrapolated)", share(f["extrapolated_decode_share_per_checkpoint"])],
+             [f"the whole study's decoding / its probes' training ({f['study']['checkpoints']} checkpoints, {f['study']['seeds']} "
+              "untrained jobs; extrapolated)", share(f["extrapolated_decode_share_of_study_probe_training"])]]
+    steps = sum(n for per in d["steps"].values() for n in per.values())
+    data = f"the `{f['data_preset']}` preset's data" if f.get("data_preset") else "its data"
+    return table([f"one checkpoint's decoding job on {data} ({steps:,} steps decoded)", "CPU-s"], rows, ["---", "---:"]) + \
+        ["", provenance([r], "contended machine; " if f.get("contended") else "")]
 
 
 # -- studies ---------------------------------------------------------------------------------------------------------
