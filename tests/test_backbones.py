@@ -1,7 +1,6 @@
 """Frozen backbones: shapes, frozen for good, deterministic from their arguments, chosen per dataset."""
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest

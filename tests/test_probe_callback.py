@@ -1,7 +1,6 @@
 """FreezeAndProbe after a (tiny) pretraining fit: probe.json beside the checkpoint, metrics in W&B offline."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from embodied_aux.artifacts import ProbeSummary
