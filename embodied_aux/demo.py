@@ -47,28 +47,30 @@ def _log(msg: str) -> None:
 
 
 def demo_rows(cfg: Any, metric: str) -> dict[str, Any]:
-    """The demo's table rows from the study folder: each objective (best over seeds, pretrained and
-    frozen), the statistical baselines and the end-to-end upper bound."""
-    from embodied_aux.artifacts import END_TO_END, BaselineResult, ProbeSummary
+    """The demo's table rows from the study folder's plan (`embodied_aux.study.plan.saved_plan`):
+    each objective (best over seeds, pretrained and frozen), the statistical baselines and the
+    end-to-end upper bound, each read by the owner of its job's kind."""
+    from embodied_aux.artifacts import BaselineResult, ProbeSummary
     from embodied_aux.probe.table import baseline_rows, probe_row
-    from embodied_aux.study.plan import BASELINES_RUN, run_name
-    from embodied_aux.study.results import read_run_json
+    from embodied_aux.study.plan import saved_plan
 
-    runs = Path(cfg.out) / "runs"
+    out = Path(cfg.out)
+    _, plan = saved_plan(out)
     rows: dict[str, Any] = {}
     for obj in cfg.objectives:
         label, results = obj.display_label(), []
-        for seed in cfg.seeds:
-            record = read_run_json(runs / run_name(label, seed) / "run.json")
-            if record is not None and record.probe is not None:
-                results += record.probe.results
+        for job in plan:
+            if job.kind == "fit" and job.tag("row") == label and job.tag("seed") in cfg.seeds:
+                record = job.read(out)
+                if record is not None and record.probe is not None:
+                    results += record.probe.results
         if results:
             rows[f"{label} (pretrained, frozen)"] = probe_row(ProbeSummary(results), metric)
-    baselines = runs / BASELINES_RUN / "baselines.json"
-    if baselines.is_file():
-        rows.update(baseline_rows(BaselineResult.from_json(baselines), metric))
-    e2e = [r for seed in cfg.seeds if (p := runs / run_name(END_TO_END, seed) / "probe.json").is_file()
-           for r in ProbeSummary.from_json(p).results]
+    for job in plan:
+        if job.kind == "baselines" and job.result_path(out).is_file():
+            rows.update(baseline_rows(BaselineResult.from_json(job.result_path(out)), metric))
+    e2e = [r for job in plan if job.kind == "end_to_end" and job.tag("budget") is None and job.tag("seed") in cfg.seeds
+           and job.result_path(out).is_file() for r in ProbeSummary.from_json(job.result_path(out)).results]
     if e2e:
         rows["end_to_end (upper bound)"] = probe_row(ProbeSummary(e2e), metric)
     return rows
@@ -81,10 +83,10 @@ def closed_loop_rows(cfg: Any) -> dict[str, dict[str, Any]]:
     from embodied_aux.artifacts import END_TO_END
     from embodied_aux.stats import Interval
     from embodied_aux.study.collect import collect
-    from embodied_aux.study.evaluations import closed_loop_interval, collect_evaluations
+    from embodied_aux.study.evaluations import closed_loop_interval
 
     res = collect(Path(cfg.out))
-    loop = collect_evaluations(res, Path(cfg.out))
+    loop = res.closed_loop
     if not loop.active:
         return {}
     probed = [(o.display_label(), f"{o.display_label()} (pretrained, frozen)") for o in cfg.objectives]
@@ -114,7 +116,6 @@ def demo_main(argv: Sequence[str]) -> int:
     """``embodied-aux demo [study options]``: run the demo study, then print its tables."""
     from embodied_aux.probe.table import write_results_table
     from embodied_aux.study.cli import parse_study_args, run_parsed_study
-    from embodied_aux.study.plan import run_name
 
     cfg, extras = parse_study_args(_with_config(argv), prog="embodied-aux demo")
     started = time.time()
@@ -142,12 +143,13 @@ def demo_main(argv: Sequence[str]) -> int:
         print(md_path.read_text())
     print(f"tables:      {'  '.join(map(str, paths))}")
     print(f"report:      {out / 'report.md'}")
-    from embodied_aux.study.results import read_run_json
+    from embodied_aux.study.plan import saved_plan
 
-    for obj in cfg.objectives:
-        for seed in cfg.seeds:
-            run = out / "runs" / run_name(obj.display_label(), seed)
-            record = read_run_json(run / "run.json")
+    plan = saved_plan(out)[1]
+    for job in [j for obj in cfg.objectives for j in plan if j.kind == "fit" and j.tag("row") == obj.display_label()]:
+        if job.tag("seed") in cfg.seeds:
+            run = job.run_dir(out)
+            record = job.read(out)
             if record is not None:
                 print(f"checkpoint:  {record.best_checkpoint}")
             wandb_runs = sorted((run / "wandb").glob("*run-*"))

@@ -30,7 +30,7 @@ from jsonargparse import ArgumentParser
 
 from embodied_aux.errors import OneLineOptionErrors, OptionError
 
-__all__ = ["OptionParser", "add_flag", "add_option", "add_progress", "add_settings_arguments", "dataset_root", "as_name_list", "settings_from"]
+__all__ = ["OptionParser", "add_config_file", "add_flag", "add_option", "add_progress", "add_settings_arguments", "dataset_root", "as_name_list", "settings_from"]
 
 
 class OptionParser(OneLineOptionErrors, ArgumentParser):
@@ -61,6 +61,16 @@ def add_option(parser: ArgumentParser, name: str, *aliases: str, **kwargs: Any) 
     if "_" not in name and "-" in name.lstrip("-"):
         raise ValueError(f"{name}: the canonical spelling uses underscores; give the dashed one as an alias")
     parser.add_argument(name, *aliases, **kwargs)
+
+
+def add_config_file(parser: ArgumentParser) -> ArgumentParser:
+    """``--config=FILE``: the command's options from a YAML file, keyed as they are spelt
+    (``data: {root: DIR}`` is ``--data.root=DIR``); options after it on the command line win. A
+    study's jobs run as ``SUBCOMMAND --config=RUN_DIR/KIND.yaml`` (`embodied_aux.study.kinds`)."""
+    from jsonargparse import ActionConfigFile
+
+    parser.add_argument("--config", action=ActionConfigFile, help="read these options from a YAML file")
+    return parser
 
 
 def add_flag(parser: ArgumentParser, name: str, *aliases: str, help: str) -> None:  # noqa: A002 (argparse's name)

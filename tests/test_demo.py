@@ -68,7 +68,8 @@ def test_the_demo_end_to_end_job_is_the_one_the_demo_ran(tmp_path: Path, tiny_da
 
     cfg, _ = parse_study_args([f"--config={DEMO_CONFIG}", f"--out={tmp_path / 'demo'}"])
     job = next(j for j in plan_jobs(cfg, tmp_path / "demo", tiny_data) if j.kind == "end_to_end")
-    a = end_to_end_parser().parse_args(job.command[job.command.index("end-to-end") + 1:])
+    assert job.command[job.command.index("end-to-end") + 1:] == [f"--config={job.run_dir / 'end_to_end.yaml'}"]
+    a = end_to_end_parser().parse_args([f"--config={job.files['end_to_end.yaml']}"])  # what the job reads
     # main's demo called study.jobs.end_to_end(data, TASKS, seed, probe_frames, out) with its defaults
     assert (a.data.root, a.tasks, a.seed, a.max_frames) == (str(tiny_data), ["objectnav", "leave_and_return"], 0, 100_000)
     # workers: None, the job chooses as fit does (in-process on two cores or fewer, where main's demo ran with 0);
@@ -93,7 +94,11 @@ def test_demo_runs_the_study_and_prints_its_tables(embed: bool, tiny_data: Path,
     run = yaml.safe_load((out / "runs" / "imitation-s0" / "run.yaml").read_text())
     assert Path(run["data"]["root"]) == want and run["data"]["num_workers"] is None  # fit's own choice of workers
     started = [line for line in (out / "study.log").read_text().splitlines() if " start " in line]
-    assert len(started) == 3 and all(f"--data.root={want}" in line for line in started if "fit" not in line)
+    assert len(started) == 3
+    from embodied_aux.study.job import read_plan
+
+    configs = [yaml.safe_load((out / j.folder / j.config_file).read_text()) for j in read_plan(out) or [] if j.kind != "fit"]
+    assert len(configs) == 2 and all(c["data"]["root"] == str(want) for c in configs)
     # the tables: every row, from the runs' own files, beside the study's report (not over it)
     from embodied_aux.artifacts import BaselineResult
     from embodied_aux.study.results import read_run_json

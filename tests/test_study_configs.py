@@ -42,7 +42,7 @@ def test_end_to_end_lr_sets_only_the_end_to_end_jobs_rate(tmp_path: Path) -> Non
     same, _ = parse_study_args(base)
     other, _ = parse_study_args([*base, "--probe.end_to_end_lr=0.001"])
     jobs = {c: {j.name: j for j in plan_jobs(cfg, tmp_path, tmp_path / "data")} for c, cfg in (("same", same), ("other", other))}
-    assert "--lr=0.003" in jobs["same"]["end_to_end-s0"].command and "--lr=0.001" in jobs["other"]["end_to_end-s0"].command
+    assert jobs["same"]["end_to_end-s0"].config["lr"] == 0.003 and jobs["other"]["end_to_end-s0"].config["lr"] == 0.001
     assert yaml.safe_load(jobs["other"]["imitation-s0"].files["run.yaml"])["probe"]["lr"] == 0.003  # the frozen probes keep lr
     assert jobs["other"]["imitation-s0"].fingerprint == jobs["same"]["imitation-s0"].fingerprint
     assert jobs["other"]["end_to_end-s0"].fingerprint != jobs["same"]["end_to_end-s0"].fingerprint

@@ -217,14 +217,15 @@ def test_study_probes_skip_the_val_pass_without_making_finished_fits_stale(tmp_p
     """The fit jobs' probes run no val pass; a fit an older commit finished (its run.yaml without
     ``probe.val_split``) keeps its fingerprint, so a resumed study does not call it stale."""
     from embodied_aux.study.config import ObjectiveSpec, StudyConfig
-    from embodied_aux.study.plan import _fingerprint, fit_config
+    from embodied_aux.study.kinds import FIT
+    from embodied_aux.study.plan import fit_config
 
     cfg = StudyConfig(objectives=[ObjectiveSpec("imitation")], seeds=[0])
     run = fit_config(cfg, 0, 0, tmp_path / "run", tmp_path / "data")
     assert run["probe"]["val_split"] is None
     older = json.loads(json.dumps(run))
     del older["probe"]["val_split"]
-    assert _fingerprint(run) == _fingerprint(older)
+    assert FIT.fingerprint(run) == FIT.fingerprint(older)
 
 
 def test_a_setting_reads_back_to_the_same_key_whether_its_arguments_come_as_json_or_decoded() -> None:

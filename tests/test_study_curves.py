@@ -113,17 +113,18 @@ def test_budgets_add_jobs_and_leave_the_others_as_they_were(tmp_path: Path) -> N
     assert len({j.fingerprint for j in added}) == len(added)
     for job in added:
         source, budget = job.name.rsplit("-probe", 1)
-        assert f"--max_frames={budget}" in job.command and f"--out={job.run_dir / 'probe.json'}" in job.command
+        assert job.config["max_frames"] == int(budget) and job.config["out"] == str(job.run_dir / "probe.json")
+        assert job.command[-1] == f"--config={job.run_dir / job.owner.config_file}" and job.owner.config_file in job.files
         if source.startswith("end_to_end"):
             main = by_name[source]
             assert job.kind == "end_to_end" and job.after == []
-            # the same end-to-end command but for the budget and the output
-            differ = [(a, b) for a, b in zip(main.command, job.command) if a != b]
-            assert len(main.command) == len(job.command) and len(differ) == 2
+            # the same end-to-end config but for the budget and the output
+            assert main.config.keys() == job.config.keys()
+            assert {k for k in main.config if main.config[k] != job.config[k]} == {"max_frames", "out"}
         else:
             fit = by_name[source]
-            assert job.kind == "probe" and job.after == [source] and f"--fit_run={fit.run_dir}" in job.command
-            assert "--lr=0.002" in job.command and "--seed=" + source.rsplit("-s", 1)[1] in job.command
+            assert job.kind == "probe" and job.after == [source] and job.config["fit_run"] == str(fit.run_dir)
+            assert job.config["lr"] == 0.002 and job.config["seed"] == int(source.rsplit("-s", 1)[1])
             assert after.index(job) > after.index(fit)
 
     # a budget job is stale when its checkpoint's run changes, not otherwise

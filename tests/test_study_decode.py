@@ -50,9 +50,9 @@ def test_the_section_only_adds_decode_jobs(tmp_path: Path) -> None:
     assert {j.kind for j in added.values()} == {"decode"}
     job = added["decode-inv_dyn-s1"]
     assert job.after == ["inv_dyn-s1"] and job.run_dir == out / "runs" / DECODE_DIR / "inv_dyn-s1"
-    assert f"--fit_run={out / 'runs' / 'inv_dyn-s1'}" in job.command and f"--data.root={data}" in job.command
+    assert job.config["fit_run"] == str(out / "runs" / "inv_dyn-s1") and job.config["data"]["root"] == str(data)
     control = added["decode-untrained-s0"]
-    assert control.after == [] and "--untrained=true" in control.command and "--seed=0" in control.command
+    assert control.after == [] and control.config["untrained"] is True and control.config["seed"] == 0 and "fit_run" not in control.config
     names = [j.name for j in after]
     assert all(names.index(d) < names.index(j.name) for j in added.values() for d in j.after)
     # what a job measures is in its fingerprint; which jobs exist is not

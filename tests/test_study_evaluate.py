@@ -69,13 +69,13 @@ def test_the_section_only_adds_evaluate_jobs(tmp_path: Path) -> None:
     by = {j.name: j for j in after}
     ev = by["evaluate-cpca-k4-s1-leave_and_return"]
     assert ev.after == ["cpca-k4-s1"] and ev.run_dir == out / "runs" / EVALUATE_DIR / "cpca-k4-s1-leave_and_return"
-    assert f"--source={out / 'runs' / 'cpca-k4-s1' / 'run.json'}" in ev.command and "--probe_seed=1" in ev.command
-    assert f"--data.root={data}" in ev.command  # the frames, not the feature cache the runs train on
-    assert "--episodes=200" in ev.command and "--task=leave_and_return" in ev.command
+    assert ev.config["source"] == str(out / "runs" / "cpca-k4-s1" / "run.json") and ev.config["probe_seed"] == 1
+    assert ev.config["data"]["root"] == str(data)  # the frames, not the feature cache the runs train on
+    assert ev.config["episodes"] == 200 and ev.config["task"] == "leave_and_return"
     e2e = by["evaluate-end_to_end-s0-objectnav"]
-    assert e2e.after == ["end_to_end-s0"] and f"--source={out / 'runs' / 'end_to_end-s0' / 'probe.json'}" in e2e.command
+    assert e2e.after == ["end_to_end-s0"] and e2e.config["source"] == str(out / "runs" / "end_to_end-s0" / "probe.json")
     ref = by["evaluate-expert-objectnav"]
-    assert ref.after == [] and "--policy=expert" in ref.command and not any(a.startswith("--source") for a in ref.command)
+    assert ref.after == [] and ref.config["policy"] == "expert" and "source" not in ref.config
     # each evaluation comes after the run it waits for, so an interrupted study has its first seeds' numbers
     names = [j.name for j in after]
     for j in added:

@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -90,8 +91,7 @@ def test_loader_workers_reach_every_run_and_default_to_fits_choice(workers: int 
         cfg.data.num_workers = None  # smoke.yaml names 0; the dataclass default is what is tested here
     jobs = plan_jobs(cfg, tmp_path, Path("/d"))
     e2e = next(j for j in jobs if j.kind == "end_to_end")
-    flags = [a for a in e2e.command if a.startswith("--data.num_workers")]
-    assert flags == ([] if flag is None else [flag])
+    assert e2e.config["data"].get("num_workers") == workers and ("num_workers" in e2e.config["data"]) == (flag is not None)
     import yaml
 
     fit = next(j for j in jobs if j.kind == "fit")

@@ -9,7 +9,7 @@ from typing import Any, Sequence
 from jsonargparse import ArgumentParser
 
 from embodied_aux.artifacts import PROBE_TASKS
-from embodied_aux.options import OptionParser, add_progress
+from embodied_aux.options import OptionParser, add_config_file, add_progress
 from embodied_aux.probe.settings import ProbeSettings, add_probe_arguments
 
 __all__ = ["baselines_main", "probe_main"]
@@ -55,7 +55,7 @@ def baselines_parser() -> ArgumentParser:
     p.add_argument("--count_split", type=str, default="train", help="split whose exploration episodes are counted")
     p.add_argument("--k", type=int, default=3)
     p.add_argument("--out", type=str | None, default=None, help="write the result as JSON here (and OUT.md/OUT.csv tables)")
-    return p
+    return add_config_file(p)  # a study's baselines job: --config=RUN_DIR/baselines.yaml
 
 
 def baselines_main(argv: Sequence[str]) -> int:

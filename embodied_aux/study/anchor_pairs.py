@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from embodied_aux.study.collect import StudyResults
+from embodied_aux.study.resultset import StudyResults
 from embodied_aux.study.config import ObjectiveSpec
 from embodied_aux.study.findings import Comparison, Comparisons
 from embodied_aux.study.tables import md_table

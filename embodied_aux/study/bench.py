@@ -132,30 +132,24 @@ def _model_extras(run: dict[str, Any]) -> dict[str, Any]:
     return {k: model[k] for k in COST_MODEL_KEYS if model.get(k) is not None}
 
 
-def _arg(command: list[str], name: str) -> str | None:
-    return next((a.split("=", 1)[1] for a in command if a.startswith(f"--{name}=")), None)
-
-
 def plan_settings(cfg: StudyConfig, jobs: list[Job]) -> tuple[dict[str, tuple[StepSetting, int]], dict[str, Any]]:
     """The settings the plan's training jobs run, each once in plan order with the frames the plan
     trains on it (key -> (setting, frames)), and the model options of its fit configs (for the
     frozen probes' agent)."""
-    import yaml
-
     planned: dict[str, tuple[StepSetting, int]] = {}
     model: dict[str, Any] = {}
     for job in jobs:
         found: list[tuple[StepSetting, int]] = []
-        if job.kind == "fit" and "run.yaml" in job.files:
-            run = yaml.safe_load(job.files["run.yaml"]) or {}
+        if job.kind == "fit":
+            run = job.config
             budget = int((run.get("budget") or {}).get("max_frames") or 0)
             probe = int((run.get("probe") or {}).get("max_frames") or 0)
             found = [(pretrain_setting(run), budget), *((s, probe) for s in _fit_probe_settings(run))]
             model = model or _model_extras(run)
         elif job.kind in ("end_to_end", "probe"):
-            batch = int(_arg(job.command, "data.max_frames_per_batch") or cfg.probe.max_frames_per_batch)
-            tasks = json.loads(_arg(job.command, "tasks") or json.dumps(list(cfg.tasks)))
-            frames = int(_arg(job.command, "max_frames") or cfg.probe.max_frames)
+            batch = int((job.config.get("data") or {}).get("max_frames_per_batch") or cfg.probe.max_frames_per_batch)
+            tasks = list(job.config.get("tasks") or cfg.tasks)
+            frames = int(job.config.get("max_frames") or cfg.probe.max_frames)
             found = [(probe_setting(t, batch, job.kind == "end_to_end"), frames) for t in tasks]
         for s, frames in found:
             have = planned.get(s.key)

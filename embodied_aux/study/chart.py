@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from embodied_aux.artifacts import PROBE_TASKS, STAT_BASELINES
-from embodied_aux.study.collect import StudyResults
+from embodied_aux.study.resultset import StudyResults
 
 __all__ = ["BASELINE_STYLES", "TASK_TITLES", "plot_figure2"]
 

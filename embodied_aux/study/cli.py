@@ -21,7 +21,7 @@ from embodied_aux.atomic import atomic_write_text
 from embodied_aux.data.schema import TASKS
 from embodied_aux.errors import UserError
 from embodied_aux.procs import alive
-from embodied_aux.study.config import StudyConfig, validate_config
+from embodied_aux.study.config import StudyConfig, load_saved_config, validate_config
 from embodied_aux.study.launchers import run_logged
 
 __all__ = ["study_main", "report_main", "make_data_argv", "parse_study_args", "run_parsed_study", "run_study",
@@ -216,6 +216,7 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
     from embodied_aux.study.launchers import make_launcher
     from embodied_aux.study.plan import plan_jobs, runner_prefix, write_plan
     from embodied_aux.study.report import build_report, log_to_wandb, resolve_wandb_mode
+    from embodied_aux.study.jobfile import read_job_status
     from embodied_aux.study.runner import child_env, run_jobs
 
     cfg = with_absolute_paths(cfg)
@@ -253,7 +254,11 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
                 job.run_dir.mkdir(parents=True, exist_ok=True)
                 for name, text in job.files.items():
                     atomic_write_text(job.run_dir / name, text)
-                _log(f"plan {job.name} ({'finished' if job.is_finished() else 'to run'}): {' '.join(job.command)}")
+                state = "to run"
+                if job.is_finished():
+                    recorded = read_job_status(job.run_dir).get("fingerprint")
+                    state = "finished" if job.accepts(recorded) else "finished, with a different config"
+                _log(f"plan {job.name} ({state}): {' '.join(job.command)}")
             return 0
         if cfg.launcher != "slurm":  # the bench's figures are this machine's; SLURM jobs run on other nodes
             with record_stage(out, "bench"):
@@ -302,8 +307,6 @@ def run_parsed_study(cfg: StudyConfig, extras: dict[str, Any], log: Callable[[st
 
 def report_main(argv: list[str]) -> int:
     """``embodied-aux report DIR [--wandb_mode=offline|online|disabled]``: rebuild from finished runs."""
-    import yaml
-
     from embodied_aux.options import OptionParser
     from embodied_aux.study.report import build_report, log_to_wandb
 
@@ -318,12 +321,10 @@ def report_main(argv: list[str]) -> int:
         raise UserError(f"DIR: {out} is not a folder")
     res = build_report(out)
     print(f"report: {out / 'report.md'} ({len(res.rows)} rows, {len(res.incomplete)} runs without results)")
-    spec = yaml.safe_load((out / "study.yaml").read_text()) or {}
-    wb = spec.get("wandb") or {}
-    group = wb.get("group") or spec.get("name") or out.name
-    mode = ns.wandb_mode or wb.get("mode")
+    cfg = load_saved_config(out)[0]
+    group, mode = cfg.group, ns.wandb_mode or cfg.wandb.mode
     try:
-        wdir = log_to_wandb(out, res, wb.get("project") or "embodied-aux", group, mode)
+        wdir = log_to_wandb(out, res, cfg.wandb.project, group, mode)
         if wdir:
             print(f"W&B: logged to group {group!r} ({wdir})")
     except Exception as exc:

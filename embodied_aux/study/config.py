@@ -7,13 +7,15 @@ the command line (``--seeds=[0] --pretrain.max_frames=50000``).
 """
 from __future__ import annotations
 
+import dataclasses
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 from embodied_aux.artifacts import END_TO_END, PROBE_TASKS, STAT_BASELINES
 from embodied_aux.data.schema import SPLITS, TASKS
-from embodied_aux.errors import UserError
+from embodied_aux.errors import UserError, one_line
 
 __all__ = [
     "BASELINES",
@@ -31,6 +33,7 @@ __all__ = [
     "SlurmSpec",
     "StudyConfig",
     "WandbSpec",
+    "load_saved_config",
     "validate_config",
 ]
 
@@ -510,3 +513,46 @@ def _validate_decode(cfg: StudyConfig) -> None:
             raise UserError(f"decode.tasks: {bad[0] if bad else 'empty'}: expected some of the study's tasks {cfg.tasks}")
     if not spec.decoders or len(set(spec.decoders)) != len(spec.decoders):
         raise UserError(f"decode.decoders: expected linear and/or mlp, each once, got {spec.decoders}")
+
+
+#: The file a study writes its config to, in its folder (with the data folders it resolved).
+SAVED_CONFIG = "study.yaml"
+_SECTIONS: dict[str, type] = {"data": DataSpec, "pretrain": PretrainSpec, "probe": ProbeSpec, "wandb": WandbSpec,
+                              "slurm": SlurmSpec, "evaluate": EvaluateSpec, "decode": DecodeSpec}
+
+
+def _known(cls: type, data: dict[str, Any]) -> dict[str, Any]:
+    names = {f.name for f in dataclasses.fields(cls)}
+    return {k: v for k, v in data.items() if k in names}
+
+
+def load_saved_config(out: str | Path) -> tuple[StudyConfig, Path, Path]:
+    """The `StudyConfig` a study folder's ``study.yaml`` records, with ``out`` the folder itself
+    (it may have been copied), and the folders its jobs read: the one the runs train on (the
+    feature cache when the study embeds) and the frame dataset. Keys this embodied-aux does not
+    know are ignored; a missing or malformed file is a one-line `UserError`."""
+    import yaml
+
+    out = Path(out)
+    path = out / SAVED_CONFIG
+    if not path.is_file():
+        raise UserError(f"{out}: no {SAVED_CONFIG} here; is this a study folder (the --out of 'embodied-aux study')?")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise UserError(f"{path}: unreadable ({one_line(exc)})") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: expected a mapping of study options, got {type(data).__name__}")
+    fields_ = _known(StudyConfig, data)
+    try:
+        for key, cls in _SECTIONS.items():
+            if isinstance(fields_.get(key), dict):
+                fields_[key] = cls(**_known(cls, fields_[key]))
+        fields_["objectives"] = [ObjectiveSpec(**_known(ObjectiveSpec, o)) for o in fields_.get("objectives") or []]
+        if fields_.get("equivalence_margin") is None:
+            fields_.pop("equivalence_margin", None)
+        cfg = StudyConfig(**{**fields_, "name": str(data.get("name", out.name)), "out": str(out)})
+    except TypeError as exc:
+        raise UserError(f"{path}: not a study config ({exc})") from None
+    frames = Path(data.get("resolved_data_root") or cfg.data.root or out / "data")
+    return cfg, Path(data.get("resolved_run_root") or frames), frames

@@ -1,7 +1,7 @@
 """Learning curves over probe budgets (the low-data regime) and the sample-efficiency summary.
 
 With ``probe.budgets`` set, every pretrained checkpoint and the end-to-end model are probed at each
-budget (`embodied_aux.study.plan.with_budget_jobs`: one probe training run per budget, from the same
+budget (`with_budget_jobs`: one probe training run per budget, from the same
 frozen checkpoint as the main probe; the main probe at ``probe.max_frames`` is the point at that
 budget). A **curve point** of a row on a task is the mean over its seeds of the accuracy on the test
 episodes of the probes trained with that many frames, with the 95 % CI of the main table
@@ -29,6 +29,7 @@ metric; the baselines need no training):
 from __future__ import annotations
 
 import csv
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +39,12 @@ from embodied_aux.artifacts import END_TO_END
 from embodied_aux.atomic import atomic_path
 from embodied_aux.errors import UserError
 from embodied_aux.stats import Interval, hierarchical_accuracy_ci, hierarchical_difference_ci, house_of
-from embodied_aux.study.collect import StudyResults
+from embodied_aux.study.config import StudyConfig
+from embodied_aux.study.job import Job, budget_job_name, owned_job, run_name
+from embodied_aux.study.jobfile import job_wall
+from embodied_aux.study.kinds import END_TO_END_PROBE, PROBE
+from embodied_aux.study.results import ResultRow
+from embodied_aux.study.resultset import StudyResults, study_path
 
 __all__ = ["CURVE_COLUMNS", "CURVE_METRICS", "Curves", "CurvePoint", "curve_filename", "curves_section", "frames_to_reach",
            "learning_curves", "plot_learning_curves", "wandb_curves", "write_curves_csv"]
@@ -418,3 +424,103 @@ def wandb_curves(out: Path, res: StudyResults, curves: Curves | None) -> dict[st
             payload[f"study/learning_curves/{task}"] = wandb.Image(
                 str(path), caption=f"{task}: acc3 and acc3_nontrivial against probe frames, 95 % CI bands; lines: baselines")
     return payload
+
+
+# ------------------------------------------------------------------------------------------------ planning
+
+
+def with_budget_jobs(cfg: StudyConfig, jobs: list[Job], out: Path) -> list[Job]:
+    """``jobs`` with the learning curves' probe jobs (``probe.budgets``) inserted after the job each
+    one probes; the jobs already there are returned as they were (a running study that gains
+    budgets only gains jobs).
+
+    For every budget other than ``probe.max_frames`` (whose point is the main probe, run inside the
+    ``fit`` run or the end-to-end job): a ``probe`` job per ``fit`` job, which freezes the checkpoint
+    that run's main probe used and probes every task at that budget with the main probe's settings
+    (read from the fit config, so ``fit_overrides`` apply) and runs only after the fit finished
+    (`Job.after`); and an ``end_to_end`` job per seed at that budget (the main one's command with
+    another ``--max_frames``). Only the seeds of ``probe.budget_seeds`` get them.
+    """
+    budgets = [b for b in cfg.probe.curve_budgets() if b != cfg.probe.max_frames]
+    if not budgets:
+        return jobs
+    runs = out / "runs"
+    seeds = cfg.seeds if cfg.probe.budget_seeds is None else [s for s in cfg.seeds if s in cfg.probe.budget_seeds]
+    fits = {run_name(o.display_label(), seed): seed for seed in seeds for o in cfg.objectives}
+    e2e = {run_name(END_TO_END, seed): seed for seed in seeds}
+    planned: list[Job] = []
+    for job in jobs:
+        planned.append(job)
+        if job.kind == "end_to_end" and job.name in e2e:
+            planned += [_end_to_end_budget_job(cfg, job, e2e[job.name], b) for b in budgets]
+        elif job.kind == "fit" and job.name in fits:
+            planned += [_probe_job(cfg, job, fits[job.name], b, runs) for b in budgets]
+    return planned
+
+
+def _end_to_end_budget_job(cfg: StudyConfig, main: Job, seed: int, budget: int) -> Job:
+    """The end-to-end job ``main`` at ``budget`` frames: its config with only ``max_frames`` and
+    ``out`` changed, so the ceiling line is trained as the main end-to-end probe is."""
+    name = budget_job_name(main.name, budget)
+    run_dir = main.run_dir.parent / name
+    config = {**main.config, "max_frames": budget, "out": str(run_dir / END_TO_END_PROBE.result_file)}
+    return owned_job(END_TO_END_PROBE, cfg, name, run_dir, config, legacy=END_TO_END_PROBE.legacy_fingerprint(cfg, seed, budget),
+                     tags={"row": END_TO_END, "seed": seed, "budget": budget, "source": main.name})
+
+
+def _probe_job(cfg: StudyConfig, fit: Job, seed: int, budget: int, runs: Path) -> Job:
+    """Frozen probes of ``fit``'s checkpoint on every task at ``budget`` frames, after ``fit``, with
+    the settings of its main probe (its fit config, ``fit_overrides`` merged in)."""
+    name = budget_job_name(fit.name, budget)
+    run_dir = runs / name
+    config = PROBE.config(cfg, fit.run_dir, fit.config, seed, budget, run_dir)
+    return owned_job(PROBE, cfg, name, run_dir, config, after=(fit.name,), upstream=(fit.fingerprint,),
+                     legacy=PROBE.legacy_fingerprint(config, fit.fingerprint),
+                     tags={"row": fit.tags.get("row"), "seed": seed, "budget": budget, "source": fit.name})
+
+
+# ------------------------------------------------------------------------------------------------ reading
+
+
+def collect_curves(res: StudyResults, out: Path) -> None:
+    """The learning curves' budget runs (the plan's jobs with a ``budget``) into
+    `StudyResults.curve_rows`, seed by seed and budget by budget; the main rows get their budget,
+    ``probe.max_frames``."""
+    cfg = res.config
+    res.main_frames = cfg.probe.max_frames
+    for r in res.rows:
+        if r.kind != "baseline":
+            r.probe_frames = res.main_frames
+    if not cfg.probe.budgets:
+        return
+    res.budgets = sorted({*cfg.probe.budgets, res.main_frames})
+    by_name = {j.name: j for j in res.plan}
+    objectives = {o.display_label(): o for o in res.objectives}
+    order = {s: i for i, s in enumerate(res.seeds)}
+    points = [j for j in res.plan if j.kind in ("probe", "end_to_end") and j.tag("budget") is not None]
+    points.sort(key=lambda j: (order.get(j.tag("seed"), len(order)), int(j.tag("budget"))))  # stable: sources in plan order
+    for job in points:
+        seed, budget = int(job.tag("seed")), int(job.tag("budget"))
+        scores = job.read(out) or []
+        if not scores:
+            res.note_missing(job.name, job.run_dir(out))
+            continue
+        obj = objectives.get(job.tag("row")) if job.kind == "probe" else None
+        source = by_name.get(job.tag("source"))
+        rec = source.read(out) if obj is not None and source is not None else None
+        wall = job_wall(job.run_dir(out))
+        for s in scores:
+            if s.task not in res.tasks:
+                continue
+            fields_: dict[str, Any] = {"kind": "end_to_end", "label": END_TO_END, "loss": "", "loss_args": "",
+                                       "pretrain_tasks": "", "pretrain_action_acc": None, "pretrain_val_loss": None,
+                                       "frames": None}
+            if obj is not None:
+                fields_ = {"kind": "objective", "label": obj.display_label(), "loss": obj.loss,
+                           "loss_args": json.dumps(obj.loss_args, sort_keys=True), "pretrain_tasks": "+".join(obj.pretrain_tasks),
+                           "pretrain_action_acc": rec.pretrain_action_acc if rec else None,
+                           "pretrain_val_loss": rec.pretrain_val_loss if rec else None, "frames": rec.frames if rec else None}
+            res.curve_rows.append(ResultRow(
+                **fields_, seed=seed, probe_seed=s.seed if s.seed is not None else seed, task=s.task, acc3=s.acc3,
+                acc1=s.acc1, wall_time_s=wall, run_dir=job.folder, **s.cells,
+                episodes=study_path(s.episodes, out), probe_frames=budget))

@@ -21,7 +21,6 @@ decodability and acc3.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -29,13 +28,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from embodied_aux.atomic import atomic_path
-from embodied_aux.errors import UserError
 from embodied_aux.study.config import DecodeSpec, StudyConfig
-from embodied_aux.study.job import Job, config_hash, insert_after_sources, jobs_prefix
+from embodied_aux.study.job import Job, insert_after_sources, owned_job, run_name
+from embodied_aux.study.kinds import DECODE
 
 if TYPE_CHECKING:
     from embodied_aux.stats import Interval
-    from embodied_aux.study.collect import StudyResults
+    from embodied_aux.study.resultset import StudyResults
 
 __all__ = ["DECODE_DIR", "UNTRAINED", "DecodeTable", "add_decode_jobs", "collect_decoding", "decode_section", "plan_decode_jobs",
            "plot_decode"]
@@ -45,22 +44,7 @@ DECODE_DIR = "decode"
 #: the row of the untrained architecture (control (a))
 UNTRAINED = "untrained"
 #: the controls each checkpoint's job runs beside its belief (the untrained one is its own job)
-JOB_CONTROLS = ("memoryless", "constant", "shuffled")
-
-
-def _spec_args(cfg: StudyConfig, spec: DecodeSpec, data_root: Path, seed: int, run_dir: Path, name: str) -> list[str]:
-    tasks = spec.tasks or cfg.tasks
-    opt = lambda v: "null" if v is None else str(v)  # noqa: E731
-    return [f"--data.root={data_root}", f"--tasks={json.dumps(list(tasks))}", f"--seed={seed}",
-            f"--train_episodes={opt(spec.train_episodes)}", f"--val_episodes={opt(spec.val_episodes)}",
-            f"--test_episodes={opt(spec.test_episodes)}", f"--controls={json.dumps(list(JOB_CONTROLS))}",
-            f"--decoders={json.dumps(list(spec.decoders))}", f"--accelerator={'cuda' if cfg.trainer.get('accelerator') in ('gpu', 'cuda') else 'cpu'}",
-            f"--wandb.project={cfg.wandb.project}", f"--wandb.group={cfg.group}", f"--wandb.name={name}", f"--out={run_dir}"]
-
-
-def _spec_key(cfg: StudyConfig, spec: DecodeSpec) -> list[Any]:
-    """What of the section changes a job's result (not ``seeds``/``untrained``: which jobs exist)."""
-    return [spec.tasks or cfg.tasks, spec.train_episodes, spec.val_episodes, spec.test_episodes, spec.decoders]
+JOB_CONTROLS = DECODE.controls
 
 
 def plan_decode_jobs(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job]) -> list[Job]:
@@ -69,28 +53,28 @@ def plan_decode_jobs(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Jo
     if spec is None:
         return []
     runs = out / "runs" / DECODE_DIR
-    prefix = jobs_prefix(cfg)
     seeds = [s for s in cfg.seeds if spec.seeds is None or s in spec.seeds]
     by_name = {j.name: j for j in jobs}
     hidden = (cfg.fit_overrides.get("model") or {}).get("hidden_size")
     planned: list[Job] = []
     for seed in seeds:
         if spec.untrained:
-            dir_name = f"{UNTRAINED}-s{seed}"
+            dir_name = run_name(UNTRAINED, seed)
             run_dir, name = runs / dir_name, f"decode-{dir_name}"
-            argv = ["decode", "--untrained=true", f"--backbone={cfg.backbone}", f"--backbone_args={json.dumps(cfg.backbone_args)}",
-                    *([f"--hidden_size={hidden}"] if hidden else []), *_spec_args(cfg, spec, data_root, seed, run_dir, name)]
-            planned.append(Job(name, "decode", run_dir, prefix + argv,
-                               fingerprint=config_hash([UNTRAINED, seed, cfg.backbone, cfg.backbone_args, hidden, *_spec_key(cfg, spec)])))
+            decoded = {"untrained": True, "backbone": cfg.backbone, "backbone_args": dict(cfg.backbone_args),
+                       **({"hidden_size": hidden} if hidden else {})}
+            planned.append(owned_job(DECODE, cfg, name, run_dir, DECODE.config(cfg, spec, data_root, seed, run_dir, name, decoded),
+                                     legacy=DECODE.legacy_fingerprint(cfg, spec, seed), tags={"row": UNTRAINED, "seed": seed}))
         for obj in cfg.objectives:
-            fit = by_name.get(f"{obj.display_label()}-s{seed}")
+            fit = by_name.get(run_name(obj.display_label(), seed))
             if fit is None or fit.kind != "fit":
                 continue
             dir_name = fit.name
             run_dir, name = runs / dir_name, f"decode-{dir_name}"
-            argv = ["decode", f"--fit_run={fit.run_dir}", *_spec_args(cfg, spec, data_root, seed, run_dir, name)]
-            planned.append(Job(name, "decode", run_dir, prefix + argv, after=[fit.name],
-                               fingerprint=config_hash(["checkpoint", fit.fingerprint, seed, *_spec_key(cfg, spec)])))
+            config = DECODE.config(cfg, spec, data_root, seed, run_dir, name, {"fit_run": str(fit.run_dir)})
+            planned.append(owned_job(DECODE, cfg, name, run_dir, config, after=(fit.name,), upstream=(fit.fingerprint,),
+                                     legacy=DECODE.legacy_fingerprint(cfg, spec, seed, fit.fingerprint),
+                                     tags={"row": obj.display_label(), "seed": seed, "source": fit.name}))
     return planned
 
 
@@ -165,43 +149,25 @@ class DecodeTable:
         return out
 
 
-def _spec_from(data: Any) -> DecodeSpec | None:
-    if not isinstance(data, dict):
-        return None
-    try:
-        return DecodeSpec(**{k: v for k, v in data.items() if k in DecodeSpec.__dataclass_fields__})
-    except TypeError:
-        return None
-
-
 def collect_decoding(res: StudyResults, out: Path) -> DecodeTable:
-    """The finished decoding jobs of the study in ``out`` (an empty table without an active section);
-    the missing ones are noted in ``res.incomplete``."""
-    import yaml
-
-    from embodied_aux.decode.result import DecodeResult
-    from embodied_aux.study.jobfile import job_state
-
-    try:
-        study = yaml.safe_load((out / "study.yaml").read_text()) or {}
-    except OSError:
-        study = {}
-    spec = _spec_from(study.get("decode")) if isinstance(study, dict) else None
+    """The finished decoding jobs of the study in ``out`` (its plan's ``decode`` jobs; an empty
+    table without an active section), row by row; the missing ones are noted in ``res.incomplete``."""
+    spec = res.config.decode if res.config is not None else None
     table = DecodeTable(spec)
     if spec is None or not spec.enabled:
         return table
-    base = out / "runs" / DECODE_DIR
+    jobs = {(j.tag("row"), j.tag("seed")): j for j in res.plan if j.kind == "decode"}
     seeds = [s for s in res.seeds if spec.seeds is None or s in spec.seeds]
     rows = [o.display_label() for o in res.objectives] + ([UNTRAINED] if spec.untrained else [])
     for row in rows:
         for seed in seeds:
-            folder = base / f"{row}-s{seed}"
-            try:
-                result = DecodeResult.from_json(folder / "decode.json") if (folder / "decode.json").is_file() else None
-            except UserError:
-                result = None
+            job = jobs.get((row, seed))
+            if job is None:
+                continue
+            folder = job.run_dir(out)
+            result = job.read(out)
             if result is None:
-                res.incomplete.append((f"decode-{row}-s{seed}", job_state(folder), str(folder / "log.txt")))
+                res.note_missing(job.name, folder)
                 continue
             result.out_dir = str(folder)
             table.results[(row, seed)] = result
@@ -307,7 +273,7 @@ def decode_section(res: StudyResults, out: Path, figure: str = "decode.png") -> 
     """The report's decoding section (empty without an active ``decode`` section)."""
     from embodied_aux.markdown import md_table
 
-    table = collect_decoding(res, out)
+    table = res.decoding if res.decoding is not None else collect_decoding(res, out)
     if table.spec is None or not table.spec.enabled:
         return []
     lines = ["## What each belief encodes: decoding probes", ""]

@@ -23,14 +23,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from embodied_aux.artifacts import END_TO_END
-from embodied_aux.errors import UserError
 from embodied_aux.study.config import EvaluateSpec, StudyConfig
-from embodied_aux.study.job import Job, config_hash, insert_after_sources, jobs_prefix
+from embodied_aux.study.job import Job, insert_after_sources, owned_job, run_name
+from embodied_aux.study.kinds import EVALUATE
 
 if TYPE_CHECKING:
     from embodied_aux.evaluate.result import EvalResult
     from embodied_aux.stats import Interval
-    from embodied_aux.study.collect import StudyResults
+    from embodied_aux.study.resultset import StudyResults
 
 __all__ = ["EVALUATE_DIR", "CLOSED_LOOP_METRICS", "ClosedLoop", "add_evaluate_jobs", "closed_loop_interval",
            "closed_loop_section", "closed_loop_table", "collect_evaluations", "evaluate_dir_name", "plan_evaluate_jobs",
@@ -52,63 +52,51 @@ def evaluate_dir_name(row: str, task: str, seed: int | None = None, probe_seed: 
     return f"{row}-s{seed}-{task}{tail}"
 
 
-def _common_args(cfg: StudyConfig, spec: EvaluateSpec, data_root: Path, task: str, run_dir: Path, name: str) -> list[str]:
-    argv = [f"--data.root={data_root}", f"--task={task}", f"--split={spec.split}", f"--mode={spec.mode}",
-            f"--max_steps={spec.max_steps}", f"--accelerator={cfg.trainer.get('accelerator', 'cpu')}",
-            f"--wandb.project={cfg.wandb.project}", f"--wandb.group={cfg.group}", f"--wandb.name={name}",
-            f"--out={run_dir}"]
-    if spec.episodes is not None:
-        argv.insert(2, f"--episodes={spec.episodes}")
-    return argv
-
-
-def _spec_key(spec: EvaluateSpec) -> list[Any]:
-    """What of the section changes an evaluation's result (not ``seeds``/``policies``: which jobs exist)."""
-    return [spec.episodes, spec.split, spec.mode, spec.max_steps]
-
-
 def plan_evaluate_jobs(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job]) -> list[Job]:
     """The evaluate jobs of ``cfg`` for the probe-training ``jobs`` already planned (empty when the
     section is absent or off). ``data_root`` is the frame dataset (its recorded simulator settings)."""
     spec = cfg.evaluation()
     if spec is None:
         return []
-    import yaml
-
     runs = out / "runs"
-    prefix = jobs_prefix(cfg)
     seeds = set(cfg.seeds if spec.seeds is None else spec.seeds)
     by_name = {j.name: j for j in jobs}
     planned: list[Job] = []
 
-    def add(dir_name: str, argv: list[str], fingerprint: list[Any], after: list[str], task: str) -> None:
+    def add(dir_name: str, task: str, rolled: dict[str, Any], source: Job | None, tags: dict[str, Any]) -> None:
         name = f"evaluate-{dir_name}"
         run_dir = runs / EVALUATE_DIR / dir_name
-        command = prefix + ["evaluate", *argv, *_common_args(cfg, spec, data_root, task, run_dir, name)]
-        planned.append(Job(name, "evaluate", run_dir, command, fingerprint=config_hash(fingerprint + _spec_key(spec)),
-                           after=after))
+        config = EVALUATE.config(cfg, spec, data_root, task, run_dir, name, rolled)
+        if source is None:
+            legacy = EVALUATE.legacy_fingerprint(spec, task, policy=rolled["policy"])
+        else:  # the source's fingerprint as that code computed it
+            legacy = EVALUATE.legacy_fingerprint(spec, task, source_fingerprint=(source.legacy_fingerprints or (source.fingerprint,))[0],
+                                                 probe_seed=rolled["probe_seed"])
+        planned.append(owned_job(EVALUATE, cfg, name, run_dir, config, after=(source.name,) if source else (),
+                                 upstream=(source.fingerprint,) if source else (), legacy=legacy,
+                                 tags={**tags, "task": task, **({"source": source.name} if source else {})}))
 
     for policy in spec.policies:
         for task in cfg.tasks:
-            add(evaluate_dir_name(policy, task), [f"--policy={policy}"], ["reference", policy, task], [], task)
+            add(evaluate_dir_name(policy, task), task, {"policy": policy}, None, {"row": policy})
     for seed in cfg.seeds:
         if seed not in seeds:
             continue
-        e2e = by_name.get(f"end_to_end-s{seed}")
+        e2e = by_name.get(run_name(END_TO_END, seed))
         if e2e is not None and e2e.kind == "end_to_end":
             for task in cfg.tasks:
-                add(evaluate_dir_name(END_TO_END, task, seed), [f"--source={e2e.run_dir / 'probe.json'}", f"--probe_seed={seed}"],
-                    ["probe", e2e.fingerprint, task, seed], [e2e.name], task)
+                add(evaluate_dir_name(END_TO_END, task, seed), task, {"source": str(e2e.result_path), "probe_seed": seed}, e2e,
+                    {"row": END_TO_END, "seed": seed, "probe_seed": seed})
         for obj in cfg.objectives:
-            fit = by_name.get(f"{obj.display_label()}-s{seed}")
+            fit = by_name.get(run_name(obj.display_label(), seed))
             if fit is None or fit.kind != "fit":
                 continue
-            probe = yaml.safe_load(fit.files["run.yaml"]).get("probe") or {}  # fit_overrides included
+            probe = fit.config.get("probe") or {}  # fit_overrides included
             for task in probe.get("tasks") or cfg.tasks:
                 for ps in probe.get("seeds") or [seed]:
-                    add(evaluate_dir_name(obj.display_label(), task, seed, ps),
-                        [f"--source={fit.run_dir / 'run.json'}", f"--probe_seed={ps}"],
-                        ["probe", fit.fingerprint, task, ps], [fit.name], task)
+                    add(evaluate_dir_name(obj.display_label(), task, seed, ps), task,
+                        {"source": str(fit.result_path), "probe_seed": ps}, fit,
+                        {"row": obj.display_label(), "seed": seed, "probe_seed": ps})
     return planned
 
 
@@ -155,59 +143,38 @@ class ClosedLoop:
         return [v for _, _, v in sorted(found, key=lambda t: (t[0], t[1]))]
 
 
-def _spec_from(data: Any) -> EvaluateSpec | None:
-    """The section as ``study.yaml`` records it (None when absent or unreadable: nothing to collect)."""
-    if not isinstance(data, dict):
-        return None
-    known = {k: v for k, v in data.items() if k in EvaluateSpec.__dataclass_fields__}
-    try:
-        return EvaluateSpec(**known)
-    except TypeError:
-        return None
-
-
 def collect_evaluations(res: StudyResults, out: Path) -> ClosedLoop:
-    """Read the finished evaluations of the study in ``out``, fill the closed-loop cells of
-    ``res.rows`` (``success``, ``spl`` and their CIs), note the evaluations still missing in
-    ``res.incomplete``, and keep the lot as ``res.closed_loop``. A study without an active
-    ``evaluate`` section gets an empty `ClosedLoop` and unchanged rows."""
-    import yaml
-
-    from embodied_aux.study.jobfile import job_state
-
-    try:
-        study = yaml.safe_load((out / "study.yaml").read_text()) or {}
-    except OSError:
-        study = {}
-    loop = ClosedLoop(_spec_from(study.get("evaluate")) if isinstance(study, dict) else None)
+    """Read the finished evaluations of the study in ``out`` (its plan's ``evaluate`` jobs), fill
+    the closed-loop cells of ``res.rows`` (``success``, ``spl`` and their CIs), note the evaluations
+    still missing in ``res.incomplete``, and keep the lot as ``res.closed_loop``. A study without an
+    active ``evaluate`` section gets an empty `ClosedLoop` and unchanged rows."""
+    loop = ClosedLoop(res.config.evaluate if res.config is not None else None)
     res.closed_loop = loop
     if not loop.active:
         return loop
     spec = loop.spec
     assert spec is not None
-    base = out / "runs" / EVALUATE_DIR
     seeds = set(res.seeds if spec.seeds is None else spec.seeds)
+    evaluations = [j for j in res.plan if j.kind == "evaluate"]
 
-    def read(name: str) -> EvalResult | None:
-        path = base / name / "evaluate.json"
-        try:
-            ev = read_eval_json(path)
-        except UserError:
-            ev = None
+    def read(job: Any) -> EvalResult | None:
+        ev = job.read(out)
         if ev is None:
-            res.incomplete.append((f"evaluate-{name}", job_state(base / name), str(base / name / "log.txt")))
+            res.note_missing(job.name, job.run_dir(out))
         return ev
 
-    for policy in spec.policies:
-        for task in res.tasks:
-            ev = read(evaluate_dir_name(policy, task))
+    for job in evaluations:
+        if job.tag("seed") is None:  # a reference policy
+            ev = read(job)
             if ev is not None:
-                loop.references[(policy, task)] = ev
+                loop.references[(job.tag("row"), job.tag("task"))] = ev
+    probes = {(j.tag("row"), j.tag("seed"), j.tag("probe_seed"), j.tag("task")): j for j in evaluations if j.tag("seed") is not None}
     for row in res.rows:
         if row.kind not in ("objective", "end_to_end") or row.seed is None or row.seed not in seeds:
             continue
         probe_seed = row.probe_seed if row.probe_seed is not None else row.seed
-        ev = read(evaluate_dir_name(row.label, row.task, row.seed, probe_seed))
+        job = probes.get((row.label, row.seed, probe_seed, row.task))
+        ev = read(job) if job is not None else None
         if ev is None:
             continue
         loop.probes[(row.label, row.seed, probe_seed, row.task)] = ev

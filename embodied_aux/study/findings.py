@@ -34,7 +34,7 @@ from typing import Any, Iterator
 
 from embodied_aux.artifacts import END_TO_END, STAT_BASELINES
 from embodied_aux.stats import CONFIDENCE, Difference, Interval, holm
-from embodied_aux.study.collect import StudyResults
+from embodied_aux.study.resultset import StudyResults
 from embodied_aux.study.config import EQUIVALENCE_MARGIN
 from embodied_aux.study.reference import REFERENCE, TABLE1_OBJECTIVES
 from embodied_aux.study.tables import table2_rows

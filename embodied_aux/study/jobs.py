@@ -21,6 +21,7 @@ from typing import Any, Literal, Sequence
 
 from embodied_aux.artifacts import PROBE_TASKS, ProbeResult, ProbeSummary
 from embodied_aux.errors import UserError, one_line
+from embodied_aux.options import add_config_file
 from embodied_aux.probe.settings import ProbeSettings, add_probe_arguments
 
 __all__ = ["decode", "decode_parser", "end_to_end", "end_to_end_parser", "evaluate", "evaluate_parser", "fit_run_checkpoint",
@@ -105,7 +106,7 @@ def _add_probe_job_options(p: Any, skip: tuple[str, ...]) -> Any:
     p.add_argument("--max_frames", type=int, required=True, help="training budget in real frames")
     add_probe_arguments(p, skip=(*_JOB_FIXED, "max_frames", *skip), defaults={"num_workers": None})
     p.add_argument("--out", type=str, required=True, help="the ProbeSummary JSON to write")
-    return p
+    return add_config_file(p)
 
 
 def probe_parser() -> Any:
@@ -197,7 +198,7 @@ def evaluate_parser() -> Any:
     p.add_argument("--wandb.group", type=str | None, default=None)
     p.add_argument("--wandb.name", type=str | None, default=None)
     p.add_argument("--out", type=str, required=True, help="folder of evaluate.json")
-    return p
+    return add_config_file(p)
 
 
 def decode_parser() -> Any:
@@ -207,7 +208,7 @@ def decode_parser() -> Any:
     p = base()
     p.prog = "embodied_aux.study.jobs decode"
     p.add_argument("--fit_run", type=str | None, default=None, help="the fit run's folder (its run.json names the checkpoint)")
-    return p
+    return add_config_file(p)
 
 
 def decode(argv: Sequence[str]) -> Any:

@@ -13,12 +13,9 @@ from typing import Any
 
 from embodied_aux.atomic import atomic_write_text
 from embodied_aux.stats import Interval
-from embodied_aux.study.anchor_pairs import anchor_pairs_section
 from embodied_aux.study.chart import plot_figure2
 from embodied_aux.study.collect import Aggregate, StudyResults, collect
-from embodied_aux.study.curves import curves_section, learning_curves, plot_learning_curves, write_curves_csv
-from embodied_aux.study.decode import decode_section
-from embodied_aux.study.evaluations import closed_loop_section, collect_evaluations
+from embodied_aux.study.features import sections
 from embodied_aux.study.findings import (ALPHA, FLOOR_METRIC, Comparisons, comparisons, controls, findings, findings_record,
                                         floor_rows)
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
@@ -35,16 +32,11 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
     """Write ``results.csv``, the chart and ``report.md`` into ``out`` from its finished runs (and,
     with ``probe.budgets``, ``curves.csv`` and a learning-curve figure per task)."""
     ref = ref or REFERENCE
-    res = collect(out)
-    collect_evaluations(res, out)  # closed-loop success/SPL into the rows (a study with an evaluate section)
+    res = collect(out)  # the features' results included (curve rows, closed-loop success/SPL, decoding)
     write_csv(res.rows + res.curve_rows, out / "results.csv", res.csv_columns())
     chart = out / chart_name
     if res.rows:
         plot_figure2(res, chart)
-    curves = learning_curves(res)  # None without probe.budgets
-    if curves is not None:
-        write_curves_csv(curves, out / "curves.csv")
-        plot_learning_curves(res, curves, out)
     n = len(res.seeds)
     done = len({r.run_dir for r in res.rows})
     fam = comparisons(res, ref)
@@ -75,7 +67,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         "",
         md_summary(res) if res.rows else "",
         "",
-        *curves_section(res, curves),
+        *sections(res, out, "results"),  # learning curves
         "## Table 1: pretraining single-step action accuracy",
         "",
         "Accuracy of the objective's own single-step action prediction on held-out pretraining (explore) trajectories.",
@@ -109,10 +101,9 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         md_table(["finding (reference study)", "ours", "evidence"], [[a, b, c] for a, b, c in found]),
         "",
         *_comparisons_section(res, fam),
-        *anchor_pairs_section(res),  # rows with anchor_fraction < 1 against their full rows
+        *sections(res, out, "comparisons"),  # anchor pairs
     ]
-    lines += closed_loop_section(res)
-    lines += decode_section(res, out)  # a study with a decode section: what each belief encodes
+    lines += sections(res, out, "end")  # closed loop, decoding
     lines += _cost_section(out)
     if res.incomplete:
         lines += ["## Runs without results", "",

@@ -83,7 +83,7 @@ def run_jobs(
             reap_orphan(job, status, log)
         if job.is_finished():
             summary.skipped.append(job.name)
-            if status.get("fingerprint") not in (None, job.fingerprint):
+            if not job.accepts(status.get("fingerprint")):  # a fingerprint the code before config files computed is one
                 summary.stale.append(job.name)
                 log(f"skip {job.name}: finished with a different config (delete {job.run_dir} to redo it)")
             else:

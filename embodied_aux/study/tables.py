@@ -7,7 +7,7 @@ from typing import Any
 
 from embodied_aux.data.schema import TASKS
 from embodied_aux.markdown import md_table
-from embodied_aux.study.collect import StudyResults
+from embodied_aux.study.resultset import StudyResults
 from embodied_aux.study.reference import REFERENCE_LABEL, TABLE1_OBJECTIVES
 
 __all__ = ["md_table", "md_summary", "summary_table", "table1", "table2", "table2_rows"]

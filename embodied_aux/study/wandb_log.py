@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from embodied_aux.study.collect import StudyResults
+from embodied_aux.study.resultset import StudyResults
 from embodied_aux.study.tables import summary_table
 from embodied_aux.wandb_mode import choose_wandb_mode, init_run, resolve_wandb_mode
 
