@@ -3,7 +3,10 @@
 Training commands (``fit``, ``validate``, ``test``) go through a `LightningCLI` subclass; other
 commands (``make-data``, ``preview``, ``losses``, ``probe``, ...) dispatch before LightningCLI,
 because its subcommand names cannot contain hyphens and they need no trainer. Each extra command is
-a ``main(argv) -> int | None`` in its own module, imported only when it is chosen.
+a ``main(argv) -> int | None`` in its own module, imported only when it is chosen, and parses its
+options before it imports torch or Lightning, so a mistake is reported in well under a second.
+``fit``'s parser is Lightning's: `precheck_training_argv` checks what it can without it first (the
+option names' first part and ``--loss``), the rest is checked once Lightning is imported.
 """
 from __future__ import annotations
 
@@ -12,7 +15,7 @@ import sys
 from typing import Sequence
 
 from embodied_aux.cpu_memory import configure_cpu_memory
-from embodied_aux.errors import UserError, one_line
+from embodied_aux.errors import OptionError, UserError, did_you_mean, one_line
 
 #: name -> (module, function, one-line help)
 EXTRA_COMMANDS: dict[str, tuple[str, str, str]] = {
@@ -30,6 +33,48 @@ EXTRA_COMMANDS: dict[str, tuple[str, str, str]] = {
     "demo": ("embodied_aux.demo", "demo_main", "make demo: the study configs/study/demo.yaml, then its acc3 tables"),
 }
 LIGHTNING_COMMANDS = ("fit", "validate", "test")
+#: The first part of every option of ``fit``/``validate``/``test`` (``--trainer.max_steps`` -> ``trainer``);
+#: tests/test_cli_spelling.py checks it against LightningCLI's parser.
+TRAINING_OPTION_HEADS = ("budget", "checkpoint", "ckpt_path", "config", "data", "help", "loss", "loss_args", "model",
+                         "print_config", "probe", "seed_everything", "trainer", "wandb", "weights_only")
+
+
+def precheck_training_argv(command: str, argv: Sequence[str]) -> list[str]:
+    """``fit``'s command line with dashed option names read as underscores (no option of LightningCLI's
+    has a dash), after the checks that need no Lightning: every option's first part is one of
+    `TRAINING_OPTION_HEADS`, and a ``--loss`` given on the command line is an installed objective
+    (entry-point metadata only). A mistake is an `OptionError` naming the closest accepted spelling.
+
+    >>> precheck_training_argv("fit", ["--trainer.max-steps=3", "--data.root", "d"])
+    ['--trainer.max_steps=3', '--data.root', 'd']
+    >>> precheck_training_argv("fit", ["--trainr.max_steps=3"])
+    Traceback (most recent call last):
+    ...
+    embodied_aux.errors.OptionError: unknown option(s) --trainr.max_steps=3; did you mean --trainer? (see 'embodied-aux fit --help')
+    """
+    out = list(argv)
+    for i, arg in enumerate(out):
+        if not arg.startswith("--") or arg == "--":
+            continue
+        name, eq, value = arg.partition("=")
+        name = "--" + name[2:].replace("-", "_")
+        out[i] = name + eq + value
+        head = name[2:].split(".", 1)[0].rstrip("+")
+        if head not in TRAINING_OPTION_HEADS:
+            hint = did_you_mean(f"--{head}", [f"--{h}" for h in TRAINING_OPTION_HEADS])
+            raise OptionError(f"unknown option(s) {out[i]}{hint} (see 'embodied-aux {command} --help')")
+        if name == "--loss":
+            given = value if eq else (out[i + 1] if i + 1 < len(out) else "")
+            _check_loss_name(given)
+    return out
+
+
+def _check_loss_name(name: str) -> None:
+    from embodied_aux.losses.registry import discover_losses
+
+    names = sorted(discover_losses())
+    if names and name and name not in names:
+        raise OptionError(f"--loss: {name!r} is not accepted (expected one of: {', '.join(names)}{did_you_mean(name, names)})")
 
 
 def _usage() -> str:
@@ -77,6 +122,7 @@ def main(args: Sequence[str] | None = None) -> None:
         if command in EXTRA_COMMANDS:
             raise SystemExit(run_extra_command(command, argv[1:]))
         if command in LIGHTNING_COMMANDS:
+            argv = [command, *precheck_training_argv(command, argv[1:])]  # before Lightning is imported
             from embodied_aux.training_cli import run_lightning_cli
 
             run_lightning_cli(argv)

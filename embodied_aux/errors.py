@@ -1,8 +1,9 @@
 """User-facing errors: the CLI prints these as one line and exits non-zero, no traceback."""
 from __future__ import annotations
 
+import difflib
 import re
-from typing import Any
+from typing import Any, Iterable
 
 
 class UserError(Exception):
@@ -47,11 +48,32 @@ def one_line(exc: BaseException) -> str:
     return " ".join(lines) if lines else type(exc).__name__
 
 
-def option_error_line(message: str, prog: str) -> str:
-    """One line from a jsonargparse error: the option, the value it got and what it accepts.
+def did_you_mean(given: str, accepted: Iterable[str]) -> str:
+    """``"; did you mean X?"`` for the accepted name closest to ``given`` (difflib), or ``""``.
+
+    >>> did_you_mean("imitaton", ["imitation", "inv_dyn"]), did_you_mean("zzz", ["imitation"])
+    ('; did you mean imitation?', '')
+    """
+    names = [str(a) for a in accepted]
+    match = difflib.get_close_matches(str(given), names, n=1, cutoff=0.5)
+    if not match:  # a typo of the part after the last dot (--trainer.max_step): compare those
+        tail = str(given).rsplit(".", 1)
+        if len(tail) == 2:
+            same_head = [n for n in names if n.startswith(tail[0] + ".")]
+            match = difflib.get_close_matches(str(given), same_head, n=1, cutoff=0.5)
+    return f"; did you mean {match[0]}?" if match else ""
+
+
+def option_error_line(message: str, prog: str, options: Iterable[str] = ()) -> str:
+    """One line from a jsonargparse error: the option, the value it got and what it accepts, with
+    the closest accepted option (``options``: the parser's) or value when the given one is unknown.
 
     >>> option_error_line('Parser key "loss":\\n  Expected a typing.Literal[\\'a\\', \\'b\\']. Got value: c', "x fit")
     "--loss: 'c' is not accepted (expected one of: a, b)"
+    >>> option_error_line('Parser key "loss":\\n  Expected a typing.Literal[\\'imitation\\', \\'inv_dyn\\']. Got value: imitaton', "x fit")
+    "--loss: 'imitaton' is not accepted (expected one of: imitation, inv_dyn; did you mean imitation?)"
+    >>> option_error_line("unrecognized arguments: --max_frame=3", "x probe", ["--max_frames", "--seed"])
+    "unknown option(s) --max_frame=3; did you mean --max_frames? (see 'x probe --help')"
     >>> option_error_line('Parser key "trainer.max_steps":\\n  Expected a <class \\'int\\'>. Got value: abc', "x fit")
     "--trainer.max_steps: 'abc' is not accepted (expected int)"
     >>> option_error_line('Parser key "evaluate": Errors: - Problem with given class_path \\'m.Spec\\': Parser key "mode": '
@@ -64,7 +86,9 @@ def option_error_line(message: str, prog: str) -> str:
     if m is None:
         m2 = re.match(r"unrecognized arguments: (.*)", text)
         if m2:
-            return f"unknown option(s) {m2.group(1)} (see '{prog} --help')"
+            first = m2.group(1).split()[0].split("=", 1)[0]
+            hint = did_you_mean(first, [o for o in options if o.startswith("--")]) if first.startswith("--") else ""
+            return f"unknown option(s) {m2.group(1)}{hint} (see '{prog} --help')"
         m3 = re.match(r'(?:Key "([^"]+)" is required|the following arguments are required: (.*))', text)
         if m3:
             names = [n.strip().split(".", 1)[-1] if n.strip().startswith(("fit.", "validate.", "test.")) else n.strip()
@@ -80,10 +104,13 @@ def option_error_line(message: str, prog: str) -> str:
         return f"--{key}: class_path {cls_path.group(1)!r}: {cls_path.group(2).strip()}"
     got = re.search(r"(?:Got value|Given value): (.*?)(?: - |$)", rest)
     expected: list[str] = []
+    choices: list[str] = []
     for kind in re.findall(r"Expected a (.*?)(?:\. Got value| - | Given value|$)", rest):
         lit = re.fullmatch(r"(?:typing\.)?Literal\[(.*)\]", kind.strip())
         if lit:
-            expected.append("one of: " + ", ".join(v.strip().strip("'\"") for v in lit.group(1).split(",")))
+            names = [v.strip().strip("'\"") for v in lit.group(1).split(",")]
+            choices += names
+            expected.append("one of: " + ", ".join(names))
             continue
         cls = re.fullmatch(r"<class '(?:[\w.]*\.)?(\w+)'>", kind.strip())
         expected.append(cls.group(1) if cls else kind.strip())
@@ -92,7 +119,8 @@ def option_error_line(message: str, prog: str) -> str:
         reason = re.sub(r"\s+", " ", rest).strip() or "invalid value"
         return f"--{key}: {reason}"
     value = got.group(1).strip()
-    accepted = f" (expected {' or '.join(dict.fromkeys(expected))})" if expected else ""
+    hint = did_you_mean(value, choices) if choices else ""
+    accepted = f" (expected {' or '.join(dict.fromkeys(expected))}{hint})" if expected else ""
     return f"--{key}: {value!r} is not accepted{accepted}"
 
 
@@ -104,4 +132,5 @@ class OneLineOptionErrors:
     def error(self, message: str, ex: Exception | None = None) -> Any:
         if not getattr(self, "exit_on_error", True):
             return super().error(message, ex)  # type: ignore[misc]
-        raise OptionError(option_error_line(message, getattr(self, "prog", "embodied-aux").replace(" [options]", ""))) from None
+        options = [a.option_strings[0] for a in getattr(self, "_actions", ()) if getattr(a, "option_strings", None)]  # canonical spellings
+        raise OptionError(option_error_line(message, getattr(self, "prog", "embodied-aux").replace(" [options]", ""), options)) from None

@@ -18,10 +18,20 @@ from __future__ import annotations
 import inspect
 import json
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
-from embodied_aux.backbones.base import FrozenBackbone
 from embodied_aux.errors import UserError
+
+if TYPE_CHECKING:  # imported when first used (`__getattr__`): naming and checking a backbone needs no torch
+    from embodied_aux.backbones.base import FrozenBackbone
+
+
+def __getattr__(name: str) -> Any:
+    if name == "FrozenBackbone":
+        from embodied_aux.backbones.base import FrozenBackbone
+
+        return FrozenBackbone
+    raise AttributeError(f"module 'embodied_aux.backbones' has no attribute {name!r}")
 
 __all__ = ["BACKBONES", "BackboneSpec", "FrozenBackbone", "backbone_out_channels", "batch_features", "build_backbone",
            "feature_source", "normalize_backbone_args", "resolve_backbone"]

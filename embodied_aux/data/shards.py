@@ -17,8 +17,6 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 import numpy as np
-import webdataset as wds
-from webdataset.tariterators import group_by_keys, tar_file_expander
 
 from embodied_aux.data import schema
 from embodied_aux.data.codec import decode_frames, encode_frames
@@ -54,6 +52,8 @@ def write_shard(path: str | os.PathLike[str], samples: Iterable[dict[str, Any]])
 
     count = 0
     with atomic_path(path, what="shard", mkdir=False) as tmp, open(tmp, "wb") as stream:
+        import webdataset as wds  # here, not at import: 'make-data --help' needs none of it
+
         writer = wds.TarWriter(stream, encoder=False, mtime=0.0, user="", group="", mode=0o444)
         try:
             for sample in samples:
@@ -167,6 +167,8 @@ def iter_shard(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
     # open the file ourselves: webdataset's url_opener leaves it to the garbage collector
     # (a ResourceWarning, an error under filterwarnings=error)
     with open(path, "rb") as stream:
+        from webdataset.tariterators import group_by_keys, tar_file_expander
+
         files = tar_file_expander([{"url": str(path), "stream": stream}])
         for sample in group_by_keys(files):
             yield decode_sample(sample)

@@ -13,10 +13,18 @@ import inspect
 import os
 from dataclasses import dataclass
 from importlib import metadata
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from embodied_aux.errors import UserError
-from embodied_aux.losses.base import AuxLoss
+
+if TYPE_CHECKING:  # the entry-point metadata needs no torch; loading a plugin imports it (`_aux_loss`)
+    from embodied_aux.losses.base import AuxLoss
+
+
+def _aux_loss() -> type:
+    from embodied_aux.losses.base import AuxLoss
+
+    return AuxLoss
 
 ENTRY_POINT_GROUP = "embodied_aux.losses"
 AUTOLOAD_ENV = "EMBODIED_AUX_DISABLE_PLUGIN_AUTOLOAD"
@@ -56,7 +64,7 @@ class LossEntry:
                 f"loss plugin {self.name!r} ({self.value}) from distribution {self.distribution!r} failed to import: "
                 f"{type(exc).__name__}: {exc}"
             ) from exc
-        if not (inspect.isclass(obj) and issubclass(obj, AuxLoss)):
+        if not (inspect.isclass(obj) and issubclass(obj, _aux_loss())):
             raise PluginError(
                 f"loss plugin {self.name!r} ({self.value}) from distribution {self.distribution!r} is not a subclass of "
                 f"embodied_aux.losses.AuxLoss (got {obj!r})"
@@ -75,7 +83,7 @@ def autoload_enabled() -> bool:
 
 def register_loss(name: str, cls: type[AuxLoss]) -> None:
     """Register an objective in-process (for tests, notebooks or autoload-off setups)."""
-    if not (inspect.isclass(cls) and issubclass(cls, AuxLoss)):
+    if not (inspect.isclass(cls) and issubclass(cls, _aux_loss())):
         raise TypeError(f"register_loss({name!r}): expected an AuxLoss subclass, got {cls!r}")
     _REGISTERED[name] = cls
 
