@@ -59,7 +59,10 @@ class FrameBudget(pl.Callback):
     """Stop training once a budget of real (unpadded) frames has been consumed across all ranks.
 
     Budgets in the reference study are in frames (100M pretraining, ~50M probe), not epochs or steps.
-    The count is saved in checkpoints so a resumed run keeps its budget.
+    The count is saved in checkpoints so a resumed run keeps its budget. It is logged as
+    ``train/frames``: the frames trained so far, all ranks together, at every step (the loggers get
+    the last step too, since Lightning logs the step that stops), so the figure W&B shows and the
+    one ``run.json`` records are the same number, at most one batch past ``max_frames``.
 
     Args:
         max_frames: stop after this many frames in total (all ranks together); None disables.
@@ -90,6 +93,7 @@ class FrameBudget(pl.Callback):
         self.frames_seen += frames
         if self.max_frames is not None and self.frames_seen >= self.max_frames:
             trainer.should_stop = True
+        pl_module.log("train/frames", float(self.frames_seen), on_step=True, on_epoch=False, reduce_fx="max", batch_size=1)
 
     def state_dict(self) -> dict[str, Any]:
         return {"frames_seen": self.frames_seen, "max_frames": self.max_frames}

@@ -152,7 +152,7 @@ class PretrainModule(FrozenBackboneModule):
                      on_step=train, on_epoch=True, prog_bar=key == "loss", sync_dist=not train)
         if train:
             stop_if_not_finite(self, result["loss"], f"loss {self.hparams.loss_name!r}")
-            self.log("train/frames", float(batch.num_frames), on_step=True, on_epoch=False, reduce_fx="sum", batch_size=1)
+            # train/frames (the running total) is logged by FrameBudget, which counts them for the budget
         return result["loss"]
 
     def training_step(self, batch: TrajectoryBatch, batch_idx: int) -> Tensor:

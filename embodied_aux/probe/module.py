@@ -155,7 +155,6 @@ class ProbeModule(FrozenBackboneModule):
             if on_step:
                 stop_if_not_finite(self, loss, f"probe {self.task}")
                 self.log(f"train/{self.task}/loss_step", loss.detach(), on_step=True, on_epoch=False, batch_size=n)
-                self.log("train/frames", float(batch.num_frames), on_step=True, on_epoch=False, reduce_fx="sum", batch_size=1)
         return loss
 
     def _record(self, batch: TrajectoryBatch, pred: Tensor, targets: Tensor, valid: Tensor) -> None:
