@@ -6,6 +6,7 @@ and ``embodied-aux losses`` / pytest run in subprocesses with that folder on PYT
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from embodied_aux.errors import UserError
+from embodied_aux.losses import scaffold
 from embodied_aux.losses.scaffold import class_name_for, main, render, write_plugin
 
 EXE = Path(sys.executable).with_name("embodied-aux")
@@ -40,14 +42,14 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 
 def test_generated_files() -> None:
-    files = render("next_obs")
+    files = render("prev_action")
     assert set(files) == {
-        "pyproject.toml", "README.md", "src/embodied_aux_next_obs/__init__.py", "src/embodied_aux_next_obs/next_obs.py",
-        "src/embodied_aux_next_obs/py.typed", "tests/test_next_obs.py",
+        "pyproject.toml", "README.md", "src/embodied_aux_prev_action/__init__.py", "src/embodied_aux_prev_action/prev_action.py",
+        "src/embodied_aux_prev_action/py.typed", "tests/test_prev_action.py",
     }
-    assert 'next_obs = "embodied_aux_next_obs.next_obs:NextObsLoss"' in files["pyproject.toml"]
-    assert "AuxLossContract" in files["tests/test_next_obs.py"]
-    assert class_name_for("next_obs") == "NextObsLoss"
+    assert 'prev_action = "embodied_aux_prev_action.prev_action:PrevActionLoss"' in files["pyproject.toml"]
+    assert "AuxLossContract" in files["tests/test_prev_action.py"]
+    assert class_name_for("prev_action") == "PrevActionLoss"
 
 
 def test_generated_loss_passes_the_kit_in_process(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -106,3 +108,17 @@ def test_cli_bad_name_exits_2_with_one_line(tmp_path: Path) -> None:
     proc = subprocess.run([str(EXE), "new-plugin", "Bad-Name", "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.strip().count("\n") == 0 and "invalid plugin name 'Bad-Name'" in proc.stderr
+
+
+def test_the_docs_scaffold_the_skeleton_under_a_name_that_says_what_it_does() -> None:
+    """The skeleton predicts the previous action a_{t-1}; the docs' example used to call it
+    ``next_obs``, a name that promised another objective."""
+    from embodied_aux.losses.scaffold import EXAMPLE_NAME
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "writing-a-plugin.md").read_text()
+    named = set(re.findall(r"embodied-aux new-plugin (\w+)", doc))
+    assert named == {EXAMPLE_NAME}
+    loss = render(EXAMPLE_NAME)[f"src/embodied_aux_{EXAMPLE_NAME}/{EXAMPLE_NAME}.py"]
+    assert "predicts the previous action" in loss and "previous = " in loss and "prev_action_acc" in loss
+    for text in (doc, Path(scaffold.__file__).read_text()):
+        assert "next_obs" not in text and "NextObs" not in text

@@ -6,7 +6,8 @@ The package it writes installs with ``pip install -e DIR``, registers ``NAME`` u
 contract kit, as generated. The skeleton objective is a small working one: a linear readout of the
 belief B_t predicts the *previous* action a_{t-1} (step 0 carries no weight), which shows the two
 things every objective must get right: masking padded steps and not pairing across an episode's
-start. See ``docs/writing-a-plugin.md``.
+start. Whatever ``NAME`` is, that is what the skeleton does until its author replaces it, so the
+docs' example names it for what it does (`EXAMPLE_NAME`). See ``docs/writing-a-plugin.md``.
 """
 from __future__ import annotations
 
@@ -19,13 +20,15 @@ from typing import Sequence
 from embodied_aux.errors import UserError
 from embodied_aux.options import OptionParser, add_option
 
-__all__ = ["class_name_for", "main", "render", "write_plugin"]
+__all__ = ["EXAMPLE_NAME", "class_name_for", "main", "render", "write_plugin"]
 
 NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
+#: the name the docs scaffold the skeleton under: it says what the skeleton does (predict a_{t-1})
+EXAMPLE_NAME = "prev_action"
 
 
 def class_name_for(name: str) -> str:
-    """``my_loss`` -> ``MyLossLoss``; ``next_obs`` -> ``NextObsLoss`` (one name everywhere).
+    """``my_loss`` -> ``MyLossLoss``; ``prev_action`` -> ``PrevActionLoss`` (one name everywhere).
 
     >>> class_name_for("prev_action")
     'PrevActionLoss'
@@ -37,7 +40,7 @@ def _check_name(name: str) -> None:
     if not NAME_RE.match(name) or keyword.iskeyword(name) or not name.isidentifier():
         raise UserError(
             f"invalid plugin name {name!r}: use a snake_case Python identifier (lowercase letters, digits, underscores; "
-            "starting with a letter), e.g. 'next_obs'"
+            "starting with a letter), e.g. 'prev_action'"
         )
     from embodied_aux.losses.registry import discover_losses
 
