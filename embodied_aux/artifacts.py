@@ -190,6 +190,21 @@ class ProbeResult(_Artifact):
         ci = self.ci.get(name)
         return None if not ci else (float(ci[0]), float(ci[1]))
 
+    def headline(self) -> str:
+        """``acc3`` and ``acc3_nontrivial`` with their 95 % CIs, as the commands end by saying them.
+
+        >>> ProbeResult("objectnav", 0, acc3=0.5, ci={"acc3": [0.45, 0.55]}, acc3_nontrivial=0.125).headline()
+        'acc3 0.500 [0.450, 0.550], acc3_nontrivial 0.125 (no CI)'
+        """
+        parts = []
+        for name in ("acc3", "acc3_nontrivial"):
+            value, ci = self.metric(name), self.interval(name)
+            if value is None:
+                parts.append(f"{name} not measured")
+            else:
+                parts.append(f"{name} {value:.3f} " + (f"[{ci[0]:.3f}, {ci[1]:.3f}]" if ci else "(no CI)"))
+        return ", ".join(parts)
+
 
 _BEST = {"acc3": max, "acc1": max, "loss": min, "val_acc3": max}  # "best" of a loss is its minimum
 

@@ -112,11 +112,11 @@ def _with_config(argv: Sequence[str]) -> list[str]:
 
 def demo_main(argv: Sequence[str]) -> int:
     """``embodied-aux demo [study options]``: run the demo study, then print its tables."""
-    from embodied_aux.probe.table import write_results_table
     from embodied_aux.study.cli import parse_study_args, run_parsed_study
-    from embodied_aux.study.plan import run_name
 
     cfg, extras = parse_study_args(_with_config(argv), prog="embodied-aux demo")
+    from embodied_aux.probe.table import write_results_table
+    from embodied_aux.study.plan import run_name
     started = time.time()
     code = run_parsed_study(cfg, extras, log=_log, command="embodied-aux demo")
     if code != 0 or extras["dry_run"]:

@@ -2,9 +2,10 @@
 
 Every subcommand spells its options as ``fit`` does (jsonargparse): underscores
 (``--episodes_per_house``), dots for groups (``--data.root``), lists and dicts as YAML
-(``--tasks=[objectnav]``, ``--backbone_args.channels=64``). Options that were once spelt with
-dashes keep that spelling as an alias (``--episodes-per-house``), so old scripts still run; the
-help and the error messages use the underscore spelling. A bad option raises `OptionError`: the
+(``--tasks=[objectnav]``, ``--backbone_args.channels=64``). Every option may also be spelt with
+dashes (``--episodes-per-house``, ``--max-frames``): `underscored` reads them as the underscore
+spelling before parsing, so old scripts still run; the help and the error messages use the
+underscore spelling. A bad option raises `OptionError`: the
 top-level CLI prints it as one line naming the option and exits 2; ``--help`` exits 0.
 
 >>> p = OptionParser(prog="embodied-aux example")
@@ -15,6 +16,9 @@ top-level CLI prints it as one line naming the option and exits 2; ``--help`` ex
 (3, False)
 >>> p.parse_args(["--no-progress"]).progress, p.parse_args([]).progress  # the older negated flag
 (False, True)
+>>> add_option(p, "--max_frames", type=int, default=1)
+>>> p.parse_args(["--max-frames=5"]).max_frames  # any option, dashed
+5
 >>> p.parse_args(["--episodes_per_house=x"])
 Traceback (most recent call last):
 ...
@@ -28,9 +32,66 @@ from typing import Any, Mapping, Sequence
 
 from jsonargparse import ArgumentParser
 
-from embodied_aux.errors import OneLineOptionErrors, OptionError
+from embodied_aux.errors import OneLineOptionErrors, OptionError, did_you_mean
 
-__all__ = ["OptionParser", "add_flag", "add_option", "add_progress", "add_settings_arguments", "dataset_root", "as_name_list", "settings_from"]
+#: ``--accelerator``'s choices in every subcommand (``gpu`` is Lightning's name for ``cuda``), default ``auto``:
+#: ``cuda`` when a GPU is visible, else ``cpu``. ``fit``'s ``--trainer.accelerator`` is Lightning's own, default ``auto`` too.
+ACCELERATORS = ("auto", "cpu", "cuda", "gpu")
+#: ``--wandb.mode``'s choices in every subcommand that logs (unset: ``WANDB_MODE``, else online only with an account)
+WANDB_MODES = ("online", "offline", "disabled")
+
+__all__ = ["ACCELERATORS", "OptionParser", "WANDB_MODES", "add_accelerator", "add_tasks", "add_wandb_mode", "tasks_from", "torch_device",
+           "add_flag", "underscored", "option_strings", "add_option", "add_progress", "add_settings_arguments", "dataset_root", "as_name_list", "settings_from"]
+
+
+def option_strings(parser: Any) -> set[str]:
+    """Every option string ``parser`` accepts, its subcommands' included (``--data.root``, ``-h``)."""
+    found: set[str] = set()
+    for action in getattr(parser, "_actions", ()):
+        found.update(getattr(action, "option_strings", ()))
+        for sub in (getattr(action, "_name_parser_map", None) or {}).values():  # jsonargparse's subcommands
+            found |= option_strings(sub)
+    return found
+
+
+def underscored(argv: Sequence[str], known: set[str]) -> list[str]:
+    """``argv`` with each dashed option spelling (``--max-frames=5``, ``--data.max-frames-per-batch``)
+    replaced by the underscore one ``known`` holds; anything else is left for the parser to judge.
+
+    >>> underscored(["--max-frames=5", "--data.num-workers", "2", "--nope-x", "a-b"], {"--max_frames", "--data.num_workers"})
+    ['--max_frames=5', '--data.num_workers', '2', '--nope-x', 'a-b']
+    """
+    out = []
+    for arg in argv:
+        name, eq, value = arg.partition("=")
+        if arg.startswith("--") and "-" in name[2:] and name not in known:
+            alt = "--" + name[2:].replace("-", "_")
+            if alt in known or alt.split(".", 1)[0] in known:  # a key inside a dict option: --backbone-args.channels
+                arg = alt + eq + value
+        out.append(arg)
+    return out
+
+
+def _as_lists(argv: list[str], aliases: Mapping[str, str]) -> list[str]:
+    """``--task=a`` / ``--tasks a,b`` -> ``--tasks=[a]`` / ``--tasks=[a,b]`` for ``aliases`` {"--task": "--tasks"}.
+
+    >>> _as_lists(["--task", "objectnav", "--tasks=a,b", "--tasks=[c]", "--x=1"], {"--task": "--tasks"})
+    ['--tasks=[objectnav]', '--tasks=[a,b]', '--tasks=[c]', '--x=1']
+    """
+    if not aliases:
+        return argv
+    names = {**aliases, **{v: v for v in aliases.values()}}
+    out: list[str] = []
+    it = iter(argv)
+    for arg in it:
+        name, eq, value = arg.partition("=")
+        if name in names:
+            if not eq:
+                value = next(it, "")
+            value = value.strip()
+            arg = f"{names[name]}={value if value.startswith('[') else f'[{value}]'}"
+        out.append(arg)
+    return out
 
 
 class OptionParser(OneLineOptionErrors, ArgumentParser):
@@ -45,6 +106,16 @@ class OptionParser(OneLineOptionErrors, ArgumentParser):
         kwargs.setdefault("default_env", False)
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
+        #: list options declared by a class (the study's ``tasks``) whose singular spelling is an alias
+        #: and whose single value is a one-element list: ``--task=objectnav`` = ``--tasks=[objectnav]``
+        self.list_aliases: dict[str, str] = {}
+
+    def parse_args(self, args: Sequence[str] | None = None, *rest: Any, **kwargs: Any) -> Any:  # type: ignore[override]
+        """jsonargparse's, with dashed spellings of the options read as the underscore ones (`underscored`)
+        and `list_aliases` applied."""
+        if args is not None and not isinstance(args, str):
+            args = _as_lists(underscored(list(args), option_strings(self)), getattr(self, "list_aliases", {}))
+        return super().parse_args(args, *rest, **kwargs)
 
     def error(self, message: str, ex: Exception | None = None) -> Any:
         """A missing positional is named as the help names it (``NAME``), not as an option."""
@@ -91,6 +162,58 @@ def add_progress(parser: ArgumentParser, *aliases: str, help: str = "show a prog
     add_option(parser, "--progress", *aliases, type=bool, nargs="?", const=True, default=True,
                help=f"{help} (--progress=false: none)")
     parser.add_argument("--no_progress", "--no-progress", dest="progress", action=_NoProgress)
+
+
+def add_tasks(parser: ArgumentParser, choices: Sequence[str], default: Sequence[str] | None, help: str) -> None:  # noqa: A002
+    """``--tasks`` (alias ``--task``): a list of tasks in every subcommand, given as YAML
+    (``--tasks=[objectnav,leave_and_return]``), comma-separated, or one name (``--task=objectnav``,
+    a one-element list); read it with `tasks_from`."""
+    add_option(parser, "--tasks", "--task", type=list[str] | str | None, default=None if default is None else list(default),
+               help=f"{help}; some of {', '.join(choices)}, as [a,b], a,b or one name")
+
+
+def tasks_from(value: str | Sequence[str] | None, choices: Sequence[str], option: str = "--tasks") -> list[str] | None:
+    """The task list `add_tasks` read, each checked against ``choices`` (the closest one suggested).
+
+    >>> tasks_from("objectnav", ["objectnav", "leave_and_return"]), tasks_from(None, ["objectnav"])
+    (['objectnav'], None)
+    >>> tasks_from("[objectnav, leave_and_retrun]", ["objectnav", "leave_and_return"])
+    Traceback (most recent call last):
+    ...
+    embodied_aux.errors.OptionError: --tasks: 'leave_and_retrun' is not accepted (expected some of: objectnav, leave_and_return; did you mean leave_and_return?)
+    """
+    if isinstance(value, str) and value.strip().startswith("["):
+        value = value.strip()[1:-1] if value.strip().endswith("]") else value
+    names = as_name_list(value, option)
+    for name in names or []:
+        if name not in choices:
+            raise OptionError(f"{option}: {name!r} is not accepted (expected some of: {', '.join(choices)}"
+                              f"{did_you_mean(name, choices)})")
+    return names
+
+
+def add_accelerator(parser: ArgumentParser, help: str) -> None:  # noqa: A002
+    """``--accelerator``: one of `ACCELERATORS`, default ``auto``, in every subcommand that runs a network."""
+    from typing import Literal
+
+    add_option(parser, "--accelerator", type=Literal[ACCELERATORS], default="auto",  # type: ignore[valid-type]
+               help=f"{help}: auto (cuda when a GPU is visible, else cpu), cpu, cuda or gpu (= cuda)")
+
+
+def torch_device(accelerator: str) -> str:
+    """``cpu`` or ``cuda`` for an `ACCELERATORS` choice (imports torch only for ``auto``)."""
+    if accelerator == "auto":
+        import torch
+
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return "cuda" if accelerator in ("cuda", "gpu") else "cpu"
+
+
+def add_wandb_mode(parser: ArgumentParser, help: str = "default: WANDB_MODE, else online only with an account") -> None:  # noqa: A002
+    """``--wandb.mode`` (alias ``--wandb_mode``), the spelling of every subcommand (the study's config too)."""
+    from typing import Literal
+
+    add_option(parser, "--wandb.mode", "--wandb_mode", type=Literal[WANDB_MODES] | None, default=None, help=help)  # type: ignore[valid-type]
 
 
 def dataset_root(option: str | None, positional: str | None, prog: str) -> str:

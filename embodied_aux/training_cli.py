@@ -28,7 +28,9 @@ from embodied_aux.callbacks import FrameBudget, lightning_advisories_silenced
 from embodied_aux.data.datamodule import TrajectoryDataModule
 from embodied_aux.errors import NonFiniteLossError, OneLineOptionErrors, OptionError, UserError
 from embodied_aux.pretrain import PretrainModule
-from embodied_aux.wandb_mode import choose_wandb_mode, init_timeout_s, resolve_wandb_mode, wandb_account_configured
+from embodied_aux.options import WANDB_MODES
+from embodied_aux.wandb_mode import (choose_wandb_mode, init_timeout_s, quiet_wandb, resolve_wandb_mode, run_line,
+                                     wandb_account_configured)
 
 WANDB_LOGGER = "lightning.pytorch.loggers.WandbLogger"
 
@@ -98,6 +100,8 @@ class EmbodiedAuxCLI(LightningCLI):
                             help="pretraining objective: an entry-point name listed by 'embodied-aux losses'")
         parser.add_argument("--loss_args", type=dict[str, Any], default={},
                             help="keyword arguments of the objective, e.g. --loss_args.horizon=8")
+        parser.add_argument("--wandb.mode", type=Literal[WANDB_MODES] | None, default=None,  # type: ignore[valid-type]
+                            help="W&B mode of the run's logger (default: WANDB_MODE, else online only with an account)")
         parser.link_arguments("loss", "model.loss_name")
         parser.link_arguments("loss_args", "model.loss_args")
         parser.add_lightning_class_args(FrameBudget, "budget")
@@ -186,8 +190,12 @@ class EmbodiedAuxCLI(LightningCLI):
             config["checkpoint"]["dirpath"] = str(root / "checkpoints")
         logger = trainer.get("logger")
         loggers = logger if isinstance(logger, list) else [logger]
+        mode = (config.get("wandb") or {}).get("mode")
         for spec in loggers:
             if getattr(spec, "class_path", None) == WANDB_LOGGER:
+                quiet_wandb()  # the command names its run in one line at the end, not wandb's ~25
+                if mode:
+                    os.environ["WANDB_MODE"] = mode
                 init = spec.init_args
                 if init.get("save_dir") in (None, "", "."):  # WandbLogger's default is the cwd
                     init["save_dir"] = str(root)
@@ -278,8 +286,11 @@ class EmbodiedAuxCLI(LightningCLI):
         return info
 
     def after_fit(self) -> None:
-        write_run_summary(self, time.time() - getattr(self, "_started", time.time()))
+        lines = write_run_summary(self, time.time() - getattr(self, "_started", time.time()))
+        wandb_line = wandb_run_line(self.trainer)
         finish_wandb()
+        for line in [*lines, *([f"  {wandb_line}"] if wandb_line and lines else [])]:
+            print(line, flush=True)
 
 
 def check_options(config: Any, info: dict[str, Any], fit: bool) -> None:
@@ -403,16 +414,65 @@ def finish_wandb() -> None:
         teardown()
 
 
-def write_run_summary(cli: LightningCLI, wall_time_s: float, error: str | None = None) -> None:
-    """Write ``run.json`` in the run directory (rank zero), atomically.
+def wandb_run_line(trainer: Any) -> str | None:
+    """The line naming the run's W&B run (`embodied_aux.wandb_mode.run_line`), or None: no W&B
+    logger, or its run never started (rank zero only)."""
+    from lightning.pytorch.loggers import WandbLogger
+
+    for logger in getattr(trainer, "loggers", []):
+        run = getattr(logger, "_experiment", None) if isinstance(logger, WandbLogger) else None
+        if run is not None and trainer.is_global_zero:
+            mode = "offline" if getattr(getattr(run, "settings", None), "_offline", False) else resolve_wandb_mode(None)
+            return run_line(getattr(run, "dir", None), mode, getattr(run, "url", None) if mode == "online" else None)
+    return None
+
+
+def closing_lines(summary: dict[str, Any], run_dir: Path, budget: int | None) -> list[str]:
+    """What ``fit`` ends by saying: how much it trained, the checkpoint, the run folder, the probes.
+
+    >>> for line in closing_lines({"status": "finished", "loss_name": "imitation", "frames": 4073, "steps": 2, "wall_time_s": 41.2,
+    ...                            "best_checkpoint": "r/checkpoints/best-0-1.ckpt", "probe": None}, Path("r"), 3000):
+    ...     print(line)
+    embodied-aux fit: finished: imitation, 4,073 frames (budget 3,000) in 2 steps, 41 s
+      checkpoint: r/checkpoints/best-0-1.ckpt (last: r/checkpoints/last.ckpt)
+      run folder: r (run.json, config.yaml, checkpoints/)
+    """
+    frames = summary.get("frames")
+    trained = f"{frames:,} frames" if frames is not None else "frames not counted"
+    if budget is not None:
+        trained += f" (budget {budget:,})"
+    lines = [f"embodied-aux fit: {summary['status']}: {summary.get('loss_name')}, {trained} in {summary.get('steps')} steps, "
+             f"{summary.get('wall_time_s', 0):.0f} s"]
+    best = summary.get("best_checkpoint")
+    last = run_dir / "checkpoints" / "last.ckpt"
+    if best:
+        lines.append(f"  checkpoint: {best}" + (f" (last: {last})" if Path(best) != last else ""))
+    else:
+        lines.append("  checkpoint: none written")
+    lines.append(f"  run folder: {run_dir} (run.json, config.yaml, checkpoints/)")
+    probe = summary.get("probe")
+    if probe:
+        from embodied_aux.artifacts import ProbeSummary
+
+        ps = ProbeSummary.from_dict(probe)
+        for res in ps.results:
+            lines.append(f"  probe {res.task} (seed {res.seed}): {res.headline()}")
+        lines.append(f"  probe folders: {Path(str(ps.results[0].out_dir)).parent if ps.results and ps.results[0].out_dir else '-'}"
+                     f"; summary: {run_dir / 'checkpoints' / 'probe.json'}")
+    return lines
+
+
+def write_run_summary(cli: LightningCLI, wall_time_s: float, error: str | None = None) -> list[str]:
+    """Write ``run.json`` in the run directory (rank zero), atomically; returns the lines ``fit``
+    ends with (`closing_lines`; none on other ranks or after an error).
 
     ``error``: why training stopped early (a non-finite loss); the status is then ``failed``, the
-    message is kept under ``error``, and the "fit: finished" line is not printed (the error is the
+    message is kept under ``error``, and no closing lines are returned (the error is the
     command's one line). Non-finite metrics are written as null (JSON has no NaN).
     """
     trainer = cli.trainer
     if not trainer.is_global_zero:
-        return
+        return []
     ckpt = trainer.checkpoint_callback
     metrics = {k: _finite_or_none(float(v)) for k, v in trainer.callback_metrics.items()
                if k.startswith(("val/", "train/")) and v.numel() == 1}
@@ -439,9 +499,8 @@ def write_run_summary(cli: LightningCLI, wall_time_s: float, error: str | None =
     out = Path(trainer.default_root_dir) / "run.json"
     atomic_write_json(out, summary, indent=2, sort_keys=False, default=str)
     if error:
-        return
-    where = summary["best_checkpoint"] or "(no checkpoint)"
-    print(f"embodied-aux fit: {summary['status']}; checkpoint: {where}; summary: {out}", file=sys.stderr)
+        return []
+    return closing_lines(summary, Path(trainer.default_root_dir), budget.max_frames if budget else None)
 
 
 def _finite_or_none(value: float) -> float | None:

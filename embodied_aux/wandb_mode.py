@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 __all__ = ["INIT_TIMEOUT_S", "WandbTarget", "choose_wandb_mode", "init_run", "init_timeout_s", "online_unavailable",
-           "resolve_wandb_mode", "wandb_account_configured"]
+           "quiet_wandb", "resolve_wandb_mode", "run_line", "wandb_account_configured"]
 
 
 @dataclass(frozen=True)
@@ -125,10 +125,35 @@ def choose_wandb_mode(mode: str | None, where: str | os.PathLike[str], warn: Cal
     return "offline"
 
 
+def quiet_wandb() -> None:
+    """Keep wandb's console to warnings (``WANDB_QUIET``, unless the user set it): its banner and the
+    ~25-line run history and summary it prints when a run finishes drowned what the command says;
+    each command names its W&B run in one line instead (`run_line`)."""
+    os.environ.setdefault("WANDB_QUIET", "true")
+
+
+def run_line(run_dir: str | os.PathLike[str] | None, mode: str, url: str | None = None) -> str | None:
+    """The one line a command ends with about its W&B run: the run's folder (``wandb.run.dir`` or its
+    parent) and, offline, how to upload it; online, its URL.
+
+    >>> run_line("runs/x/wandb/offline-run-1/files", "offline")
+    'W&B run (offline): runs/x/wandb/offline-run-1 (upload with: wandb sync runs/x/wandb/offline-run-1)'
+    """
+    if run_dir is None and url is None:
+        return None
+    folder = Path(run_dir) if run_dir is not None else None
+    if folder is not None and folder.name == "files":
+        folder = folder.parent
+    if mode == "offline":
+        return f"W&B run (offline): {folder} (upload with: wandb sync {folder})"
+    return f"W&B run ({mode}): {url or folder}"
+
+
 def init_run(kwargs: dict[str, Any], mode: str, where: str | os.PathLike[str]) -> Any:
     """``wandb.init(**kwargs, mode=mode)`` within `init_timeout_s`; an online run that still fails
     to start (a refused key, a server that does not answer) is started offline, with one warning
     line, so that what the command already wrote is logged all the same."""
+    quiet_wandb()
     import wandb
 
     settings = wandb.Settings(init_timeout=init_timeout_s())

@@ -6,6 +6,7 @@ line on stderr naming the option, exit status 2, and nothing is written.
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any, Callable
 
@@ -109,10 +110,10 @@ MISTAKES: dict[str, tuple[list[str], list[str], str]] = {
     "losses": (["losses", "--name"], ["losses", "--names=perhaps"], "--names"),
     "new-plugin": (["new-plugin", "my_loss", "--out=OUT", "--force"], ["new-plugin", "Bad-Name", "--out=OUT"], "plugin name 'Bad-Name'"),
     "probe": (["probe", "--data.root=OUT", "--max_frame=3"], ["probe", "--data.root=OUT", "--max_frames=lots"], "--max_frames"),
-    "baselines": (["baselines", "--data.root=OUT", "--task=objectnav"], ["baselines", "--data.root=OUT", "--k=x"], "--k"),
+    "baselines": (["baselines", "--data.root=OUT", "--kk=3"], ["baselines", "--data.root=OUT", "--k=x"], "--k"),
     "evaluate": (["evaluate", "--data.root=OUT", "--episode=3"], ["evaluate", "--data.root=OUT", "--episodes=many"], "--episodes"),
     "study": (["study", "--out=OUT", "--seed=3"], ["study", "--out=OUT", "--seeds=many"], "--seeds"),
-    "report": (["report", "OUT", "--wandb=offline"], ["report", "OUT", "--wandb_mode=sometimes"], "--wandb_mode"),
+    "report": (["report", "OUT", "--wandb=offline"], ["report", "OUT", "--wandb_mode=sometimes"], "--wandb.mode"),
     # LightningCLI's parsers: no abbreviations either (--los is not --loss)
     "fit": (["fit", "--trainer.default_root_dir=OUT", "--los=x"], ["fit", "--trainer.default_root_dir=OUT", "--trainer.max_steps=abc"],
             "--trainer.max_steps"),
@@ -134,9 +135,10 @@ def test_mistakes_are_one_line_naming_the_option(command: str, kind: str, tmp_pa
     assert exc.value.code == 2 and len(lines) == 1 and "Traceback" not in err, err
     named = unknown[-1].split("=")[0] if kind == "unknown option" else option
     assert lines[0].startswith(f"embodied-aux {command}: error: ") and named in lines[0], lines[0]
-    if kind == "unknown option":  # the same line from every parser, LightningCLI's included
+    if kind == "unknown option":  # the same line from every parser, LightningCLI's included, with the closest option
         flag = argv[-1]
-        assert lines[0] == f"embodied-aux {command}: error: unknown option(s) {flag} (see 'embodied-aux {command} --help')"
+        assert re.fullmatch(rf"embodied-aux {command}: error: unknown option\(s\) {re.escape(flag)}(; did you mean --[\w.]+\?)? "
+                            rf"\(see 'embodied-aux {command} --help'\)", lines[0]), lines[0]
     assert not out.exists()
 
 

@@ -41,8 +41,11 @@ def test_probe_cli_frozen_and_end_to_end(tmp_path: Path, capsys: pytest.CaptureF
             main(["probe", *extra, f"--data.root={data}", "--task=leave_and_return", "--max_frames=100",
                   "--data.max_frames_per_batch=64", "--out", str(tmp_path / ("e2e" if len(extra) == 2 else "frozen"))])
         assert exc.value.code == 0
-        line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-        assert line["task"] == "leave_and_return" and line["frames"] >= 100 and line["end_to_end"] == (len(extra) == 2)
+        out = tmp_path / ("e2e" if len(extra) == 2 else "frozen")
+        res = json.loads((out / "result.json").read_text())
+        assert res["task"] == "leave_and_return" and res["frames"] >= 100 and res["end_to_end"] == (len(extra) == 2)
+        said = capsys.readouterr().out
+        assert ("end-to-end probe" in said) == (len(extra) == 2) and f"folder: {out}" in said and "leave_and_return: acc3 " in said
 
 
 def test_probe_cli_user_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -14,17 +14,19 @@ import time
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
 
 from embodied_aux.atomic import atomic_write_json, sweep_temporaries
-from embodied_aux.backbones import FrozenBackbone, resolve_backbone
 from embodied_aux.data import schema
-from embodied_aux.data.index import index_shards, read_raw_samples
-from embodied_aux.data.shards import decode_sample, encode_episode, is_complete_shard, list_shards, read_dataset_info, write_shard
-from embodied_aux.data.validate import validate_dataset
 from embodied_aux.errors import DataError, OptionError, UserError
-from embodied_aux.options import OptionParser, add_option, add_progress, as_name_list, dataset_root
+from embodied_aux.options import OptionParser, add_accelerator, add_option, add_progress, as_name_list, dataset_root
+
+if TYPE_CHECKING:  # torch and the backbones are imported where they run, so a mistyped option fails before them
+    import torch
+
+    from embodied_aux.backbones import FrozenBackbone
 
 STATE_FILE = ".embed-state.json"
 
@@ -42,7 +44,8 @@ def parser() -> OptionParser:
     add_option(p, "--out", type=str, required=True, help="folder for the feature dataset (created; resumed if partial)")
     add_option(p, "--backbone_args", "--backbone-args", type=dict[str, Any] | None, default=None, help="the backbone's arguments")
     add_option(p, "--batch_size", "--batch-size", type=int, default=256, help="frames per backbone forward pass")
-    add_option(p, "--device", type=str, default="auto", help="cpu, cuda, cuda:1, ... or auto (cuda when available)")
+    add_accelerator(p, help="the backbone's forward pass")
+    add_option(p, "--device", type=str | None, default=None, help="a torch device instead (cuda:1, ...): wins over --accelerator")
     add_option(p, "--splits", type=list[str] | str | None, default=None,
                help="splits to embed, [a,b] or comma-separated (default: every split with shards)")
     add_progress(p, help="show a progress bar of the shards")
@@ -55,12 +58,15 @@ def parse_args(argv: Sequence[str]) -> Any:
     ns.dataset = dataset_root(ns.data.root, ns.dataset, "embodied-aux embed")
     ns.backbone_args = dict(ns.backbone_args or {})
     ns.splits = as_name_list(ns.splits, "--splits")
+    ns.device = ns.device or {"gpu": "cuda"}.get(ns.accelerator, ns.accelerator)
     if ns.batch_size < 1:
         raise OptionError(f"--batch_size: must be >= 1, got {ns.batch_size}")
     return ns
 
 
 def _device(name: str) -> torch.device:
+    import torch
+
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
@@ -74,6 +80,8 @@ def _device(name: str) -> torch.device:
 
 def embed_frames(backbone: FrozenBackbone, frames: np.ndarray, batch_size: int) -> np.ndarray:
     """uint8 frames [T, H, W, 3] -> float16 features [T, C, 7, 7], ``batch_size`` frames at a time."""
+    import torch
+
     out = []
     for start in range(0, len(frames), batch_size):
         chunk = torch.from_numpy(np.ascontiguousarray(frames[start:start + batch_size]))
@@ -92,6 +100,10 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
 
     ``extra_info`` is merged into the new ``dataset.json`` (the feature cache records its key there).
     """
+    from embodied_aux.backbones import resolve_backbone
+    from embodied_aux.data.shards import read_dataset_info
+    from embodied_aux.data.validate import validate_dataset
+
     src, dst = Path(dataset), Path(out)
     if not src.is_dir():
         raise UserError(f"{src}: no such dataset folder")
@@ -141,6 +153,8 @@ def embed_dataset(dataset: str | Path, out: str | Path, backbone: str = "random_
 
 def _embed_shards(src: Path, dst: Path, info: dict[str, Any], spec: Any, model: Any, dev: torch.device, batch_size: int,
                   splits: Sequence[str] | None, progress: bool, extra_info: dict[str, Any] | None) -> dict[str, Any]:
+    from embodied_aux.data.index import index_shards, read_raw_samples
+    from embodied_aux.data.shards import decode_sample, encode_episode, is_complete_shard, list_shards, write_shard
 
     model = model.to(dev)
     all_splits = [s for s in schema.SPLITS if list_shards(src, s)] if splits is None else list(splits)

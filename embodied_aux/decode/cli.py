@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Any, Literal, Sequence
 
-from embodied_aux.options import OptionParser
+from embodied_aux.options import OptionParser, add_accelerator, add_tasks, add_wandb_mode, tasks_from, torch_device
 
 __all__ = ["decode_main", "decode_parser"]
 
@@ -24,7 +24,7 @@ def decode_parser() -> OptionParser:
     p.add_argument("--data.root", type=str, required=True, help="dataset folder made by make-data (or its features)")
     p.add_argument("--data.max_frames_per_batch", type=int, default=d.max_frames_per_batch)
     p.add_argument("--out", type=str, required=True, help="the run's folder (decode.json, decode.md, sums.npz, beliefs.npz)")
-    p.add_argument("--tasks", type=list[Literal[PROBE_TASKS]], default=list(d.tasks))  # type: ignore[valid-type]
+    add_tasks(p, PROBE_TASKS, d.tasks, help="the tasks whose episodes are decoded")
     p.add_argument("--seed", type=int, default=d.seed, help="untrained control's weights, shuffled control task, MLP")
     p.add_argument("--train_episodes", type=int | None, default=d.train_episodes, help="episodes per task (null: all)")
     p.add_argument("--val_episodes", type=int | None, default=d.val_episodes)
@@ -39,9 +39,8 @@ def decode_parser() -> OptionParser:
     p.add_argument("--backbone_args", type=dict[str, Any] | None, default=None)
     p.add_argument("--hidden_size", type=int | None, default=None, help="--untrained: GRU size (512)")
     p.add_argument("--prev_action_embed", type=int | None, default=None, help="--untrained: previous-action embedding (6)")
-    p.add_argument("--accelerator", type=Literal["cpu", "cuda"], default="cpu", help="the agent's forward pass")
-    p.add_argument("--wandb_mode", type=Literal["online", "offline", "disabled"] | None, default=None,
-                   help="default: WANDB_MODE, else online only with an account")
+    add_accelerator(p, help="the agent's forward pass")
+    add_wandb_mode(p)
     p.add_argument("--wandb.project", type=str, default="embodied-aux")
     p.add_argument("--wandb.group", type=str | None, default=None)
     p.add_argument("--wandb.name", type=str | None, default=None)
@@ -51,10 +50,12 @@ def decode_parser() -> OptionParser:
 def settings_of(a: Any) -> Any:
     from embodied_aux.decode.settings import DecodeSettings
 
-    return DecodeSettings(tasks=tuple(a.tasks), seed=a.seed, train_episodes=a.train_episodes, val_episodes=a.val_episodes,
+    from embodied_aux.artifacts import PROBE_TASKS
+
+    return DecodeSettings(tasks=tuple(tasks_from(a.tasks, PROBE_TASKS) or ()), seed=a.seed, train_episodes=a.train_episodes, val_episodes=a.val_episodes,
                           test_episodes=a.test_episodes, targets=None if a.targets is None else tuple(a.targets), controls=tuple(dict.fromkeys(a.controls)),
                           decoders=tuple(dict.fromkeys(a.decoders)), max_frames_per_batch=a.data.max_frames_per_batch,
-                          device=a.accelerator).check()
+                          device=torch_device(a.accelerator)).check()
 
 
 def decode_main(argv: Sequence[str]) -> int:
@@ -62,10 +63,10 @@ def decode_main(argv: Sequence[str]) -> int:
     from embodied_aux.errors import OptionError
 
     a = decode_parser().parse_args(list(argv))
+    settings = settings_of(a)
     if (a.ckpt_path is None) == (not a.untrained):
         raise OptionError("--ckpt_path: give a pretraining checkpoint, or --untrained=true to decode the untrained "
                           "architecture (not both)")
-    settings = settings_of(a)
     from embodied_aux.artifacts import PretrainedAgent
     from embodied_aux.decode.result import markdown_table
     from embodied_aux.decode.run import run_decode
@@ -74,7 +75,7 @@ def decode_main(argv: Sequence[str]) -> int:
     pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path, where="--ckpt_path: ")
     res = run_decode(pretrained, a.data.root, a.out, settings, backbone=a.backbone, backbone_args=a.backbone_args,
                      hidden_size=a.hidden_size, prev_action_embed=a.prev_action_embed, embed=a.embed,
-                     wandb=WandbTarget(a.wandb_mode, a.wandb.project, a.wandb.group, a.wandb.name))
+                     wandb=WandbTarget(a.wandb.mode, a.wandb.project, a.wandb.group, a.wandb.name))
     print(markdown_table(res))
     tests = ", ".join(f"{task}: {n['test']} test episodes" for task, n in res.episodes.items())
     print(f"\nvalue [95 % CI over test houses] ({tests}); differences paired on the same episodes")

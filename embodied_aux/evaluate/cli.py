@@ -1,11 +1,15 @@
-"""``embodied-aux evaluate``: roll a probed policy (or a reference policy) out in the embedded world."""
+"""``embodied-aux evaluate``: roll a probed policy (or a reference policy) out in the embedded world.
+
+It ends by saying success and SPL with their 95 % CIs and the folder of each evaluation, and warns
+in one line when the split holds fewer episodes than ``--episodes`` asked for.
+"""
 from __future__ import annotations
 
-import json
 import sys
-from typing import Literal, Sequence
+from typing import Sequence
 
-from embodied_aux.options import OptionParser, add_progress, add_settings_arguments, settings_from
+from embodied_aux.options import (OptionParser, add_accelerator, add_progress, add_settings_arguments, add_tasks, add_wandb_mode,
+                                  settings_from, tasks_from, torch_device)
 
 __all__ = ["evaluate_main", "evaluate_parser"]
 
@@ -17,31 +21,53 @@ def evaluate_parser() -> OptionParser:
     p = OptionParser(prog="embodied-aux evaluate",
                      description="Closed-loop evaluation: run a probe's policy (frozen representation + its trained goal "
                      "encoder, fusion and readout) in the embedded simulator on a split's episodes; success, SPL, steps, "
-                     "collisions with 95%% CIs over episodes. Writes evaluate.json and evaluate.md.")
+                     "collisions with 95% CIs over episodes. Writes evaluate.json and evaluate.md.")
     p.add_argument("--ckpt_path", type=str | None, default=None, help="probe checkpoint (a probe run's checkpoints/last.ckpt)")
     p.add_argument("--data.root", type=str, required=True, help="dataset folder made by make-data (its dataset.json's settings)")
-    p.add_argument("--task", type=Literal[PROBE_TASKS] | None, default=None,  # type: ignore[valid-type]
-                   help="default: the probe checkpoint's task")
+    add_tasks(p, PROBE_TASKS, None, help="default: the probe checkpoint's task; a reference policy may run several")
     add_settings_arguments(p, EvaluateSettings)
-    p.add_argument("--accelerator", type=Literal["cpu", "cuda"], default="cpu")
-    p.add_argument("--out", type=str | None, default=None, help="output folder (default: PROBE_RUN/evaluate/SPLIT-MODE)")
-    p.add_argument("--wandb_mode", type=Literal["online", "offline", "disabled"] | None, default=None,
-                   help="default: WANDB_MODE, else online only with an account")
-    add_progress(p, help="show a progress bar of the finished episodes")
+    add_accelerator(p, help="the probe policy's forward pass")
+    p.add_argument("--out", type=str | None, default=None,
+                   help="output folder (default: PROBE_RUN/evaluate/SPLIT-MODE, or runs/evaluate/TASK-POLICY-SPLIT); "
+                        "with several tasks, OUT/TASK")
+    add_wandb_mode(p)
+    add_progress(p, help="show a progress bar of the episodes")
     return p
 
 
 def evaluate_main(argv: Sequence[str]) -> int:
-    """``embodied-aux evaluate --ckpt_path=CKPT --data.root=DIR [--task=...] [--policy=...] [--out=DIR]``."""
-    from embodied_aux.evaluate.result import markdown_table
-    from embodied_aux.evaluate.run import run_evaluate
+    """``embodied-aux evaluate --ckpt_path=CKPT --data.root=DIR [--tasks=...] [--policy=...] [--out=DIR]``."""
+    from pathlib import Path
+
+    from embodied_aux.artifacts import PROBE_TASKS
+    from embodied_aux.errors import OptionError
     from embodied_aux.evaluate.settings import EvaluateSettings, WandbTarget
 
     a = evaluate_parser().parse_args(list(argv))
     settings = settings_from(EvaluateSettings, a)
-    res = run_evaluate(a.data.root, a.ckpt_path, a.task, settings, out_dir=a.out, device=a.accelerator, progress=a.progress,
-                       wandb=WandbTarget(mode=a.wandb_mode))
-    print(markdown_table([res]), end="")
-    print(json.dumps({"task": res.task, "policy": res.policy, "episodes": len(res.episodes),
-                      **{m: round(res.metric(m), 4) for m in ("success", "spl")}, "wall_time_s": res.wall_time_s}), file=sys.stderr)
+    tasks = tasks_from(a.tasks, PROBE_TASKS) or [None]
+    if settings.policy == "probe" and len(tasks) > 1:
+        raise OptionError(f"--tasks: a probe checkpoint is one task's policy; give one task (or none), got {', '.join(tasks)}")
+    from embodied_aux.evaluate.result import markdown_table
+    from embodied_aux.evaluate.run import run_evaluate
+
+    results = []
+    for task in tasks:
+        out = a.out if a.out is None or len(tasks) == 1 else str(Path(a.out) / str(task))
+        results.append(run_evaluate(a.data.root, a.ckpt_path, task, settings, out_dir=out, device=torch_device(a.accelerator),
+                                    progress=a.progress, wandb=WandbTarget(mode=a.wandb.mode)))
+    print(markdown_table(results), end="")
+    print(f"embodied-aux evaluate: {settings.policy} policy on {settings.split} episodes (95 % CIs over episodes):")
+    for res in results:
+        s = res.summary
+        print(f"  {res.task}: success {s['success'].mean:.3f} [{s['success'].low:.3f}, {s['success'].high:.3f}], "
+              f"SPL {s['spl'].mean:.3f} [{s['spl'].low:.3f}, {s['spl'].high:.3f}] over {len(res.episodes):,} episodes "
+              f"in {res.wall_time_s:.0f} s")
+        print(f"    folder: {res.out_dir} (evaluate.json, evaluate.md)")
+        if res.wandb_line:
+            print(f"    {res.wandb_line}")
+    short = [r for r in results if settings.episodes is not None and len(r.episodes) < settings.episodes]
+    for res in short:
+        print(f"embodied-aux evaluate: warning: --episodes={settings.episodes:,} asked for, but the {res.split} split holds "
+              f"{len(res.episodes):,} {res.task} episodes; evaluated those", file=sys.stderr)
     return 0

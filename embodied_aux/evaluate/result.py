@@ -113,6 +113,10 @@ class EvalResult:
     wall_time_s: float = 0.0
     schema_version: int = EVAL_SCHEMA_VERSION
     extra: dict[str, Any] = field(default_factory=dict)
+    #: the folder ``evaluate.json`` and ``evaluate.md`` were written to (None: not written)
+    out_dir: str | None = None
+    #: the line naming the W&B run (this process only: not in ``evaluate.json``, which precedes the run)
+    wandb_line: str | None = field(default=None, compare=False, repr=False)
 
     @classmethod
     def from_outcomes(cls, outcomes: Sequence[EpisodeOutcome], *, seed: int = 0, **kw: Any) -> "EvalResult":
@@ -123,7 +127,7 @@ class EvalResult:
         return self.summary[name].mean
 
     def to_dict(self) -> dict[str, Any]:
-        d = {k: v for k, v in asdict(self).items() if k not in ("summary", "episodes", "schema_version")}
+        d = {k: v for k, v in asdict(self).items() if k not in ("summary", "episodes", "schema_version", "wandb_line")}
         d["summary"] = {k: v.to_dict() for k, v in self.summary.items()}
         d["episodes"] = [o.to_dict() for o in self.episodes]
         return {"schema": EVAL_SCHEMA, "schema_version": EVAL_SCHEMA_VERSION, **d}

@@ -55,6 +55,7 @@ def rollout_batch(episodes: Sequence[EvalEpisode], worlds: dict[int, HouseWorld]
     success = np.zeros(n, dtype=bool)
     ended = ["max_steps"] * n
     frames_rendered = 0
+    credited = 0  # whole episodes' worth shown on the bar: a running one counts steps / max_steps, an ended one 1
     policy.begin(episodes, worlds)
     while alive.any():
         idx = np.flatnonzero(alive)
@@ -84,8 +85,12 @@ def rollout_batch(episodes: Sequence[EvalEpisode], worlds: dict[int, HouseWorld]
             state[i] = nxt
             if steps[i] >= max_steps:
                 alive[i] = False
-        if bar is not None:
-            bar.update(int(len(idx) - alive[idx].sum()))
+        if bar is not None:  # moves every step, not only when episodes end (a policy that never says done ends at max_steps)
+            share = int(np.where(alive, steps / max_steps, 1.0).sum())
+            bar.update(share - credited)
+            credited = share
+    if bar is not None:
+        bar.update(n - credited)
     outcomes = [EpisodeOutcome(key=ep.key, house=ep.house, episode=ep.episode, success=bool(success[i]),
                                spl=spl(bool(success[i]), int(cost[i]), ep.expert_cost), steps=int(steps[i]),
                                collisions=int(collisions[i]), path_cost=int(cost[i]), expert_cost=int(ep.expert_cost),
@@ -99,14 +104,18 @@ def rollout(houses: Iterable[tuple[HouseWorld, list[EvalEpisode]]], policy: Poli
             ) -> tuple[list[EpisodeOutcome], dict[str, Any]]:
     """Roll out every episode of ``houses`` (from `split_episodes`), ``batch_episodes`` at a time.
 
-    Returns the outcomes in (house, episode) order and ``{"frames", "wall_time_s"}``.
+    Returns the outcomes in (house, episode) order and ``{"frames", "wall_time_s"}``. The bar
+    (`embodied_aux.progress.progress_bar`: a bar on a terminal, a line every few seconds in a log)
+    counts episodes' worth of work and moves during a batch, not only when its episodes end: a
+    running episode counts as the share of ``max_steps`` it has used, so the time left it shows is
+    an upper bound.
     """
-    from tqdm import tqdm
+    from embodied_aux.progress import progress_bar
 
     start = time.perf_counter()
     outcomes: list[EpisodeOutcome] = []
     frames = 0
-    bar = tqdm(total=total, unit="episode", desc=f"evaluate {policy.name}", disable=not progress, leave=False)
+    bar = progress_bar(enabled=progress, total=total, unit="episode", desc=f"evaluate {policy.name}")
     try:
         batch: list[EvalEpisode] = []
         worlds: dict[int, HouseWorld] = {}

@@ -12,7 +12,7 @@ from embodied_aux.evaluate.policies import POLICIES, ExpertPolicy, MoveAheadPoli
 from embodied_aux.evaluate.result import METRICS, EvalResult, markdown_table
 from embodied_aux.evaluate.rollout import rollout
 from embodied_aux.evaluate.settings import DEFAULT_BATCH_EPISODES, DEFAULT_MAX_STEPS, EvaluateSettings, WandbTarget
-from embodied_aux.wandb_mode import choose_wandb_mode, init_run, resolve_wandb_mode
+from embodied_aux.wandb_mode import choose_wandb_mode, init_run, resolve_wandb_mode, run_line
 
 __all__ = ["DEFAULT_BATCH_EPISODES", "DEFAULT_MAX_STEPS", "EvaluateSettings", "WandbTarget", "default_out_dir", "run_evaluate"]
 
@@ -54,7 +54,7 @@ def build_policy(policy: str, ckpt_path: str | None, task: str | None, mode: str
             module.backbone = build_backbone(source["name"], **dict(source.get("args") or {}))
         return ProbePolicy(module, mode=mode, device=device), module.task  # type: ignore[arg-type]
     if task is None:
-        raise OptionError(f"--task: required with --policy={policy} (objectnav or leave_and_return)")
+        raise OptionError(f"--tasks: required with --policy={policy} (objectnav or leave_and_return)")
     if policy == "expert":
         return ExpertPolicy(), task
     if policy == "random":
@@ -91,16 +91,17 @@ def run_evaluate(
     outcomes, info = rollout(houses, agent, s.max_steps, batch_episodes=s.batch_episodes, total=total, progress=progress)
     result = EvalResult.from_outcomes(outcomes, seed=s.seed, task=task, split=s.split, policy=s.policy, mode=s.mode,
                                       max_steps=s.max_steps, ckpt_path=ckpt, data_root=str(Path(data_root).resolve()),
-                                      frames=info["frames"], wall_time_s=info["wall_time_s"])
+                                      frames=info["frames"], wall_time_s=info["wall_time_s"], out_dir=str(out))
     result.to_json(out / "evaluate.json")
     atomic_write_text(out / "evaluate.md", markdown_table([result]))
-    log_to_wandb(result, out, wandb_mode, wandb.project, group=wandb.group, name=wandb.name)
+    result.wandb_line = log_to_wandb(result, out, wandb_mode, wandb.project, group=wandb.group, name=wandb.name)
     return result
 
 
 def log_to_wandb(result: EvalResult, out: Path, mode: str | None, project: str, group: str | None = None,
                  name: str | None = None) -> str | None:
-    """One short ``evaluate`` W&B run: totals with CIs as summary metrics, the episodes as a table."""
+    """One short ``evaluate`` W&B run: totals with CIs as summary metrics, the episodes as a table;
+    returns the line that names it (`embodied_aux.wandb_mode.run_line`), None when disabled."""
     mode = resolve_wandb_mode(mode)
     if mode == "disabled":
         return None
@@ -119,6 +120,6 @@ def log_to_wandb(result: EvalResult, out: Path, mode: str | None, project: str, 
         cols = list(result.episodes[0].to_dict()) if result.episodes else []
         payload[f"{prefix}/episodes"] = wandb.Table(columns=cols, data=[list(o.to_dict().values()) for o in result.episodes])
         run.log(payload)
-        return str(run.dir)
+        return run_line(run.dir, mode, getattr(run, "url", None) if mode == "online" else None)  # offline: url warns
     finally:
         run.finish()

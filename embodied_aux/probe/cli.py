@@ -1,76 +1,115 @@
-"""``embodied-aux probe`` and ``embodied-aux baselines`` (jsonargparse parsers, one-line errors)."""
+"""``embodied-aux probe`` and ``embodied-aux baselines`` (jsonargparse parsers, one-line errors).
+
+Both end by saying what they made and where: the probe its acc3 and acc3_nontrivial per task with
+their 95 % CIs and the folder of each run; the baselines their table and the folder it went to.
+"""
 from __future__ import annotations
 
-import json
-import sys
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 from jsonargparse import ArgumentParser
 
 from embodied_aux.artifacts import PROBE_TASKS
-from embodied_aux.options import OptionParser, add_progress
+from embodied_aux.options import OptionParser, add_accelerator, add_option, add_progress, add_tasks, tasks_from
 from embodied_aux.probe.settings import ProbeSettings, add_probe_arguments
 
-__all__ = ["baselines_main", "probe_main"]
-
-
-def _parse(parser: ArgumentParser, argv: Sequence[str]) -> Any:
-    return parser.parse_args(list(argv))
+__all__ = ["baselines_main", "baselines_out", "probe_main"]
 
 
 def probe_parser() -> ArgumentParser:
-    """``embodied-aux probe``'s options: the checkpoint, the dataset, the output folder and one option
-    per `ProbeSettings` field (declared there once)."""
+    """``embodied-aux probe``'s options: the checkpoint, the dataset, the tasks, the output folder and
+    one option per `ProbeSettings` field (declared there once)."""
     p = OptionParser(prog="embodied-aux probe", description="Freeze a pretraining checkpoint and train the k-step "
-                       "action probe on one downstream task; prints and writes result.json.")
+                       "action probe on each downstream task; writes result.json per task and ends with acc3 and "
+                       "acc3_nontrivial (95% CIs over test episodes) and the folders.")
     p.add_argument("--ckpt_path", type=str | None, default=None, help="pretraining checkpoint (frozen compressor + GRU)")
     p.add_argument("--data.root", type=str, required=True, help="dataset folder (dataset.json + shards)")
-    add_probe_arguments(p, skip=("devices",))
-    p.add_argument("--out", type=str | None, default=None, help="probe run folder (default: beside the checkpoint)")
+    add_tasks(p, PROBE_TASKS, [PROBE_TASKS[0]], help="downstream tasks, each probed in turn")
+    add_probe_arguments(p, skip=("task", "devices", "accelerator"))
+    add_accelerator(p, help="the probe Trainer's accelerator (one device)")
+    p.add_argument("--out", type=str | None, default=None,
+                   help="probe run folder (default: CKPT_DIR/probe/TASK-seedS); with several tasks, OUT/TASK-seedS")
     add_progress(p, "--progress_bar", help="show Lightning's progress bar while the probe trains")
     return p
 
 
+def probe_out(out: str | None, task: str, seed: int, several: bool) -> str | None:
+    """The folder of one task's probe: ``--out`` itself for one task, ``OUT/TASK-seedS`` for several,
+    None (`embodied_aux.probe.run.default_out_dir`) when ``--out`` is not given."""
+    if out is None:
+        return None
+    return str(Path(out) / f"{task}-seed{seed}") if several else out
+
+
 def probe_main(argv: Sequence[str]) -> int:
-    """``embodied-aux probe --ckpt_path=CKPT --data.root=DIR --task=objectnav [--end_to_end] [--out DIR]``."""
+    """``embodied-aux probe --ckpt_path=CKPT --data.root=DIR --tasks=[objectnav] [--end_to_end] [--out DIR]``."""
+    a = probe_parser().parse_args(list(argv))
+    tasks = tasks_from(a.tasks, PROBE_TASKS) or [PROBE_TASKS[0]]
+    settings = ProbeSettings.from_namespace(a)
     from embodied_aux.artifacts import PretrainedAgent
     from embodied_aux.probe.run import run_probe
 
-    a = _parse(probe_parser(), argv)
-    settings = ProbeSettings.from_namespace(a)
     pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path, where="--ckpt_path: ")
-    res = run_probe(pretrained, a.data.root, settings, out_dir=a.out, progress_bar=a.progress)
-    print(json.dumps({k: getattr(res, k) for k in ("task", "seed", "end_to_end", "eval_split", "acc3", "acc1", "loss", "frames",
-                                                   "steps", "wall_time_s", "out_dir", "checkpoint")}))
+    results = []
+    for task in tasks:
+        res = run_probe(pretrained, a.data.root, settings.replace(task=task), out_dir=probe_out(a.out, task, settings.seed, len(tasks) > 1),
+                        progress_bar=a.progress)
+        results.append(res)
+    what = "end-to-end probe (every module trained)" if settings.end_to_end else f"frozen probe of {a.ckpt_path}"
+    print(f"embodied-aux probe: {what}, seed {settings.seed}, on {results[0].eval_split} houses "
+          "(95 % CIs over episodes):")
+    for res in results:
+        print(f"  {res.task}: {res.headline()}; {res.frames:,} frames in {res.wall_time_s:.0f} s")
+        print(f"    folder: {res.out_dir} (result.json, checkpoints/last.ckpt)")
     return 0
 
 
 def baselines_parser() -> ArgumentParser:
     p = OptionParser(prog="embodied-aux baselines", description="Statistical baselines of the k-step probe: move_ahead, "
-                       "modal|A, modal|T, counted on the exploration trajectories, scored on the evaluation split.")
+                       "modal|A, modal|T, counted on the exploration trajectories, scored on the evaluation split; "
+                       "writes baselines.json and baselines.md/.csv tables into a folder.")
     p.add_argument("--data.root", type=str, required=True)
-    p.add_argument("--tasks", type=list[str], default=list(PROBE_TASKS))
+    add_tasks(p, PROBE_TASKS, PROBE_TASKS, help="downstream tasks scored")
     p.add_argument("--split", type=str, default="test", help="split the baselines are scored on")
     p.add_argument("--count_split", type=str, default="train", help="split whose exploration episodes are counted")
     p.add_argument("--k", type=int, default=3)
-    p.add_argument("--out", type=str | None, default=None, help="write the result as JSON here (and OUT.md/OUT.csv tables)")
+    add_option(p, "--out", type=str | None, default=None,
+               help="folder for baselines.json, baselines.md and baselines.csv (default: runs/baselines/DATASET); "
+                    "a path ending in .json names the JSON file itself (the tables go beside it)")
+    add_option(p, "--write", type=bool, default=True, help="--write=false: print the table, write nothing")
     return p
 
 
+def baselines_out(out: str | None, data_root: str) -> Path:
+    """Where ``baselines`` writes its JSON: ``OUT/baselines.json``, or ``OUT`` itself when it ends in
+    ``.json`` (the study names its file so); by default ``runs/baselines/DATASET/baselines.json``.
+
+    >>> str(baselines_out(None, "data/tiny")), str(baselines_out("x", "d")), str(baselines_out("r/b.json", "d"))
+    ('runs/baselines/tiny/baselines.json', 'x/baselines.json', 'r/b.json')
+    """
+    if out is None:
+        return Path("runs") / "baselines" / Path(data_root).resolve().name / "baselines.json"
+    return Path(out) if out.endswith(".json") else Path(out) / "baselines.json"
+
+
 def baselines_main(argv: Sequence[str]) -> int:
-    """``embodied-aux baselines --data.root=DIR [--out FILE]``: prints a table, optionally writes JSON."""
+    """``embodied-aux baselines --data.root=DIR [--out DIR]``: prints the table, writes it into a folder."""
+    a = baselines_parser().parse_args(list(argv))
+    tasks = tasks_from(a.tasks, PROBE_TASKS) or list(PROBE_TASKS)
     from embodied_aux.probe.baselines import compute_baselines, save_baselines
     from embodied_aux.probe.table import baseline_rows, results_table, write_results_table
 
-    a = _parse(baselines_parser(), argv)
-    res = compute_baselines(a.data.root, tasks=a.tasks, split=a.split, k=a.k, count_split=a.count_split)
-    md, _ = results_table(baseline_rows(res), tasks=a.tasks)
+    res = compute_baselines(a.data.root, tasks=tasks, split=a.split, k=a.k, count_split=a.count_split)
+    md, _ = results_table(baseline_rows(res), tasks=tasks)
     print(md)
-    if a.out:
-        out = Path(a.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        save_baselines(res, out)  # baselines.json and the per-episode scores beside it
-        write_results_table(baseline_rows(res), out.with_suffix(""), tasks=a.tasks)
-        print(f"wrote {out}", file=sys.stderr)
+    if not a.write:
+        print("embodied-aux baselines: wrote nothing (--write=false)")
+        return 0
+    out = baselines_out(a.out, a.data.root)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_baselines(res, out)  # baselines.json and the per-episode scores beside it
+    md_path, csv_path = write_results_table(baseline_rows(res), out.with_suffix(""), tasks=tasks)
+    print(f"embodied-aux baselines: acc3 [95 % CI over {res.split} episodes] above; wrote {out}, {md_path.name}, "
+          f"{csv_path.name} and {out.stem}-episodes/ in {out.parent}")
     return 0

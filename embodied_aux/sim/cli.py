@@ -9,12 +9,11 @@ still accepted. A bad option raises
 from __future__ import annotations
 
 import os
-import sys
 from typing import Literal, Sequence
 
 from embodied_aux.data import schema
 from embodied_aux.errors import UserError
-from embodied_aux.options import OptionParser, add_option, add_progress, as_name_list, dataset_root
+from embodied_aux.options import OptionParser, add_option, add_progress, add_tasks, dataset_root, tasks_from
 
 __all__ = ["make_data_main", "make_data_parser", "preview_main", "preview_parser"]
 
@@ -24,9 +23,8 @@ def make_data_parser() -> OptionParser:
 
     p = OptionParser(prog="embodied-aux make-data", description="Generate a trajectory dataset with the embedded house simulator.")
     add_option(p, "--preset", type=Literal[tuple(PRESETS)], default="small", help="dataset shape")  # type: ignore[misc]
-    add_option(p, "--out", type=str, required=True, help="output directory (created; resumable)")
-    add_option(p, "--tasks", type=list[str] | str | None, default=None,
-               help="tasks, [a,b] or comma-separated (default explore,objectnav,leave_and_return; also random_walk)")
+    add_option(p, "--out", type=str, required=True, help="output folder (created; resumable)")
+    add_tasks(p, schema.TASKS, None, help="tasks (default explore,objectnav,leave_and_return)")
     add_option(p, "--houses", type=int | None, default=None, help="total houses, split 80/10/10 (default: the preset's)")
     add_option(p, "--episodes_per_house", "--episodes-per-house", type=int | None, default=None,
                help="episodes per house and task (default: the preset's)")
@@ -47,7 +45,7 @@ def make_data_main(argv: Sequence[str]) -> int:
 
     args = make_data_parser().parse_args(list(argv))
     settings = resolve_settings(args.preset, seed=args.seed, houses=args.houses, episodes_per_house=args.episodes_per_house,
-                                resolution=args.resolution, tasks=as_name_list(args.tasks, "--tasks"),
+                                resolution=args.resolution, tasks=tasks_from(args.tasks, schema.TASKS),
                                 random_walk_length=args.random_walk_length, houses_per_shard=args.houses_per_shard)
     if args.workers < 0:
         raise UserError(f"--workers: must be 0 (auto) or more, got {args.workers}")
@@ -55,7 +53,7 @@ def make_data_main(argv: Sequence[str]) -> int:
     info = make_dataset(settings, args.out, workers=workers, progress=args.progress)
     c = info["counts"]
     summary = ", ".join(f"{s}: {sum(v for k, v in c[s].items() if k != 'frames')} episodes / {c[s]['frames']} frames" for s in schema.SPLITS)
-    print(f"wrote {args.out} ({summary})", file=sys.stderr)
+    print(f"embodied-aux make-data: wrote {args.out} ({summary})")
     return 0
 
 
@@ -66,7 +64,9 @@ def preview_parser() -> OptionParser:
     add_option(p, "--data.root", type=str | None, default=None, help="dataset directory")
     add_option(p, "--episode", type=str | None, default=None,
                help="sample key, e.g. h000000-e0000-explore (default: the first episode)")
-    add_option(p, "--out", type=str, required=True, help="PNG file to write")
+    add_option(p, "--out", type=str, required=True,
+               help="folder to write the PNG into (EPISODE.png, or preview.png for the first episode; created); "
+                    "a path ending in .png names the file itself")
     add_option(p, "--frames", type=int, default=8, help="frames in the strip")
     return p
 
@@ -75,8 +75,14 @@ def preview_main(argv: Sequence[str]) -> int:
     """Entry point of ``embodied-aux preview``."""
     args = preview_parser().parse_args(list(argv))
     root = dataset_root(args.data.root, args.dataset, "embodied-aux preview")
+    from pathlib import Path
+
     from embodied_aux.sim.preview import preview
 
-    preview(root, args.out, episode=args.episode, n_frames=args.frames)
-    print(f"wrote {args.out}", file=sys.stderr)
+    out = Path(args.out)
+    if out.suffix.lower() != ".png":
+        out.mkdir(parents=True, exist_ok=True)
+        out = out / f"{args.episode or 'preview'}.png"
+    preview(root, out, episode=args.episode, n_frames=args.frames)
+    print(f"embodied-aux preview: wrote {out}")
     return 0

@@ -15,7 +15,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterator, Literal
+from typing import Any, Callable, Iterator
 
 from embodied_aux.atomic import atomic_write_text
 from embodied_aux.data.schema import TASKS
@@ -36,6 +36,7 @@ def _study_parser(prog: str = "embodied-aux study") -> Any:
     parser = OptionParser(prog=prog, description="Pretrain and probe every objective x seed of a study config; resumable.")
     parser.add_argument("--config", action=ActionConfigFile, help="study YAML (configs/study/*.yaml)")
     parser.add_class_arguments(StudyConfig, None, as_group=False)
+    parser.list_aliases["--task"] = "--tasks"  # as every subcommand spells it: --task=objectnav, --tasks=a,b
     parser.add_argument("--dry_run", type=bool, default=False, help="write study.yaml and run configs, run nothing")
     parser.add_argument("--no_report", type=bool, default=False, help="skip results.csv/report.md/W&B at the end")
     return parser
@@ -301,18 +302,17 @@ def run_parsed_study(cfg: StudyConfig, extras: dict[str, Any], log: Callable[[st
 
 
 def report_main(argv: list[str]) -> int:
-    """``embodied-aux report DIR [--wandb_mode=offline|online|disabled]``: rebuild from finished runs."""
-    import yaml
-
-    from embodied_aux.options import OptionParser
-    from embodied_aux.study.report import build_report, log_to_wandb
+    """``embodied-aux report DIR [--wandb.mode=offline|online|disabled]``: rebuild from finished runs."""
+    from embodied_aux.options import OptionParser, add_wandb_mode
 
     parser = OptionParser(prog="embodied-aux report",
                           description="Rebuild results.csv, report.md and the chart of a study folder; log them to W&B.")
     parser.add_argument("dir", metavar="DIR", type=str, help="the study's --out folder")
-    parser.add_argument("--wandb_mode", type=Literal["online", "offline", "disabled"] | None, default=None,
-                        help="default: the study's")
+    add_wandb_mode(parser, help="default: the study's")
     ns = parser.parse_args(argv)
+    import yaml
+
+    from embodied_aux.study.report import build_report, log_to_wandb
     out = Path(ns.dir)
     if not out.is_dir():
         raise UserError(f"DIR: {out} is not a folder")
@@ -321,7 +321,7 @@ def report_main(argv: list[str]) -> int:
     spec = yaml.safe_load((out / "study.yaml").read_text()) or {}
     wb = spec.get("wandb") or {}
     group = wb.get("group") or spec.get("name") or out.name
-    mode = ns.wandb_mode or wb.get("mode")
+    mode = ns.wandb.mode or wb.get("mode")
     try:
         wdir = log_to_wandb(out, res, wb.get("project") or "embodied-aux", group, mode)
         if wdir:
