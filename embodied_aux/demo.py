@@ -153,6 +153,10 @@ def demo_main(argv: Sequence[str]) -> int:
             wandb_runs = sorted((run / "wandb").glob("*run-*"))
             if wandb_runs:
                 print(f"W&B run:     {wandb_runs[-1]}  (offline runs upload with: wandb sync {wandb_runs[-1]})")
+            else:
+                from embodied_aux.wandb_mode import resolve_wandb_mode
+
+                print(f"W&B run:     none in {run / 'wandb'} (W&B mode {resolve_wandb_mode(cfg.wandb.mode)})")
     print(f"total time:  {time.time() - started:.0f} s")
     return 0
 

@@ -109,6 +109,9 @@ def test_demo_runs_the_study_and_prints_its_tables(embed: bool, tiny_data: Path,
     assert (out / "report.md").is_file() and (out / "results.csv").read_text() != (out / "table-acc3.csv").read_text()
     assert "3-step accuracy on held-out test houses (small dataset, best of seeds [0]" in printed
     assert "closed-loop" not in printed and not (out / "table-success.md").exists()  # --evaluate.episodes=0
+    # the closing table says where the report, the checkpoint and the W&B run are (none here: disabled)
+    closing = {line.split(":", 1)[0]: line for line in printed.splitlines() if line[:12].rstrip().endswith(":")}
+    assert {"report", "checkpoint", "W&B run"} <= set(closing) and "W&B mode disabled" in closing["W&B run"]
 
 
 def test_demo_prints_closed_loop_success_and_spl_beside_the_reference_policies(tiny_data: Path, tmp_path: Path,

@@ -173,7 +173,7 @@ def test_other_settings_in_existing_dataset_is_one_clear_error(tmp_path: Path) -
 
 @pytest.mark.parametrize("args, message", [
     (["--preset", "huge"], "--preset: 'huge' is not accepted"),
-    (["--tasks", "explore,fly"], "unknown task 'fly'"),
+    (["--tasks", "explore,fly"], "'fly' is not accepted"),
     (["--houses", "0"], "at least 3 houses"),
     (["--episodes_per_house", "0"], "--episodes_per_house: must be at least 1"),
     (["--episodes-per-house", "0"], "--episodes_per_house: must be at least 1"),  # the old spelling, same option
