@@ -114,10 +114,11 @@ def _with_config(argv: Sequence[str]) -> list[str]:
 
 def demo_main(argv: Sequence[str]) -> int:
     """``embodied-aux demo [study options]``: run the demo study, then print its tables."""
-    from embodied_aux.probe.table import write_results_table
     from embodied_aux.study.cli import parse_study_args, run_parsed_study
 
     cfg, extras = parse_study_args(_with_config(argv), prog="embodied-aux demo")
+    from embodied_aux.probe.table import write_results_table
+    from embodied_aux.study.plan import run_name
     started = time.time()
     code = run_parsed_study(cfg, extras, log=_log, command="embodied-aux demo")
     if code != 0 or extras["dry_run"]:
@@ -155,6 +156,10 @@ def demo_main(argv: Sequence[str]) -> int:
             wandb_runs = sorted((run / "wandb").glob("*run-*"))
             if wandb_runs:
                 print(f"W&B run:     {wandb_runs[-1]}  (offline runs upload with: wandb sync {wandb_runs[-1]})")
+            else:
+                from embodied_aux.wandb_mode import resolve_wandb_mode
+
+                print(f"W&B run:     none in {run / 'wandb'} (W&B mode {resolve_wandb_mode(cfg.wandb.mode)})")
     print(f"total time:  {time.time() - started:.0f} s")
     return 0
 
