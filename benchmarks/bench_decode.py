@@ -89,7 +89,7 @@ def _compare(cache: Path, tasks: list[str], seed: int) -> dict[str, Any]:
     import numpy as np
     import torch
 
-    from embodied_aux.decode.decoders import Projection, RidgeSolver, fit_logistic, fit_mlp, logistic_path
+    from embodied_aux.decode.decoders import Projection, RidgeSolver, fit_logistic, MLPHyper, fit_mlp, logistic_path
     from embodied_aux.decode.scores import PRIMARY, STATISTICS, episode_sums, predict_classes
     from embodied_aux.decode.targets import TARGETS
 
@@ -142,8 +142,8 @@ def _compare(cache: Path, tasks: list[str], seed: int) -> dict[str, Any]:
                     c0 = _cpu()
                     with torch.random.fork_rng(devices=[]):
                         torch.manual_seed(seed)
-                        kw = {} if decays is None else {"weight_decays": decays}
-                        predict = fit_mlp(targets, xs["train"], ys["train"], vs["train"], xs["val"], ys["val"], vs["val"], seed=seed, **kw)
+                        hyper = MLPHyper() if decays is None else MLPHyper(weight_decays=decays)
+                        predict = fit_mlp(targets, xs["train"], ys["train"], vs["train"], xs["val"], ys["val"], vs["val"], seed=seed, hyper=hyper)
                     preds = predict(xs["test"])
                     mlp[label] = {"cpu_s": round(_cpu() - c0, 2), "test": {
                         t.name: figure(t, preds[t.name], ys["test"][t.name], vs["test"][t.name],

@@ -118,7 +118,6 @@ def demo_main(argv: Sequence[str]) -> int:
 
     cfg, extras = parse_study_args(_with_config(argv), prog="embodied-aux demo")
     from embodied_aux.probe.table import write_results_table
-    from embodied_aux.study.plan import run_name
     started = time.time()
     code = run_parsed_study(cfg, extras, log=_log, command="embodied-aux demo")
     if code != 0 or extras["dry_run"]:

@@ -36,7 +36,7 @@ import numpy as np
 from embodied_aux.decode.targets import Target
 
 __all__ = ["LOGISTIC_MAX_ITER", "LOGISTIC_PENALTIES", "LOGISTIC_TOLERANCE", "MLP_BATCH", "MLP_EPOCHS", "MLP_HIDDEN", "MLP_LR",
-           "MLP_PATIENCE", "MLP_WEIGHT_DECAYS", "RIDGE_PENALTIES", "LinearFit", "Projection", "RidgeSolver", "Standardizer",
+           "MLP_PATIENCE", "MLP_WEIGHT_DECAYS", "MLPHyper", "RIDGE_PENALTIES", "LinearFit", "Projection", "RidgeSolver", "Standardizer",
            "constant_predictions", "fit_logistic", "fit_mlp", "logistic_path"]
 
 #: ridge penalties, times the number of train steps (inputs standardised: the Gram's diagonal is ~ steps)
@@ -56,6 +56,18 @@ MLP_EPOCHS = 30
 MLP_PATIENCE = 4
 MLP_BATCH = 256
 MLP_LR = 1e-3
+
+
+@dataclass(frozen=True)
+class MLPHyper:
+    """The MLP decoder's hyper-parameters (`fit_mlp`); the defaults are the module's ``MLP_*``."""
+
+    weight_decays: tuple[float, ...] = MLP_WEIGHT_DECAYS
+    hidden: int = MLP_HIDDEN
+    epochs: int = MLP_EPOCHS
+    batch_size: int = MLP_BATCH
+    lr: float = MLP_LR
+    patience: int = MLP_PATIENCE
 
 
 class Standardizer:
@@ -326,11 +338,10 @@ def constant_predictions(target: Target, y_train: np.ndarray, valid_train: np.nd
 
 def fit_mlp(targets: Sequence[Target], x: np.ndarray, ys: dict[str, np.ndarray], valids: dict[str, np.ndarray], x_val: np.ndarray,
             ys_val: dict[str, np.ndarray], valids_val: dict[str, np.ndarray], seed: int = 0,
-            weight_decays: Sequence[float] = MLP_WEIGHT_DECAYS, hidden: int = MLP_HIDDEN, epochs: int = MLP_EPOCHS,
-            batch_size: int = MLP_BATCH, lr: float = MLP_LR, patience: int = MLP_PATIENCE) -> Any:
+            hyper: MLPHyper = MLPHyper()) -> Any:
     """The MLP decoder (module docstring): returns ``predict(x) -> {target: predictions}`` (regression
-    values, class indices, map cells) of the epoch (and weight decay, when given several) with the
-    lowest val loss.
+    values, class indices, map cells) of the epoch (and weight decay, when ``hyper`` gives several)
+    with the lowest val loss.
 
     The loss is the sum over targets of each target's mean over its scored steps (cells): squared
     error averaged over the standardised dimensions, class-weighted cross-entropy, or binary
@@ -340,6 +351,8 @@ def fit_mlp(targets: Sequence[Target], x: np.ndarray, ys: dict[str, np.ndarray],
     import torch
     from torch import nn
 
+    weight_decays, hidden, epochs, batch_size, lr, patience = (hyper.weight_decays, hyper.hidden, hyper.epochs,
+                                                               hyper.batch_size, hyper.lr, hyper.patience)
     x = np.asarray(x, dtype=np.float32)
     stats = {t.name: (ys[t.name][valids[t.name].astype(bool)].mean(0), ys[t.name][valids[t.name].astype(bool)].std(0) + 1e-6)
              for t in targets if t.kind == "regression"}
