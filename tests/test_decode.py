@@ -8,6 +8,7 @@ houses of the test split are never seen in training.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -130,6 +131,76 @@ def test_cached_beliefs_are_the_agents_forward_pass(tiny_data: Path, ckpt: Path,
     # a rerun of the finished run reads it back instead of recomputing
     again = run_decode(PretrainedAgent.load(ckpt), tiny_data, tmp_path / "d", settings, wandb=WandbTarget("disabled"), log=lambda m: None)
     assert again == res
+
+
+def _same_run(a: Path, b: Path) -> None:
+    """Two decoding runs' results are byte-identical: every figure and every per-episode sum and cached row."""
+    ra, rb = DecodeResult.from_json(a / "decode.json"), DecodeResult.from_json(b / "decode.json")
+    assert ra.scores == rb.scores and ra.episodes == rb.episodes and ra.steps == rb.steps
+    for name in ("sums.npz", "beliefs.npz"):
+        with np.load(a / name, allow_pickle=False) as za, np.load(b / name, allow_pickle=False) as zb:
+            assert sorted(za.files) == sorted(zb.files)
+            for f in za.files:
+                if f != "config":
+                    assert za[f].dtype == zb[f].dtype and za[f].tobytes() == zb[f].tobytes(), f
+
+
+def test_the_episode_cache_built_and_reused_gives_identical_results(tiny_data: Path, ckpt: Path, tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """The episodes and targets a first run writes to the episode cache are what a second run reads
+    (without indexing a split or computing a target), and the results are byte-identical to a run
+    without the cache; a cache of other settings, data or version is rebuilt, never read."""
+    from embodied_aux.artifacts import PretrainedAgent
+    from embodied_aux.decode import run as run_module
+    from embodied_aux.decode.episodes import fingerprint
+
+    settings = DecodeSettings(tasks=("objectnav", "leave_and_return"), train_episodes=6, val_episodes=3, test_episodes=3,
+                              targets=("position", "past_position_5", "room_type", "visited_map", "reachability"),
+                              controls=("memoryless", "constant", "shuffled"), decoders=("linear",))
+    cache = tmp_path / "episodes"
+
+    def decode(out: str, episode_cache: Path | None = cache) -> DecodeResult:
+        return run_module.run_decode(PretrainedAgent.load(ckpt), tiny_data, tmp_path / out, settings, wandb=WandbTarget("disabled"),
+                                     log=lambda m: None, episode_cache=episode_cache)
+
+    decode("plain", None)
+    decode("first")
+    (made,) = cache.glob("episodes-*.npz")
+    calls: list[str] = []
+    real_index = run_module.index_split
+    monkeypatch.setattr(run_module, "index_split", lambda *a: calls.append("index") or real_index(*a))
+    real_targets = run_module.episode_targets
+    monkeypatch.setattr(run_module, "episode_targets", lambda *a, **k: calls.append("targets") or real_targets(*a, **k))
+    decode("second")
+    assert calls == []  # read from the cache: no split indexed, no target computed
+    _same_run(tmp_path / "plain", tmp_path / "first")
+    _same_run(tmp_path / "plain", tmp_path / "second")
+    assert list(cache.glob("episodes-*.npz")) == [made]
+
+    # a file at the key's path made for something else (another version, a foreign copy) is rebuilt and rewritten
+    with np.load(made, allow_pickle=False) as z:
+        arrays = {f: z[f] for f in z.files}
+    fp = json.loads(str(arrays["fingerprint"]))
+    arrays["fingerprint"] = np.asarray(json.dumps({**fp, "version": -1}, sort_keys=True))
+    with open(made, "wb") as f:
+        np.savez(f, **arrays)
+    decode("stale")
+    assert calls.count("index") == 3 and calls.count("targets") > 0  # every split indexed once, for both tasks
+    with np.load(made, allow_pickle=False) as z:
+        assert json.loads(str(z["fingerprint"])) == fp
+    _same_run(tmp_path / "plain", tmp_path / "stale")
+    # the key changes with the data (a shard touched), the caps and the targets
+    limits = {"train": 6, "val": 3, "test": 3}
+    base = fingerprint(tiny_data, ["objectnav"], limits, {"objectnav": ["position"]})
+    assert fingerprint(tiny_data, ["objectnav"], {**limits, "test": 4}, {"objectnav": ["position"]}) != base
+    assert fingerprint(tiny_data, ["objectnav"], limits, {"objectnav": ["position", "steps"]}) != base
+    shard = sorted(tiny_data.glob("*.tar"))[0]
+    st = shard.stat()
+    try:
+        os.utime(shard, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+        assert fingerprint(tiny_data, ["objectnav"], limits, {"objectnav": ["position"]}) != base
+    finally:
+        os.utime(shard, ns=(st.st_atime_ns, st.st_mtime_ns))
 
 
 def test_house_targets_from_the_rebuilt_house(tiny_data: Path) -> None:

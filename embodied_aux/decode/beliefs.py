@@ -30,7 +30,7 @@ from embodied_aux.data.shards import decode_sample, list_shards
 from embodied_aux.errors import UserError
 from embodied_aux.stats import house_of
 
-__all__ = ["EpisodeSet", "REPRESENTATIONS", "agent_rows", "batch_inputs", "iter_batches", "select_episodes", "split_refs"]
+__all__ = ["EpisodeSet", "REPRESENTATIONS", "agent_rows", "batch_inputs", "index_split", "iter_batches", "select_episodes", "split_refs"]
 
 #: the representations a decoder reads (module docstring), in table order
 REPRESENTATIONS: tuple[str, ...] = ("belief", "memoryless", "untrained")
@@ -54,12 +54,21 @@ class EpisodeSet:
         return np.repeat(np.arange(len(self.lengths)), self.lengths)
 
 
-def split_refs(data_root: str | os.PathLike[str], split: str, task: str) -> list[EpisodeRef]:
-    """Every ``task`` episode of ``split``, in the split's order (tar headers and small members only)."""
+def index_split(data_root: str | os.PathLike[str], split: str) -> list[EpisodeRef]:
+    """Every episode of ``split`` (all tasks), in the split's order (tar headers and small members only).
+
+    Indexing reads every episode's ``actions.npy`` and ``meta.json``, whatever its task: a run
+    indexes each split once and picks each task's episodes from it (`split_refs`' ``index``)."""
     shards = list_shards(data_root, split)
     if not shards:
         raise UserError(f"--data.root: {data_root} has no {split}-*.tar shards")
-    return [r for r in index_shards([str(s) for s in shards]) if r.task == task]
+    return index_shards([str(s) for s in shards])
+
+
+def split_refs(data_root: str | os.PathLike[str], split: str, task: str, index: Sequence[EpisodeRef] | None = None) -> list[EpisodeRef]:
+    """Every ``task`` episode of ``split``, in the split's order: from ``index`` (`index_split` of
+    that split) when given, else indexed here."""
+    return [r for r in (index_split(data_root, split) if index is None else index) if r.task == task]
 
 
 def select_episodes(refs: Sequence[EpisodeRef], limit: int | None) -> list[EpisodeRef]:

@@ -39,6 +39,9 @@ def decode_parser() -> OptionParser:
     p.add_argument("--backbone_args", type=dict[str, Any] | None, default=None)
     p.add_argument("--hidden_size", type=int | None, default=None, help="--untrained: GRU size (512)")
     p.add_argument("--prev_action_embed", type=int | None, default=None, help="--untrained: previous-action embedding (6)")
+    p.add_argument("--episode_cache", type=str | None, default=None,
+                   help="a folder where runs on the same data share the chosen episodes and their targets "
+                        "(episodes-KEY.npz; a study gives its jobs one); default: none")
     p.add_argument("--accelerator", type=Literal["cpu", "cuda"], default="cpu", help="the agent's forward pass")
     p.add_argument("--wandb_mode", type=Literal["online", "offline", "disabled"] | None, default=None,
                    help="default: WANDB_MODE, else online only with an account")
@@ -74,7 +77,7 @@ def decode_main(argv: Sequence[str]) -> int:
     pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path, where="--ckpt_path: ")
     res = run_decode(pretrained, a.data.root, a.out, settings, backbone=a.backbone, backbone_args=a.backbone_args,
                      hidden_size=a.hidden_size, prev_action_embed=a.prev_action_embed, embed=a.embed,
-                     wandb=WandbTarget(a.wandb_mode, a.wandb.project, a.wandb.group, a.wandb.name))
+                     wandb=WandbTarget(a.wandb_mode, a.wandb.project, a.wandb.group, a.wandb.name), episode_cache=a.episode_cache)
     print(markdown_table(res))
     tests = ", ".join(f"{task}: {n['test']} test episodes" for task, n in res.episodes.items())
     print(f"\nvalue [95 % CI over test houses] ({tests}); differences paired on the same episodes")

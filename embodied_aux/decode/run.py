@@ -5,6 +5,10 @@ A decoding run lives in its own folder ``out``:
 - ``decode-config.json``: the settings (a rerun with other settings is refused, not mixed);
 - ``beliefs.npz``: every representation's rows and every target of the chosen episodes
   (`embodied_aux.decode.beliefs`), the cache a rerun reads instead of running the agent again;
+- with an episode cache folder (``episode_cache``: a study's, shared by its decoding jobs), the
+  chosen episodes, where they lie in the shards and their targets are read from (or, the first
+  time, written to) ``episodes-KEY.npz`` there (`embodied_aux.decode.episodes`): they do not
+  depend on the checkpoint;
 - ``sums.npz``: the test episodes' per-episode sums of every figure (`EpisodeSums`);
 - ``decode.json`` (`DecodeResult`) and ``decode.md`` (the table), written last; a rerun of a
   finished run returns it.
@@ -28,7 +32,8 @@ from embodied_aux.atomic import atomic_path, atomic_write_text
 from embodied_aux.wandb_mode import WandbTarget
 from embodied_aux.artifacts import AgentSpec, PretrainedAgent, write_json
 from embodied_aux.data import schema
-from embodied_aux.decode.beliefs import EpisodeSet, agent_rows, batch_inputs, iter_batches, select_episodes, split_refs
+from embodied_aux.decode.beliefs import EpisodeSet, agent_rows, batch_inputs, index_split, iter_batches, select_episodes, split_refs
+from embodied_aux.decode.episodes import CachedEpisodes, cache_path, fingerprint, load_episodes, save_episodes
 from embodied_aux.decode.result import DecodeResult, EpisodeSums, markdown_table, sums_key
 from embodied_aux.decode.scores import PRIMARY, STATISTICS, episode_sums, metrics_of, predict_classes
 from embodied_aux.decode.settings import CONTROLS, DECODERS, SPLITS, DecodeSettings
@@ -93,11 +98,11 @@ def untrained_spec(data_root: str | os.PathLike[str], backbone: str | None, back
     the backbone's channels and the pretraining defaults), and the folder it reads."""
     from embodied_aux.backbones import resolve_backbone
     from embodied_aux.backbones.cache import resolve_data_root
-    from embodied_aux.data.validate import validate_dataset
+    from embodied_aux.data.shards import read_dataset_info
     from embodied_aux.probe.run import probe_spec
 
-    root = resolve_data_root(data_root, backbone, backbone_args, embed)
-    bb = resolve_backbone(validate_dataset(root), backbone, backbone_args, option="--backbone")
+    root = resolve_data_root(data_root, backbone, backbone_args, embed)  # validated in run_decode
+    bb = resolve_backbone(read_dataset_info(root), backbone, backbone_args, option="--backbone")
     return probe_spec(bb.name, bb.args, hidden_size, prev_action_embed), root
 
 
@@ -105,11 +110,11 @@ def _checkpoint_root(pretrained: PretrainedAgent, data_root: str | os.PathLike[s
     """What the probe of this checkpoint reads (`embodied_aux.probe.run`): its backbone's features or the frames."""
     from embodied_aux.backbones import resolve_backbone
     from embodied_aux.backbones.cache import resolve_data_root
-    from embodied_aux.data.validate import validate_dataset
+    from embodied_aux.data.shards import read_dataset_info
 
     name, args = pretrained.spec.backbone, dict(pretrained.spec.backbone_args)
-    root = resolve_data_root(data_root, name, args, embed)
-    resolve_backbone(validate_dataset(root), name, args, option=f"{pretrained.path or 'the pretrained agent'}: backbone")
+    root = resolve_data_root(data_root, name, args, embed)  # validated in run_decode
+    resolve_backbone(read_dataset_info(root), name, args, option=f"{pretrained.path or 'the pretrained agent'}: backbone")
     return root
 
 
@@ -123,12 +128,17 @@ class _Split:
     episodes: EpisodeSet
     values: dict[str, np.ndarray] = field(default_factory=dict)
     valid: dict[str, np.ndarray] = field(default_factory=dict)
+    refs: list[Any] = field(default_factory=list)  # the episodes' `EpisodeRef` s (for the episode cache)
 
 
 def _collect(root: Path, task: str, split: str, limit: int | None, agents: dict[str, Any], backbone: Any, settings: DecodeSettings,
-             targets: Sequence[Target], geometry: Callable[[dict[str, Any]], Any], clock: _Clock) -> _Split:
+             targets: Sequence[Target], geometry: Callable[[dict[str, Any]], Any], clock: _Clock,
+             index: Callable[[str], Sequence[Any]], cached: CachedEpisodes | None = None) -> _Split:
+    """One split of one task: the agents' rows of the chosen episodes and their targets. With
+    ``cached`` (the episode cache), its episodes and targets; else the episodes chosen from the
+    split's ``index`` and the targets computed from their metas."""
     with clock("read"):
-        refs = select_episodes(split_refs(root, split, task), limit)
+        refs = list(cached.refs) if cached is not None else select_episodes(split_refs(root, split, task, index(split)), limit)
     keys: list[str] = []
     lengths: list[int] = []
     rows: dict[str, list[np.ndarray]] = {"belief": [], "memoryless": [], **({"untrained": []} if "untrained" in agents else {})}
@@ -147,12 +157,19 @@ def _collect(root: Path, task: str, split: str, limit: int | None, agents: dict[
             for key, meta, n in zip(batch.keys, batch.meta, batch.lengths.tolist()):
                 keys.append(key)
                 lengths.append(n)
+                if cached is not None:
+                    continue
                 ep = episode_targets(meta, n, geometry(meta), targets, where=key)
                 for t in targets:
                     values[t.name].append(ep.values[t.name])
                     valid[t.name].append(ep.valid[t.name])
     reps = {name: np.concatenate(parts).astype(np.float32) for name, parts in rows.items() if parts}
-    out = _Split(EpisodeSet(keys, np.asarray(lengths, dtype=np.int64), [], reps))
+    out = _Split(EpisodeSet(keys, np.asarray(lengths, dtype=np.int64), [], reps), refs=refs)
+    if cached is not None:
+        if cached.keys != keys:  # the same refs read the same episodes: anything else is a bug, not a stale cache
+            raise RuntimeError(f"episode cache: {task} {split} read other episodes than it lists")
+        out.values, out.valid = {t.name: cached.values[t.name] for t in targets}, {t.name: cached.valid[t.name] for t in targets}
+        return out
     for t in targets:
         out.values[t.name] = np.concatenate(values[t.name])
         out.valid[t.name] = np.concatenate(valid[t.name])
@@ -349,8 +366,13 @@ def _summarise(task: str, targets: Sequence[Target], keys: list[str], sums: dict
 def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                settings: DecodeSettings = DecodeSettings(), *, backbone: str | None = None, backbone_args: dict[str, Any] | None = None,
                hidden_size: int | None = None, prev_action_embed: int | None = None, embed: bool | None = None,
-               wandb: WandbTarget = WandbTarget(), log: Callable[[str], None] = _log) -> DecodeResult:
+               wandb: WandbTarget = WandbTarget(), log: Callable[[str], None] = _log,
+               episode_cache: str | os.PathLike[str] | None = None) -> DecodeResult:
     """Decode what the frozen agent's beliefs encode (docs/decode.md); writes ``out_dir`` (module docstring).
+
+    The whole run is on one torch thread: its forward pass, batches and fits are many small
+    operations, and on a machine with other work a second thread spent many times one thread's
+    CPU-seconds waiting on the first (measured: the forward pass 18x, reading the batches 4x).
 
     Args:
         pretrained: the pretrained agent (compressor + GRU as pretrained, no goal); None decodes the
@@ -362,12 +384,28 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
         settings: `DecodeSettings`.
         embed: which storage to read, as ``embodied-aux probe --embed``.
         wandb: the W&B run the table is logged to (mode, project, group, name).
+        episode_cache: a folder for the episode cache (`embodied_aux.decode.episodes`), shared by
+            the runs on the same data; None: none.
     """
     import torch
 
+    settings.check()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _run_decode(pretrained, data_root, out_dir, settings, backbone, backbone_args, hidden_size, prev_action_embed, embed,
+                           wandb, log, episode_cache)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[str], out_dir: str | os.PathLike[str],
+                settings: DecodeSettings, backbone: str | None, backbone_args: dict[str, Any] | None, hidden_size: int | None,
+                prev_action_embed: int | None, embed: bool | None, wandb: WandbTarget, log: Callable[[str], None],
+                episode_cache: str | os.PathLike[str] | None) -> DecodeResult:
+    from embodied_aux.data.shards import read_dataset_info
     from embodied_aux.data.validate import validate_dataset
 
-    settings.check()
     start, clock = time.perf_counter(), _Clock()
     out = Path(out_dir)
     if pretrained is not None:
@@ -384,12 +422,23 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
     bb.eval()
     for m in (*agents.values(), bb):
         m.to(settings.device)
-    info = validate_dataset(root)
+    info = read_dataset_info(root)
+    gen = info.get("generator") if isinstance(info.get("generator"), dict) else None
+    chosen = {task: [t for t in targets_for(task, gen is not None) if settings.targets is None or t.name in settings.targets]
+              for task in settings.tasks}
+    limits = {"train": settings.train_episodes, "val": settings.val_episodes, "test": settings.test_episodes}
+    episodes_fp = episodes_path = cached = None
+    if episode_cache is not None:
+        with clock("read"):
+            episodes_fp = fingerprint(root, settings.tasks, limits, {task: [t.name for t in chosen[task]] for task in settings.tasks})
+            episodes_path = cache_path(episode_cache, episodes_fp)
+            cached = load_episodes(episodes_path, episodes_fp, SPLITS) if episodes_path.is_file() else None
+    if cached is None:  # a cache of this very stamp was made by a run that validated these bytes
+        info = validate_dataset(root)
     for split in SPLITS:
         for task in settings.tasks:
             if not info.get("counts", {}).get(split, {}).get(task):
                 raise OptionError(f"--tasks: {data_root} has no {task} episodes in split {split!r}")
-    gen = info.get("generator") if isinstance(info.get("generator"), dict) else None
     config = {"ckpt_path": None if pretrained is None or pretrained.path is None else str(Path(pretrained.path).resolve()),
               "untrained": untrained_row, "spec": spec.to_dict(), "data_root": str(Path(root).resolve()), **settings.to_dict()}
     config_path, result_path = out / "decode-config.json", out / "decode.json"
@@ -417,31 +466,39 @@ def run_decode(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[
     left_out = [] if gen is not None else [
         {"target": t.name, "why": f"{schema.DATASET_JSON} records no generator settings to rebuild the house"}
         for t in TARGETS.values() if t.needs_house]
-    chosen = {task: [t for t in targets_for(task, gen is not None) if settings.targets is None or t.name in settings.targets]
-              for task in settings.tasks}
-    limits = {"train": settings.train_episodes, "val": settings.val_episodes, "test": settings.test_episodes}
-    cache_path = out / "beliefs.npz"
+    beliefs_path = out / "beliefs.npz"
+    indices: dict[str, list[Any]] = {}
+
+    def index(split: str) -> list[Any]:  # each split indexed once, for every task
+        if split not in indices:
+            indices[split] = index_split(root, split)
+        return indices[split]
+
     t0 = time.perf_counter()
     with clock("read"):
-        data = _load_cache(cache_path, config) if cache_path.is_file() else None
+        data = _load_cache(beliefs_path, config) if beliefs_path.is_file() else None
     if data is None:
-        data = {task: {split: _collect(root, task, split, limits[split], agents, bb, settings, chosen[task], geometry, clock)
+        data = {task: {split: _collect(root, task, split, limits[split], agents, bb, settings, chosen[task], geometry, clock, index,
+                                       None if cached is None else cached[task][split])
                        for split in SPLITS} for task in settings.tasks}
         with clock("write"):
-            _save_cache(cache_path, config, data)
+            _save_cache(beliefs_path, config, data)
+            if episodes_path is not None and cached is None:
+                try:
+                    save_episodes(episodes_path, episodes_fp or {}, {
+                        task: {split: CachedEpisodes(s.refs, s.episodes.keys, s.values, s.valid) for split, s in splits.items()}
+                        for task, splits in data.items()})
+                except OSError as exc:  # a cache it cannot write costs the next run time, not this one its result
+                    log(f"episode cache: not written to {episodes_path} ({exc})")
     t_beliefs = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    threads = torch.get_num_threads()
     # The fits are many small matrix products: with several intra-op threads torch spends more time
-    # waking and spinning them than computing (measured: 4x the CPU time of one thread on 2 cores).
-    # Their linear algebra runs in torch for the same reason: numpy's BLAS keeps its own threads,
-    # and on a busy machine they spun 10-60x the CPU time of one thread through an eigendecomposition.
-    torch.set_num_threads(1)
-    try:
-        result = _fit_all(settings, data, chosen, root, config, left_out, t_beliefs, t0, start, out, clock)
-    finally:
-        torch.set_num_threads(threads)
+    # waking and spinning them than computing (measured: 4x the CPU time of one thread on 2 cores);
+    # `run_decode` runs everything on one. Their linear algebra runs in torch for the same reason:
+    # numpy's BLAS keeps its own threads, and on a busy machine they spun 10-60x the CPU time of one
+    # thread through an eigendecomposition.
+    result = _fit_all(settings, data, chosen, root, config, left_out, t_beliefs, t0, start, out, clock)
     with clock("write"):
         table = markdown_table(result)
         atomic_write_text(out / "decode.md", table + "\n")

@@ -9,7 +9,9 @@ With a ``decode:`` section (`DecodeSpec`) the study adds, beside the jobs it pla
 - per seed: ``... decode --untrained=true ...``, the same architecture with random weights, the
   row (``untrained``) that every row's paired difference is taken against.
 
-Each job owns ``OUT/runs/decode/NAME/`` (``decode.json``, ``sums.npz``, ``log.txt``). The jobs the
+Each job owns ``OUT/runs/decode/NAME/`` (``decode.json``, ``sums.npz``, ``log.txt``); they share
+``OUT/runs/decode/.episodes/``, the episode cache (what does not depend on the checkpoint: the
+chosen episodes and their targets; `embodied_aux.decode.episodes`), written by the first. The jobs the
 study planned without the section are untouched (same names, directories, commands and
 fingerprints; tested), so adding the section to a finished study runs only these jobs.
 
@@ -44,6 +46,8 @@ __all__ = ["DECODE_DIR", "UNTRAINED", "DecodeTable", "add_decode_jobs", "collect
 DECODE_DIR = "decode"
 #: the row of the untrained architecture (control (a))
 UNTRAINED = "untrained"
+#: folder under ``OUT/runs/decode`` where the jobs share the chosen episodes and their targets (`embodied_aux.decode.episodes`)
+EPISODE_CACHE = ".episodes"
 #: the controls each checkpoint's job runs beside its belief (the untrained one is its own job)
 JOB_CONTROLS = ("memoryless", "constant", "shuffled")
 
@@ -55,7 +59,8 @@ def _spec_args(cfg: StudyConfig, spec: DecodeSpec, data_root: Path, seed: int, r
             f"--train_episodes={opt(spec.train_episodes)}", f"--val_episodes={opt(spec.val_episodes)}",
             f"--test_episodes={opt(spec.test_episodes)}", f"--controls={json.dumps(list(JOB_CONTROLS))}",
             f"--decoders={json.dumps(list(spec.decoders))}", f"--accelerator={'cuda' if cfg.trainer.get('accelerator') in ('gpu', 'cuda') else 'cpu'}",
-            f"--wandb.project={cfg.wandb.project}", f"--wandb.group={cfg.group}", f"--wandb.name={name}", f"--out={run_dir}"]
+            f"--wandb.project={cfg.wandb.project}", f"--wandb.group={cfg.group}", f"--wandb.name={name}", f"--out={run_dir}",
+            f"--episode_cache={run_dir.parent / EPISODE_CACHE}"]
 
 
 def _spec_key(cfg: StudyConfig, spec: DecodeSpec) -> list[Any]:

@@ -225,7 +225,8 @@ def decode(argv: Sequence[str]) -> Any:
     pretrained = None if a.fit_run is None else PretrainedAgent.load(fit_run_checkpoint(a.fit_run).resolve(), where="--fit_run: ")
     res = run_decode(pretrained, a.data.root, a.out, settings, backbone=a.backbone, backbone_args=a.backbone_args,
                      hidden_size=a.hidden_size, prev_action_embed=a.prev_action_embed, embed=a.embed,
-                     wandb=WandbTarget(a.wandb_mode, a.wandb.project, a.wandb.group, a.wandb.name), log=print)
+                     wandb=WandbTarget(a.wandb_mode, a.wandb.project, a.wandb.group, a.wandb.name), log=print,
+                     episode_cache=a.episode_cache)
     print(f"decode {Path(a.out).name}: {len(res.scores)} figures in {res.wall_time_s:.0f}s", flush=True)
     return res
 
