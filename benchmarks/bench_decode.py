@@ -14,9 +14,12 @@ Decodes one checkpoint as a study's decoding job does, and trains its probe for 
    what the study reads (the backbone's features, ``--embed``; a missing cache is built here, before
    anything is timed);
 3. ``decode`` with the study job's settings (`embodied_aux.study.decode.JOB_CONTROLS`, the
-   default episode caps; ``--controls`` to change them); the record keeps its CPU-seconds per phase
-   (reading, forward pass, targets, standardising, ridge, logistic, MLP, controls, intervals,
-   writing);
+   default episode caps; ``--controls`` to change them), twice, as a study's jobs run: the first
+   with an empty episode cache (it validates the dataset, indexes the splits, computes the targets
+   and writes the cache: ``decode_cold``), the second reading that cache (what every later job of
+   the study pays: ``decode``, the record's CPU-seconds per phase: reading, forward pass, targets,
+   standardising, ridge, logistic, MLP, controls, intervals, writing). Both start without the
+   dataset's validation cached in the process, as a job's fresh process does;
 4. the cost of starting a decoding job's process (python, torch and the package imported);
 5. with ``--compare=true``, the belief's logistic and MLP decoders refitted with the previous
    solvers (`_compare`): what the current ones save and whether the figures moved.
@@ -77,19 +80,19 @@ def _startup_cpu() -> float:
     return (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
 
 
-def _compare(cache: Path, tasks: list[str], seed: int) -> dict[str, Any]:
+def _compare(cache: Path, tasks: list[str], seed: int, stride: int) -> dict[str, Any]:
     """The belief's decoders refitted with the previous solvers beside the current ones, on the cached
     rows of the run (``beliefs.npz``): CPU-seconds, the penalty chosen and the test figure of each.
 
     previous logistic: L-BFGS in the raw standardised coordinates, float64, 50 iterations per penalty
     (history 100, gradient tolerance 1e-6); previous MLP: weight decay chosen between 1e-4 and 1e-2.
-    Beside them, the current logistic fit on every second train step of each episode: what halving
-    its rows would save and move (not what ``decode`` does).
+    Beside them, the current logistic fit on every train step (``logistic_stride=1``): what fitting
+    on every ``stride``-th step (``decode``'s default) saves and moves.
     """
     import numpy as np
     import torch
 
-    from embodied_aux.decode.decoders import Projection, RidgeSolver, fit_logistic, fit_mlp, logistic_path
+    from embodied_aux.decode.decoders import Projection, RidgeSolver, fit_logistic, fit_mlp, logistic_path, rotate
     from embodied_aux.decode.scores import PRIMARY, STATISTICS, episode_sums, predict_classes
     from embodied_aux.decode.targets import TARGETS
 
@@ -118,7 +121,8 @@ def _compare(cache: Path, tasks: list[str], seed: int) -> dict[str, Any]:
                 scale = Projection(get("rep", "train", "belief"), get("rep", "train", "belief").shape[1])
                 xs = {s: scale(get("rep", s, "belief")).astype(np.float64) for s in ("train", "val", "test")}
                 basis = RidgeSolver(xs["train"]).basis()
-                even = np.concatenate([np.arange(n) % 2 == 0 for n in z[f"{task}.train.lengths"]])  # a lever not taken: half the rows
+                rotated = rotate(xs["train"], basis)
+                every = torch.as_tensor(np.concatenate([np.arange(n) % stride == 0 for n in z[f"{task}.train.lengths"]]))
                 rows: list[dict[str, Any]] = []
                 for t in targets:
                     if t.kind == "regression":
@@ -126,9 +130,10 @@ def _compare(cache: Path, tasks: list[str], seed: int) -> dict[str, Any]:
                     args = (t, xs["train"], get("y", "train", t.name), get("v", "train", t.name), xs["val"], get("y", "val", t.name),
                             get("v", "val", t.name))
                     entry: dict[str, Any] = {"target": t.name, "decoder": "linear", "metric": PRIMARY[t.kind]}
-                    half = (t, xs["train"][even], get("y", "train", t.name)[even], get("v", "train", t.name)[even], *args[4:])
-                    for label, fit_of in (("previous", lambda: previous_logistic(*args)), ("current", lambda: fit_logistic(*args, basis=basis)),
-                                          ("current_every_second_step", lambda: fit_logistic(*half))):
+                    strided = (t, xs["train"], get("y", "train", t.name)[every.numpy()], get("v", "train", t.name)[every.numpy()], *args[4:])
+                    for label, fit_of in (("previous", lambda: previous_logistic(*args)),
+                                          ("current", lambda: fit_logistic(*strided, basis=basis, rotated=rotated[every])),
+                                          ("current_every_step", lambda: fit_logistic(*args, basis=basis, rotated=rotated))):
                         c0 = _cpu()
                         fit = fit_of()
                         entry[label] = {"cpu_s": round(_cpu() - c0, 2), "penalty": fit.penalty,
@@ -236,15 +241,25 @@ def main(argv: list[str] | None = None) -> int:
                        "extrapolated_train_cpu_s_at_study_budget": round(a.study_probe_frames / rate, 1)}
 
     # after the probes: the feature cache they read exists, so decoding is timed without building it
+    from embodied_aux.data import validate
+
     settings = DecodeSettings(controls=tuple(c for c in a.controls.split(",") if c)).check()
-    shutil.rmtree(a.work / "decode", ignore_errors=True)  # a rerun must decode, not read the last run's result
-    c0, t0 = _cpu(), time.perf_counter()
-    dec = run_decode(PretrainedAgent.load(ckpt), a.data_root, a.work / "decode", settings, embed=embed, wandb=WandbTarget("disabled"),
-                     log=lambda m: None)
-    decode_cpu, decode_wall = _cpu() - c0, time.perf_counter() - t0
+    shutil.rmtree(a.work / "episodes", ignore_errors=True)  # the study's first job finds no episode cache
+
+    def timed(name: str) -> tuple[Any, float, float]:
+        shutil.rmtree(a.work / name, ignore_errors=True)  # a rerun must decode, not read the last run's result
+        validate._CACHE.clear()  # a job's fresh process validates the dataset (unless the episode cache stands for it)
+        c0, t0 = _cpu(), time.perf_counter()
+        res = run_decode(PretrainedAgent.load(ckpt), a.data_root, a.work / name, settings, embed=embed, wandb=WandbTarget("disabled"),
+                         log=lambda m: None, episode_cache=a.work / "episodes")
+        return res, _cpu() - c0, time.perf_counter() - t0
+
+    cold, cold_cpu, cold_wall = timed("decode-cold")
+    dec, decode_cpu, decode_wall = timed("decode")
     phases = {k: dec.timings.get(f"cpu_{k}", 0.0) for k in PHASES}
+    cold_phases = {k: cold.timings.get(f"cpu_{k}", 0.0) for k in PHASES}
     startup = _startup_cpu()
-    compare = _compare(a.work / "decode" / "beliefs.npz", list(settings.tasks), settings.seed) if a.compare else None
+    compare = _compare(a.work / "decode" / "beliefs.npz", list(settings.tasks), settings.seed, settings.logistic_stride) if a.compare else None
 
     load_after = os.getloadavg()
 
@@ -259,7 +274,9 @@ def main(argv: list[str] | None = None) -> int:
         "measured_here_decode_over_probe_train_cpu": round(decode_cpu / sum(v["train_cpu_s"] for v in probe.values()), 3),
         "extrapolated_probe_train_cpu_s_per_checkpoint": round(probe_cpu_study, 1),
         "extrapolated_decode_share_per_checkpoint": round(job_cpu / probe_cpu_study, 4),
-        "extrapolated_decode_share_of_study_probe_training": round(job_cpu * (a.checkpoints + a.seeds) / (probe_cpu_study * a.checkpoints), 4),
+        # the study's first job builds the episode cache (cold), every other one reads it
+        "extrapolated_decode_share_of_study_probe_training": round(
+            (cold_cpu + startup + job_cpu * (a.checkpoints + a.seeds - 1)) / (probe_cpu_study * a.checkpoints), 4),
     }
     contended = max(load_before[0], load_after[0]) > (os.cpu_count() or 1)
     note = ("measured while other work ran on this machine (load average above its cores): wall times are inflated, "
@@ -270,13 +287,16 @@ def main(argv: list[str] | None = None) -> int:
         "contended": contended, "data_root": str(a.data_root), "data_preset": _preset(a.data_root), "checkpoint": str(ckpt),
         "embed": a.embed,
         "study": {"probe_frames_per_task": a.study_probe_frames, "checkpoints": a.checkpoints, "seeds": a.seeds},
+        "decode_cold": {"cpu_s": round(cold_cpu, 2), "wall_s": round(cold_wall, 2), "cpu_s_by_phase": cold_phases},
         "decode": {"cpu_s": round(decode_cpu, 2), "wall_s": round(decode_wall, 2), "cpu_s_by_phase": phases,
                    "job_startup_cpu_s": round(startup, 2), "timings": dec.timings, "controls": list(settings.controls),
-                   "decoders": list(settings.decoders), "episodes": dec.episodes, "steps": dec.steps},
+                   "decoders": list(settings.decoders), "logistic_stride": settings.logistic_stride, "episodes": dec.episodes,
+                   "steps": dec.steps},
         "probe": probe, **({"previous_solvers": compare} if compare is not None else {}),
         "extrapolated": ["probe.*.extrapolated_train_cpu_s_at_study_budget", "extrapolated_*: the probe's training CPU at the "
                          "study's budget from its frames per CPU-second on the short probe"]}, note=note)
-    print(json.dumps({"decode_cpu_s_by_phase": phases, **figures}, indent=1))
+    print(json.dumps({"decode_cpu_s_by_phase": phases, "decode_cold_cpu_s_by_phase": cold_phases, "decode_cold_cpu_s": round(cold_cpu, 2),
+                      **figures, **({"previous_solvers": compare} if compare is not None else {})}, indent=1))
     if a.record is not None:
         print(f"record: {write_record(record, a.record or None)}")
     return 0

@@ -257,6 +257,7 @@ def test_episode_sums_roundtrip(tmp_path: Path) -> None:
     (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--train_episodes=1"], "--train_episodes"),
     (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--controls=[memory]"], "--controls"),
     (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--decoders=[]"], "--decoders"),
+    (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--logistic_stride=0"], "--logistic_stride"),
     (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--targets=[altitude]"], "--targets"),
     (["--data.root=DATA", "--out=OUT", "--ckpt_path=MISSING"], "--ckpt_path"),
     (["--data.root=NODATA", "--out=OUT", "--ckpt_path=CKPT"], "dataset.json"),
@@ -368,6 +369,30 @@ def test_the_preconditioned_logistic_path_reaches_each_penalty_s_optimum() -> No
             ref = reference(target.kind, fit.penalty, k)
             np.testing.assert_allclose(fit.predict(x), ref, atol=2e-3)
             np.testing.assert_allclose(fast.predict(x), ref, atol=1e-2)
+
+
+def test_logistic_on_rows_rotated_once_is_the_same_fit() -> None:
+    """A design's train rows rotated once into the principal axes (`rotate`, shared by every target
+    on them) give exactly the fit `fit_logistic` makes rotating them itself; a subset of the rotated
+    rows (``logistic_stride``) is the fit on those rows."""
+    from embodied_aux.decode.decoders import RidgeSolver, fit_logistic, rotate
+    from embodied_aux.decode.targets import Target
+
+    rng = np.random.default_rng(5)
+    x = _correlated(400, 12, 1)
+    cells = (x[:, :3] + rng.logistic(size=(400, 3)) > 0.5).astype(np.float64)
+    classes = np.argmax(x[:, :4] + rng.gumbel(size=(400, 4)), axis=1)[:, None].astype(np.float64)
+    basis = RidgeSolver(x).basis()
+    z = rotate(x, basis)
+    for t, y in ((Target("m", "map", ("objectnav",)), cells), (Target("c", "classification", ("objectnav",), classes=4), classes)):
+        v = np.ones_like(y, dtype=bool) if t.kind == "map" else np.ones(400, dtype=bool)
+        a = fit_logistic(t, x, y, v, x[:100], y[:100], v[:100], basis=basis)
+        b = fit_logistic(t, x, y, v, x[:100], y[:100], v[:100], basis=basis, rotated=z)
+        assert a.penalty == b.penalty and a.weight.tobytes() == b.weight.tobytes() and a.bias.tobytes() == b.bias.tobytes()
+        even = np.arange(400) % 2 == 0
+        c = fit_logistic(t, x[even], y[even], v[even], x[:100], y[:100], v[:100], basis=basis)
+        d = fit_logistic(t, x, y[even], v[even], x[:100], y[:100], v[:100], basis=basis, rotated=z[torch.as_tensor(even)])
+        np.testing.assert_allclose(c.weight, d.weight, rtol=0, atol=1e-6)
 
 
 def test_the_float32_projection_keeps_the_top_components() -> None:

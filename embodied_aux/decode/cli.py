@@ -32,6 +32,8 @@ def decode_parser() -> OptionParser:
     p.add_argument("--targets", type=list[str] | None, default=None, help="only these targets (default: all; docs/decode.md)")
     p.add_argument("--controls", type=list[Literal[CONTROLS]], default=list(d.controls))  # type: ignore[valid-type]
     p.add_argument("--decoders", type=list[Literal[DECODERS]], default=list(d.decoders))  # type: ignore[valid-type]
+    p.add_argument("--logistic_stride", type=int, default=d.logistic_stride,
+                   help="fit logistic regression on every k-th train step of each episode (1: every step; docs/decode.md)")
     p.add_argument("--embed", type=bool | None, default=None,
                    help="frame datasets: true reads the cached features of the checkpoint's backbone, false the frames; "
                         "default: what the checkpoint was trained on")
@@ -56,7 +58,8 @@ def settings_of(a: Any) -> Any:
 
     return DecodeSettings(tasks=tuple(a.tasks), seed=a.seed, train_episodes=a.train_episodes, val_episodes=a.val_episodes,
                           test_episodes=a.test_episodes, targets=None if a.targets is None else tuple(a.targets), controls=tuple(dict.fromkeys(a.controls)),
-                          decoders=tuple(dict.fromkeys(a.decoders)), max_frames_per_batch=a.data.max_frames_per_batch,
+                          decoders=tuple(dict.fromkeys(a.decoders)), logistic_stride=a.logistic_stride,
+                          max_frames_per_batch=a.data.max_frames_per_batch,
                           device=a.accelerator).check()
 
 

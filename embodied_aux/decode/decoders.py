@@ -37,7 +37,7 @@ from embodied_aux.decode.targets import Target
 
 __all__ = ["LOGISTIC_MAX_ITER", "LOGISTIC_PENALTIES", "LOGISTIC_TOLERANCE", "MLP_BATCH", "MLP_EPOCHS", "MLP_HIDDEN", "MLP_LR",
            "MLP_PATIENCE", "MLP_WEIGHT_DECAYS", "RIDGE_PENALTIES", "LinearFit", "Projection", "RidgeSolver", "Standardizer",
-           "constant_predictions", "fit_logistic", "fit_mlp", "logistic_path"]
+           "constant_predictions", "fit_logistic", "fit_mlp", "logistic_path", "rotate"]
 
 #: ridge penalties, times the number of train steps (inputs standardised: the Gram's diagonal is ~ steps)
 RIDGE_PENALTIES: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
@@ -212,14 +212,14 @@ def _class_weights(y: np.ndarray, k: int) -> np.ndarray:
 def fit_logistic(target: Target, x: np.ndarray, y: np.ndarray, valid: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
                  valid_val: np.ndarray, penalties: Sequence[float] = LOGISTIC_PENALTIES, *,
                  basis: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, max_iter: int = LOGISTIC_MAX_ITER,
-                 tolerance: float = LOGISTIC_TOLERANCE) -> LinearFit:
+                 tolerance: float = LOGISTIC_TOLERANCE, rotated: Any = None) -> LinearFit:
     """L2 logistic regression (softmax over classes, or a sigmoid per map cell) with the penalty
-    whose val balanced accuracy (IoU for a map) is best, along `logistic_path`."""
+    whose val balanced accuracy (IoU for a map) is best, along `logistic_path` (``rotated``: there)."""
     from embodied_aux.decode.scores import PRIMARY, STATISTICS, episode_sums, predict_classes
 
     best: tuple[float, LinearFit] | None = None
     episode_val = np.zeros(len(x_val), dtype=np.int64)
-    for fit in logistic_path(target, x, y, valid, penalties, basis=basis, max_iter=max_iter, tolerance=tolerance):
+    for fit in logistic_path(target, x, y, valid, penalties, basis=basis, max_iter=max_iter, tolerance=tolerance, rotated=rotated):
         sums = episode_sums(target, predict_classes(target, fit.predict(x_val)), y_val, valid_val, episode_val, 1)
         score = float(STATISTICS[PRIMARY[target.kind]](sums[PRIMARY[target.kind]][0]))
         score = score if np.isfinite(score) else -np.inf
@@ -232,7 +232,7 @@ def fit_logistic(target: Target, x: np.ndarray, y: np.ndarray, valid: np.ndarray
 def logistic_path(target: Target, x: np.ndarray, y: np.ndarray, valid: np.ndarray, penalties: Sequence[float] = LOGISTIC_PENALTIES,
                   *, basis: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, max_iter: int = LOGISTIC_MAX_ITER,
                   tolerance: float = LOGISTIC_TOLERANCE, precondition: bool = True, dtype: Any = None,
-                  history_size: int = 20) -> Iterator[LinearFit]:
+                  history_size: int = 20, rotated: Any = None) -> Iterator[LinearFit]:
     """The L2 logistic fit at each penalty, strongest first, each warm-started from the last.
 
     For each penalty ``p`` it minimises the (class-weighted, or scored-cell) mean cross-entropy plus
@@ -244,19 +244,22 @@ def logistic_path(target: Target, x: np.ndarray, y: np.ndarray, valid: np.ndarra
     fewer iterations along the belief's many low-variance directions. A fit stops when the largest
     gradient entry in the scaled axes falls below ``tolerance`` or after ``max_iter`` iterations.
     float32 unless ``dtype`` says; ``precondition=False`` runs in the raw coordinates (for comparison).
+    ``rotated``: ``x`` already in those axes (`rotate`, in ``dtype``), as every target on the same
+    rows shares it; ``x`` is then not read.
     """
     import torch
 
     classify = target.kind == "classification"
     dtype = torch.float32 if dtype is None else dtype
-    x = np.asarray(x, dtype=np.float64)
+    if rotated is None:
+        x = np.asarray(x, dtype=np.float64)
     if not precondition:
         d = x.shape[1]
         basis = (np.ones(d), np.eye(d), np.zeros(d))
     elif basis is None:
         basis = RidgeSolver(x).basis()
     var, axes, mean = basis
-    z = ((torch.as_tensor(x) - torch.as_tensor(mean)) @ torch.as_tensor(axes)).to(dtype)
+    z = rotate(x, basis, dtype) if rotated is None else rotated
     # The loss and its gradient by hand, with the outputs first ([outputs, rows]): for the few outputs
     # of a class target, the products W' Z' and G' Z run several times faster than Z W and Z' G.
     if classify:
@@ -310,6 +313,16 @@ def logistic_path(target: Target, x: np.ndarray, y: np.ndarray, valid: np.ndarra
         coef, bias = u.double() * scale, b.double()
         weight = (torch.as_tensor(axes) @ coef.T).numpy()
         yield LinearFit(weight, bias.numpy() - mean @ weight, penalty, kind)
+
+
+def rotate(x: np.ndarray, basis: tuple[np.ndarray, np.ndarray, np.ndarray], dtype: Any = None) -> Any:
+    """The rows of ``x`` centred and in the principal axes of ``basis`` (`RidgeSolver.basis`), as
+    `logistic_path` fits in them (float32 unless ``dtype`` says)."""
+    import torch
+
+    _, axes, mean = basis
+    z = (torch.as_tensor(np.asarray(x, dtype=np.float64)) - torch.as_tensor(mean)) @ torch.as_tensor(axes)
+    return z.to(torch.float32 if dtype is None else dtype)
 
 
 def constant_predictions(target: Target, y_train: np.ndarray, valid_train: np.ndarray, n: int) -> np.ndarray:

@@ -250,6 +250,7 @@ class _Design:
 
     xs: dict[str, np.ndarray]
     _ridge: Any = None
+    _rotated: Any = None
 
     @property
     def ridge(self) -> Any:
@@ -258,6 +259,16 @@ class _Design:
 
             self._ridge = RidgeSolver(self.xs["train"])
         return self._ridge
+
+    @property
+    def rotated(self) -> Any:
+        """The train rows in the ridge solver's principal axes (float32 torch), where every logistic
+        fit on this design runs (`embodied_aux.decode.decoders.rotate`): rotated once, not per target."""
+        if self._rotated is None:
+            from embodied_aux.decode.decoders import rotate
+
+            self._rotated = rotate(self.xs["train"], self.ridge.basis())
+        return self._rotated
 
 
 def _design(x: dict[str, np.ndarray], width: int | None, clock: _Clock) -> _Design:
@@ -275,6 +286,8 @@ def _decode_rep(name: str, design: _Design, ys: dict[str, dict[str, np.ndarray]]
                 sums: dict[str, np.ndarray], penalties: dict[str, float], clock: _Clock) -> None:
     """Fit every decoder of ``settings`` for every target on one representation (``design``); the
     test episodes' sums go into ``sums``, the chosen penalties into ``penalties``."""
+    import torch
+
     from embodied_aux.decode.decoders import fit_logistic, fit_mlp
 
     xs = design.xs
@@ -288,6 +301,9 @@ def _decode_rep(name: str, design: _Design, ys: dict[str, dict[str, np.ndarray]]
 
     # a target with no scored step in some split (the position 25 steps ago in short episodes) cannot be fitted
     targets = [t for t in targets if all(vs[s][t.name].any() for s in SPLITS)]
+    stride = settings.logistic_stride
+    # logistic regression is fitted on the steps t = 0, stride, 2 stride, ... of each train episode (`DecodeSettings`)
+    every = None if stride == 1 else np.concatenate([np.arange(n) % stride == 0 for n in splits["train"].episodes.lengths])
     if "linear" in settings.decoders:
         for t in targets:
             if t.kind == "regression":
@@ -298,8 +314,11 @@ def _decode_rep(name: str, design: _Design, ys: dict[str, dict[str, np.ndarray]]
                     record("linear", t, pred)
             else:
                 with clock("logistic"):
-                    fit = fit_logistic(t, xs["train"], ys["train"][t.name], vs["train"][t.name], xs["val"], ys["val"][t.name],
-                                       vs["val"][t.name], basis=design.ridge.basis())
+                    y, v, z = ys["train"][t.name], vs["train"][t.name], design.rotated
+                    if every is not None:
+                        y, v, z = y[every], v[every], z[torch.as_tensor(every)]
+                    fit = fit_logistic(t, xs["train"], y, v, xs["val"], ys["val"][t.name], vs["val"][t.name], basis=design.ridge.basis(),
+                                       rotated=z)
                     record("linear", t, predict_classes(t, fit.predict(xs["test"])))
             penalties[sums_key(task, name, "linear", t.name, "penalty")] = fit.penalty
     if "mlp" in settings.decoders:

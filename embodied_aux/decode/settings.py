@@ -30,6 +30,11 @@ class DecodeSettings:
             each task's episodes).
         controls: which of `CONTROLS` to run beside the belief.
         decoders: which of `DECODERS`; ``linear`` is the primary one.
+        logistic_stride: logistic regression (the linear decoder of classes and maps) is fitted on
+            the steps 0, k, 2k, ... of each train episode: consecutive steps of an episode are nearly
+            the same example, and logistic regression was most of a decoding job's fitting CPU
+            (2: half of it; docs/decode.md, Cost, gives what it moves). 1: every step. Ridge and the
+            MLP use every step, val and test are scored on every step.
         max_frames_per_batch: real frames per forward pass of the agent.
         device: ``cpu`` or ``cuda`` for the agent's forward pass (decoders fit on the CPU).
     """
@@ -42,6 +47,7 @@ class DecodeSettings:
     targets: tuple[str, ...] | None = None
     controls: tuple[str, ...] = CONTROLS
     decoders: tuple[str, ...] = DECODERS
+    logistic_stride: int = 2
     max_frames_per_batch: int = 2048
     device: str = "cpu"
 
@@ -71,6 +77,8 @@ class DecodeSettings:
                 raise OptionError(f"--controls: unknown control {c!r} (expected some of {', '.join(CONTROLS)})")
         if not self.decoders or any(d not in DECODERS for d in self.decoders):
             raise OptionError(f"--decoders: expected some of {', '.join(DECODERS)}, got {list(self.decoders)}")
+        if self.logistic_stride < 1:
+            raise OptionError(f"--logistic_stride: must be >= 1 (1: every train step), got {self.logistic_stride}")
         if self.max_frames_per_batch < 1:
             raise OptionError(f"--data.max_frames_per_batch: must be >= 1, got {self.max_frames_per_batch}")
         if self.device not in ("cpu", "cuda"):

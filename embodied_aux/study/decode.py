@@ -64,8 +64,12 @@ def _spec_args(cfg: StudyConfig, spec: DecodeSpec, data_root: Path, seed: int, r
 
 
 def _spec_key(cfg: StudyConfig, spec: DecodeSpec) -> list[Any]:
-    """What of the section changes a job's result (not ``seeds``/``untrained``: which jobs exist)."""
-    return [spec.tasks or cfg.tasks, spec.train_episodes, spec.val_episodes, spec.test_episodes, spec.decoders]
+    """What of the section changes a job's result (not ``seeds``/``untrained``: which jobs exist), and
+    the defaults of decoding's own settings that do (a changed default is a new job)."""
+    from embodied_aux.decode.settings import DecodeSettings
+
+    return [spec.tasks or cfg.tasks, spec.train_episodes, spec.val_episodes, spec.test_episodes, spec.decoders,
+            {"logistic_stride": DecodeSettings().logistic_stride}]
 
 
 def plan_decode_jobs(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job]) -> list[Job]:
