@@ -8,6 +8,7 @@ houses of the test split are never seen in training.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -132,6 +133,76 @@ def test_cached_beliefs_are_the_agents_forward_pass(tiny_data: Path, ckpt: Path,
     assert again == res
 
 
+def _same_run(a: Path, b: Path) -> None:
+    """Two decoding runs' results are byte-identical: every figure and every per-episode sum and cached row."""
+    ra, rb = DecodeResult.from_json(a / "decode.json"), DecodeResult.from_json(b / "decode.json")
+    assert ra.scores == rb.scores and ra.episodes == rb.episodes and ra.steps == rb.steps
+    for name in ("sums.npz", "beliefs.npz"):
+        with np.load(a / name, allow_pickle=False) as za, np.load(b / name, allow_pickle=False) as zb:
+            assert sorted(za.files) == sorted(zb.files)
+            for f in za.files:
+                if f != "config":
+                    assert za[f].dtype == zb[f].dtype and za[f].tobytes() == zb[f].tobytes(), f
+
+
+def test_the_episode_cache_built_and_reused_gives_identical_results(tiny_data: Path, ckpt: Path, tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """The episodes and targets a first run writes to the episode cache are what a second run reads
+    (without indexing a split or computing a target), and the results are byte-identical to a run
+    without the cache; a cache of other settings, data or version is rebuilt, never read."""
+    from embodied_aux.artifacts import PretrainedAgent
+    from embodied_aux.decode import run as run_module
+    from embodied_aux.decode.episodes import fingerprint
+
+    settings = DecodeSettings(tasks=("objectnav", "leave_and_return"), train_episodes=6, val_episodes=3, test_episodes=3,
+                              targets=("position", "past_position_5", "room_type", "visited_map", "reachability"),
+                              controls=("memoryless", "constant", "shuffled"), decoders=("linear",))
+    cache = tmp_path / "episodes"
+
+    def decode(out: str, episode_cache: Path | None = cache) -> DecodeResult:
+        return run_module.run_decode(PretrainedAgent.load(ckpt), tiny_data, tmp_path / out, settings, wandb=WandbTarget("disabled"),
+                                     log=lambda m: None, episode_cache=episode_cache)
+
+    decode("plain", None)
+    decode("first")
+    (made,) = cache.glob("episodes-*.npz")
+    calls: list[str] = []
+    real_index = run_module.index_split
+    monkeypatch.setattr(run_module, "index_split", lambda *a: calls.append("index") or real_index(*a))
+    real_targets = run_module.episode_targets
+    monkeypatch.setattr(run_module, "episode_targets", lambda *a, **k: calls.append("targets") or real_targets(*a, **k))
+    decode("second")
+    assert calls == []  # read from the cache: no split indexed, no target computed
+    _same_run(tmp_path / "plain", tmp_path / "first")
+    _same_run(tmp_path / "plain", tmp_path / "second")
+    assert list(cache.glob("episodes-*.npz")) == [made]
+
+    # a file at the key's path made for something else (another version, a foreign copy) is rebuilt and rewritten
+    with np.load(made, allow_pickle=False) as z:
+        arrays = {f: z[f] for f in z.files}
+    fp = json.loads(str(arrays["fingerprint"]))
+    arrays["fingerprint"] = np.asarray(json.dumps({**fp, "version": -1}, sort_keys=True))
+    with open(made, "wb") as f:
+        np.savez(f, **arrays)
+    decode("stale")
+    assert calls.count("index") == 3 and calls.count("targets") > 0  # every split indexed once, for both tasks
+    with np.load(made, allow_pickle=False) as z:
+        assert json.loads(str(z["fingerprint"])) == fp
+    _same_run(tmp_path / "plain", tmp_path / "stale")
+    # the key changes with the data (a shard touched), the caps and the targets
+    limits = {"train": 6, "val": 3, "test": 3}
+    base = fingerprint(tiny_data, ["objectnav"], limits, {"objectnav": ["position"]})
+    assert fingerprint(tiny_data, ["objectnav"], {**limits, "test": 4}, {"objectnav": ["position"]}) != base
+    assert fingerprint(tiny_data, ["objectnav"], limits, {"objectnav": ["position", "steps"]}) != base
+    shard = sorted(tiny_data.glob("*.tar"))[0]
+    st = shard.stat()
+    try:
+        os.utime(shard, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+        assert fingerprint(tiny_data, ["objectnav"], limits, {"objectnav": ["position"]}) != base
+    finally:
+        os.utime(shard, ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
 def test_house_targets_from_the_rebuilt_house(tiny_data: Path) -> None:
     """Reachability and the visited map from the house the dataset was generated with."""
     from embodied_aux.decode.beliefs import iter_batches, select_episodes, split_refs
@@ -186,6 +257,7 @@ def test_episode_sums_roundtrip(tmp_path: Path) -> None:
     (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--train_episodes=1"], "--train_episodes"),
     (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--controls=[memory]"], "--controls"),
     (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--decoders=[]"], "--decoders"),
+    (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--logistic_stride=0"], "--logistic_stride"),
     (["--data.root=DATA", "--out=OUT", "--ckpt_path=CKPT", "--targets=[altitude]"], "--targets"),
     (["--data.root=DATA", "--out=OUT", "--ckpt_path=MISSING"], "--ckpt_path"),
     (["--data.root=NODATA", "--out=OUT", "--ckpt_path=CKPT"], "dataset.json"),
@@ -297,6 +369,30 @@ def test_the_preconditioned_logistic_path_reaches_each_penalty_s_optimum() -> No
             ref = reference(target.kind, fit.penalty, k)
             np.testing.assert_allclose(fit.predict(x), ref, atol=2e-3)
             np.testing.assert_allclose(fast.predict(x), ref, atol=1e-2)
+
+
+def test_logistic_on_rows_rotated_once_is_the_same_fit() -> None:
+    """A design's train rows rotated once into the principal axes (`rotate`, shared by every target
+    on them) give exactly the fit `fit_logistic` makes rotating them itself; a subset of the rotated
+    rows (``logistic_stride``) is the fit on those rows."""
+    from embodied_aux.decode.decoders import RidgeSolver, fit_logistic, rotate
+    from embodied_aux.decode.targets import Target
+
+    rng = np.random.default_rng(5)
+    x = _correlated(400, 12, 1)
+    cells = (x[:, :3] + rng.logistic(size=(400, 3)) > 0.5).astype(np.float64)
+    classes = np.argmax(x[:, :4] + rng.gumbel(size=(400, 4)), axis=1)[:, None].astype(np.float64)
+    basis = RidgeSolver(x).basis()
+    z = rotate(x, basis)
+    for t, y in ((Target("m", "map", ("objectnav",)), cells), (Target("c", "classification", ("objectnav",), classes=4), classes)):
+        v = np.ones_like(y, dtype=bool) if t.kind == "map" else np.ones(400, dtype=bool)
+        a = fit_logistic(t, x, y, v, x[:100], y[:100], v[:100], basis=basis)
+        b = fit_logistic(t, x, y, v, x[:100], y[:100], v[:100], basis=basis, rotated=z)
+        assert a.penalty == b.penalty and a.weight.tobytes() == b.weight.tobytes() and a.bias.tobytes() == b.bias.tobytes()
+        even = np.arange(400) % 2 == 0
+        c = fit_logistic(t, x[even], y[even], v[even], x[:100], y[:100], v[:100], basis=basis)
+        d = fit_logistic(t, x, y[even], v[even], x[:100], y[:100], v[:100], basis=basis, rotated=z[torch.as_tensor(even)])
+        np.testing.assert_allclose(c.weight, d.weight, rtol=0, atol=1e-6)
 
 
 def test_the_float32_projection_keeps_the_top_components() -> None:

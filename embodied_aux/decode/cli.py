@@ -32,6 +32,8 @@ def decode_parser() -> OptionParser:
     p.add_argument("--targets", type=list[str] | None, default=None, help="only these targets (default: all; docs/decode.md)")
     p.add_argument("--controls", type=list[Literal[CONTROLS]], default=list(d.controls))  # type: ignore[valid-type]
     p.add_argument("--decoders", type=list[Literal[DECODERS]], default=list(d.decoders))  # type: ignore[valid-type]
+    p.add_argument("--logistic_stride", type=int, default=d.logistic_stride,
+                   help="fit logistic regression on every k-th train step of each episode (1: every step; docs/decode.md)")
     p.add_argument("--embed", type=bool | None, default=None,
                    help="frame datasets: true reads the cached features of the checkpoint's backbone, false the frames; "
                         "default: what the checkpoint was trained on")
@@ -39,6 +41,9 @@ def decode_parser() -> OptionParser:
     p.add_argument("--backbone_args", type=dict[str, Any] | None, default=None)
     p.add_argument("--hidden_size", type=int | None, default=None, help="--untrained: GRU size (512)")
     p.add_argument("--prev_action_embed", type=int | None, default=None, help="--untrained: previous-action embedding (6)")
+    p.add_argument("--episode_cache", type=str | None, default=None,
+                   help="a folder where runs on the same data share the chosen episodes and their targets "
+                        "(episodes-KEY.npz; a study gives its jobs one); default: none")
     add_accelerator(p, help="the agent's forward pass")
     add_wandb_mode(p)
     p.add_argument("--wandb.project", type=str, default="embodied-aux")
@@ -54,7 +59,8 @@ def settings_of(a: Any) -> Any:
 
     return DecodeSettings(tasks=tuple(tasks_from(a.tasks, PROBE_TASKS) or ()), seed=a.seed, train_episodes=a.train_episodes, val_episodes=a.val_episodes,
                           test_episodes=a.test_episodes, targets=None if a.targets is None else tuple(a.targets), controls=tuple(dict.fromkeys(a.controls)),
-                          decoders=tuple(dict.fromkeys(a.decoders)), max_frames_per_batch=a.data.max_frames_per_batch,
+                          decoders=tuple(dict.fromkeys(a.decoders)), logistic_stride=a.logistic_stride,
+                          max_frames_per_batch=a.data.max_frames_per_batch,
                           device=torch_device(a.accelerator)).check()
 
 
@@ -75,7 +81,7 @@ def decode_main(argv: Sequence[str]) -> int:
     pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path, where="--ckpt_path: ")
     res = run_decode(pretrained, a.data.root, a.out, settings, backbone=a.backbone, backbone_args=a.backbone_args,
                      hidden_size=a.hidden_size, prev_action_embed=a.prev_action_embed, embed=a.embed,
-                     wandb=WandbTarget(a.wandb.mode, a.wandb.project, a.wandb.group, a.wandb.name))
+                     wandb=WandbTarget(a.wandb.mode, a.wandb.project, a.wandb.group, a.wandb.name), episode_cache=a.episode_cache)
     print(markdown_table(res))
     tests = ", ".join(f"{task}: {n['test']} test episodes" for task, n in res.episodes.items())
     print(f"\nvalue [95 % CI over test houses] ({tests}); differences paired on the same episodes")

@@ -279,19 +279,27 @@ class DecodeOwner(JobOwner):
     architecture (``decode.json``)."""
 
     kind, subcommand, config_file, result_file = "decode", "decode", "decode.yaml", "decode.json"
-    placement = ("data.root", "fit_run", "accelerator", "wandb", "out")
+    placement = ("data.root", "fit_run", "accelerator", "wandb", "out", "episode_cache")
     #: the controls each checkpoint's job runs beside its belief (the untrained one is its own job)
     controls = ("memoryless", "constant", "shuffled")
+    #: folder beside the decoding jobs' own where they share the chosen episodes and their targets
+    #: (`embodied_aux.decode.episodes`): checkpoint-independent, so built by the first job and read by the rest
+    episode_cache = ".episodes"
 
     def config(self, cfg: StudyConfig, spec: DecodeSpec, data_root: Path, seed: int, run_dir: Path, name: str,
                decoded: dict[str, Any]) -> dict[str, Any]:
         """The decoding job of ``decoded`` (``{"fit_run": DIR}``, or ``{"untrained": True, "backbone":
         ..., ...}``) at ``seed``, with the section's settings; ``name``: its W&B name."""
+        from embodied_aux.decode.settings import DecodeSettings
+
         accelerator = "cuda" if cfg.trainer.get("accelerator") in ("gpu", "cuda") else "cpu"
+        # logistic_stride is written out (not left to decode's default) so that a changed default is a new job
         return {**decoded, "data": {"root": str(data_root)}, "tasks": list(spec.tasks or cfg.tasks), "seed": seed,
                 "train_episodes": spec.train_episodes, "val_episodes": spec.val_episodes, "test_episodes": spec.test_episodes,
-                "controls": list(self.controls), "decoders": list(spec.decoders), "accelerator": accelerator,
-                "wandb": {"project": cfg.wandb.project, "group": cfg.group, "name": name}, "out": str(run_dir)}
+                "controls": list(self.controls), "decoders": list(spec.decoders),
+                "logistic_stride": DecodeSettings().logistic_stride, "accelerator": accelerator,
+                "wandb": {"project": cfg.wandb.project, "group": cfg.group, "name": name}, "out": str(run_dir),
+                "episode_cache": str(Path(run_dir).parent / self.episode_cache)}
 
     def legacy_fingerprint(self, cfg: StudyConfig, spec: DecodeSpec, seed: int, fit_fingerprint: str | None = None) -> str:
         key = [spec.tasks or cfg.tasks, spec.train_episodes, spec.val_episodes, spec.test_episodes, spec.decoders]
