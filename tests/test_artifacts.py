@@ -190,6 +190,9 @@ def test_parsers_and_modules_accept_exactly_the_defined_tasks() -> None:
         return {v for t in (get_args(action._typehint) or (action._typehint,)) for v in (get_args(t) or (t,)) if isinstance(v, str)}
 
     assert set(PROBE_TASKS) <= set(TASKS)
-    assert choices(evaluate_parser(), "task") == set(PROBE_TASKS) == choices(jobs.evaluate_parser(), "task")
+    # evaluate's --tasks is a list checked by options.tasks_from against the choices its help names
+    tasks_help = next(a.help for a in evaluate_parser()._actions if a.dest == "tasks")  # type: ignore[attr-defined]
+    assert f"some of {', '.join(PROBE_TASKS)}," in tasks_help
+    assert choices(jobs.evaluate_parser(), "task") == set(PROBE_TASKS)
     assert EVAL_TASKS == PROBE_TASKS and get_args(ProbeTask) == PROBE_TASKS
     assert tuple(TASK_TITLES) == PROBE_TASKS and tuple(BASELINE_STYLES) == STAT_BASELINES

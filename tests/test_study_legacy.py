@@ -78,7 +78,12 @@ def test_the_planner_plans_what_the_legacy_planner_planned() -> None:
         subcommand = was["command"][3]
         assert now["command"][3:] == [subcommand, f"--config={job.run_dir / job.owner.config_file}"], job.name
         parser = _parser(subcommand)
-        assert _options(parser, [f"--config={job.files[job.owner.config_file]}"]) == _options(parser, was["command"][4:]), job.name
+        legacy_argv = was["command"][4:]
+        if job.kind == "decode":
+            # the one option the legacy planner had no word for: where a study's decoding jobs share
+            # their episodes (a placement, outside the fingerprint, that changes no figure)
+            legacy_argv = [*legacy_argv, f"--episode_cache={job.run_dir.parent / '.episodes'}"]
+        assert _options(parser, [f"--config={job.files[job.owner.config_file]}"]) == _options(parser, legacy_argv), job.name
 
 
 @pytest.fixture
