@@ -86,14 +86,17 @@ def test_the_planner_plans_what_the_legacy_planner_planned() -> None:
         assert _options(parser, [f"--config={job.files[job.owner.config_file]}"]) == _options(parser, legacy_argv), job.name
 
 
+def _copied_study(folder: Path, dest: Path) -> Path:
+    """A committed study folder copied to ``dest`` (a test may write into it); skipped when absent."""
+    if not (folder / "study.yaml").is_file():
+        pytest.skip(f"{folder} is not in this checkout")
+    shutil.copytree(folder, dest)
+    return dest
+
+
 @pytest.fixture
 def legacy_study(tmp_path: Path) -> Path:
-    folder = LEGACY / "study"
-    if not (folder / "study.yaml").is_file():
-        pytest.skip("the legacy study folder is not in this checkout")
-    out = tmp_path / "study"
-    shutil.copytree(folder, out)
-    return out
+    return _copied_study(LEGACY / "study", tmp_path / "study")
 
 
 def test_a_legacy_study_folder_resumes_without_rerunning_a_job(legacy_study: Path) -> None:
@@ -106,19 +109,7 @@ def test_a_legacy_study_folder_resumes_without_rerunning_a_job(legacy_study: Pat
         assert job.is_finished(), job.name
         assert job.accepts(read_job_status(job.run_dir)["fingerprint"]), job.name
 
-    class Refuses:
-        cwd = None
-
-        def capacity(self, parallel: int) -> int:
-            return parallel
-
-        def start(self, batch: list) -> list:
-            raise AssertionError(f"started {[j.name for j in batch]}")
-
-        def stop(self, handles: list) -> None:
-            pass
-
-    summary = run_jobs(jobs, launcher=Refuses(), log=lambda m: None)  # type: ignore[arg-type]
+    summary = run_jobs(jobs, launcher=_Refuses(), log=lambda m: None)  # type: ignore[arg-type]
     assert sorted(summary.skipped) == sorted(j.name for j in jobs) and not summary.stale and not summary.failed
 
 
@@ -174,12 +165,7 @@ def plan_v1_study(tmp_path: Path) -> Path:
     """``tests/data/plan-v1-study``: the legacy study's config, planned (a version-1 ``jobs.json``,
     jobs as command lines with fingerprints of hand-picked fields) and fake-run by the code before
     the jobs' config files (its ``make.py`` says how)."""
-    folder = PLAN_V1 / "study"
-    if not (folder / "study.yaml").is_file():
-        pytest.skip("the plan-v1 study folder is not in this checkout")
-    out = tmp_path / "plan-v1-study"
-    shutil.copytree(folder, out)
-    return out
+    return _copied_study(PLAN_V1 / "study", tmp_path / "plan-v1-study")
 
 
 class _Refuses:
