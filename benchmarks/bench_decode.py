@@ -190,6 +190,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--probe_max_frames_per_batch", type=int, default=512, help="the study's probe batch (reference: 512)")
     p.add_argument("--probe_lr", type=float, default=3e-3, help="the study's probe learning rate (reference: 3e-3)")
     p.add_argument("--study_probe_frames", type=int, default=300_000, help="the study's probe budget per task (reference: 300,000)")
+    p.add_argument("--study_curve_frames", type=str, default="30000,100000",
+                   help="the study's learning-curve budgets per task, comma-separated (reference: 30,000 and 100,000; '' for none)")
+    p.add_argument("--end_to_end", type=_flag, default=True,
+                   help="also time a short end-to-end probe per task: the study's upper-bound probes, counted in the whole-study share")
     p.add_argument("--checkpoints", type=int, default=61, help="pretrained checkpoints the study decodes (reference: 61)")
     p.add_argument("--seeds", type=int, default=3, help="seeds: one untrained-architecture decoding job each (reference: 3)")
     p.add_argument("--compare", type=_flag, default=False,
@@ -227,18 +231,25 @@ def main(argv: list[str] | None = None) -> int:
         def on_train_end(self, trainer: Any, module: Any) -> None:
             self.wall, self.cpu = time.perf_counter() - self.t0, _cpu() - self.c0
 
-    probe: dict[str, Any] = {}
-    for task in PROBE_TASKS:
+    curve_frames = [int(f) for f in a.study_curve_frames.split(",") if f.strip()]
+    study_frames = a.study_probe_frames + sum(curve_frames)  # per task: the main probe and the curve points
+
+    def timed_probe(task: str, end_to_end: bool) -> dict[str, Any]:
         clock = Clock()
-        shutil.rmtree(a.work / f"probe-{task}", ignore_errors=True)
-        res = run_probe(PretrainedAgent.load(ckpt), a.data_root,
+        name = f"{'end_to_end' if end_to_end else 'probe'}-{task}"
+        shutil.rmtree(a.work / name, ignore_errors=True)
+        res = run_probe(None if end_to_end else PretrainedAgent.load(ckpt), a.data_root,
                         ProbeSettings(task=task, seed=0, max_frames=a.probe_frames, lr=a.probe_lr, max_frames_per_batch=a.probe_max_frames_per_batch,
-                                      val_split=None, num_workers=0, accelerator="cpu", embed=embed),
-                        out_dir=a.work / f"probe-{task}", resume=False, callbacks=[clock], progress_bar=False)
+                                      val_split=None, num_workers=0, accelerator="cpu", embed=embed, end_to_end=end_to_end),
+                        out_dir=a.work / name, resume=False, callbacks=[clock], progress_bar=False)
         rate = res.frames / clock.cpu
-        probe[task] = {"frames": res.frames, "steps": res.steps, "train_cpu_s": round(clock.cpu, 2), "train_wall_s": round(clock.wall, 2),
-                       "frames_per_cpu_s": round(rate, 1),
-                       "extrapolated_train_cpu_s_at_study_budget": round(a.study_probe_frames / rate, 1)}
+        return {"frames": res.frames, "steps": res.steps, "train_cpu_s": round(clock.cpu, 2), "train_wall_s": round(clock.wall, 2),
+                "frames_per_cpu_s": round(rate, 1),
+                "extrapolated_train_cpu_s_at_study_budget": round(a.study_probe_frames / rate, 1),
+                "extrapolated_train_cpu_s_with_curves": round(study_frames / rate, 1)}
+
+    probe = {task: timed_probe(task, False) for task in PROBE_TASKS}
+    end_to_end = {task: timed_probe(task, True) for task in PROBE_TASKS} if a.end_to_end else None
 
     # after the probes: the feature cache they read exists, so decoding is timed without building it
     from embodied_aux.data import validate
@@ -278,6 +289,14 @@ def main(argv: list[str] | None = None) -> int:
         "extrapolated_decode_share_of_study_probe_training": round(
             (cold_cpu + startup + job_cpu * (a.checkpoints + a.seeds - 1)) / (probe_cpu_study * a.checkpoints), 4),
     }
+    if end_to_end is not None:
+        # the whole study's probe training: every checkpoint's frozen probes at the main budget and at each curve
+        # budget, and each seed's end-to-end probes at the same budgets (the study's upper-bound row)
+        whole = (a.checkpoints * sum(v["extrapolated_train_cpu_s_with_curves"] for v in probe.values())
+                 + a.seeds * sum(v["extrapolated_train_cpu_s_with_curves"] for v in end_to_end.values()))
+        figures["extrapolated_probe_train_cpu_s_whole_study"] = round(whole, 1)
+        figures["extrapolated_decode_share_of_whole_study_probe_training"] = round(
+            (cold_cpu + startup + job_cpu * (a.checkpoints + a.seeds - 1)) / whole, 4)
     contended = max(load_before[0], load_after[0]) > (os.cpu_count() or 1)
     note = ("measured while other work ran on this machine (load average above its cores): wall times are inflated, "
             "CPU-seconds less so (shared caches)") if contended else ""
@@ -286,13 +305,15 @@ def main(argv: list[str] | None = None) -> int:
         "load_average": {"before": [round(x, 2) for x in load_before], "after": [round(x, 2) for x in load_after]},
         "contended": contended, "data_root": str(a.data_root), "data_preset": _preset(a.data_root), "checkpoint": str(ckpt),
         "embed": a.embed,
-        "study": {"probe_frames_per_task": a.study_probe_frames, "checkpoints": a.checkpoints, "seeds": a.seeds},
+        "study": {"probe_frames_per_task": a.study_probe_frames, "curve_frames_per_task": curve_frames, "checkpoints": a.checkpoints,
+                  "seeds": a.seeds},
         "decode_cold": {"cpu_s": round(cold_cpu, 2), "wall_s": round(cold_wall, 2), "cpu_s_by_phase": cold_phases},
         "decode": {"cpu_s": round(decode_cpu, 2), "wall_s": round(decode_wall, 2), "cpu_s_by_phase": phases,
                    "job_startup_cpu_s": round(startup, 2), "timings": dec.timings, "controls": list(settings.controls),
                    "decoders": list(settings.decoders), "logistic_stride": settings.logistic_stride, "episodes": dec.episodes,
                    "steps": dec.steps},
-        "probe": probe, **({"previous_solvers": compare} if compare is not None else {}),
+        "probe": probe, **({"end_to_end": end_to_end} if end_to_end is not None else {}),
+        **({"previous_solvers": compare} if compare is not None else {}),
         "extrapolated": ["probe.*.extrapolated_train_cpu_s_at_study_budget", "extrapolated_*: the probe's training CPU at the "
                          "study's budget from its frames per CPU-second on the short probe"]}, note=note)
     print(json.dumps({"decode_cpu_s_by_phase": phases, "decode_cold_cpu_s_by_phase": cold_phases, "decode_cold_cpu_s": round(cold_cpu, 2),

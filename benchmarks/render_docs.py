@@ -388,6 +388,14 @@ def block_decode_cost() -> list[str]:
              ["decoding job / probe training per checkpoint (extrapolated)", share(f["extrapolated_decode_share_per_checkpoint"])],
              [f"the whole study's decoding / its probes' training ({f['study']['checkpoints']} checkpoints, {f['study']['seeds']} "
               "untrained jobs; extrapolated)", share(f["extrapolated_decode_share_of_study_probe_training"])]]
+    if "extrapolated_decode_share_of_whole_study_probe_training" in f:
+        curves = " and ".join(f"{c:,}" for c in f["study"].get("curve_frames_per_task", [])) or "no"
+        rows += [["the end-to-end probe's training, frames per CPU-second (measured, both tasks)",
+                  num(sum(v["frames"] for v in f["end_to_end"].values()) / sum(v["train_cpu_s"] for v in f["end_to_end"].values()), ",.0f")],
+                 [f"the whole study's probe training: every frozen and end-to-end probe, at the main budget and the curves' {curves} "
+                  "frames (extrapolated)", num(f["extrapolated_probe_train_cpu_s_whole_study"], ",.0f")],
+                 ["**the whole study's decoding / all its probes' training** (extrapolated)",
+                  share(f["extrapolated_decode_share_of_whole_study_probe_training"])]]
     steps = sum(n for per in d["steps"].values() for n in per.values())
     data = f"the `{f['data_preset']}` preset's data" if f.get("data_preset") else "its data"
     return table([f"one checkpoint's decoding job on {data} ({steps:,} steps decoded)", "CPU-s"], rows, ["---", "---:"]) + \

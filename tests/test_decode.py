@@ -309,8 +309,11 @@ def test_the_closed_form_ridge_path_is_ridge_at_each_penalty() -> None:
             if sklearn is not None:
                 ref = sklearn.Ridge(alpha=p * n, solver="cholesky").fit(x[rows], y[rows])
                 np.testing.assert_allclose(fit.weight, ref.coef_.T, rtol=1e-6, atol=1e-9)
-    # the eigendecompositions are kept per row set: the two sets above, nothing else
-    assert len(solver._eig) == 2
+    # all the rows are solved through one eigendecomposition (logistic regression's basis), the subset
+    # through its Cholesky factors, one per penalty, each kept: nothing else was decomposed
+    assert len(solver._eig) == 1 and len(solver._subsets) == 1
+    subset_n = int((np.arange(300) % 7 != 0).sum())
+    assert sorted(next(iter(solver._subsets.values()))[3]) == sorted(p * subset_n for p in RIDGE_PENALTIES)
 
 
 def test_the_preconditioned_logistic_path_reaches_each_penalty_s_optimum() -> None:

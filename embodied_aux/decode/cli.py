@@ -34,6 +34,8 @@ def decode_parser() -> OptionParser:
     p.add_argument("--decoders", type=list[Literal[DECODERS]], default=list(d.decoders))  # type: ignore[valid-type]
     p.add_argument("--logistic_stride", type=int, default=d.logistic_stride,
                    help="fit logistic regression on every k-th train step of each episode (1: every step; docs/decode.md)")
+    p.add_argument("--logistic_max_iter", type=int, default=d.logistic_max_iter,
+                   help="L-BFGS iterations per penalty of the logistic path at most (docs/decode.md)")
     p.add_argument("--embed", type=bool | None, default=None,
                    help="frame datasets: true reads the cached features of the checkpoint's backbone, false the frames; "
                         "default: what the checkpoint was trained on")
@@ -60,6 +62,7 @@ def settings_of(a: Any) -> Any:
     return DecodeSettings(tasks=tuple(tasks_from(a.tasks, PROBE_TASKS) or ()), seed=a.seed, train_episodes=a.train_episodes, val_episodes=a.val_episodes,
                           test_episodes=a.test_episodes, targets=None if a.targets is None else tuple(a.targets), controls=tuple(dict.fromkeys(a.controls)),
                           decoders=tuple(dict.fromkeys(a.decoders)), logistic_stride=a.logistic_stride,
+                          logistic_max_iter=a.logistic_max_iter,
                           max_frames_per_batch=a.data.max_frames_per_batch,
                           device=torch_device(a.accelerator)).check()
 

@@ -144,12 +144,14 @@ class LinearFit:
 class RidgeSolver:
     """Ridge regression of many targets on one design, for a grid of penalties, in closed form.
 
-    The Gram matrix and column sums of the standardised train rows are computed once; a target
+    The Gram matrix and column sums of the standardised train rows are computed once. On all the
+    rows a fit solves through their eigendecomposition, which logistic regression needs anyway (it
+    is what preconditions it: `fit_logistic`'s ``basis``), for every penalty at once; a target
     fitted on a subset of rows (the position 25 steps ago exists only from step 25) subtracts the
-    excluded rows' share, centres, and solves through one eigendecomposition for every penalty
-    (kept per row set, so every target on the same rows shares it). The eigendecomposition of all
-    the rows is also what preconditions logistic regression (`fit_logistic`'s ``basis``). Linear
-    algebra runs in torch (float64), so it runs on the threads torch is given.
+    excluded rows' share, centres, and solves by one Cholesky factorisation per penalty (several
+    times cheaper than an eigendecomposition of each subset, and as exact). Both are kept per row
+    set, so every target on the same rows shares them. Linear algebra runs in torch (float64), so
+    it runs on the threads torch is given.
     """
 
     def __init__(self, x: np.ndarray) -> None:
@@ -159,18 +161,26 @@ class RidgeSolver:
         self.gram = self.x.T @ self.x
         self.sums = self.x.sum(dim=0)
         self._eig: dict[bytes, tuple[Any, Any, Any, int]] = {}
+        self._subsets: dict[bytes, tuple[Any, Any, int, dict[float, Any]]] = {}
+
+    def _centred(self, rows: np.ndarray) -> tuple[Any, Any, int]:
+        """(centred Gram [D, D], mean [D], n) of the rows ``rows``."""
+        import torch
+
+        gram, sums, n = self.gram, self.sums, int(rows.sum())
+        if n < len(rows):
+            out = self.x[torch.as_tensor(~rows)]
+            gram, sums = gram - out.T @ out, sums - out.sum(dim=0)
+        mean = sums / max(n, 1)
+        return gram - n * torch.outer(mean, mean), mean, n
 
     def _decomposition(self, rows: np.ndarray) -> tuple[Any, Any, Any, int]:
         import torch
 
         key = np.packbits(rows).tobytes()
         if key not in self._eig:
-            gram, sums, n = self.gram, self.sums, int(rows.sum())
-            if n < len(rows):
-                out = self.x[torch.as_tensor(~rows)]
-                gram, sums = gram - out.T @ out, sums - out.sum(dim=0)
-            mean = sums / max(n, 1)
-            vals, vecs = torch.linalg.eigh(gram - n * torch.outer(mean, mean))
+            gram, mean, n = self._centred(rows)
+            vals, vecs = torch.linalg.eigh(gram)
             self._eig[key] = (vals.clamp(min=0.0), vecs, mean, n)
         return self._eig[key]
 
@@ -178,6 +188,24 @@ class RidgeSolver:
         """(variances [D], principal axes [D, D] as columns, mean [D]) of all the train rows."""
         vals, vecs, mean, n = self._decomposition(np.ones(self.x.shape[0], dtype=bool))
         return (vals / max(n, 1)).numpy(), vecs.numpy(), mean.numpy()
+
+    def _subset_weights(self, rows: np.ndarray, xty: Any, alphas: Any) -> tuple[Any, Any]:
+        """([penalties, D, d] ridge weights for the centred ``X' y`` of the subset ``rows``, mean [D]):
+        one Cholesky factorisation of ``G_c + alpha I`` per penalty, kept per row set."""
+        import torch
+
+        key = np.packbits(rows).tobytes()
+        if key not in self._subsets:
+            gram, mean, n = self._centred(rows)
+            self._subsets[key] = (gram, mean, n, {})
+        gram, mean, _, factors = self._subsets[key]
+        eye = torch.eye(gram.shape[0], dtype=gram.dtype)
+        out = []
+        for a in alphas.tolist():
+            if a not in factors:
+                factors[a] = torch.linalg.cholesky(gram + a * eye)
+            out.append(torch.cholesky_solve(xty, factors[a]))
+        return torch.stack(out), mean
 
     def fit(self, y: np.ndarray, rows: np.ndarray, x_val: np.ndarray, y_val: np.ndarray, rows_val: np.ndarray,
             penalties: Sequence[float] = RIDGE_PENALTIES) -> LinearFit:
@@ -189,14 +217,18 @@ class RidgeSolver:
         import torch
 
         rows = np.asarray(rows, dtype=bool)
-        vals, vecs, mean, n = self._decomposition(rows)
+        n = int(rows.sum())
         yt = torch.as_tensor(np.asarray(y, dtype=np.float64))
         keep = torch.as_tensor(rows)
         ybar = yt[keep].mean(dim=0)
         yc = (yt - ybar) * keep[:, None]  # centred on the rows, 0 elsewhere: X' y_c = X_c' y_c
-        proj = vecs.T @ (yc.T @ self.x).T  # [D, d]: V' X_c' y_c (products with the few columns first: faster)
+        xty = (yc.T @ self.x).T  # [D, d] (the product with the few columns first: faster)
         alphas = torch.as_tensor([float(p) * max(n, 1) for p in penalties], dtype=torch.float64)
-        weights = vecs @ (proj[None] / (vals[None, :, None] + alphas[:, None, None]))  # [penalties, D, d]
+        if n == len(rows):
+            vals, vecs, mean, _ = self._decomposition(rows)
+            weights = vecs @ ((vecs.T @ xty)[None] / (vals[None, :, None] + alphas[:, None, None]))  # [penalties, D, d]
+        else:
+            weights, mean = self._subset_weights(rows, xty, alphas)
         d = yt.shape[1]
         xv = torch.as_tensor(np.asarray(x_val, dtype=np.float64)[rows_val]) - mean
         yv = torch.as_tensor(np.asarray(y_val, dtype=np.float64)[rows_val])
@@ -333,8 +365,9 @@ def rotate(x: np.ndarray, basis: tuple[np.ndarray, np.ndarray, np.ndarray], dtyp
     import torch
 
     _, axes, mean = basis
-    z = (torch.as_tensor(np.asarray(x, dtype=np.float64)) - torch.as_tensor(mean)) @ torch.as_tensor(axes)
-    return z.to(torch.float32 if dtype is None else dtype)
+    dtype = torch.float32 if dtype is None else dtype
+    # in the fit's own precision: a float64 product rounded to float32 afterwards costs twice as much for nothing
+    return (torch.as_tensor(np.asarray(x, dtype=np.float64)) - torch.as_tensor(mean)).to(dtype) @ torch.as_tensor(axes).to(dtype)
 
 
 def constant_predictions(target: Target, y_train: np.ndarray, valid_train: np.ndarray, n: int) -> np.ndarray:

@@ -318,7 +318,7 @@ def _decode_rep(name: str, design: _Design, ys: dict[str, dict[str, np.ndarray]]
                     if every is not None:
                         y, v, z = y[every], v[every], z[torch.as_tensor(every)]
                     fit = fit_logistic(t, xs["train"], y, v, xs["val"], ys["val"][t.name], vs["val"][t.name], basis=design.ridge.basis(),
-                                       rotated=z)
+                                       rotated=z, max_iter=settings.logistic_max_iter)
                     record("linear", t, predict_classes(t, fit.predict(xs["test"])))
             penalties[sums_key(task, name, "linear", t.name, "penalty")] = fit.penalty
     if "mlp" in settings.decoders:

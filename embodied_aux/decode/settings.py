@@ -35,6 +35,11 @@ class DecodeSettings:
             the same example, and logistic regression was most of a decoding job's fitting CPU
             (2: half of it; docs/decode.md, Cost, gives what it moves). 1: every step. Ridge and the
             MLP use every step, val and test are scored on every step.
+        logistic_max_iter: L-BFGS iterations per penalty of the logistic path at most (its fits
+            are preconditioned and warm-started down the path). 20 ends within a few thousandths of
+            each probability of the optimum on a badly conditioned test problem; 10 costs half as
+            much, moved a study's val and test figures by under a hundredth, but ends up to 0.05
+            from the optimum there (docs/decode.md, Cost).
         max_frames_per_batch: real frames per forward pass of the agent.
         device: ``cpu`` or ``cuda`` for the agent's forward pass (decoders fit on the CPU).
     """
@@ -48,6 +53,7 @@ class DecodeSettings:
     controls: tuple[str, ...] = CONTROLS
     decoders: tuple[str, ...] = DECODERS
     logistic_stride: int = 2
+    logistic_max_iter: int = 20
     max_frames_per_batch: int = 2048
     device: str = "cpu"
 
@@ -79,6 +85,8 @@ class DecodeSettings:
             raise OptionError(f"--decoders: expected some of {', '.join(DECODERS)}, got {list(self.decoders)}")
         if self.logistic_stride < 1:
             raise OptionError(f"--logistic_stride: must be >= 1 (1: every train step), got {self.logistic_stride}")
+        if self.logistic_max_iter < 1:
+            raise OptionError(f"--logistic_max_iter: must be >= 1, got {self.logistic_max_iter}")
         if self.max_frames_per_batch < 1:
             raise OptionError(f"--data.max_frames_per_batch: must be >= 1, got {self.max_frames_per_batch}")
         if self.device not in ("cpu", "cuda"):

@@ -293,11 +293,12 @@ class DecodeOwner(JobOwner):
         from embodied_aux.decode.settings import DecodeSettings
 
         accelerator = "cuda" if cfg.trainer.get("accelerator") in ("gpu", "cuda") else "cpu"
-        # logistic_stride is written out (not left to decode's default) so that a changed default is a new job
+        # the logistic path's stride and iterations are written out (not left to decode's defaults) so that a changed default is a new job
         return {**decoded, "data": {"root": str(data_root)}, "tasks": list(spec.tasks or cfg.tasks), "seed": seed,
                 "train_episodes": spec.train_episodes, "val_episodes": spec.val_episodes, "test_episodes": spec.test_episodes,
                 "controls": list(self.controls), "decoders": list(spec.decoders),
-                "logistic_stride": DecodeSettings().logistic_stride, "accelerator": accelerator,
+                "logistic_stride": DecodeSettings().logistic_stride,
+                "logistic_max_iter": DecodeSettings().logistic_max_iter, "accelerator": accelerator,
                 "wandb": {"project": cfg.wandb.project, "group": cfg.group, "name": name}, "out": str(run_dir),
                 "episode_cache": str(Path(run_dir).parent / self.episode_cache)}
 
