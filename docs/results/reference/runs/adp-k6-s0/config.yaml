@@ -142,5 +142,5 @@ probe:
   num_workers: 0
   enabled: true
   barrier: true
-ckpt_path: null
+ckpt_path: /work/worktrees/study/studies/reference/runs/adp-k6-s0/checkpoints/last.ckpt
 weights_only: null
