@@ -693,3 +693,26 @@ def test_frame_budget_spent_before_a_resume_trains_no_further_step(tmp_path: Pat
     assert resumed.global_step == 3  # no fourth step: the restored count already met the budget
     saved = torch.load(tmp_path / "last.ckpt", weights_only=True)["state_dict"]
     assert torch.equal(model.layer.weight, saved["layer.weight"])
+
+
+def test_a_study_folder_s_study_yaml_given_back_as_config_plans_the_same_jobs(tmp_path: Path) -> None:
+    """``study.yaml`` records the folders the study resolved (``resolved_*``) beside its options; read back
+    as ``--config`` (to rerun a committed study elsewhere) those are ignored, and the plan is the same:
+    every job's name, kind and fingerprint."""
+    first = tmp_path / "first"
+    cfg_path = tmp_path / "s.yaml"
+    cfg_path.write_text(yaml.safe_dump({
+        "name": "again", "out": str(first), "runner": FAKE, "seeds": [0, 1], "embed": False,
+        "data": {"preset": "tiny"}, "wandb": {"mode": "disabled"},
+        "objectives": [{"loss": "imitation"}, {"loss": "hindsight_traj"}]}))
+    assert study_main(["--config", str(cfg_path), "--dry_run=true"]) == 0
+    saved = yaml.safe_load((first / "study.yaml").read_text())
+    assert saved.get("resolved_data_root")  # what the test is about: the keys a plain config does not have
+    second = tmp_path / "second"
+    assert study_main(["--config", str(first / "study.yaml"), f"--out={second}", "--dry_run=true"]) == 0
+
+    def plan(out: Path) -> list[tuple[str, str, str]]:
+        jobs = json.loads((out / "jobs.json").read_text())["jobs"]
+        return sorted((j["name"], j["kind"], j["fingerprint"]) for j in jobs)
+
+    assert plan(first) == plan(second) and len(plan(first)) > 4

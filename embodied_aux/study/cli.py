@@ -15,7 +15,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Optional
 
 from embodied_aux.atomic import atomic_write_text
 from embodied_aux.data.schema import TASKS
@@ -39,7 +39,14 @@ def _study_parser(prog: str = "embodied-aux study") -> Any:
     parser.list_aliases["--task"] = "--tasks"  # as every subcommand spells it: --task=objectnav, --tasks=a,b
     parser.add_argument("--dry_run", type=bool, default=False, help="write study.yaml and run configs, run nothing")
     parser.add_argument("--no_report", type=bool, default=False, help="skip results.csv/report.md/W&B at the end")
+    # a study folder's study.yaml records the folders it resolved (`_study_dump`); given back as --config, they are
+    # ignored: the study resolves them again from data.root and out
+    for key in _RESOLVED:
+        parser.add_argument(f"--{key}", type=Optional[str], default=None, help="recorded in study.yaml; ignored when read back")
     return parser
+
+
+_RESOLVED = ("resolved_data_root", "resolved_run_root")
 
 
 def parse_study_args(argv: list[str], prog: str = "embodied-aux study") -> tuple[StudyConfig, dict[str, Any]]:
@@ -48,6 +55,8 @@ def parse_study_args(argv: list[str], prog: str = "embodied-aux study") -> tuple
     ns = parser.parse_args(argv)  # a mistake: one OptionError line, as every subcommand's
     extras = {"dry_run": bool(ns.pop("dry_run")), "no_report": bool(ns.pop("no_report"))}
     ns.pop("config", None)
+    for key in _RESOLVED:
+        ns.pop(key, None)
     init = parser.instantiate(ns)
     fields = {f.name for f in dataclasses.fields(StudyConfig)}
     cfg = StudyConfig(**{k: getattr(init, k) for k in fields})
