@@ -398,8 +398,19 @@ def block_decode_cost() -> list[str]:
                   share(f["extrapolated_decode_share_of_whole_study_probe_training"])]]
     steps = sum(n for per in d["steps"].values() for n in per.values())
     data = f"the `{f['data_preset']}` preset's data" if f.get("data_preset") else "its data"
-    return table([f"one checkpoint's decoding job on {data} ({steps:,} steps decoded)", "CPU-s"], rows, ["---", "---:"]) + \
+    out = table([f"one checkpoint's decoding job on {data} ({steps:,} steps decoded)", "CPU-s"], rows, ["---", "---:"]) + \
         ["", provenance([r], "contended machine; " if f.get("contended") else "")]
+    # the short probe's frame rate moves between runs more than decoding does: the spread over the quiet records on this data
+    same = [x for x in load_records("bench_decode", ROOT) if x["figures"].get("data_root") == f.get("data_root")
+            and x["figures"].get("contended") is False and "extrapolated_decode_share_per_checkpoint" in x["figures"]]
+    if len(same) > 1:
+        rates = [x["figures"]["probe_frames_per_cpu_s"] for x in same]
+        per = [x["figures"]["extrapolated_decode_share_per_checkpoint"] * 100 for x in same]
+        jobs = [x["figures"]["decode_job_cpu_s"] for x in same]
+        out += ["", f"Over the {len(same)} records on this data with the machine otherwise idle, a decoding job took "
+                    f"{min(jobs):.1f}-{max(jobs):.1f} CPU-s and the short probe trained {min(rates):,.0f}-{max(rates):,.0f} frames per "
+                    f"CPU-second, so the share per checkpoint (against the main probes alone) ranged {min(per):.1f}-{max(per):.1f} %."]
+    return out
 
 
 # -- studies ---------------------------------------------------------------------------------------------------------
