@@ -193,8 +193,8 @@ def test_study_gains_budgets_and_reruns_nothing(tmp_path: Path, monkeypatch: pyt
                                                  "imitation-s0-probe10000", "imitation-s0-probe300000"]
     assert all(p.stat().st_mtime_ns == m for p, m in mtimes.items())
     assert not any("different config" in m for m in logs)
-    assert {m.split(": skip ")[1] for m in logs if ": skip " in m} == \
-           {"baselines: finished", "end_to_end-s0: finished", "imitation-s0: finished"}
+    assert {m.split("skipped (")[1] for m in logs if "finished before, skipped (" in m} == \
+           {"baselines)", "end_to_end-s0)", "imitation-s0)"}
 
     rows = _csv_rows(out / "results.csv")
     assert len(rows) == 3 * 2 + 2 * 2 + 2 * 2 * 2  # baselines, main e2e + imitation, their 2 budgets
@@ -229,7 +229,7 @@ def test_budget_probe_waits_for_its_fit_and_is_not_started_when_it_fails(tmp_pat
     ran = count.read_text().split()
     assert "imitation-s0" in ran and "imitation-s0-probe1000" not in ran
     assert ran.index("inv_dyn-s0-probe1000") > ran.index("inv_dyn-s0")  # started only after its fit finished
-    assert any(": not started imitation-s0-probe1000: it runs after imitation-s0, which failed" in m for m in logs)
+    assert any("] not started imitation-s0-probe1000: it runs after imitation-s0, which failed" in m for m in logs)
     out = Path(cfg.out)
     assert "imitation-s0-probe1000" in (out / "report.md").read_text()  # listed among the runs without results
 

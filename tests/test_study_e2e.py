@@ -119,7 +119,7 @@ def test_killed_study_resumes_without_redoing_finished_runs(tiny_data: Path, tmp
 
     done = subprocess.run(_study_cmd(out, tiny_data, *extra), capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-4000:]
-    assert "skip imitation-s0: finished" in done.stdout
+    assert "finished before, skipped (imitation-s0)" in done.stdout
     assert first.stat().st_mtime_ns == mtime
     log = (out / "study.log").read_text()
     assert log.count("start imitation-s0") == 1 and log.count("start simple_inv_dyn-s0") == 2

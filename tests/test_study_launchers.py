@@ -161,7 +161,7 @@ def test_submitit_local_failure_is_reported_with_its_log_tail(tmp_path: Path, mo
     failed = [m for m in logs if "FAILED" in m]
     assert len(failed) == 1
     head, *tail = failed[0].splitlines()
-    assert head.startswith("study fake: FAILED inv_dyn-s0 (exit 3) after ") and head.endswith(f"; log: {log_path}")
+    assert head.startswith("study fake: [") and "] FAILED inv_dyn-s0 (exit 3) after " in head and head.endswith(f"; log: {log_path}")
     assert tail[-1].strip() == "| Traceback: fake failure"
     status = json.loads((out / "runs" / "inv_dyn-s0" / "job.json").read_text())
     assert status["status"] == "failed" and status["returncode"] == 3 and status["launcher"] == "submitit_local"
@@ -234,7 +234,7 @@ def test_submitit_local_kill_then_resume_resubmits_only_unfinished(tmp_path: Pat
     env["FAKE_SLEEP"] = "0"
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=90)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "skip imitation-s0: finished" in done.stdout
+    assert "finished before, skipped (imitation-s0)" in done.stdout
     assert sorted(count.read_text().split()) == ["hindsight_obs-s0", "simple_inv_dyn-s0"]
     assert first.stat().st_mtime_ns == mtime
     log = (out / "study.log").read_text()

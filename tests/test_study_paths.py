@@ -236,7 +236,7 @@ def test_study_interrupted_during_a_probe_or_evaluate_job_resumes_with_every_row
     env = {**os.environ, "FAKE_SLEEP": "5"}
     job = out / "runs" / ("imitation-s0-probe300" if stage == "probe" else "evaluate/imitation-s0-objectnav") / "log.txt"
     done = _interrupt_and_resume(cmd, out, job.exists, sig, env, resume_env={**os.environ, "FAKE_SLEEP": "0"})
-    assert "skip imitation-s0: finished" in done.stdout
+    assert "finished before, skipped (imitation-s0)" in done.stdout
     labels = {(r["label"], r.get("probe_frames") or "") for r in _rows(out / "results.csv")}
     assert {"imitation", "end_to_end"} <= {label for label, _ in labels}
     assert (job.parent / ("probe.json" if stage == "probe" else "evaluate.json")).is_file()

@@ -466,7 +466,7 @@ def test_kill_midway_then_resume_fake(tmp_path: Path, sig: signal.Signals) -> No
     env["FAKE_SLEEP"] = "0"
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "skip imitation-s0: finished" in done.stdout
+    assert "finished before, skipped (imitation-s0)" in done.stdout
     assert sorted(count.read_text().split()) == ["hindsight_obs-s0", "simple_inv_dyn-s0"]
     assert first.stat().st_mtime_ns == mtime
     assert len(_csv_rows(out / "results.csv")) == 3 * 2

@@ -32,8 +32,8 @@ if TYPE_CHECKING:
     from embodied_aux.study.config import StudyConfig
     from embodied_aux.study.job import Job
 
-__all__ = ["BENCH_FILE", "BenchRate", "StepSetting", "StudyBench", "bench_parser", "ensure_bench", "job_parts", "main",
-           "measure", "plan_settings"]
+__all__ = ["BENCH_FILE", "BenchRate", "StepSetting", "StudyBench", "bench_parser", "ensure_bench", "expected_cpu_s", "job_parts",
+           "main", "measure", "plan_settings"]
 
 #: The bench stage's figures, in the study folder.
 BENCH_FILE = "bench.json"
@@ -139,22 +139,40 @@ def plan_settings(cfg: StudyConfig, jobs: list[Job]) -> tuple[dict[str, tuple[St
     planned: dict[str, tuple[StepSetting, int]] = {}
     model: dict[str, Any] = {}
     for job in jobs:
-        found: list[tuple[StepSetting, int]] = []
         if job.kind == "fit":
-            run = job.config
-            budget = int((run.get("budget") or {}).get("max_frames") or 0)
-            probe = int((run.get("probe") or {}).get("max_frames") or 0)
-            found = [(pretrain_setting(run), budget), *((s, probe) for s in _fit_probe_settings(run))]
-            model = model or _model_extras(run)
-        elif job.kind in ("end_to_end", "probe"):
-            batch = int((job.config.get("data") or {}).get("max_frames_per_batch") or cfg.probe.max_frames_per_batch)
-            tasks = list(job.config.get("tasks") or cfg.tasks)
-            frames = int(job.config.get("max_frames") or cfg.probe.max_frames)
-            found = [(probe_setting(t, batch, job.kind == "end_to_end"), frames) for t in tasks]
-        for s, frames in found:
+            model = model or _model_extras(job.config)
+        for s, frames in _planned_parts(cfg, job):
             have = planned.get(s.key)
             planned[s.key] = (s, frames + (have[1] if have else 0))
     return planned, model
+
+
+def _planned_parts(cfg: StudyConfig, job: Job) -> list[tuple[StepSetting, int]]:
+    """(setting, frames) of what a planned job trains (none for the kinds that train nothing)."""
+    if job.kind == "fit":
+        run = job.config
+        budget = int((run.get("budget") or {}).get("max_frames") or 0)
+        probe = int((run.get("probe") or {}).get("max_frames") or 0)
+        return [(pretrain_setting(run), budget), *((s, probe) for s in _fit_probe_settings(run))]
+    if job.kind in ("end_to_end", "probe"):
+        batch = int((job.config.get("data") or {}).get("max_frames_per_batch") or cfg.probe.max_frames_per_batch)
+        tasks = list(job.config.get("tasks") or cfg.tasks)
+        frames = int(job.config.get("max_frames") or cfg.probe.max_frames)
+        return [(probe_setting(t, batch, job.kind == "end_to_end"), frames) for t in tasks]
+    return []
+
+
+def expected_cpu_s(cfg: StudyConfig, jobs: list[Job], bench: StudyBench | None) -> dict[str, float]:
+    """The CPU-seconds the bench step takes for what each training job of the plan trains (what
+    the study's console expects of it, `embodied_aux.study.runner.Progress`); the jobs with a
+    setting the bench lacks, and the kinds that train nothing, are left out."""
+    out: dict[str, float] = {}
+    for job in jobs if bench is not None else []:
+        parts = _planned_parts(cfg, job)
+        rates = [bench.rate(s) for s, _ in parts]
+        if parts and all(rates):
+            out[job.name] = sum(frames / r for (_, frames), r in zip(parts, rates) if r)
+    return out
 
 
 def _read_json(path: Path) -> Any:
@@ -366,8 +384,9 @@ def ensure_bench(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job], 
                  log: Callable[[str], None]) -> StudyBench | None:
     """Bench what the plan needs and ``OUT/bench.json`` lacks (everything when the jobs' thread
     count changed); a failed bench is logged and the study goes on without utilization."""
-    from embodied_aux.study.launchers import run_logged
     from embodied_aux.study.job import jobs_prefix
+    from embodied_aux.study.launchers import run_logged
+    from embodied_aux.study.runner import shown_path
 
     path = out / BENCH_FILE
     planned, model = plan_settings(cfg, jobs)
@@ -388,12 +407,13 @@ def ensure_bench(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job], 
     argv = ["bench", f"--data.root={data_root}", f"--settings={json.dumps(settings)}",
             f"--backbone={cfg.backbone}", f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--model={json.dumps(model)}",
             f"--out={path}"]
-    log(f"bench: timing the training step on {len(todo)} setting(s) ({threads or 'default'} threads; log {log_path})")
+    log(f"bench: timing the bare training step on {len(todo)} setting(s), for the report's utilization "
+        f"({threads or 'default'} threads; log {shown_path(log_path)})")
     t0 = time.monotonic()
     code = run_logged(jobs_prefix(cfg) + argv, log_path, log, echo="bench:", env=env, every_s=0.0)
     bench = StudyBench.read(path)
     if code != 0 or bench is None:
-        log(f"bench: failed (exit {code}; see {log_path}); the report's utilization stays unmeasured")
+        log(f"bench: failed (exit {code}; see {shown_path(log_path)}); the report's utilization stays unmeasured")
         return bench
     log(f"bench: done in {time.monotonic() - t0:.0f}s")
     return bench

@@ -23,6 +23,7 @@ from embodied_aux.errors import UserError
 from embodied_aux.procs import alive
 from embodied_aux.study.config import StudyConfig, load_saved_config, validate_config
 from embodied_aux.study.launchers import run_logged
+from embodied_aux.study.runner import describe, shown_path
 
 __all__ = ["study_main", "report_main", "make_data_argv", "parse_study_args", "run_parsed_study", "run_study",
            "with_absolute_paths"]
@@ -39,6 +40,8 @@ def _study_parser(prog: str = "embodied-aux study") -> Any:
     parser.list_aliases["--task"] = "--tasks"  # as every subcommand spells it: --task=objectnav, --tasks=a,b
     parser.add_argument("--dry_run", type=bool, default=False, help="write study.yaml and run configs, run nothing")
     parser.add_argument("--no_report", type=bool, default=False, help="skip results.csv/report.md/W&B at the end")
+    parser.add_argument("--verbose", type=bool, default=False,
+                        help="print each job's command line on the console too (the study log always has them)")
     # a study folder's study.yaml records the folders it resolved (`_study_dump`); given back as --config, they are
     # ignored: the study resolves them again from data.root and out
     for key in _RESOLVED:
@@ -53,7 +56,7 @@ def parse_study_args(argv: list[str], prog: str = "embodied-aux study") -> tuple
     """Parse ``embodied-aux study`` arguments into a `StudyConfig` (types checked) and the extra flags."""
     parser = _study_parser(prog)
     ns = parser.parse_args(argv)  # a mistake: one OptionError line, as every subcommand's
-    extras = {"dry_run": bool(ns.pop("dry_run")), "no_report": bool(ns.pop("no_report"))}
+    extras = {"dry_run": bool(ns.pop("dry_run")), "no_report": bool(ns.pop("no_report")), "verbose": bool(ns.pop("verbose"))}
     ns.pop("config", None)
     for key in _RESOLVED:
         ns.pop(key, None)
@@ -144,8 +147,10 @@ def check_data_tasks(cfg: StudyConfig, root: Path) -> None:
                         f"it holds {', '.join(have) or 'no task'}; {hint}")
 
 
-def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[str], None]) -> Path:
-    """The dataset folder; generated with ``make-data --preset`` when missing and a preset is set."""
+def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[str], None],
+                 detail: Callable[[str], None] | None = None) -> Path:
+    """The dataset folder; generated with ``make-data --preset`` when missing and a preset is set
+    (its command line to ``detail``, the study log)."""
     root = Path(cfg.data.root) if cfg.data.root else out / "data"
     if (root / "dataset.json").exists():
         check_data_tasks(cfg, root)
@@ -155,7 +160,8 @@ def _ensure_data(cfg: StudyConfig, out: Path, prefix: list[str], log: Callable[[
     root.parent.mkdir(parents=True, exist_ok=True)
     log_path = out / "make-data.log"
     argv = make_data_argv(cfg, root)
-    log(f"data: generating the {cfg.data.preset!r} dataset into {root} ({' '.join(argv)}; log {log_path})")
+    log(f"data: generating the {cfg.data.preset!r} dataset into {shown_path(root)} (log {shown_path(log_path)})")
+    (detail or log)(f"data: {' '.join(prefix + argv)}")
     t0 = time.monotonic()
     code = run_logged(prefix + argv, log_path, log, echo="make-data")
     if code != 0 or not (root / "dataset.json").exists():
@@ -213,32 +219,39 @@ def with_absolute_paths(cfg: StudyConfig, cwd: Path | None = None) -> StudyConfi
                                slurm=dataclasses.replace(cfg.slurm, folder=absolute(cfg.slurm.folder)))
 
 
-def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log: Callable[[str], None] | None = None) -> int:
+def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log: Callable[[str], None] | None = None,
+              verbose: bool = False) -> int:
     """Run (or resume) a study and write its report; 0 when every run finished, 1 when some failed.
 
     Relative folders of ``cfg`` are read against the current directory, once (`with_absolute_paths`);
-    the jobs run from that directory too.
+    the jobs run from that directory too. ``log`` gets the console's lines (default: printed); the
+    study log (``OUT/study.log``) gets them too, and the command lines, which ``verbose`` also
+    sends to ``log``.
     """
     import yaml
 
-    from embodied_aux.study.bench import ensure_bench
-    from embodied_aux.study.cost import COST_HEADER, record_stage, study_cost
+    from embodied_aux.study.bench import ensure_bench, expected_cpu_s
+    from embodied_aux.study.cost import COST_HEADER, TARGETS, record_stage, study_cost
     from embodied_aux.study.launchers import make_launcher
     from embodied_aux.study.plan import plan_jobs, runner_prefix, write_plan
     from embodied_aux.study.report import build_report, log_to_wandb, resolve_wandb_mode
     from embodied_aux.study.jobfile import read_job_status
-    from embodied_aux.study.runner import child_env, run_jobs
+    from embodied_aux.study.runner import Progress, child_env, run_jobs
 
     cfg = with_absolute_paths(cfg)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     logfile = out / "study.log"
 
-    def _log(msg: str) -> None:
+    def _log(msg: str, console: bool = True) -> None:
         line = f"{time.strftime('%Y-%m-%d %H:%M:%S')} {msg}"
         with logfile.open("a") as fh:
             fh.write(line + "\n")
-        (log or (lambda m: print(m, flush=True)))(f"study {cfg.name}: {msg}")
+        if console or verbose:
+            (log or (lambda m: print(m, flush=True)))(f"study {cfg.name}: {msg}")
+
+    def _detail(msg: str) -> None:
+        _log(msg, console=False)
 
     prefix = runner_prefix(cfg)
     mode = resolve_wandb_mode(cfg.wandb.mode)
@@ -253,14 +266,14 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
                 check_data_tasks(cfg, data_root)
         else:
             with record_stage(out, "data"):
-                data_root = _ensure_data(cfg, out, prefix, _log)
+                data_root = _ensure_data(cfg, out, prefix, _log, _detail)
         with record_stage(out, "embed") if not dry_run else contextlib.nullcontext():
             run_root = _feature_root(cfg, data_root, dry_run, _log)
         atomic_write_text(out / "study.yaml", yaml.safe_dump(_study_dump(cfg, data_root, run_root), sort_keys=False))
         jobs = plan_jobs(cfg, out, run_root, frames_root=data_root)
         write_plan(out, jobs)  # what every later reader takes the names, folders and fingerprints from
         if dry_run:
-            for job in jobs:
+            for i, job in enumerate(jobs, 1):
                 job.run_dir.mkdir(parents=True, exist_ok=True)
                 for name, text in job.files.items():
                     atomic_write_text(job.run_dir / name, text)
@@ -268,18 +281,25 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
                 if job.is_finished():
                     recorded = read_job_status(job.run_dir).get("fingerprint")
                     state = "finished" if job.accepts(recorded) else "finished, with a different config"
-                _log(f"plan {job.name} ({state}): {' '.join(job.command)}")
+                _log(f"plan [{i}/{len(jobs)}] {describe(job)}: {state} ({job.name})")
+                _detail(f"plan {job.name}: {' '.join(job.command)}")
             return 0
+        env = child_env(cfg.parallel, mode)
+        bench = None
         if cfg.launcher != "slurm":  # the bench's figures are this machine's; SLURM jobs run on other nodes
             with record_stage(out, "bench"):
-                ensure_bench(cfg, out, run_root, jobs, child_env(cfg.parallel, mode), _log)
+                bench = ensure_bench(cfg, out, run_root, jobs, env, _log)
+        # what the console expects of each training job: the bench's CPU-seconds on the jobs' threads,
+        # at the utilization the jobs are asked to reach (the estimate scales it by the finished ones)
+        threads, util = max(1, int(env.get("OMP_NUM_THREADS") or 1)), min(TARGETS["utilization"].values())
+        priors = {name: cpu / threads / util for name, cpu in expected_cpu_s(cfg, jobs, bench).items()}
         t0 = time.monotonic()
         summary = run_jobs(jobs, parallel=cfg.parallel, wandb_mode=mode, rerun_failed=cfg.rerun_failed, log=_log,
-                           launcher=launcher)
+                           launcher=launcher, detail=_detail, progress=Progress(jobs, cfg.parallel, priors))
         _log(f"runs: {len(summary.finished)} finished now, {len(summary.skipped)} already finished, "
              f"{len(summary.failed)} failed, in {time.monotonic() - t0:.0f}s")
         for name, code, path in summary.failed:
-            _log(f"failed: {name} (exit {code}), log {path}")
+            _log(f"failed: {name} (exit {code}), log {shown_path(path)}")
         cost = study_cost(out)
         for row in cost.table():
             _log("cost: " + "  ".join(f"{h}={v}" for h, v in zip(COST_HEADER, row)))
@@ -287,11 +307,11 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
             _log("cost: " + line)
         if report:
             res = build_report(out)
-            _log(f"report: {out / 'report.md'}, {out / 'results.csv'} ({len(res.rows)} rows)")
+            _log(f"report: {shown_path(out / 'report.md')}, {shown_path(out / 'results.csv')} ({len(res.rows)} rows)")
             try:
                 wdir = log_to_wandb(out, res, cfg.wandb.project, cfg.group, mode)
                 if wdir:
-                    _log(f"W&B ({mode}): summary table and chart logged to group {cfg.group!r} ({wdir})")
+                    _log(f"W&B ({mode}): summary table and chart logged to group {cfg.group!r} ({shown_path(wdir)})")
             except Exception as exc:  # the report on disk is what matters; W&B trouble must not lose it
                 _log(f"W&B logging failed ({type(exc).__name__}: {exc}); the report on disk is complete")
     return 1 if summary.failed else 0
@@ -309,7 +329,7 @@ def run_parsed_study(cfg: StudyConfig, extras: dict[str, Any], log: Callable[[st
     through here too): check the config, run or resume it; 130 when interrupted."""
     validate_config(cfg, None if cfg.runner else _known_losses())
     try:
-        return run_study(cfg, dry_run=extras["dry_run"], report=not extras["no_report"], log=log)
+        return run_study(cfg, dry_run=extras["dry_run"], report=not extras["no_report"], log=log, verbose=bool(extras.get("verbose")))
     except KeyboardInterrupt:
         print(f"{command}: interrupted; rerun the same command to resume ({cfg.out})", file=sys.stderr)
         return 130

@@ -6,6 +6,11 @@ by default subprocesses of the study, in their own process groups (stopping one 
 workers too), which on Linux die with the study if it is killed. The study never holds more than
 ``parallel`` local children and splits the CPU threads between them so two runs on two cores do not
 each start two threads per op; on SLURM it submits everything and the cluster schedules.
+
+What it says on the console (`Progress`): each job in plain words with its place in the study,
+``[3/12] pretrain imitation and probe it (seed 0) ...``, then ``[3/12] done in 3 min; ~5 min left``
+(an estimate from the jobs finished so far), and while a job runs, a line every `HEARTBEAT_S`
+seconds. The command lines go to ``detail`` (the study log; the console too with ``--verbose``).
 """
 from __future__ import annotations
 
@@ -23,9 +28,11 @@ from embodied_aux.study.jobfile import read_job_status, write_job_status
 from embodied_aux.study.launchers import Handle, Launcher, LocalLauncher, reap_orphan
 from embodied_aux.study.job import Job
 
-__all__ = ["RunSummary", "run_jobs", "child_env", "cpu_count"]
+__all__ = ["HEARTBEAT_S", "Progress", "RunSummary", "describe", "run_jobs", "child_env", "cpu_count", "shown_path"]
 
 _POLL_S = 0.2
+#: Seconds between two "still running" lines of a job on the console.
+HEARTBEAT_S = 60.0
 
 
 @dataclass
@@ -66,6 +73,8 @@ def run_jobs(
     rerun_failed: bool = True,
     log: Callable[[str], None] = print,
     launcher: Launcher | None = None,
+    detail: Callable[[str], None] | None = None,
+    progress: Progress | None = None,
 ) -> RunSummary:
     """Run every unfinished job; return what finished, was skipped and failed.
 
@@ -74,8 +83,13 @@ def run_jobs(
     finished (in this invocation or before); when one of them failed, it is reported failed unstarted. SIGINT/SIGTERM stop the running jobs and re-raise as
     `KeyboardInterrupt`, leaving finished runs in place for the next invocation. ``launcher`` says
     where the jobs run (`embodied_aux.study.launchers`; default: subprocesses of this one).
+    ``log`` gets the console's lines (`Progress`: what each job does, its place, the time left);
+    ``detail`` the lines for the study log only (each job's command line, its CPU time; None: dropped).
     """
     summary = RunSummary()
+    note = detail or (lambda msg: None)
+    if progress is None:
+        progress = Progress(jobs, parallel)
     pending: list[Job] = []
     for job in jobs:
         status = read_job_status(job.run_dir)
@@ -83,20 +97,25 @@ def run_jobs(
             reap_orphan(job, status, log)
         if job.is_finished():
             summary.skipped.append(job.name)
+            at = progress.skip(job)
             if not job.accepts(status.get("fingerprint")):  # a fingerprint the code before config files computed is one
                 summary.stale.append(job.name)
-                log(f"skip {job.name}: finished with a different config (delete {job.run_dir} to redo it)")
+                log(f"{at} {describe(job)}: finished with a different config, skipped ({job.name}; "
+                    f"delete {shown_path(job.run_dir)} to redo it)")
             else:
-                log(f"skip {job.name}: finished")
+                log(f"{at} {describe(job)}: finished before, skipped ({job.name})")
         elif status.get("status") == "failed" and not rerun_failed:
             summary.failed.append((job.name, int(status.get("returncode", 1) or 1), job.log_path))  # type: ignore[call-overload]
-            log(f"skip {job.name}: failed before (exit {status.get('returncode')}); see {job.log_path}")
+            log(f"{progress.skip(job)} {describe(job)}: failed before (exit {status.get('returncode')}), skipped ({job.name}; "
+                f"log {shown_path(job.log_path)})")
         else:
             pending.append(job)
     _check_after(jobs)
 
     if launcher is None:
         launcher = LocalLauncher(child_env(parallel, wandb_mode))
+    if launcher.capacity(parallel) > parallel:  # SLURM: the queue, not the work left, decides
+        progress.estimates = False
     running: dict[Handle, float] = {}
     started_at: dict[str, float] = {}
     roots = [Path.cwd() if getattr(launcher, "cwd", None) is None else Path(str(getattr(launcher, "cwd")))]
@@ -117,7 +136,7 @@ def run_jobs(
             if term:
                 raise _Interrupted(term[0])
             room = launcher.capacity(parallel) - len(running)
-            pending = _drop_blocked(pending, summary, log)
+            pending = _drop_blocked(pending, summary, log, progress)
             if pending and room > 0:
                 batch = _ready(pending, summary, room)
                 started = {id(j) for j in batch}
@@ -135,7 +154,8 @@ def run_jobs(
                 for handle in launcher.start(batch):  # a refused submission raises UserError: nothing ran
                     running[handle] = time.monotonic()
                     fields_ = handle.status()
-                    log(f"start {handle.job.name}: {' '.join(handle.job.command)}")
+                    log(f"{progress.start(handle.job)} {describe(handle.job)} ...")
+                    note(f"start {handle.job.name}: {' '.join(handle.job.command)}")
                     _write_status(handle.job, status="running", started=time.time(), pid=os.getpid(), **fields_)
                     if "job_id" in fields_:
                         log(f"{handle.job.name}: {fields_['launcher']} job {fields_['job_id']}")
@@ -145,13 +165,18 @@ def run_jobs(
             for handle in list(running):
                 outcome = handle.poll()
                 if outcome is None:
+                    ran = progress.due(handle.job)
+                    if ran is not None:
+                        log(f"{progress.tag(handle.job)} {describe(handle.job)}: running for {_duration(ran)}{progress.left_text('; ')}")
                     continue
                 job, wall = handle.job, time.monotonic() - running.pop(handle)
                 code, cpu, where = outcome.returncode, outcome.cpu_s, handle.status()
                 if code == 0 and job.is_finished():
                     _write_status(job, status="finished", returncode=0, wall_time_s=wall, cpu_s=cpu, **where)
                     summary.finished.append(job.name)
-                    log(f"finished {job.name} in {wall:.0f}s ({cpu:.0f} CPU-s)")
+                    at, took = progress.finish(job, ok=True)
+                    log(f"{at} done in {_duration(took)}{progress.left_text('; ')}")
+                    note(f"finished {job.name} in {wall:.0f}s ({cpu:.0f} CPU-s)")
                 else:
                     why = outcome.why or (f"exit {code}" if code != 0 else _missing_result(job, started_at[job.name], roots))
                     shown = job.log_path if outcome.log is None or _has_text(job.log_path) else outcome.log
@@ -159,7 +184,8 @@ def run_jobs(
                         why += f"; scheduler log {outcome.log}"
                     _write_status(job, status="failed", returncode=code or 1, wall_time_s=wall, cpu_s=cpu, **where)
                     summary.failed.append((job.name, code or 1, shown))
-                    log(f"FAILED {job.name} ({why}) after {wall:.0f}s; log: {shown}{_tail(shown)}")
+                    at, took = progress.finish(job, ok=False)
+                    log(f"{at} FAILED {job.name} ({why}) after {_duration(took)}; log: {shown_path(shown)}{_tail(shown)}")
     except (KeyboardInterrupt, _Interrupted) as exc:
         log(f"interrupted ({exc or 'SIGINT'}): stopping {len(running)} running job(s); finished runs are kept")
         launcher.stop(list(running))
@@ -172,6 +198,128 @@ def run_jobs(
     return summary
 
 
+class Progress:
+    """Where a study's jobs stand, as the console says it: each job's place, ``[i/N]`` (the order
+    the runner takes the jobs up, those finished before first, out of every job of the study), and
+    the time left.
+
+    The estimate (`left`) adds up what each unfinished job should still take and divides it among
+    the jobs that run at once. A job with a ``prior`` (its expected wall seconds, from the study's
+    bench: `embodied_aux.study.cli.run_study`) takes it, scaled by how the finished jobs of its kind
+    did against theirs (none yet: every finished job with a prior); one without takes the mean wall
+    time of its kind's finished jobs, else of every finished job. Only the jobs that ran here count:
+    one skipped because it had finished before took no time and says nothing about the others.
+    Before a job has finished there is no estimate. ``clock``: seconds (a test passes a fake one).
+    """
+
+    def __init__(self, jobs: list[Job], parallel: int = 1, priors: dict[str, float] | None = None,
+                 clock: Callable[[], float] = time.monotonic, heartbeat_s: float = HEARTBEAT_S) -> None:
+        self.kinds = {j.name: j.kind for j in jobs}
+        self.parallel, self.priors, self.clock, self.heartbeat_s = max(1, parallel), dict(priors or {}), clock, heartbeat_s
+        self.estimates = True
+        self.places: dict[str, int] = {}
+        self.running: dict[str, list[float]] = {}  # name -> [started, last line said]
+        self.walls: dict[str, float] = {}  # the jobs that finished in this invocation
+        self.closed: set[str] = set()  # finished, failed, skipped or not started
+
+    def tag(self, job: Job) -> str:
+        """``[i/N]``; ``job`` gets its ``i`` the first time it is asked for."""
+        i = self.places.setdefault(job.name, len(self.places) + 1)
+        return f"[{i}/{len(self.kinds)}]"
+
+    def skip(self, job: Job) -> str:
+        """``job`` is done without running (finished before, or not started): its tag."""
+        self.closed.add(job.name)
+        return self.tag(job)
+
+    def start(self, job: Job) -> str:
+        now = self.clock()
+        self.running[job.name] = [now, now]
+        return self.tag(job)
+
+    def finish(self, job: Job, ok: bool) -> tuple[str, float]:
+        """``job`` has ended (``ok``: with its result, and its time counts): its tag and wall seconds."""
+        started = self.running.pop(job.name, [self.clock()])[0]
+        wall = self.clock() - started
+        if ok:
+            self.walls[job.name] = wall
+        self.closed.add(job.name)
+        return self.tag(job), wall
+
+    def due(self, job: Job) -> float | None:
+        """The seconds ``job`` has run, when its next "still running" line is due (else None)."""
+        times, now = self.running.get(job.name), self.clock()
+        if times is None or now - times[1] < self.heartbeat_s:
+            return None
+        times[1] = now
+        return now - times[0]
+
+    def expected(self, name: str) -> float | None:
+        """The wall seconds job ``name`` should take (see the class docstring)."""
+        kind, prior = self.kinds.get(name), self.priors.get(name)
+        same = [n for n in self.walls if self.kinds.get(n) == kind]
+        if prior is not None:
+            scaled = [n for n in same if self.priors.get(n)] or [n for n in self.walls if self.priors.get(n)]
+            return prior * sum(self.walls[n] for n in scaled) / sum(self.priors[n] for n in scaled) if scaled else prior
+        pool = same or list(self.walls)
+        return sum(self.walls[n] for n in pool) / len(pool) if pool else None
+
+    def left(self) -> float | None:
+        """Seconds until every open job has finished; None before one finished here, or with none open."""
+        open_ = [n for n in self.kinds if n not in self.closed]
+        if not self.estimates or not self.walls or not open_:
+            return None
+        now, total = self.clock(), 0.0
+        for name in open_:
+            rest = self.expected(name) or 0.0
+            if name in self.running:
+                rest = max(0.0, rest - (now - self.running[name][0]))
+            total += rest
+        return total / min(self.parallel, len(open_))
+
+    def left_text(self, sep: str = "") -> str:
+        """``~N min left`` after ``sep``, or nothing without an estimate."""
+        left = self.left()
+        return "" if left is None else f"{sep}~{max(1, round(left / 60))} min left"
+
+
+def describe(job: Job) -> str:
+    """What ``job`` does, in plain words, from its kind and tags: ``pretrain imitation and probe it (seed 0)``."""
+    from embodied_aux.artifacts import END_TO_END
+    from embodied_aux.study.decode import UNTRAINED
+
+    row, seed, budget, task = (job.tags.get(k) for k in ("row", "seed", "budget", "task"))
+    on = f" on {budget:,} frames" if isinstance(budget, int) else ""
+    of = "" if seed is None else f" (seed {seed})"
+    if job.kind == "baselines":
+        return "count the statistical baselines"
+    if job.kind == "fit":
+        return f"pretrain {row or job.name} and probe it{of}"
+    if job.kind == "end_to_end":
+        return f"train the end-to-end upper bound{on}{of}"
+    if job.kind == "probe":
+        return f"probe {row or job.name}'s frozen belief{on}{of}"
+    if job.kind == "evaluate":
+        what = f"the {row} policy" if seed is None else "the end-to-end model" if row == END_TO_END else f"{row}'s probe"
+        return f"roll out {what} closed loop on {task}{of}"
+    if job.kind == "decode":
+        return f"decode what {'the untrained control' if row == UNTRAINED else row}'s belief holds{of}"
+    return f"{job.kind} {job.name}"
+
+
+def shown_path(path: Path | str, cwd: Path | None = None) -> str:
+    """``path`` as the console shows it: relative to ``cwd`` (default: the current directory) when it lies under it."""
+    full, base = Path(os.path.abspath(path)), Path(os.path.abspath(Path.cwd() if cwd is None else cwd))
+    try:
+        return str(full.relative_to(base))
+    except ValueError:
+        return str(path)
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min"
+
+
 def _resumable(job: Job, log: Callable[[str], None]) -> Job:
     """A fit job that an interrupted study left with a training checkpoint resumes from it. Rerun
     from scratch, its best checkpoint would get a new name, and its probes, resumed from their own
@@ -179,7 +327,7 @@ def _resumable(job: Job, log: Callable[[str], None]) -> Job:
     last = job.run_dir / "checkpoints" / "last.ckpt"
     if job.kind != "fit" or not last.is_file() or any(a.startswith("--ckpt_path=") for a in job.command):
         return job
-    log(f"{job.name}: resuming from {last}")
+    log(f"{job.name}: resuming from {shown_path(last)}")
     return dataclasses.replace(job, command=[*job.command, f"--ckpt_path={last}"])
 
 
@@ -231,7 +379,7 @@ def _ready(pending: list[Job], summary: RunSummary, room: int) -> list[Job]:
     return [j for j in pending if all(d in done for d in j.after)][:room]
 
 
-def _drop_blocked(pending: list[Job], summary: RunSummary, log: Callable[[str], None]) -> list[Job]:
+def _drop_blocked(pending: list[Job], summary: RunSummary, log: Callable[[str], None], progress: Progress) -> list[Job]:
     """Pending jobs whose ``after`` job failed are not started: each is reported failed, with the
     failed job's log (its own ``job.json`` is left alone, so a rerun that fixes the failure runs it)."""
     failed = {name: path for name, _, path in summary.failed}
@@ -243,7 +391,7 @@ def _drop_blocked(pending: list[Job], summary: RunSummary, log: Callable[[str], 
             continue
         summary.failed.append((job.name, 1, failed[cause]))
         failed[job.name] = failed[cause]
-        log(f"not started {job.name}: it runs after {cause}, which failed; log: {failed[cause]}")
+        log(f"{progress.skip(job)} not started {job.name}: it runs after {cause}, which failed; log: {shown_path(failed[cause])}")
     return kept
 
 
