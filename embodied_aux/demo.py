@@ -7,7 +7,9 @@ the data); count the statistical baselines (``baselines``); train the end-to-end
 (`embodied_aux.study.jobs`); pretrain ``imitation`` on the exploration trajectories (``fit``,
 W&B offline by default), after which `FreezeAndProbe` freezes compressor and GRU and trains the
 3-step probe on ObjectNav and LeaveAndReturn; then write the study's report. Each finished run is
-skipped on a rerun, so an interrupted demo picks up where it stopped.
+skipped on a rerun, so an interrupted demo picks up where it stopped. On the console each job says
+what it does, its place and, once one has finished, about how long the rest takes
+(`embodied_aux.study.runner.Progress`); the command lines are in ``OUT/study.log``.
 
 What the demo adds is its two tables, printed and written as Markdown and CSV in the study folder
 (``table-acc3.*``, ``table-acc3_nontrivial.*``): the 3-step accuracy (``acc3``) and the one on steps
@@ -32,7 +34,7 @@ from typing import Any, Sequence
 
 from embodied_aux.errors import OptionError
 
-__all__ = ["DEMO_CONFIG", "closed_loop_rows", "demo_main", "demo_rows"]
+__all__ = ["DEMO_CONFIG", "closed_loop_rows", "closing_lines", "demo_main", "demo_rows"]
 
 #: The demo's study config, in the source checkout beside the package.
 DEMO_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "study" / "demo.yaml"
@@ -102,6 +104,47 @@ def closed_loop_rows(cfg: Any) -> dict[str, dict[str, Any]]:
     return tables
 
 
+def closing_lines(cfg: Any, tables: Sequence[Path], seconds: float) -> list[str]:
+    """The demo's last lines: where its tables, report, checkpoints and W&B runs are (relative to
+    the current directory when under it), and how long it took."""
+    from embodied_aux.study.plan import saved_plan
+    from embodied_aux.study.runner import shown_path
+    from embodied_aux.wandb_mode import resolve_wandb_mode
+
+    out = Path(cfg.out)
+    lines = [f"tables:      {'  '.join(shown_path(p) for p in tables)}", f"report:      {shown_path(out / 'report.md')}"]
+    fits = [j for obj in cfg.objectives for j in saved_plan(out)[1]
+            if j.kind == "fit" and j.tag("row") == obj.display_label() and j.tag("seed") in cfg.seeds]
+    for job in fits:
+        of = f"  ({job.tag('row')}, seed {job.tag('seed')})" if len(fits) > 1 else ""
+        record = job.read(out)
+        if record is not None and record.best_checkpoint:
+            lines.append(f"checkpoint:  {shown_path(record.best_checkpoint)}{of}")
+        run = job.run_dir(out)
+        folders = sorted((run / "wandb").glob("*run-*"))
+        url = _wandb_url(run / "log.txt")
+        if url:
+            lines.append(f"W&B run:     {url}{of}")
+        elif folders:
+            where = shown_path(folders[-1])
+            upload = f"  (upload with: wandb sync {where})" if folders[-1].name.startswith("offline-") else ""
+            lines.append(f"W&B run:     {where}{of}{upload}")
+        else:
+            lines.append(f"W&B run:     none in {shown_path(run / 'wandb')} (W&B mode {resolve_wandb_mode(cfg.wandb.mode)}){of}")
+    lines.append(f"total time:  {seconds / 60:.0f} min" if seconds >= 90 else f"total time:  {seconds:.0f} s")
+    return lines
+
+
+def _wandb_url(log: Path) -> str | None:
+    """The URL of an online W&B run, from the line ``fit`` ends its log with (`embodied_aux.wandb_mode.run_line`)."""
+    try:
+        text = log.read_text(errors="replace")
+    except OSError:
+        return None
+    found = [ln.split("W&B run (online):", 1)[1].strip() for ln in text.splitlines() if "W&B run (online):" in ln]
+    return found[-1] if found and found[-1].startswith("http") else None
+
+
 def _with_config(argv: Sequence[str]) -> list[str]:
     args = list(argv)
     if any(a == "--config" or a.startswith("--config=") for a in args) or any(a in ("-h", "--help") for a in args):
@@ -141,25 +184,8 @@ def demo_main(argv: Sequence[str]) -> int:
         print(f"{what} on the {'first ' + format(episodes, ',') if episodes else 'whole'} {cfg.evaluate.split} episodes per task "
               f"(mean of seeds {cfg.evaluate.seeds or cfg.seeds}; 95 % CI from a bootstrap over those episodes; docs/evaluate.md):")
         print(md_path.read_text())
-    print(f"tables:      {'  '.join(map(str, paths))}")
-    print(f"report:      {out / 'report.md'}")
-    from embodied_aux.study.plan import saved_plan
-
-    plan = saved_plan(out)[1]
-    for job in [j for obj in cfg.objectives for j in plan if j.kind == "fit" and j.tag("row") == obj.display_label()]:
-        if job.tag("seed") in cfg.seeds:
-            run = job.run_dir(out)
-            record = job.read(out)
-            if record is not None:
-                print(f"checkpoint:  {record.best_checkpoint}")
-            wandb_runs = sorted((run / "wandb").glob("*run-*"))
-            if wandb_runs:
-                print(f"W&B run:     {wandb_runs[-1]}  (offline runs upload with: wandb sync {wandb_runs[-1]})")
-            else:
-                from embodied_aux.wandb_mode import resolve_wandb_mode
-
-                print(f"W&B run:     none in {run / 'wandb'} (W&B mode {resolve_wandb_mode(cfg.wandb.mode)})")
-    print(f"total time:  {time.time() - started:.0f} s")
+    for line in closing_lines(cfg, paths, time.time() - started):
+        print(line)
     return 0
 
 

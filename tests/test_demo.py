@@ -160,3 +160,31 @@ def test_demo_mistakes_are_one_line(tmp_path: Path, capfd: pytest.CaptureFixture
         err = [line for line in capfd.readouterr().err.splitlines() if line.strip()]
         assert exc.value.code == 2 and len(err) == 1 and err[0].startswith("embodied-aux demo: error:") and named in err[0], err
     assert not (tmp_path / "demo").exists()
+
+
+def test_the_demo_closing_lines_name_the_report_checkpoint_and_wandb_run_relative_to_where_it_ran(
+        tiny_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from embodied_aux.demo import closing_lines
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["--out=demo", f"--data.root={tiny_data}", FAKE, "--wandb.mode=disabled", "--embed=false", "--evaluate.episodes=0",
+            "--baselines=[]"]
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", *argv])
+    assert exc.value.code == 0
+    printed = capsys.readouterr().out
+    closing = {line.split(":", 1)[0]: line for line in printed.splitlines() if line[:12].rstrip().endswith(":")}
+    assert closing["report"] == "report:      demo/report.md"
+    assert closing["tables"].split()[1:3] == ["demo/table-acc3.md", "demo/table-acc3.csv"]
+    assert closing["checkpoint"] == "checkpoint:  demo/runs/imitation-s0/best.ckpt"  # the fake fit's run.json names it
+    assert closing["W&B run"] == "W&B run:     none in demo/runs/imitation-s0/wandb (W&B mode disabled)"
+    # an offline W&B run names its folder and how to upload it; an online one its URL, as the fit's log ends with it
+    cfg, _ = parse_study_args([f"--config={DEMO_CONFIG}", *argv[:1], *argv[2:]])
+    run = Path("demo") / "runs" / "imitation-s0"
+    (run / "wandb" / "offline-run-20260101_000000-abc").mkdir(parents=True)
+    folder = "demo/runs/imitation-s0/wandb/offline-run-20260101_000000-abc"
+    assert f"W&B run:     {folder}  (upload with: wandb sync {folder})" in closing_lines(cfg, [], 30.0)
+    with (run / "log.txt").open("a") as fh:
+        fh.write("embodied-aux fit: finished\n  W&B run (online): https://wandb.ai/me/embodied-aux/runs/abc\n")
+    lines = closing_lines(cfg, [], 30.0)
+    assert "W&B run:     https://wandb.ai/me/embodied-aux/runs/abc" in lines and lines[-1] == "total time:  30 s"
