@@ -141,6 +141,18 @@ def test_a_kind_with_no_finished_job_yet_is_scaled_by_the_other_kinds_against_th
     assert progress.left() == pytest.approx(300.0)
 
 
+def test_a_kind_that_has_not_run_here_takes_what_its_jobs_took_when_they_ran_before(tmp_path: Path) -> None:
+    jobs = [_job(tmp_path, "evaluate-expert"), _job(tmp_path, "imitation-s0", "fit"), _job(tmp_path, "evaluate-imitation")]
+    clock = _Clock()
+    progress = Progress(jobs, clock=clock)
+    progress.skip(jobs[0], took=30.0)  # its job.json's wall time
+    assert progress.left() is None  # nothing ran here yet
+    progress.start(jobs[1])
+    clock.t += 600.0
+    progress.finish(jobs[1], ok=True)
+    assert progress.expected("evaluate-imitation") == pytest.approx(30.0)  # not the fit's 10 min
+
+
 def test_a_long_job_says_it_is_running_once_a_minute(tmp_path: Path) -> None:
     jobs = [_job(tmp_path, "end_to_end-s0", "end_to_end", row="end_to_end", seed=0),
             _job(tmp_path, "imitation-s0", "fit", row="imitation", seed=0)]

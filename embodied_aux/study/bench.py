@@ -393,12 +393,12 @@ def ensure_bench(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job], 
     threads = int(env.get("OMP_NUM_THREADS") or 0)
     have = StudyBench.read(path)
     if have is not None and threads and have.threads != threads:
-        log(f"bench: {path} ran on {have.threads} threads, the jobs get {threads}: benching again")
+        log(f"bench: {shown_path(path)} ran on {have.threads} threads, the jobs get {threads}: benching again")
         have = None
     todo = [(s, frames) for key, (s, frames) in planned.items() if have is None or key not in have.rates]
     if not todo:
         if planned:
-            log(f"bench: reusing {path} ({len(planned)} settings)")
+            log(f"bench: reusing {shown_path(path)} ({len(planned)} settings)")
         return have
     if have is None and path.exists():
         path.unlink()

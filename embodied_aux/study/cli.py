@@ -259,7 +259,7 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
     with _StudyLock(out), _sigterm_interrupts():
         _log(f"begin (pid {os.getpid()}): {len(cfg.objectives)} objectives x {len(cfg.seeds)} seeds, baselines "
              f"{', '.join(cfg.baselines) or 'none'}, launcher {cfg.launcher}"
-             f"{'' if cfg.launcher == 'slurm' else f', parallel {cfg.parallel}'}, out {out}")
+             f"{'' if cfg.launcher == 'slurm' else f', parallel {cfg.parallel}'}, out {shown_path(out)}")
         if dry_run:
             data_root = Path(cfg.data.root) if cfg.data.root else out / "data"
             if (data_root / "dataset.json").exists():

@@ -97,7 +97,7 @@ def run_jobs(
             reap_orphan(job, status, log)
         if job.is_finished():
             summary.skipped.append(job.name)
-            at = progress.skip(job)
+            at = progress.skip(job, took=status.get("wall_time_s"))
             if not job.accepts(status.get("fingerprint")):  # a fingerprint the code before config files computed is one
                 summary.stale.append(job.name)
                 log(f"{at} {describe(job)}: finished with a different config, skipped ({job.name}; "
@@ -207,9 +207,10 @@ class Progress:
     the jobs that run at once. A job with a ``prior`` (its expected wall seconds, from the study's
     bench: `embodied_aux.study.cli.run_study`) takes it, scaled by how the finished jobs of its kind
     did against theirs (none yet: every finished job with a prior); one without takes the mean wall
-    time of its kind's finished jobs, else of every finished job. Only the jobs that ran here count:
-    one skipped because it had finished before took no time and says nothing about the others.
-    Before a job has finished there is no estimate. ``clock``: seconds (a test passes a fake one).
+    time of its kind's finished jobs, else what its kind's jobs took when they ran before (their
+    ``job.json``), else the mean of every finished job. A job skipped because it had finished
+    before counts as done here, in no time, and is never averaged in as one that took none.
+    Before a job has finished here there is no estimate. ``clock``: seconds (a test passes a fake one).
     """
 
     def __init__(self, jobs: list[Job], parallel: int = 1, priors: dict[str, float] | None = None,
@@ -220,6 +221,7 @@ class Progress:
         self.places: dict[str, int] = {}
         self.running: dict[str, list[float]] = {}  # name -> [started, last line said]
         self.walls: dict[str, float] = {}  # the jobs that finished in this invocation
+        self.before: dict[str, float] = {}  # what the jobs that finished before took then
         self.closed: set[str] = set()  # finished, failed, skipped or not started
 
     def tag(self, job: Job) -> str:
@@ -227,9 +229,12 @@ class Progress:
         i = self.places.setdefault(job.name, len(self.places) + 1)
         return f"[{i}/{len(self.kinds)}]"
 
-    def skip(self, job: Job) -> str:
-        """``job`` is done without running (finished before, or not started): its tag."""
+    def skip(self, job: Job, took: object = None) -> str:
+        """``job`` is done without running (finished before, or not started): its tag. ``took``: the
+        wall seconds it took when it ran (its ``job.json``), a figure for its kind until one runs here."""
         self.closed.add(job.name)
+        if isinstance(took, (int, float)) and took > 0:
+            self.before[job.name] = float(took)
         return self.tag(job)
 
     def start(self, job: Job) -> str:
@@ -261,8 +266,12 @@ class Progress:
         if prior is not None:
             scaled = [n for n in same if self.priors.get(n)] or [n for n in self.walls if self.priors.get(n)]
             return prior * sum(self.walls[n] for n in scaled) / sum(self.priors[n] for n in scaled) if scaled else prior
-        pool = same or list(self.walls)
-        return sum(self.walls[n] for n in pool) / len(pool) if pool else None
+        if same:
+            return sum(self.walls[n] for n in same) / len(same)
+        before = [t for n, t in self.before.items() if self.kinds.get(n) == kind]
+        if before:
+            return sum(before) / len(before)
+        return sum(self.walls.values()) / len(self.walls) if self.walls else None
 
     def left(self) -> float | None:
         """Seconds until every open job has finished; None before one finished here, or with none open."""
