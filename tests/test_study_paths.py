@@ -101,9 +101,9 @@ def test_a_job_that_exits_0_without_its_result_names_where_it_was_expected_and_w
     summary = run_jobs([Job("lost", "end_to_end", run_dir, cmd), Job("quiet", "probe", tmp_path / "runs" / "quiet", silent)],
                        log=lines.append)
     assert [name for name, _, _ in summary.failed] == ["lost", "quiet"]
-    lost = next(line for line in lines if line.startswith("FAILED lost"))
+    lost = next(line for line in lines if "FAILED lost" in line)  # after the job's place, "[1/2] FAILED lost ..."
     assert f"exit 0 but no result file {run_dir / 'probe.json'}; it wrote {wrote} instead" in lost
-    quiet = next(line for line in lines if line.startswith("FAILED quiet"))
+    quiet = next(line for line in lines if "FAILED quiet" in line)
     assert f"no result file {tmp_path / 'runs' / 'quiet' / 'probe.json'} (and no file of that name written elsewhere)" in quiet
 
 
