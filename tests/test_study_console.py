@@ -157,13 +157,13 @@ def test_a_long_job_says_it_is_running_once_a_minute(tmp_path: Path) -> None:
     jobs = [_job(tmp_path, "end_to_end-s0", "end_to_end", row="end_to_end", seed=0),
             _job(tmp_path, "imitation-s0", "fit", row="imitation", seed=0)]
     clock = _Clock()
-    steps = {"end_to_end-s0": [60.0], "imitation-s0": [40.0, 40.0, 40.0, 40.0, 40.0]}  # 200 s, polled every 40 s
+    steps = {"end_to_end-s0": [120.0], "imitation-s0": [40.0, 40.0, 40.0, 40.0, 40.0]}  # 200 s, polled every 40 s
     console, _ = _run(jobs, _Launcher(clock, steps), clock)
     beats = [line for line in console if "running for" in line]
-    # a line when it has run a minute (80 s: polled every 40 s), the next a minute later; the fit is
-    # expected to take what the finished job took (60 s), and past it the estimate stays at its floor
+    # a line once it has run a minute (80 s: polled every 40 s), the next a minute later; the fit is
+    # expected to take what the finished job took (120 s), and past it the line says so instead
     assert beats == ["[2/2] pretrain imitation and probe it (seed 0): running for 80 s; ~1 min left",
-                     "[2/2] pretrain imitation and probe it (seed 0): running for 3 min; ~1 min left"]
+                     "[2/2] pretrain imitation and probe it (seed 0): running for 3 min (longer than expected)"]
 
 
 def test_failed_and_blocked_jobs_take_their_place_and_their_time_is_not_a_measure(tmp_path: Path) -> None:

@@ -167,7 +167,9 @@ def run_jobs(
                 if outcome is None:
                     ran = progress.due(handle.job)
                     if ran is not None:
-                        log(f"{progress.tag(handle.job)} {describe(handle.job)}: running for {_duration(ran)}{progress.left_text('; ')}")
+                        expected = progress.expected(handle.job.name)
+                        more = " (longer than expected)" if expected is not None and ran > expected else progress.left_text("; ")
+                        log(f"{progress.tag(handle.job)} {describe(handle.job)}: running for {_duration(ran)}{more}")
                     continue
                 job, wall = handle.job, time.monotonic() - running.pop(handle)
                 code, cpu, where = outcome.returncode, outcome.cpu_s, handle.status()
