@@ -40,8 +40,8 @@ ACCELERATORS = ("auto", "cpu", "cuda", "gpu")
 #: ``--wandb.mode``'s choices in every subcommand that logs (unset: ``WANDB_MODE``, else online only with an account)
 WANDB_MODES = ("online", "offline", "disabled")
 
-__all__ = ["ACCELERATORS", "OptionParser", "WANDB_MODES", "add_accelerator", "add_tasks", "add_wandb_mode", "tasks_from", "torch_device",
-           "add_config_file", "add_flag", "underscored", "option_strings", "add_option", "add_progress", "add_settings_arguments", "dataset_root", "as_name_list", "settings_from"]
+__all__ = ["ACCELERATORS", "OptionParser", "WANDB_MODES", "add_accelerator", "add_tasks", "add_wandb", "add_wandb_mode", "tasks_from",
+           "torch_device", "add_config_file", "add_flag", "underscored", "option_strings", "add_option", "add_progress", "add_settings_arguments", "dataset_root", "as_name_list", "settings_from"]
 
 
 def option_strings(parser: Any) -> set[str]:
@@ -224,6 +224,15 @@ def add_wandb_mode(parser: ArgumentParser, help: str = "default: WANDB_MODE, els
     from typing import Literal
 
     add_option(parser, "--wandb.mode", "--wandb_mode", type=Literal[WANDB_MODES] | None, default=None, help=help)  # type: ignore[valid-type]
+
+
+def add_wandb(parser: ArgumentParser) -> None:
+    """``--wandb.mode`` (`add_wandb_mode`) with the run's place, in every subcommand that names its
+    own W&B run (a study's jobs set them; `embodied_aux.wandb_mode.WandbTarget`)."""
+    add_wandb_mode(parser)
+    parser.add_argument("--wandb.project", type=str, default="embodied-aux", help="W&B project")
+    parser.add_argument("--wandb.group", type=str | None, default=None, help="W&B group (default: none)")
+    parser.add_argument("--wandb.name", type=str | None, default=None, help="W&B run name (default: the command's own)")
 
 
 def dataset_root(option: str | None, positional: str | None, prog: str) -> str:

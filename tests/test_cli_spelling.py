@@ -18,6 +18,7 @@ import pytest
 
 from embodied_aux.cli import EXTRA_COMMANDS, LIGHTNING_COMMANDS, TRAINING_OPTION_HEADS, main
 from embodied_aux.options import ACCELERATORS, WANDB_MODES, OptionParser, option_strings, tasks_from
+from embodied_aux.study.kinds import KINDS
 
 REPO = Path(__file__).resolve().parents[1]
 #: the arguments a command needs before it parses (a positional)
@@ -103,6 +104,15 @@ def test_shared_options_are_spelt_one_way(command: str, parsers: dict[str, Any])
         assert _choices(actions["--accelerator"]) == ACCELERATORS and actions["--accelerator"].default == "auto", command
     if "--trainer.accelerator" in strings:
         assert parsers[command].get_defaults()["trainer"]["accelerator"] == "auto"
+    # a finished fit run, as the study's probe and decode jobs name it
+    if "--fit_run" in actions:
+        assert actions["--fit_run"].default is None and "fit run's folder" in actions["--fit_run"].help, command
+    # what a study's job reads its options from (--config=RUN_DIR/KIND.yaml), and where a job logs
+    if command in {o.subcommand for o in KINDS.values()}:
+        assert "--config" in strings, f"{command}: a study job's subcommand reads --config"
+    if "--wandb.name" in actions:
+        assert {"--wandb.mode", "--wandb.project", "--wandb.group"} <= set(actions), command
+        assert actions["--wandb.project"].default == "embodied-aux", command
     # --out names a folder
     if "--out" in actions:
         assert "folder" in (actions["--out"].help or ""), f"{command}: --out's help: {actions['--out'].help!r}"
@@ -116,6 +126,8 @@ def test_every_subcommand_walked_logs_and_runs_where_the_others_do(parsers: dict
     assert {c for c in have if "--tasks" in have[c]} >= {"probe", "evaluate", "baselines", "decode", "make-data"}
     assert {c for c in have if "--wandb.mode" in have[c]} >= {"evaluate", "decode", "report", "study", "demo", "fit"}
     assert {c for c in have if "--accelerator" in have[c]} >= {"probe", "evaluate", "decode", "embed"}
+    assert {c for c in have if "--fit_run" in have[c]} >= {"probe", "decode"}
+    assert {c for c in have if "--wandb.name" in have[c]} >= {"evaluate", "decode"}
 
 
 def test_the_training_option_heads_are_lightningclis(parsers: dict[str, Any]) -> None:
@@ -166,20 +178,46 @@ TYPOS = {
 }
 
 
-@pytest.mark.parametrize("command", sorted(TYPOS))
-def test_a_typo_is_one_line_with_the_closest_spelling_and_loads_neither_torch_nor_lightning(command: str, tmp_path: Path) -> None:
-    """Reported before the command imports torch (1.8 CPU-s) or Lightning (6 CPU-s): the import
-    list of the process that rejected it shows neither (no timing, which a busy machine would break)."""
-    argv, hint = TYPOS[command]
+def _rejected_before_torch(command: str, argv: list[str], cwd: Path) -> str:
+    """The one line ``embodied-aux COMMAND ARGV`` exits 2 with, in a process that has imported
+    neither torch (1.8 CPU-s) nor Lightning (6 CPU-s): its import list says so (no timing, which a
+    busy machine would break)."""
     code = ("import json, sys\nfrom embodied_aux.cli import main\n"
             f"try:\n    main({[command, *argv]!r})\nexcept SystemExit as exc:\n    code = exc.code\n"
             "print(json.dumps([code, 'torch' in sys.modules, 'lightning' in sys.modules]))")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd, timeout=120)
     status, torch_loaded, lightning_loaded = json.loads(proc.stdout.strip().splitlines()[-1])
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert status == 2 and len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
-    assert lines[0].startswith(f"embodied-aux {command}: error: ") and hint in lines[0], lines[0]
+    assert lines[0].startswith(f"embodied-aux {command}: error: "), lines[0]
     assert not torch_loaded and not lightning_loaded
+    return lines[0]
+
+
+@pytest.mark.parametrize("command", sorted(TYPOS))
+def test_a_typo_is_one_line_with_the_closest_spelling_and_loads_neither_torch_nor_lightning(command: str, tmp_path: Path) -> None:
+    argv, hint = TYPOS[command]
+    assert hint in _rejected_before_torch(command, argv, tmp_path)
+
+
+#: what a study job's subcommand checks of the checkpoint it is told to read, before torch: (argv, the line's start)
+JOB_MISTAKES = [
+    (["probe", "--data.root=D", "--fit_run=F", "--ckpt_path=C"], "--fit_run: give a checkpoint (--ckpt_path) or a finished fit run"),
+    (["probe", "--data.root=D", "--fit_run=nowhere"], "--fit_run: nowhere/run.json does not say the fit run finished"),
+    (["evaluate", "--data.root=D", "--policy=expert", "--source=S"], "--source: names the probe to evaluate"),
+    (["evaluate", "--data.root=D", "--source=S"], "--tasks: --source records a probe per task"),
+    (["evaluate", "--data.root=D", "--task=objectnav", "--source=nowhere.json"], "--source: nowhere.json does not exist"),
+    (["evaluate", "--data.root=D", "--task=objectnav"], "--ckpt_path: the probe policy needs a probe checkpoint"),
+    # decode's --accelerator=auto asks torch for a GPU before these checks; a study's jobs name theirs
+    (["decode", "--data.root=D", "--out=O", "--accelerator=cpu", "--fit_run=F", "--untrained=true"], "--ckpt_path: give a pretraining"),
+    (["decode", "--data.root=D", "--out=O", "--accelerator=cpu", "--fit_run=nowhere"], "--fit_run: nowhere/run.json does not say"),
+]
+
+
+@pytest.mark.parametrize("argv, start", JOB_MISTAKES, ids=[" ".join(a[:1] + a[2:]) for a, _ in JOB_MISTAKES])
+def test_what_a_job_reads_is_checked_before_torch(argv: list[str], start: str, tmp_path: Path) -> None:
+    line = _rejected_before_torch(argv[0], argv[1:], tmp_path)
+    assert line.startswith(f"embodied-aux {argv[0]}: error: {start}"), line
 
 
 def test_a_misspelt_loss_is_caught_before_lightning_with_the_closest_name(capsys: pytest.CaptureFixture[str]) -> None:

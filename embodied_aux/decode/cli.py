@@ -1,9 +1,14 @@
-"""``embodied-aux decode``: what the frozen belief encodes (jsonargparse options, one-line errors)."""
+"""``embodied-aux decode``: what the frozen belief encodes (jsonargparse options, one-line errors).
+
+A study's decoding jobs are this command (`embodied_aux.study.kinds`): ``decode --config=decode.yaml``
+with ``fit_run`` (the checkpoint a finished fit run's main probe froze,
+`embodied_aux.probe.recorded.fit_run_checkpoint`) or ``untrained: true``.
+"""
 from __future__ import annotations
 
 from typing import Any, Literal, Sequence
 
-from embodied_aux.options import OptionParser, add_accelerator, add_tasks, add_wandb_mode, tasks_from, torch_device
+from embodied_aux.options import OptionParser, add_accelerator, add_config_file, add_tasks, add_wandb, tasks_from, torch_device
 
 __all__ = ["decode_main", "decode_parser"]
 
@@ -19,6 +24,9 @@ def decode_parser() -> OptionParser:
                      "on train, choose their regularisation on val, score on test, beside the untrained, memoryless, constant "
                      "and shuffled controls (docs/decode.md). Prints the table and writes decode.json, decode.md, sums.npz.")
     p.add_argument("--ckpt_path", type=str | None, default=None, help="pretraining checkpoint (frozen compressor + GRU)")
+    p.add_argument("--fit_run", type=str | None, default=None,
+                   help="instead of --ckpt_path: a finished fit run's folder; decodes the checkpoint its main probe froze "
+                        "(its run.json names it)")
     p.add_argument("--untrained", type=bool, default=False,
                    help="decode the architecture with random weights itself (no --ckpt_path; sizes from --backbone ...)")
     p.add_argument("--data.root", type=str, required=True, help="dataset folder made by make-data (or its features)")
@@ -45,11 +53,8 @@ def decode_parser() -> OptionParser:
                    help="a folder where runs on the same data share the chosen episodes and their targets "
                         "(episodes-KEY.npz; a study gives its jobs one); default: none")
     add_accelerator(p, help="the agent's forward pass")
-    add_wandb_mode(p)
-    p.add_argument("--wandb.project", type=str, default="embodied-aux")
-    p.add_argument("--wandb.group", type=str | None, default=None)
-    p.add_argument("--wandb.name", type=str | None, default=None)
-    return p
+    add_wandb(p)
+    return add_config_file(p)  # a study's decoding jobs: --config=RUN_DIR/decode.yaml
 
 
 def settings_of(a: Any) -> Any:
@@ -65,20 +70,24 @@ def settings_of(a: Any) -> Any:
 
 
 def decode_main(argv: Sequence[str]) -> int:
-    """``embodied-aux decode --ckpt_path=CKPT --data.root=DIR --out=DIR``: prints the table and the folder it wrote."""
+    """``embodied-aux decode (--ckpt_path=CKPT | --fit_run=RUN | --untrained=true) --data.root=DIR --out=DIR``:
+    prints the table and the folder it wrote."""
     from embodied_aux.errors import OptionError
 
     a = decode_parser().parse_args(list(argv))
     settings = settings_of(a)
-    if (a.ckpt_path is None) == (not a.untrained):
-        raise OptionError("--ckpt_path: give a pretraining checkpoint, or --untrained=true to decode the untrained "
-                          "architecture (not both)")
+    if [a.ckpt_path is not None, a.fit_run is not None, bool(a.untrained)].count(True) != 1:
+        raise OptionError("--ckpt_path: give a pretraining checkpoint, a finished fit run (--fit_run), or --untrained=true "
+                          "to decode the untrained architecture (one of them)")
+    from embodied_aux.probe.recorded import fit_run_checkpoint
+
+    ckpt, where = (a.ckpt_path, "--ckpt_path: ") if a.fit_run is None else (fit_run_checkpoint(a.fit_run).resolve(), "--fit_run: ")
     from embodied_aux.artifacts import PretrainedAgent
     from embodied_aux.decode.result import markdown_table
     from embodied_aux.decode.run import run_decode
     from embodied_aux.wandb_mode import WandbTarget
 
-    pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path, where="--ckpt_path: ")
+    pretrained = None if ckpt is None else PretrainedAgent.load(ckpt, where=where)
     res = run_decode(pretrained, a.data.root, a.out, settings, backbone=a.backbone, backbone_args=a.backbone_args,
                      hidden_size=a.hidden_size, prev_action_embed=a.prev_action_embed, embed=a.embed,
                      wandb=WandbTarget(a.wandb.mode, a.wandb.project, a.wandb.group, a.wandb.name), episode_cache=a.episode_cache)

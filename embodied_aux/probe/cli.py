@@ -2,66 +2,119 @@
 
 Both end by saying what they made and where: the probe its acc3 and acc3_nontrivial per task with
 their 95 % CIs and the folder of each run; the baselines their table and the folder it went to.
+
+``probe`` is also every probing job of a study (`embodied_aux.study.kinds`): a learning-curve
+point is ``probe --config=probe.yaml`` (``fit_run``: the checkpoint a finished fit run's main
+probe froze), the end-to-end probe ``probe --config=end_to_end.yaml --end_to_end=true``; both with
+``--val_split=null`` (no val pass) and ``--out`` naming the `ProbeSummary` file (``probe.json``).
 """
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 from jsonargparse import ArgumentParser
 
-from embodied_aux.artifacts import PROBE_TASKS
+from embodied_aux.artifacts import PROBE_TASKS, ProbeSummary
 from embodied_aux.options import OptionParser, add_accelerator, add_config_file, add_option, add_progress, add_tasks, tasks_from
 from embodied_aux.probe.settings import ProbeSettings, add_probe_arguments
 
-__all__ = ["baselines_main", "baselines_out", "probe_main"]
+if TYPE_CHECKING:
+    from embodied_aux.artifacts import PretrainedAgent, ProbeResult
+
+__all__ = ["baselines_main", "baselines_out", "probe_main", "probe_out", "probe_parser", "probe_summary"]
 
 
 def probe_parser() -> ArgumentParser:
-    """``embodied-aux probe``'s options: the checkpoint, the dataset, the tasks, the output folder and
-    one option per `ProbeSettings` field (declared there once)."""
+    """``embodied-aux probe``'s options: the checkpoint (or the fit run that names it), the dataset,
+    the tasks, the output and one option per `ProbeSettings` field (declared there once)."""
     p = OptionParser(prog="embodied-aux probe", description="Freeze a pretraining checkpoint and train the k-step "
                        "action probe on each downstream task; writes result.json per task and ends with acc3 and "
                        "acc3_nontrivial (95% CIs over test episodes) and the folders.")
     p.add_argument("--ckpt_path", type=str | None, default=None, help="pretraining checkpoint (frozen compressor + GRU)")
+    p.add_argument("--fit_run", type=str | None, default=None,
+                   help="instead of --ckpt_path: a finished fit run's folder; probes the checkpoint its main probe froze "
+                        "(its run.json names it), as a study's learning-curve points do")
     p.add_argument("--data.root", type=str, required=True, help="dataset folder (dataset.json + shards)")
     add_tasks(p, PROBE_TASKS, [PROBE_TASKS[0]], help="downstream tasks, each probed in turn")
-    add_probe_arguments(p, skip=("task", "devices", "accelerator"))
+    # the loader's workers: unset, chosen as fit chooses them (in-process on two cores or fewer, else one)
+    add_probe_arguments(p, skip=("task", "devices", "accelerator"), defaults={"num_workers": None})
     add_accelerator(p, help="the probe Trainer's accelerator (one device)")
     p.add_argument("--out", type=str | None, default=None,
-                   help="probe run folder (default: CKPT_DIR/probe/TASK-seedS); with several tasks, OUT/TASK-seedS")
+                   help="probe run folder (default: CKPT_DIR/probe/TASK-seedS); with several tasks, OUT/TASK-seedS; "
+                        "a path ending in .json names the ProbeSummary of every task (probe.json, as a study's probe jobs "
+                        "write it), each task's folder beside it (TASK-seedS)")
     add_progress(p, "--progress_bar", help="show Lightning's progress bar while the probe trains")
-    return p
+    return add_config_file(p)  # a study's probe jobs: --config=RUN_DIR/probe.yaml or end_to_end.yaml
 
 
 def probe_out(out: str | None, task: str, seed: int, several: bool) -> str | None:
-    """The folder of one task's probe: ``--out`` itself for one task, ``OUT/TASK-seedS`` for several,
-    None (`embodied_aux.probe.run.default_out_dir`) when ``--out`` is not given."""
+    """The folder of one task's probe: ``--out`` itself for one task, ``OUT/TASK-seedS`` for several
+    or beside the summary file ``OUT`` names (``*.json``), None (`embodied_aux.probe.run.default_out_dir`)
+    when ``--out`` is not given.
+
+    >>> probe_out("r", "objectnav", 0, False), probe_out("r", "objectnav", 0, True), probe_out("r/probe.json", "objectnav", 1, False)
+    ('r', 'r/objectnav-seed0', 'r/objectnav-seed1')
+    """
     if out is None:
         return None
+    if out.endswith(".json"):
+        return str(Path(out).parent / f"{task}-seed{seed}")
     return str(Path(out) / f"{task}-seed{seed}") if several else out
 
 
+def probe_summary(results: Sequence[ProbeResult], pretrained: PretrainedAgent | None, data_root: str,
+                  settings: ProbeSettings) -> ProbeSummary:
+    """The `ProbeSummary` of one command's probes (one seed, each task): the frozen checkpoint (None
+    end-to-end), the dataset as given and the settings they share."""
+    frozen = pretrained is not None and pretrained.path is not None and not settings.end_to_end
+    return ProbeSummary(list(results), checkpoint=str(pretrained.path) if frozen else None, data_root=str(data_root),  # type: ignore[union-attr]
+                        eval_split=settings.eval_split, k=settings.k, max_frames=settings.max_frames, lr=settings.lr,
+                        seeds=[settings.seed], wall_time_s=round(sum(r.wall_time_s for r in results), 3))
+
+
+def _pretrained(ckpt_path: str | None, fit_run: str | None) -> PretrainedAgent | None:
+    """The agent ``--ckpt_path`` or ``--fit_run`` names (one of them at most), None for neither."""
+    from embodied_aux.errors import OptionError
+
+    if ckpt_path is not None and fit_run is not None:
+        raise OptionError("--fit_run: give a checkpoint (--ckpt_path) or a finished fit run (--fit_run), not both")
+    if ckpt_path is None and fit_run is None:
+        return None
+    from embodied_aux.artifacts import PretrainedAgent
+
+    if ckpt_path is not None:
+        return PretrainedAgent.load(ckpt_path, where="--ckpt_path: ")
+    from embodied_aux.probe.recorded import fit_run_checkpoint
+
+    return PretrainedAgent.load(fit_run_checkpoint(fit_run).resolve(), where="--fit_run: ")  # type: ignore[arg-type]
+
+
 def probe_main(argv: Sequence[str]) -> int:
-    """``embodied-aux probe --ckpt_path=CKPT --data.root=DIR --tasks=[objectnav] [--end_to_end] [--out DIR]``."""
+    """``embodied-aux probe (--ckpt_path=CKPT | --fit_run=RUN | --end_to_end=true) --data.root=DIR
+    --tasks=[objectnav] [--out DIR | --out FILE.json]``."""
     a = probe_parser().parse_args(list(argv))
     tasks = tasks_from(a.tasks, PROBE_TASKS) or [PROBE_TASKS[0]]
     settings = ProbeSettings.from_namespace(a)
-    from embodied_aux.artifacts import PretrainedAgent
+    pretrained = _pretrained(a.ckpt_path, a.fit_run)
     from embodied_aux.probe.run import run_probe
 
-    pretrained = None if a.ckpt_path is None else PretrainedAgent.load(a.ckpt_path, where="--ckpt_path: ")
     results = []
     for task in tasks:
         res = run_probe(pretrained, a.data.root, settings.replace(task=task), out_dir=probe_out(a.out, task, settings.seed, len(tasks) > 1),
                         progress_bar=a.progress)
         results.append(res)
-    what = "end-to-end probe (every module trained)" if settings.end_to_end else f"frozen probe of {a.ckpt_path}"
+    if a.out is not None and a.out.endswith(".json"):
+        probe_summary(results, pretrained, a.data.root, settings).to_json(a.out)  # last: a study reads it as "finished"
+    source = a.ckpt_path if a.fit_run is None else f"{a.fit_run}'s checkpoint"
+    what = "end-to-end probe (every module trained)" if settings.end_to_end else f"frozen probe of {source}"
     print(f"embodied-aux probe: {what}, seed {settings.seed}, on {results[0].eval_split} houses "
           "(95 % CIs over episodes):")
     for res in results:
         print(f"  {res.task}: {res.headline()}; {res.frames:,} frames in {res.wall_time_s:.0f} s")
         print(f"    folder: {res.out_dir} (result.json, checkpoints/last.ckpt)")
+    if a.out is not None and a.out.endswith(".json"):
+        print(f"  summary: {a.out}")
     return 0
 
 

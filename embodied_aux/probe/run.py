@@ -180,7 +180,7 @@ def _validate(pretrained: PretrainedAgent | None, data_root: str | os.PathLike[s
     """Refuse a probe that cannot run (no agent, no episodes of the task in a split it reads);
     returns the dataset's number of object types (the goal encoder's vocabulary)."""
     if pretrained is None and not s.end_to_end:
-        raise UserError("a frozen probe needs a pretrained agent (--ckpt_path), or --end_to_end")
+        raise UserError("a frozen probe needs a pretrained agent (--ckpt_path or --fit_run), or --end_to_end")
     info = validate_dataset(data_root)
     for split in dict.fromkeys(["train", s.val_split, s.eval_split]):
         if split is not None and not info.get("counts", {}).get(split, {}).get(s.task):

@@ -202,13 +202,12 @@ def evaluate_parser() -> Any:
 
 
 def decode_parser() -> Any:
-    """``embodied-aux decode``'s options, plus ``--fit_run`` (the checkpoint a finished fit run's probe froze)."""
+    """``embodied-aux decode``'s options (``--fit_run``: the checkpoint a finished fit run's probe froze)."""
     from embodied_aux.decode.cli import decode_parser as base
 
     p = base()
     p.prog = "embodied_aux.study.jobs decode"
-    p.add_argument("--fit_run", type=str | None, default=None, help="the fit run's folder (its run.json names the checkpoint)")
-    return add_config_file(p)
+    return p
 
 
 def decode(argv: Sequence[str]) -> Any:
