@@ -75,7 +75,7 @@ def _checkpoint(path: Path) -> Path:
 def _startup_cpu() -> float:
     """CPU-seconds of a fresh process that imports what a decoding job imports before it decodes."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    subprocess.run([sys.executable, "-c", "import torch, embodied_aux.decode.run, embodied_aux.study.jobs"], check=True)
+    subprocess.run([sys.executable, "-c", "import torch, embodied_aux.decode.run, embodied_aux.decode.cli"], check=True)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
 
@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     load_before = os.getloadavg()
     a.work.mkdir(parents=True, exist_ok=True)
     if a.fit_run is not None:
-        from embodied_aux.study.jobs import fit_run_checkpoint
+        from embodied_aux.probe.recorded import fit_run_checkpoint
 
         ckpt = fit_run_checkpoint(a.fit_run).resolve()
     else:

@@ -1,7 +1,7 @@
 """Where one study job's CPU time goes: start-up, training loops, evaluation passes, checkpoints, loading.
 
     OMP_NUM_THREADS=1 python benchmarks/profile_job.py embodied_aux fit --config=RUN/run.yaml
-    OMP_NUM_THREADS=1 python benchmarks/profile_job.py embodied_aux.study.jobs end-to-end --data.root=DIR ...
+    OMP_NUM_THREADS=1 python benchmarks/profile_job.py embodied_aux probe --config=RUN/end_to_end.yaml --end_to_end=true ...
     OMP_NUM_THREADS=1 python benchmarks/profile_job.py --record[=PATH] embodied_aux fit ...
 
 Runs the job's command in this process with Lightning's loops and the project's loaders wrapped,
@@ -132,11 +132,6 @@ def main() -> None:
     probe_run.run_probe = callback.run_probe = timed_probe  # type: ignore[assignment]
     mod, *args = sys.argv[1:]
     sys.argv = [mod, *args]
-    if mod == "embodied_aux.study.jobs":
-        import embodied_aux.study.jobs as jobs
-
-        T["startup"] = time.process_time() - START
-        raise SystemExit(jobs.main(args))
     runpy.run_module(mod, run_name="__main__")
 
 

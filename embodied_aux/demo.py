@@ -4,7 +4,7 @@ The demo is the study ``configs/study/demo.yaml``, run by the study's own code
 (`embodied_aux.study.cli.run_parsed_study`, what ``embodied-aux study`` runs): build the ``small``
 dataset (``make-data``) and embed it once with the frozen backbone (float16 features cached next to
 the data); count the statistical baselines (``baselines``); train the end-to-end upper bound
-(`embodied_aux.study.jobs`); pretrain ``imitation`` on the exploration trajectories (``fit``,
+(``probe --end_to_end=true``); pretrain ``imitation`` on the exploration trajectories (``fit``,
 W&B offline by default), after which `FreezeAndProbe` freezes compressor and GRU and trains the
 3-step probe on ObjectNav and LeaveAndReturn; then write the study's report. Each finished run is
 skipped on a rerun, so an interrupted demo picks up where it stopped.

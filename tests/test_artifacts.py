@@ -182,17 +182,11 @@ def test_parsers_and_modules_accept_exactly_the_defined_tasks() -> None:
     from embodied_aux.evaluate.cli import evaluate_parser
     from embodied_aux.evaluate.episodes import EVAL_TASKS
     from embodied_aux.probe.net import ProbeTask
-    from embodied_aux.study import jobs
     from embodied_aux.study.chart import BASELINE_STYLES, TASK_TITLES
-
-    def choices(parser: object, dest: str) -> set[str]:
-        action = next(a for a in parser._actions if a.dest == dest)  # type: ignore[attr-defined]
-        return {v for t in (get_args(action._typehint) or (action._typehint,)) for v in (get_args(t) or (t,)) if isinstance(v, str)}
 
     assert set(PROBE_TASKS) <= set(TASKS)
     # evaluate's --tasks is a list checked by options.tasks_from against the choices its help names
     tasks_help = next(a.help for a in evaluate_parser()._actions if a.dest == "tasks")  # type: ignore[attr-defined]
     assert f"some of {', '.join(PROBE_TASKS)}," in tasks_help
-    assert choices(jobs.evaluate_parser(), "task") == set(PROBE_TASKS)
     assert EVAL_TASKS == PROBE_TASKS and get_args(ProbeTask) == PROBE_TASKS
     assert tuple(TASK_TITLES) == PROBE_TASKS and tuple(BASELINE_STYLES) == STAT_BASELINES

@@ -142,15 +142,29 @@ def test_mistakes_are_one_line_naming_the_option(command: str, kind: str, tmp_pa
     assert not out.exists()
 
 
-@pytest.mark.parametrize("job", ["probe", "end-to-end", "evaluate"])
-def test_study_jobs_report_mistakes_as_the_subcommands_do(job: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from embodied_aux.study.jobs import main as jobs_main
+@pytest.mark.parametrize("kind", ["probe", "end_to_end", "evaluate", "decode"])
+def test_study_jobs_are_the_subcommands_and_report_mistakes_as_they_do(kind: str, tmp_path: Path,
+                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """A study's probe, end-to-end, evaluate and decode jobs run ``embodied-aux SUBCOMMAND --config=FILE``
+    (one CLI per job kind: the study's own job module is gone), so a mistake in one is the subcommand's line."""
+    import importlib.util
+    import sys
 
-    code = jobs_main([job, f"--data.root={tmp_path}", f"--out={tmp_path / 'out'}", "--max_frame=3"])
+    from embodied_aux.study.config import ObjectiveSpec, StudyConfig
+    from embodied_aux.study.kinds import owner
+
+    job = owner(kind)
+    config = tmp_path / job.config_file
+    config.write_text(f"data: {{root: {tmp_path}}}\nout: {tmp_path / 'out'}\nmax_frame: 3\n")
+    command = job.command(StudyConfig(objectives=[ObjectiveSpec("imitation")]), tmp_path)
+    assert command == [sys.executable, "-m", "embodied_aux", job.subcommand, f"--config={config}", *job.options]
+    with pytest.raises(SystemExit) as exc:
+        main(command[3:])
     lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    assert code == 2 and len(lines) == 1, lines
-    assert lines[0].startswith(f"embodied_aux.study.jobs {job}: error: unknown option(s) --max_frame=3"), lines[0]
-    assert f"'embodied_aux.study.jobs {job} --help'" in lines[0]
+    assert exc.value.code == 2 and len(lines) == 1, lines
+    assert lines[0].startswith(f"embodied-aux {job.subcommand}: error: "), lines[0]
+    assert "max_frame" in lines[0], lines[0]
+    assert importlib.util.find_spec("embodied_aux.study.jobs") is None
 
 
 def test_the_study_calls_make_data_in_its_own_spelling(tmp_path: Path) -> None:

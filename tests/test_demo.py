@@ -63,13 +63,15 @@ def test_the_demo_config_trains_what_the_demo_trained(tmp_path: Path, tiny_data:
 
 
 def test_the_demo_end_to_end_job_is_the_one_the_demo_ran(tmp_path: Path, tiny_data: Path) -> None:
+    from embodied_aux.probe.cli import probe_parser
     from embodied_aux.probe.defaults import DEFAULT_LR, DEFAULT_MAX_FRAMES_PER_BATCH
-    from embodied_aux.study.jobs import end_to_end_parser
 
     cfg, _ = parse_study_args([f"--config={DEMO_CONFIG}", f"--out={tmp_path / 'demo'}"])
     job = next(j for j in plan_jobs(cfg, tmp_path / "demo", tiny_data) if j.kind == "end_to_end")
-    assert job.command[job.command.index("end-to-end") + 1:] == [f"--config={job.run_dir / 'end_to_end.yaml'}"]
-    a = end_to_end_parser().parse_args([f"--config={job.files['end_to_end.yaml']}"])  # what the job reads
+    fixed = ["--end_to_end=true", "--val_split=null", "--progress=false"]
+    assert job.command[job.command.index("probe") + 1:] == [f"--config={job.run_dir / 'end_to_end.yaml'}", *fixed]
+    a = probe_parser().parse_args([f"--config={job.files['end_to_end.yaml']}", *fixed])  # what the job reads
+    assert (a.end_to_end, a.val_split, a.ckpt_path, a.fit_run, a.out) == (True, None, None, None, str(job.run_dir / "probe.json"))
     # main's demo called study.jobs.end_to_end(data, TASKS, seed, probe_frames, out) with its defaults
     assert (a.data.root, a.tasks, a.seed, a.max_frames) == (str(tiny_data), ["objectnav", "leave_and_return"], 0, 100_000)
     # workers: None, the job chooses as fit does (in-process on two cores or fewer, where main's demo ran with 0);

@@ -4,6 +4,7 @@ episodes, reproducible rollouts from a checkpoint, evaluate.json round trip, one
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -307,19 +308,38 @@ def test_a_probe_trained_on_cached_features_runs_their_source_backbone_in_closed
 
 def test_the_study_job_evaluates_the_checkpoint_its_run_recorded(tiny_data: Path, probe_ckpts: dict[str, Path], tmp_path: Path,
                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
-    """``python -m embodied_aux.study.jobs evaluate --source=probe.json``: the real job a study runs."""
+    """``embodied-aux evaluate --config=evaluate.yaml`` as a study plans it (``source``: the probe.json
+    its run recorded, ``probe_seed``), and ``--source`` / ``--policy`` typed by hand."""
     from embodied_aux.artifacts import ProbeResult, ProbeSummary
-    from embodied_aux.study.jobs import main
+    from embodied_aux.cli import main
+    from embodied_aux.study.config import EvaluateSpec, ObjectiveSpec, StudyConfig
+    from embodied_aux.study.job import owned_job
+    from embodied_aux.study.kinds import EVALUATE
+
+    def run(argv: list[str]) -> int:
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        return int(exc.value.code or 0)
 
     monkeypatch.setenv("WANDB_MODE", "disabled")
     source = ProbeSummary([ProbeResult(task=t, seed=0, acc3=0.3, acc1=0.5, checkpoint=str(probe_ckpts[t]))
                            for t in ("objectnav", "leave_and_return")]).to_json(tmp_path / "probe.json")
-    common = [f"--data.root={tiny_data}", "--episodes=2", "--max_steps=20", "--wandb.name=evaluate-x"]
-    assert main(["evaluate", "--task=leave_and_return", f"--source={source}", "--probe_seed=0", f"--out={tmp_path / 'p'}", *common]) == 0
+    cfg = StudyConfig(objectives=[ObjectiveSpec("imitation")])
+    run_dir = tmp_path / "p"
+    config = EVALUATE.config(cfg, EvaluateSpec(episodes=2, max_steps=20), tiny_data, "leave_and_return", run_dir, "evaluate-x",
+                             {"source": str(source), "probe_seed": 0})
+    job = owned_job(EVALUATE, cfg, "evaluate-x", run_dir, config)
+    assert job.command == [sys.executable, "-m", "embodied_aux", "evaluate", f"--config={run_dir / 'evaluate.yaml'}", "--progress=false"]
+    run_dir.mkdir()
+    (run_dir / "evaluate.yaml").write_text(job.files["evaluate.yaml"])
+    assert run(job.command[3:]) == 0
     res = EvalResult.from_json(tmp_path / "p" / "evaluate.json")
     assert res.policy == "probe" and res.task == "leave_and_return" and len(res.episodes) == 2 and res.max_steps == 20
     assert res.ckpt_path == str(probe_ckpts["leave_and_return"].resolve())
-    assert main(["evaluate", "--task=objectnav", "--policy=expert", f"--out={tmp_path / 'x'}", *common, "--max_steps=200"]) == 0
+    common = [f"--data.root={tiny_data}", "--episodes=2", "--max_steps=20", "--wandb.name=evaluate-x"]
+    assert run(["evaluate", "--task=objectnav", "--policy=expert", f"--out={tmp_path / 'x'}", *common, "--max_steps=200"]) == 0
     assert EvalResult.from_json(tmp_path / "x" / "evaluate.json").metric("success") == 1.0
-    assert main(["evaluate", "--task=objectnav", f"--source={source}", "--probe_seed=5", f"--out={tmp_path / 'n'}", *common]) == 2
+    assert run(["evaluate", "--task=objectnav", f"--source={source}", "--probe_seed=5", f"--out={tmp_path / 'n'}", *common]) == 2
     assert not (tmp_path / "n" / "evaluate.json").exists()
+
+

@@ -191,14 +191,25 @@ def test_measure_times_the_real_steps_on_the_data(tiny_data: Path) -> None:
     assert all(r.steps == 1 for r in list(bench.rates.values())[1:])
 
 
-def test_bench_command_rejects_bad_settings_in_one_line(tmp_path: Path) -> None:
-    from embodied_aux.study.jobs import main
+def test_bench_command_rejects_bad_settings_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The bench stage is its own module's command (no user-facing twin), with the subcommands' one-line errors."""
+    from embodied_aux.study.bench import bench_command, main
+    from embodied_aux.study.config import ObjectiveSpec, StudyConfig
 
+    cfg = StudyConfig(objectives=[ObjectiveSpec("imitation")])
+    assert bench_command(cfg) == [sys.executable, "-m", "embodied_aux.study.bench"]
+    cfg.runner = FAKE
+    assert bench_command(cfg) == [*FAKE, "bench"]  # the fake's subcommand
     bad = json.dumps([{"kind": "finetune", "tasks": ["explore"], "max_frames_per_batch": 8}])
-    proc = subprocess.run([sys.executable, "-m", "embodied_aux.study.jobs", "bench", f"--data.root={tmp_path}", f"--settings={bad}",
+    proc = subprocess.run([sys.executable, "-m", "embodied_aux.study.bench", f"--data.root={tmp_path}", f"--settings={bad}",
                            f"--out={tmp_path / 'b.json'}"], capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "unknown kind 'finetune'" in proc.stderr
-    assert main(["bench", f"--data.root={tmp_path}", "--settings=[]", "--min_steps=0", f"--out={tmp_path / 'b.json'}"]) == 2
+    assert proc.stderr.startswith("python -m embodied_aux.study.bench: error: --settings: "), proc.stderr
+    capsys.readouterr()
+    assert main([f"--data.root={tmp_path}", "--settings=[]", "--min_steps=0", f"--out={tmp_path / 'b.json'}"]) == 2
+    assert main([f"--data.root={tmp_path}", "--settings=[]", "--min_step=1", f"--out={tmp_path / 'b.json'}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "--min_steps" in err[0] and "unknown option(s) --min_step=1" in err[1], err
 
 
 def test_bench_study_prints_the_cost_and_its_utilization_last(tmp_path: Path, load_benchmark, capsys: pytest.CaptureFixture[str]) -> None:

@@ -114,7 +114,8 @@ def test_budgets_add_jobs_and_leave_the_others_as_they_were(tmp_path: Path) -> N
     for job in added:
         source, budget = job.name.rsplit("-probe", 1)
         assert job.config["max_frames"] == int(budget) and job.config["out"] == str(job.run_dir / "probe.json")
-        assert job.command[-1] == f"--config={job.run_dir / job.owner.config_file}" and job.owner.config_file in job.files
+        assert job.command[3:] == ["probe", f"--config={job.run_dir / job.owner.config_file}", *job.owner.options]
+        assert job.owner.config_file in job.files
         if source.startswith("end_to_end"):
             main = by_name[source]
             assert job.kind == "end_to_end" and job.after == []
@@ -242,48 +243,71 @@ def test_budget_probe_waits_for_its_fit_and_is_not_started_when_it_fails(tmp_pat
 # ----------------------------------------------------------------------------------------------- the probe job
 
 
+def _embodied_aux(argv: list[str]) -> int:
+    """``embodied-aux ARGV`` in this process: its exit status."""
+    from embodied_aux.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    return int(exc.value.code or 0)
+
+
 def test_probe_job_probes_the_fit_runs_checkpoint(tmp_path: Path) -> None:
-    """``python -m embodied_aux.study.jobs probe``: the checkpoint the fit run's probe froze, probed
-    again at another budget; its result.json is the main probe's kind (acc3, acc3_nontrivial, CIs)."""
-    from embodied_aux.study.jobs import main
+    """A curve point is ``embodied-aux probe --config=probe.yaml`` as the study plans it (``fit_run``:
+    the checkpoint the fit run's probe froze, probed again at another budget); it writes the
+    `ProbeSummary` its ``out`` names, and its result.json is the main probe's kind (acc3,
+    acc3_nontrivial, CIs)."""
+    from embodied_aux.study.job import owned_job
+    from embodied_aux.study.kinds import PROBE
     from tests.test_probe_run import write_pretrain_checkpoint, write_probe_dataset
 
     data = write_probe_dataset(tmp_path / "data")
     run = tmp_path / "runs" / "imitation-s0"
     ckpt = write_pretrain_checkpoint(run / "checkpoints" / "best.ckpt")
-    out = tmp_path / "runs" / "imitation-s0-probe300" / "probe.json"
-    argv = ["probe", f"--fit_run={run}", f"--data.root={data}", '--tasks=["objectnav"]', "--seed=1", "--max_frames=300",
-            "--data.max_frames_per_batch=64", "--accelerator=cpu", f"--out={out}"]
+    run_dir = tmp_path / "runs" / "imitation-s0-probe300"
+    out = run_dir / "probe.json"
+    cfg = StudyConfig(objectives=[ObjectiveSpec("imitation")], tasks=["objectnav"])
+    fit_config = {"data": {"root": str(data)}, "probe": {"max_frames_per_batch": 64}}
+    job = owned_job(PROBE, cfg, run_dir.name, run_dir, PROBE.config(cfg, run, fit_config, 1, 300, run_dir))
+    config_file = run_dir / PROBE.config_file
+    assert job.command == [sys.executable, "-m", "embodied_aux", "probe", f"--config={config_file}", "--val_split=null",
+                           "--progress=false"]
+    run_dir.mkdir(parents=True)
+    config_file.write_text(job.files[PROBE.config_file])
 
     run.joinpath("run.json").write_text(json.dumps({"status": "running"}))
-    assert main(argv) == 2 and not out.exists()  # not before the fit run finished
+    assert _embodied_aux(job.command[3:]) == 2 and not out.exists()  # not before the fit run finished
     main_probe = ProbeSummary([], checkpoint=str(ckpt.resolve()), max_frames=5000).to_dict()
     run.joinpath("run.json").write_text(json.dumps({"status": "finished", "probe": main_probe, "best_checkpoint": "/nowhere.ckpt"}))
 
-    assert main(argv) == 0
+    assert _embodied_aux(job.command[3:]) == 0
     summary = ProbeSummary.from_json(out)
     assert summary.checkpoint == str(ckpt.resolve()) and summary.max_frames == 300 and summary.seeds == [1]
+    assert (summary.data_root, summary.eval_split, summary.k, summary.lr) == (str(data), "test", 3, job.config["lr"])
     (res,) = summary.results
     assert res.task == "objectnav" and res.seed == 1 and res.max_frames == 300 and res.frames >= 300
-    assert Path(res.out_dir) == out.parent / "objectnav-seed1"
+    assert Path(res.out_dir) == out.parent / "objectnav-seed1" and not res.end_to_end
+    assert summary.wall_time_s == round(res.wall_time_s, 3)
     on_disk = ProbeResult.from_json(Path(res.out_dir) / "result.json")
     assert on_disk == res and res.acc3 is not None and res.acc3_nontrivial is not None
     assert set(res.ci) >= {"acc3", "acc3_nontrivial"} and res.ci["acc3"][0] <= res.acc3 <= res.ci["acc3"][1]
     assert res.episodes and Path(res.episodes).is_file()
+    recorded = json.loads((Path(res.out_dir) / "probe-config.json").read_text())  # what a resumed probe checks
+    assert recorded["val_split"] is None and recorded["ckpt_path"] == str(ckpt.resolve()) and not recorded["end_to_end"]
 
 
 def test_probe_job_errors_name_fit_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from embodied_aux.study.jobs import main
-
     run = tmp_path / "fit"
     run.mkdir()
     argv = ["probe", f"--fit_run={run}", f"--data.root={tmp_path}", '--tasks=["objectnav"]', "--max_frames=10",
             f"--out={tmp_path / 'p.json'}"]
-    assert main(argv) == 2
+    assert _embodied_aux(argv) == 2
     run.joinpath("run.json").write_text(json.dumps({"status": "finished", "best_checkpoint": str(tmp_path / "gone.ckpt")}))
-    assert main(argv) == 2
+    assert _embodied_aux(argv) == 2
+    assert _embodied_aux([*argv, f"--ckpt_path={tmp_path / 'x.ckpt'}"]) == 2  # one checkpoint, named one way
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all(line.startswith("embodied_aux.study.jobs probe: error: --fit_run:") for line in err) and "gone.ckpt" in err[1]
+    assert len(err) == 3 and all(line.startswith("embodied-aux probe: error: --fit_run:") for line in err) and "gone.ckpt" in err[1]
+    assert "not both" in err[2]
 
 
 # ----------------------------------------------------------------------------------------------- collect, figure, summary

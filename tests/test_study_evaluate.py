@@ -275,9 +275,15 @@ def test_evaluate_section_parses_from_yaml(tmp_path: Path) -> None:
 # ------------------------------------------------------------------------------------------------ the job
 
 
-def test_the_job_finds_the_probe_a_run_recorded(tmp_path: Path) -> None:
+def test_the_job_finds_the_probe_a_run_recorded(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from embodied_aux.artifacts import ProbeResult, ProbeSummary
-    from embodied_aux.study.jobs import main, probe_checkpoint
+    from embodied_aux.cli import main as cli_main
+    from embodied_aux.probe.recorded import probe_checkpoint
+
+    def main(argv: list[str]) -> int:
+        with pytest.raises(SystemExit) as exc:
+            cli_main(argv)
+        return int(exc.value.code or 0)
 
     summary = ProbeSummary([ProbeResult("objectnav", 0, acc3=0.5, acc1=0.7, checkpoint="/r/probe/objectnav-seed0/checkpoints/last.ckpt"),
                             ProbeResult("leave_and_return", 0, acc3=0.4, acc1=0.6)])
@@ -295,6 +301,13 @@ def test_the_job_finds_the_probe_a_run_recorded(tmp_path: Path) -> None:
     (tmp_path / "unprobed.json").write_text(json.dumps({"status": "finished", "probe": None}))
     with pytest.raises(UserError, match="records no probe results"):
         probe_checkpoint(tmp_path / "unprobed.json", "objectnav", 0)
-    # a probe needs its source, a reference policy must not have one; both one-line errors, exit 2
+    # a probe needs its checkpoint or source, a reference policy must not have one, --source one task, an
+    # unknown policy is no policy: each a one-line error, exit 2, before torch is imported
+    capsys.readouterr()
     assert main(["evaluate", "--data.root=/d", "--task=objectnav", f"--out={tmp_path}"]) == 2
+    assert main(["evaluate", "--data.root=/d", "--task=objectnav", "--policy=expert", f"--source={run_json}", f"--out={tmp_path}"]) == 2
+    assert main(["evaluate", "--data.root=/d", f"--source={run_json}", f"--out={tmp_path}"]) == 2
     assert main(["evaluate", "--data.root=/d", "--task=objectnav", "--policy=oracle", f"--out={tmp_path}"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 4 and all(line.startswith("embodied-aux evaluate: error: ") for line in err), err
+    assert [line.split(": ")[2] for line in err] == ["--ckpt_path", "--source", "--tasks", "--policy"], err

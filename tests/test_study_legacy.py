@@ -46,12 +46,12 @@ def _normalised(jobs: list) -> list[dict]:
 
 
 def _parser(subcommand: str):
-    """The parser of a study job's subcommand (what the job runs)."""
-    from embodied_aux.probe.cli import baselines_parser
-    from embodied_aux.study import jobs
+    """The parser of the ``embodied-aux`` subcommand a study job runs."""
+    from embodied_aux.decode.cli import decode_parser
+    from embodied_aux.evaluate.cli import evaluate_parser
+    from embodied_aux.probe.cli import baselines_parser, probe_parser
 
-    return {"baselines": baselines_parser, "end-to-end": jobs.end_to_end_parser, "probe": jobs.probe_parser,
-            "evaluate": jobs.evaluate_parser, "decode": jobs.decode_parser}[subcommand]()
+    return {"baselines": baselines_parser, "probe": probe_parser, "evaluate": evaluate_parser, "decode": decode_parser}[subcommand]()
 
 
 def _options(parser, argv: list[str]) -> dict:
@@ -62,8 +62,11 @@ def _options(parser, argv: list[str]) -> dict:
 
 def test_the_planner_plans_what_the_legacy_planner_planned() -> None:
     """Every job's name, kind, folder and dependencies, in order; fit's command and run.yaml as
-    they were; every other job's config file says what its command line said, option for option;
-    and the fingerprint that planner recorded is one the job accepts (it computes it too)."""
+    they were; every other job is ``embodied-aux SUBCOMMAND --config=FILE`` and what its kind fixes
+    (the old end-to-end, probe, evaluate and decode jobs' own module is gone: they are ``probe``,
+    ``evaluate`` and ``decode``), whose parser reads the config file as it reads the old job's
+    command line, option for option; and the fingerprint that planner recorded is one the job
+    accepts (it computes it too)."""
     out = Path("/OUT")
     jobs = plan_jobs(legacy_config(out), out, Path("/DATA/features"), frames_root=Path("/DATA"))
     old = json.loads((LEGACY / "plan.json").read_text())
@@ -75,15 +78,18 @@ def test_the_planner_plans_what_the_legacy_planner_planned() -> None:
         if job.kind == "fit":
             assert (now["command"], now["files"], now["fingerprint"]) == (was["command"], was["files"], was["fingerprint"])
             continue
-        subcommand = was["command"][3]
-        assert now["command"][3:] == [subcommand, f"--config={job.run_dir / job.owner.config_file}"], job.name
-        parser = _parser(subcommand)
+        fixed = list(job.owner.options)  # what the kind gives beside its config (end-to-end: --end_to_end=true)
+        assert now["command"][:3] == ["PYTHON", "-m", "embodied_aux"], job.name
+        assert now["command"][3:] == [job.owner.subcommand, f"--config={job.run_dir / job.owner.config_file}", *fixed], job.name
+        assert was["command"][3] == {"end_to_end": "end-to-end"}.get(job.kind, job.owner.subcommand), job.name
+        parser = _parser(job.owner.subcommand)
         legacy_argv = was["command"][4:]
         if job.kind == "decode":
             # the one option the legacy planner had no word for: where a study's decoding jobs share
             # their episodes (a placement, outside the fingerprint, that changes no figure)
             legacy_argv = [*legacy_argv, f"--episode_cache={job.run_dir.parent / '.episodes'}"]
-        assert _options(parser, [f"--config={job.files[job.owner.config_file]}"]) == _options(parser, legacy_argv), job.name
+        assert _options(parser, [f"--config={job.files[job.owner.config_file]}", *fixed]) == _options(parser, [*legacy_argv, *fixed]), \
+            job.name
 
 
 def _copied_study(folder: Path, dest: Path) -> Path:

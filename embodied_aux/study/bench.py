@@ -14,7 +14,10 @@ settings), on batches of the study's own data loaded as the jobs load them; the 
 recorded in ``stages.json`` as ``bench``, a fixed cost. A study begun by an older commit gets
 its bench when it is resumed; ``embodied-aux report`` on a folder without one says so.
 
-    python -m embodied_aux.study.jobs bench --data.root=DIR --settings='[...]' --out=OUT/bench.json
+    python -m embodied_aux.study.bench --data.root=DIR --settings='[...]' --out=OUT/bench.json
+
+The stage has no user-facing twin, so it is this module's own command (`bench_command`), not an
+``embodied-aux`` subcommand; a study with a ``runner`` (a fake) runs ``RUNNER bench ...``.
 """
 from __future__ import annotations
 
@@ -32,8 +35,8 @@ if TYPE_CHECKING:
     from embodied_aux.study.config import StudyConfig
     from embodied_aux.study.job import Job
 
-__all__ = ["BENCH_FILE", "BenchRate", "StepSetting", "StudyBench", "bench_parser", "ensure_bench", "job_parts", "main",
-           "measure", "plan_settings"]
+__all__ = ["BENCH_FILE", "BenchRate", "StepSetting", "StudyBench", "bench_command", "bench_parser", "ensure_bench", "job_parts",
+           "main", "measure", "plan_settings"]
 
 #: The bench stage's figures, in the study folder.
 BENCH_FILE = "bench.json"
@@ -319,7 +322,7 @@ def measure(settings: list[StepSetting], data_root: str, backbone: str | None = 
 def bench_parser() -> Any:
     from embodied_aux.options import OptionParser
 
-    p = OptionParser(prog="embodied_aux.study.jobs bench",
+    p = OptionParser(prog="python -m embodied_aux.study.bench",
                      description="Time the bare training step on each setting (frames per CPU-second); merge into --out.")
     p.add_argument("--data.root", type=str, required=True, help="the data the jobs read (the study's feature cache)")
     p.add_argument("--settings", type=list[dict[str, Any]], required=True,
@@ -335,7 +338,18 @@ def bench_parser() -> Any:
 
 
 def main(argv: list[str]) -> int:
-    """``bench``: measure the settings, keep the file's other figures when they ran on as many threads."""
+    """Measure the settings, keep the file's other figures when they ran on as many threads; a user
+    mistake (a bad option included) is one line, ``PROG: error: ...``, exit 2, as ``embodied-aux``'s are."""
+    from embodied_aux.errors import one_line
+
+    try:
+        return _bench(argv)
+    except UserError as exc:
+        print(f"{bench_parser().prog}: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+
+
+def _bench(argv: list[str]) -> int:
     a = bench_parser().parse_args(argv)
     try:
         settings = [StepSetting.from_dict(d) for d in a.settings]
@@ -362,12 +376,17 @@ def main(argv: list[str]) -> int:
 # ------------------------------------------------------------------------------------------ the stage
 
 
+def bench_command(cfg: StudyConfig) -> list[str]:
+    """``python -m embodied_aux.study.bench`` with this interpreter (the venv is kept); with the
+    study's ``runner``, ``RUNNER bench`` (the fake's subcommand, `embodied_aux.study.testing`)."""
+    return [*cfg.runner, "bench"] if cfg.runner else [sys.executable, "-m", "embodied_aux.study.bench"]
+
+
 def ensure_bench(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job], env: dict[str, str],
                  log: Callable[[str], None]) -> StudyBench | None:
     """Bench what the plan needs and ``OUT/bench.json`` lacks (everything when the jobs' thread
     count changed); a failed bench is logged and the study goes on without utilization."""
     from embodied_aux.study.launchers import run_logged
-    from embodied_aux.study.job import jobs_prefix
 
     path = out / BENCH_FILE
     planned, model = plan_settings(cfg, jobs)
@@ -385,12 +404,12 @@ def ensure_bench(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job], 
         path.unlink()
     log_path = out / "bench.log"
     settings = [s.to_dict() | {"min_frames": int(SHARE * frames)} for s, frames in todo]
-    argv = ["bench", f"--data.root={data_root}", f"--settings={json.dumps(settings)}",
+    argv = [f"--data.root={data_root}", f"--settings={json.dumps(settings)}",
             f"--backbone={cfg.backbone}", f"--backbone_args={json.dumps(cfg.backbone_args)}", f"--model={json.dumps(model)}",
             f"--out={path}"]
     log(f"bench: timing the training step on {len(todo)} setting(s) ({threads or 'default'} threads; log {log_path})")
     t0 = time.monotonic()
-    code = run_logged(jobs_prefix(cfg) + argv, log_path, log, echo="bench:", env=env, every_s=0.0)
+    code = run_logged(bench_command(cfg) + argv, log_path, log, echo="bench:", env=env, every_s=0.0)
     bench = StudyBench.read(path)
     if code != 0 or bench is None:
         log(f"bench: failed (exit {code}; see {log_path}); the report's utilization stays unmeasured")
@@ -399,5 +418,8 @@ def ensure_bench(cfg: StudyConfig, out: Path, data_root: Path, jobs: list[Job], 
     return bench
 
 
-if __name__ == "__main__":  # pragma: no cover - the study runs it through `embodied_aux.study.jobs bench`
+if __name__ == "__main__":  # the study runs it as `bench_command`
+    from embodied_aux.cpu_memory import configure_cpu_memory
+
+    configure_cpu_memory()  # as the embodied-aux command does; a SLURM job may not inherit it
     raise SystemExit(main(sys.argv[1:]))

@@ -323,8 +323,9 @@ class StudyConfig:
         slurm: SLURM resources of each job when ``launcher`` is ``slurm``.
         evaluate: closed-loop evaluation of every probe (success, SPL); None (the default): none.
         decode: decoding probes of every pretrained checkpoint (docs/decode.md); None (the default): none.
-        runner: command prefix that runs ``embodied-aux`` subcommands; default this Python's
-            ``-m embodied_aux`` (tests point it at a fake).
+        runner: command prefix that runs ``embodied-aux`` subcommands, every job's; default this
+            Python's ``-m embodied_aux`` (tests point it at a fake, which also runs the bench
+            stage as ``RUNNER bench``: `embodied_aux.study.bench.bench_command`).
         equivalence_margin: the smallest acc3 difference the study treats as practically zero; the
             non-inferiority margin of "each simple variant is equal or better than its original"
             (agrees when variant − original is resolved above −margin, disagrees when resolved

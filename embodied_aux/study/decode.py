@@ -3,10 +3,10 @@ once per seed, and the report's "what each belief encodes".
 
 With a ``decode:`` section (`DecodeSpec`) the study adds, beside the jobs it plans anyway:
 
-- per (objective, seed) ``fit`` run: ``python -m embodied_aux.study.jobs decode --fit_run=RUN ...``
+- per (objective, seed) ``fit`` run: ``embodied-aux decode --config=decode.yaml`` (``fit_run: RUN``)
   after that run finished (`Job.after`), decoding the checkpoint its probe froze, with the
   memoryless, constant and shuffled controls;
-- per seed: ``... decode --untrained=true ...``, the same architecture with random weights, the
+- per seed: the same with ``untrained: true``: the architecture with random weights, the
   row (``untrained``) that every row's paired difference is taken against.
 
 Each job owns ``OUT/runs/decode/NAME/`` (``decode.json``, ``sums.npz``, ``log.txt``); they share

@@ -3,7 +3,7 @@
 With an ``evaluate:`` section (`EvaluateSpec`) the study adds, beside the jobs it plans anyway:
 
 - one job per (objective, seed, task) probe trained inside a ``fit`` run, and per (seed, task)
-  end-to-end probe: ``python -m embodied_aux.study.jobs evaluate --source=RUN/run.json ...``, which
+  end-to-end probe: ``embodied-aux evaluate --config=evaluate.yaml`` (``source: RUN/run.json``), which
   runs only after that run finished (`Job.after`) and reads the probe's final weights from what the
   run recorded;
 - the reference policies (``expert``, ``random``, ``move_ahead``) once per task.

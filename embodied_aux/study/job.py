@@ -13,20 +13,19 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from embodied_aux.atomic import atomic_write_json
 from embodied_aux.errors import UserError
-from embodied_aux.study.kinds import KINDS, JobOwner, config_hash, deep_merge, owner, run_name
+from embodied_aux.study.kinds import KINDS, JobOwner, config_hash, deep_merge, owner, run_name, runner_prefix
 
 if TYPE_CHECKING:
     from embodied_aux.study.config import StudyConfig
 
 __all__ = ["BASELINES_RUN", "CONFIG_FILES", "PLAN_FILE", "RESULT_FILES", "Job", "JobKind", "PlannedJob", "budget_job_name",
-           "config_hash", "deep_merge", "insert_after_sources", "jobs_prefix", "owned_job", "planned", "read_plan", "run_name",
+           "config_hash", "deep_merge", "insert_after_sources", "owned_job", "planned", "read_plan", "run_name",
            "runner_prefix", "study_yaml_hash", "write_plan"]
 
 
@@ -104,16 +103,6 @@ def owned_job(kind: JobOwner, cfg: StudyConfig, name: str, run_dir: Path, config
     return Job(name, kind.kind, Path(run_dir), kind.command(cfg, run_dir), files={kind.config_file: kind.config_text(config)},  # type: ignore[arg-type]
                fingerprint=fingerprint, after=list(after), config=config, tags=dict(tags or {}),
                legacy_fingerprints=(legacy,) if legacy and legacy != fingerprint else ())
-
-
-def runner_prefix(cfg: StudyConfig) -> list[str]:
-    """The command that runs ``embodied-aux SUBCOMMAND``: this interpreter, so the venv is kept."""
-    return list(cfg.runner) if cfg.runner else [sys.executable, "-m", "embodied_aux"]
-
-
-def jobs_prefix(cfg: StudyConfig) -> list[str]:
-    """The command that runs the study's own jobs (`embodied_aux.study.jobs`: end-to-end, baselines)."""
-    return list(cfg.runner) if cfg.runner else [sys.executable, "-m", "embodied_aux.study.jobs"]
 
 
 def insert_after_sources(jobs: list[Job], added: list[Job], follow: tuple[str, ...]) -> list[Job]:

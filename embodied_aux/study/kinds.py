@@ -4,10 +4,12 @@ finished and its result, each in one place.
 A study job is a command a user could type with one config file in the job's own folder: ``fit``
 reads ``run.yaml``, the curve probes ``probe.yaml``, the end-to-end probes ``end_to_end.yaml``,
 the baselines ``baselines.yaml``, the closed loop ``evaluate.yaml`` and the decoding probes
-``decode.yaml``; the command is ``PREFIX SUBCOMMAND --config=FILE``. A job's fingerprint is the
-hash of that config less the keys that say where it reads, writes and logs (`JobOwner.placement`),
-together with the fingerprints of the jobs whose output it reads, so that a finished job whose
-config changed is reported stale (`embodied_aux.study.runner`).
+``decode.yaml``; the command is ``embodied-aux SUBCOMMAND --config=FILE`` (the subcommand a user
+types: one command line per kind) with the options its kind fixes (`JobOwner.options`: the
+end-to-end probes are ``probe ... --end_to_end=true``). A job's fingerprint is the hash of that
+config less the keys that say where it reads, writes and logs (`JobOwner.placement`), together
+with the fingerprints of the jobs whose output it reads, so that a finished job whose config
+changed is reported stale (`embodied_aux.study.runner`); the command is not in it.
 
 Jobs planned before the config files existed recorded fingerprints of hand-picked fields in their
 ``job.json``; each owner computes that fingerprint too (``legacy_*``), and a finished job that
@@ -34,7 +36,7 @@ if TYPE_CHECKING:
     from embodied_aux.study.config import DecodeSpec, EvaluateSpec, StudyConfig
 
 __all__ = ["BASELINES", "DECODE", "END_TO_END_PROBE", "EVALUATE", "FIT", "KINDS", "PROBE", "JobOwner", "config_hash",
-           "deep_merge", "owner", "run_name"]
+           "deep_merge", "owner", "run_name", "runner_prefix"]
 
 
 def run_name(label: str, seed: int) -> str:
@@ -70,6 +72,12 @@ def _without(config: dict[str, Any], keys: tuple[str, ...]) -> dict[str, Any]:
     return out
 
 
+def runner_prefix(cfg: StudyConfig) -> list[str]:
+    """The command that runs ``embodied-aux SUBCOMMAND``: this interpreter's ``-m embodied_aux``, so
+    the venv is kept, or the study's ``runner``."""
+    return list(cfg.runner) if cfg.runner else [sys.executable, "-m", "embodied_aux"]
+
+
 def _accelerator(cfg: StudyConfig) -> str:
     return str(cfg.trainer.get("accelerator", "cpu"))
 
@@ -79,8 +87,9 @@ class JobOwner(ABC):
 
     Attributes:
         kind: the kind's name in ``jobs.json`` and ``job.json``.
-        subcommand: what follows the command prefix.
-        module: the module whose ``-m`` runs it (a study's ``runner`` replaces the prefix).
+        subcommand: the ``embodied-aux`` subcommand it runs.
+        options: what every job of the kind gives after its config file (as its subcommand, the
+            kind's own: not in the config, so not in the fingerprint).
         config_file: the job's config, in its folder.
         result_file: the file whose content says the job finished, in its folder.
         placement: dotted config keys that say where the job reads, writes and logs, not what it
@@ -89,16 +98,14 @@ class JobOwner(ABC):
 
     kind: ClassVar[str]
     subcommand: ClassVar[str]
-    module: ClassVar[str] = "embodied_aux.study.jobs"
+    options: ClassVar[tuple[str, ...]] = ()
     config_file: ClassVar[str]
     result_file: ClassVar[str]
     placement: ClassVar[tuple[str, ...]] = ()
 
     def command(self, cfg: StudyConfig, run_dir: Path) -> list[str]:
-        """``PREFIX SUBCOMMAND --config=RUN_DIR/CONFIG_FILE``; the prefix is this interpreter's ``-m``,
-        so the venv is kept, or the study's ``runner``."""
-        prefix = list(cfg.runner) if cfg.runner else [sys.executable, "-m", self.module]
-        return [*prefix, self.subcommand, f"--config={Path(run_dir) / self.config_file}"]
+        """``embodied-aux SUBCOMMAND --config=RUN_DIR/CONFIG_FILE OPTIONS`` (`runner_prefix`)."""
+        return [*runner_prefix(cfg), self.subcommand, f"--config={Path(run_dir) / self.config_file}", *self.options]
 
     def config_text(self, config: dict[str, Any]) -> str:
         import yaml
@@ -132,7 +139,7 @@ class JobOwner(ABC):
 class FitOwner(JobOwner):
     """``embodied-aux fit --config=run.yaml``: pretraining and the main probe inside it (``run.json``)."""
 
-    kind, subcommand, module, config_file, result_file = "fit", "fit", "embodied_aux", "run.yaml", "run.json"
+    kind, subcommand, config_file, result_file = "fit", "fit", "run.yaml", "run.json"
     # the val pass after each probe is an extra evaluation, not a different result
     placement = ("trainer.default_root_dir", "trainer.logger", "data.root", "data.num_workers", "probe.val_split")
 
@@ -173,7 +180,7 @@ class FitOwner(JobOwner):
 class BaselinesOwner(JobOwner):
     """``embodied-aux baselines``: the statistical baselines (``baselines.json``)."""
 
-    kind, subcommand, module, config_file, result_file = "baselines", "baselines", "embodied_aux", "baselines.yaml", "baselines.json"
+    kind, subcommand, config_file, result_file = "baselines", "baselines", "baselines.yaml", "baselines.json"
     placement = ("data.root", "out")
 
     def config(self, cfg: StudyConfig, run_dir: Path, data_root: Path) -> dict[str, Any]:
@@ -186,10 +193,17 @@ class BaselinesOwner(JobOwner):
         return read_baselines_json(self.result_path(run_dir))
 
 
-class EndToEndOwner(JobOwner):
-    """``end-to-end``: the probe with every module from random weights, on each task (``probe.json``)."""
+#: What a study's probes fix beside their config: the study reports the test split only (no val
+#: pass: `FitOwner.config`'s main probe skips it too), and a job's log is a file (no progress bar).
+_PROBE_OPTIONS = ("--val_split=null", "--progress=false")
 
-    kind, subcommand, config_file, result_file = "end_to_end", "end-to-end", "end_to_end.yaml", "probe.json"
+
+class EndToEndOwner(JobOwner):
+    """``probe --end_to_end=true``: the probe with every module from random weights, on each task
+    (``probe.json``: ``out`` names the `ProbeSummary` file)."""
+
+    kind, subcommand, config_file, result_file = "end_to_end", "probe", "end_to_end.yaml", "probe.json"
+    options = ("--end_to_end=true", *_PROBE_OPTIONS)
     placement = ("data.root", "data.num_workers", "accelerator", "out")
 
     def config(self, cfg: StudyConfig, seed: int, run_dir: Path, data_root: Path, max_frames: int | None = None) -> dict[str, Any]:
@@ -217,6 +231,7 @@ class ProbeOwner(JobOwner):
     a learning curve (``probe.json``)."""
 
     kind, subcommand, config_file, result_file = "probe", "probe", "probe.yaml", "probe.json"
+    options = _PROBE_OPTIONS
     placement = ("fit_run", "data.root", "data.num_workers", "accelerator", "out")
 
     def config(self, cfg: StudyConfig, fit_dir: Path, run: dict[str, Any], seed: int, budget: int, run_dir: Path) -> dict[str, Any]:
@@ -247,6 +262,7 @@ class EvaluateOwner(JobOwner):
     simulator (``evaluate.json``)."""
 
     kind, subcommand, config_file, result_file = "evaluate", "evaluate", "evaluate.yaml", "evaluate.json"
+    options = ("--progress=false",)  # a job's log is a file
     placement = ("data.root", "source", "accelerator", "wandb", "out")
 
     def config(self, cfg: StudyConfig, spec: EvaluateSpec, data_root: Path, task: str, run_dir: Path, name: str,

@@ -27,7 +27,6 @@ from embodied_aux.study.job import (
     config_hash,
     deep_merge,
     insert_after_sources,
-    jobs_prefix,
     owned_job,
     planned,
     read_plan,
@@ -38,7 +37,7 @@ from embodied_aux.study.job import (
 from embodied_aux.study.kinds import BASELINES, END_TO_END_PROBE, FIT
 
 __all__ = ["BASELINES_RUN", "RESULT_FILES", "Job", "JobKind", "plan_jobs", "with_budget_jobs", "budget_job_name", "fit_config",
-           "run_name", "runner_prefix", "jobs_prefix", "deep_merge", "config_hash", "insert_after_sources", "read_plan",
+           "run_name", "runner_prefix", "deep_merge", "config_hash", "insert_after_sources", "read_plan",
            "saved_plan", "write_plan", "STAT_BASELINES"]
 
 

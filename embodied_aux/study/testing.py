@@ -1,10 +1,11 @@
 """A fake ``embodied-aux`` for testing study configs and the study machinery without training.
 
 ``python -m embodied_aux.study.testing fit --config RUN.yaml`` writes a plausible ``run.json`` (numbers
-derived from the objective, its arguments and the seed) in the run's ``default_root_dir``; ``end-to-end``,
-``probe`` (a learning-curve point: the fit run's main probe shifted by 0.05 per decade of budget; it
-fails unless that fit run has finished, as the real job does), ``baselines``, ``make-data`` and the
-bench stage's ``bench`` (a rate per setting) write their files the same way. Set ``runner`` in a study config to
+derived from the objective, its arguments and the seed) in the run's ``default_root_dir``; ``probe``
+(``--end_to_end=true``: an end-to-end probe; ``--fit_run``: a learning-curve point, the fit run's main
+probe shifted by 0.05 per decade of budget, which fails unless that fit run has finished, as the real
+command does), ``baselines``, ``make-data`` and the bench stage's ``bench`` (a rate per setting) write
+their files the same way, each parsing its options with the real command's parser. Set ``runner`` in a study config to
 ``[python, -m, embodied_aux.study.testing]`` to use it. Environment knobs:
 
 - ``FAKE_FAIL``: comma-separated run names (``LABEL-sSEED``, ``LABEL-sSEED-probeB``) that exit with status 3.
@@ -14,15 +15,16 @@ bench stage's ``bench`` (a rate per setting) write their files the same way. Set
 - ``FAKE_COUNT_FILE``: a file each command appends its name to (to count what ran).
 - ``FAKE_REAL_MAKE_DATA``: set, ``make-data`` is the real command (frames that can be embedded).
 
-``python -m embodied_aux.study.testing evaluate ...`` takes the options of the study's closed-loop
-job (`embodied_aux.study.jobs.evaluate_parser`) and writes an ``evaluate.json`` whose episodes
-succeed with a probability that rises with the evaluated probe's recorded acc3 (episode i succeeds
-when a draw shared by every row, u_i, is below it), so success ranks rows as acc3 does.
+``python -m embodied_aux.study.testing evaluate ...`` takes the options of ``embodied-aux evaluate``
+(`embodied_aux.evaluate.cli.evaluate_parser`; ``--source`` and ``--probe_seed`` as a study's jobs
+give them) and writes an ``evaluate.json`` whose episodes succeed with a probability that rises
+with the evaluated probe's recorded acc3 (episode i succeeds when a draw shared by every row, u_i,
+is below it), so success ranks rows as acc3 does.
 
-``python -m embodied_aux.study.testing decode ...`` takes the options of the study's decoding job
-(`embodied_aux.study.jobs.decode_parser`) and writes a ``decode.json`` and ``sums.npz`` of 20 test
-episodes in 10 houses whose figures rise with the fit run's recorded acc3 (the untrained row sits
-near 0), so decodability ranks rows as acc3 does.
+``python -m embodied_aux.study.testing decode ...`` takes the options of ``embodied-aux decode``
+(`embodied_aux.decode.cli.decode_parser`; ``--fit_run`` or ``--untrained``) and writes a
+``decode.json`` and ``sums.npz`` of 20 test episodes in 10 houses whose figures rise with the fit
+run's recorded acc3 (the untrained row sits near 0), so decodability ranks rows as acc3 does.
 """
 from __future__ import annotations
 
@@ -34,8 +36,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from embodied_aux.artifacts import STAT_BASELINES, BaselineResult, BaselineScore, ProbeResult, ProbeSummary
-from embodied_aux.options import as_name_list
+from embodied_aux.artifacts import PROBE_TASKS, STAT_BASELINES, BaselineResult, BaselineScore, ProbeResult, ProbeSummary
+from embodied_aux.options import as_name_list, tasks_from
 
 
 def _score(*parts: object) -> float:
@@ -47,12 +49,8 @@ def _opts(command: str, argv: list[str]) -> Any:
     """The options of ``command``, parsed by the real command's own jsonargparse parser (same spelling)."""
     from jsonargparse import ArgumentParser
 
-    if command == "end-to-end":
-        from embodied_aux.study.jobs import end_to_end_parser
-
-        return end_to_end_parser().parse_args(argv)
     if command == "probe":
-        from embodied_aux.study.jobs import probe_parser
+        from embodied_aux.probe.cli import probe_parser
 
         return probe_parser().parse_args(argv)
     if command == "baselines":
@@ -93,17 +91,19 @@ def _record(name: str) -> None:
 def _evaluate(argv: list[str]) -> int:
     """The closed-loop job, faked (module docstring); fails like the real one without its source."""
     from embodied_aux.errors import UserError
+    from embodied_aux.evaluate.cli import evaluate_parser
     from embodied_aux.evaluate.result import EpisodeOutcome, EvalResult
-    from embodied_aux.study.jobs import evaluate_parser, probe_result
+    from embodied_aux.probe.recorded import probe_result
 
     opts = evaluate_parser().parse_args(argv)
+    task = (tasks_from(opts.tasks, PROBE_TASKS) or [None])[0]  # a study's job evaluates one task
     name = opts.wandb.name or Path(opts.out).name
     _record(name)
     if name in set(filter(None, os.environ.get("FAKE_FAIL", "").split(","))):
         return 3
     if opts.policy == "probe":
         try:
-            acc3 = probe_result(opts.source, opts.task, opts.probe_seed).acc3 or 0.0
+            acc3 = probe_result(opts.source, task, opts.probe_seed).acc3 or 0.0
         except UserError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
@@ -112,11 +112,11 @@ def _evaluate(argv: list[str]) -> int:
         p = 1.0 if opts.policy == "expert" else 0.0
     outcomes = []
     for i in range(opts.episodes if opts.episodes is not None else 20):
-        ok = _score("episode", opts.task, i) < p
+        ok = _score("episode", task, i) < p
         steps = 10 + i % 7
-        outcomes.append(EpisodeOutcome(f"h{i:06d}-e0000-{opts.task}", i, 0, ok, (0.5 + 0.5 * _score("spl", i)) if ok else 0.0,
+        outcomes.append(EpisodeOutcome(f"h{i:06d}-e0000-{task}", i, 0, ok, (0.5 + 0.5 * _score("spl", i)) if ok else 0.0,
                                        steps if ok else opts.max_steps, 0, steps, 10, "done" if ok else "max_steps"))
-    EvalResult.from_outcomes(outcomes, task=opts.task, split=opts.split, policy=opts.policy, mode=opts.mode,
+    EvalResult.from_outcomes(outcomes, task=task, split=opts.split, policy=opts.policy, mode=opts.mode,
                              max_steps=opts.max_steps, ckpt_path=None, data_root=opts.data.root).to_json(Path(opts.out) / "evaluate.json")
     return 0
 
@@ -162,8 +162,8 @@ def _decode(argv: list[str]) -> int:
     """The decoding job, faked (module docstring); fails like the real one without its fit run."""
     from embodied_aux.decode.result import DecodeResult, EpisodeSums, sums_key
     from embodied_aux.decode.scores import STATISTICS
+    from embodied_aux.decode.cli import decode_parser
     from embodied_aux.decode.targets import targets_for
-    from embodied_aux.study.jobs import decode_parser
 
     opts = decode_parser().parse_args(argv)
     name = opts.wandb.name or Path(opts.out).name
@@ -211,7 +211,7 @@ def main(argv: list[str]) -> int:
     import yaml
 
     command = argv[0]
-    if command not in ("fit", "end-to-end", "probe", "baselines", "make-data"):
+    if command not in ("fit", "probe", "baselines", "make-data"):
         print(f"fake embodied-aux: unknown command {command!r}", file=sys.stderr)
         return 2
     if command == "make-data" and os.environ.get("FAKE_REAL_MAKE_DATA"):
@@ -248,8 +248,8 @@ def main(argv: list[str]) -> int:
                "probe": _probe(cfg["probe"]["tasks"], seed, *key).to_dict()}
         (run_dir / "run.json").write_text(json.dumps(run, indent=2))
         return 0
-    if command == "end-to-end":
-        seed, tasks = int(opts.seed), list(opts.tasks)
+    if command == "probe" and opts.end_to_end:
+        seed, tasks = int(opts.seed), tasks_from(opts.tasks, PROBE_TASKS) or []
         name = Path(opts.out).parent.name  # end_to_end-sSEED, or end_to_end-sSEED-probeB for a curve point
         _record(name)
         if name in fail:
@@ -269,7 +269,7 @@ def main(argv: list[str]) -> int:
         fit = yaml.safe_load((fit_run / "run.yaml").read_text())
         key = (fit["loss"], fit.get("loss_args", {}), fit["data"]["tasks"])
         shift = _decades(int(opts.max_frames), int(fit["probe"]["max_frames"]))
-        _probe(list(opts.tasks), int(opts.seed), *key, shift=shift).to_json(opts.out)
+        _probe(tasks_from(opts.tasks, PROBE_TASKS) or [], int(opts.seed), *key, shift=shift).to_json(opts.out)
         return 0
     if command == "baselines":
         _record("baselines")
