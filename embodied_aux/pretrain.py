@@ -14,7 +14,7 @@ import lightning.pytorch as pl
 import torch
 from torch import Tensor, nn
 
-from embodied_aux.artifacts import AgentSpec, PretrainedAgent, describe_load_error  # noqa: F401 (re-exported)
+from embodied_aux.artifacts import AgentSpec, PretrainedAgent
 from embodied_aux.callbacks import stop_if_not_finite
 from embodied_aux.data.batch import TrajectoryBatch
 from embodied_aux.errors import OptionError, UserError

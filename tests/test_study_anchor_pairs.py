@@ -98,6 +98,10 @@ def test_verdicts_own_family_and_costs(tmp_path: Path, sampled: tuple[float, flo
     section = md.split("## Anchor sampling at equal CPU time")[1].split("\n## ")[0]
     assert "| pbl-k8-a0.25 − pbl-k8 | objectnav |" in section and "above −0.01" in section
     assert "| pbl-k8-a0.25 | 0.25 | 3 | 5,000 | 210 | 81 |" in section
+    # a p below the bootstrap's resolution reads as in the comparisons' table, never as an exact 0
+    assert "| 0.0000 |" not in section
+    if verdict == "disagrees":
+        assert "< 0.0005" in section.split("| pbl-k8-a0.25 − pbl-k8 | objectnav |")[1].split("\n")[0]
     favours = "sampling: not worse" if verdict == "agrees" else "the full objective: sampling is worse"
     assert f"| pbl-k8 | 0.25 | {verdict} | {favours}" in section
 

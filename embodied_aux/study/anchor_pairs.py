@@ -26,10 +26,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from embodied_aux.stats import N_RESAMPLES
 from embodied_aux.study.resultset import StudyResults
 from embodied_aux.study.config import ObjectiveSpec
 from embodied_aux.study.findings import Comparison, Comparisons
-from embodied_aux.study.tables import md_table
+from embodied_aux.study.tables import md_table, p_value
 
 __all__ = ["AnchorPair", "SideCost", "anchor_pairs", "anchor_pairs_section", "pair_comparisons", "side_cost"]
 
@@ -160,7 +161,7 @@ def anchor_pairs_section(res: StudyResults) -> list[str]:
     for pair in pairs:
         cmps = by_pair.get((pair.sampled, pair.full), [])
         for c in cmps:
-            p = "—" if c.p_holm is None else f"{c.p_holm:.4f}"
+            p = p_value(c.p_holm, N_RESAMPLES)
             diff_rows.append([f"{pair.sampled} − {pair.full}", c.task, _evidence(c), p, c.verdict])
         s, f = side_cost(res, pair.sampled), side_cost(res, pair.full)
         ratio = None if not (s.fit_cpu_s and f.fit_cpu_s) else s.fit_cpu_s / f.fit_cpu_s

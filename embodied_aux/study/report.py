@@ -20,7 +20,7 @@ from embodied_aux.study.findings import (ALPHA, FLOOR_METRIC, Comparisons, compa
                                         floor_rows)
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
 from embodied_aux.study.results import write_csv
-from embodied_aux.study.tables import md_summary, md_table, table1, table2
+from embodied_aux.study.tables import md_summary, md_table, p_value, table1, table2
 from embodied_aux.study.wandb_log import log_to_wandb, resolve_wandb_mode
 
 __all__ = ["REFERENCE", "REFERENCE_LABEL", "StudyResults", "Aggregate", "collect", "build_report", "log_to_wandb",
@@ -166,12 +166,6 @@ def _floor_section(res: StudyResults) -> list[str]:
                      [[lab, t, left[ok], _iv(iv), b or "—", _iv(biv)] for lab, t, ok, iv, b, biv in rows]), ""]
 
 
-def _p(p: float | None, n_resamples: int) -> str:
-    if p is None:
-        return "—"
-    return f"< {1 / n_resamples:.4f}" if p == 0 else f"{p:.4f}"
-
-
 def _comparisons_section(res: StudyResults, fam: Comparisons) -> list[str]:
     """The family: every comparison with its p, Holm-adjusted p and verdict."""
     from embodied_aux.stats import N_RESAMPLES
@@ -191,7 +185,7 @@ def _comparisons_section(res: StudyResults, fam: Comparisons) -> list[str]:
              md_table(["#", "comparison", "task", "metric", "difference [95 % CI]", "threshold", "p", "p (Holm)", "verdict",
                        "decides"],
                       [[str(c.number), c.name, c.task, c.metric, _d(c), "0" if c.threshold == 0 else f"{c.threshold:g}",
-                        _p(c.p, N_RESAMPLES), _p(c.p_holm, N_RESAMPLES), c.verdict, ", ".join(c.used_by)] for c in cmps]), ""]
+                        p_value(c.p, N_RESAMPLES), p_value(c.p_holm, N_RESAMPLES), c.verdict, ", ".join(c.used_by)] for c in cmps]), ""]
     return lines
 
 

@@ -10,9 +10,15 @@ from embodied_aux.markdown import md_table
 from embodied_aux.study.resultset import StudyResults
 from embodied_aux.study.reference import REFERENCE_LABEL, TABLE1_OBJECTIVES
 
-__all__ = ["md_table", "md_summary", "summary_table", "table1", "table2", "table2_rows"]
+__all__ = ["md_table", "md_summary", "p_value", "summary_table", "table1", "table2", "table2_rows"]
 
 
+def p_value(p: float | None, n_resamples: int) -> str:
+    """A bootstrap p as every table of the report prints it: below the resolution of ``n_resamples``
+    resamples it reads ``< 1/n``, never a false ``0.0000``."""
+    if p is None:
+        return "—"
+    return f"< {1 / n_resamples:.4f}" if p == 0 else f"{p:.4f}"
 
 def _f(x: float | None, digits: int = 3) -> str:
     return "—" if x is None else f"{x:.{digits}f}"

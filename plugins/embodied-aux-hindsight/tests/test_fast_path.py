@@ -11,7 +11,6 @@ from __future__ import annotations
 import pytest
 import torch
 from torch import Tensor
-from torch.nn import functional as F
 
 from embodied_aux.data.batch import PAD_ACTION, TrajectoryBatch
 from embodied_aux.losses.testing import build_loss, make_agent, single_thread
