@@ -62,6 +62,10 @@ probe: {max_frames: 300000, max_frames_per_batch: 512, lr: 0.003, end_to_end_lr:
 # Closed loop of seed 0's probes on the first 200 test episodes per task (the other seeds' would
 # triple its cost for a figure the report quotes per row).
 evaluate: {episodes: 200, mode: first_action, max_steps: 200, seeds: [0]}
+# What each belief encodes (docs/decode.md): every checkpoint of every seed and the untrained
+# architecture once per seed, at decode's default episode counts (about 40 CPU-s a job; the 63 jobs
+# cost about 5 % of the study's probe training). Added after the rows ran: it reruns none of them.
+decode: {seeds: null, train_episodes: 200, val_episodes: 50, test_episodes: 100, decoders: [linear, mlp], untrained: true}
 equivalence_margin: 0.005
 wandb: {project: embodied-aux, group: null, mode: null}
 parallel: 1
