@@ -9,11 +9,13 @@ console (`embodied_aux.study.cli`) while the log keeps them all.
 """
 from __future__ import annotations
 
+import os
 import re
 import sys
+from pathlib import Path
 from typing import Any, TextIO
 
-__all__ = ["LINE_INTERVAL_S", "progress_bar"]
+__all__ = ["LINE_INTERVAL_S", "progress_bar", "shown_path"]
 
 #: Seconds between two progress lines when the output is not a terminal.
 LINE_INTERVAL_S = 10.0
@@ -55,3 +57,13 @@ def progress_bar(*, enabled: bool = True, file: TextIO | None = None, interval_s
     # no bar: "make-data: 12/40 shards 30% [01:20<03:05, 0.15 shards/s]"; maxinterval: a line even when updates are rare
     kwargs.setdefault("position", 0)  # lines, not a screen: never placed below another bar
     return tqdm(file=_Lines(stream), mininterval=every, maxinterval=max(every, 1.0), ascii=True, ncols=0, **kwargs)
+
+
+def shown_path(path: Path | str, cwd: Path | None = None) -> str:
+    """``path`` as the console shows it: relative to ``cwd`` (default: the current directory) when it
+    lies under it, so a line reads as the user typed the folder; otherwise as given."""
+    full, base = Path(os.path.abspath(path)), Path(os.path.abspath(Path.cwd() if cwd is None else cwd))
+    try:
+        return str(full.relative_to(base))
+    except ValueError:
+        return str(path)

@@ -82,6 +82,11 @@ def test_built_once_then_reused(frames: Path, monkeypatch: pytest.MonkeyPatch) -
     assert ensure_feature_cache(frames, "random_conv", {"channels": 8, "seed": 0}, log=lines.append) == path
     assert lines and "reusing" in lines[0]
     assert {p.name: p.stat().st_mtime_ns for p in path.iterdir()} == mtimes
+    # run from the folder above the data, the line names the cache as the user would type it
+    monkeypatch.chdir(frames.parent)
+    lines.clear()
+    ensure_feature_cache(frames, "random_conv", SMALL, log=lines.append)
+    assert lines == [f"reusing {path.relative_to(frames.parent)}"]
 
 
 def test_killed_build_leaves_nothing_finished_and_resumes(frames: Path, monkeypatch: pytest.MonkeyPatch) -> None:

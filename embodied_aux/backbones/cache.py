@@ -36,6 +36,7 @@ from embodied_aux.data import schema
 from embodied_aux.atomic import sweep_temporaries
 from embodied_aux.data.shards import read_dataset_info
 from embodied_aux.errors import UserError
+from embodied_aux.progress import shown_path
 
 __all__ = ["CACHE_DIR", "CACHE_ENV", "FEATURE_CACHE_VERSION", "dataset_fingerprint", "ensure_feature_cache",
            "feature_cache_path", "is_finished_cache", "resolve_data_root"]
@@ -145,7 +146,7 @@ def ensure_feature_cache(data_root: str | os.PathLike[str], backbone: str = "ran
     path = feature_cache_path(root, backbone, args, cache_root)
     if is_finished_cache(path):
         if log:
-            log(f"reusing {path}")
+            log(f"reusing {shown_path(path)}")
         return path
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -156,12 +157,12 @@ def ensure_feature_cache(data_root: str | os.PathLike[str], backbone: str = "ran
     with _locked(path.with_name(f".{path.name}.lock")):
         if is_finished_cache(path):  # another process built it while this one waited
             if log:
-                log(f"reusing {path} (built by another process)")
+                log(f"reusing {shown_path(path)} (built by another process)")
             return path
         if path.exists():  # not finished but under a final name: not ours to trust
             shutil.rmtree(path)
         if log:
-            log(f"embedding {root} with {backbone} {json.dumps(args, sort_keys=True)} into {path} (once; reused by every run)")
+            log(f"embedding {shown_path(root)} with {backbone} {json.dumps(args, sort_keys=True)} into {shown_path(path)} (once; reused by every run)")
         key = path.name.rsplit("-", 1)[-1]
         embed_dataset(root, partial, backbone, args, batch_size=batch_size, device=device, progress=progress,
                       extra_info={"cache": {"key": key, "version": FEATURE_CACHE_VERSION,

@@ -24,6 +24,7 @@ from typing import Callable
 
 from embodied_aux.atomic import atomic_write_text
 from embodied_aux.cpus import usable_cpus as cpu_count
+from embodied_aux.progress import shown_path
 from embodied_aux.study.jobfile import read_job_status, write_job_status
 from embodied_aux.study.launchers import Handle, Launcher, LocalLauncher, reap_orphan
 from embodied_aux.study.job import Job
@@ -316,15 +317,6 @@ def describe(job: Job) -> str:
     if job.kind == "decode":
         return f"decode what {'the untrained control' if row == UNTRAINED else row}'s belief holds{of}"
     return f"{job.kind} {job.name}"
-
-
-def shown_path(path: Path | str, cwd: Path | None = None) -> str:
-    """``path`` as the console shows it: relative to ``cwd`` (default: the current directory) when it lies under it."""
-    full, base = Path(os.path.abspath(path)), Path(os.path.abspath(Path.cwd() if cwd is None else cwd))
-    try:
-        return str(full.relative_to(base))
-    except ValueError:
-        return str(path)
 
 
 def _duration(seconds: float) -> str:
