@@ -173,7 +173,9 @@ def test_fake_study_benches_every_setting_its_jobs_train_once(tmp_path: Path, mo
     trained = [k for k in cost.kinds if k.kind in ("fit", "end_to_end", "probe")]
     assert all(k.unbenched == 0 for k in trained)  # every part of every job found its bench figure
     assert cost.kind("fit").utilization is not None  # (the fake's probes report 0 frames: no utilization to have)
-    assert any("cost: kind=fit" in m and "utilization=" in m for m in logs)
+    # the per-kind table goes to the study log; the console gets the verdicts and where the table is
+    assert any("cost: kind=fit" in m and "utilization=" in m for m in (out / "study.log").read_text().splitlines())
+    assert not any("cost: kind=" in m for m in logs) and any("cost: per job kind in" in m for m in logs)
     logs.clear()
     assert run_study(cfg, log=logs.append) == 0  # resumed: nothing new to bench
     assert any("bench: reusing" in m for m in logs) and StudyBench.read(out / BENCH_FILE).rates.keys() == bench.rates.keys()

@@ -301,10 +301,11 @@ def run_study(cfg: StudyConfig, dry_run: bool = False, report: bool = True, log:
         for name, code, path in summary.failed:
             _log(f"failed: {name} (exit {code}), log {shown_path(path)}")
         cost = study_cost(out)
-        for row in cost.table():
-            _log("cost: " + "  ".join(f"{h}={v}" for h, v in zip(COST_HEADER, row)))
+        for row in cost.table():  # per job kind: the study log's and the report's, not the console's
+            _detail("cost: " + "  ".join(f"{h}={v}" for h, v in zip(COST_HEADER, row)))
         for line in cost.summary_lines():
             _log("cost: " + line)
+        _log(f"cost: per job kind in {shown_path(logfile)} and the report's Cost section")
         if report:
             res = build_report(out)
             _log(f"report: {shown_path(out / 'report.md')}, {shown_path(out / 'results.csv')} ({len(res.rows)} rows)")
