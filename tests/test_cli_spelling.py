@@ -208,9 +208,9 @@ JOB_MISTAKES = [
     (["evaluate", "--data.root=D", "--source=S"], "--tasks: --source records a probe per task"),
     (["evaluate", "--data.root=D", "--task=objectnav", "--source=nowhere.json"], "--source: nowhere.json does not exist"),
     (["evaluate", "--data.root=D", "--task=objectnav"], "--ckpt_path: the probe policy needs a probe checkpoint"),
-    # decode's --accelerator=auto asks torch for a GPU before these checks; a study's jobs name theirs
-    (["decode", "--data.root=D", "--out=O", "--accelerator=cpu", "--fit_run=F", "--untrained=true"], "--ckpt_path: give a pretraining"),
-    (["decode", "--data.root=D", "--out=O", "--accelerator=cpu", "--fit_run=nowhere"], "--fit_run: nowhere/run.json does not say"),
+    # with decode's default --accelerator=auto too: what is decoded is checked before torch is asked for a GPU
+    (["decode", "--data.root=D", "--out=O", "--fit_run=F", "--untrained=true"], "--ckpt_path: give a pretraining"),
+    (["decode", "--data.root=D", "--out=O", "--fit_run=nowhere"], "--fit_run: nowhere/run.json does not say"),
 ]
 
 

@@ -59,7 +59,8 @@ def decode_parser() -> OptionParser:
     return add_config_file(p)  # a study's decoding jobs: --config=RUN_DIR/decode.yaml
 
 
-def settings_of(a: Any) -> Any:
+def settings_of(a: Any, device: str | None = None) -> Any:
+    """The `DecodeSettings` of parsed options, checked; ``device`` instead of ``--accelerator``'s when given."""
     from embodied_aux.decode.settings import DecodeSettings
 
     from embodied_aux.artifacts import PROBE_TASKS
@@ -69,7 +70,7 @@ def settings_of(a: Any) -> Any:
                           decoders=tuple(dict.fromkeys(a.decoders)), logistic_stride=a.logistic_stride,
                           logistic_max_iter=a.logistic_max_iter,
                           max_frames_per_batch=a.data.max_frames_per_batch,
-                          device=torch_device(a.accelerator)).check()
+                          device=device or torch_device(a.accelerator)).check()
 
 
 def decode_main(argv: Sequence[str]) -> int:
@@ -77,14 +78,17 @@ def decode_main(argv: Sequence[str]) -> int:
     prints the table and the folder it wrote."""
     from embodied_aux.errors import OptionError
 
+    import dataclasses
+
     a = decode_parser().parse_args(list(argv))
-    settings = settings_of(a)
+    settings = settings_of(a, device="cpu")  # the settings' own checks; the device (auto imports torch) after the checkpoint's
     if [a.ckpt_path is not None, a.fit_run is not None, bool(a.untrained)].count(True) != 1:
         raise OptionError("--ckpt_path: give a pretraining checkpoint, a finished fit run (--fit_run), or --untrained=true "
                           "to decode the untrained architecture (one of them)")
     from embodied_aux.probe.recorded import fit_run_checkpoint
 
     ckpt, where = (a.ckpt_path, "--ckpt_path: ") if a.fit_run is None else (fit_run_checkpoint(a.fit_run).resolve(), "--fit_run: ")
+    settings = dataclasses.replace(settings, device=torch_device(a.accelerator)).check()
     from embodied_aux.artifacts import PretrainedAgent
     from embodied_aux.decode.result import markdown_table
     from embodied_aux.decode.run import run_decode
@@ -97,5 +101,7 @@ def decode_main(argv: Sequence[str]) -> int:
     print(markdown_table(res))
     tests = ", ".join(f"{task}: {n['test']} test episodes" for task, n in res.episodes.items())
     print(f"\nvalue [95 % CI over test houses] ({tests}); differences paired on the same episodes")
-    print(f"wrote {res.out_dir} in {res.wall_time_s:.1f}s")
+    from embodied_aux.progress import shown_path
+
+    print(f"wrote {shown_path(res.out_dir)} in {res.wall_time_s:.1f}s")
     return 0
