@@ -517,6 +517,13 @@ def study_results_table(study: Path) -> list[str]:
              f"houses with all their episodes); from [`{rel}/findings.json`]({rel}/findings.json).*"]
 
 
+def _p(p: float) -> str:
+    from embodied_aux.stats import N_RESAMPLES
+    from embodied_aux.study.tables import p_value
+
+    return p_value(p, N_RESAMPLES)
+
+
 def study_reading(study: Path) -> list[str]:
     """Each of the reference study's findings: our verdict, the comparison that decides it with its
     interval and Holm-adjusted p, and how its comparisons read (``findings.json``)."""
@@ -527,7 +534,7 @@ def study_reading(study: Path) -> list[str]:
         c = by_number.get(f["deciding"])
         decide = "—" if c is None else (f"{c['a']} − {c['b']}, {c['task']}: {_iv(c, signed=True)}"
                                         + (f", threshold {c['threshold']:g}" if c["threshold"] else "")
-                                        + ("" if c["p_holm"] is None else f", Holm p {c['p_holm']:.3g}"))
+                                        + ("" if c["p_holm"] is None else f", Holm p {_p(c['p_holm'])}"))
         counts = ", ".join(f"{n} {v}" for v, n in f["counts"].items() if n)
         out.append([f["finding"].replace("|", "\\|"), f"**{f['verdict']}**", decide.replace("|", "\\|"), counts or "—"])
     return table(["finding (reference study)", "ours", "deciding comparison [95 % CI]", "its comparisons"], out) + \

@@ -110,3 +110,23 @@ def test_no_section_without_a_pair(tmp_path: Path) -> None:
     _study(tmp_path, {"imitation": (0.6, 0.6), "pbl-k8": (0.5, 0.5)})
     build_report(tmp_path)
     assert "Anchor sampling" not in (tmp_path / "report.md").read_text()
+
+
+def test_findings_use_the_reference_studys_rows_only(tmp_path: Path) -> None:
+    """Ye et al.'s pbl and the anchor-sampled variants are in the tables, not in the findings' verdicts:
+    a sampled variant at the floor cannot make finding 1 uninformative, nor join finding 3's rivals."""
+    from embodied_aux.study.findings import finding_rows, findings
+    from embodied_aux.study.reference import load_reference
+
+    _study(tmp_path, {"imitation": (0.6, 0.6), "pbl-k8": (0.15, 0.15), "pbl-k8-a0.25": (0.15, 0.15),
+                      "cpca-k8-a0.25@objectnav": (0.7, 0.7)})
+    res = collect(tmp_path)
+    assert finding_rows(res) == ["imitation"]
+    fam = comparisons(res)
+    assert {c.a for c in fam if "finding 1" in c.used_by} == {"imitation"}
+    verdict = {f[:10]: v for f, v, _ in findings(res, load_reference(None), fam)}
+    assert verdict["All pretra"] == "agrees"  # pbl's floor rows would have made it uninformative
+    assert verdict["Imitation "] == "not measured"  # no other reference row: cpca-k8-a0.25 (0.7) is not a rival
+    md = (build_report(tmp_path), (tmp_path / "report.md").read_text())[1]
+    assert "checked on its objectives pretrained as it pretrained them, from every anchor (1 row); pbl-k8, pbl-k8-a0.25, " \
+           "cpca-k8-a0.25@objectnav are in the tables" in md

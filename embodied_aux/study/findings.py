@@ -22,6 +22,13 @@ episodes, shared by both rows; seeds averaged). How a comparison reads:
    rows that both failed to learn anything beyond the statistics are not equal, they are untested.
    Uninformative comparisons stay in the family (they were made), so they still count for Holm.
 
+4. **Whose rows**: the findings speak of the reference study's representations, so they are checked on
+   its objectives pretrained as it pretrained them, from every anchor (`finding_rows`). Rows a study
+   adds beside them (Ye et al.'s objectives, imitation on random walks, anchor-sampled variants)
+   are in the tables and in their own sections (controls, anchor sampling), not in these verdicts:
+   the random-walk row is the open control's subject, and a sampled variant is the same objective
+   counted twice.
+
 A finding checked on several comparisons disagrees when one disagrees, agrees when all agree, is
 unresolved when one is unresolved, and uninformative otherwise (the rest agree or are
 uninformative). Rows without per-episode scores (results from before they were saved) leave a
@@ -36,11 +43,11 @@ from embodied_aux.artifacts import END_TO_END, STAT_BASELINES
 from embodied_aux.stats import CONFIDENCE, Difference, Interval, holm
 from embodied_aux.study.resultset import StudyResults
 from embodied_aux.study.config import EQUIVALENCE_MARGIN
-from embodied_aux.study.reference import REFERENCE, TABLE1_OBJECTIVES
+from embodied_aux.study.reference import REFERENCE, REFERENCE_OBJECTIVES, TABLE1_OBJECTIVES
 from embodied_aux.study.tables import table2_rows
 
 __all__ = ["ALPHA", "CONTROL_METRICS", "FLOOR_METRIC", "Comparison", "Comparisons", "best_baseline", "comparisons",
-           "controls", "deciding", "findings", "findings_record", "floor_rows", "left_floor", "verdict_of"]
+           "controls", "deciding", "finding_rows", "findings", "findings_record", "floor_rows", "left_floor", "verdict_of"]
 
 #: family-wise error rate the comparisons are held to (Holm), the complement of the CIs' level
 ALPHA = round(1 - CONFIDENCE, 10)
@@ -209,9 +216,20 @@ def findings(res: StudyResults, ref: dict[str, Any], family: Comparisons | None 
     return _findings(res, ref, family if family is not None else comparisons(res, ref))
 
 
+def finding_rows(res: StudyResults) -> list[str]:
+    """The objective rows the reference study's findings are checked on (module docstring, 4): its
+    objectives (`REFERENCE_OBJECTIVES`), each pretrained on the trajectories it used, from every
+    anchor (no ``anchor_fraction`` below 1), that have results."""
+    have = set(res.labels("objective"))
+    return [o.display_label() for o in res.objectives
+            if o.display_label() in have and o.loss in REFERENCE_OBJECTIVES
+            and list(o.pretrain_tasks) == [REFERENCE_OBJECTIVES[o.loss]]
+            and float(o.loss_args.get("anchor_fraction", 1.0)) >= 1.0]
+
+
 def _findings(res: StudyResults, ref: dict[str, Any], fam: Comparisons) -> list[tuple[str, str, str]]:
     out: list[tuple[str, str, str]] = []
-    objectives = [o.display_label() for o in res.objectives if o.display_label() in res.labels("objective")]
+    objectives = finding_rows(res)
     stat = [b for b in STAT_BASELINES if b in res.labels("baseline")]
 
     def mean(label: str | None, task: str) -> float | None:

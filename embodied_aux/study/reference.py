@@ -9,10 +9,18 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["REFERENCE", "REFERENCE_LABEL", "TABLE1_OBJECTIVES", "load_reference"]
+__all__ = ["REFERENCE", "REFERENCE_LABEL", "REFERENCE_OBJECTIVES", "TABLE1_OBJECTIVES", "load_reference"]
 
 REFERENCE_LABEL = "reference study (ProcTHOR, CLIP RN50; not directly comparable)"
 TABLE1_OBJECTIVES = ("imitation", "simple_inv_dyn", "hindsight_obs", "hindsight_traj")
+#: The reference study's objectives and the trajectories it pretrained each on: the rows its findings
+#: speak of. Rows a study adds beside them (Ye et al.'s objectives, the random-walk control, an
+#: anchor-sampled variant) are in its tables, not in the check of those findings.
+REFERENCE_OBJECTIVES: dict[str, str] = {
+    "imitation": "explore", "inv_dyn": "explore", "simple_inv_dyn": "explore", "fwd_dyn": "explore",
+    "simple_fwd_dyn": "explore", "temp_dist": "explore", "simple_temp_dist": "explore", "cpca": "objectnav",
+    "cpca_softmax": "objectnav", "hindsight_obs": "explore", "hindsight_traj": "explore",
+}
 
 #: The reference study's published numbers (Li & Weihs 2023, Tables 1 and 2), copied from
 #: ``shared/reference/paper_results.json`` so the package carries them.

@@ -16,8 +16,8 @@ from embodied_aux.stats import Interval
 from embodied_aux.study.chart import plot_figure2
 from embodied_aux.study.collect import Aggregate, StudyResults, collect
 from embodied_aux.study.features import sections
-from embodied_aux.study.findings import (ALPHA, FLOOR_METRIC, Comparisons, comparisons, controls, findings, findings_record,
-                                        floor_rows)
+from embodied_aux.study.findings import (ALPHA, FLOOR_METRIC, Comparisons, comparisons, controls, finding_rows, findings,
+                                        findings_record, floor_rows)
 from embodied_aux.study.reference import REFERENCE, REFERENCE_LABEL, TABLE1_OBJECTIVES, load_reference
 from embodied_aux.study.results import write_csv
 from embodied_aux.study.tables import md_summary, md_table, p_value, table1, table2
@@ -98,6 +98,7 @@ def build_report(out: Path, ref: dict[str, Any] | None = None, chart_name: str =
         "side the finding predicts / the other side, `unresolved` otherwise, `uninformative` when both rows are on the "
         "floor. The evidence gives each deciding difference `value [low, high] (#n)`.",
         "",
+        *_finding_rows_line(res),
         md_table(["finding (reference study)", "ours", "evidence"], [[a, b, c] for a, b, c in found]),
         "",
         *_comparisons_section(res, fam),
@@ -164,6 +165,18 @@ def _floor_section(res: StudyResults) -> list[str]:
             "reads `uninformative`: they are untested, not equal.", "",
             md_table(["row", "task", "left the floor", f"{FLOOR_METRIC} [95 % CI]", "best baseline", f"its {FLOOR_METRIC} [95 % CI]"],
                      [[lab, t, left[ok], _iv(iv), b or "—", _iv(biv)] for lab, t, ok, iv, b, biv in rows]), ""]
+
+
+def _finding_rows_line(res: StudyResults) -> list[str]:
+    """Which rows the findings are checked on, and which rows of the study they leave to the tables."""
+    rows = finding_rows(res)
+    beside = [lab for lab in res.labels("objective") if lab not in rows]
+    if not beside:
+        return []
+    return [f"The findings speak of the reference study's representations, so they are checked on its objectives "
+            f"pretrained as it pretrained them, from every anchor ({len(rows)} row{'s' if len(rows) != 1 else ''}); "
+            f"{', '.join(x.replace('|', chr(92) + '|') for x in beside)} "
+            "are in the tables and their own sections, not in these verdicts.", ""]
 
 
 def _comparisons_section(res: StudyResults, fam: Comparisons) -> list[str]:
