@@ -542,6 +542,26 @@ def study_reading(study: Path) -> list[str]:
              "the study's report.*"]
 
 
+def study_anchor_choice(study: Path) -> list[str]:
+    """Anchor sampling at equal CPU time (``anchor_pairs.json``): per rollout objective, each task's
+    sampled − full difference with its interval, the verdict, what it favours and the CPU ratio."""
+    import json
+
+    rec = json.loads((study / "anchor_pairs.json").read_text())
+    tasks = ("objectnav", "leave_and_return")
+    rows = []
+    for pair in rec["pairs"]:
+        on = {t["task"]: t for t in pair["tasks"]}
+        rows.append([pair["full"], f"{pair['fraction']:g}",
+                     *[_iv(on.get(t) if on.get(t, {}).get("value") is not None else None, signed=True) for t in tasks],
+                     f"**{pair['verdict']}**", pair["favours"], "—" if pair["fit_cpu_ratio"] is None else f"{pair['fit_cpu_ratio']:.2f}"])
+    rel = study.relative_to(REPO) if study.is_relative_to(REPO) else study
+    return table(["objective", "anchors sampled", "ObjectNav sampled − full acc3", "LeaveAndReturn", "verdict",
+                  "the evidence favours", "fit CPU-s, sampled / full"], rows) + \
+        ["", f"*Not worse means the interval lies above −{rec['equivalence_margin']:g} (the study's `equivalence_margin`), "
+             f"under Holm over these {rec['family_size']} comparisons; from [`{rel}/anchor_pairs.json`]({rel}/anchor_pairs.json).*"]
+
+
 BLOCKS: dict[str, Callable[[], list[str]]] = {
     "targets": block_targets, "train-ratio": block_train_ratio, "train-throughput": block_train_throughput,
     "profile-pretrain": block_profile_pretrain, "profile-probe": block_profile_probe, "recurrence": block_recurrence,

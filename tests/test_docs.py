@@ -108,3 +108,20 @@ def test_study_tables_render_from_a_studys_findings(render, tmp_path: Path) -> N
     e2e = next(x for x in reading if x.startswith("| The end-to-end model"))
     assert "| **agrees** | end_to_end − " in e2e and "Holm p" in e2e
     assert len([x for x in reading if x.startswith("| ") and "finding (reference study)" not in x]) == len(rec["findings"])
+
+
+def test_the_anchor_choice_renders_from_a_studys_record(render, tmp_path: Path) -> None:
+    """One line per rollout objective from ``anchor_pairs.json``: its per-task differences with their
+    intervals, the verdict and what the evidence favours."""
+    import json
+
+    (tmp_path / "anchor_pairs.json").write_text(json.dumps({"schema": "anchor_pairs", "schema_version": 1, "equivalence_margin": 0.005,
+        "family_size": 2, "pairs": [{"sampled": "pbl-k8-a0.25", "full": "pbl-k8", "fraction": 0.25, "verdict": "agrees",
+        "favours": "sampling: not worse", "fit_cpu_ratio": 1.04, "cost": {},
+        "tasks": [{"task": "objectnav", "value": 0.002, "low": -0.001, "high": 0.004, "threshold": -0.005, "p_holm": 0.0, "verdict": "agrees"},
+                  {"task": "leave_and_return", "value": None, "low": None, "high": None, "threshold": -0.005, "p_holm": None,
+                   "verdict": "unresolved"}]}]}))
+    lines = render.study_anchor_choice(tmp_path)
+    assert lines[2] == "| pbl-k8 | 0.25 | +0.002 [-0.001, +0.004] | — | **agrees** | sampling: not worse | 1.04 |"
+    assert "above −0.005" in lines[-1] and "these 2 comparisons" in lines[-1]
+

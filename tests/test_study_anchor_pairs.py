@@ -104,12 +104,21 @@ def test_verdicts_own_family_and_costs(tmp_path: Path, sampled: tuple[float, flo
         assert "< 0.0005" in section.split("| pbl-k8-a0.25 − pbl-k8 | objectnav |")[1].split("\n")[0]
     favours = "sampling: not worse" if verdict == "agrees" else "the full objective: sampling is worse"
     assert f"| pbl-k8 | 0.25 | {verdict} | {favours}" in section
+    # the same figures as a record beside the report, for docs generated from it
+    record = json.loads((tmp_path / "anchor_pairs.json").read_text())
+    (pair,) = record["pairs"]
+    assert (pair["sampled"], pair["full"], pair["fraction"], pair["verdict"]) == ("pbl-k8-a0.25", "pbl-k8", 0.25, verdict)
+    assert pair["favours"].startswith(favours) and record["equivalence_margin"] == 0.01 and record["family_size"] == 2
+    on = {t["task"]: t for t in pair["tasks"]}
+    assert on["objectnav"]["verdict"] == verdict and on["objectnav"]["value"] == pytest.approx(by_task["objectnav"].diff.value)
+    assert pair["cost"]["pbl-k8-a0.25"] == {"seeds": 3, "frames": 5000.0, "fit_cpu_s": 210.0, "pretrain_wall_s": pytest.approx(81.0)}
 
 
 def test_no_section_without_a_pair(tmp_path: Path) -> None:
     _study(tmp_path, {"imitation": (0.6, 0.6), "pbl-k8": (0.5, 0.5)})
     build_report(tmp_path)
     assert "Anchor sampling" not in (tmp_path / "report.md").read_text()
+    assert not (tmp_path / "anchor_pairs.json").exists()
 
 
 def test_findings_use_the_reference_studys_rows_only(tmp_path: Path) -> None:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import statistics
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,11 @@ from embodied_aux.study.config import ObjectiveSpec
 from embodied_aux.study.findings import Comparison, Comparisons
 from embodied_aux.study.tables import md_table, p_value
 
-__all__ = ["AnchorPair", "SideCost", "anchor_pairs", "anchor_pairs_section", "pair_comparisons", "side_cost"]
+__all__ = ["ANCHOR_PAIRS_FILE", "AnchorPair", "SideCost", "anchor_pairs", "anchor_pairs_report", "anchor_pairs_section",
+           "pair_comparisons", "side_cost"]
+
+#: The pairs' verdicts, differences and costs as a record in the study folder, for docs generated from it.
+ANCHOR_PAIRS_FILE = "anchor_pairs.json"
 
 FRACTION = "anchor_fraction"
 
@@ -149,15 +153,24 @@ def _evidence(c: Comparison) -> str:
 
 def anchor_pairs_section(res: StudyResults) -> list[str]:
     """The report's "Anchor sampling at equal CPU time" section; empty without a finished pair."""
+    return anchor_pairs_report(res)[0]
+
+
+def anchor_pairs_report(res: StudyResults) -> tuple[list[str], dict[str, Any] | None]:
+    """The report's section and its record (`ANCHOR_PAIRS_FILE`: per pair, each task's sampled − full
+    difference with its interval, Holm p and verdict, both sides' costs, the combined verdict and
+    what it favours); ``([], None)`` without a finished pair."""
     pairs = anchor_pairs(res)
     if not pairs:
-        return []
+        return [], None
     fam = pair_comparisons(res, pairs)
     by_pair: dict[tuple[str, str], list[Comparison]] = {}
     for c in fam:
         by_pair.setdefault((c.a, c.b), []).append(c)
     margin = res.equivalence_margin
     diff_rows, cost_rows, choice_rows = [], [], []
+    record: dict[str, Any] = {"schema": "anchor_pairs", "schema_version": 1, "equivalence_margin": margin,
+                              "family_size": len(fam), "pairs": []}
     for pair in pairs:
         cmps = by_pair.get((pair.sampled, pair.full), [])
         for c in cmps:
@@ -171,7 +184,14 @@ def anchor_pairs_section(res: StudyResults) -> list[str]:
         verdict = _combine([c.verdict for c in cmps])
         choice_rows.append([pair.full, f"{pair.fraction:g}", verdict, CHOICE[verdict],
                             "—" if ratio is None else f"{ratio:.2f}"])
-    return ["## Anchor sampling at equal CPU time", "",
+        record["pairs"].append({
+            "sampled": pair.sampled, "full": pair.full, "fraction": pair.fraction, "verdict": verdict,
+            "favours": CHOICE[verdict], "fit_cpu_ratio": ratio,
+            "tasks": [{"task": c.task, "value": None if c.diff is None else float(c.diff.value),
+                       "low": None if c.diff is None else float(c.diff.low), "high": None if c.diff is None else float(c.diff.high),
+                       "threshold": c.threshold, "p_holm": c.p_holm, "verdict": c.verdict} for c in cmps],
+            "cost": {label: asdict(side) for label, side in ((pair.sampled, s), (pair.full, f))}})
+    return (["## Anchor sampling at equal CPU time", "",
             "Each row trained from a fraction of its anchors (`anchor_fraction` F < 1, an unbiased estimate of the same "
             "loss) against its full row, given more pretraining frames so that both spend about the same pretraining CPU "
             "time. Difference of 3-step accuracy, sampled − full, on the same test episodes (95 % two-level bootstrap: "
@@ -184,4 +204,4 @@ def anchor_pairs_section(res: StudyResults) -> list[str]:
             "evaluation passes and the row's probes, which cost the same for both sides); pretraining wall time (the run's "
             "wall time less its probes').", "",
             md_table(["row", "F", "seeds", "pretraining frames", "fit job CPU-s", "pretraining wall-s"], cost_rows), "",
-            md_table(["objective", "F", "verdict", "the evidence favours", "fit CPU-s, sampled / full"], choice_rows), ""]
+            md_table(["objective", "F", "verdict", "the evidence favours", "fit CPU-s, sampled / full"], choice_rows), ""]), record

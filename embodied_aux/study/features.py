@@ -16,10 +16,13 @@ it was without it.
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-from embodied_aux.study.anchor_pairs import anchor_pairs_section
+from embodied_aux.atomic import atomic_write_text
+
+from embodied_aux.study.anchor_pairs import ANCHOR_PAIRS_FILE, anchor_pairs_report
 from embodied_aux.study.curves import collect_curves, curves_section, learning_curves, plot_learning_curves, with_budget_jobs, write_curves_csv
 from embodied_aux.study.decode import add_decode_jobs, collect_decoding, decode_section, plan_decode_jobs
 from embodied_aux.study.evaluations import add_evaluate_jobs, closed_loop_section, collect_evaluations, plan_evaluate_jobs
@@ -103,7 +106,12 @@ class AnchorPairs(StudyFeature):
     name = "anchor pairs"
 
     def section(self, res: StudyResults, out: Path, place: Place) -> list[str]:
-        return anchor_pairs_section(res) if place == "comparisons" else []  # rows with anchor_fraction < 1 against their full rows
+        if place != "comparisons":
+            return []
+        lines, record = anchor_pairs_report(res)  # rows with anchor_fraction < 1 against their full rows
+        if record is not None:
+            atomic_write_text(out / ANCHOR_PAIRS_FILE, json.dumps(record, indent=1) + "\n")
+        return lines
 
 
 #: Every feature, in the order each stage calls them (the order of the plan's jobs and of the report's sections).
