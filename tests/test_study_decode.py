@@ -5,6 +5,7 @@ and ``sums.npz`` in milliseconds, with figures rising with the fit run's recorde
 """
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -114,3 +115,11 @@ def test_adding_the_section_to_a_finished_study_runs_only_the_decoding(tmp_path:
             assert n == 3
             expect = scipy.stats.spearmanr(xs, ys).statistic
             assert rho is None and (len(set(xs)) == 1 or len(set(ys)) == 1) or rho.value == pytest.approx(expect)
+    # the same figures as a record beside the report, for docs generated from it
+    record = json.loads((out / "decoding.json").read_text())
+    assert record["schema"] == "study_decoding" and [t["task"] for t in record["tasks"]] == table.tasks()
+    first = record["tasks"][0]
+    entry = first["targets"][0]
+    assert set(entry["rows"]) == set(table.rows) and entry["rows"]["untrained"]["minus_untrained"] is None
+    assert entry["rows"]["imitation"]["figure"]["low"] <= entry["rows"]["imitation"]["figure"]["value"]
+    assert entry["spearman_rows"] == 3

@@ -38,11 +38,13 @@ if TYPE_CHECKING:
     from embodied_aux.stats import Interval
     from embodied_aux.study.resultset import StudyResults
 
-__all__ = ["DECODE_DIR", "UNTRAINED", "DecodeTable", "add_decode_jobs", "collect_decoding", "decode_section", "plan_decode_jobs",
-           "plot_decode"]
+__all__ = ["DECODE_DIR", "DECODING_FILE", "UNTRAINED", "DecodeTable", "add_decode_jobs", "collect_decoding", "decode_report",
+           "decode_section", "plan_decode_jobs", "plot_decode"]
 
 #: folder under ``OUT/runs`` that holds every decoding job's own folder
 DECODE_DIR = "decode"
+#: the decoding section's figures as a record in the study folder, for docs generated from it
+DECODING_FILE = "decoding.json"
 #: the row of the untrained architecture (control (a))
 UNTRAINED = "untrained"
 #: folder under ``OUT/runs/decode`` where the jobs share the chosen episodes and their targets (`embodied_aux.decode.episodes`)
@@ -275,14 +277,26 @@ def plot_decode(table: DecodeTable, path: Path) -> Path | None:
 
 def decode_section(res: StudyResults, out: Path, figure: str = "decode.png") -> list[str]:
     """The report's decoding section (empty without an active ``decode`` section)."""
+    return decode_report(res, out, figure)[0]
+
+
+def _iv_dict(iv: Interval | None) -> dict[str, float] | None:
+    return None if iv is None else {"value": float(iv.value), "low": float(iv.low), "high": float(iv.high)}
+
+
+def decode_report(res: StudyResults, out: Path, figure: str = "decode.png") -> tuple[list[str], dict[str, Any] | None]:
+    """The report's decoding section and its record (`DECODING_FILE`: per task and target, each row's
+    linear figure and its difference to ``untrained`` with their intervals, and the rank correlation
+    with acc3); the record is None until a decoding job has finished."""
     from embodied_aux.markdown import md_table
 
     table = res.decoding if res.decoding is not None else collect_decoding(res, out)
     if table.spec is None or not table.spec.enabled:
-        return []
+        return [], None
     lines = ["## What each belief encodes: decoding probes", ""]
     if not table.results:
-        return lines + ["_No decoding job finished yet._", ""]
+        return lines + ["_No decoding job finished yet._", ""], None
+    record: dict[str, Any] = {"schema": "study_decoding", "schema_version": 1, "decoder": "linear", "tasks": []}
     plot_decode(table, out / figure)
     lines += [
         "Linear decoders (ridge / logistic, regularisation chosen on val) of each frozen belief, fitted on train "
@@ -298,14 +312,22 @@ def decode_section(res: StudyResults, out: Path, figure: str = "decode.png") -> 
     for task in table.tasks():
         targets = table.targets(task)
         header = ["row", *[f"{t} ({m.replace('balanced_accuracy', 'bal. acc.')})" for t, _, m in targets]]
-        body = [[row, *[_cell(_interval(table, row, task, t, m)) for t, _, m in targets]] for row in table.rows]
+        figures = {(row, t, m): _interval(table, row, task, t, m) for row in table.rows for t, _, m in targets}
+        diffs = {(row, t, m): _difference(table, row, task, t, m) for row in table.rows if row != UNTRAINED
+                 for t, _, m in targets} if UNTRAINED in table.rows else {}
+        body = [[row, *[_cell(figures[(row, t, m)]) for t, _, m in targets]] for row in table.rows]
         lines += [f"### {task}", "", md_table(header, body), ""]
         if UNTRAINED in table.rows:
-            diff = [[row, *[_cell(_difference(table, row, task, t, m), signed=True) for t, _, m in targets]]
+            diff = [[row, *[_cell(diffs[(row, t, m)], signed=True) for t, _, m in targets]]
                     for row in table.rows if row != UNTRAINED]
             lines += ["Difference to `untrained` (paired on the same test houses; each side's seeds drawn independently); "
                       "a CI that contains 0 is unresolved:", "", md_table(header, diff), ""]
         corr = rank_correlations(res, table, task)
+        record["tasks"].append({"task": task, "targets": [
+            {"target": t, "metric": m, "rows": {row: {"seeds": len(table.seeds(row)), "figure": _iv_dict(figures[(row, t, m)]),
+                                                    "minus_untrained": _iv_dict(diffs.get((row, t, m)))} for row in table.rows},
+             "spearman_with_acc3": _iv_dict(next((rho for target, rho, _ in corr if target == t), None)),
+             "spearman_rows": next((n for target, _, n in corr if target == t), 0)} for t, _, m in targets]})
         body = []
         for target, rho, n in corr:
             if rho is None:
@@ -317,4 +339,4 @@ def decode_section(res: StudyResults, out: Path, figure: str = "decode.png") -> 
                   "between each target's decodability and acc3 on this task (each row's mean over its seeds), with a 95 % "
                   "bootstrap CI over rows (`embodied_aux.stats`, definition 5):", "",
                   md_table(["target", "Spearman(decodability, acc3) [95% CI]", "rows", "sign"], body), ""]
-    return lines
+    return lines, record

@@ -24,7 +24,7 @@ from embodied_aux.atomic import atomic_write_text
 
 from embodied_aux.study.anchor_pairs import ANCHOR_PAIRS_FILE, anchor_pairs_report
 from embodied_aux.study.curves import collect_curves, curves_section, learning_curves, plot_learning_curves, with_budget_jobs, write_curves_csv
-from embodied_aux.study.decode import add_decode_jobs, collect_decoding, decode_section, plan_decode_jobs
+from embodied_aux.study.decode import DECODING_FILE, add_decode_jobs, collect_decoding, decode_report, plan_decode_jobs
 from embodied_aux.study.evaluations import add_evaluate_jobs, closed_loop_section, collect_evaluations, plan_evaluate_jobs
 
 if TYPE_CHECKING:
@@ -99,7 +99,12 @@ class Decoding(StudyFeature):
         res.decoding = collect_decoding(res, out)
 
     def section(self, res: StudyResults, out: Path, place: Place) -> list[str]:
-        return decode_section(res, out) if place == "end" else []
+        if place != "end":
+            return []
+        lines, record = decode_report(res, out)
+        if record is not None:
+            atomic_write_text(out / DECODING_FILE, json.dumps(record, indent=1) + "\n")
+        return lines
 
 
 class AnchorPairs(StudyFeature):
