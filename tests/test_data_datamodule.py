@@ -132,6 +132,32 @@ def test_indexed_reads_match_the_tar_reader(data: Path) -> None:
         assert g == by_key[g["__key__"]]
 
 
+def test_an_index_read_back_from_the_folder_equals_a_fresh_one_until_a_shard_changes(tmp_path: Path,
+                                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first index of a split records each shard's part in the folder; a later process reads it
+    back (no tar header walked) and gets the same refs; a rewritten shard is walked again."""
+    from embodied_aux.data import index
+    from embodied_aux.data.memo import memo_path
+    from embodied_aux.data.shards import write_shard
+
+    root = write_dataset(tmp_path / "d", shards={"train": 2, "val": 1}, episodes_per_shard=4)
+    shards = sorted(str(p) for p in root.glob("train-*.tar"))
+    fresh = index.index_shards(shards)
+    assert memo_path(root, index.INDEX_MEMO).is_file()
+    walked: list[str] = []
+    real = index.read_raw_samples
+    monkeypatch.setattr(index, "read_raw_samples", lambda shard, **k: (walked.append(Path(shard).name), real(shard, **k))[1])
+    again = index.index_shards(shards)
+    assert again == fresh and walked == []
+    assert list(index.read_episodes([r for r in again if r.shard == shards[0]]))[0]["__key__"] == fresh[0].key
+
+    samples = list(real(shards[1]))
+    write_shard(shards[1], [{k: v for k, v in s.items() if k != "__url__"} for s in samples[1:]])  # one episode fewer
+    rebuilt = index.index_shards(shards)
+    assert sorted(walked) == ["train-000000.tar", "train-000001.tar"] and len(rebuilt) == len(fresh) - 1
+    assert [r.order for r in rebuilt] == list(range(len(rebuilt)))
+
+
 def test_seeded_and_epochs_differ(data: Path) -> None:
     a, b, c = (dm_for(data, batches_per_epoch=6, seed=s) for s in (1, 1, 2))
     la, lb, lc = a.train_dataloader(), b.train_dataloader(), c.train_dataloader()

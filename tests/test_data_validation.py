@@ -125,3 +125,56 @@ def test_non_finite_features_surface_from_the_loaders(tmp_path: Path) -> None:
         with pytest.raises(DataError, match=r"-000000\.tar sample 'ep_000000'.*non-finite"):
             for _ in loader:
                 pass
+
+
+def test_a_later_process_trusts_the_recorded_check_until_a_file_changes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first check records the files' stamp in the folder; a later process (here: the per-process
+    cache cleared) reads no shard while nothing changed, and checks everything again once a shard did."""
+    from embodied_aux.data import validate
+
+    root = write_dataset(tmp_path / "d", shards={"train": 1, "val": 1}, episodes_per_shard=2)
+    info = validate.validate_dataset(root)
+    from embodied_aux.data.memo import memo_path
+
+    assert json.loads(memo_path(root, validate.MEMO).read_text())["facts"] == {f"checks-v{validate.CHECKS_VERSION}": True}
+    scanned: list[str] = []
+    real_scan = validate._scan_shard
+    monkeypatch.setattr(validate, "_scan_shard", lambda path, *a: (scanned.append(Path(path).name), real_scan(path, *a))[1])
+
+    validate._CACHE.clear()
+    assert validate.validate_dataset(root) == info and scanned == []  # trusted: no shard read
+
+    bad = set_(schema.ACTIONS_KEY, npy(np.array([0, 9, 7], np.int8)))
+    bad.pop("__url__")
+    write_shard(root / "train-000000.tar", [bad])  # same name, new contents: the stamp differs
+    validate._CACHE.clear()
+    with pytest.raises(DataError, match=rf"train-000000\.tar sample '{KEY}'.*action 9"):
+        validate.validate_dataset(root)
+    assert "train-000000.tar" in scanned
+
+
+def test_a_check_by_other_checks_or_an_unwritable_folder_means_checking_again(tmp_path: Path,
+                                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    from embodied_aux import atomic
+    from embodied_aux.data import validate
+    from embodied_aux.data.memo import memo_path
+
+    root = write_dataset(tmp_path / "d", shards={"train": 1, "val": 1}, episodes_per_shard=2)
+    validate.validate_dataset(root)
+    scanned: list[str] = []
+    real_scan = validate._scan_shard
+    monkeypatch.setattr(validate, "_scan_shard", lambda path, *a: (scanned.append(Path(path).name), real_scan(path, *a))[1])
+    monkeypatch.setattr(validate, "_CHECKED", f"checks-v{validate.CHECKS_VERSION + 1}")  # the checks changed
+    validate._CACHE.clear()
+    validate.validate_dataset(root)
+    assert sorted(scanned) == ["train-000000.tar", "val-000000.tar"]
+
+    memo_path(root, validate.MEMO).unlink()
+
+    def read_only(*a: object, **k: object) -> None:
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(atomic, "atomic_write_text", read_only)
+    validate._CACHE.clear()
+    assert validate.validate_dataset(root)["storage"] == "frames"  # the check itself still passes
+    assert not memo_path(root, validate.MEMO).exists()

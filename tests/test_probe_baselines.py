@@ -79,3 +79,35 @@ def test_per_episode_scores_hand_computed() -> None:
     assert sc.scored["acc3_turn"].tolist() == [3, 2] and sc.correct["acc3_turn"].tolist() == [2, 0]
     assert sc.scored["acc3_done"].tolist() == [3, 3] and sc.scored["acc3_forward"].tolist() == [0, 0]
     assert sc.scored["acc3_back"].tolist() == [0, 0] and sc.accuracy("acc3_back") is None
+
+
+def test_a_tasks_modal_plan_is_recorded_in_the_dataset_and_forgotten_when_a_shard_changes(tmp_path, monkeypatch) -> None:
+    """The first job computes it from every episode's actions; later ones read it back while no file
+    changed; a changed shard makes the next call compute it again (and the same answer on the same data)."""
+    import os
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _synthetic import write_dataset
+
+    import embodied_aux.probe.episodes as episodes
+    from embodied_aux.data.memo import memo_path
+    from embodied_aux.probe.scores import task_modal_plan
+
+    root = write_dataset(tmp_path / "d", shards={"train": 2, "val": 1}, episodes_per_shard=4, tasks=("objectnav",))
+    plan = task_modal_plan(root, "objectnav", V)
+    assert 0 <= plan < len(V) and memo_path(root, "modal_plans").is_file()
+    real = episodes.iter_episode_actions
+    calls: list[str] = []
+
+    def counted(*a, **k):
+        calls.append("read")
+        return real(*a, **k)
+
+    monkeypatch.setattr(episodes, "iter_episode_actions", counted)
+    assert task_modal_plan(root, "objectnav", V) == plan and calls == []  # read back, no episode read
+    assert task_modal_plan(root, "objectnav", KStepVocab(1)) is not None and calls == ["read"]  # another k: its own fact
+    shard = root / "train-000001.tar"
+    os.utime(shard, ns=(1, 1))  # same bytes, another mtime: the folder's stamp changed
+    assert task_modal_plan(root, "objectnav", V) == plan and calls == ["read", "read"]

@@ -27,6 +27,7 @@ from typing import Any, Iterable, Iterator, Sequence
 import numpy as np
 
 from embodied_aux.data import schema
+from embodied_aux.data.memo import folder_stamp, recall_all, remember_all
 from embodied_aux.errors import DataError
 
 # WebDataset's key/extension split: the key is everything up to the first dot of the basename.
@@ -151,16 +152,44 @@ def _episode_ref(sample: dict[str, Any], order: int, stamp: tuple[int, int] = (0
                       members=tuple(sample.get("__members__", ())), stamp=stamp)
 
 
+#: the `embodied_aux.data.memo` record of each shard's index (bump the version when `EpisodeRef` changes)
+INDEX_MEMO = "index-v1"
+
+
 def index_shards(shards: Sequence[str | os.PathLike[str]]) -> list[EpisodeRef]:
-    """Every episode of ``shards`` in order, reading only ``actions.npy`` and ``meta.json``."""
+    """Every episode of ``shards`` in order, reading only ``actions.npy`` and ``meta.json``.
+
+    Each shard's part of the index is recorded in its folder (`embodied_aux.data.memo`) and read
+    back while no file of the folder changed: every study job indexes the splits it reads, and
+    walking the shards' tar headers cost a 30K-frame probe job about a seventh of its CPU time.
+    """
     refs: list[EpisodeRef] = []
+    recorded: dict[Path, dict[str, Any]] = {}
+    new: dict[Path, dict[str, Any]] = {}
+    before: dict[Path, Any] = {}
     for shard in shards:
         try:
             stamp = _stamp(os.stat(shard))
         except OSError as exc:
             raise DataError(f"{shard}: not a readable shard ({exc})") from None
+        folder, name = Path(shard).parent, Path(shard).name
+        if folder not in recorded:
+            before[folder] = folder_stamp(folder)
+            recorded[folder] = recall_all(folder, INDEX_MEMO)
+        rows = recorded[folder].get(name)
+        if isinstance(rows, list):
+            for key, length, task, members in rows:
+                refs.append(EpisodeRef(shard=str(shard), key=key, length=int(length), task=task, order=len(refs),
+                                       members=tuple((str(e), int(o), int(n)) for e, o, n in members), stamp=stamp))
+            continue
+        mine = []
         for sample in read_raw_samples(shard, exts=(schema.ACTIONS_KEY, schema.META_KEY), locate=True):
-            refs.append(_episode_ref(sample, len(refs), stamp))
+            ref = _episode_ref(sample, len(refs), stamp)
+            refs.append(ref)
+            mine.append([ref.key, ref.length, ref.task, [list(m) for m in ref.members]])
+        new.setdefault(folder, {})[name] = mine
+    for folder, facts in new.items():
+        remember_all(folder, INDEX_MEMO, facts, since=before[folder])
     return refs
 
 

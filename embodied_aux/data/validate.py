@@ -19,7 +19,11 @@ worker or an output folder exists. Checked:
 
 Values that need the whole array (NaN/Inf features, undecodable pixels) are checked when a sample is
 decoded (`embodied_aux.data.shards.decode_sample`). Results are cached per process by the sizes and
-mtimes of ``dataset.json`` and the shards, so repeated calls cost a ``stat`` per file.
+mtimes of ``dataset.json`` and the shards, so repeated calls cost a ``stat`` per file; and across
+processes by a record in the dataset folder (`embodied_aux.data.memo`, ``MEMO``): every study job
+validates the dataset it reads, and re-reading every shard's headers cost a 30K-frame probe job
+about an eighth of its CPU time. A changed, added or removed file and the next call checks
+everything again; a read-only folder is checked every time.
 """
 from __future__ import annotations
 
@@ -35,10 +39,17 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from embodied_aux.data import schema
+from embodied_aux.data.memo import folder_stamp, recall, remember
 from embodied_aux.data.shards import read_dataset_info
 from embodied_aux.errors import DataError, UserError
 
-__all__ = ["PLAIN_NAME", "validate_dataset"]
+__all__ = ["CHECKS_VERSION", "MEMO", "PLAIN_NAME", "validate_dataset"]
+
+#: the `embodied_aux.data.memo` record of a dataset folder's last successful check
+MEMO = "validated"
+#: bump when the checks change: a check recorded by other checks is not trusted
+CHECKS_VERSION = 1
+_CHECKED = f"checks-v{CHECKS_VERSION}"
 
 #: A sample key or member name: plain characters, no folder separators, not starting with a dot.
 PLAIN_NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9._-]*$")
@@ -61,6 +72,10 @@ def validate_dataset(root: str | os.PathLike[str]) -> dict[str, Any]:
     if cached is not None:
         return dict(cached)
     info = read_dataset_info(root_path)
+    before = folder_stamp(root_path)
+    if recall(root_path, MEMO, _CHECKED) is True:  # checked by an earlier process, and no file changed since
+        _CACHE[stamp] = dict(info)
+        return info
     where = root_path / schema.DATASET_JSON
     storage, shape = _check_fields(where, info)
     measured: dict[str, dict[str, int]] = {}
@@ -80,6 +95,7 @@ def validate_dataset(root: str | os.PathLike[str]) -> dict[str, Any]:
             measured[split] = counts
     _check_counts(where, info, measured)
     _CACHE[stamp] = dict(info)
+    remember(root_path, MEMO, _CHECKED, True, since=before)
     return info
 
 

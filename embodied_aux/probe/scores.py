@@ -76,14 +76,31 @@ def modal_plan(episodes: Iterable[tuple[Sequence[int], str, int | None]], vocab:
     return min(u for u, c in counts.items() if c == best)
 
 
+#: bump when `modal_plan`'s rule changes: plans recorded under another rule are not reused
+MODAL_PLAN_VERSION = 1
+
+
 def task_modal_plan(data_root: str | os.PathLike[str], task: str, vocab: KStepVocab, split: str = "train") -> int:
-    """`modal_plan` of ``task``'s episodes in ``split`` of a dataset (actions only, no frames)."""
+    """`modal_plan` of ``task``'s episodes in ``split`` of a dataset (actions only, no frames).
+
+    Recorded in the dataset folder (`embodied_aux.data.memo`): every probe and baselines job of a
+    study needs it, and reading every episode's actions cost a 30K-frame probe job about a tenth
+    of its CPU time.
+    """
+    from embodied_aux.data.memo import folder_stamp, recall, remember
     from embodied_aux.probe.episodes import iter_episode_actions
 
+    key = f"{task}/{split}/k{vocab.k}/v{MODAL_PLAN_VERSION}"
+    before = folder_stamp(data_root)
+    known = recall(data_root, "modal_plans", key)
+    if isinstance(known, int) and 0 <= known < len(vocab):
+        return known
     eps = [(e.actions, task, e.meta.get("return_start")) for e in iter_episode_actions(data_root, split, [task])]
     if not eps:
         raise UserError(f"{data_root}: no {task!r} episodes in split {split!r} to find the modal plan on")
-    return modal_plan(eps, vocab)
+    plan = modal_plan(eps, vocab)
+    remember(data_root, "modal_plans", key, int(plan), since=before)
+    return plan
 
 
 @dataclass
