@@ -317,6 +317,25 @@ def block_job_profile() -> list[str]:
         ["", provenance([r], "contended machine, read the shares; ")]
 
 
+def block_probe_job_memo() -> list[str]:
+    """A study's probe job with and without the dataset folder's recorded check, index and modal plans."""
+    cold = latest("profile", where=lambda r: str(r.get("path", "")).endswith("probe-job-30k-cold.json"))[0]
+    warm = latest("profile", where=lambda r: str(r.get("path", "")).endswith("probe-job-30k-warm.json"))[0]
+    c, w = cold["figures"]["cpu_s"], warm["figures"]["cpu_s"]
+
+    def setup(ph: dict[str, float]) -> float:  # the dataset check, indexing and modal plans: whatever is not the loops or start-up
+        return ph["total"] - ph["startup"] - ph["run_probe/Trainer.fit/fit_loop"] - ph["run_probe/eval:test"]
+
+    rows = [["start-up (imports)", num(c["startup"], ".1f"), num(w["startup"], ".1f")],
+            ["training loops (both tasks, 30K frames each)", num(c["run_probe/Trainer.fit/fit_loop"], ".1f"),
+             num(w["run_probe/Trainer.fit/fit_loop"], ".1f")],
+            ["test passes (1,000 episodes per task)", num(c["run_probe/eval:test"], ".1f"), num(w["run_probe/eval:test"], ".1f")],
+            ["dataset check, episode index, modal plans, the rest", num(setup(c), ".1f"), num(setup(w), ".1f")],
+            ["total", num(c["total"], ".1f"), num(w["total"], ".1f")]]
+    return table(["CPU-seconds of one 30K-frame probe job (both tasks)", "first job on the data", "later jobs"], rows,
+                 ["---", "---:", "---:"]) + ["", provenance([cold, warm], "the study ran on the other core; ")]
+
+
 # -- the simulator, closed loop, decoding -------------------------------------------------------------------------
 def block_sim() -> list[str]:
     def newest(key: str) -> dict[str, Any]:
@@ -569,6 +588,7 @@ BLOCKS: dict[str, Callable[[], list[str]]] = {
     "memory": block_memory, "job-profile": block_job_profile, "sim": block_sim, "evaluate-bench": block_evaluate_bench,
     "demo-closed-loop": block_demo_closed_loop, "decode-cost": block_decode_cost, "study-costs": block_study_costs,
     "demo-time": block_demo_time, "readme-results": block_readme_results, "probe-design": block_probe_design,
+    "probe-job-memo": block_probe_job_memo,
 }
 
 
