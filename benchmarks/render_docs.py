@@ -303,20 +303,6 @@ def block_memory() -> list[str]:
         ["", provenance([r])]
 
 
-def block_job_profile() -> list[str]:
-    (r,) = latest("bench_study")
-    ph = r["figures"]["phases"]
-    fit, e2e = ph["fit"]["cpu_s"], ph["end_to_end"]["cpu_s"]
-    rows = [["start-up (imports: torch, Lightning, scipy)", num(fit["startup"], ".1f"), num(e2e["startup"], ".1f")],
-            ["pretraining loop (val passes, checkpoints, loading included)", num(fit["Trainer.fit/fit_loop"], ".1f"), ""],
-            ["probes (training and evaluation)", num(fit["Trainer.fit/FreezeAndProbe"], ".1f"), num(e2e["run_probe"], ".1f")],
-            ["the rest (option parsing, set-up)", num(fit["total"] - fit["startup"] - fit["Trainer.fit"], ".1f"),
-             num(e2e["total"] - e2e["startup"] - e2e["run_probe"], ".1f")],
-            ["total", num(fit["total"], ".1f"), num(e2e["total"], ".1f")]]
-    return table(["CPU-seconds of one job on `tiny`", "`fit` job", "end-to-end job"], rows, ["---", "---:", "---:"]) + \
-        ["", provenance([r], "contended machine, read the shares; ")]
-
-
 def block_probe_job_memo() -> list[str]:
     """A study's probe job with and without the dataset folder's recorded check, index and modal plans."""
     cold = latest("profile", where=lambda r: str(r.get("path", "")).endswith("probe-job-30k-cold.json"))[0]
@@ -585,7 +571,7 @@ BLOCKS: dict[str, Callable[[], list[str]]] = {
     "targets": block_targets, "train-ratio": block_train_ratio, "train-throughput": block_train_throughput,
     "profile-pretrain": block_profile_pretrain, "profile-probe": block_profile_probe, "recurrence": block_recurrence,
     "losses-arith": block_losses_arith, "cpca-profile": block_cpca_profile, "anchors": block_anchors, "pipeline": block_pipeline,
-    "memory": block_memory, "job-profile": block_job_profile, "sim": block_sim, "evaluate-bench": block_evaluate_bench,
+    "memory": block_memory, "sim": block_sim, "evaluate-bench": block_evaluate_bench,
     "demo-closed-loop": block_demo_closed_loop, "decode-cost": block_decode_cost, "study-costs": block_study_costs,
     "demo-time": block_demo_time, "readme-results": block_readme_results, "probe-design": block_probe_design,
     "probe-job-memo": block_probe_job_memo,
